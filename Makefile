@@ -1,0 +1,33 @@
+# Every target builds its own virtual environment, so a fresh machine needs only
+# python3 (>= 3.11) and make.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+STAMP   = $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+## demo: the main job on the built-in example cell (identification of a bundled trace)
+demo: $(STAMP)
+	$(BIN)/vsd identify --example
+
+## test: lint and the whole test suite
+test: $(STAMP) lint
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+## bench: identification benchmarks with figures and ratios against baselines
+bench: $(STAMP)
+	$(BIN)/python -m benchmarks.bench_identification
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,266 @@
+"""Trace CSV reader and writer (``shared/contracts/trace-csv.md``).
+
+The reader is strict: every malformed file gets a :class:`TraceFormatError` that names the
+line (1-based) and, where one is to blame, the column. It never returns a half-read trace.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from vsd.trace import NOMINAL, Step, Trace
+
+FORMAT_VERSION = 1
+_VERSION_LINE = re.compile(r"^#\s*vsd\s+trace\s+(\S+)\s*$")
+_METADATA_WORD = re.compile(r"^([A-Za-z_][A-Za-z0-9_.-]*)=(.*)$")
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.:-]*$")
+MISSING_WORDS = frozenset({"", "nan", "NaN", "NAN"})
+
+
+class TraceFormatError(ValueError):
+    """A trace file is malformed; names the place (file, line, column) and the problem."""
+
+    def __init__(
+        self, problem: str, *, line: int, column: str | None = None, source: str = "<trace>"
+    ):
+        self.problem = problem
+        self.line = line
+        self.column = column
+        self.source = source
+        where = f"{source}:{line}"
+        if column is not None:
+            where += f": column {column}"
+        super().__init__(f"{where}: {problem}")
+
+
+def read_trace(path: str | os.PathLike) -> Trace:
+    """Read a trace CSV file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise TraceFormatError(
+            f"not UTF-8 text (byte {exc.start})", line=1, source=str(path)
+        ) from None
+    return parse_trace(text, source=str(path))
+
+
+def parse_trace(text: str, source: str = "<trace>") -> Trace:
+    """Parse the text of a trace CSV file."""
+    return _Parser(source).parse(text.split("\n"))
+
+
+class _Parser:
+    def __init__(self, source: str):
+        self.source = source
+        self.metadata: dict[str, str] = {}
+
+    def error(self, problem: str, line: int, column: str | None = None) -> TraceFormatError:
+        return TraceFormatError(problem, line=line, column=column, source=self.source)
+
+    def parse(self, lines: list[str]) -> Trace:
+        header: list[str] | None = None
+        header_line = 0
+        dof_cols: list[int] = []
+        sig_cols: list[int] = []
+        dofs: list[str] = []
+        signals: list[str] = []
+        names: list[str] = []
+        t_values: list[float] = []
+        r_rows: list[list[float]] = []
+        s_rows: list[list[float]] = []
+        steps: list[Step] = []
+        last_t = -math.inf
+
+        for number, raw in enumerate(lines, start=1):
+            line = raw.rstrip("\r")
+            stripped = line.strip()
+            if not stripped:
+                continue
+            if stripped.startswith("#"):
+                self.comment(stripped, number, header is None)
+                continue
+            fields = [f.strip() for f in line.split(",")]
+            if header is None:
+                header, header_line = fields, number
+                dofs, signals, dof_cols, sig_cols = self.header(fields, number)
+                continue
+            if len(fields) != len(header):
+                raise self.error(
+                    f"{len(fields)} fields, the header (line {header_line}) has {len(header)}",
+                    number,
+                )
+            step = fields[0]
+            if step != NOMINAL and step not in dofs:
+                raise self.error(
+                    f"unknown step {step!r}: expected 'nominal' or one of the DOFs "
+                    f"{', '.join(dofs)}",
+                    number,
+                    "1 (step)",
+                )
+            t = self.number(fields[1], number, 2, "t", missing_ok=False)
+            if t < last_t:
+                raise self.error(f"t goes backwards: {t!r} after {last_t!r}", number, "2 (t)")
+            last_t = t
+            r_rows.append(
+                [self.number(fields[c], number, c + 1, header[c], False) for c in dof_cols]
+            )
+            s_rows.append(
+                [self.number(fields[c], number, c + 1, header[c], True) for c in sig_cols]
+            )
+            t_values.append(t)
+            row = len(t_values) - 1
+            if steps and steps[-1].name == step:
+                steps[-1] = Step(step, steps[-1].start, row + 1)
+            else:
+                steps.append(Step(step, row, row + 1))
+            names.append(step)
+
+        if header is None:
+            raise self.error("no header line (step,t,r.<DOF>...,s.<signal>...)", len(lines))
+        if not t_values:
+            raise self.error("no samples after the header", header_line)
+        return Trace(
+            dofs=dofs,
+            signals=signals,
+            t=np.array(t_values),
+            r=np.array(r_rows, dtype=float).reshape(len(t_values), len(dofs)),
+            s=np.array(s_rows, dtype=float).reshape(len(t_values), len(signals)),
+            steps=steps,
+            metadata=self.metadata,
+        )
+
+    def comment(self, text: str, number: int, before_header: bool) -> None:
+        version = _VERSION_LINE.match(text)
+        if version and before_header:
+            if version.group(1) != str(FORMAT_VERSION):
+                raise self.error(
+                    f"trace format version {version.group(1)!r} is not supported "
+                    f"(this vsd reads version {FORMAT_VERSION})",
+                    number,
+                )
+            return
+        for word in text.lstrip("#").split():
+            match = _METADATA_WORD.match(word)
+            if match:
+                self.metadata[match.group(1)] = match.group(2)
+
+    def header(self, fields: list[str], number: int):
+        if len(fields) < 2 or fields[0] != "step" or fields[1] != "t":
+            raise self.error("the header must start with 'step,t'", number, "1")
+        seen: set[str] = set()
+        dofs, signals, dof_cols, sig_cols = [], [], [], []
+        for index, name in enumerate(fields[2:], start=2):
+            column = f"{index + 1} ({name})" if name else str(index + 1)
+            if name in seen:
+                raise self.error(f"column {name!r} appears twice", number, column)
+            seen.add(name)
+            prefix, _, rest = name.partition(".")
+            if prefix not in ("r", "s") or not _:
+                raise self.error(
+                    f"column {name!r} has neither the 'r.' nor the 's.' prefix", number, column
+                )
+            if not _NAME.match(rest):
+                raise self.error(
+                    f"column {name!r} has no valid name after the prefix", number, column
+                )
+            if prefix == "r":
+                dofs.append(rest)
+                dof_cols.append(index)
+            else:
+                signals.append(rest)
+                sig_cols.append(index)
+        if not dofs:
+            raise self.error("no robot columns (r.<DOF>)", number)
+        if not signals:
+            raise self.error("no signal columns (s.<signal>)", number)
+        if NOMINAL in dofs:
+            raise self.error("'nominal' cannot be a DOF name", number)
+        return dofs, signals, dof_cols, sig_cols
+
+    def number(self, text: str, line: int, col: int, name: str, missing_ok: bool) -> float:
+        if text in MISSING_WORDS:
+            if missing_ok:
+                return math.nan
+            raise self.error(
+                "a value is required here (only signals may be missing)", line, f"{col} ({name})"
+            )
+        try:
+            value = float(text)
+        except ValueError:
+            raise self.error(
+                f"{_shorten(text)!r} is not a number", line, f"{col} ({name})"
+            ) from None
+        if not math.isfinite(value):
+            raise self.error(f"{_shorten(text)!r} is not a finite number", line, f"{col} ({name})")
+        return value
+
+
+def _shorten(text: str, limit: int = 40) -> str:
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
+# -- writing ------------------------------------------------------------------------------
+
+
+def format_trace(trace: Trace, decimals: int | None = None) -> str:
+    """The CSV text of a trace. Values are written exactly (shortest round-trip repr)
+    unless ``decimals`` asks for fixed decimals (smaller files, for people)."""
+    return "".join(_trace_lines(trace, decimals))
+
+
+def _trace_lines(trace: Trace, decimals: int | None) -> Iterable[str]:
+    fmt = _fmt if decimals is None else (lambda v: f"{v:.{decimals}f}")
+    yield f"# vsd trace {FORMAT_VERSION}\n"
+    if trace.metadata:
+        words = " ".join(f"{k}={v}" for k, v in trace.metadata.items() if _metadata_safe(k, v))
+        if words:
+            yield f"# {words}\n"
+    header = ["step", "t"] + [f"r.{d}" for d in trace.dofs] + [f"s.{s}" for s in trace.signals]
+    yield ",".join(header) + "\n"
+    for step in trace.steps:
+        for i in range(step.start, step.stop):
+            values = [fmt(trace.t[i])]
+            values += [fmt(v) for v in trace.r[i]]
+            values += ["" if math.isnan(v) else fmt(v) for v in trace.s[i]]
+            yield step.name + "," + ",".join(values) + "\n"
+
+
+def _metadata_safe(key: str, value: str) -> bool:
+    return bool(_METADATA_WORD.match(f"{key}={value}")) and not any(c.isspace() for c in value)
+
+
+def _fmt(value: float) -> str:
+    return repr(float(value))
+
+
+def write_trace(trace: Trace, path: str | os.PathLike, decimals: int | None = None) -> None:
+    """Write a trace CSV atomically: a crash leaves either the old file or the new one."""
+    atomic_write_text(Path(path), format_trace(trace, decimals))
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
