@@ -124,7 +124,8 @@ class _Parser:
             names.append(step)
 
         if header is None:
-            raise self.error("no header line (step,t,r.<DOF>...,s.<signal>...)", len(lines))
+            last = max(1, len(lines) - (1 if lines and lines[-1] == "" else 0))
+            raise self.error("no header line (step,t,r.<DOF>...,s.<signal>...)", last)
         if not t_values:
             raise self.error("no samples after the header", header_line)
         return Trace(

@@ -62,10 +62,42 @@ def _setup(problem: IdentificationProblem, deactivation: Deactivation, allow_pai
     active = np.repeat(used[:, None], problem.m, axis=1)
     for signal, dof in deactivation.pairs:
         active[problem.signal_index(signal), problem.dof_index(dof)] = False
+    _check_signals_present(problem, used)
     rows = problem.rows_in_range(used)
     ranges = problem.linear_ranges(used)
+    _check_ranges(problem, used, ranges)
     F = feature_jacobian(problem, rows, used)
     return _Setup(problem, deactivation, used, active, rows, F, ranges)
+
+
+def _check_signals_present(problem: IdentificationProblem, used: np.ndarray) -> None:
+    for i, dof in enumerate(problem.dofs):
+        step = problem.step_dof == i
+        counts = (~np.isnan(problem.dS[step])).sum(axis=0)
+        for j in np.flatnonzero(used & (counts < 2)):
+            name = problem.signals[j]
+            raise IdentificationError(
+                f"signal {name!r} has no values in the {dof} step: "
+                f"deactivate it (--disable-signal {name})"
+            )
+
+
+def _check_ranges(problem, used, ranges) -> None:
+    if not problem.range_check:
+        return
+    for dof, (lo, hi) in ranges.items():
+        if hi > lo:
+            continue
+        culprits = [
+            f"{r.signal} ({r.low_reason}/{r.high_reason} at {r.low:.3f} … {r.high:.3f})"
+            for r, u in zip(problem.signal_ranges[dof], used, strict=True)
+            if u and not (r.high > r.low)
+        ]
+        raise IdentificationError(
+            f"no linear range is left for {dof}: "
+            + (", ".join(culprits) if culprits else "the signals' ranges do not overlap")
+            + "; deactivate the signal, fix the sensor or retrain"
+        )
 
 
 def feature_jacobian(
@@ -287,7 +319,7 @@ def _ridge_lambda_for_drop(sigma, Utr, r, p: float) -> float:
     while rss(hi) < target:
         hi *= 10.0
     return float(
-        brentq(lambda lam: rss(lam) - target, 0.0, hi, xtol=1e-14 * hi, rtol=4e-16, maxiter=500)
+        brentq(lambda lam: rss(lam) - target, 0.0, hi, xtol=1e-300, rtol=1e-15, maxiter=500)
     )
 
 

@@ -1,0 +1,40 @@
+"""Shared fixtures. The leak check fails a test that leaves threads or child processes."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+
+import numpy as np
+import pytest
+
+from vsd.synthetic import LinearCell
+
+
+@pytest.fixture(autouse=True)
+def no_leaks():
+    threads_before = set(threading.enumerate())
+    yield
+    leaked_threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+    children = multiprocessing.active_children()
+    assert not leaked_threads, f"test left threads running: {leaked_threads}"
+    assert not children, f"test left child processes: {children}"
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+def three_dof_cell(**overrides) -> LinearCell:
+    """Four distance sensors on a tool, three translational DOFs (like thesis Fig. 4.5)."""
+    params = dict(
+        F=np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.02]]),
+        noise=np.array([0.01, 0.01, 0.02, 0.01]),
+        dofs=["X", "Y", "Z"],
+        signals=["d1", "d2", "d3", "d4"],
+        s0=np.array([10.0, 12.0, 8.0, 10.5]),
+        r0=np.array([1200.0, -350.0, 900.0]),
+    )
+    params.update(overrides)
+    return LinearCell(**params)
