@@ -106,7 +106,58 @@ def linear_range(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> tuple
                     grow_right, high_reason = False, verdict
 
     inside = np.isin(index, accepted) & valid
-    return float(x[inside].min()), float(x[inside].max()), low_reason, high_reason
+    lo, hi = float(x[inside].min()), float(x[inside].max())
+    # Bins are coarse: find a kink or a jump to the sample where the bins saw it.
+    inner = sorted(accepted)
+    if low_reason == "not linear" and len(inner) > 4:
+        lo = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=-1) or lo
+    if high_reason == "not linear" and len(inner) > 4:
+        hi = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=+1) or hi
+    return lo, hi, low_reason, high_reason
+
+
+def _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side: int):
+    """Place the end of the range at the change point of the residuals near the edge.
+
+    The line comes from the accepted bins without the two outermost on this side; the
+    residuals of the samples from there to the first rejected bin are fitted with a hinge
+    (saturation: a ramp from c on) and with a jump at c (a surface step); the c that
+    explains them best ends the range.
+    """
+    core = inner[:-2] if side > 0 else inner[2:]
+    slope, offset = _weighted_line(med_x[core], med_y[core], n_valid[core].astype(float))
+    start_bin = core[-1] if side > 0 else core[0]
+    stop_bin = inner[-1] + 1 if side > 0 else inner[0] - 1
+    lo_bin, hi_bin = sorted((start_bin, stop_bin))
+    zone = valid & (index >= lo_bin) & (index <= hi_bin)
+    if zone.sum() < 8:
+        return None
+    xs = x[zone]
+    e = y[zone] - (slope * xs + offset)
+    u = side * (xs - (med_x[start_bin]))
+    order = np.argsort(u)
+    u, e, xs = u[order], e[order], xs[order]
+    total = float(e @ e)
+    best_sse, best_c = total, None
+    candidates = np.unique(np.quantile(u, np.linspace(0.05, 0.95, 91)))
+    for c in candidates:
+        ramp = np.maximum(0.0, u - c)
+        hh = float(ramp @ ramp)
+        if hh > 0:
+            sse = total - float(e @ ramp) ** 2 / hh
+            if sse < best_sse:
+                best_sse, best_c = sse, c
+        after = u >= c
+        if after.any():
+            sse = total - float(e[after].sum()) ** 2 / int(after.sum())
+            if sse < best_sse:
+                best_sse, best_c = sse, c
+    if best_c is None:
+        return None
+    before = xs[u < best_c]
+    if len(before) == 0:
+        return None
+    return float(before.max() if side > 0 else before.min())
 
 
 def _judge(b, accepted, med_x, med_y, n_valid, usable, sparse, noise) -> str:
