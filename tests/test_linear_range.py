@@ -32,7 +32,7 @@ def test_an_insensitive_signal_does_not_limit_the_range(rng):
 
 def test_saturation_at_a_collision_ends_the_range(rng):
     y = np.where(X < 3.0, X, 3.0)
-    lo, hi, why_lo, why_hi = linear_range(X, noisy(y, rng))
+    lo, hi, _why_lo, why_hi = linear_range(X, noisy(y, rng))
     assert lo == X[0]
     assert 3.0 - BIN <= hi <= 3.0 + 2 * BIN
     assert why_hi == "not linear"

@@ -27,8 +27,9 @@ def problem(rng):
 
 def test_every_method_recovers_a_noiseless_linear_cell(rng):
     cell = three_dof_cell(noise=np.zeros(4))
-    problem = IdentificationProblem.from_trace(cell.trace([2.0, 2.0, 2.0], rng=rng,
-                                                          nominal_samples=5))
+    problem = IdentificationProblem.from_trace(
+        cell.trace([2.0, 2.0, 2.0], rng=rng, nominal_samples=5)
+    )
     truth = pinv(cell.F)
     for method in ("feature", "direct"):
         result = identify(problem, method)
@@ -45,8 +46,7 @@ def _stacked(problem):
 
 def test_direct_is_least_squares(problem):
     S, R = _stacked(IdentificationProblem(**{**problem.__dict__, "range_check": False}))
-    result = identify(IdentificationProblem(**{**problem.__dict__, "range_check": False}),
-                      "direct")
+    result = identify(IdentificationProblem(**{**problem.__dict__, "range_check": False}), "direct")
     np.testing.assert_allclose(result.J, np.linalg.lstsq(S, R, rcond=None)[0], rtol=1e-10)
 
 
@@ -68,18 +68,22 @@ def test_lasso_matches_scikit_learn_coordinate_descent(problem, lam):
     result = identify(problem, "lasso", lam=lam)
     k = len(problem.dS)
     for i in range(problem.m):
-        reference = SkLasso(alpha=lam / (2 * k), fit_intercept=False, tol=1e-13,
-                            max_iter=200_000).fit(problem.dS, problem.dR[:, i])
+        reference = SkLasso(
+            alpha=lam / (2 * k), fit_intercept=False, tol=1e-13, max_iter=200_000
+        ).fit(problem.dS, problem.dR[:, i])
         np.testing.assert_allclose(result.J[:, i], reference.coef_, atol=2e-7)
+
         # and our objective is not worse than the reference's (the path is exact)
-        def objective(j):
-            return ((problem.dS @ j - problem.dR[:, i]) ** 2).sum() + lam * np.abs(j).sum()
+        def objective(j, r=problem.dR[:, i]):
+            return ((problem.dS @ j - r) ** 2).sum() + lam * np.abs(j).sum()
+
         assert objective(result.J[:, i]) <= objective(reference.coef_) + 1e-9
 
 
 def test_lasso_at_lambda_zero_is_the_direct_solution(problem):
-    np.testing.assert_allclose(identify(problem, "lasso", lam=0.0).J,
-                               identify(problem, "direct").J, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(
+        identify(problem, "lasso", lam=0.0).J, identify(problem, "direct").J, rtol=1e-7, atol=1e-10
+    )
 
 
 @pytest.mark.parametrize("p", [0.0, 0.001, 0.02, 0.05, 0.2, 0.6])

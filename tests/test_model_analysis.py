@@ -3,6 +3,8 @@ the statistical claims of 4.6.2 and 5.2.3."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -37,8 +39,11 @@ positive = st.floats(0.01, 5.0)
 
 
 @given(
-    st.lists(st.tuples(st.floats(-3, 3).filter(lambda g: abs(g) > 0.05), positive),
-             min_size=1, max_size=6),
+    st.lists(
+        st.tuples(st.floats(-3, 3).filter(lambda g: abs(g) > 0.05), positive),
+        min_size=1,
+        max_size=6,
+    ),
     st.floats(0.5, 2.0),
     st.floats(0.0, 0.2),
     st.floats(0.2, 10.0),
@@ -46,8 +51,15 @@ positive = st.floats(0.01, 5.0)
 )
 @settings(max_examples=200)
 def test_closed_forms_equal_the_general_formulas(signals, gr, sr, half, k):
-    p = ModelParameters(gains=[g for g, _ in signals], noises=[s for _, s in signals],
-                        robot_gain=gr, robot_noise=sr, r_min=-half, r_max=half, k=k)
+    p = ModelParameters(
+        gains=[g for g, _ in signals],
+        noises=[s for _, s in signals],
+        robot_gain=gr,
+        robot_noise=sr,
+        r_min=-half,
+        r_max=half,
+        k=k,
+    )
     analysis = analyse(p)
     noise = closed_form_noise(p)
     cod = closed_form_cod(p)
@@ -88,8 +100,10 @@ def _measured_noise(J: np.ndarray, noises: np.ndarray, rng) -> float:
 def test_reconstruction_noise_ordering_5_46_on_identified_jacobians():
     rng = np.random.default_rng(8)
     problem = problem_from_model(PARAMS, rng)
-    measured = {name: _measured_noise(identify(problem, name).J[:, 0], PARAMS.noises, rng)
-                for name in ("direct", "weighted", "feature")}
+    measured = {
+        name: _measured_noise(identify(problem, name).J[:, 0], PARAMS.noises, rng)
+        for name in ("direct", "weighted", "feature")
+    }
     predicted = analyse(PARAMS)
     assert measured["weighted"] < 0.9 * measured["feature"]
     assert measured["direct"] < 0.9 * measured["feature"]
@@ -100,8 +114,9 @@ def test_reconstruction_noise_ordering_5_46_on_identified_jacobians():
 def test_a_noisy_signal_never_worsens_weighted_or_direct_but_can_worsen_feature():
     rng = np.random.default_rng(9)
     base = ModelParameters(gains=[1.0, 0.8], noises=[0.01, 0.02], r_min=-2, r_max=2, k=4000)
-    noisy = ModelParameters(gains=[1.0, 0.8, 1.0], noises=[0.01, 0.02, 0.5],
-                            r_min=-2, r_max=2, k=4000)
+    noisy = ModelParameters(
+        gains=[1.0, 0.8, 1.0], noises=[0.01, 0.02, 0.5], r_min=-2, r_max=2, k=4000
+    )
     # the model: 5.50–5.52 for weighted, the estimate for direct; feature gets worse
     assert analyse(noisy).weighted.noise <= analyse(base).weighted.noise
     assert analyse(noisy).direct.noise <= analyse(base).direct.noise
@@ -130,16 +145,15 @@ def test_l2_shrinkage_makes_weights_alike_4_6_2_3():
         ratios.append(J[0] / J[1])
         norms.append(np.linalg.norm(J))
     assert ratios[0] == pytest.approx(4.0, rel=0.15)
-    assert all(a > b for a, b in zip(ratios, ratios[1:], strict=False))
+    assert all(a > b for a, b in itertools.pairwise(ratios))
     assert ratios[-1] < 1.5
-    assert all(a >= b for a, b in zip(norms, norms[1:], strict=False))
+    assert all(a >= b for a, b in itertools.pairwise(norms))
 
 
 def test_l1_sparsity_grows_with_lambda_4_6_2_4():
     rng = np.random.default_rng(11)
     gains = [1.0, 0.9, 0.5, 0.3, 0.2, 0.1, 0.05, -0.4, 0.7, 0.02, -0.1]
-    p = ModelParameters(gains=gains, noises=np.linspace(0.01, 0.1, 11), r_min=-2, r_max=2,
-                        k=2000)
+    p = ModelParameters(gains=gains, noises=np.linspace(0.01, 0.1, 11), r_min=-2, r_max=2, k=2000)
     problem = problem_from_model(p, rng)
     lambdas = np.geomspace(1e-3, 1e4, 30)
     nonzero = [int(identify(problem, "lasso", lam=lam).nonzero[0]) for lam in lambdas]
@@ -150,4 +164,4 @@ def test_l1_sparsity_grows_with_lambda_4_6_2_4():
     thirds = np.array_split(np.array(nonzero), 3)
     assert thirds[0].mean() > thirds[1].mean() > thirds[2].mean()
     # the COD falls monotonically with λ (Fig. 4.7)
-    assert all(a >= b - 1e-12 for a, b in zip(cods, cods[1:], strict=False))
+    assert all(a >= b - 1e-12 for a, b in itertools.pairwise(cods))

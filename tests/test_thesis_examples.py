@@ -86,8 +86,10 @@ def test_direct_solution_is_unstable_4_70():
     sigma = np.linalg.svd(result.J, compute_uv=False)
     assert sigma[0] == pytest.approx(70.72, abs=0.01)  # "a singular value of 70.72"
     assert result.condition == pytest.approx(1.0)  # κ cannot see it with one column
-    assert result.form_sensitivity()[0] > 100 * identify(
-        instability_example(), "feature").form_sensitivity()[0]
+    assert (
+        result.form_sensitivity()[0]
+        > 100 * identify(instability_example(), "feature").form_sensitivity()[0]
+    )
 
 
 def test_l1_regularisation_removes_the_instability():

@@ -55,7 +55,10 @@ def test_several_steps_of_one_dof_stay_separate():
     text = "step,t,r.X,s.a\nX,0,1,1\nX,1,2,2\nnominal,2,0,0\nX,3,1,1\n"
     trace = parse_trace(text)
     assert [(s.name, s.start, s.stop) for s in trace.steps] == [
-        ("X", 0, 2), (NOMINAL, 2, 3), ("X", 3, 4)]
+        ("X", 0, 2),
+        (NOMINAL, 2, 3),
+        ("X", 3, 4),
+    ]
 
 
 @pytest.mark.parametrize(
@@ -130,8 +133,9 @@ def traces(draw):
         ts = t + np.cumsum(draw(st.lists(st.floats(0, 10), min_size=k, max_size=k)))
         t = float(ts[-1])
         r = np.array(draw(st.lists(finite, min_size=k * m, max_size=k * m))).reshape(k, m)
-        s_vals = draw(st.lists(st.one_of(finite, st.just(math.nan)), min_size=k * n,
-                               max_size=k * n))
+        s_vals = draw(
+            st.lists(st.one_of(finite, st.just(math.nan)), min_size=k * n, max_size=k * n)
+        )
         blocks.append((name, ts, r, np.array(s_vals).reshape(k, n)))
     return Trace.from_blocks(dofs, signals, blocks, metadata={"cell": "c1"})
 
@@ -146,7 +150,8 @@ def test_write_then_read_gives_the_same_trace_exactly(trace):
     np.testing.assert_array_equal(back.s, trace.s)  # NaN positions equal too
     merged = [s.name for s in trace.steps]
     assert [s.name for s in back.steps] == [
-        name for i, name in enumerate(merged) if i == 0 or merged[i - 1] != name]
+        name for i, name in enumerate(merged) if i == 0 or merged[i - 1] != name
+    ]
     assert back.metadata == {"cell": "c1"}
 
 
@@ -161,6 +166,7 @@ def test_write_is_atomic_and_replaces(tmp_path):
 
 
 # -- property tests of the reader ---------------------------------------------------------
+
 
 @given(st.text(max_size=400))
 @settings(max_examples=300)

@@ -23,40 +23,86 @@ class UsageError(ValueError):
 
 def add_trace_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("trace", nargs="?", help="trace CSV file (shared/contracts/trace-csv.md)")
-    parser.add_argument("--example", action="store_true",
-                        help="use the bundled example trace instead of a file")
-    parser.add_argument("--disable-signal", action="append", default=[], metavar="S",
-                        help="deactivate signal S for all DOFs (repeatable)")
-    parser.add_argument("--no-range-check", action="store_true",
-                        help="use every sample, not only those inside the linear range")
+    parser.add_argument(
+        "--example", action="store_true", help="use the bundled example trace instead of a file"
+    )
+    parser.add_argument(
+        "--disable-signal",
+        action="append",
+        default=[],
+        metavar="S",
+        help="deactivate signal S for all DOFs (repeatable)",
+    )
+    parser.add_argument(
+        "--no-range-check",
+        action="store_true",
+        help="use every sample, not only those inside the linear range",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("identify", help="identify the Jacobian from a trace",
-                              description="Identify J (Δr = Jᵀ Δs) from a trace CSV.")
+    p = subparsers.add_parser(
+        "identify",
+        help="identify the Jacobian from a trace",
+        description="Identify J (Δr = Jᵀ Δs) from a trace CSV.",
+    )
     add_trace_arguments(p)
     p.add_argument("--method", choices=list(METHODS), default="lasso")
-    p.add_argument("--lambda", dest="lam", metavar="L",
-                   help="λ for ridge/lasso: one value, or one per DOF separated by commas")
-    p.add_argument("--cod-drop", type=float, metavar="P",
-                   help=f"ridge/lasso: λᵢ where CODᵢ = (1 − P)·CODᵢ(0) "
-                        f"(default {DEFAULT_COD_DROP} without --lambda)")
-    p.add_argument("--weights", metavar="W",
-                   help="weighted: σ-like weights, 'w1,w2,…' or 'signal=w,…' (default: noise σ)")
-    p.add_argument("--disable", action="append", default=[], metavar="S:DOF",
-                   help="deactivate signal S for one DOF (direct, ridge, lasso; repeatable)")
-    p.add_argument("--disable-dof", action="append", default=[], metavar="DOF",
-                   help="zero DOF's column of J after identification (repeatable)")
-    p.add_argument("--exclude-dof", action="append", default=[], metavar="DOF",
-                   help="re-identify without DOF's training data (thesis 4.61; repeatable)")
+    p.add_argument(
+        "--lambda",
+        dest="lam",
+        metavar="L",
+        help="λ for ridge/lasso: one value, or one per DOF separated by commas",
+    )
+    p.add_argument(
+        "--cod-drop",
+        type=float,
+        metavar="P",
+        help=f"ridge/lasso: λᵢ where CODᵢ = (1 − P)·CODᵢ(0) "
+        f"(default {DEFAULT_COD_DROP} without --lambda)",
+    )
+    p.add_argument(
+        "--weights",
+        metavar="W",
+        help="weighted: σ-like weights, 'w1,w2,…' or 'signal=w,…' (default: noise σ)",
+    )
+    p.add_argument(
+        "--disable",
+        action="append",
+        default=[],
+        metavar="S:DOF",
+        help="deactivate signal S for one DOF (direct, ridge, lasso; repeatable)",
+    )
+    p.add_argument(
+        "--disable-dof",
+        action="append",
+        default=[],
+        metavar="DOF",
+        help="zero DOF's column of J after identification (repeatable)",
+    )
+    p.add_argument(
+        "--exclude-dof",
+        action="append",
+        default=[],
+        metavar="DOF",
+        help="re-identify without DOF's training data (thesis 4.61; repeatable)",
+    )
     p.set_defaults(run=run_identify)
 
-    c = subparsers.add_parser("compare", help="all methods side by side on one trace",
-                              description="Compare every solution method on one trace.")
+    c = subparsers.add_parser(
+        "compare",
+        help="all methods side by side on one trace",
+        description="Compare every solution method on one trace.",
+    )
     add_trace_arguments(c)
-    c.add_argument("--cod-drop", type=float, default=DEFAULT_COD_DROP, metavar="P",
-                   help=f"COD drop share for ridge and lasso (default {DEFAULT_COD_DROP})")
+    c.add_argument(
+        "--cod-drop",
+        type=float,
+        default=DEFAULT_COD_DROP,
+        metavar="P",
+        help=f"COD drop share for ridge and lasso (default {DEFAULT_COD_DROP})",
+    )
     c.set_defaults(run=run_compare)
 
 
@@ -75,8 +121,9 @@ def parse_lambda(text: str | None, dofs: list[str]):
         return None
     values = [_float(v, "--lambda") for v in text.split(",")]
     if len(values) not in (1, len(dofs)):
-        raise UsageError(f"--lambda takes one value or {len(dofs)} (one per DOF), "
-                         f"got {len(values)}")
+        raise UsageError(
+            f"--lambda takes one value or {len(dofs)} (one per DOF), got {len(values)}"
+        )
     if any(not math.isfinite(v) or v < 0 for v in values):
         raise UsageError("--lambda values must be finite and ≥ 0")
     return values[0] if len(values) == 1 else np.array(values)
@@ -118,8 +165,15 @@ def parse_pairs(items: list[str]) -> list[tuple[str, str]]:
 
 def nominal_json(trace: Trace) -> list[dict]:
     return [
-        {"signal": st.name, "count": st.count, "missing": st.missing, "mean": _num(st.mean),
-         "sigma": _num(st.sigma), "min": _num(st.minimum), "max": _num(st.maximum)}
+        {
+            "signal": st.name,
+            "count": st.count,
+            "missing": st.missing,
+            "mean": _num(st.mean),
+            "sigma": _num(st.sigma),
+            "min": _num(st.minimum),
+            "max": _num(st.maximum),
+        }
         for st in (trace.nominal_statistics() if trace.has_nominal else [])
     ]
 
@@ -130,8 +184,10 @@ def _num(v: float):
 
 def nominal_section(trace: Trace) -> str:
     if not trace.has_nominal:
-        return ("Nominal statistics: the trace has no nominal step; values are taken as "
-                "deviations (s0 = 0) and no noise σ is known.")
+        return (
+            "Nominal statistics: the trace has no nominal step; values are taken as "
+            "deviations (s0 = 0) and no noise σ is known."
+        )
     stats = trace.nominal_statistics()
     sigmas = np.array([s.sigma for s in stats if math.isfinite(s.sigma)])
     typical = float(np.median(sigmas)) if len(sigmas) else math.nan
@@ -144,10 +200,12 @@ def nominal_section(trace: Trace) -> str:
             notes.append("no σ")
         elif math.isfinite(typical) and typical > 0 and st.sigma > 5 * typical:
             notes.append(f"noisy ({st.sigma / typical:.0f}× the median σ)")
-        rows.append([st.name, st.count, st.mean, st.sigma, st.peak_to_peak,
-                     ", ".join(notes) or "ok"])
+        rows.append(
+            [st.name, st.count, st.mean, st.sigma, st.peak_to_peak, ", ".join(notes) or "ok"]
+        )
     return "Nominal statistics (working point and sensor quality)\n" + table(
-        ["signal", "samples", "mean s0", "σ", "peak-peak", "note"], rows)
+        ["signal", "samples", "mean s0", "σ", "peak-peak", "note"], rows
+    )
 
 
 def range_section(problem: IdentificationProblem, result) -> str:
@@ -163,18 +221,23 @@ def range_section(problem: IdentificationProblem, result) -> str:
                 limits.append(f"{rng.signal} ({rng.low_reason} below {rng.low:.3f})")
             if rng.high_reason != "end of trace" and rng.high <= hi:
                 limits.append(f"{rng.signal} ({rng.high_reason} above {rng.high:.3f})")
-        rows.append([dof, f"{lo_t:.3f} … {hi_t:.3f}", f"{lo:.3f} … {hi:.3f}",
-                     "; ".join(limits) or "—"])
+        rows.append(
+            [dof, f"{lo_t:.3f} … {hi_t:.3f}", f"{lo:.3f} … {hi:.3f}", "; ".join(limits) or "—"]
+        )
     note = "" if problem.range_check else "\n(--no-range-check: every sample is used)"
-    return "Linear range per DOF (4.2)\n" + table(
-        ["DOF", "trained", "linear", "limited by"], rows) + note
+    return (
+        "Linear range per DOF (4.2)\n"
+        + table(["DOF", "trained", "linear", "limited by"], rows)
+        + note
+    )
 
 
 # -- identify -----------------------------------------------------------------------------
 
 
 def run_identify(args) -> int:
-    if args.method not in ("ridge", "lasso") and (args.lam is not None or args.cod_drop is not None):
+    regularised = args.method in ("ridge", "lasso")
+    if not regularised and (args.lam is not None or args.cod_drop is not None):
         raise UsageError("--lambda and --cod-drop go with --method ridge or lasso")
     if args.lam is not None and args.cod_drop is not None:
         raise UsageError("give --lambda or --cod-drop, not both")
@@ -182,18 +245,29 @@ def run_identify(args) -> int:
         raise UsageError("--weights goes with --method weighted")
     trace, source = load(args)
     problem = IdentificationProblem.from_trace(
-        trace, range_check=not args.no_range_check, exclude_dofs=args.exclude_dof)
-    deactivation = Deactivation.of(signals=args.disable_signal,
-                                   pairs=parse_pairs(args.disable), dofs=args.disable_dof)
-    result = identify(problem, args.method, lam=parse_lambda(args.lam, problem.dofs),
-                      cod_drop=args.cod_drop, weights=parse_weights(args.weights, problem),
-                      deactivation=deactivation)
+        trace, range_check=not args.no_range_check, exclude_dofs=args.exclude_dof
+    )
+    deactivation = Deactivation.of(
+        signals=args.disable_signal, pairs=parse_pairs(args.disable), dofs=args.disable_dof
+    )
+    result = identify(
+        problem,
+        args.method,
+        lam=parse_lambda(args.lam, problem.dofs),
+        cod_drop=args.cod_drop,
+        weights=parse_weights(args.weights, problem),
+        deactivation=deactivation,
+    )
     if args.json:
         out = result.to_json()
         out["trace"] = source
-        out["cod_drop"] = (args.cod_drop if args.cod_drop is not None else
-                           (DEFAULT_COD_DROP if args.method in ("ridge", "lasso")
-                            and args.lam is None else None))
+        out["cod_drop"] = (
+            args.cod_drop
+            if args.cod_drop is not None
+            else (
+                DEFAULT_COD_DROP if args.method in ("ridge", "lasso") and args.lam is None else None
+            )
+        )
         out["nominal"] = nominal_json(trace)
         print(json.dumps(out))
         return 0
@@ -203,8 +277,11 @@ def run_identify(args) -> int:
 
 def _identify_text(trace, source, problem, result, args) -> str:
     if args.method in ("ridge", "lasso"):
-        how = (f"λ = {args.lam}" if args.lam is not None else
-               f"COD drop p = {args.cod_drop if args.cod_drop is not None else DEFAULT_COD_DROP}")
+        how = (
+            f"λ = {args.lam}"
+            if args.lam is not None
+            else f"COD drop p = {args.cod_drop if args.cod_drop is not None else DEFAULT_COD_DROP}"
+        )
         title = f"method {args.method} ({how})"
     else:
         title = f"method {args.method}"
@@ -219,24 +296,32 @@ def _identify_text(trace, source, problem, result, args) -> str:
         range_section(problem, result),
         "",
         "Jacobian J (Δr = Jᵀ Δs): how much each signal contributes to each DOF",
-        table(["signal", *result.dofs], [[s, *result.J[j]] for j, s in
-                                         enumerate(result.signals)]),
+        table(["signal", *result.dofs], [[s, *result.J[j]] for j, s in enumerate(result.signals)]),
         "",
         "Quality per DOF (4.4)",
     ]
     noise = result.reconstruction_noise()
     rows = []
     for i, dof in enumerate(result.dofs):
-        rows.append([dof, result.samples_per_dof[i], result.rss[i], result.cod[i],
-                     None if result.lambdas is None else result.lambdas[i],
-                     int(result.nonzero[i]), noise[i]])
+        rows.append(
+            [
+                dof,
+                result.samples_per_dof[i],
+                result.rss[i],
+                result.cod[i],
+                None if result.lambdas is None else result.lambdas[i],
+                int(result.nonzero[i]),
+                noise[i],
+            ]
+        )
     lines.append(table(["DOF", "samples", "RSS", "COD", "λ", "non-zero", "σ reconstr."], rows))
     lines.append("")
     lines.append(f"COD total {fmt(result.cod_total)}   κ(J) {fmt(result.condition, 3)}")
     disabled = result.disabled_signals + [f"{s}:{d}" for s, d in result.disabled_pairs]
     if disabled or result.disabled_dofs:
-        lines.append("deactivated: " + ", ".join(disabled + [f"DOF {d}" for d in
-                                                              result.disabled_dofs]))
+        lines.append(
+            "deactivated: " + ", ".join(disabled + [f"DOF {d}" for d in result.disabled_dofs])
+        )
     return "\n".join(lines)
 
 
@@ -251,26 +336,40 @@ def run_compare(args) -> int:
     entries = []
     for method in METHODS:
         try:
-            result = identify(problem, method,
-                              cod_drop=p if method in ("ridge", "lasso") else None,
-                              deactivation=deactivation)
+            result = identify(
+                problem,
+                method,
+                cod_drop=p if method in ("ridge", "lasso") else None,
+                deactivation=deactivation,
+            )
         except IdentificationError as exc:
             entries.append({"method": method, "error": str(exc)})
             continue
-        entries.append({
-            "method": method,
-            "cod": [_num(v) for v in result.cod],
-            "cod_total": _num(result.cod_total),
-            "condition": None if math.isinf(result.condition) else result.condition,
-            "nonzero": [int(v) for v in result.nonzero],
-            "reconstruction_noise": [_num(v) for v in result.reconstruction_noise()],
-            "form_sensitivity": [_num(v) for v in result.form_sensitivity()],
-            "lambda": None if result.lambdas is None else [float(v) for v in result.lambdas],
-            "jacobian": result.to_json()["jacobian"],
-        })
+        entries.append(
+            {
+                "method": method,
+                "cod": [_num(v) for v in result.cod],
+                "cod_total": _num(result.cod_total),
+                "condition": None if math.isinf(result.condition) else result.condition,
+                "nonzero": [int(v) for v in result.nonzero],
+                "reconstruction_noise": [_num(v) for v in result.reconstruction_noise()],
+                "form_sensitivity": [_num(v) for v in result.form_sensitivity()],
+                "lambda": None if result.lambdas is None else [float(v) for v in result.lambdas],
+                "jacobian": result.to_json()["jacobian"],
+            }
+        )
     if args.json:
-        print(json.dumps({"trace": source, "dofs": problem.dofs, "signals": problem.signals,
-                          "cod_drop": p, "methods": entries}))
+        print(
+            json.dumps(
+                {
+                    "trace": source,
+                    "dofs": problem.dofs,
+                    "signals": problem.signals,
+                    "cod_drop": p,
+                    "methods": entries,
+                }
+            )
+        )
         return 0
     print(_compare_text(source, problem, entries, p))
     return 0
@@ -287,15 +386,28 @@ def _compare_text(source, problem, entries, p) -> str:
 
     lines.append(block("COD per DOF", "cod"))
     lines.append("")
-    lines.append("Overall\n" + table(
-        ["method", "COD total", "κ(J)", "non-zero weights"],
-        [[e["method"], e["cod_total"], e["condition"], sum(e["nonzero"])] for e in ok]))
+    lines.append(
+        "Overall\n"
+        + table(
+            ["method", "COD total", "κ(J)", "non-zero weights"],
+            [[e["method"], e["cod_total"], e["condition"], sum(e["nonzero"])] for e in ok],
+        )
+    )
     lines.append("")
-    lines.append(block("Estimated reconstruction noise σ per DOF (5.42, from the nominal σ)",
-                       "reconstruction_noise"))
+    lines.append(
+        block(
+            "Estimated reconstruction noise σ per DOF (5.42, from the nominal σ)",
+            "reconstruction_noise",
+        )
+    )
     lines.append("")
-    lines.append(block("Form-deviation sensitivity Σ|J| per DOF (largest correction per unit "
-                       "deviation of every signal)", "form_sensitivity"))
+    lines.append(
+        block(
+            "Form-deviation sensitivity Σ|J| per DOF (largest correction per unit "
+            "deviation of every signal)",
+            "form_sensitivity",
+        )
+    )
     for e in entries:
         if "error" in e:
             lines.append(f"\n{e['method']}: not available — {e['error']}")

@@ -17,7 +17,8 @@ EXIT_USAGE = 2  # argparse's own code for a malformed command line
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="vsd", description="vsd — visual-servoing daemon and its analysis tools")
+        prog="vsd", description="vsd — visual-servoing daemon and its analysis tools"
+    )
     parser.add_argument("--version", action="version", version=f"vsd {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     analysis.register(subparsers)

@@ -12,6 +12,7 @@ range is the intersection over the signals.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ import numpy as np
 MIN_BIN_SAMPLES = 3  # a bin with fewer samples carries no evidence either way
 MIN_VALID_SHARE = 0.5  # a bin with more missing values than this is a hole
 NOISE_SIGMAS = 6.0  # a bin median this many of its own σ off the line is not linear
-LINEARITY_SHARE = 0.01  # … or this share of the signal's span over the range so far
+LINEARITY_SHARE = 0.01  # … or this share of the signal's span over the whole step
 
 
 @dataclass(frozen=True)
@@ -39,31 +40,64 @@ def linear_range(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> tuple
     ``x`` are DOF deviations (the working point is 0), ``y`` the signal deviations with NaN
     for missing values.
     """
+    return linear_ranges(x, np.asarray(y, float)[:, None], bins)[0]
+
+
+def linear_ranges(x: np.ndarray, Y: np.ndarray, bins: int | None = None) -> list[tuple]:
+    """:func:`linear_range` for every column of Y, sharing the binning along x."""
     x = np.asarray(x, float)
-    y = np.asarray(y, float)
+    Y = np.asarray(Y, float)
     lo_x, hi_x = float(np.min(x)), float(np.max(x))
     if not hi_x > lo_x:
-        return lo_x, hi_x, "end of trace", "end of trace"
+        return [(lo_x, hi_x, "end of trace", "end of trace")] * Y.shape[1]
     if bins is None:
-        bins = int(np.clip(len(x) // 12, 8, 60))
+        bins = int(np.clip(len(x) // 20, 8, 60))
     edges = np.linspace(lo_x, hi_x, bins + 1)
     index = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
     total = np.bincount(index, minlength=bins)
-    valid = ~np.isnan(y)
-
+    valid = ~np.isnan(Y)
+    # one sort along x: every bin is a contiguous slice, and neighbours are adjacent
+    order = np.argsort(x, kind="stable")
+    xs, Ys, vs = x[order], Y[order], valid[order]
+    bounds = np.concatenate([[0], np.cumsum(total)])
     med_x = np.full(bins, np.nan)
-    med_y = np.full(bins, np.nan)
-    n_valid = np.zeros(bins, int)
-    spread = np.full(bins, np.nan)
-    for b in range(bins):
-        sel = (index == b) & valid
-        n_valid[b] = int(sel.sum())
-        if n_valid[b]:
-            med_x[b] = float(np.median(x[sel]))
-            med_y[b] = float(np.median(y[sel]))
-            spread[b] = 1.4826 * float(np.median(np.abs(y[sel] - med_y[b])))
-
+    med_y = np.full((bins, Y.shape[1]), np.nan)
+    n_valid = np.zeros((bins, Y.shape[1]), int)
+    for b in np.flatnonzero(total):
+        part = slice(bounds[b], bounds[b + 1])
+        med_x[b] = float(np.median(xs[part]))
+        n_valid[b] = vs[part].sum(axis=0)
+        block = Ys[part]
+        if n_valid[b].min() == len(block):
+            med_y[b] = np.median(block, axis=0)
+        elif n_valid[b].max() > 0:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+                med_y[b] = np.nanmedian(block, axis=0)
     centre = int(np.clip(np.searchsorted(edges, 0.0, side="right") - 1, 0, bins - 1))
+    results = []
+    for j in range(Y.shape[1]):
+        noise = _noise(Ys[vs[:, j], j])
+        results.append(
+            _grow(
+                x,
+                Y[:, j],
+                valid[:, j],
+                index,
+                total,
+                med_x,
+                med_y[:, j],
+                n_valid[:, j],
+                centre,
+                noise,
+            )
+        )
+    return results
+
+
+def _grow(x, y, valid, index, total, med_x, med_y, n_valid, centre, noise) -> tuple:
+    """Grow the range of one signal outwards from the bins around the working point."""
+    bins = len(total)
     usable = (total >= MIN_BIN_SAMPLES) & (n_valid >= MIN_VALID_SHARE * np.maximum(total, 1))
     sparse = total < MIN_BIN_SAMPLES
 
@@ -71,48 +105,43 @@ def linear_range(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> tuple
     accepted = [b for b in range(centre - 1, centre + 2) if 0 <= b < bins and usable[b]]
     if len(accepted) < 2:
         return 0.0, 0.0, "hole", "hole"
-    noise = float(np.nanmedian(spread[accepted])) if accepted else 0.0
+    span = float(np.subtract(*np.percentile(y[valid], [98, 2])))
 
-    left, right = min(accepted), max(accepted)
-    low_reason = high_reason = "end of trace"
-    grow_left = grow_right = True
-    while grow_left or grow_right:
-        for side in ("left", "right"):
-            if side == "left" and grow_left:
-                b = left - 1
-                if b < 0:
-                    grow_left = False
-                    continue
-                verdict = _judge(b, accepted, med_x, med_y, n_valid, usable, sparse, noise)
-                if verdict == "ok":
-                    accepted.append(b)
-                    left = b
-                elif verdict == "skip":
-                    left = b
-                else:
-                    grow_left, low_reason = False, verdict
-            elif side == "right" and grow_right:
-                b = right + 1
-                if b >= bins:
-                    grow_right = False
-                    continue
-                verdict = _judge(b, accepted, med_x, med_y, n_valid, usable, sparse, noise)
-                if verdict == "ok":
-                    accepted.append(b)
-                    right = b
-                elif verdict == "skip":
-                    right = b
-                else:
-                    grow_right, high_reason = False, verdict
+    line = _Line()
+    for bin_ in accepted:
+        line.add(float(med_x[bin_]), float(med_y[bin_]), float(n_valid[bin_]))
+    edge = {-1: min(accepted), +1: max(accepted)}
+    reason = {-1: "end of trace", +1: "end of trace"}
+    growing = {-1: True, +1: True}
+    while growing[-1] or growing[+1]:
+        for side in (-1, +1):
+            if not growing[side]:
+                continue
+            bin_ = edge[side] + side
+            if not 0 <= bin_ < bins:
+                growing[side] = False
+            elif sparse[bin_]:
+                edge[side] = bin_  # too few samples to judge: pass over it
+            elif not usable[bin_]:
+                growing[side], reason[side] = False, "hole"
+            elif _on_line(line, med_x[bin_], med_y[bin_], n_valid[bin_], noise, span):
+                accepted.append(bin_)
+                line.add(float(med_x[bin_]), float(med_y[bin_]), float(n_valid[bin_]))
+                edge[side] = bin_
+            else:
+                growing[side], reason[side] = False, "not linear"
+    low_reason, high_reason = reason[-1], reason[+1]
 
     inside = np.isin(index, accepted) & valid
     lo, hi = float(x[inside].min()), float(x[inside].max())
     # Bins are coarse: find a kink or a jump to the sample where the bins saw it.
     inner = sorted(accepted)
     if low_reason == "not linear" and len(inner) > 4:
-        lo = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=-1) or lo
+        refined = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=-1)
+        lo = lo if refined is None else refined
     if high_reason == "not linear" and len(inner) > 4:
-        hi = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=+1) or hi
+        refined = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=+1)
+        hi = hi if refined is None else refined
     return lo, hi, low_reason, high_reason
 
 
@@ -160,20 +189,43 @@ def _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side: int):
     return float(before.max() if side > 0 else before.min())
 
 
-def _judge(b, accepted, med_x, med_y, n_valid, usable, sparse, noise) -> str:
-    if sparse[b]:
-        return "skip"  # too few samples to judge: pass over it, neither in nor out
-    if not usable[b]:
-        return "hole"
-    xs, ys = med_x[accepted], med_y[accepted]
-    w = n_valid[accepted].astype(float)
-    slope, offset = _weighted_line(xs, ys, w)
-    predicted = slope * med_x[b] + offset
-    span = float(np.max(ys) - np.min(ys))
+def _noise(y_sorted: np.ndarray) -> float:
+    """σ of a signal from the differences of neighbours along the DOF (values sorted by
+    the DOF): robust against outliers, steps and the slope itself."""
+    if len(y_sorted) < 3:
+        return 0.0
+    d = np.diff(y_sorted)
+    if len(d) > 20_000:  # plenty for a σ estimate
+        d = d[:: len(d) // 20_000]
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+class _Line:
+    """Weighted least-squares line through bin medians, updated one bin at a time."""
+
+    def __init__(self):
+        self.sw = self.sx = self.sy = self.sxx = self.sxy = 0.0
+
+    def add(self, x: float, y: float, w: float) -> None:
+        self.sw += w
+        self.sx += w * x
+        self.sy += w * y
+        self.sxx += w * x * x
+        self.sxy += w * x * y
+
+    def at(self, x: float) -> float:
+        mx, my = self.sx / self.sw, self.sy / self.sw
+        sxx = self.sxx - self.sw * mx * mx
+        slope = (self.sxy - self.sw * mx * my) / sxx if sxx > 1e-300 else 0.0
+        return my + slope * (x - mx)
+
+
+def _on_line(line: _Line, x: float, y: float, count: int, noise: float, span: float) -> bool:
+    predicted = line.at(float(x))
     # σ of a median of N normal samples ≈ 1.25 σ/√N
-    tolerance = NOISE_SIGMAS * 1.2533 * noise / math.sqrt(n_valid[b]) + LINEARITY_SHARE * span
+    tolerance = NOISE_SIGMAS * 1.2533 * noise / math.sqrt(count) + LINEARITY_SHARE * span
     tolerance = max(tolerance, 1e-12 * max(1.0, abs(predicted)))
-    return "ok" if abs(med_y[b] - predicted) <= tolerance else "not linear"
+    return abs(y - predicted) <= tolerance
 
 
 def _weighted_line(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float]:

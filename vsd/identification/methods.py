@@ -39,11 +39,11 @@ class _Setup:
     rows: np.ndarray  # bool k: training rows inside the linear ranges
     F: np.ndarray  # m×n Feature Jacobian (zero columns for unused signals)
     ranges: dict[str, tuple[float, float]]
+    missing: np.ndarray  # bool k×n: NaN in ΔS
 
     def dof_rows(self, i: int) -> np.ndarray:
         """Rows used for DOF i: in range and with every signal active for i present."""
-        present = ~np.isnan(self.problem.dS[:, self.active[:, i]]).any(axis=1)
-        return self.rows & present
+        return self.rows & ~self.missing[:, self.active[:, i]].any(axis=1)
 
 
 def _setup(problem: IdentificationProblem, deactivation: Deactivation, allow_pairs: bool):
@@ -67,7 +67,18 @@ def _setup(problem: IdentificationProblem, deactivation: Deactivation, allow_pai
     ranges = problem.linear_ranges(used)
     _check_ranges(problem, used, ranges)
     F = feature_jacobian(problem, rows, used)
-    return _Setup(problem, deactivation, used, active, rows, F, ranges)
+    return _Setup(problem, deactivation, used, active, rows, F, ranges, np.isnan(problem.dS))
+
+
+def _take(A: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """A[rows][:, cols] without copying when everything is selected (big traces)."""
+    all_rows = rows.dtype == bool and rows.all()
+    all_cols = len(cols) == A.shape[1] and np.array_equal(cols, np.arange(A.shape[1]))
+    if all_rows and all_cols:
+        return A
+    if all_rows:
+        return A[:, cols]
+    return A[rows][:, cols] if not all_cols else A[rows]
 
 
 def _check_signals_present(problem: IdentificationProblem, used: np.ndarray) -> None:
@@ -106,6 +117,7 @@ def feature_jacobian(
     """F (m×n): per DOF step, the slope of each signal over the moved DOF, through the
     origin (4.37), using the samples where that signal is present."""
     F = np.zeros((problem.m, problem.n))
+    cols = np.flatnonzero(used)
     for i, dof in enumerate(problem.dofs):
         sel = rows & (problem.step_dof == i)
         x = problem.dR[sel, i]
@@ -114,15 +126,18 @@ def feature_jacobian(
                 f"the {dof} step has no movement inside its linear range "
                 f"({int(sel.sum())} samples): retrain {dof} or check the sensors"
             )
-        for j in np.flatnonzero(used):
-            y = problem.dS[sel, j]
-            ok = ~np.isnan(y)
-            if ok.sum() < 2:
-                raise IdentificationError(
-                    f"signal {problem.signals[j]!r} has no values in the {dof} step: "
-                    f"deactivate it (--disable-signal {problem.signals[j]})"
-                )
-            F[i, j] = float(x[ok] @ y[ok]) / float(x[ok] @ x[ok])
+        Y = problem.dS[sel][:, cols]
+        ok = ~np.isnan(Y)
+        for j in cols[ok.sum(axis=0) < 2]:
+            raise IdentificationError(
+                f"signal {problem.signals[j]!r} has no values in the {dof} step: "
+                f"deactivate it (--disable-signal {problem.signals[j]})"
+            )
+        numerator = x @ np.where(ok, Y, 0.0)
+        denominator = (x * x) @ ok
+        if np.any(denominator == 0.0):
+            raise IdentificationError(f"the {dof} step does not move where signals have values")
+        F[i, cols] = numerator / denominator
     return F
 
 
@@ -140,9 +155,9 @@ def _finish(setup: _Setup, method: str, J: np.ndarray, **extra) -> Identificatio
         sel = setup.dof_rows(i)
         union |= sel
         counts[i] = int(sel.sum())
-        cols = setup.active[:, i]
+        cols = np.flatnonzero(setup.active[:, i])
         r = p.dR[sel, i]
-        e = p.dS[sel][:, cols] @ J[cols, i] - r
+        e = _take(p.dS, sel, cols) @ J[cols, i] - r
         rss[i] = float(e @ e)
         tss[i] = float(((r - r.mean()) ** 2).sum()) if len(r) else 0.0
     d = setup.deactivation
@@ -256,7 +271,7 @@ class DirectLeastSquares(Method):
         p = setup.problem
         J = np.zeros((p.n, p.m))
         for dofs, cols, rows in _groups(setup):
-            S = p.dS[rows][:, cols]
+            S = _take(p.dS, rows, cols)
             J[np.ix_(cols, dofs)] = lstsq(S, p.dR[rows][:, dofs])
         return _finish(setup, self.name, J)
 
@@ -283,7 +298,7 @@ class Ridge(Method):
             if len(cols) == 0:
                 continue
             R = p.dR[rows][:, dofs]
-            U, sigma, Vt = np.linalg.svd(p.dS[rows][:, cols], full_matrices=False)
+            U, sigma, Vt = np.linalg.svd(_take(p.dS, rows, cols), full_matrices=False)
             sigma = np.where(sigma > PINV_RTOL * sigma[0], sigma, 0.0)
             Utr = U.T @ R
             for pos, i in enumerate(dofs):
@@ -347,7 +362,7 @@ class Lasso(Method):
         J = np.zeros((p.n, p.m))
         lambdas = np.zeros(p.m)
         for dofs, cols, rows in _groups(setup):
-            S = p.dS[rows][:, cols]
+            S = _take(p.dS, rows, cols)
             R = p.dR[rows][:, dofs]
             G = S.T @ S  # shared by the DOFs of this group
             C = S.T @ R

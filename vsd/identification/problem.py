@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from vsd.identification.linear_range import SignalRange, linear_range
+from vsd.identification.linear_range import SignalRange, linear_ranges
 from vsd.trace import SignalStatistics, Trace
 
 
@@ -162,12 +162,11 @@ class IdentificationProblem:
         result = {}
         for i, dof in enumerate(self.dofs):
             rows = self.step_dof == i
-            x = self.dR[rows, i]
-            ranges = []
-            for j, signal in enumerate(self.signals):
-                lo, hi, why_lo, why_hi = linear_range(x, self.dS[rows, j])
-                ranges.append(SignalRange(signal, lo, hi, why_lo, why_hi))
-            result[dof] = ranges
+            found = linear_ranges(self.dR[rows, i], self.dS[rows])
+            result[dof] = [
+                SignalRange(signal, *limits)
+                for signal, limits in zip(self.signals, found, strict=True)
+            ]
         return result
 
     def trained_range(self, dof: str) -> tuple[float, float]:
