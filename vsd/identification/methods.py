@@ -276,16 +276,14 @@ class DirectLeastSquares(Method):
         return _finish(setup, self.name, J)
 
 
-class Ridge(Method):
-    """Tikhonov: j = V diag(σ/(σ² + λ)) Uᵀ r per DOF (4.81, computed through the SVD).
-
-    λ is given, or found per DOF for a COD drop share p like the lasso's (the ridge RSS
-    grows strictly with λ, so the root is unique; found to rounding by Brent's method)."""
-
-    name = "ridge"
+class _Regularised(Method):
+    """Ridge and lasso: per DOF a λ, given or chosen for a COD drop share p."""
 
     def __init__(self, lam=None, cod_drop: float | None = None):
-        _check_choice(lam, cod_drop)
+        if (lam is None) == (cod_drop is None):
+            raise IdentificationError("give either λ or a COD drop share p, not both")
+        if cod_drop is not None and not (0.0 <= cod_drop < 1.0):
+            raise IdentificationError(f"the COD drop share p must be in [0, 1), got {cod_drop}")
         self.lam = lam
         self.cod_drop = cod_drop
 
@@ -298,87 +296,82 @@ class Ridge(Method):
             if len(cols) == 0:
                 continue
             R = p.dR[rows][:, dofs]
-            U, sigma, Vt = np.linalg.svd(_take(p.dS, rows, cols), full_matrices=False)
-            sigma = np.where(sigma > PINV_RTOL * sigma[0], sigma, 0.0)
-            Utr = U.T @ R
+            group = self._prepare(_take(p.dS, rows, cols), R)
             for pos, i in enumerate(dofs):
-                r = R[:, pos]
-                if given is not None:
-                    lam = given[i]
-                else:
-                    lam = _ridge_lambda_for_drop(sigma, Utr[:, pos], r, self.cod_drop)
-                lambdas[i] = lam
-                denom = sigma**2 + lam
-                factor = np.divide(sigma, denom, out=np.zeros_like(sigma), where=denom > 0)
-                J[cols, i] = Vt.T @ (factor * Utr[:, pos])
+                lam = None if given is None else given[i]
+                lambdas[i], J[cols, i] = self._column(group, pos, R[:, pos], lam)
         return _finish(setup, self.name, J, lambdas=lambdas)
 
+    def _target_rss(self, r: np.ndarray, rss_at_zero: float) -> float:
+        """The RSS at which COD = (1 − p)·COD(0)."""
+        tss = float(((r - r.mean()) ** 2).sum())
+        cod0 = 1.0 - rss_at_zero / tss if tss > 0 else 0.0
+        return tss * (1.0 - (1.0 - self.cod_drop) * cod0)
 
-def _ridge_lambda_for_drop(sigma, Utr, r, p: float) -> float:
-    perp = max(float(r @ r) - float(Utr @ Utr), 0.0)
+    def _prepare(self, S: np.ndarray, R: np.ndarray):
+        raise NotImplementedError
 
-    def rss(lam: float) -> float:
-        shrink = np.divide(lam, sigma**2 + lam, out=np.ones_like(sigma), where=sigma > 0)
-        return float(((shrink * Utr) ** 2).sum()) + perp
-
-    tss = float(((r - r.mean()) ** 2).sum())
-    if tss <= 0:
-        return 0.0
-    cod0 = 1.0 - rss(0.0) / tss
-    target = tss * (1.0 - (1.0 - p) * cod0)
-    if target <= rss(0.0):
-        return 0.0
-    if target >= float(r @ r):
-        raise IdentificationError("the COD drop asks for less than the zero solution gives")
-    hi = max(float(sigma.max()) ** 2, 1e-300)
-    while rss(hi) < target:
-        hi *= 10.0
-    return float(
-        brentq(lambda lam: rss(lam) - target, 0.0, hi, xtol=1e-300, rtol=1e-15, maxiter=500)
-    )
+    def _column(self, group, pos: int, r: np.ndarray, lam: float | None):
+        raise NotImplementedError
 
 
-def _check_choice(lam, cod_drop) -> None:
-    if (lam is None) == (cod_drop is None):
-        raise IdentificationError("give either λ or a COD drop share p, not both")
-    if cod_drop is not None and not (0.0 <= cod_drop < 1.0):
-        raise IdentificationError(f"the COD drop share p must be in [0, 1), got {cod_drop}")
+class Ridge(_Regularised):
+    """Tikhonov: j = V diag(σ/(σ² + λ)) Uᵀ r per DOF (4.81, computed through the SVD).
+
+    λ is given, or found per DOF for a COD drop share p like the lasso's (the ridge RSS
+    grows strictly with λ, so the root is unique; found to rounding by Brent's method)."""
+
+    name = "ridge"
+
+    def _prepare(self, S, R):
+        U, sigma, Vt = np.linalg.svd(S, full_matrices=False)
+        sigma = np.where(sigma > PINV_RTOL * sigma[0], sigma, 0.0)
+        return sigma, Vt, U.T @ R
+
+    def _column(self, group, pos, r, lam):
+        sigma, Vt, UtR = group
+        Utr = UtR[:, pos]
+        perp = max(float(r @ r) - float(Utr @ Utr), 0.0)
+
+        def rss(lam: float) -> float:
+            shrink = np.divide(lam, sigma**2 + lam, out=np.ones_like(sigma), where=sigma > 0)
+            return float(((shrink * Utr) ** 2).sum()) + perp
+
+        if lam is None:
+            lam = self._lambda_for(rss, self._target_rss(r, rss(0.0)), float(r @ r), sigma)
+        denom = sigma**2 + lam
+        factor = np.divide(sigma, denom, out=np.zeros_like(sigma), where=denom > 0)
+        return lam, Vt.T @ (factor * Utr)
+
+    @staticmethod
+    def _lambda_for(rss, target: float, rss_of_zero: float, sigma) -> float:
+        if target <= rss(0.0):
+            return 0.0
+        if target >= rss_of_zero:
+            raise IdentificationError("the COD drop asks for less than the zero solution gives")
+        hi = max(float(sigma.max()) ** 2, 1e-300)
+        while rss(hi) < target:
+            hi *= 10.0
+        return float(
+            brentq(lambda lam: rss(lam) - target, 0.0, hi, xtol=1e-300, rtol=1e-15, maxiter=500)
+        )
 
 
-class Lasso(Method):
+class Lasso(_Regularised):
     """L1: λ per DOF given, or each λᵢ with CODᵢ(λᵢ) = (1 − p)·CODᵢ(0) exactly, found in
     closed form on the exact LASSO path (see ``lasso_path``)."""
 
     name = "lasso"
 
-    def __init__(self, lam=None, cod_drop: float | None = None):
-        _check_choice(lam, cod_drop)
-        self.lam = lam
-        self.cod_drop = cod_drop
+    def _prepare(self, S, R):
+        return S.T @ S, S.T @ R  # the Gram matrix is shared by the DOFs of this group
 
-    def _solve(self, setup):
-        p = setup.problem
-        given = None if self.lam is None else _per_dof(self.lam, p)
-        J = np.zeros((p.n, p.m))
-        lambdas = np.zeros(p.m)
-        for dofs, cols, rows in _groups(setup):
-            S = _take(p.dS, rows, cols)
-            R = p.dR[rows][:, dofs]
-            G = S.T @ S  # shared by the DOFs of this group
-            C = S.T @ R
-            for pos, i in enumerate(dofs):
-                r = R[:, pos]
-                path = lasso_path(G, C[:, pos], float(r @ r))
-                if given is not None:
-                    lam = given[i]
-                else:
-                    tss = float(((r - r.mean()) ** 2).sum())
-                    cod0 = 1.0 - path.rss_end / tss if tss > 0 else 0.0
-                    target = tss * (1.0 - (1.0 - self.cod_drop) * cod0)
-                    lam = path.lambda_for_rss(target)
-                lambdas[i] = lam
-                J[cols, i] = path.solution(lam)
-        return _finish(setup, self.name, J, lambdas=lambdas)
+    def _column(self, group, pos, r, lam):
+        G, C = group
+        path = lasso_path(G, C[:, pos], float(r @ r))
+        if lam is None:
+            lam = path.lambda_for_rss(self._target_rss(r, path.rss_end))
+        return lam, path.solution(lam)
 
 
 def _per_dof(lam, p: IdentificationProblem) -> np.ndarray:
