@@ -63,9 +63,9 @@ def _setup(problem: IdentificationProblem, deactivation: Deactivation, allow_pai
     for signal, dof in deactivation.pairs:
         active[problem.signal_index(signal), problem.dof_index(dof)] = False
     _check_signals_present(problem, used)
-    rows = problem.rows_in_range(used)
     ranges = problem.linear_ranges(used)
     _check_ranges(problem, used, ranges)
+    rows = problem.rows_in_range(used, ranges)
     F = feature_jacobian(problem, rows, used)
     return _Setup(problem, deactivation, used, active, rows, F, ranges, np.isnan(problem.dS))
 
@@ -86,11 +86,14 @@ def _check_signals_present(problem: IdentificationProblem, used: np.ndarray) -> 
         step = problem.step_dof == i
         counts = (~np.isnan(problem.dS[step])).sum(axis=0)
         for j in np.flatnonzero(used & (counts < 2)):
-            name = problem.signals[j]
-            raise IdentificationError(
-                f"signal {name!r} has no values in the {dof} step: "
-                f"deactivate it (--disable-signal {name})"
-            )
+            raise _no_values(problem.signals[j], dof)
+
+
+def _no_values(signal: str, dof: str) -> IdentificationError:
+    return IdentificationError(
+        f"signal {signal!r} has no values in the {dof} step: "
+        f"deactivate it (--disable-signal {signal})"
+    )
 
 
 def _check_ranges(problem, used, ranges) -> None:
@@ -129,10 +132,7 @@ def feature_jacobian(
         Y = problem.dS[sel][:, cols]
         ok = ~np.isnan(Y)
         for j in cols[ok.sum(axis=0) < 2]:
-            raise IdentificationError(
-                f"signal {problem.signals[j]!r} has no values in the {dof} step: "
-                f"deactivate it (--disable-signal {problem.signals[j]})"
-            )
+            raise _no_values(problem.signals[j], dof)
         numerator = x @ np.where(ok, Y, 0.0)
         denominator = (x * x) @ ok
         if np.any(denominator == 0.0):

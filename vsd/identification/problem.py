@@ -185,11 +185,12 @@ class IdentificationProblem:
             out[dof] = (lo, hi) if lo <= hi else (0.0, 0.0)
         return out
 
-    def rows_in_range(self, used_signals: np.ndarray) -> np.ndarray:
-        """Boolean mask of the training rows that lie inside their DOF's linear range."""
+    def rows_in_range(self, used_signals: np.ndarray, ranges=None) -> np.ndarray:
+        """Boolean mask of the training rows that lie inside their DOF's linear range
+        (``ranges`` as from :meth:`linear_ranges`, computed when not given)."""
         if not self.range_check:
             return np.ones(len(self.dR), bool)
-        ranges = self.linear_ranges(used_signals)
+        ranges = self.linear_ranges(used_signals) if ranges is None else ranges
         keep = np.zeros(len(self.dR), bool)
         for i, dof in enumerate(self.dofs):
             lo, hi = ranges[dof]
