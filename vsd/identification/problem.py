@@ -68,6 +68,12 @@ class IdentificationProblem:
         rows = np.concatenate(blocks)
         step_dof = np.concatenate([np.full(len(b), i) for i, b in enumerate(blocks)])
         dR_all, dS = trace.deviations(rows)
+        nominal = trace.nominal_statistics() if trace.has_nominal else []
+        noise = (
+            np.array([st.sigma for st in nominal])
+            if nominal
+            else np.full(len(trace.signals), np.nan)
+        )
         return cls(
             dofs=dofs,
             signals=list(trace.signals),
@@ -76,8 +82,8 @@ class IdentificationProblem:
             step_dof=step_dof,
             s0=trace.s0,
             r0=trace.r0[columns],
-            noise=trace.noise,
-            nominal=trace.nominal_statistics() if trace.has_nominal else [],
+            noise=noise,
+            nominal=nominal,
             range_check=range_check,
         )
 
