@@ -1,0 +1,80 @@
+"""Robot poses as rigid transforms: X Y Z in mm, A B C in degrees, KUKA convention.
+
+KUKA's A, B, C are intrinsic Z-Y'-X'' Euler angles: A about Z, then B about the new Y,
+then C about the newest X (thesis 2.2). scipy's ``Rotation`` does the algebra; rotations are
+interpolated with SLERP (thesis 2.3), translations linearly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+DOF_NAMES = ("X", "Y", "Z", "A", "B", "C")
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A frame: position (mm) and orientation, relative to its parent frame."""
+
+    position: np.ndarray
+    rotation: Rotation
+
+    @classmethod
+    def identity(cls) -> Pose:
+        return cls(np.zeros(3), Rotation.identity())
+
+    @classmethod
+    def from_xyzabc(cls, values) -> Pose:
+        """From (X, Y, Z, A, B, C): mm and degrees."""
+        x, y, z, a, b, c = (float(v) for v in values)
+        return cls(np.array([x, y, z]), Rotation.from_euler("ZYX", [a, b, c], degrees=True))
+
+    def xyzabc(self) -> np.ndarray:
+        a, b, c = self.rotation.as_euler("ZYX", degrees=True)
+        return np.array([*self.position, a, b, c])
+
+    def matrix(self) -> np.ndarray:
+        """The homogeneous 4×4 transform."""
+        out = np.eye(4)
+        out[:3, :3] = self.rotation.as_matrix()
+        out[:3, 3] = self.position
+        return out
+
+    def __matmul__(self, other: Pose) -> Pose:
+        """Composition: ``self @ other`` maps ``other``'s frame into ``self``'s parent."""
+        return Pose(
+            self.position + self.rotation.apply(other.position), self.rotation * other.rotation
+        )
+
+    def inverse(self) -> Pose:
+        inv = self.rotation.inv()
+        return Pose(-inv.apply(self.position), inv)
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Points (…×3) from this frame into the parent frame."""
+        return self.position + self.rotation.apply(points)
+
+    def apply_direction(self, directions: np.ndarray) -> np.ndarray:
+        return self.rotation.apply(directions)
+
+    def offset(self, deltas) -> Pose:
+        """This pose moved by (ΔX … ΔC) in its own coordinates, like a KUKA RSI correction
+        in the tool frame: translation along the tool axes, then the Euler rotation."""
+        return self @ Pose.from_xyzabc(deltas)
+
+    def distance(self, other: Pose) -> tuple[float, float]:
+        """Translation (mm) and rotation angle (degrees) between two poses."""
+        delta = self.inverse() @ other
+        return float(np.linalg.norm(delta.position)), float(np.degrees(delta.rotation.magnitude()))
+
+
+def interpolate(start: Pose, end: Pose, fractions) -> list[Pose]:
+    """Poses between ``start`` (0) and ``end`` (1): linear in position, SLERP in rotation."""
+    fractions = np.atleast_1d(np.asarray(fractions, float))
+    slerp = Slerp([0.0, 1.0], Rotation.concatenate([start.rotation, end.rotation]))
+    rotations = slerp(np.clip(fractions, 0.0, 1.0))
+    positions = start.position + np.outer(fractions, end.position - start.position)
+    return [Pose(p, r) for p, r in zip(positions, rotations, strict=True)]
