@@ -40,18 +40,15 @@ def test_every_method_recovers_a_noiseless_linear_cell(rng):
     np.testing.assert_allclose(weighted.J, truth, atol=1e-9)
 
 
-def _stacked(problem):
-    return problem.dS, problem.dR
+def _no_range(problem):
+    return IdentificationProblem(**{**problem.__dict__, "range_check": False})
 
 
 def test_direct_is_least_squares(problem):
-    S, R = _stacked(IdentificationProblem(**{**problem.__dict__, "range_check": False}))
-    result = identify(IdentificationProblem(**{**problem.__dict__, "range_check": False}), "direct")
-    np.testing.assert_allclose(result.J, np.linalg.lstsq(S, R, rcond=None)[0], rtol=1e-10)
-
-
-def _no_range(problem):
-    return IdentificationProblem(**{**problem.__dict__, "range_check": False})
+    problem = _no_range(problem)
+    result = identify(problem, "direct")
+    reference = np.linalg.lstsq(problem.dS, problem.dR, rcond=None)[0]
+    np.testing.assert_allclose(result.J, reference, rtol=1e-10)
 
 
 @pytest.mark.parametrize("lam", [0.5, 10.0, 300.0])
