@@ -154,7 +154,9 @@ def _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side: int):
     explains them best ends the range.
     """
     core = inner[:-2] if side > 0 else inner[2:]
-    slope, offset = _weighted_line(med_x[core], med_y[core], n_valid[core].astype(float))
+    line = _Line()
+    for bin_ in core:
+        line.add(float(med_x[bin_]), float(med_y[bin_]), float(n_valid[bin_]))
     start_bin = core[-1] if side > 0 else core[0]
     stop_bin = inner[-1] + 1 if side > 0 else inner[0] - 1
     lo_bin, hi_bin = sorted((start_bin, stop_bin))
@@ -162,7 +164,7 @@ def _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side: int):
     if zone.sum() < 8:
         return None
     xs = x[zone]
-    e = y[zone] - (slope * xs + offset)
+    e = y[zone] - line.at(xs)
     u = side * (xs - (med_x[start_bin]))
     order = np.argsort(u)
     u, e, xs = u[order], e[order], xs[order]
@@ -213,7 +215,8 @@ class _Line:
         self.sxx += w * x * x
         self.sxy += w * x * y
 
-    def at(self, x: float) -> float:
+    def at(self, x):
+        """The line at x (a number or an array)."""
         mx, my = self.sx / self.sw, self.sy / self.sw
         sxx = self.sxx - self.sw * mx * mx
         slope = (self.sxy - self.sw * mx * my) / sxx if sxx > 1e-300 else 0.0
@@ -226,11 +229,3 @@ def _on_line(line: _Line, x: float, y: float, count: int, noise: float, span: fl
     tolerance = NOISE_SIGMAS * 1.2533 * noise / math.sqrt(count) + LINEARITY_SHARE * span
     tolerance = max(tolerance, 1e-12 * max(1.0, abs(predicted)))
     return abs(y - predicted) <= tolerance
-
-
-def _weighted_line(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float]:
-    sw = w.sum()
-    mx, my = (w * x).sum() / sw, (w * y).sum() / sw
-    sxx = (w * (x - mx) ** 2).sum()
-    slope = (w * (x - mx) * (y - my)).sum() / sxx if sxx > 0 else 0.0
-    return float(slope), float(my - slope * mx)
