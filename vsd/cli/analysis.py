@@ -13,6 +13,7 @@ from vsd.example_cell import bundled_example_path
 from vsd.identification import Deactivation, IdentificationProblem, identify
 from vsd.identification.methods import DEFAULT_COD_DROP, METHODS
 from vsd.identification.problem import IdentificationError
+from vsd.identification.result import json_number, json_vector
 from vsd.trace import Trace
 from vsd.trace_csv import read_trace
 
@@ -169,17 +170,13 @@ def nominal_json(trace: Trace) -> list[dict]:
             "signal": st.name,
             "count": st.count,
             "missing": st.missing,
-            "mean": _num(st.mean),
-            "sigma": _num(st.sigma),
-            "min": _num(st.minimum),
-            "max": _num(st.maximum),
+            "mean": json_number(st.mean),
+            "sigma": json_number(st.sigma),
+            "min": json_number(st.minimum),
+            "max": json_number(st.maximum),
         }
         for st in (trace.nominal_statistics() if trace.has_nominal else [])
     ]
-
-
-def _num(v: float):
-    return None if not math.isfinite(v) else float(v)
 
 
 def nominal_section(trace: Trace) -> str:
@@ -348,12 +345,12 @@ def run_compare(args) -> int:
         entries.append(
             {
                 "method": method,
-                "cod": [_num(v) for v in result.cod],
-                "cod_total": _num(result.cod_total),
+                "cod": json_vector(result.cod),
+                "cod_total": json_number(result.cod_total),
                 "condition": None if math.isinf(result.condition) else result.condition,
                 "nonzero": [int(v) for v in result.nonzero],
-                "reconstruction_noise": [_num(v) for v in result.reconstruction_noise()],
-                "form_sensitivity": [_num(v) for v in result.form_sensitivity()],
+                "reconstruction_noise": json_vector(result.reconstruction_noise()),
+                "form_sensitivity": json_vector(result.form_sensitivity()),
                 "lambda": None if result.lambdas is None else [float(v) for v in result.lambdas],
                 "jacobian": result.to_json()["jacobian"],
             }

@@ -68,12 +68,9 @@ class IdentificationProblem:
         rows = np.concatenate(blocks)
         step_dof = np.concatenate([np.full(len(b), i) for i, b in enumerate(blocks)])
         dR_all, dS = trace.deviations(rows)
-        nominal = trace.nominal_statistics() if trace.has_nominal else []
-        noise = (
-            np.array([st.sigma for st in nominal])
-            if nominal
-            else np.full(len(trace.signals), np.nan)
-        )
+        stats = trace.nominal_statistics()  # σ is NaN without a nominal step
+        noise = np.array([st.sigma for st in stats])
+        nominal = stats if trace.has_nominal else []
         return cls(
             dofs=dofs,
             signals=list(trace.signals),

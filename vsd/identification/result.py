@@ -81,23 +81,23 @@ class IdentificationResult:
             "signals": list(self.signals),
             "jacobian": _matrix(self.J),
             "feature_jacobian": _matrix(self.F),
-            "rss": _vector(self.rss),
-            "cod": _vector(self.cod),
-            "cod_total": _number(self.cod_total),
+            "rss": json_vector(self.rss),
+            "cod": json_vector(self.cod),
+            "cod_total": json_number(self.cod_total),
             "condition": None if math.isinf(kappa) else kappa,
-            "lambda": None if self.lambdas is None else _vector(self.lambdas),
+            "lambda": None if self.lambdas is None else json_vector(self.lambdas),
             "nonzero": [int(v) for v in self.nonzero],
-            "s0": _vector(self.s0),
-            "r0": _vector(self.r0),
-            "noise": _vector(self.noise),
+            "s0": json_vector(self.s0),
+            "r0": json_vector(self.r0),
+            "noise": json_vector(self.noise),
             "samples": int(self.samples),
             "linear_range": {
                 d: [float(lo), float(hi)] for d, (lo, hi) in self.linear_range.items()
             },
             "samples_per_dof": [int(v) for v in self.samples_per_dof],
-            "reconstruction_noise": _vector(self.reconstruction_noise()),
-            "form_sensitivity": _vector(self.form_sensitivity()),
-            "weights": None if self.weights is None else _vector(self.weights),
+            "reconstruction_noise": json_vector(self.reconstruction_noise()),
+            "form_sensitivity": json_vector(self.form_sensitivity()),
+            "weights": None if self.weights is None else json_vector(self.weights),
             "disabled": {
                 "signals": list(self.disabled_signals),
                 "pairs": [f"{s}:{d}" for s, d in self.disabled_pairs],
@@ -106,14 +106,15 @@ class IdentificationResult:
         }
 
 
-def _number(value: float):
+def json_number(value: float):
+    """A float for JSON: non-finite values become null."""
     value = float(value)
     return value if math.isfinite(value) else None
 
 
-def _vector(values) -> list:
-    return [_number(v) for v in np.asarray(values, float).ravel()]
+def json_vector(values) -> list:
+    return [json_number(v) for v in np.asarray(values, float).ravel()]
 
 
 def _matrix(values) -> list:
-    return [_vector(row) for row in np.atleast_2d(np.asarray(values, float))]
+    return [json_vector(row) for row in np.atleast_2d(np.asarray(values, float))]
