@@ -1,4 +1,4 @@
-"""``vsd identify`` and ``vsd compare`` as the contract (shared/contracts/cli.md) says."""
+"""``vsd identify`` and ``vsd compare`` as the contract (docs/cli-json.md) says."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """RSI sans-IO core: telegrams, framing, the correction guard and the endpoint state machine,
-against the golden telegrams of shared/protocols/kuka-rsi.md and hostile input."""
+against the golden telegrams of docs/protocols/kuka-rsi.md and hostile input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Trace CSV reader and writer (``shared/contracts/trace-csv.md``).
+"""Trace CSV reader and writer (``docs/trace-csv.md``).
 
 The reader is strict: every malformed file gets a :class:`TraceFormatError` that names the
 line (1-based) and, where one is to blame, the column. It never returns a half-read trace.

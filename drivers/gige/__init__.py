@@ -1,2 +1,2 @@
-"""GigE Vision cameras in pure Python (shared/protocols/gige-vision.md): GVCP control,
+"""GigE Vision cameras in pure Python (docs/protocols/gige-vision.md): GVCP control,
 GenICam XML features, GVSP streaming."""

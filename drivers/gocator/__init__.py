@@ -1,1 +1,1 @@
-"""LMI Gocator laser profile sensors over Ethernet (shared/protocols/gocator.md)."""
+"""LMI Gocator laser profile sensors over Ethernet (docs/protocols/gocator.md)."""

@@ -1,4 +1,4 @@
-"""Gocator protocol, sans-IO (shared/protocols/gocator.md): control commands and replies,
+"""Gocator protocol, sans-IO (docs/protocols/gocator.md): control commands and replies,
 and the data channel's message stream (stamps, uniform and point-cloud profiles,
 measurements) cut into messages and decoded. Little-endian throughout.
 

@@ -1,5 +1,5 @@
 """RSI telegrams, sans-IO: ``<Rob>`` bytes in, a typed robot state out; a correction in,
-``<Sen>`` bytes out (shared/protocols/kuka-rsi.md).
+``<Sen>`` bytes out (docs/protocols/kuka-rsi.md).
 
 Hostile input is refused before and by the XML parser: oversized documents, DTDs and
 entities (refused like defusedxml does, by the expat handlers, and before that by a byte

@@ -1,1 +1,1 @@
-"""Micro-Epsilon optoNCDT laser distance sensors on RS422 (shared/protocols/optoncdt.md)."""
+"""Micro-Epsilon optoNCDT laser distance sensors on RS422 (docs/protocols/optoncdt.md)."""

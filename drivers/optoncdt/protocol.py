@@ -1,6 +1,6 @@
 """optoNCDT serial protocol, sans-IO: measured values out of a byte stream, commands in.
 
-Two families (shared/protocols/optoncdt.md):
+Two families (docs/protocols/optoncdt.md):
 
 - ILD1402 (and ILD1401 mode): 2 bytes per 14-bit value, H = 1 D13..D7, L = 0 D6..D0;
   binary command packets "+++\\r" "ILD1" word…; replies "ILD1" 0xA0… data "  \\r\\n".

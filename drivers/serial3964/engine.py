@@ -1,4 +1,4 @@
-"""The Siemens 3964R procedure (and 3964 without BCC), sans-IO (shared/protocols/3964r.md).
+"""The Siemens 3964R procedure (and 3964 without BCC), sans-IO (docs/protocols/3964r.md).
 
 Feed received bytes with ``receive(data, now)``, let time pass with ``poll(now)``, queue
 blocks with ``send(payload, now)``; collect the bytes to write with ``data_to_send()``.

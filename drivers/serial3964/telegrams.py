@@ -1,4 +1,4 @@
-"""The vsd telegram layer over 3964R (shared/protocols/3964r.md): one ASCII telegram per
+"""The vsd telegram layer over 3964R (docs/protocols/3964r.md): one ASCII telegram per
 block, a verb and space-separated fields, poses as six decimal numbers X Y Z A B C.
 
 ``decode_request`` / ``decode_answer`` raise ``TelegramFormatError`` with a reason; the daemon

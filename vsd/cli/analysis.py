@@ -1,4 +1,4 @@
-"""``vsd identify`` and ``vsd compare`` (shared/contracts/cli.md)."""
+"""``vsd identify`` and ``vsd compare`` (docs/cli-json.md)."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ class UsageError(ValueError):
 
 
 def add_trace_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("trace", nargs="?", help="trace CSV file (shared/contracts/trace-csv.md)")
+    parser.add_argument("trace", nargs="?", help="trace CSV file (docs/trace-csv.md)")
     parser.add_argument(
         "--example", action="store_true", help="use the bundled example trace instead of a file"
     )

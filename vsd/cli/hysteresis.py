@@ -1,4 +1,4 @@
-"""``vsd hysteresis`` (shared/contracts/cli.md): chapter 6 on one or more traces."""
+"""``vsd hysteresis`` (docs/cli-json.md): chapter 6 on one or more traces."""
 
 from __future__ import annotations
 

@@ -29,7 +29,13 @@ EXIT_USAGE = 2  # argparse's own code for a malformed command line
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="vsd", description="vsd — visual-servoing daemon and its analysis tools"
+        prog="vsd",
+        description="vsd — visual-servoing daemon and its analysis tools. The method is the "
+        "learning approach of Philipp Roebroek, Multi-Sensor Controlled Assembly and "
+        'Application with Manipulators, doctoral thesis, Universitatea "Politehnica" din '
+        "Timișoara, 2009; section and equation numbers in the help texts are the thesis'.",
+        epilog="Documents: README.md, docs/cli-json.md (the --json output of every command), "
+        "docs/trace-csv.md (the trace format), docs/architecture.md, docs/protocols/.",
     )
     parser.add_argument("--version", action="version", version=f"vsd {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

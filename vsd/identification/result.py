@@ -73,7 +73,7 @@ class IdentificationResult:
         return self.J.T @ np.asarray(ds, float)
 
     def to_json(self) -> dict:
-        """The ``vsd identify --json`` object (shared/contracts/cli.md)."""
+        """The ``vsd identify --json`` object (docs/cli-json.md)."""
         kappa = self.condition
         return {
             "method": self.method,
