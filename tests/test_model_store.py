@@ -118,3 +118,76 @@ def test_a_writer_killed_at_random_moments_never_leaves_the_store_unusable(tmp_p
     assert len(store.versions()) > 5
     store.clean()
     assert not list((tmp_path / "models").glob(".*.tmp"))
+
+
+MALFORMED = {
+    "deeply nested": "[" * 100_000,
+    "deep object": '{"a":' * 100_000,
+    "not JSON": "\x00\xff garbage",
+    "not UTF-8": b"\xff\xfe{}",
+    "a list": "[1, 2]",
+    "model a list": '{"model": [], "sha256": "x"}',
+    "checksum a number": '{"model": {}, "sha256": 1}',
+}
+
+
+@pytest.mark.parametrize("content", MALFORMED.values(), ids=MALFORMED.keys())
+def test_a_malformed_model_file_is_the_stores_error_and_the_older_model_is_used(tmp_path, content):
+    store = ModelStore(tmp_path)
+    store.save(**_model(1))
+    store.save(**_model(2))
+    path = tmp_path / "model-000002.json"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
+    with pytest.raises(ModelStoreError, match=r"model-000002\.json"):
+        store.load(2)
+    assert store.load().version == 1
+
+
+def _rewrite(path, change) -> None:
+    """Change a stored model's body and give it a matching checksum (a file that is whole
+    but wrong, not a damaged one)."""
+    import json
+
+    from vsd.model_store import _digest
+
+    document = json.loads(path.read_text())
+    change(document["model"])
+    document["sha256"] = _digest(document["model"])
+    path.write_text(json.dumps(document))
+
+
+WRONG_BODIES = {
+    "version a string": lambda b: b.update(version="2"),
+    "another version": lambda b: b.update(version=7),
+    "dofs not names": lambda b: b.update(dofs=[1, 2]),
+    "signals a string": lambda b: b.update(signals="abc"),
+    "J ragged": lambda b: b.update(J=[[1.0], [1.0, 2.0]]),
+    "J three-dimensional": lambda b: b.update(J=[[[1.0]]]),
+    "J nested deeply": lambda b: b.update(J=json_nest(500)),
+    "J with a string": lambda b: b.update(J=[["a", 1.0]]),
+    "J not finite": lambda b: b.update(J=[[float("nan"), 1.0]]),
+    "F infinite": lambda b: b.update(F=[[float("inf")]]),
+    "quality a list": lambda b: b.update(quality=[]),
+    "trace a number": lambda b: b.update(trace=3),
+}
+
+
+def json_nest(depth: int) -> list:
+    value: list = [1.0]
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+@pytest.mark.parametrize("change", WRONG_BODIES.values(), ids=WRONG_BODIES.keys())
+def test_a_model_whose_content_has_the_wrong_shape_is_refused(tmp_path, change):
+    store = ModelStore(tmp_path)
+    store.save(**_model(1))
+    store.save(**_model(2))
+    _rewrite(tmp_path / "model-000002.json", change)
+    with pytest.raises(ModelStoreError, match=r"model-000002\.json"):
+        store.load(2)
+    assert store.load().version == 1

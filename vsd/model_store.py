@@ -22,6 +22,9 @@ from vsd.trace_csv import atomic_write_text
 POINTER = "current"
 _VERSION = re.compile(r"^model-(\d{6})\.json$")
 ARRAYS = ("J", "F", "s0", "r0", "noise")
+# the matrices the controller multiplies with: a NaN there would move the robot blindly
+FINITE = ("J", "F")
+MAX_FILE = 64 * 1024 * 1024  # a model of 1000 signals × 6 DOFs is well under 1 MiB
 
 
 class ModelStoreError(RuntimeError):
@@ -124,19 +127,55 @@ class ModelStore:
     def _read(self, version: int) -> StoredModel:
         path = self.directory / f"model-{version:06d}.json"
         try:
-            document = json.loads(path.read_text())
-            body = document["model"]
-            if _digest(body) != document["sha256"]:
-                raise ModelStoreError(f"{path.name}: content does not match its checksum")
-            arrays = {k: np.asarray(body[k], float) for k in ARRAYS}
-            return StoredModel(
-                body["version"],
-                body["dofs"],
-                body["signals"],
-                **arrays,
-                quality=body["quality"],
-                trace=body["trace"],
-                config_hash=body["config_hash"],
-            )
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            if path.stat().st_size > MAX_FILE:
+                raise ModelStoreError(f"{path.name}: larger than {MAX_FILE} bytes")
+            # RecursionError: a file of nested brackets deeper than the parser goes
+            document = json.loads(path.read_bytes())
+        except (OSError, ValueError, RecursionError, MemoryError) as exc:
+            raise ModelStoreError(f"{path.name}: {type(exc).__name__}: {exc}") from None
+        try:
+            return _model(document, version)
+        except (_MalformedError, RecursionError) as exc:
             raise ModelStoreError(f"{path.name}: {exc}") from None
+
+
+class _MalformedError(Exception):
+    """A model document that parses but is not a model."""
+
+
+def _model(document, version: int) -> StoredModel:
+    """The checked content of a parsed model file: every field of the type it must have."""
+    if not isinstance(document, dict) or not isinstance(document.get("model"), dict):
+        raise _MalformedError('not a model document ({"model": {…}, "sha256": …})')
+    body = document["model"]
+    if _digest(body) != document.get("sha256"):
+        raise _MalformedError("content does not match its checksum")
+    if type(body.get("version")) is not int or body["version"] != version:
+        raise _MalformedError(f"version is {body.get('version')!r}, the file name says {version}")
+    for key in ("dofs", "signals"):
+        names = body.get(key)
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise _MalformedError(f"{key} must be a list of names")
+    for key, kind in (("quality", dict), ("trace", str), ("config_hash", str)):
+        if not isinstance(body.get(key), kind):
+            raise _MalformedError(f"{key} must be a {kind.__name__}")
+    arrays = {}
+    for key in ARRAYS:
+        try:
+            array = np.asarray(body.get(key), float)
+        except (ValueError, TypeError) as exc:
+            raise _MalformedError(f"{key}: not an array of numbers ({exc})") from None
+        if array.ndim > 2 or array.ndim == 0:
+            raise _MalformedError(f"{key}: a vector or a matrix, not {array.ndim}-dimensional")
+        if key in FINITE and not np.all(np.isfinite(array)):
+            raise _MalformedError(f"{key}: not finite")
+        arrays[key] = array
+    return StoredModel(
+        version,
+        body["dofs"],
+        body["signals"],
+        **arrays,
+        quality=body["quality"],
+        trace=body["trace"],
+        config_hash=body["config_hash"],
+    )
