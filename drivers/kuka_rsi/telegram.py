@@ -4,12 +4,24 @@
 Hostile input is refused before and by the XML parser: oversized documents, DTDs and
 entities (refused like defusedxml does, by the expat handlers, and before that by a byte
 check), documents nested deeper than a telegram ever is, binary junk. Expat is driven
-directly, without ElementTree's tree builder: at 4 ms cycles the parse must be cheap. Every
-refusal is a ``TelegramError`` (the peer's fault); misuse of the API is a ``ValueError``.
+directly, without ElementTree's tree builder: at 4 ms cycles the parse must be cheap.
+
+Error types (the fuzz targets allow nothing else):
+- ``parse_robot_telegram`` raises only ``TelegramError`` (the peer's fault), whatever the
+  bytes: an unexpected exception inside the parser is turned into one, too.
+- ``salvage_ipoc`` never raises; ``build_reply`` raises ``ValueError`` for misuse of the API.
+
+What a telegram's values must be: integers (IPOC, Delay, digital IO) are ASCII digits only
+("²" and other Unicode digits are refused, though ``str.isdigit`` and ``int`` accept some),
+an IPOC at most 2**64, Delay and IO values 32-bit; numbers are plain ASCII decimals (no
+``1_0``, no Unicode digits), finite and at most ``MAX_MAGNITUDE``. The document is read as
+UTF-8 whatever its XML declaration says (telegrams are ASCII; an unknown declared encoding
+must not reach Python's codec lookup).
 """
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from xml.parsers import expat
@@ -18,6 +30,9 @@ from xml.sax.saxutils import escape
 MAX_TELEGRAM = 64 * 1024  # bytes; real telegrams are well under 2 KiB
 MAX_DEPTH = 3  # <Rob><Element><Child/></Element></Rob> at most
 MAX_ELEMENTS = 256
+MAX_IPOC = 2**64
+MAX_INT = 2**32  # Delay and digital IO: KRL INT is 32 bit (sign allowed for IO)
+MAX_MAGNITUDE = 1e7  # mm, degrees, any Tech value: 10 km is beyond every cell
 
 CARTESIAN = ("X", "Y", "Z", "A", "B", "C")
 AXES = ("A1", "A2", "A3", "A4", "A5", "A6")
@@ -32,7 +47,13 @@ POSE_ELEMENTS = {
     "MACur": AXES,
 }
 CORRECTION_ELEMENTS = {"RKorr": CARTESIAN, "AK": AXES, "AKorr": AXES}
-_IPOC = re.compile(rb"<IPOC>\s*(\d{1,30})\s*</IPOC>")
+_IPOC = re.compile(rb"<IPOC>\s*([0-9]{1,20})\s*</IPOC>")
+_INTEGER = re.compile(r"[ \t\r\n]*([+-]?[0-9]{1,20})[ \t\r\n]*", re.ASCII)
+_NUMBER = re.compile(
+    r"[ \t\r\n]*([+-]?(?:[0-9]{1,40}(?:\.[0-9]{0,40})?|\.[0-9]{1,40})(?:[eE][+-]?[0-9]{1,4})?)"
+    r"[ \t\r\n]*",
+    re.ASCII,
+)
 
 
 class TelegramError(ValueError):
@@ -57,6 +78,18 @@ class RobotTelegram:
 
 
 def parse_robot_telegram(data: bytes) -> RobotTelegram:
+    """The telegram in ``data``; ``TelegramError`` (only) when it is not a usable one."""
+    try:
+        return _parse(data)
+    except TelegramError:
+        raise
+    except Exception as exc:  # defence in depth: a parser bug must not end the link
+        raise TelegramError(f"unreadable telegram ({type(exc).__name__}: {exc})") from None
+
+
+def _parse(data: bytes) -> RobotTelegram:
+    if not isinstance(data, bytes | bytearray):
+        raise TelegramError(f"a telegram is bytes, not {type(data).__name__}")
     if len(data) > MAX_TELEGRAM:
         raise TelegramError(f"telegram of {len(data)} bytes exceeds {MAX_TELEGRAM}")
     if b"<!" in data:  # DOCTYPE, ENTITY, CDATA, comments: never in a telegram
@@ -70,21 +103,24 @@ def parse_robot_telegram(data: bytes) -> RobotTelegram:
     delay = None
     for tag, attrs, text in children:
         if tag == "IPOC":
-            ipoc = _integer(text, "IPOC")
+            ipoc = _integer(text, "IPOC", limit=MAX_IPOC)
         elif tag in POSE_ELEMENTS:
             upper = {k.upper(): v for k, v in attrs.items()}
             poses[tag] = tuple(_number(upper, tag, axis) for axis in POSE_ELEMENTS[tag])
         elif tag == "Delay":
-            delay = int(_number({k.upper(): v for k, v in attrs.items()}, tag, "D"))
+            upper = {k.upper(): v for k, v in attrs.items()}
+            if "D" not in upper:
+                raise TelegramError("<Delay> lacks attribute D")
+            delay = _integer(upper["D"], "Delay D")
         elif tag == "Tech":
             for name, value in attrs.items():
                 tech[f"Tech.{name}"] = _float(value, f"Tech {name}")
         elif tag.startswith(("Dig", "Di", "Do")):
             if attrs:
                 for name, value in attrs.items():
-                    digital[f"{tag}.{name}"] = int(_float(value, f"{tag} {name}"))
+                    digital[f"{tag}.{name}"] = _whole(value, f"{tag} {name}")
             else:
-                digital[tag] = _integer(text, tag)
+                digital[tag] = _integer(text, tag, signed=True)
         else:
             other[tag] = dict(attrs) if attrs else text.strip()
     if ipoc is None:
@@ -99,7 +135,8 @@ def _refuse(*_args):
 def _elements(data: bytes):
     """(root tag, root attributes, [(tag, attributes, text) of each child]) by expat, with
     the protections defusedxml applies (no DTD, no entity declarations or references)."""
-    parser = expat.ParserCreate()
+    # the encoding is forced: a declared one ("x") would otherwise be looked up by Python
+    parser = expat.ParserCreate("utf-8")
     parser.StartDoctypeDeclHandler = _refuse
     parser.EntityDeclHandler = _refuse
     parser.UnparsedEntityDeclHandler = _refuse
@@ -150,7 +187,9 @@ def salvage_ipoc(data: bytes) -> int | None:
     if len(data) > MAX_TELEGRAM:
         return None
     found = _IPOC.findall(data)
-    return int(found[-1]) if len(found) == 1 else None
+    if len(found) != 1 or int(found[0]) > MAX_IPOC:
+        return None
+    return int(found[0])
 
 
 def _number(attrs: dict, tag: str, attribute: str) -> float:
@@ -162,20 +201,41 @@ def _number(attrs: dict, tag: str, attribute: str) -> float:
 
 
 def _float(text: str, where: str) -> float:
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        raise TelegramError(f"{where}: {text!r} is not a number") from None
-    if value != value or value in (float("inf"), float("-inf")):
-        raise TelegramError(f"{where}: {text!r} is not a finite number")
+    """A plain ASCII decimal, finite and within ``MAX_MAGNITUDE`` (``float()`` alone would
+    take "1_0", "١", "infinity" and 1e308)."""
+    match = _NUMBER.fullmatch(text) if isinstance(text, str) else None
+    if match is None:
+        raise TelegramError(f"{where}: {_shown(text)} is not a number")
+    value = float(match.group(1))
+    if not math.isfinite(value) or abs(value) > MAX_MAGNITUDE:
+        raise TelegramError(
+            f"{where}: {_shown(text)} is not a finite number within ±{MAX_MAGNITUDE:g}"
+        )
     return value
 
 
-def _integer(text: str | None, where: str) -> int:
-    text = (text or "").strip()
-    if not text.isdigit() or len(text) > 30:
-        raise TelegramError(f"{where}: {text!r} is not a non-negative integer")
-    return int(text)
+def _integer(text: str | None, where: str, *, signed: bool = False, limit: int = MAX_INT) -> int:
+    """ASCII digits only: ``str.isdigit`` accepts "²", which ``int`` then refuses."""
+    match = _INTEGER.fullmatch(text or "")
+    value = int(match.group(1)) if match else None
+    if value is None or value > limit or value < (-limit if signed else 0):
+        kind = "an integer" if signed else "a non-negative integer"
+        raise TelegramError(f"{where}: {_shown(text)} is not {kind} up to {limit}")
+    return value
+
+
+def _whole(text: str, where: str) -> int:
+    """An IO attribute: a number with an integer value (some configs write 1.0), 32-bit."""
+    value = _float(text, where)
+    if not value.is_integer() or abs(value) > MAX_INT:
+        raise TelegramError(f"{where}: {_shown(text)} is not an integer up to {MAX_INT}")
+    return int(value)
+
+
+def _shown(text) -> str:
+    """The offending value for an error message, short (it goes into counters and logs)."""
+    shown = repr(text)
+    return shown if len(shown) <= 40 else shown[:37] + "..."
 
 
 def build_reply(
