@@ -62,7 +62,10 @@ class GocatorDriver(SensorDriver):
             data = await asyncio.wait_for(reader.read(65536), self.reply_timeout)
             if not data:
                 raise DriverError(f"sensor {self.name}: the control channel closed")
-            replies = self._replies.replies(data)
+            try:
+                replies = self._replies.replies(data)
+            except g.GocatorProtocolError as exc:
+                raise DriverError(f"sensor {self.name}: control channel: {exc}") from None
             if replies:
                 reply = replies[-1]
                 if reply.code != g.COMMANDS[name]:
