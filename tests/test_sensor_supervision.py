@@ -8,6 +8,7 @@ import asyncio
 import contextlib
 import logging
 import struct
+from typing import ClassVar
 
 from drivers.gocator.driver import GocatorDriver
 from drivers.sensor import DriverError, Health, Sample, SensorDriver
@@ -93,7 +94,7 @@ class _LineDriver(SensorDriver):
     """A minimal TCP driver with a bug: a line it cannot look up raises KeyError."""
 
     kind = "test-lines"
-    UNITS = {b"mm": 1.0, b"cm": 10.0}
+    UNITS: ClassVar[dict] = {b"mm": 1.0, b"cm": 10.0}
 
     def __init__(self, name, port, **kw):
         super().__init__(name, 100.0, **kw)
@@ -141,7 +142,7 @@ async def _lines(script, seconds: float, subscriber=None):
 
 def test_an_unexpected_exception_type_is_counted_logged_once_and_reconnected(caplog):
     caplog.set_level(logging.WARNING, "vsd.drivers")
-    driver, alive, health, samples, connections = asyncio.run(
+    driver, alive, _, samples, connections = asyncio.run(
         _lines(lambda n: b"1.5 mm\n2 furlong\n", 0.8)
     )
     c = driver.counters
@@ -176,4 +177,3 @@ def test_a_subscriber_that_raises_does_not_stop_the_stream(caplog):
     assert alive and connections == 1 and driver.counters.samples == 20
     assert driver.counters.subscriber_errors == 20
     assert len(_warnings(caplog, "a bug in a subscriber")) == 1
-
