@@ -10,7 +10,7 @@ import logging
 
 import structlog
 
-from vsd.logs import RepeatLimiter, bind_context, configure
+from vsd.logs import RepeatLimiter, Throttle, bind_context, configure
 
 
 def test_json_lines_carry_the_context_and_the_stdlib_goes_the_same_way():
@@ -58,3 +58,52 @@ def test_a_closed_log_stream_never_breaks_the_caller():
     finally:
         structlog.reset_defaults()
         logging.getLogger().handlers.clear()
+
+
+def test_every_repeated_warning_or_error_is_limited_even_without_a_key():
+    now = [0.0]
+    limiter = RepeatLimiter(period=10.0, clock=lambda: now[0])
+    passed = []
+    for step in range(1000):
+        now[0] = step * 0.01
+        with contextlib.suppress(structlog.DropEvent):
+            passed.append(limiter(None, "error", {"event": "accept failed", "logger": "vsd"}))
+    now[0] = 10.0
+    passed.append(limiter(None, "error", {"event": "accept failed", "logger": "vsd"}))
+    assert len(passed) == 2 and passed[1]["repeated"] == 999
+    # another message is not held back by the first one, and info lines never are
+    assert limiter(None, "warning", {"event": "something else"})
+    assert limiter(None, "info", {"event": "accept failed", "logger": "vsd"})
+
+
+def test_the_limiter_remembers_a_bounded_number_of_messages():
+    limiter = Throttle(period=10.0, clock=lambda: 0.0, max_keys=100)
+    for k in range(10_000):
+        assert limiter.passes(("flood", k)) == 0
+    assert limiter.keys() <= 100
+    assert limiter.passes(("flood", 9_999)) is None  # the recent ones are still held back
+
+
+def test_a_flood_from_the_standard_library_is_limited_with_a_summary():
+    out = io.StringIO()
+    now = [0.0]
+    configure("info", "json", stream=out, clock=lambda: now[0])
+    try:
+        for step in range(500):
+            now[0] = step * 0.02
+            try:
+                raise OSError(24, "Too many open files")
+            except OSError:
+                logging.getLogger("asyncio").exception("socket.accept() out of system resource")
+        now[0] = 10.0
+        logging.getLogger("asyncio").error("socket.accept() out of system resource")
+        for _ in range(3):
+            structlog.get_logger("vsd").error("cannot write the trace", path="/x")
+    finally:
+        structlog.reset_defaults()
+        logging.getLogger().handlers.clear()
+    lines = [json.loads(line) for line in out.getvalue().splitlines()]
+    accepts = [e for e in lines if e["event"].startswith("socket.accept()")]
+    assert len(accepts) == 2
+    assert accepts[1]["repeated"] == 499
+    assert len([e for e in lines if e["event"] == "cannot write the trace"]) == 1

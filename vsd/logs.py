@@ -6,7 +6,9 @@ stderr. The standard library's loggers (asyncio, pyserial …) go through the sa
 processors. Context bound with ``bind_context(cell=…, job=…)`` (structlog's contextvars)
 follows the asyncio task it was bound in. A message that repeats every cycle (a bad
 telegram, a sensor error code) is let through once per ``RepeatLimiter.period`` with the
-number suppressed meanwhile, so the journal is not flooded at 250 lines a second.
+number suppressed meanwhile, so the journal is not flooded at 250 lines a second; every
+warning and error is limited that way by its text, the standard library's too. ``Throttle``
+is the same limit for anyone else who must not repeat itself.
 """
 
 from __future__ import annotations
@@ -30,35 +32,87 @@ def _drop_secrets(_logger, _method, event: dict) -> dict:
     return event
 
 
+class Throttle:
+    """At most one pass per key and ``period`` seconds, for whoever must not repeat itself
+    every cycle (a log line, a reply to a flooding peer). A pass says how many were held
+    back since the last one; memory is bounded by ``max_keys`` (the oldest are forgotten)."""
+
+    def __init__(self, period: float = 10.0, clock=time.monotonic, max_keys: int = 1024):
+        self.period, self.clock, self.max_keys = period, clock, max_keys
+        self._last: dict = {}
+        self._held: dict = {}
+
+    def passes(self, key) -> int | None:
+        """None: hold this one back; otherwise the number held back before it."""
+        now = self.clock()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period:
+            self._held[key] = self._held.get(key, 0) + 1
+            return None
+        self._last.pop(key, None)  # re-inserted: the newest, the last to be forgotten
+        self._last[key] = now
+        while len(self._last) > self.max_keys:
+            oldest = next(iter(self._last))
+            del self._last[oldest]
+            self._held.pop(oldest, None)
+        return self._held.pop(key, 0)
+
+    def keys(self) -> int:
+        return len(self._last)
+
+
+# every warning and error is limited by its text, with or without a repeat_key
+_LIMITED_LEVELS = ("warning", "warn", "error", "exception", "critical", "fatal")
+
+
 class RepeatLimiter:
     """A structlog processor: the same (event, key) at most once per ``period`` seconds;
-    the next one that passes carries ``repeated=N``."""
+    the next one that passes carries ``repeated=N``. Messages without a ``repeat_key``
+    are limited the same way by their text when they are warnings or errors."""
 
     def __init__(self, period: float = 10.0, clock=time.monotonic):
-        self.period, self.clock = period, clock
-        self._last: dict = {}
-        self._suppressed: dict = {}
+        self.throttle = Throttle(period, clock)
 
-    def __call__(self, _logger, _method, event: dict) -> dict:
-        key = event.get("repeat_key")
-        if key is None:
+    @property
+    def period(self) -> float:
+        return self.throttle.period
+
+    def __call__(self, _logger, method, event: dict) -> dict:
+        if "_record" in event:
+            return event  # a standard library record: _StdlibRepeats decided already
+        key = event.pop("repeat_key", None)
+        if key is None and method not in _LIMITED_LEVELS:
             return event
-        event.pop("repeat_key")
-        ident = (event.get("event"), key)
-        now = self.clock()
-        last = self._last.get(ident)
-        if last is not None and now - last < self.period:
-            self._suppressed[ident] = self._suppressed.get(ident, 0) + 1
+        repeated = self.throttle.passes((str(event.get("event")), event.get("logger"), key))
+        if repeated is None:
             raise structlog.DropEvent
-        self._last[ident] = now
-        repeated = self._suppressed.pop(ident, 0)
         if repeated:
             event["repeated"] = repeated
         return event
 
 
-def configure(level: str = "info", fmt: str = "auto", stream=None) -> None:
-    """``fmt``: "json", "console", or "auto" (JSON under systemd, console otherwise)."""
+class _StdlibRepeats(logging.Filter):
+    """The same limit for the standard library's loggers (asyncio's accept errors came
+    once a second with a traceback each): by logger, level and message template."""
+
+    def __init__(self, throttle: Throttle):
+        super().__init__()
+        self.throttle = throttle
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        repeated = self.throttle.passes((record.name, record.levelno, str(record.msg)))
+        if repeated is None:
+            return False
+        if repeated:
+            record.repeated = repeated
+        return True
+
+
+def configure(level: str = "info", fmt: str = "auto", stream=None, clock=time.monotonic) -> None:
+    """``fmt``: "json", "console", or "auto" (JSON under systemd, console otherwise);
+    ``clock`` times the repeat limits."""
     if fmt == "auto":
         fmt = "json" if os.environ.get("JOURNAL_STREAM") else "console"
     shared = [
@@ -66,7 +120,7 @@ def configure(level: str = "info", fmt: str = "auto", stream=None) -> None:
         structlog.processors.add_log_level,
         structlog.processors.TimeStamper(fmt="iso", utc=True),
         _drop_secrets,
-        RepeatLimiter(),
+        RepeatLimiter(clock=clock),
     ]
     renderer = (
         structlog.processors.JSONRenderer()
@@ -87,9 +141,14 @@ def configure(level: str = "info", fmt: str = "auto", stream=None) -> None:
     )
     # the standard library's loggers through the same processors and renderer
     handler = _CurrentStreamHandler(current)
+    handler.addFilter(_StdlibRepeats(Throttle(clock=clock)))
     handler.setFormatter(
         structlog.stdlib.ProcessorFormatter(
-            foreign_pre_chain=[structlog.stdlib.add_logger_name, *shared],
+            foreign_pre_chain=[
+                structlog.stdlib.add_logger_name,
+                structlog.stdlib.ExtraAdder(allow=["repeated"]),
+                *shared,
+            ],
             processors=[structlog.stdlib.ProcessorFormatter.remove_processors_meta, renderer],
         )
     )

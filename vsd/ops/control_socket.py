@@ -15,6 +15,12 @@ have ``"progress"``; the last line of a followed job has ``"done": true``. The s
 is group-restricted (0660); a peer whose credentials are not allowed is told so and cut
 off. A malformed or oversized request is answered with an error, never with a crash, and
 a client that goes away mid-request costs nothing.
+
+What a local peer can hold is bounded: at most ``max_clients`` connections at once (one
+more is told so and closed, so idle clients cannot use up the daemon's file descriptors),
+a request line of at most ``MAX_REQUEST`` bytes, and ``idle_timeout`` seconds to finish a
+request. Every refusal is counted and logged at most once per period with the number held
+back (``vsd.logs``).
 """
 
 from __future__ import annotations
@@ -31,12 +37,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import structlog
 
 from vsd.cell.states import TransitionRefusedError
 from vsd.model_store import ModelStoreError
 
 VERSION = 1
 MAX_REQUEST = 64 * 1024
+MAX_CLIENTS = 16  # operators, vsd ctl, a dashboard: a handful at most
+IDLE_TIMEOUT = 60.0  # seconds to send a whole request line
+log = structlog.get_logger("vsd.ops")
 COMMANDS = ("status", "train", "correct", "models", "accept", "rollback", "trace", "reload")
 MUTATING = ("train", "correct", "accept", "rollback", "reload")
 
@@ -73,12 +83,21 @@ class ControlServer:
         group: str | None = None,
         allowed: set[int] | None = None,
         reload: Callable[[], str] | None = None,
+        max_clients: int = MAX_CLIENTS,
+        idle_timeout: float = IDLE_TIMEOUT,
     ):
+        if max_clients < 1 or not idle_timeout > 0:  # also refuses NaN
+            raise ValueError("max_clients must be ≥ 1 and idle_timeout > 0")
         self.daemon, self.path, self.group = daemon, Path(path), group
         self.allowed = allowed if allowed is not None else allowed_peers(group)
         self.reload = reload
+        self.max_clients, self.idle_timeout = max_clients, idle_timeout
         self.bad_requests = 0
         self.refused_peers = 0
+        self.refused_busy = 0  # connections over max_clients
+        self.idle_closed = 0  # clients that sent no whole request in idle_timeout
+        self.internal_errors = 0
+        self.group_problem: str | None = None  # why the socket is not the group's
         self._server = None
         self._clients: set[asyncio.Task] = set()
 
@@ -94,9 +113,24 @@ class ControlServer:
         finally:
             os.umask(old)
         if self.group:
-            with contextlib.suppress(KeyError, PermissionError):
-                os.chown(self.path, -1, grp.getgrnam(self.group).gr_gid)
+            self._give_to_group()
         return self
+
+    def _give_to_group(self) -> None:
+        """chown to the operators' group; if that fails its members get EACCES, so say it."""
+        try:
+            os.chown(self.path, -1, grp.getgrnam(self.group).gr_gid)
+            return
+        except KeyError:
+            self.group_problem = f"there is no group {self.group!r}"
+        except OSError as exc:
+            self.group_problem = f"{exc.strerror or exc} (the daemon's uid is {os.getuid()})"
+        log.warning(
+            "operator socket not given to its group: only root and the daemon's user can use it",
+            path=str(self.path),
+            group=self.group,
+            reason=self.group_problem,
+        )
 
     async def close(self) -> None:
         if self._server is not None:
@@ -115,23 +149,42 @@ class ControlServer:
         task = asyncio.current_task()
         self._clients.add(task)
         try:
+            if len(self._clients) > self.max_clients:
+                self.refused_busy += 1
+                log.warning("operator connection refused: too many", limit=self.max_clients)
+                await self._send(writer, _error(f"busy: {self.max_clients} clients connected"))
+                return
             uid = _peer_uid(writer)
             if uid not in self.allowed:
                 self.refused_peers += 1
+                log.warning("operator connection refused: not allowed", uid=uid, repeat_key=uid)
                 await self._send(writer, _error(f"permission denied for uid {uid}"))
                 return
             while True:
                 try:
-                    line = await reader.readuntil(b"\n")
+                    line = await asyncio.wait_for(reader.readuntil(b"\n"), self.idle_timeout)
                 except asyncio.IncompleteReadError:
                     return  # the client went away
+                except TimeoutError:
+                    self.idle_closed += 1
+                    log.warning("operator connection idle: closed", timeout=self.idle_timeout)
+                    await self._send(writer, _error(f"idle for {self.idle_timeout:g} s: closed"))
+                    return
                 except asyncio.LimitOverrunError:
-                    self.bad_requests += 1
+                    self._bad(f"request longer than {MAX_REQUEST} bytes")
                     await self._send(writer, _error(f"request longer than {MAX_REQUEST} bytes"))
                     return
                 await self._answer(line, writer)
         except (ConnectionError, BrokenPipeError):
             return
+        except TimeoutError:
+            self.idle_closed += 1
+            log.warning("operator connection not reading: closed", timeout=self.idle_timeout)
+        except Exception as exc:  # a bug here must cost one connection, never the daemon
+            self.internal_errors += 1
+            log.exception("operator connection failed", error=f"{type(exc).__name__}: {exc}")
+            with contextlib.suppress(Exception):
+                await self._send(writer, _error(f"internal error: {type(exc).__name__}"))
         finally:
             writer.close()
             with contextlib.suppress(ConnectionError, BrokenPipeError):
@@ -140,26 +193,20 @@ class ControlServer:
 
     async def _send(self, writer, answer: dict) -> None:
         writer.write((json.dumps({"v": VERSION, **answer}, default=_jsonable) + "\n").encode())
-        await writer.drain()
+        # a client that never reads must not hold its place for ever
+        await asyncio.wait_for(writer.drain(), self.idle_timeout)
+
+    def _bad(self, why: str) -> None:
+        self.bad_requests += 1
+        log.warning("bad operator request", error=why[:200], repeat_key="bad request")
 
     async def _answer(self, line: bytes, writer) -> None:
-        try:
-            request = json.loads(line)
-            if not isinstance(request, dict):
-                raise ValueError("a request is a JSON object")
-        except (ValueError, UnicodeDecodeError) as exc:
-            self.bad_requests += 1
-            await self._send(writer, _error(f"not a JSON object: {exc}"))
+        problem, request = parse_request(line)
+        if problem is not None:
+            self._bad(problem)
+            await self._send(writer, _error(problem))
             return
-        if request.get("v") != VERSION:
-            self.bad_requests += 1
-            await self._send(writer, _error(f"protocol version {VERSION} expected"))
-            return
-        command = request.get("cmd")
-        if command not in COMMANDS:
-            self.bad_requests += 1
-            await self._send(writer, _error(f"unknown command {command!r}; known: {COMMANDS}"))
-            return
+        command = request["cmd"]
         try:
             if command in ("train", "correct"):
                 await self._job(command, bool(request.get("follow")), writer)
@@ -245,6 +292,25 @@ class ControlServer:
             raise ValueError("this daemon has no configuration file to reload")
         outcome = self.reload()
         return {"ok": outcome == "applied", "reload": outcome}
+
+
+def parse_request(line: bytes) -> tuple[str | None, dict]:
+    """(None, request) for a well-formed request line, else (why not, {}): the sans-IO part
+    of the socket, fed any bytes. A nesting too deep for the parser is a refusal too."""
+    try:
+        request = json.loads(line)
+    except (ValueError, UnicodeDecodeError) as exc:
+        return f"not a JSON object: {exc}", {}
+    except RecursionError:
+        return "not a JSON object: nested too deeply", {}
+    if not isinstance(request, dict):
+        return "not a JSON object: a request is a JSON object", {}
+    if request.get("v") != VERSION:
+        return f"protocol version {VERSION} expected", {}
+    command = request.get("cmd")
+    if not isinstance(command, str) or command not in COMMANDS:
+        return f"unknown command {str(command)[:40]!r}; known: {COMMANDS}", {}
+    return None, request
 
 
 def status(daemon) -> dict:
