@@ -5,18 +5,27 @@ link process is restarted, and the guard holds still on non-finite numbers."""
 from __future__ import annotations
 
 import contextlib
+import socket
+import threading
+import time
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
+from drivers.kuka_rsi.process import RsiLink
+from drivers.kuka_rsi.server import LinkConfig
 from drivers.kuka_rsi.telegram import (
     TelegramError,
     parse_robot_telegram,
     salvage_ipoc,
 )
+from simulators.physics.robot import RobotConfig, SimulatedRobot
+from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
+from vsd.daemon import rsi_robot
 
 # each of these ended the link process for good (issue 17), or was taken as a valid value
 POISON = [
@@ -144,3 +153,165 @@ def test_the_framer_only_ever_raises_framing_error(chunks):
             for telegram in framer.feed(chunk):
                 with contextlib.suppress(TelegramError):
                     parse_robot_telegram(telegram)
+
+
+# -- the session lock ------------------------------------------------------------------------
+
+ROBOT, SAME_IP = ("192.168.1.147", 60001), ("192.168.1.147", 60002)
+
+
+def _job_telegram(ipoc: int, job: float) -> bytes:
+    return (
+        f'<Rob TYPE="KUKA"><RIst X="1" Y="2" Z="3" A="0" B="0" C="0"/><Tech C11="{job}"/>'
+        f"<IPOC>{ipoc}</IPOC></Rob>"
+    ).encode()
+
+
+def test_a_session_locks_to_the_robots_address_and_port():
+    endpoint = RsiEndpoint(EndpointConfig(cycle=0.004, session_gap_cycles=100))
+    # before any session a telegram that does not parse neither locks nor is answered
+    assert endpoint.on_telegram(b"<Rob><IPOC>5</IPOC><x", 0.0, SAME_IP).data is None
+    assert endpoint.on_telegram(_job_telegram(10, 0), 0.0, ROBOT).data is not None
+    assert endpoint.peer == ROBOT
+    for k in range(1, 50):
+        now = 0.004 * k
+        forged = endpoint.on_telegram(_job_telegram(10 + 4 * k, 1), now, SAME_IP)
+        assert forged.data is None and forged.foreign
+        poison = endpoint.on_telegram("<Rob><IPOC>²</IPOC></Rob>".encode(), now, SAME_IP)
+        assert poison.data is None
+        assert endpoint.on_telegram(_job_telegram(10 + 4 * k, 0), now, ROBOT).data is not None
+    assert endpoint.counters.foreign == 98 and endpoint.counters.bad_telegrams == 1
+    assert endpoint.last.tech["Tech.C11"] == 0.0  # the forged job request was never seen
+    # the robot's own telegram that does not parse is still answered (holding still)
+    assert endpoint.on_telegram(b"<Rob><RIst X='q'/><IPOC>300</IPOC></Rob>", 0.2, ROBOT).data
+
+
+def test_the_lock_moves_only_after_the_session_timed_out_and_starts_from_zero():
+    endpoint = RsiEndpoint(EndpointConfig(cycle=0.004, session_gap_cycles=100, mode="absolute"))
+    endpoint.on_telegram(_job_telegram(1, 0), 0.0, ROBOT)
+    endpoint.set_target([0.5, 0, 0, 0, 0, 0], 0.0)
+    endpoint.on_telegram(_job_telegram(5, 0), 0.004, ROBOT)
+    assert endpoint.guard.total[0] > 0
+    # 0.39 s of silence is inside the robot's Timeout of 100 cycles: still locked
+    assert endpoint.on_telegram(_job_telegram(9, 0), 0.394, SAME_IP).data is None
+    # beyond it: the robot has broken RSI off; a new RSI_ON may come from another port
+    moved = endpoint.on_telegram(_job_telegram(900, 0), 0.41, SAME_IP)
+    assert moved.data is not None and endpoint.peer == SAME_IP
+    assert "session moved" in [e.kind for e in moved.events] and b'X="0.0000"' in moved.data
+    assert endpoint.on_telegram(_job_telegram(904, 0), 0.414, ROBOT).foreign
+
+
+# -- the same over loopback: the real link process, the simulated robot, an attacker ---------
+
+
+def _attack(port: int, stop: threading.Event, sent: list, answers: list) -> None:
+    """A second sender on the robot's IP (another port): poison, and forged job requests."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        ipoc = 1_000_000
+        while not stop.is_set():
+            for data in [*POISON, _job_telegram(ipoc, 1), _job_telegram(ipoc + 4, 2)]:
+                sock.sendto(data, ("127.0.0.1", port))
+                sent.append(data)
+            ipoc += 8
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    answers.append(sock.recv(65536))
+            time.sleep(0.002)
+
+
+def test_the_link_keeps_answering_the_robot_while_its_ip_sends_poison_and_forged_jobs():
+    config = EndpointConfig(cycle=0.004, envelope=(2.0,) * 3 + (0.2,) * 3)
+    link_config = LinkConfig(port=0, host="127.0.0.1", endpoint=config, job_input="Tech.C11")
+    with RsiLink(link_config).start() as link:
+        physics = SimulatedRobot(RobotConfig(cycle=0.004))
+        robot_config = RobotLinkConfig(port=link.port, timeout=100)
+        with SimulatedRsiRobot(robot_config, physics) as robot:
+            deadline = time.monotonic() + 10
+            while link.state().counters["replies"] < 20:  # the robot's session first
+                assert time.monotonic() < deadline, link.state()
+                time.sleep(0.01)
+            before = link.state().counters["replies"]
+            stop, sent, answers, jobs = threading.Event(), [], [], set()
+            attacker = threading.Thread(target=_attack, args=(link.port, stop, sent, answers))
+            attacker.start()
+            try:
+                end = time.monotonic() + 1.5
+                while time.monotonic() < end:
+                    link.set_target([0.5, 0, 0, 0, 0, 0])
+                    jobs.add(link.state().job)
+                    time.sleep(0.01)
+            finally:
+                stop.set()
+                attacker.join()
+            state = link.state()
+            assert link.alive and not robot.broke_off
+            assert state.link == "linked"
+            assert state.counters["replies"] > before + 50  # it went on answering the robot
+            assert answers == []  # the attacker never got a reply
+            assert state.counters["foreign_datagrams"] > len(POISON)
+            assert jobs == {0.0}  # the forged job requests were never seen
+            np.testing.assert_allclose(state.total[0], 0.5, atol=1e-9)
+
+
+def _reply_with(conn: socket.socket, ipoc: int, buffer: bytearray) -> bytes:
+    wanted = f"<IPOC>{ipoc}</IPOC>".encode()
+    deadline = time.monotonic() + 5
+    while True:
+        while (end := buffer.find(b"</Sen>")) >= 0:
+            reply = bytes(buffer[: end + 6])
+            del buffer[: end + 6]
+            if wanted in reply:
+                return reply
+        conn.settimeout(max(0.01, deadline - time.monotonic()))
+        data = conn.recv(65536)
+        assert data, "the link closed the robot's connection"
+        buffer += data
+
+
+def test_over_tcp_poison_in_the_robots_stream_is_answered_and_a_second_connection_refused():
+    config = EndpointConfig(cycle=0.004)
+    link_config = LinkConfig(
+        transport="tcp", port=0, host="127.0.0.1", endpoint=config, job_input="Tech.C11"
+    )
+    with RsiLink(link_config).start() as link:
+        robot = socket.create_connection(("127.0.0.1", link.port), timeout=5)
+        buffer = bytearray()
+        try:
+            for k, poison in enumerate(POISON):
+                robot.sendall(_job_telegram(100 + 2 * k, 0) + poison)
+                assert _reply_with(robot, 100 + 2 * k, buffer)
+            intruder = socket.create_connection(("127.0.0.1", link.port), timeout=5)
+            with intruder:
+                intruder.sendall(_job_telegram(1, 1))
+                assert intruder.recv(100) == b""  # closed on it, unanswered
+            robot.sendall(_job_telegram(500, 0))
+            assert _reply_with(robot, 500, buffer)
+        finally:
+            robot.close()
+        state = link.state()
+        assert link.alive and state.counters["refused_connections"] == 1
+        assert state.counters["bad_telegrams"] == len(POISON) and state.job == 0.0
+
+
+def test_the_rsi_socket_binds_to_the_pc_address_not_every_interface():
+    rsi = {
+        "transport": "udp",
+        "host": "0.0.0.0",
+        "pc_address": "127.0.0.1",
+        "port": 0,
+        "robot_address": "127.0.0.1",
+        "cycle": 0.004,
+        "mode": "relative",
+        "sentype": "ImFree",
+        "element": "RKorr",
+        "realtime_priority": None,
+        "cpu": None,
+        "job_input": "Tech.C11",
+    }
+    config = rsi_robot.link_config(rsi, {})
+    assert config.host == "127.0.0.1"
+    assert rsi_robot.link_config({**rsi, "pc_address": None}, {}).host == "0.0.0.0"
+    with RsiLink(config).start() as link, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.2", link.port))  # free there: the link holds 127.0.0.1 only

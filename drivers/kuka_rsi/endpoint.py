@@ -16,6 +16,14 @@ States (the link as the robot drives it):
 A telegram that does not parse still gets a reply holding the robot still (zero increment /
 held total) when its IPOC can be read, and is counted: the reply is never skipped for
 anything but an unreadable IPOC.
+
+The session lock (UDP, where any socket on the robot's IP can send): the first valid
+telegram locks the session to its sender's address and port. Datagrams from any other
+sender are counted as foreign and never parsed nor answered — not even its job request is
+seen — until the locked sender has been silent for the robot's Timeout
+(``session_gap_cycles``); then the next valid telegram locks again. A telegram that does
+not parse never takes the lock, and is answered only when it comes from the locked sender.
+TCP passes no peer: its one accepted connection is the lock.
 """
 
 from __future__ import annotations
@@ -77,6 +85,7 @@ class Counters:
     robot_delay: int = 0  # the robot's own Delay counter (late replies it saw)
     links_lost: int = 0
     ipoc_jumps: int = 0  # IPOC leapt further than the time that passed allows
+    foreign: int = 0  # datagrams from a sender other than the session's (never answered)
     last_error: str = ""
 
 
@@ -91,6 +100,7 @@ class Reply:
     data: bytes | None
     telegram: RobotTelegram | None
     events: list = field(default_factory=list)
+    foreign: bool = False  # from another sender than the session's: not even parsed
 
 
 class RsiEndpoint:
@@ -113,8 +123,20 @@ class RsiEndpoint:
         self.digital_out: int | None = None  # the daemon's status bits for the robot (DiO)
         self.message: str | None = None  # the daemon's state, shown on the robot (EStr)
         self._message_sent: str | None = None
+        self.peer = None  # the session's sender (address, port), once locked
 
-    def on_telegram(self, data: bytes, now: float) -> Reply:
+    def locked_out(self, peer, now: float) -> bool:
+        """A datagram from ``peer`` belongs to another sender than the session's."""
+        if peer is None or self.peer is None or peer == self.peer:
+            return False
+        silent = now - self._last_valid_time
+        return silent <= self.config.session_gap_cycles * self.config.cycle
+
+    def on_telegram(self, data: bytes, now: float, peer=None) -> Reply:
+        """``peer``: the sender (UDP address and port), for the session lock."""
+        if self.locked_out(peer, now):
+            self.counters.foreign += 1
+            return Reply(None, None, [], foreign=True)
         events = []
         self.counters.telegrams += 1
         try:
@@ -125,9 +147,17 @@ class RsiEndpoint:
             self.counters.bad_telegrams += 1
             self.counters.last_error = str(exc)
             events.append(Event("bad telegram", str(exc)))
+            if peer is not None and peer != self.peer:
+                ipoc = None  # not the session's sender (or no session yet): no answer
             if ipoc is None:
                 self.counters.unanswerable += 1
                 return Reply(None, None, events)
+        if peer is not None and telegram is not None and peer != self.peer:
+            if self.peer is not None:  # the old session timed out: this is a new RSI_ON
+                events.append(Event("session moved", f"from {self.peer} to {peer}"))
+                self.guard.restart()
+                self.last, self._ipoc_step = None, None
+            self.peer = peer
         if self.state != LINKED:
             events.append(Event("link up" if self.state == IDLE else "link back"))
             gap = self.config.session_gap_cycles * self.config.cycle

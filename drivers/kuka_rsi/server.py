@@ -16,7 +16,7 @@ import socket
 import time
 from dataclasses import dataclass, field
 
-from drivers.kuka_rsi.endpoint import LINKED, LOST, EndpointConfig, RsiEndpoint
+from drivers.kuka_rsi.endpoint import LINKED, LOST, EndpointConfig, Reply, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
 from drivers.kuka_rsi.shared import SharedArea
 
@@ -109,9 +109,9 @@ class _Loop:
         message = messages[index - 1] if 0 < index <= len(messages) else None
         self.endpoint.set_status(bits if bits >= 0 else None, message)
 
-    def answer(self, data: bytes, received: float) -> bytes | None:
+    def answer(self, data: bytes, received: float, peer=None) -> Reply:
         self.commands()
-        return self.endpoint.on_telegram(data, received).data
+        return self.endpoint.on_telegram(data, received, peer)
 
     def sent(self, received: float) -> None:
         micros = (time.monotonic() - received) * 1e6
@@ -144,7 +144,7 @@ class _Loop:
             c.links_lost,
             c.robot_delay,
             self.refused,
-            self.foreign,
+            self.foreign + c.foreign,
             self.framing_errors,
             c.ipoc_jumps,
             self.latency_count,
@@ -207,22 +207,29 @@ def serve(config: LinkConfig, area: SharedArea, sock: socket.socket, realtime: b
 
 
 def _serve_udp(loop: _Loop, sock: socket.socket) -> None:
-    sock.settimeout(loop.config.endpoint.cycle)
+    cycle = loop.config.endpoint.cycle
+    sock.settimeout(cycle)
     robot = loop.config.robot_address
+    next_idle = time.monotonic() + cycle
     while not loop.shutdown:
         try:
             data, peer = sock.recvfrom(65536)
         except TimeoutError:
-            loop.idle()
-            continue
+            data = None
         received = time.monotonic()
-        if peer[0] != robot:
+        if data is not None and peer[0] != robot:
             loop.foreign += 1
-            continue
-        reply = loop.answer(data, received)
-        if reply is not None:
-            sock.sendto(reply, peer)
-        loop.sent(received)
+        elif data is not None:
+            reply = loop.answer(data, received, peer)  # the endpoint's session lock
+            if reply.data is not None:
+                sock.sendto(reply.data, peer)
+            if not reply.foreign:
+                loop.sent(received)
+        # the watchdog, the daemon's commands and the published state also while a flood
+        # of datagrams never lets the receive time out
+        if data is None or received >= next_idle:
+            loop.idle()
+            next_idle = received + cycle
 
 
 def _serve_tcp(loop: _Loop, listener: socket.socket) -> None:
@@ -270,7 +277,7 @@ def _tcp_receive(loop: _Loop, conn: socket.socket, framer: TelegramFramer):
         loop.idle()
         return None
     for telegram in telegrams:
-        reply = loop.answer(telegram, received)
+        reply = loop.answer(telegram, received).data
         if reply is not None:
             try:
                 conn.sendall(reply)

@@ -40,6 +40,12 @@ def movecorr_stop(rsi: dict) -> bool:
     return bool(rsi.get("exit_movecorr", True)) and rsi["transport"] == "udp"
 
 
+def bind_address(rsi: dict) -> str:
+    """Where the RSI socket listens: the PC's address on the robot network (what the robot
+    sends to), else ``host``; never every interface while the PC's address is known."""
+    return rsi.get("pc_address") or rsi["host"]
+
+
 def link_config(rsi: dict, control: dict, port: int | None = None) -> LinkConfig:
     """The link process's settings from the cell YAML's ``robot.rsi`` and ``control``."""
     endpoint = EndpointConfig(
@@ -55,7 +61,7 @@ def link_config(rsi: dict, control: dict, port: int | None = None) -> LinkConfig
     )
     return LinkConfig(
         transport=rsi["transport"],
-        host=rsi["host"],
+        host=bind_address(rsi),
         port=rsi["port"] if port is None else port,
         robot_address=rsi["robot_address"],
         endpoint=endpoint,
