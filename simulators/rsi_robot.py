@@ -9,6 +9,13 @@ missing, late or invalid reply is counted in Delay and, with HOLDON, repeats the
 increment (relative) or keeps the last offset (absolute). After ``timeout`` faulty cycles in
 a row RSI breaks off, as on the real controller.
 
+Late is judged by when the reply reached this host (the kernel's receive timestamp), not
+by when this thread got round to reading it: a Python stand-in sharing a busy machine
+wakes late now and then, and a reply that was in the socket in time is the daemon's
+success. Its own misses — it woke after the deadline, sent its telegram late, or skipped
+cycles while stalled — are counted apart (``own_missed_cycles``) from the daemon's late
+replies (``late_replies``).
+
 Faults on request: ``pause`` (no telegrams for a while), ``disconnect`` (TCP: close and
 reconnect; UDP: silence), ``garbage`` (malformed telegrams), ``ipoc_jump``.
 """
@@ -17,6 +24,8 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import struct
+import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -103,14 +112,20 @@ class SimulatedRsiRobot:
         self.broke_off = False
         self.cycles = 0
         self.replies_applied = 0
-        self.late_replies = 0
+        self.telegrams_sent = 0  # well-formed telegrams (not the garbage faults)
+        self.late_replies = 0  # the daemon's: no valid reply reached us inside its cycle
+        self.own_late_cycles = 0  # ours: we sent late or woke late, the reply was in time
         self.skipped_cycles = 0  # cycles that passed while this stand-in was stalled
+        self.stalls = 0  # times it fell behind (its next telegram then jumps in IPOC)
+        self._sent_at = 0.0
+        self._woke_late = False
         self._last_increment = np.zeros(6)
         self._offset = np.zeros(6)
         self._sock: socket.socket | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._rx = b""
+        self._rx_arrival = 0.0  # when the last TCP bytes reached this host (monotonic s)
         self.job = 0.0  # the program's job request, sent as Tech.C11 (0: none)
         self.status: int | None = None  # the daemon's DiO from the last valid reply
         self.messages: list[str] = []  # every EStr the daemon sent
@@ -137,6 +152,11 @@ class SimulatedRsiRobot:
     def __exit__(self, *exc):
         self.stop()
 
+    @property
+    def own_missed_cycles(self) -> int:
+        """The cycles this stand-in, not the daemon, got wrong."""
+        return self.own_late_cycles + self.skipped_cycles
+
     def run_cycles(self, count: int) -> None:
         """Run ``count`` cycles in the calling thread (then stop)."""
         self.run(limit=count)
@@ -159,6 +179,7 @@ class SimulatedRsiRobot:
                     # without telegrams — the robot moves on, the IPOC jumps, the daemon
                     # counts missed cycles — but they are not the daemon's late replies
                     behind = int(-pause / period)
+                    self.stalls += behind > 0
                     for _ in range(behind):
                         self.ipoc += round(period * 1000)
                         self.skipped_cycles += 1
@@ -176,22 +197,23 @@ class SimulatedRsiRobot:
         if fault is not None and fault.kind in ("pause", "disconnect"):
             if fault.kind == "disconnect":
                 self._close()
-            self._no_reply()
+            self._no_reply(late=False)
             with self._lock:
                 self.robot.step()
             return
         if fault is not None and fault.kind == "ipoc_jump" and fault.at_cycle == self.cycles:
             self.ipoc += 10_000_000
-        telegram = (
-            GARBAGE[self.cycles % len(GARBAGE)]
-            if fault is not None and fault.kind == "garbage"
-            else self._telegram()
-        )
-        reply = self._exchange(telegram, deadline)
+        garbage = fault is not None and fault.kind == "garbage"
+        telegram = GARBAGE[self.cycles % len(GARBAGE)] if garbage else self._telegram()
+        self._woke_late = False
+        reply = self._exchange(telegram, deadline, wellformed=not garbage)
         correction = self._valid(reply)
         if correction is None:
-            self._no_reply()
+            # a garbage telegram gets no valid answer by design: not the daemon's lateness
+            self._no_reply(late=not garbage and reply is None)
         else:
+            if self._woke_late or self._sent_at > deadline - self.config.cycle / 2:
+                self.own_late_cycles += 1
             self.faulty_in_row = 0
             self.replies_applied += 1
             self._apply(correction)
@@ -263,9 +285,9 @@ class SimulatedRsiRobot:
             self._offset = correction
         self.robot.move_to(self.rsi_on_pose + self._offset)
 
-    def _no_reply(self) -> None:
+    def _no_reply(self, late: bool) -> None:
         self.delay += 1
-        self.late_replies += 1
+        self.late_replies += late
         self.faulty_in_row += 1
         if self.config.holdon and self.config.mode == "relative":
             self._apply(self._last_increment)  # HOLDON: the robot keeps going
@@ -273,45 +295,60 @@ class SimulatedRsiRobot:
             self.broke_off = True  # "RSI stopped" (KSS29002)
 
     # transport -------------------------------------------------------------------------
-    def _exchange(self, telegram: bytes, deadline: float) -> bytes | None:
+    def _exchange(self, telegram: bytes, deadline: float, wellformed: bool) -> bytes | None:
         try:
             sock = self._socket()
             if sock is None:
                 return None
+            self._sent_at = time.monotonic()
+            sock.settimeout(self.config.cycle)
             if self.config.transport == "udp":
                 sock.sendto(telegram, (self.config.host, self.config.port))
             else:
                 sock.sendall(telegram)
+            self.telegrams_sent += wellformed
             return self._receive(sock, deadline)
         except OSError:
             self._close()
             return None
 
     def _receive(self, sock: socket.socket, deadline: float) -> bytes | None:
-        """The reply to this cycle's telegram, if it comes before the deadline; replies to
-        earlier cycles (late ones) are dropped on the way."""
+        """The reply to this cycle's telegram if it reached this host inside the daemon's
+        cycle (from our send, so that a telegram we sent late does not shorten its time);
+        replies to earlier cycles (late ones) are dropped on the way. Past the deadline one
+        last non-blocking read takes what is already in the socket."""
         wanted = f"<IPOC>{self.ipoc}</IPOC>".encode()
+        budget = max(deadline, self._sent_at + self.config.cycle)
         while True:
             if self.config.transport == "tcp":
                 while (end := self._rx.find(b"</Sen>")) >= 0:
                     reply, self._rx = self._rx[: end + 6], self._rx[end + 6 :]
                     if wanted in reply:
-                        return reply
-            left = deadline - time.monotonic()
+                        return reply if self._rx_arrival <= budget else None
+            left = budget - time.monotonic()
             if left <= 0:
-                return None
-            sock.settimeout(left)
+                self._woke_late = left < -self.config.cycle / 4
+                sock.settimeout(0)  # the final look: only what has arrived already
+            else:
+                sock.settimeout(left)
             try:
-                data = sock.recv(65536)
-            except TimeoutError:
+                data, arrival = _recv_stamped(sock)
+            except (TimeoutError, BlockingIOError):
                 return None
             if self.config.transport == "udp":
                 if wanted in data:
-                    return data
+                    return data if arrival <= budget else None
                 continue
             if not data:
                 raise ConnectionResetError
             self._rx += data
+            self._rx_arrival = arrival
+
+    def _open_stamped(self, sock: socket.socket) -> socket.socket:
+        if sys.platform.startswith("linux"):
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMP, 1)
+        return sock
 
     def _socket(self) -> socket.socket | None:
         if self._sock is not None:
@@ -323,8 +360,8 @@ class SimulatedRsiRobot:
         else:
             sock = socket.create_connection((self.config.host, self.config.port), timeout=0.05)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._rx = b""
-        self._sock = sock
+            self._rx, self._rx_arrival = b"", 0.0
+        self._sock = self._open_stamped(sock)
         return sock
 
     def _close(self) -> None:
@@ -332,3 +369,18 @@ class SimulatedRsiRobot:
             with contextlib.suppress(OSError):
                 self._sock.close()
             self._sock = None
+
+
+SO_TIMESTAMP = 29  # Linux: the receive time of each datagram / TCP read, CLOCK_REALTIME
+
+
+def _recv_stamped(sock: socket.socket) -> tuple[bytes, float]:
+    """Data and the monotonic time at which the kernel received it (the read time where
+    the kernel gives no timestamp)."""
+    data, ancillary, _flags, _addr = sock.recvmsg(65536, 64)
+    now_mono, now_real = time.monotonic(), time.time()
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMP and len(payload) >= 16:
+            seconds, micros = struct.unpack("qq", payload[:16])
+            return data, now_mono - max(0.0, now_real - (seconds + micros / 1e6))
+    return data, now_mono

@@ -14,6 +14,7 @@ from drivers.kuka_rsi.process import LinkError, RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import Fault, RobotLinkConfig, SimulatedRsiRobot
+from tests.realtime import measure_floor
 from tests.rsipi_peer import needs_rsipi, start_emulator, stop_emulator
 
 ENVELOPE = (2.0, 2.0, 2.0, 0.2, 0.2, 0.2)
@@ -32,29 +33,64 @@ def _robot(link, transport="udp", mode="relative", **kw) -> SimulatedRsiRobot:
     return SimulatedRsiRobot(config, physics)
 
 
-def _hold(link, target, seconds: float) -> None:
-    """The daemon's control loop: a fresh target every 10 ms."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+def _hold(link, target, until, timeout: float = 30.0) -> None:
+    """The daemon's control loop: a fresh target every 10 ms, ``until`` a condition holds (a
+    condition, not a duration: a busy machine only takes longer)."""
+    end = time.monotonic() + timeout
+    while not until():
+        assert time.monotonic() < end, f"{until.__doc__ or until} did not happen"
         link.set_target(target)
         time.sleep(0.01)
 
 
+def _until(condition, timeout: float = 30.0) -> None:
+    end = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < end, f"{condition.__doc__ or condition} did not happen"
+        time.sleep(0.01)
+
+
+def _cycles(robot, count: int):
+    """``count`` cycles of the robot's clock from now (the ones it skipped while stalled
+    count: its clock did not stop)."""
+    start = robot.cycles + robot.skipped_cycles
+    return lambda: robot.cycles + robot.skipped_cycles >= start + count
+
+
+@pytest.mark.realtime
 @pytest.mark.parametrize("transport", ["udp", "tcp"])
 def test_a_ramp_ends_at_the_same_pose_in_relative_and_absolute_mode(transport):
     finals = {}
     for mode in ("relative", "absolute"):
         with _link(transport, mode) as link, _robot(link, transport, mode) as robot:
-            _hold(link, TARGET, 0.6)  # 1.2 mm at 0.02 mm per cycle: 60 cycles
+
+            def arrived():
+                """the robot at the target"""
+                offset = robot.robot.reported_pose() - robot.rsi_on_pose
+                return np.allclose(offset, TARGET, atol=1e-3)
+
+            _hold(link, TARGET, arrived)  # 1.2 mm at 0.02 mm per cycle: 60 cycles or more
             link.stop_motion()
-            time.sleep(0.1)
+            _until(_cycles(robot, 25))
+            assert link.state().link == "linked"
+            robot.stop()  # from here every telegram it sent is in the link's counters
+
+            def counted():
+                """every telegram counted by the link"""
+                return link.state().counters["telegrams"] == robot.telegrams_sent
+
+            _until(counted)
             state = link.state()
             finals[mode] = robot.robot.reported_pose() - robot.rsi_on_pose
-            assert state.link == "linked"
-            assert state.counters["bad_telegrams"] == 0 and robot.late_replies <= 2
+            assert state.counters["bad_telegrams"] == 0
             np.testing.assert_allclose(state.total, TARGET, atol=1e-9)
             assert state.rist[0] == pytest.approx(robot.robot.reported_pose()[0], abs=0.05)
-            assert state.counters["replies"] > 100 and len(link.latencies()) > 100
+            # every telegram answered, every answer's latency recorded
+            assert state.counters["replies"] == robot.telegrams_sent > 60
+            assert len(link.latencies()) == robot.telegrams_sent
+            # late replies: no more than a minimal echo has on this machine right now
+            floor = measure_floor(transport, cycle=0.004)
+            assert robot.late_replies <= floor.late_bar(robot.telegrams_sent), floor
     np.testing.assert_allclose(finals["relative"], TARGET, atol=1e-3)
     np.testing.assert_allclose(finals["absolute"], finals["relative"], atol=1e-3)
 
@@ -62,7 +98,7 @@ def test_a_ramp_ends_at_the_same_pose_in_relative_and_absolute_mode(transport):
 def test_faults_keep_the_endpoint_alive_and_the_robot_still():
     faults = [Fault("garbage", 80, 20), Fault("pause", 140, 15), Fault("ipoc_jump", 200, 1)]
     with _link() as link, _robot(link, faults=faults) as robot:
-        _hold(link, TARGET, 1.2)
+        _hold(link, TARGET, lambda: robot.cycles > 260)  # past the last fault
         state = link.state()
         assert link.alive and not robot.broke_off
         assert state.link == "linked"
@@ -70,7 +106,10 @@ def test_faults_keep_the_endpoint_alive_and_the_robot_still():
         assert counters["bad_telegrams"] >= 15  # the garbage burst
         # the pause, seen by the watchdog (a loaded machine may stall the stand-in, too)
         assert counters["links_lost"] >= 1
-        assert counters["ipoc_jumps"] == 1 and counters["missed_cycles"] < 50
+        # IPOC gaps: the pause's cycles and those the stand-in skipped while stalled, no more;
+        # jumps: ours, and one per stall of the stand-in (it then sends at once, IPOC ahead)
+        assert 1 <= counters["ipoc_jumps"] <= 1 + robot.stalls, robot.stalls
+        assert counters["missed_cycles"] <= faults[1].cycles + robot.skipped_cycles
         # the target had been reached before the faults: nothing moved the robot further
         offset = robot.robot.reported_pose() - robot.rsi_on_pose
         np.testing.assert_allclose(offset, TARGET, atol=1e-3)
@@ -79,10 +118,13 @@ def test_faults_keep_the_endpoint_alive_and_the_robot_still():
 
 def test_a_silent_controller_sends_zero_increments():
     with _link(stale_after=0.05) as link, _robot(link) as robot:
-        _hold(link, TARGET, 0.1)  # about 40 cycles of 0.02 mm: X gets about halfway
-        time.sleep(0.5)  # the control loop hangs: targets go stale
+        started = time.monotonic()
+        _hold(link, TARGET, lambda: time.monotonic() > started + 0.1)
+        # the control loop hangs: its targets go stale after 0.05 s (on the link's clock,
+        # which the robot's follows), and the robot has come to rest well within 0.5 s
+        _until(_cycles(robot, 125))
         moved = robot.robot.reported_pose() - robot.rsi_on_pose
-        time.sleep(0.2)
+        _until(_cycles(robot, 50))
         still = robot.robot.reported_pose() - robot.rsi_on_pose
         np.testing.assert_allclose(still, moved, atol=1e-12)
         assert moved[0] < TARGET[0] - 0.02  # X stopped short of its target, and stays
@@ -90,12 +132,13 @@ def test_a_silent_controller_sends_zero_increments():
 
 def test_tcp_refuses_a_second_robot_and_takes_the_first_back_after_a_disconnect():
     with _link("tcp") as link, _robot(link, "tcp", faults=[Fault("disconnect", 60, 10)]) as robot:
-        time.sleep(0.15)
+        _until(lambda: link.state().link == "linked")  # the robot holds the connection
         intruder = socket.create_connection(("127.0.0.1", link.port), timeout=1)
         intruder.settimeout(1)
         assert intruder.recv(10) == b""  # closed on us
         intruder.close()
-        _hold(link, TARGET, 0.5)
+        _hold(link, TARGET, lambda: robot.cycles > 100)  # past the disconnect
+        _until(lambda: link.state().link == "linked")
         state = link.state()
         assert state.counters["refused_connections"] == 1
         assert state.link == "linked" and not robot.broke_off
@@ -104,8 +147,15 @@ def test_tcp_refuses_a_second_robot_and_takes_the_first_back_after_a_disconnect(
 
 def test_udp_answers_only_the_configured_robot():
     with _link() as link, _robot(link, source_address="127.0.0.2", timeout=30) as robot:
-        time.sleep(0.3)
-        assert link.state().counters["foreign_datagrams"] > 20
+        _until(lambda: robot.broke_off)  # 30 cycles without a reply: RSI broke off
+        robot.stop()
+
+        def counted():
+            """every telegram counted as foreign"""
+            return link.state().counters["foreign_datagrams"] == robot.telegrams_sent
+
+        _until(counted)
+        assert robot.telegrams_sent == 30
         assert link.state().counters["replies"] == 0 and robot.replies_applied == 0
 
 
