@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -14,7 +16,7 @@ from drivers.kuka_rsi.process import LinkError, RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import Fault, RobotLinkConfig, SimulatedRsiRobot
-from tests.realtime import measure_floor
+from tests.realtime import REPO, measure_floor
 from tests.rsipi_peer import needs_rsipi, start_emulator, stop_emulator
 
 ENVELOPE = (2.0, 2.0, 2.0, 0.2, 0.2, 0.2)
@@ -182,20 +184,55 @@ RSIPI_CONFIG = """<ROOT><CONFIG><IP_NUMBER>127.0.0.1</IP_NUMBER><PORT>{port}</PO
 """
 
 
+def _faulty_packets(output: str) -> int:
+    lines = [line for line in output.splitlines() if line.startswith("Faulty packets")]
+    assert lines, output
+    return int(lines[0].split()[2])
+
+
+def _emulator_against_echo(tmp_path, seconds: float) -> int:
+    """The emulator's faulty packets against a minimal echo (tests/realtime.py) for as long
+    as it ran against the link: what the machine costs it right now."""
+    echo = subprocess.Popen(
+        [sys.executable, "-m", "tests.realtime", "udp"],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        config = tmp_path / "echo" / "RSI_EthernetConfig.xml"
+        config.parent.mkdir()
+        config.write_text(RSIPI_CONFIG.format(port=int(echo.stdout.readline())))
+        emulator = start_emulator(config, config.parent)
+        try:
+            time.sleep(seconds)  # a duration to match, not a figure to judge
+        finally:
+            output = stop_emulator(emulator)
+    finally:
+        echo.stdin.close()
+        echo.wait(10)
+        echo.stdout.close()
+    return _faulty_packets(output)
+
+
+@pytest.mark.realtime
 @needs_rsipi
 def test_the_rsipi_robot_emulator_runs_against_our_endpoint(tmp_path):
     with _link() as link:
         config = tmp_path / "RSI_EthernetConfig.xml"
         config.write_text(RSIPI_CONFIG.format(port=link.port))
+        started = time.monotonic()
         emulator = start_emulator(config, tmp_path)
         try:
-            deadline = time.monotonic() + 20
+            deadline = time.monotonic() + 60
             while link.state().counters["telegrams"] < 400 and time.monotonic() < deadline:
                 assert emulator.poll() is None, emulator.stdout.read()
                 link.set_target([0.3, 0, 0, 0, 0, 0])
                 time.sleep(0.02)
         finally:
             output = stop_emulator(emulator)
+        took = time.monotonic() - started
         state = link.state()
         assert state.counters["telegrams"] >= 400, output
         assert "BROKE OFF" not in output, output
@@ -203,9 +240,10 @@ def test_the_rsipi_robot_emulator_runs_against_our_endpoint(tmp_path):
         # the emulator applied our increments: its RIst (which starts at 0) moved by them
         assert state.total[0] == pytest.approx(0.3)
         # (relative mode: an increment whose reply came late is one the emulator never
-        # applied, so on a loaded machine RIst may lag by a few 0.02 mm steps)
-        assert state.rist[0] == pytest.approx(0.3, abs=0.061)
-        # late replies happen on a loaded machine (the emulator is not real-time); they
-        # must stay far from its Timeout budget of 100
-        faulty = [line for line in output.splitlines() if line.startswith("Faulty packets")]
-        assert faulty and int(faulty[0].split()[2]) < 50, output
+        # applied, so RIst may lag by one 0.02 mm step per faulty packet)
+        faulty = _faulty_packets(output)
+        assert state.rist[0] == pytest.approx(0.3, abs=0.02 * faulty + 1e-3)
+    # late replies happen on a loaded machine (the emulator is not real-time): no more
+    # than against a minimal echo under the same conditions
+    floor = _emulator_against_echo(tmp_path, took)
+    assert faulty <= 3 * (floor + 1), (output, floor)
