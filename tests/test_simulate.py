@@ -15,13 +15,16 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 
-from vsd.cell.simulation import Simulation, run
+from tests.realtime import measure_floor
+from vsd.cell.simulation import CONFIG, Simulation, run
 from vsd.cell.states import FAULT, READY, TransitionRefusedError
 from vsd.cli.main import main
 from vsd.config import load_config
 from vsd.daemon import rsi_robot
 from vsd.daemon.cell import CellDaemon
+from vsd.daemon.training import ROW_EVERY
 from vsd.model_store import ModelStore
 
 
@@ -29,11 +32,24 @@ def _quiet(_text: str) -> None:
     pass
 
 
+def _training_motion_s() -> float:
+    """The shortest time the training's moves can take: each leg's length at its speed."""
+    training = yaml.safe_load(CONFIG.read_text())["training"]
+    legs = [a for a in training["range"].values() for a in (a, 2 * a, a)]
+    return sum(legs) / training["speeds"][0]
+
+
+@pytest.mark.realtime
 def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, capsys):
     args = ["simulate", "--cycles", "2", "--seed", "3", "--storage", str(tmp_path), "--json"]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)  # stdout is the JSON object alone
-    assert out["training"]["samples"] > 500 and out["training"]["duration_s"] > 1
+    # the moves take their time whatever the machine does; a trace row at most every
+    # ROW_EVERY of the robot's clock, and more than the standstill samples
+    training = out["training"]
+    assert training["duration_s"] > _training_motion_s()
+    nominal = yaml.safe_load(CONFIG.read_text())["training"]["nominal_samples"]
+    assert nominal < training["samples"] <= training["duration_s"] / ROW_EVERY
     ident = out["identification"]
     assert ident["dofs"] == ["X", "Y", "Z"] and min(ident["cod"]) > 0.98
     assert len(ident["signals"]) == 6 and ident["condition"] < 10
@@ -44,7 +60,10 @@ def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, 
         assert len(cycle["offset"]) == 3 and cycle["steps"] >= 1
     link = out["link"]
     assert link["kind"] == "rsi-udp" and link["telegrams"] > 1000
-    assert link["reply_latency_p99_s"] < 0.004  # inside the cycle
+    # inside the cycle, on top of what a minimal echo costs this machine right now
+    floor = measure_floor("udp", cycle=0.004)
+    assert link["reply_latency_p99_s"] < floor.latency_bar(0.99, 0.004), floor
+    assert link["late"] <= floor.late_bar(link["telegrams"]), floor
     # every job (training + 2 corrections) ended with the daemon's Stop: the exported KR C4
     # program's RSI_MOVECORR returns there
     assert link["jobs"] == 3 and link["jobs_ended_by_stop"] == 3
