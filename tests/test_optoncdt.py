@@ -84,6 +84,78 @@ def test_ild1402_resynchronises_after_garbage_and_splits_replies(values, junk, s
     assert got[-len(values) :] == values or got[-(len(values) - 1) :] == values[1:]
 
 
+def _feed_split(decoder, stream: bytes, split: int):
+    got, replies = [], []
+    for i in range(0, len(stream), split):
+        v, r = decoder.feed(stream[i : i + split])
+        got += v
+        replies += r
+    return got, replies
+
+
+def test_ild1402_an_ild1_inside_garbage_does_not_hold_the_values():
+    # the reproducer: "ILD1" in line noise used to hold every value after it until
+    # a terminator or 4 KiB arrived (1.4 s of data at 1.5 kHz)
+    values = list(range(100, 1100))
+    decoder = p.Ild1402Decoder()
+    got, replies = _feed_split(
+        decoder, b"\x13ILD1\x07" + b"".join(p.ild1402_encode(v) for v in values), 2
+    )
+    assert got == values and replies == []
+    assert decoder.framing_errors == 6  # the noise, byte by byte
+    # a header that fits ("ILD1", 0xA0, a code, a count) is disproved by the first H byte
+    got, _ = p.Ild1402Decoder().feed(b"ILD1\xa0\x49\x00\x02MR" + p.ild1402_encode(777))
+    assert got[-1] == 777
+
+
+VALUES_1402 = st.lists(st.integers(0, 16383), min_size=1, max_size=40)
+
+
+@given(st.binary(max_size=80), VALUES_1402, st.integers(1, 9))
+def test_ild1402_a_valid_value_after_any_garbage_is_decoded(junk, values, split):
+    # at the latest when the next value begins: garbage ending in "ILD1" 0xA0 and a value
+    # whose bytes fit a reply header's next two ("SET_BAUDRATE" 0x80, count 0x00) is
+    # disproved by the following H byte
+    decoder = p.Ild1402Decoder()
+    stream = junk + b"".join(p.ild1402_encode(v) for v in values) + b"\x80"
+    got, _ = _feed_split(decoder, stream, split)
+    assert got[-len(values) :] == values
+    assert len(decoder._reply) <= p.MAX_REPLY
+
+
+@given(st.binary(max_size=80), st.lists(st.integers(0, 262143), min_size=1, max_size=40))
+def test_ild1320_a_valid_value_after_any_garbage_is_decoded(junk, values):
+    decoder = p.Ild1320Decoder()
+    got, _ = decoder.feed(junk + b"".join(p.ild1320_encode(v) for v in values))
+    assert got[-len(values) :] == values
+
+
+@given(st.lists(st.integers(0, 262143), max_size=30), st.integers(0, 30), st.integers(1, 9))
+def test_ild1320_values_streamed_amid_a_reply_are_decoded(values, where, split):
+    # a sensor that still streams while it answers (reconnecting to a running sensor)
+    text = b"Name: ILD1320-50\r\nMeasuring range: 50 mm\r\n->"
+    encoded = [p.ild1320_encode(v) for v in values]
+    stream = b"".join(encoded[:where]) + text[:20] + b"".join(encoded[where:]) + text[20:]
+    decoder = p.Ild1320Decoder()
+    decoder.expect_reply()
+    got, replies = _feed_split(decoder, stream, split)
+    assert got == values and replies == [text]
+    assert decoder.framing_errors == 0 and decoder.awaiting == 0
+
+
+@pytest.mark.parametrize("decoder", [p.Ild1402Decoder, p.Ild1320Decoder])
+@given(st.lists(st.binary(max_size=60), max_size=8), st.booleans())
+def test_decoders_take_any_bytes_in_any_pieces(decoder, pieces, awaiting):
+    d = decoder()
+    if awaiting and decoder is p.Ild1320Decoder:
+        d.expect_reply()
+    for piece in pieces:
+        values, replies = d.feed(piece)  # never raises
+        assert all(isinstance(v, int) for v in values)
+        assert all(isinstance(r, bytes) for r in replies)
+    assert len(d._reply) <= max(p.MAX_REPLY, p.MAX_TEXT_REPLY)
+
+
 def _source(t: float) -> float:
     return 65.0 + 2.0 * math.sin(2 * math.pi * t)
 

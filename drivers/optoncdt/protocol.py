@@ -1,6 +1,6 @@
 """optoNCDT serial protocol, sans-IO: measured values out of a byte stream, commands in.
 
-Two families (docs/protocols/optoncdt.md):
+Two families (facts from the vendors' manuals):
 
 - ILD1402 (and ILD1401 mode): 2 bytes per 14-bit value, H = 1 D13..D7, L = 0 D6..D0;
   binary command packets "+++\\r" "ILD1" word…; replies "ILD1" 0xA0… data "  \\r\\n".
@@ -8,8 +8,22 @@ Two families (docs/protocols/optoncdt.md):
   ASCII commands, replies end with the prompt "->".
 
 The decoders resynchronise on the flag bits: a byte that does not fit where it arrives is
-dropped and counted as a framing error. Command replies are cut out of the stream before
-the values are decoded. Buffers are bounded.
+dropped and counted as a framing error, so a valid value after any garbage is decoded.
+
+ILD1402 replies are told from values byte by byte (``REPLY_HEADER``, a table): a reply
+starts at a value boundary with "ILD1", 0xA0, a known command's code, a small word count,
+and carries only bytes with bit 7 clear up to its terminator. The first byte that does not
+fit ends the candidate, and its bytes are read again as values: an "ILD1" inside garbage
+delays values by at most the one byte that disproves it, never until a buffer is full.
+
+ILD1320 replies are expected only after a command was sent (``expect_reply``); a value that
+arrives meanwhile is still decoded (its H byte cannot be ASCII; its L and M bytes are taken
+back out of the reply text).
+
+Errors: feeding bytes to a decoder never raises (garbage is counted in
+``framing_errors``); ``ProtocolError`` (a ValueError) is only raised for local misuse, such
+as building a command that does not exist or encoding a value out of range. Buffers are
+bounded (``MAX_REPLY``, ``MAX_TEXT_REPLY``).
 """
 
 from __future__ import annotations
@@ -40,7 +54,21 @@ COMMANDS_1402 = {
 SCANRATES_1402 = {1500: 0, 1000: 1, 750: 2, 375: 3, 50: 4}
 HEADER_1402 = struct.pack(">II", 0x2B2B2B0D, 0x494C4431)
 REPLY_START, REPLY_END = b"ILD1", b"  \r\n"
-MAX_BUFFER = 4096
+MAX_REPLY = 512  # bytes of a reply, header to terminator: GET_INFO's text is far shorter
+MAX_BUFFER = MAX_REPLY  # the old name
+_CODES = frozenset(code & 0xFF for code in COMMANDS_1402.values())
+# what each byte of a reply's first 8 can be: "ILD1", the command word with bit 31 set
+# (0xA0 = 0x20 | 0x80 for every code), the code, then the word count (2 + data words)
+REPLY_HEADER = (
+    frozenset({0x49}),
+    frozenset({0x4C}),
+    frozenset({0x44}),
+    frozenset({0x31}),
+    frozenset({0xA0}),
+    _CODES,
+    frozenset({0x00}),
+    frozenset(range(2, 18)),
+)
 
 # ILD1320 / ILD1420 ----------------------------------------------------------------------------
 ILD1320_ERRORS = {
@@ -53,6 +81,7 @@ ILD1320_ERRORS = {
     262082: "laser off",
 }
 PROMPT = b"->"
+MAX_TEXT_REPLY = 4096  # bytes of an ASCII reply (GETINFO lists every setting)
 
 
 class ProtocolError(ValueError):
@@ -104,48 +133,54 @@ class Ild1402Decoder:
     """Bytes in; decoded 14-bit values and command replies out."""
 
     def __init__(self):
-        self._buffer = bytearray()
-        self._high: int | None = None
+        self._high: int | None = None  # an H byte waiting for its L byte
+        self._reply = bytearray()  # a reply candidate: what matched REPLY_HEADER so far …
         self.framing_errors = 0
 
     def feed(self, data: bytes) -> tuple[list[int], list[bytes]]:
-        self._buffer += data
         values: list[int] = []
         replies: list[bytes] = []
-        while True:
-            start = self._buffer.find(REPLY_START)
-            if start < 0:
-                # keep a possible beginning of "ILD1" for the next call
-                keep = next((k for k in (3, 2, 1) if self._buffer.endswith(REPLY_START[:k])), 0)
-                self._decode(self._buffer[: len(self._buffer) - keep], values)
-                if self._high is not None:  # the held bytes complete a value: no reply start
-                    self._decode(self._buffer[len(self._buffer) - keep :], values)
-                    keep = 0
-                del self._buffer[: len(self._buffer) - keep]
-                break
-            self._decode(self._buffer[:start], values)
-            end = self._buffer.find(REPLY_END, start + len(REPLY_START))
-            if end < 0:
-                del self._buffer[:start]
-                if len(self._buffer) > MAX_BUFFER:  # a reply that never ends
-                    self.framing_errors += len(self._buffer)
-                    self._buffer.clear()
-                break
-            replies.append(bytes(self._buffer[start : end + len(REPLY_END)]))
-            del self._buffer[: end + len(REPLY_END)]
+        sources = [iter(data)]  # bytes of a disproved reply are read again first
+        while sources:
+            for byte in sources[-1]:
+                if self._reply or (byte == 0x49 and self._high is None):
+                    again = self._reply_byte(byte, replies)
+                    if again is not None:
+                        self._value_byte(again[0], values)
+                        sources.append(iter(again[1:]))
+                        break
+                else:
+                    self._value_byte(byte, values)
+            else:
+                sources.pop()
         return values, replies
 
-    def _decode(self, chunk, values: list[int]) -> None:
-        for byte in chunk:
-            if byte & 0x80:
-                if self._high is not None:
-                    self.framing_errors += 1  # an H byte not followed by an L byte
-                self._high = byte & 0x7F
-            elif self._high is None:
-                self.framing_errors += 1  # a lone L byte
-            else:
-                values.append((self._high << 7) | byte)
-                self._high = None
+    def _reply_byte(self, byte: int, replies: list[bytes]) -> bytes | None:
+        """One more byte of a reply candidate; the candidate's bytes when it is none."""
+        reply = self._reply
+        reply.append(byte)
+        if len(reply) <= len(REPLY_HEADER):
+            if byte in REPLY_HEADER[len(reply) - 1]:
+                return None
+        elif not byte & 0x80 and len(reply) <= MAX_REPLY:
+            if reply.endswith(REPLY_END):
+                replies.append(bytes(reply))
+                reply.clear()
+            return None
+        again = bytes(reply)
+        reply.clear()
+        return again
+
+    def _value_byte(self, byte: int, values: list[int]) -> None:
+        if byte & 0x80:
+            if self._high is not None:
+                self.framing_errors += 1  # an H byte not followed by an L byte
+            self._high = byte & 0x7F
+        elif self._high is None:
+            self.framing_errors += 1  # a lone L byte
+        else:
+            values.append((self._high << 7) | byte)
+            self._high = None
 
 
 def ild1320_encode(value: int) -> bytes:
@@ -190,13 +225,16 @@ class Ild1320Decoder:
         values: list[int] = []
         replies: list[bytes] = []
         for byte in data:
+            if self.awaiting and byte & 0x80:
+                self._value_in_reply(byte, values)
+                continue
             if self.awaiting:
                 self._reply.append(byte)
                 if self._reply.endswith(PROMPT):
                     replies.append(bytes(self._reply))
                     self._reply.clear()
                     self.awaiting -= 1
-                elif len(self._reply) > MAX_BUFFER:
+                elif len(self._reply) > MAX_TEXT_REPLY:
                     self.framing_errors += len(self._reply)
                     self._reply.clear()
                     self.awaiting = 0
@@ -216,14 +254,23 @@ class Ild1320Decoder:
                 if self._low is None or self._mid is None:
                     self.framing_errors += 1
                 else:
-                    values.append(
-                        self._low
-                        | self._mid << 6
-                        | (byte & 0x0F) << 12
-                        | ((byte >> 4) & 0x03) << 16
-                    )
+                    values.append(self._low | self._mid << 6 | self._high_bits(byte))
                 self._low = self._mid = None
         return values, replies
+
+    def _value_in_reply(self, high: int, values: list[int]) -> None:
+        """An H byte while a reply is expected: a value streamed amid the reply, whose L and
+        M bytes are the reply's last two (ASCII has no byte with bit 7 set)."""
+        reply = self._reply
+        if len(reply) >= 2 and reply[-2] >> 6 == 0 and reply[-1] >> 6 == 1:
+            values.append(reply[-2] | (reply[-1] & 0x3F) << 6 | self._high_bits(high))
+            del reply[-2:]
+        else:
+            self.framing_errors += 1
+
+    @staticmethod
+    def _high_bits(byte: int) -> int:
+        return (byte & 0x0F) << 12 | ((byte >> 4) & 0x03) << 16
 
 
 def ild1320_command(text: str) -> bytes:
