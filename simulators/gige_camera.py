@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.gige import gvcp, gvsp
+from drivers.gige import gvcp, gvsp, pixels
 
 XML_ADDRESS = 0x100000
 REG = {
@@ -75,6 +75,15 @@ XML = (
     "Unsigned</Sign><Endianess>BigEndian</Endianess></IntReg>"
     '<Port Name="Device" NameSpace="Standard"/></RegisterDescription>'
 ).encode()
+
+
+def _in_format(image: np.ndarray, code: int) -> np.ndarray:
+    """The source image at the pixel depth of ``code`` (8-bit sources are scaled up, as a
+    sensor read out at more bits would give them)."""
+    bits = pixels.pixel_format(code).bits
+    if image.dtype == np.uint8:
+        return image if bits == 8 else image.astype(np.uint16) << (bits - 8)
+    return (image >> (16 - bits)).astype(np.uint8 if bits == 8 else np.uint16)
 
 
 @dataclass
@@ -269,6 +278,8 @@ class GigECameraSimulator:
             return 0x8004
         if address not in self.registers:
             return 0x8003
+        if address == REG["PixelFormat"] and value not in pixels.FORMATS:
+            return 0x8002  # a format this camera cannot send
         self.registers[address] = value
         return 0
 
@@ -298,7 +309,10 @@ class GigECameraSimulator:
             self._block = self._block % 0xFFFF + 1
             image = np.ascontiguousarray(self.source(time.monotonic() - self._start))
             stamp = int((time.monotonic() - self._start) * 1e9)
-            packets = gvsp.frame_packets(self._block, image, stamp, r[gvcp.SCPS0] & 0xFFFF)
+            code = r[REG["PixelFormat"]]
+            packets = gvsp.frame_packets(
+                self._block, _in_format(image, code), stamp, r[gvcp.SCPS0] & 0xFFFF, code
+            )
             self._history[self._block] = packets
             while len(self._history) > 16:
                 self._history.popitem(last=False)

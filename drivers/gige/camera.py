@@ -17,8 +17,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from drivers.gige import gvcp, gvsp
-from drivers.gige.genicam import GenICam, parse_url, unpack
+from drivers.gige import gvcp, gvsp, pixels
+from drivers.gige.genicam import GenICam, GenICamError, parse_url, unpack
 from drivers.sensor import DriverError, Sample, SensorDriver
 
 
@@ -138,6 +138,29 @@ def _discovered(address: str, payload: bytes) -> Discovered:
 
 
 RECEIVE_BUFFER = 16 * 1024 * 1024  # bytes: about 0.13 s of a 1 Gbit/s stream
+MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over GVCP
+
+
+@dataclass
+class StreamCounts:
+    """What became of the frames the camera sent (see ``drivers.gige.gvsp``)."""
+
+    frames: int = 0  # complete
+    skipped: int = 0  # no packet of the block arrived (block-id gap)
+    leaderless: int = 0  # packets, but never the leader
+    incomplete: int = 0  # leader, but not every packet before the resend timeout
+    refused: int = 0  # another format or size than the camera was set to
+    resent: int = 0  # packets that came again after a PACKETRESEND
+    resend_requests: int = 0
+    malformed: int = 0  # datagrams that are not GVSP
+    foreign: int = 0  # datagrams from another address than the camera's
+
+    @property
+    def lost(self) -> int:
+        return self.skipped + self.leaderless + self.incomplete + self.refused
+
+
+_ASSEMBLER_COUNTS = ("frames", "skipped", "leaderless", "incomplete", "refused", "resent")
 
 
 class GigECamera(SensorDriver):
@@ -153,32 +176,57 @@ class GigECamera(SensorDriver):
         packet_size: int = 1500,
         width: int | None = None,
         height: int | None = None,
+        pixel_format: str | None = None,
         frame_timeout: float = 0.2,
         local_address: str = "127.0.0.1",
         **kw,
     ):
         super().__init__(name, rate, **kw)
+        if pixel_format is not None and pixel_format not in pixels.BY_NAME:
+            raise ValueError(
+                f"camera {name!r}: pixel format {pixel_format!r} is not one of "
+                f"{', '.join(pixels.BY_NAME)}"
+            )
         self.host, self.port, self.packet_size = host, port, packet_size
         self.width, self.height, self.frame_timeout = width, height, frame_timeout
+        self.pixel_format = pixel_format
         self.local_address = local_address
         self.model = ""
         self.features: GenICam | None = None
         self.tick_frequency = 1.0
-        self.incomplete = 0
-        self.resend_requests = 0
+        self.stream = StreamCounts()  # over all connections
+        self.expect = gvsp.Expect()
         self.receive_buffer = 0  # bytes the kernel granted the stream socket
+        self._address = ""  # the camera's IP: stream packets from elsewhere are dropped
         self._control: _Control | None = None
         self._heartbeat: asyncio.Task | None = None
         self._stream_socket: socket.socket | None = None
         self._receiver: threading.Thread | None = None
         self._running = threading.Event()
 
+    @property
+    def incomplete(self) -> int:
+        return self.stream.incomplete
+
+    @property
+    def resend_requests(self) -> int:
+        return self.stream.resend_requests
+
+    def stream_counts(self) -> dict[str, int]:
+        """The stream's frame accounting for reports and metrics."""
+        counts = {name: getattr(self.stream, name) for name in StreamCounts.__dataclass_fields__}
+        counts["lost"] = self.stream.lost
+        return counts
+
     # control ---------------------------------------------------------------------------
     async def read_register(self, address: int) -> int:
         ack = await self._control.request(
             gvcp.READREG, gvcp.readreg([address]), what=f"READREG {address:#x}"
         )
-        return gvcp.words(ack.payload)[0]
+        values = gvcp.words(ack.payload)
+        if len(values) != 1:
+            raise gvcp.GvcpFormatError(f"READREG {address:#x}: {len(values)} values in the ack")
+        return values[0]
 
     async def write_register(self, address: int, value: int) -> None:
         await self._control.request(
@@ -189,12 +237,11 @@ class GigECamera(SensorDriver):
         out = bytearray()
         while len(out) < size:
             count = min(gvcp.MAX_MEMORY_READ, -(-(size - len(out)) // 4) * 4)
+            at = address + len(out)
             ack = await self._control.request(
-                gvcp.READMEM,
-                gvcp.readmem(address + len(out), count),
-                what=f"READMEM {address + len(out):#x}",
+                gvcp.READMEM, gvcp.readmem(at, count), what=f"READMEM {at:#x}"
             )
-            out += ack.payload[4:]
+            out += gvcp.memory(ack.payload, at, count)
         return bytes(out[:size])
 
     async def write_memory(self, address: int, data: bytes) -> None:
@@ -206,7 +253,16 @@ class GigECamera(SensorDriver):
                 what=f"WRITEMEM {address + offset:#x}",
             )
 
-    async def set_feature(self, name: str, value: int) -> None:
+    async def get_feature(self, name: str) -> int:
+        register = self.features.register(name)
+        return await self.read_register(register.address)
+
+    async def set_feature(self, name: str, value: int | str) -> None:
+        if isinstance(value, str):
+            entries = self.features.enum_entries(name)
+            if value not in entries:
+                raise GenICamError(f"{name} has no entry {value!r} (has {', '.join(entries)})")
+            value = entries[value]
         register = self.features.register(name)
         await self.write_register(register.address, value)
 
@@ -216,30 +272,59 @@ class GigECamera(SensorDriver):
 
     async def _connect(self) -> None:
         loop = asyncio.get_running_loop()
+        infos = await loop.getaddrinfo(self.host, self.port, family=socket.AF_INET)
+        self._address = infos[0][4][0]
         _, self._control = await loop.create_datagram_endpoint(
-            _Control, remote_addr=(self.host, self.port)
+            _Control, remote_addr=(self._address, self.port)
         )
         self.model = (await self.read_memory(gvcp.MODEL, 32)).split(b"\0")[0].decode("latin-1")
         url = (await self.read_memory(gvcp.FIRST_URL, 512)).split(b"\0")[0].decode("latin-1")
         name, address, size = parse_url(url)
+        if size > MAX_XML:
+            raise GenICamError(f"the camera announces a GenICam file of {size} bytes")
         self.features = GenICam(unpack(name, await self.read_memory(address, size)))
-        await self.write_register(gvcp.CCP, 2)  # take control
+        try:
+            await self.write_register(gvcp.CCP, 2)  # take control
+        except gvcp.GvcpStatusError as exc:
+            if exc.status != gvcp.ACCESS_DENIED:
+                raise
+            raise gvcp.GvcpStatusError(
+                exc.status,
+                f"camera {self._address}: another application has control (CCP)",
+            ) from None
         timeout_ms = await self.read_register(gvcp.HEARTBEAT_TIMEOUT)
         self._heartbeat = asyncio.create_task(self._beat(max(timeout_ms, 200) / 2000))
         high = await self.read_register(gvcp.TICK_HIGH)
         low = await self.read_register(gvcp.TICK_LOW)
         self.tick_frequency = float((high << 32) | low) or 1.0
         capability = await self.read_register(gvcp.GVCP_CAPABILITY)
-        self._open_stream(loop, resend=bool(capability & gvcp.CAPABILITY_RESEND))
+        self._open_stream()
         await self.write_register(gvcp.SCPS0, self.packet_size)
         await self.write_register(gvcp.SCP0, self._stream_socket.getsockname()[1])
         ip = struct.unpack(">I", socket.inet_aton(self.local_address))[0]
         await self.write_register(gvcp.SCDA0, ip)
+        await self._configure()
+        self._start_receiver(loop, resend=bool(capability & gvcp.CAPABILITY_RESEND))
+        await self.command("AcquisitionStart")
+
+    async def _configure(self) -> None:
+        """Set what the configuration asks for, then read back what the camera will send:
+        frames in any other format or size are refused."""
+        if self.pixel_format:
+            await self.set_feature("PixelFormat", self.pixel_format)
         if self.width:
             await self.set_feature("Width", self.width)
         if self.height:
             await self.set_feature("Height", self.height)
-        await self.command("AcquisitionStart")
+        code = await self.get_feature("PixelFormat")
+        if code not in pixels.FORMATS:
+            raise DriverError(
+                f"camera {self._address} sends pixel format {code:#010x}; vsd decodes "
+                f"{', '.join(pixels.BY_NAME)} (set pixel_format)"
+            )
+        self.expect = gvsp.Expect(
+            code, await self.get_feature("Width"), await self.get_feature("Height")
+        )
 
     async def _beat(self, period: float) -> None:
         while True:
@@ -256,7 +341,7 @@ class GigECamera(SensorDriver):
             f"{RECEIVE_BUFFER // 1024} KiB: raise net.core.rmem_max (etc/sysctl.d/60-vsd.conf)"
         )
 
-    def _open_stream(self, loop, resend: bool) -> None:
+    def _open_stream(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         # the kernel caps it at net.core.rmem_max (and reports double what it granted):
@@ -267,8 +352,17 @@ class GigECamera(SensorDriver):
         sock.bind((self.local_address, 0))
         sock.settimeout(0.02)
         self._stream_socket = sock
+
+    def _start_receiver(self, loop, resend: bool) -> None:
+        e = self.expect
+        assembler = gvsp.FrameAssembler(
+            self.packet_size,
+            self.frame_timeout,
+            resend=resend,
+            max_payload=pixels.pixel_format(e.pixel_format).payload_size(e.width, e.height),
+            expect=e,
+        )
         self._running.set()
-        assembler = gvsp.FrameAssembler(self.packet_size, self.frame_timeout, resend=resend)
         self._receiver = threading.Thread(
             target=self._receive, args=(loop, assembler), name=f"gvsp-{self.name}", daemon=True
         )
@@ -279,10 +373,16 @@ class GigECamera(SensorDriver):
         resend = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         buffer = bytearray(65536)
         view = memoryview(buffer)
+        counts, camera = self.stream, self._address
+        base = {name: getattr(counts, name) for name in _ASSEMBLER_COUNTS}
+        malformed = counts.malformed
         try:
             while self._running.is_set():
                 try:
-                    n = self._stream_socket.recv_into(buffer)
+                    n, (sender, _) = self._stream_socket.recvfrom_into(buffer)
+                    if sender != camera:
+                        counts.foreign += 1
+                        continue
                     events = assembler.feed(bytes(view[:n]), time.monotonic())
                 except TimeoutError:
                     events = []
@@ -293,7 +393,7 @@ class GigECamera(SensorDriver):
                     if isinstance(event, gvsp.Frame):
                         loop.call_soon_threadsafe(self._frame, event)
                     elif isinstance(event, gvsp.Resend):
-                        self.resend_requests += 1
+                        counts.resend_requests += 1
                         packet = gvcp.encode_command(
                             gvcp.PACKETRESEND,
                             1,
@@ -301,8 +401,14 @@ class GigECamera(SensorDriver):
                             0,
                         )
                         resend.sendto(packet, (self.host, self.port))
-                    elif isinstance(event, gvsp.Incomplete):
-                        self.incomplete += 1
+                    else:  # Incomplete or Dropped: a frame that will not come
+                        self.counters.lost += getattr(event, "count", 1)
+                        if isinstance(event, gvsp.Dropped) and "refused" in event.reason:
+                            self.counters.last_error = event.reason
+                if events:
+                    for name in _ASSEMBLER_COUNTS:
+                        setattr(counts, name, base[name] + getattr(assembler, name))
+                counts.malformed = malformed + assembler.malformed
         finally:
             resend.close()
 

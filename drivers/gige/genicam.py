@@ -3,7 +3,14 @@
 Supported nodes: Integer (pValue or constant Value), IntReg / MaskedIntReg (Address,
 Length, Endianess), Command (pValue, CommandValue), Enumeration (pValue, EnumEntry Value).
 Float, SwissKnife, Converter and selectors are not evaluated: a feature built on them is
-reported as unsupported rather than guessed. The XML is parsed with defusedxml.
+reported as unsupported rather than guessed. The XML is parsed with defusedxml (no DTDs,
+no entities). This resolver is the fallback of ``drivers.gige.genapi`` (the EMVA reference
+GenApi), used when the ``genicam`` package cannot load a file.
+
+Errors: ``parse_url``, ``unpack``, ``GenICam(...)`` and every lookup raise only
+``GenICamError`` (a ``drivers.sensor.DriverError`` and a ``ValueError``), on any input: a
+file that does not parse, a zip that is not one, is empty or inflates past ``MAX_INFLATED``,
+a number that is not one.
 """
 
 from __future__ import annotations
@@ -12,14 +19,22 @@ import io
 import re
 import zipfile
 from dataclasses import dataclass
+from xml.etree.ElementTree import ParseError
 
+from defusedxml import DefusedXmlException
 from defusedxml.ElementTree import fromstring
+
+from drivers.sensor import DriverError
 
 _LOCAL = re.compile(r"^local:(?:///)?([^;]+);(?:0x)?([0-9a-f]+);(?:0x)?([0-9a-f]+)$", re.I)
 
 
-class GenICamError(ValueError):
-    """The XML lacks the feature, or builds it from nodes we do not evaluate."""
+MAX_INFLATED = 32 * 1024 * 1024  # bytes: GenICam files of real cameras are under 2 MiB
+
+
+class GenICamError(DriverError, ValueError):
+    """The XML does not parse, lacks the feature, or builds it from nodes we do not
+    evaluate."""
 
 
 @dataclass(frozen=True)
@@ -41,14 +56,48 @@ def parse_url(url: str) -> tuple[str, int, int]:
 def unpack(name: str, data: bytes) -> str:
     """The XML text of a download: a .zip's first file, or the data itself."""
     if name.lower().endswith(".zip"):
-        with zipfile.ZipFile(io.BytesIO(data)) as archive:
-            data = archive.read(archive.namelist()[0])
+        data = _inflate(name, data)
     return data.rstrip(b"\0").decode("utf-8", errors="replace")
+
+
+def _inflate(name: str, data: bytes) -> bytes:
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            members = archive.infolist()
+            if not members:
+                raise GenICamError(f"{name}: the zip is empty")
+            # the sizes in the directory may lie: read in pieces and stop at the bound
+            with archive.open(members[0]) as member:
+                out = member.read(MAX_INFLATED + 1)
+    except GenICamError:
+        raise
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, OSError) as exc:
+        raise GenICamError(f"{name}: not a readable zip ({exc})") from None
+    except (ValueError, EOFError, RuntimeError) as exc:  # zlib errors, encrypted members
+        raise GenICamError(f"{name}: not a readable zip ({exc})") from None
+    if len(out) > MAX_INFLATED:
+        raise GenICamError(f"{name}: inflates to more than {MAX_INFLATED} bytes")
+    return out
+
+
+def number(text: str | None, where: str, default: int | None = None) -> int:
+    """An integer of the XML (decimal or 0x hex), or ``GenICamError`` naming the node."""
+    if text is None:
+        if default is None:
+            raise GenICamError(f"{where}: missing")
+        return default
+    try:
+        return int(text, 0)
+    except ValueError:
+        raise GenICamError(f"{where}: {text[:40]!r} is not an integer") from None
 
 
 class GenICam:
     def __init__(self, xml: str):
-        root = fromstring(xml.encode() if isinstance(xml, str) else xml)
+        try:
+            root = fromstring(xml.encode() if isinstance(xml, str) else xml, forbid_dtd=True)
+        except (ParseError, DefusedXmlException, ValueError) as exc:
+            raise GenICamError(f"the camera's GenICam XML does not parse: {exc}") from None
         self._nodes = {}
         for element in root.iter():
             name = element.get("Name")
@@ -87,27 +136,31 @@ class GenICam:
         address = self._child(element, "Address")
         if address is None:
             raise GenICamError(f"feature {name!r}: register without a fixed Address")
+        where = f"feature {name!r} register {element.get('Name')!r}"
         return Register(
-            int(address, 0),
-            int(self._child(element, "Length") or 4, 0),
+            number(address, f"{where} Address"),
+            number(self._child(element, "Length"), f"{where} Length", 4),
             (self._child(element, "Endianess") or "BigEndian") == "BigEndian",
             self._child(element, "AccessMode") or "RW",
         )
 
     def constant(self, name: str) -> int | None:
         value = self._child(self._node(name), "Value")
-        return None if value is None else int(value, 0)
+        return None if value is None else number(value, f"{name} Value")
 
     def command(self, name: str) -> tuple[Register, int]:
         element = self._node(name)
         if self._kind(element) != "Command":
             raise GenICamError(f"{name!r} is not a command")
-        return self.register(name), int(self._child(element, "CommandValue") or "1", 0)
+        return self.register(name), number(
+            self._child(element, "CommandValue"), f"{name} CommandValue", 1
+        )
 
     def enum_entries(self, name: str) -> dict[str, int]:
         element = self._node(name)
         entries = {}
         for child in element:
             if self._kind(child) == "EnumEntry":
-                entries[child.get("Name")] = int(self._child(child, "Value"), 0)
+                entry = child.get("Name")
+                entries[entry] = number(self._child(child, "Value"), f"{name} entry {entry}")
         return entries

@@ -1,12 +1,17 @@
 """GVCP (UDP 3956) packets, sans-IO: commands and acknowledgements, both directions (the
 driver builds commands and reads acks; the camera simulator the other way round).
-Big-endian. Malformed packets raise ``GvcpFormatError``; an ack with an error status is
-turned into ``GvcpStatusError`` by ``check``."""
+Big-endian. Malformed packets raise ``GvcpFormatError`` (every decoder here raises only
+that, on any bytes); an ack with an error status is turned into ``GvcpStatusError`` by
+``check``. Both are ``drivers.sensor.DriverError``s (the peer's fault: the driver reconnects
+with back-off and its health names the reason); a ``ValueError`` means we misused an
+encoder."""
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+
+from drivers.sensor import DriverError
 
 PORT = 3956
 KEY = 0x42
@@ -33,6 +38,7 @@ STATUS = {
     0x8007: "busy",
     0x8FFF: "generic error",
 }
+ACCESS_DENIED = 0x8006
 
 # bootstrap registers
 VERSION, DEVICE_MODE, MAC_HIGH, MAC_LOW = 0x0000, 0x0004, 0x0008, 0x000C
@@ -48,11 +54,11 @@ CAPABILITY_RESEND, CAPABILITY_WRITEMEM = 0x4, 0x2
 MAX_MEMORY_READ = 512
 
 
-class GvcpFormatError(ValueError):
+class GvcpFormatError(DriverError, ValueError):
     """A datagram that is not a GVCP packet."""
 
 
-class GvcpStatusError(RuntimeError):
+class GvcpStatusError(DriverError):
     """The camera refused a command (access denied, invalid address …)."""
 
     def __init__(self, status: int, command: str):
@@ -136,6 +142,17 @@ def writemem(address: int, data: bytes) -> bytes:
 
 def packetresend(channel: int, block_id: int, first: int, last: int) -> bytes:
     return struct.pack(">HHII", channel, block_id & 0xFFFF, first, last)
+
+
+def memory(payload: bytes, address: int, count: int) -> bytes:
+    """The data of a READMEM ack, checked to be the ``count`` bytes asked for at
+    ``address``."""
+    if len(payload) != 4 + count:
+        raise GvcpFormatError(f"READMEM {address:#x}: {len(payload) - 4} bytes, asked {count}")
+    (echo,) = struct.unpack_from(">I", payload)
+    if echo != address:
+        raise GvcpFormatError(f"READMEM {address:#x}: the ack is for {echo:#x}")
+    return payload[4:]
 
 
 def words(payload: bytes) -> list[int]:

@@ -4,23 +4,43 @@ The camera splits a frame (a block) into a leader, payload packets and a trailer
 the block id and a packet id. ``FrameAssembler`` fills a preallocated buffer by packet id
 (packets may come in any order, twice, or not at all), asks for resends of missing ranges
 when the camera supports it, and after ``timeout`` gives up on a block: a frame is either
-complete or reported incomplete, never handed on torn.
+complete or reported lost, never handed on torn.
+
+Headers are big-endian; multi-byte pixels little-endian (``drivers.gige.pixels``).
+
+Errors: ``parse_packet`` and ``parse_leader`` raise only ``GvspFormatError`` (a
+``ValueError``); ``FrameAssembler.feed`` and ``poll`` never raise on any bytes: what does not
+parse is counted in ``malformed``, and memory stays bounded by ``max_payload`` ×
+``max_blocks`` whatever a leader announces.
+
+Every frame that does not come out complete is counted once in exactly one of: ``skipped``
+(no packet of its block id arrived: a gap in the 16-bit counter, which wraps from 65535 to
+1), ``leaderless`` (packets arrived but never its leader), ``incomplete`` (the leader
+arrived, not every packet before the timeout, resends included) and ``refused`` (its leader
+announced a format or size other than the camera was set to). ``lost`` is their sum.
 """
 
 from __future__ import annotations
 
 import struct
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.gige import pixels
+from drivers.gige.pixels import MONO8, MONO16, PixelFormatError
+
 LEADER, TRAILER, PAYLOAD = 1, 2, 3
-MONO8, MONO16 = 0x01080001, 0x01100007
 HEADER = struct.Struct(">HHI")
 LEADER_BODY = struct.Struct(
     ">HHIIIIIIIHH"
 )  # flags, type, ts high, ts low, format, w, h, ox, oy, px, py
 OVERHEAD = 20 + 8 + 8  # IP, UDP, GVSP header: SCPS − OVERHEAD is the payload per packet
+RING = 0xFFFF  # block ids 1…65535; 0 is reserved
+__all__ = ["MONO8", "MONO16", "PixelFormatError"]  # re-exported from drivers.gige.pixels
+MAX_PAYLOAD = 64 * 1024 * 1024  # bytes: the largest frame any caller gets without saying so
+TRACKED = 64  # block ids remembered as done or awaited (bounded memory, any traffic)
 
 
 class GvspFormatError(ValueError):
@@ -42,6 +62,8 @@ def parse_packet(data: bytes) -> Packet:
     status, block_id, word = HEADER.unpack_from(data)
     if word & 0x80000000:
         raise GvspFormatError("extended ids are not supported")
+    if block_id == 0:
+        raise GvspFormatError("block id 0 is reserved")
     return Packet(status, block_id, (word >> 24) & 0x7F, word & 0xFFFFFF, data[8:])
 
 
@@ -100,18 +122,28 @@ def trailer(block_id: int, packet_id: int, height: int) -> bytes:
 
 
 def bytes_per_pixel(pixel_format: int) -> int:
-    bits = (pixel_format >> 16) & 0xFF
-    if pixel_format not in (MONO8, MONO16):
-        raise GvspFormatError(f"pixel format {pixel_format:#010x} is not Mono8/Mono16")
-    return bits // 8
+    """Whole bytes per pixel of an unpacked format (``GvspFormatError`` otherwise)."""
+    try:
+        fmt = pixels.pixel_format(pixel_format)
+    except PixelFormatError as exc:
+        raise GvspFormatError(str(exc)) from None
+    if fmt.packed:
+        raise GvspFormatError(f"{fmt.name} is packed: no whole bytes per pixel")
+    return 1 if fmt.bits == 8 else 2
 
 
 def frame_packets(
-    block_id: int, image: np.ndarray, timestamp: int, packet_size: int
+    block_id: int,
+    image: np.ndarray,
+    timestamp: int,
+    packet_size: int,
+    pixel_format: int | None = None,
 ) -> list[bytes]:
-    """The datagrams of one frame (the simulator sends them)."""
-    pixel_format = MONO8 if image.dtype == np.uint8 else MONO16
-    data = image.astype(">u2" if image.dtype != np.uint8 else np.uint8).tobytes()
+    """The datagrams of one frame, encoded as a camera does (the simulator sends them).
+    Without ``pixel_format``: Mono8 for uint8 images, Mono16 otherwise."""
+    if pixel_format is None:
+        pixel_format = MONO8 if image.dtype == np.uint8 else MONO16
+    data = pixels.encode(image, pixel_format)
     chunk = packet_size - OVERHEAD
     out = [leader(block_id, timestamp, pixel_format, image.shape[1], image.shape[0])]
     for i, start in enumerate(range(0, len(data), chunk), start=1):
@@ -127,6 +159,7 @@ class Frame:
     timestamp: int  # camera ticks
     received: float
     resent_packets: int
+    pixel_format: int = MONO8
 
 
 @dataclass(frozen=True)
@@ -136,20 +169,46 @@ class Incomplete:
 
 
 @dataclass(frozen=True)
+class Dropped:
+    """Frames that never started: skipped block ids, a lost leader, a refused leader."""
+
+    block_id: int
+    reason: str
+    count: int = 1
+
+
+@dataclass(frozen=True)
 class Resend:
     block_id: int
     first: int
     last: int
 
 
+@dataclass(frozen=True)
+class Expect:
+    """What the camera was told to send; ``None`` accepts what the leader says."""
+
+    pixel_format: int | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+def ahead(newer: int, older: int) -> int:
+    """How many blocks ``newer`` is after ``older`` on the 1…65535 ring; negative when it
+    is before (within half a lap)."""
+    distance = (newer - older) % RING
+    return distance if distance < RING // 2 else distance - RING
+
+
 class _Block:
-    def __init__(self, lead: Leader, chunk: int, now: float):
+    def __init__(self, lead: Leader, size: int, chunk: int, now: float):
         self.leader = lead
-        self.size = lead.width * lead.height * bytes_per_pixel(lead.pixel_format)
+        self.size = size
         self.buffer = np.empty(self.size, np.uint8)
         self.count = -(-self.size // chunk)  # payload packets
         self.seen = np.zeros(self.count + 1, bool)
         self.seen[0] = True
+        self.missing = self.count
         self.started = now
         self.trailer = False
         self.asked = False
@@ -158,15 +217,31 @@ class _Block:
 
 class FrameAssembler:
     def __init__(
-        self, packet_size: int, timeout: float = 0.2, resend: bool = True, max_blocks: int = 8
+        self,
+        packet_size: int,
+        timeout: float = 0.2,
+        resend: bool = True,
+        max_blocks: int = 8,
+        max_payload: int = MAX_PAYLOAD,
+        expect: Expect | None = None,
     ):
         self.chunk = packet_size - OVERHEAD
         if self.chunk <= 0:
             raise ValueError("the packet size leaves no room for data")
         self.timeout, self.resend, self.max_blocks = timeout, resend, max_blocks
+        self.max_payload, self.expect = max_payload, expect or Expect()
         self._blocks: dict[int, _Block] = {}
-        self._done: set[int] = set()
-        self.malformed = 0
+        self._done: OrderedDict[int, None] = OrderedDict()
+        self._awaited: OrderedDict[int, tuple[float, bool]] = OrderedDict()  # id → (t, seen)
+        self._newest: int | None = None
+        self.malformed = self.refused = self.skipped = self.leaderless = 0
+        self.incomplete = self.resent = self.frames = 0
+        self.last_refusal = ""
+
+    @property
+    def lost(self) -> int:
+        """Frames that did not come out complete, for whatever reason."""
+        return self.skipped + self.leaderless + self.incomplete + self.refused
 
     def feed(self, data: bytes, now: float) -> list:
         try:
@@ -174,79 +249,159 @@ class FrameAssembler:
         except GvspFormatError:
             self.malformed += 1
             return []
-        block = self._blocks.get(packet.block_id)
+        block_id = packet.block_id
+        block = self._blocks.get(block_id)
+        if block is not None and packet.kind == PAYLOAD:  # the common case, kept short
+            return self._payload(block_id, block, packet, now)
+        out = self._track(block_id, packet.kind == LEADER, now)
         if packet.kind == LEADER:
-            if block is not None or packet.block_id in self._done:
-                return []  # a repeated leader
-            try:
-                lead = parse_leader(packet)
-                self._blocks[packet.block_id] = _Block(lead, self.chunk, now)
-            except GvspFormatError:
-                self.malformed += 1
-            return self._evict(now)
+            if block is None and block_id in self._awaited:
+                del self._awaited[block_id]
+                out += self._open(block_id, packet, now)
+            return out
         if block is None:
-            return []  # its leader was lost (or the frame is already out): cannot place it
+            return out  # its leader is missing (or the frame is already out): cannot place it
         if packet.kind == PAYLOAD:
-            i = packet.packet_id
-            if not 1 <= i <= block.count or block.seen[i]:
-                return []
-            start = (i - 1) * self.chunk
-            end = min(start + len(packet.data), block.size)
-            if end - start != min(self.chunk, block.size - start):
-                self.malformed += 1
-                return []
-            block.buffer[start:end] = np.frombuffer(packet.data, np.uint8, end - start)
-            block.seen[i] = True
-            if block.asked:
-                block.resent += 1
-        elif packet.kind == TRAILER:
+            return out + self._payload(block_id, block, packet, now)
+        if packet.kind == TRAILER:
             block.trailer = True
-        return self._progress(packet.block_id, block, now)
+            return out + self._progress(block_id, block, now)
+        return out
+
+    def _track(self, block_id: int, is_leader: bool, now: float) -> list:
+        """Note a block id: a new one opens a wait for its leader, and every id skipped
+        on the way is awaited too (a reordered leader may still come)."""
+        step = 1 if self._newest is None else ahead(block_id, self._newest)
+        if step < -TRACKED and is_leader:  # far behind: the camera restarted its counter
+            step = 1
+        if step <= 0:
+            if block_id in self._awaited and not is_leader:
+                self._awaited[block_id] = (self._awaited[block_id][0], True)
+            return []
+        out = []
+        if step > TRACKED:  # a jump: the far ids are gone for good, count them now
+            self.skipped += step - TRACKED
+            out.append(Dropped(block_id, "block ids skipped", step - TRACKED))
+            step = TRACKED
+        for back in range(step - 1, -1, -1):
+            awaited = (block_id - 1 - back) % RING + 1
+            self._done.pop(awaited, None)  # an id from the last lap is a new block
+            stale = self._blocks.pop(awaited, None)
+            if stale is not None:
+                out += self._give_up(awaited, stale)
+            self._awaited[awaited] = (now, back == 0 and not is_leader)
+        self._newest = block_id
+        while len(self._awaited) > TRACKED:
+            out += self._expire_awaited(*self._awaited.popitem(last=False))
+        return out
+
+    def _open(self, block_id: int, packet: Packet, now: float) -> list:
+        try:
+            lead = parse_leader(packet)
+            size = pixels.pixel_format(lead.pixel_format).payload_size(lead.width, lead.height)
+        except (GvspFormatError, PixelFormatError) as exc:
+            return self._refuse(block_id, str(exc))
+        e = self.expect
+        if e.pixel_format is not None and lead.pixel_format != e.pixel_format:
+            return self._refuse(
+                block_id,
+                f"pixel format {_name(lead.pixel_format)}, the camera was set to "
+                f"{_name(e.pixel_format)}",
+            )
+        if (e.width is not None and lead.width != e.width) or (
+            e.height is not None and lead.height != e.height
+        ):
+            return self._refuse(
+                block_id, f"{lead.width}×{lead.height}, the camera was set to {e.width}×{e.height}"
+            )
+        if size > self.max_payload:
+            return self._refuse(
+                block_id, f"{lead.width}×{lead.height} is {size} bytes, over {self.max_payload}"
+            )
+        self._blocks[block_id] = _Block(lead, size, self.chunk, now)
+        return self._evict()
+
+    def _refuse(self, block_id: int, reason: str) -> list:
+        self.refused += 1
+        self.last_refusal = f"frame {block_id} refused: {reason}"
+        self._finish(block_id)
+        return [Dropped(block_id, self.last_refusal)]
+
+    def _payload(self, block_id: int, block: _Block, packet: Packet, now: float) -> list:
+        i = packet.packet_id
+        if not 1 <= i <= block.count or block.seen[i]:
+            return []
+        start = (i - 1) * self.chunk
+        end = start + len(packet.data)
+        if end - start != min(self.chunk, block.size - start):
+            self.malformed += 1
+            return []
+        block.buffer[start:end] = np.frombuffer(packet.data, np.uint8)
+        block.seen[i] = True
+        block.missing -= 1
+        if block.asked:
+            block.resent += 1
+            self.resent += 1
+        return self._progress(block_id, block, now)
 
     def _progress(self, block_id: int, block: _Block, now: float) -> list:
-        if block.seen.all():
+        if block.missing == 0:
             del self._blocks[block_id]
-            self._done.add(block_id)
-            if len(self._done) > 64:
-                self._done = set(sorted(self._done)[-32:])
+            self._finish(block_id)
             lead = block.leader
-            image = block.buffer
-            if bytes_per_pixel(lead.pixel_format) == 2:
-                image = image.view(">u2").astype(np.uint16)
-            return [
-                Frame(
-                    block_id,
-                    image.reshape(lead.height, lead.width),
-                    lead.timestamp,
-                    now,
-                    block.resent,
-                )
-            ]
+            image = pixels.decode(block.buffer, lead.pixel_format, lead.width, lead.height)
+            self.frames += 1
+            return [Frame(block_id, image, lead.timestamp, now, block.resent, lead.pixel_format)]
         if block.trailer and self.resend and not block.asked:
             block.asked = True
             return [Resend(block_id, first, last) for first, last in _ranges(~block.seen)]
         return []
+
+    def _finish(self, block_id: int) -> None:
+        self._done[block_id] = None
+        while len(self._done) > TRACKED:
+            self._done.popitem(last=False)
+
+    def _give_up(self, block_id: int, block: _Block) -> list:
+        self.incomplete += 1
+        self._finish(block_id)
+        return [Incomplete(block_id, int((~block.seen).sum()))]
+
+    def _expire_awaited(self, block_id: int, state: tuple[float, bool]) -> list:
+        if state[1]:
+            self.leaderless += 1
+            return [Dropped(block_id, "its leader never arrived")]
+        self.skipped += 1
+        return [Dropped(block_id, "no packet of it arrived")]
 
     def poll(self, now: float) -> list:
         out = []
         for block_id, block in list(self._blocks.items()):
             if now - block.started > self.timeout:
                 del self._blocks[block_id]
-                self._done.add(block_id)
-                out.append(Incomplete(block_id, int((~block.seen).sum())))
+                out += self._give_up(block_id, block)
             elif self.resend and not block.asked and now - block.started > self.timeout / 2:
                 block.asked = True  # no trailer yet: ask for what is missing so far
                 out += [Resend(block_id, a, b) for a, b in _ranges(~block.seen)]
+        while self._awaited:
+            block_id, state = next(iter(self._awaited.items()))
+            if now - state[0] <= self.timeout:
+                break
+            del self._awaited[block_id]
+            out += self._expire_awaited(block_id, state)
         return out
 
-    def _evict(self, now: float) -> list:
+    def _evict(self) -> list:
         out = []
         while len(self._blocks) > self.max_blocks:
             oldest = min(self._blocks, key=lambda b: self._blocks[b].started)
-            block = self._blocks.pop(oldest)
-            self._done.add(oldest)
-            out.append(Incomplete(oldest, int((~block.seen).sum())))
+            out += self._give_up(oldest, self._blocks.pop(oldest))
         return out
+
+
+def _name(code: int) -> str:
+    fmt = pixels.FORMATS.get(code)
+    return fmt.name if fmt else f"{code:#010x}"
 
 
 def _ranges(missing: np.ndarray) -> list[tuple[int, int]]:

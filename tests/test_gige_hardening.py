@@ -1,0 +1,180 @@
+"""GigE Vision input from the network that must neither stop nor fool the camera driver:
+forged stream packets, giant leaders, GenICam files that are not, and a camera that refuses
+control (issue 17's reproducers)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import socket
+import zipfile
+
+import numpy as np
+import pytest
+
+from drivers.gige import gvcp, gvsp
+from drivers.gige.camera import GigECamera
+from drivers.gige.genicam import GenICam, GenICamError, unpack
+from drivers.sensor import DriverError, Health
+from simulators.gige_camera import XML, GigECameraSimulator
+
+
+def _zip(members: dict[str, bytes]) -> bytes:
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+    return buffer.getvalue()
+
+
+def _bomb(mib: int) -> bytes:
+    buffer = io.BytesIO()
+    with (
+        zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as archive,
+        archive.open("camera.xml", "w", force_zip64=True) as member,
+    ):
+        for _ in range(mib):
+            member.write(bytes(1 << 20))
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    "name, data, message",
+    [
+        ("camera.zip", _bomb(64), "inflates to more than"),
+        ("camera.zip", b"PK\x03\x04 this is no zip at all", "not a readable zip"),
+        ("camera.zip", _zip({}), "the zip is empty"),
+    ],
+)
+def test_genicam_downloads_that_are_not_a_file_are_one_error(name, data, message):
+    with pytest.raises(GenICamError, match=message):
+        unpack(name, data)
+
+
+@pytest.mark.parametrize(
+    "xml, message",
+    [
+        ("<Reg", "does not parse"),
+        ('<?xml version="1.0"?><!DOCTYPE r [<!ELEMENT r ANY>]><r/>', "does not parse"),
+        (
+            '<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaa">]><r>&a;</r>',
+            "does not parse",
+        ),
+        (XML.decode().replace("<Address>0x20000</Address>", "<Address>zz</Address>"), "'zz'"),
+    ],
+)
+def test_malformed_genicam_xml_is_one_error(xml, message):
+    with pytest.raises(GenICamError, match=message):
+        GenICam(xml).register("Width")
+
+
+def test_protocol_errors_are_driver_errors_so_the_driver_reconnects():
+    assert issubclass(GenICamError, DriverError)
+    assert issubclass(gvcp.GvcpStatusError, DriverError)
+    assert issubclass(gvcp.GvcpFormatError, DriverError)
+
+
+async def _run_camera(sim: GigECameraSimulator, seconds: float, during=None, **kw):
+    camera = GigECamera("cam", "127.0.0.1", port=sim.address[1], rate=sim.rate, **kw)
+    frames = []
+    camera.subscribe(frames.append)
+    task = asyncio.create_task(camera.run())
+    try:
+        if during is not None:
+            await during(camera)
+        await asyncio.sleep(seconds)
+        assert not task.done(), "the driver task ended"
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    return camera, frames
+
+
+def _wait_for(predicate, timeout: float = 5.0):
+    async def wait():
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout
+        while not predicate() and loop.time() < end:
+            await asyncio.sleep(0.02)
+
+    return wait()
+
+
+def test_stream_packets_from_another_address_are_dropped_and_giant_leaders_refused():
+    forged = np.full((48, 64), 7, np.uint8)
+    after = []
+
+    async def attack(camera):
+        await _wait_for(lambda: camera.counters.samples > 2)
+        port = camera._stream_socket.getsockname()[1]
+        ahead = camera.last_sample.counter + 3
+        huge = gvsp.leader(ahead + 1, 0, gvsp.MONO16, 65536, 65536)  # 8 GiB
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            attacker.bind(("127.0.0.3", 0))  # a forged frame ahead of the camera's counter
+            for packet in [*gvsp.frame_packets(ahead, forged, 0, 576), huge]:
+                attacker.sendto(packet, ("127.0.0.1", port))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            attacker.bind(("127.0.0.1", 0))  # the camera's address: cannot be told apart …
+            attacker.sendto(huge, ("127.0.0.1", port))  # … but it asks too much
+        after.append(camera.counters.samples)
+
+    async def scenario():
+        sim = await GigECameraSimulator(
+            lambda t: np.full((48, 64), 200, np.uint8), width=64, height=48, rate=40
+        ).start()
+        try:
+            return await _run_camera(sim, 0.5, attack, packet_size=576)
+        finally:
+            await sim.close()
+
+    camera, frames = asyncio.run(scenario())
+    forged_packets = len(gvsp.frame_packets(1, forged, 0, 576)) + 1
+    assert camera.stream.foreign == forged_packets  # every datagram from 127.0.0.3
+    assert all(np.all(f.value == 200) for f in frames)  # the forged frame never
+    assert camera.stream.refused == 1 and camera.counters.samples > after[0] + 5  # goes on
+    assert camera.health == Health.STREAMING and camera.counters.reconnects == 0
+
+
+def test_a_camera_that_denies_control_is_retried_and_health_says_why():
+    async def scenario():
+        sim = await GigECameraSimulator(rate=40, width=64, height=48).start()
+        sim.owner, sim.last_contact = ("127.0.0.9", 5), float("inf")  # someone else has it
+
+        async def release(camera):
+            await _wait_for(lambda: camera.counters.reconnects >= 2)
+            state = (camera.health, camera.counters.last_error)
+            sim.owner = None
+            await _wait_for(lambda: camera.counters.samples > 0)
+            states.append(state)
+
+        states = []
+        try:
+            camera, _ = await _run_camera(sim, 0.1, release, backoff=(0.05, 0.1))
+        finally:
+            await sim.close()
+        return camera, states[0]
+
+    camera, (health, reason) = asyncio.run(scenario())
+    assert health == Health.FAILED and "another application has control" in reason
+    assert camera.counters.samples > 0  # and once released, the driver took over
+
+
+def test_a_camera_with_malformed_genicam_xml_keeps_the_driver_retrying():
+    async def scenario():
+        sim = GigECameraSimulator(rate=40, width=64, height=48)
+        sim.xml = sim.xml.replace(b"<Address>0x20000</Address>", b"<Address>zz</Address>")
+        await sim.start()
+        try:
+            return await _run_camera(
+                sim,
+                0.0,
+                lambda camera: _wait_for(lambda: camera.counters.reconnects >= 2),
+                backoff=(0.05, 0.1),
+            )
+        finally:
+            await sim.close()
+
+    camera, _ = asyncio.run(scenario())
+    assert camera.health == Health.FAILED and "'zz'" in camera.counters.last_error
