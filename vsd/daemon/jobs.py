@@ -43,8 +43,13 @@ class Watch:
     def check(self) -> None:
         silent = self.robot.silent_for()
         if silent > self.grace:
+            # a supervised link says why it is down (its process died), else the silence
+            why = getattr(self.robot, "down_reason", "")
             raise JobFailedError(
-                "link_lost", f"{self.what}: the robot link was lost ({silent * 1e3:.0f} ms silent)"
+                "link_lost",
+                f"{self.what}: {why}"
+                if why
+                else f"{self.what}: the robot link was lost ({silent * 1e3:.0f} ms silent)",
             )
         if time.monotonic() > self.deadline:
             raise JobFailedError("timeout", f"{self.what}: not done within {self.timeout:g} s")

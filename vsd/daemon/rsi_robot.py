@@ -9,19 +9,32 @@ The job handshake (the KRL program in ``vsd export-robot-config`` speaks it):
 The program sets the job, waits for DONE or FAILED, then sets 0; the daemon clears DONE
 and FAILED when it sees the 0. While DONE or FAILED is set every reply also carries
 ``<Stop>1</Stop>`` (``exit_movecorr``), which ends the robot's RSI_MOVECORR.
+
+The link process is supervised: when it dies (a crash, SIGKILL, the OOM killer) it is
+counted (``restarts``), logged once, and started again on the same port after a back-off
+that is never shorter than the robot's Timeout — by then the robot has broken RSI off, so
+the new process's zero offset is the robot's too (in absolute mode a shorter gap would make
+the robot jump back). Meanwhile nothing answers the robot (it stops RSI on its own), the
+link counts as silent (``silent_for`` is infinite) so a running job fails with
+``down_reason``, and the cell's fault recovery waits for the link to be back.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
 import numpy as np
+import structlog
 
 from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from vsd.cell.states import STATES
+from vsd.daemon.supervise import Backoff, Watcher
+
+log = structlog.get_logger("vsd")
 
 READY, BUSY, DONE, FAILED = 1, 2, 4, 8
 JOBS = {1: "train", 2: "correct"}
@@ -80,13 +93,57 @@ class RsiRobot:
         self.target = np.zeros(6)
         self.speed: float | None = None
         self._status = (0, "")
+        self.down_reason = ""  # why the link process is not running ("" while it is)
+        self._retired: list[RsiLink] = []  # dead links, closed one restart later
+        gap = config.endpoint.session_gap_cycles * config.endpoint.cycle
+        self.watcher = Watcher(
+            "vsd-rsi-supervisor",
+            lambda: self.link.alive,
+            self._restart,
+            Backoff(first=max(gap, 0.1) * 1.25),
+            clock=time.monotonic,
+            on_death=self._died,
+        )
+
+    @property
+    def restarts(self) -> int:
+        """How often the link process was started again after it died."""
+        return self.watcher.restarts
 
     def start(self) -> RsiRobot:
         self.link.start()
+        self.watcher.start()
         return self
 
     def close(self) -> None:
+        self.watcher.stop()
         self.link.close()
+        for old in self._retired:
+            old.close()
+        self._retired.clear()
+
+    def _died(self, delay: float) -> None:
+        process = self.link._process
+        code = process.exitcode if process is not None else None
+        self.down_reason = (
+            f"the RSI link process died (exit code {code}); restarting it in {delay:.1f} s"
+        )
+        log.error(
+            "robot link process died", exit_code=code, restarts=self.restarts, retry_in_s=delay
+        )
+
+    def _restart(self) -> None:
+        """A new link process on the port the robot sends to; the dead one's shared memory
+        stays open until the next restart (a reader may still hold it)."""
+        fresh = RsiLink(dataclasses.replace(self.config, port=self.link.port)).start()
+        for old in self._retired:
+            old.close()
+        self._retired = [self.link]
+        self.target, self.speed = np.zeros(6), None  # the new process starts from zero
+        self._status = None  # tell the new process the status again
+        self.link = fresh
+        self.down_reason = ""
+        log.warning("robot link process restarted", port=fresh.port, restarts=self.restarts + 1)
 
     @property
     def port(self) -> int | None:
@@ -101,7 +158,8 @@ class RsiRobot:
         return self.link.alive and self.link.state().link == "linked"
 
     def silent_for(self) -> float:
-        """Seconds since the last telegram (inf: none yet, or the link process is gone)."""
+        """Seconds since the last telegram (inf: none yet, or the link process is gone —
+        ``down_reason`` then says why)."""
         if not self.link.alive:
             return float("inf")
         last = self.link.state().last_telegram
