@@ -8,6 +8,7 @@ import os
 import signal
 import socket
 import time
+from types import SimpleNamespace
 
 import pytest
 from structlog.testing import capture_logs
@@ -19,6 +20,7 @@ from tests.test_run import _running_daemon
 from vsd.daemon.jobs import JobFailedError, Watch
 from vsd.daemon.rsi_robot import RsiRobot
 from vsd.daemon.supervise import Backoff
+from vsd.ops.metrics import DaemonCollector
 
 
 def test_the_backoff_doubles_up_to_its_longest_and_resets_after_a_healthy_run():
@@ -87,6 +89,8 @@ def test_a_killed_link_process_is_restarted_on_its_port_and_a_running_job_fails_
         assert len(died) == 1 and died[0]["exit_code"] == -signal.SIGKILL
         # the new process's own counters (published just after its reply went out)
         _until(lambda: robot.state().counters["replies"] >= 1, 5, "no replies counted")
+        metrics = {f.name: f for f in DaemonCollector(SimpleNamespace(robot=robot))._link()}
+        assert metrics["vsd_rsi_link_restarts"].samples[0].value == 1
     finally:
         peer.close()
         robot.close()

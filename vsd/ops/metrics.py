@@ -129,6 +129,9 @@ class DaemonCollector:
             state = d.robot.state() if d.robot.link.alive else None
             linked.add_metric([], 1.0 if state and state.link == "linked" else 0.0)
             yield linked
+            restarts = _counter("vsd_rsi_link_restarts", "RSI link process restarts after it died")
+            restarts.add_metric([], d.robot.restarts)
+            yield restarts
             if state is None:
                 return
             for key, doc in (
@@ -224,6 +227,8 @@ class Metrics:
             if not robot.link.alive:
                 continue
             count = robot.link.state().counters["latency_count"]
+            if count < self._latency_seen:  # a restarted link process counts from zero
+                self._latency_seen = 0
             new = min(count - self._latency_seen, 65536)
             if new > 0:
                 for value in np.asarray(robot.link.latencies())[-new:]:
