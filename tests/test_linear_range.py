@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -99,3 +102,98 @@ def test_a_deactivated_signal_no_longer_limits_the_range(rng):
     freed = identify(problem, "direct", deactivation=Deactivation.of(signals=["d1"]))
     assert limited.linear_range["X"][1] < 2.5
     assert freed.linear_range["X"][1] == pytest.approx(5.0, abs=0.05)
+
+
+# -- one trace, one answer (issue 19) ---------------------------------------------------
+
+
+def _two_dof_problem(rng, range_check=True):
+    """s1 sees X; s2 sees Y, moves a little with X (0.2 % of its Y change) and jumps by
+    0.05 there at X > 2: it says nothing about X's linear range."""
+    x = np.linspace(-5.0, 5.0, 1001)
+    zeros = np.zeros_like(x)
+    dR = np.vstack([np.column_stack([x, zeros]), np.column_stack([zeros, x])])
+    step = np.repeat([0, 1], len(x))
+    s1 = dR[:, 0] + 0.01 * rng.standard_normal(len(dR))
+    jump = np.where((step == 0) & (dR[:, 0] > 2.0), 0.05, 0.0)
+    s2 = dR[:, 1] + 0.002 * dR[:, 0] + jump + 0.002 * rng.standard_normal(len(dR))
+    return IdentificationProblem.from_arrays(
+        dR, np.column_stack([s1, s2]), step, dofs=["X", "Y"], range_check=range_check
+    )
+
+
+def test_a_signal_that_hardly_moves_with_a_dof_does_not_limit_its_range(rng):
+    problem = _two_dof_problem(rng)
+    ranges = {r.signal: r for r in problem.signal_ranges["X"]}
+    assert ranges["s2"].high < 2.5  # it is not linear in X beyond the jump …
+    assert not ranges["s2"].carries and ranges["s1"].carries  # … but does not carry X
+    result = identify(problem, "direct")
+    assert result.linear_range["X"] == pytest.approx((-5.0, 5.0))
+    assert result.samples == len(problem.dR)
+
+
+def test_a_signal_that_carries_the_dof_still_limits_it(rng):
+    cell = three_dof_cell(irregularities=[Irregularity("saturation", 0, 0, 2.0)])
+    problem = IdentificationProblem.from_trace(cell.trace([5.0, 5.0, 5.0], speed=2.0, rng=rng))
+    assert problem.signal_ranges["X"][0].carries
+    assert identify(problem, "direct").linear_range["X"][1] < 2.5
+
+
+def test_without_the_range_check_no_range_is_computed_and_the_full_range_shown(rng):
+    problem = _two_dof_problem(rng, range_check=False)
+    result = identify(problem, "lasso")
+    assert "signal_ranges" not in problem.__dict__  # the detection never ran
+    assert result.linear_range == {"X": (-5.0, 5.0), "Y": (-5.0, 5.0)}
+
+
+def test_the_vectorised_detection_matches_one_signal_at_a_time(rng):
+    from vsd.identification.linear_range import linear_ranges
+
+    Y = np.column_stack(
+        [
+            noisy(np.where(X < 3.0, X, 3.0), rng),
+            noisy(X + np.where(X > 2.0, 0.4, 0.0), rng),
+            np.where(X < -4.0, np.nan, noisy(X, rng)),
+            noisy(0.3 * X, rng),
+        ]
+    )
+    together = linear_ranges(X, Y)
+    assert together == [linear_range(X, Y[:, j]) for j in range(Y.shape[1])]
+    assert [r[3] for r in together] == ["not linear", "not linear", "end of trace", "end of trace"]
+    assert together[2][2] == "hole"
+
+
+def test_daemon_identify_compare_and_report_agree_on_one_trace(capsys, tmp_path):
+    from vsd.cli.main import main
+    from vsd.daemon.modelling import identify_trace
+    from vsd.example_cell import bundled_example_path
+    from vsd.report.build import _identification
+    from vsd.trace_csv import read_trace
+
+    trace = read_trace(bundled_example_path())
+    settings = SimpleNamespace(
+        method="lasso",
+        cod_drop=0.05,
+        disable_signals=(),
+        disable_dofs=(),
+        pairs=list,
+        compensate_hysteresis=False,
+        min_cod=0.0,
+        max_condition=1e12,
+    )
+    config = SimpleNamespace(identification=settings)
+    daemon, notes = identify_trace(trace, config)
+    assert notes[-1] == "as recorded, linear range"
+    assert main(["identify", "--example", "--json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    assert main(["compare", "--example", "--json"]) == 0
+    lasso = next(
+        e for e in json.loads(capsys.readouterr().out)["methods"] if e["method"] == "lasso"
+    )
+    report, _, _ = _identification(trace, None)
+    for dof in daemon.dofs:
+        assert cli["linear_range"][dof] == pytest.approx(list(daemon.linear_range[dof]))
+        assert report.linear_range[dof] == daemon.linear_range[dof]
+    np.testing.assert_allclose(cli["cod"], daemon.cod, rtol=1e-12)
+    np.testing.assert_allclose(lasso["cod"], daemon.cod, rtol=1e-12)
+    np.testing.assert_allclose(report.cod, daemon.cod, rtol=1e-12)

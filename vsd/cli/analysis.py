@@ -218,8 +218,8 @@ def range_section(problem: IdentificationProblem, result) -> str:
         lo_t, hi_t = problem.trained_range(dof)
         lo, hi = result.linear_range[dof]
         limits = []
-        for rng in problem.signal_ranges[dof]:
-            if rng.signal in result.disabled_signals:
+        for rng in problem.signal_ranges[dof] if problem.range_check else []:
+            if rng.signal in result.disabled_signals or not rng.carries:
                 continue
             if rng.low_reason != "end of trace" and rng.low >= lo:
                 limits.append(f"{rng.signal} ({rng.low_reason} below {rng.low:.3f})")

@@ -126,34 +126,40 @@ def lasso_path(
     signs = {first: float(np.sign(corr[first]))}
     excluded = ~allowed  # never join: deactivated, or collinear with the active set
 
+    order = np.arange(n)
     for _ in range(20 * n + 20):
         A = np.array(active, dtype=int)
         s_A = np.array([signs[i] for i in active])
-        G_AA = G[np.ix_(A, A)]
+        G_A = G[:, A]
+        G_AA = G_A[A]
         try:
             d = np.linalg.solve(G_AA, s_A)
         except np.linalg.LinAlgError:
             d = np.linalg.lstsq(G_AA, s_A, rcond=None)[0]
         q = float(s_A @ d)
-        corr = c - G[:, A] @ beta[A]
-        a = G[:, A] @ d
+        corr = c - G_A @ beta[A]
+        a = G_A @ d
 
+        # every inactive signal's step to joining with either sign, in the order a loop
+        # over (signal, +, −) would meet them: the first strictly shortest step wins
+        candidate = ~excluded
+        candidate[A] = False
+        signed = np.array([1.0, -1.0])
+        denom = 1.0 - signed[None, :] * a[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = (mu - signed[None, :] * corr[:, None]) / denom
+        ok = candidate[:, None] & (denom > _EPS) & (g > _EPS * mu) & (g < mu)
+        g = np.where(ok, g, np.inf).ravel()
+        pick = int(np.argmin(g))
         gamma, event, who = mu, "end", -1
-        inactive = np.flatnonzero(~excluded)
-        inactive = inactive[~np.isin(inactive, A)]
-        for i in inactive:
-            for sign in (1.0, -1.0):
-                denom = 1.0 - sign * a[i]
-                if denom <= _EPS:
-                    continue
-                g = (mu - sign * corr[i]) / denom
-                if _EPS * mu < g < gamma:
-                    gamma, event, who = g, "join", int(i)
-        for pos, i in enumerate(active):
-            if d[pos] != 0.0:
-                g = -beta[i] / d[pos]
-                if _EPS * mu < g < gamma:
-                    gamma, event, who = g, "drop", int(i)
+        if g[pick] < gamma:
+            gamma, event, who = float(g[pick]), "join", int(order[pick // 2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            drop = np.where(d != 0.0, -beta[A] / np.where(d != 0.0, d, 1.0), np.inf)
+        drop = np.where((drop > _EPS * mu) & (drop < gamma), drop, np.inf)
+        if len(drop) and np.isfinite(drop.min()):
+            pos = int(np.argmin(drop))
+            gamma, event, who = float(drop[pos]), "drop", int(A[pos])
 
         segments.append(PathSegment(mu, gamma, beta.copy(), A, d, rss, q))
         beta[A] += gamma * d
@@ -164,8 +170,7 @@ def lasso_path(
             break
         if event == "join":
             trial = [*active, who]
-            G_trial = G[np.ix_(trial, trial)]
-            if np.linalg.cond(G_trial) > 1e12:
+            if _condition(G[np.ix_(trial, trial)]) > 1e12:
                 excluded[who] = True  # collinear: adds no information, keep it at zero
                 continue
             active = trial
@@ -176,3 +181,11 @@ def lasso_path(
     # RSS at the end from the coefficients themselves (avoids accumulated rounding).
     rss_end = float(rr - 2.0 * c @ beta + beta @ G @ beta)
     return LassoPath(segments, n, float(rr), max(rss_end, 0.0), beta)
+
+
+def _condition(G_sym: np.ndarray) -> float:
+    """The 2-norm condition number of a symmetric positive semi-definite matrix (its
+    eigenvalues are its singular values; cheaper than an SVD)."""
+    eig = np.abs(np.linalg.eigvalsh(G_sym))
+    small = float(eig.min())
+    return math.inf if small == 0.0 else float(eig.max()) / small

@@ -6,13 +6,15 @@ the surface), a hole (the sensor left its measuring range), saturation (a collis
 outliers. For each signal we bin the samples along the DOF, start from the bins around
 the working point and grow outwards while each next bin's median lies on the line fitted
 so far and has enough valid values. Bin medians make single outliers harmless. The DOF's
-range is the intersection over the signals.
+range is the intersection over the signals that carry the DOF (:func:`carried`): a signal
+that hardly moves with a DOF says nothing about where that DOF stops being linear.
+
+Speed: one sort per DOF step gives every bin median of every signal; the growth then
+advances all (step, signal) pairs together, one bin per side and round.
 """
 
 from __future__ import annotations
 
-import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,13 @@ MIN_BIN_SAMPLES = 3  # a bin with fewer samples carries no evidence either way
 MIN_VALID_SHARE = 0.5  # a bin with more missing values than this is a hole
 NOISE_SIGMAS = 6.0  # a bin median this many of its own σ off the line is not linear
 LINEARITY_SHARE = 0.01  # … or this share of the signal's span over the whole step
+# A signal carries a DOF when its change over that DOF's step is at least this share of
+# its largest change over any trained step, and this many σ of its noise.
+CARRY_SHARE = 0.1
+CARRY_SIGMAS = 6.0
+
+REASONS = ("end of trace", "hole", "not linear")
+_END, _HOLE, _NOT_LINEAR = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -32,6 +41,16 @@ class SignalRange:
     high: float
     low_reason: str  # "end of trace", "hole", "not linear"
     high_reason: str
+    carries: bool = True  # False: the signal hardly moves with the DOF and limits nothing
+
+
+@dataclass(frozen=True)
+class StepRanges:
+    """The ranges of every signal in one DOF step, and how much each signal moves."""
+
+    ranges: list[tuple]  # (low, high, low_reason, high_reason) per signal
+    change: np.ndarray  # |slope| × trained span, per signal
+    sigma: np.ndarray  # noise σ from neighbouring samples, per signal
 
 
 def linear_range(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> tuple:
@@ -45,107 +64,239 @@ def linear_range(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> tuple
 
 def linear_ranges(x: np.ndarray, Y: np.ndarray, bins: int | None = None) -> list[tuple]:
     """:func:`linear_range` for every column of Y, sharing the binning along x."""
-    x = np.asarray(x, float)
-    Y = np.asarray(Y, float)
-    lo_x, hi_x = float(np.min(x)), float(np.max(x))
-    if not hi_x > lo_x:
-        return [(lo_x, hi_x, "end of trace", "end of trace")] * Y.shape[1]
-    if bins is None:
-        bins = int(np.clip(len(x) // 20, 8, 60))
-    edges = np.linspace(lo_x, hi_x, bins + 1)
-    index = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
-    total = np.bincount(index, minlength=bins)
-    valid = ~np.isnan(Y)
-    # one sort along x: every bin is a contiguous slice, and neighbours are adjacent
-    order = np.argsort(x, kind="stable")
-    xs, Ys, vs = x[order], Y[order], valid[order]
-    bounds = np.concatenate([[0], np.cumsum(total)])
-    med_x = np.full(bins, np.nan)
-    med_y = np.full((bins, Y.shape[1]), np.nan)
-    n_valid = np.zeros((bins, Y.shape[1]), int)
-    for b in np.flatnonzero(total):
-        part = slice(bounds[b], bounds[b + 1])
-        med_x[b] = float(np.median(xs[part]))
-        n_valid[b] = vs[part].sum(axis=0)
-        block = Ys[part]
-        if n_valid[b].min() == len(block):
-            med_y[b] = np.median(block, axis=0)
-        elif n_valid[b].max() > 0:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
-                med_y[b] = np.nanmedian(block, axis=0)
-    centre = int(np.clip(np.searchsorted(edges, 0.0, side="right") - 1, 0, bins - 1))
-    results = []
-    for j in range(Y.shape[1]):
-        noise = (_noise(Ys[vs[:, j], j]), resolution(Ys[vs[:, j], j]))
-        results.append(
-            _grow(
-                x,
-                Y[:, j],
-                valid[:, j],
-                index,
-                total,
-                med_x,
-                med_y[:, j],
-                n_valid[:, j],
-                centre,
-                noise,
+    return step_ranges([(x, Y)], bins)[0].ranges
+
+
+def carried(changes: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
+    """Which signal carries which DOF (m×n, from the m steps' changes and noise σ)."""
+    changes = np.nan_to_num(np.asarray(changes, float))
+    largest = changes.max(axis=0, keepdims=True)
+    enough = changes >= CARRY_SIGMAS * np.nan_to_num(np.asarray(sigmas, float))
+    return (changes >= CARRY_SHARE * largest) & enough & (changes > 0)
+
+
+def step_ranges(steps: list[tuple[np.ndarray, np.ndarray]], bins=None) -> list[StepRanges]:
+    """The ranges of every column of Y in every ``(x, Y)`` step."""
+    binned = [_Bins(np.asarray(x, float), np.asarray(Y, float), bins) for x, Y in steps]
+    grown = _grow_all([b for b in binned if b.spread])
+    out, it = [], iter(grown)
+    for b in binned:
+        if not b.spread:
+            flat = (b.lo_x, b.hi_x, REASONS[_END], REASONS[_END])
+            out.append(StepRanges([flat] * b.n, np.zeros(b.n), b.sigma))
+        else:
+            out.append(StepRanges(next(it), b.change, b.sigma))
+    return out
+
+
+class _Bins:
+    """Bin medians of every signal of one step, and the per-signal noise figures."""
+
+    def __init__(self, x: np.ndarray, Y: np.ndarray, bins: int | None):
+        self.n = Y.shape[1]
+        self.lo_x, self.hi_x = float(np.min(x)), float(np.max(x))
+        self.spread = self.hi_x > self.lo_x
+        order = np.argsort(x, kind="stable")
+        self.xs = xs = x[order]
+        Yt = np.ascontiguousarray(Y[order].T)  # n × k, sorted along the DOF
+        self.valid = valid = ~np.isnan(Yt)
+        by_value = np.argsort(Yt, axis=1)  # missing values last
+        self._noise_figures(Yt, valid, xs, np.take_along_axis(Yt, by_value, axis=1))
+        if not self.spread:
+            return
+        bins = int(np.clip(len(x) // 20, 8, 60)) if bins is None else int(bins)
+        self.edges = edges = np.linspace(self.lo_x, self.hi_x, bins + 1)
+        index = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, bins - 1)
+        self.total = total = np.bincount(index, minlength=bins)
+        self.bounds = bounds = np.concatenate([[0], np.cumsum(total)])
+        self.centre = int(np.clip(np.searchsorted(edges, 0.0, side="right") - 1, 0, bins - 1))
+        full = total > 0
+        starts = bounds[:-1][full]
+        first = bounds[:-1] + (total - 1) // 2
+        second = bounds[:-1] + total // 2
+        self.med_x = np.full(bins, np.nan)
+        self.med_x[full] = 0.5 * (xs[first[full]] + xs[second[full]])
+        complete = bool(valid.all())
+        if complete:
+            n_valid = np.broadcast_to(total, (self.n, bins)).copy()
+        else:
+            n_valid = np.zeros((self.n, bins), int)
+            n_valid[:, full] = np.add.reduceat(valid.astype(np.int32), starts, axis=1)
+        self.n_valid = n_valid
+        # values sorted within each bin, missing values last: argsort by value, then a
+        # stable sort by bin (a radix sort on small integers); only the middle two of
+        # each bin are looked up
+        by_bin = np.argsort(index.astype(np.int16)[by_value], axis=1, kind="stable")
+        last = len(xs) - 1
+        med = np.zeros((self.n, bins))
+        for middle in (np.maximum(n_valid - 1, 0) // 2, n_valid // 2):
+            where = np.minimum(bounds[:-1] + middle, last)
+            source = np.take_along_axis(by_value, np.take_along_axis(by_bin, where, 1), 1)
+            med += 0.5 * np.take_along_axis(Yt, source, 1)
+        self.med_y = np.where(n_valid > 0, med, np.nan)
+        # where each bin's valid samples start and end along the DOF, per signal
+        if complete:
+            self.first_valid = np.broadcast_to(np.minimum(bounds[:-1], last), (self.n, bins))
+            self.last_valid = np.broadcast_to(np.maximum(bounds[1:] - 1, 0), (self.n, bins))
+        else:
+            positions = np.arange(len(xs))
+            self.first_valid = np.full((self.n, bins), last)
+            self.last_valid = np.zeros((self.n, bins), int)
+            self.first_valid[:, full] = np.minimum.reduceat(
+                np.where(valid, positions, last), starts, axis=1
             )
+            self.last_valid[:, full] = np.maximum.reduceat(
+                np.where(valid, positions, 0), starts, axis=1
+            )
+        self.index = index
+        self.Yt = Yt
+
+    def _noise_figures(self, Yt, valid, xs, ascending) -> None:
+        n = self.n
+        self.sigma = np.zeros(n)
+        self.resolution = np.zeros(n)
+        self.span = np.zeros(n)
+        self.change = np.zeros(n)
+        complete = valid.all(axis=1)
+        if complete.any() and Yt.shape[1] >= 3:
+            block = Yt[complete]
+            self.sigma[complete] = _noise_rows(block)
+            self.resolution[complete] = _resolution_rows(block)
+        for j in np.flatnonzero(~complete | (Yt.shape[1] < 3)):
+            y = Yt[j, valid[j]]
+            self.sigma[j] = _noise(y)
+            self.resolution[j] = resolution(y)
+        count = valid.sum(axis=1)
+        self.span = np.where(
+            count > 0,
+            _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
+            0.0,
         )
+        # the slope through the working point over the valid samples, times the span
+        xx = np.where(valid, xs, 0.0)
+        sxx = (xx * xx).sum(axis=1)
+        sxy = (xx * np.where(valid, Yt, 0.0)).sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slope = np.where(sxx > 0, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
+        self.change = np.abs(slope) * (self.hi_x - self.lo_x)
+
+
+def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
+    """Grow every (step, signal) pair outwards from the bins around its working point.
+
+    Each round, every pair still growing on a side looks at the next bin there: a sparse
+    bin is passed over, a bin with too few valid values is a hole, a bin whose median is
+    off the line fitted to the bins accepted so far ends the range as not linear."""
+    if not steps:
+        return []
+    width = max(len(b.total) for b in steps)
+    lanes = sum(b.n for b in steps)
+
+    def pad(values, fill):
+        out = np.full((lanes, width), fill, dtype=np.asarray(fill).dtype)
+        row = 0
+        for b, v in zip(steps, values, strict=True):
+            out[row : row + b.n, : v.shape[-1]] = v
+            row += b.n
+        return out
+
+    med_x = pad([np.broadcast_to(b.med_x, (b.n, len(b.med_x))) for b in steps], np.nan)
+    med_y = pad([b.med_y for b in steps], np.nan)
+    n_valid = pad([b.n_valid for b in steps], 0)
+    total = pad([np.broadcast_to(b.total, (b.n, len(b.total))) for b in steps], 0)
+    inside = pad([np.ones((b.n, len(b.total)), bool) for b in steps], False)
+    sigma = np.concatenate([b.sigma for b in steps])
+    res = np.concatenate([b.resolution for b in steps])
+    span = np.concatenate([b.span for b in steps])
+    centre = np.concatenate([np.full(b.n, b.centre) for b in steps])
+
+    usable = (
+        inside & (total >= MIN_BIN_SAMPLES) & (n_valid >= MIN_VALID_SHARE * np.maximum(total, 1))
+    )
+    sparse = inside & (total < MIN_BIN_SAMPLES)
+    # σ of a median of N normal samples ≈ 1.25 σ/√N; quantisation does not average out
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tolerance = NOISE_SIGMAS * 1.2533 * sigma[:, None] / np.sqrt(n_valid)
+    tolerance = tolerance + res[:, None] + LINEARITY_SHARE * span[:, None]
+    weight = n_valid.astype(float)
+
+    lane = np.arange(lanes)
+    accepted = np.zeros((lanes, width), bool)
+    for offset in (-1, 0, 1):
+        b = centre + offset
+        ok = (b >= 0) & (b < width)
+        bb = np.clip(b, 0, width - 1)
+        accepted[lane, bb] |= ok & usable[lane, bb]
+    seeded = accepted.sum(axis=1) >= 2
+    accepted[~seeded] = False
+    w = np.where(accepted, weight, 0.0)
+    x_, y_ = np.nan_to_num(med_x), np.nan_to_num(med_y)
+    sums = [w.sum(1), (w * x_).sum(1), (w * y_).sum(1), (w * x_ * x_).sum(1), (w * x_ * y_).sum(1)]
+    sw, sx, sy, sxx, sxy = sums
+    cols = np.where(accepted, np.arange(width), -1)
+    edge = {+1: cols.max(axis=1), -1: np.where(accepted, np.arange(width), width).min(axis=1)}
+    reason = {-1: np.zeros(lanes, int), +1: np.zeros(lanes, int)}
+    growing = {-1: seeded.copy(), +1: seeded.copy()}
+    flat_x, flat_y = med_x.ravel(), med_y.ravel()
+    flat_tol, flat_w = tolerance.ravel(), weight.ravel()
+    flat_usable, flat_sparse, flat_inside = usable.ravel(), sparse.ravel(), inside.ravel()
+    while growing[-1].any() or growing[+1].any():
+        for side in (-1, +1):
+            g = growing[side]
+            if not g.any():
+                continue
+            b = edge[side] + side
+            flat = lane * width + np.clip(b, 0, width - 1)
+            there = g & (b >= 0) & (b < width) & flat_inside[flat]
+            skip = there & flat_sparse[flat]
+            judge = there & ~skip
+            hole = judge & ~flat_usable[flat]
+            judge &= ~hole
+            xb, yb = flat_x[flat], flat_y[flat]
+            mx, my = sx / np.where(sw > 0, sw, 1.0), sy / np.where(sw > 0, sw, 1.0)
+            sxx_c = sxx - sw * mx * mx
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slope = np.where(sxx_c > 1e-300, (sxy - sw * mx * my) / sxx_c, 0.0)
+            predicted = my + slope * (xb - mx)
+            tol = np.maximum(flat_tol[flat], 1e-12 * np.maximum(1.0, np.abs(predicted)))
+            on = judge & (np.abs(yb - predicted) <= tol)
+            off = judge & ~on
+            edge[side] = np.where(on | skip, b, edge[side])
+            wb = np.where(on, flat_w[flat], 0.0)
+            xb, yb = np.where(on, xb, 0.0), np.where(on, yb, 0.0)
+            sw, sx, sy = sw + wb, sx + wb * xb, sy + wb * yb
+            sxx, sxy = sxx + wb * xb * xb, sxy + wb * xb * yb
+            accepted[lane[on], b[on]] = True
+            reason[side] = np.where(hole, _HOLE, np.where(off, _NOT_LINEAR, reason[side]))
+            growing[side] = g & (skip | on)
+
+    results: list[list[tuple]] = []
+    row = 0
+    for b in steps:
+        found = []
+        for j in range(b.n):
+            lane_j = row + j
+            if not seeded[lane_j]:
+                found.append((0.0, 0.0, REASONS[_HOLE], REASONS[_HOLE]))
+                continue
+            inner = np.flatnonzero(accepted[lane_j])
+            why = {s: int(reason[s][lane_j]) for s in (-1, +1)}
+            lo = float(b.xs[b.first_valid[j, inner[0]]])
+            hi = float(b.xs[b.last_valid[j, inner[-1]]])
+            if len(inner) > 4:
+                if why[-1] == _NOT_LINEAR:
+                    refined = _refine_edge(b, j, inner, side=-1)
+                    lo = lo if refined is None else refined
+                if why[+1] == _NOT_LINEAR:
+                    refined = _refine_edge(b, j, inner, side=+1)
+                    hi = hi if refined is None else refined
+            found.append((lo, hi, REASONS[why[-1]], REASONS[why[+1]]))
+        results.append(found)
+        row += b.n
     return results
 
 
-def _grow(x, y, valid, index, total, med_x, med_y, n_valid, centre, noise) -> tuple:
-    """Grow the range of one signal outwards from the bins around the working point."""
-    bins = len(total)
-    usable = (total >= MIN_BIN_SAMPLES) & (n_valid >= MIN_VALID_SHARE * np.maximum(total, 1))
-    sparse = total < MIN_BIN_SAMPLES
-
-    # Seed: the centre bin and its neighbours that have values.
-    accepted = [b for b in range(centre - 1, centre + 2) if 0 <= b < bins and usable[b]]
-    if len(accepted) < 2:
-        return 0.0, 0.0, "hole", "hole"
-    span = float(np.subtract(*np.percentile(y[valid], [98, 2])))
-
-    line = _Line()
-    for bin_ in accepted:
-        line.add(float(med_x[bin_]), float(med_y[bin_]), float(n_valid[bin_]))
-    edge = {-1: min(accepted), +1: max(accepted)}
-    reason = {-1: "end of trace", +1: "end of trace"}
-    growing = {-1: True, +1: True}
-    while growing[-1] or growing[+1]:
-        for side in (-1, +1):
-            if not growing[side]:
-                continue
-            bin_ = edge[side] + side
-            if not 0 <= bin_ < bins:
-                growing[side] = False
-            elif sparse[bin_]:
-                edge[side] = bin_  # too few samples to judge: pass over it
-            elif not usable[bin_]:
-                growing[side], reason[side] = False, "hole"
-            elif _on_line(line, med_x[bin_], med_y[bin_], n_valid[bin_], noise, span):
-                accepted.append(bin_)
-                line.add(float(med_x[bin_]), float(med_y[bin_]), float(n_valid[bin_]))
-                edge[side] = bin_
-            else:
-                growing[side], reason[side] = False, "not linear"
-    low_reason, high_reason = reason[-1], reason[+1]
-
-    inside = np.isin(index, accepted) & valid
-    lo, hi = float(x[inside].min()), float(x[inside].max())
-    # Bins are coarse: find a kink or a jump to the sample where the bins saw it.
-    inner = sorted(accepted)
-    if low_reason == "not linear" and len(inner) > 4:
-        refined = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=-1)
-        lo = lo if refined is None else refined
-    if high_reason == "not linear" and len(inner) > 4:
-        refined = _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side=+1)
-        hi = hi if refined is None else refined
-    return lo, hi, low_reason, high_reason
-
-
-def _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side: int):
+def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
     """Place the end of the range at the change point of the residuals near the edge.
 
     The line comes from the accepted bins without the two outermost on this side; the
@@ -154,41 +305,58 @@ def _refine_edge(x, y, valid, index, inner, med_x, med_y, n_valid, side: int):
     explains them best ends the range.
     """
     core = inner[:-2] if side > 0 else inner[2:]
-    line = _Line()
-    for bin_ in core:
-        line.add(float(med_x[bin_]), float(med_y[bin_]), float(n_valid[bin_]))
-    start_bin = core[-1] if side > 0 else core[0]
-    stop_bin = inner[-1] + 1 if side > 0 else inner[0] - 1
+    w = b.n_valid[j, core].astype(float)
+    x_, y_ = b.med_x[core], b.med_y[j, core]
+    sw = w.sum()
+    mx, my = (w * x_).sum() / sw, (w * y_).sum() / sw
+    sxx = (w * x_ * x_).sum() - sw * mx * mx
+    slope = ((w * x_ * y_).sum() - sw * mx * my) / sxx if sxx > 1e-300 else 0.0
+    start_bin = int(core[-1] if side > 0 else core[0])
+    stop_bin = int(inner[-1] + 1 if side > 0 else inner[0] - 1)
     lo_bin, hi_bin = sorted((start_bin, stop_bin))
-    zone = valid & (index >= lo_bin) & (index <= hi_bin)
-    if zone.sum() < 8:
+    part = slice(b.bounds[lo_bin], b.bounds[hi_bin + 1])
+    keep = b.valid[j, part]
+    if keep.sum() < 8:
         return None
-    xs = x[zone]
-    e = y[zone] - line.at(xs)
-    u = side * (xs - (med_x[start_bin]))
-    order = np.argsort(u)
+    xs = b.xs[part][keep]
+    e = b.Yt[j, part][keep] - (my + slope * (xs - mx))
+    u = side * (xs - b.med_x[start_bin])
+    order = np.argsort(u, kind="stable")
     u, e, xs = u[order], e[order], xs[order]
     total = float(e @ e)
-    best_sse, best_c = total, None
     candidates = np.unique(np.quantile(u, np.linspace(0.05, 0.95, 91)))
-    for c in candidates:
-        ramp = np.maximum(0.0, u - c)
-        hh = float(ramp @ ramp)
-        if hh > 0:
-            sse = total - float(e @ ramp) ** 2 / hh
-            if sse < best_sse:
-                best_sse, best_c = sse, c
-        after = u >= c
-        if after.any():
-            sse = total - float(e[after].sum()) ** 2 / int(after.sum())
-            if sse < best_sse:
-                best_sse, best_c = sse, c
-    if best_c is None:
+    ramp = np.maximum(0.0, u[None, :] - candidates[:, None])
+    hh = np.einsum("ij,ij->i", ramp, ramp)
+    he = ramp @ e
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sse_ramp = np.where(hh > 0, total - he**2 / np.where(hh > 0, hh, 1.0), np.inf)
+    after = len(u) - np.searchsorted(u, candidates, side="left")
+    tail = np.concatenate([np.cumsum(e[::-1])[::-1], [0.0]])
+    tail_sum = tail[len(u) - after]
+    sse_jump = np.where(after > 0, total - tail_sum**2 / np.maximum(after, 1), np.inf)
+    # the candidates in order, a hinge before a jump: the first strict improvement wins
+    sse = np.column_stack([sse_ramp, sse_jump]).ravel()
+    best = int(np.argmin(sse))
+    if not sse[best] < total:
         return None
+    best_c = candidates[best // 2]
     before = xs[u < best_c]
     if len(before) == 0:
         return None
     return float(before.max() if side > 0 else before.min())
+
+
+def _percentile(ascending: np.ndarray, count: np.ndarray, q: float) -> np.ndarray:
+    """Per row, the q-quantile of the first ``count`` values of rows sorted ascending, as
+    numpy's default (linear) percentile computes it; one gather instead of a partition."""
+    virtual = count * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0
+    below = np.clip(np.floor(virtual).astype(int), 0, np.maximum(count - 1, 0))
+    above = np.minimum(below + 1, np.maximum(count - 1, 0))
+    t = virtual - np.floor(virtual)
+    rows = np.arange(len(ascending))
+    a, b = ascending[rows, below], ascending[rows, above]
+    diff = b - a
+    return np.where(t >= 0.5, b - diff * (1.0 - t), a + diff * t)
 
 
 def _noise(y_sorted: np.ndarray) -> float:
@@ -196,10 +364,28 @@ def _noise(y_sorted: np.ndarray) -> float:
     the DOF): robust against outliers, steps and the slope itself."""
     if len(y_sorted) < 3:
         return 0.0
-    d = np.diff(y_sorted)
-    if len(d) > 20_000:  # plenty for a σ estimate
-        d = d[:: len(d) // 20_000]
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+    return float(_noise_rows(y_sorted[None, :])[0])
+
+
+def _noise_rows(rows: np.ndarray) -> np.ndarray:
+    """:func:`_noise` of every row (all values present)."""
+    d = np.diff(rows, axis=1)
+    if d.shape[1] > 20_000:  # plenty for a σ estimate
+        d = d[:, :: d.shape[1] // 20_000]
+    centre = np.median(d, axis=1, keepdims=True)
+    return 1.4826 * np.median(np.abs(d - centre), axis=1) / np.sqrt(2.0)
+
+
+def _resolution_rows(rows: np.ndarray) -> np.ndarray:
+    """:func:`resolution` of every row (all values present); most signals are not
+    quantised, which one comparison per value shows."""
+    d = np.abs(np.diff(rows, axis=1))
+    scale = np.maximum(1.0, np.abs(rows).max(axis=1, initial=0.0))
+    quantised = (d <= 1e-9 * scale[:, None]).sum(axis=1) >= d.shape[1] / 2
+    out = np.zeros(len(rows))
+    for j in np.flatnonzero(quantised):
+        out[j] = resolution(rows[j])
+    return out
 
 
 def resolution(y_sorted: np.ndarray) -> float:
@@ -213,34 +399,3 @@ def resolution(y_sorted: np.ndarray) -> float:
     if equal.sum() < len(d) / 2:
         return 0.0
     return float(np.percentile(d[~equal], 95)) if (~equal).any() else 0.0
-
-
-class _Line:
-    """Weighted least-squares line through bin medians, updated one bin at a time."""
-
-    def __init__(self):
-        self.sw = self.sx = self.sy = self.sxx = self.sxy = 0.0
-
-    def add(self, x: float, y: float, w: float) -> None:
-        self.sw += w
-        self.sx += w * x
-        self.sy += w * y
-        self.sxx += w * x * x
-        self.sxy += w * x * y
-
-    def at(self, x):
-        """The line at x (a number or an array)."""
-        mx, my = self.sx / self.sw, self.sy / self.sw
-        sxx = self.sxx - self.sw * mx * mx
-        slope = (self.sxy - self.sw * mx * my) / sxx if sxx > 1e-300 else 0.0
-        return my + slope * (x - mx)
-
-
-def _on_line(line: _Line, x: float, y: float, count: int, noise: tuple, span: float) -> bool:
-    predicted = line.at(float(x))
-    sigma, resolution = noise
-    # σ of a median of N normal samples ≈ 1.25 σ/√N; quantisation does not average out
-    tolerance = NOISE_SIGMAS * 1.2533 * sigma / math.sqrt(count) + resolution
-    tolerance += LINEARITY_SHARE * span
-    tolerance = max(tolerance, 1e-12 * max(1.0, abs(predicted)))
-    return abs(y - predicted) <= tolerance

@@ -106,7 +106,7 @@ def _check_ranges(problem, used, ranges) -> None:
         culprits = [
             f"{r.signal} ({r.low_reason}/{r.high_reason} at {r.low:.3f} … {r.high:.3f})"
             for r, u in zip(problem.signal_ranges[dof], used, strict=True)
-            if u and not (r.high > r.low)
+            if u and r.carries and not (r.high > r.low)
         ]
         raise IdentificationError(
             f"no linear range is left for {dof}: "

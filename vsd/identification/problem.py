@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from vsd.identification.linear_range import SignalRange, linear_ranges
+from vsd.identification.linear_range import SignalRange, carried, step_ranges
 from vsd.trace import SignalStatistics, Trace
 
 
@@ -161,16 +161,23 @@ class IdentificationProblem:
 
     @cached_property
     def signal_ranges(self) -> dict[str, list[SignalRange]]:
-        """Per DOF, where each signal is linear in it."""
-        result = {}
-        for i, dof in enumerate(self.dofs):
+        """Per DOF, where each signal is linear in it, and whether it carries the DOF."""
+        steps = []
+        for i in range(self.m):
             rows = self.step_dof == i
-            found = linear_ranges(self.dR[rows, i], self.dS[rows])
-            result[dof] = [
-                SignalRange(signal, *limits)
-                for signal, limits in zip(self.signals, found, strict=True)
+            steps.append((self.dR[rows, i], self.dS[rows]))
+        found = step_ranges(steps)
+        carries = carried(
+            np.array([s.change for s in found]).reshape(self.m, self.n),
+            np.array([s.sigma for s in found]).reshape(self.m, self.n),
+        )
+        return {
+            dof: [
+                SignalRange(signal, *limits, carries=bool(carries[i, j]))
+                for j, (signal, limits) in enumerate(zip(self.signals, step.ranges, strict=True))
             ]
-        return result
+            for i, (dof, step) in enumerate(zip(self.dofs, found, strict=True))
+        }
 
     def trained_range(self, dof: str) -> tuple[float, float]:
         i = self.dof_index(dof)
@@ -178,13 +185,15 @@ class IdentificationProblem:
         return (float(x.min()), float(x.max())) if len(x) else (0.0, 0.0)
 
     def linear_ranges(self, used_signals: np.ndarray) -> dict[str, tuple[float, float]]:
-        """Per DOF the range where every used signal is linear: the intersection."""
+        """Per DOF the range where every used signal that carries the DOF is linear (the
+        intersection); the trained range without the range check (nothing is computed)."""
         out = {}
         for dof in self.dofs:
             lo, hi = self.trained_range(dof)
-            for j, rng in enumerate(self.signal_ranges[dof]):
-                if used_signals[j]:
-                    lo, hi = max(lo, rng.low), min(hi, rng.high)
+            if self.range_check:
+                for j, rng in enumerate(self.signal_ranges[dof]):
+                    if used_signals[j] and rng.carries:
+                        lo, hi = max(lo, rng.low), min(hi, rng.high)
             out[dof] = (lo, hi) if lo <= hi else (0.0, 0.0)
         return out
 
