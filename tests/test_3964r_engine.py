@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from drivers.serial3964.engine import (
     DLE,
+    MAX_BLOCK,
     NAK,
     STX,
     Engine3964,
@@ -268,3 +269,66 @@ def test_the_receiver_survives_any_bytes_at_any_time(chunks):
     engine.poll(now)
     engine.receive(bytes([STX]), now)
     assert engine.receive(frame(b"still here"), now + 0.01) == [Received(b"still here")]
+
+
+# -- bounds (issue 17: doubled DLEs skipped the block-length check) --------------------------
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        bytes(range(256)) * 7 + bytes(208),  # 2000 bytes, seven DLEs per 256
+        b"\x10" * 2000,  # every byte doubled on the wire
+        b"\x10" * (MAX_BLOCK + 1),
+        b"x" * MAX_BLOCK + b"\x10",
+    ],
+)
+def test_a_block_longer_than_the_maximum_is_refused_whatever_its_bytes(payload):
+    receiver = Engine3964()
+    receiver.receive(bytes([STX]), 0.0)
+    assert receiver.data_to_send() == bytes([DLE])
+    assert receiver.receive(frame(payload), 0.01) == []
+    assert NAK in receiver.data_to_send() and receiver.counters.naks_sent >= 1
+    assert len(receiver._buffer) <= MAX_BLOCK and len(receiver._wire) <= 2 * MAX_BLOCK + 3
+    # the line recovers: the partner's repeat of a good block is taken
+    receiver.poll(10.0)
+    receiver.receive(bytes([STX]), 20.0)
+    assert receiver.receive(frame(b"ok"), 20.01) == [Received(b"ok")]
+
+
+def test_a_block_of_exactly_the_maximum_is_delivered_even_all_dles():
+    receiver = Engine3964()
+    receiver.receive(bytes([STX]), 0.0)
+    assert receiver.receive(frame(b"\x10" * MAX_BLOCK), 0.01) == [Received(b"\x10" * MAX_BLOCK)]
+
+
+def test_two_megabytes_of_dle_dle_never_fill_a_buffer():
+    receiver = Engine3964()
+    receiver.receive(bytes([STX]), 0.0)
+    assert receiver.data_to_send() == bytes([DLE])
+    flood = b"\x10" * 4096
+    for k in range(512):  # 2 MiB
+        assert receiver.receive(flood, 0.001 * k) == []
+        assert len(receiver._buffer) <= MAX_BLOCK and len(receiver._wire) <= 2 * MAX_BLOCK + 3
+        assert receiver.data_to_send() in (b"", bytes([NAK]))  # one NAK, then quiet
+    assert receiver.counters.blocks_received == 0 and receiver.counters.naks_sent == 1
+
+
+@given(
+    st.lists(st.binary(max_size=600).map(lambda b: b.replace(b"\x00", b"\x10")), max_size=12),
+    st.booleans(),
+)
+@settings(max_examples=200)
+def test_no_block_beyond_the_maximum_is_ever_delivered(chunks, start):
+    """DLE-heavy bytes (every zero made a DLE), with or without an STX first."""
+    engine = Engine3964()
+    now = 0.0
+    if start:
+        engine.receive(bytes([STX]), now)
+    for data in chunks:
+        now += 0.01
+        for event in engine.receive(data, now) + engine.poll(now):
+            if isinstance(event, Received):
+                assert len(event.payload) <= MAX_BLOCK
+        assert len(engine._buffer) <= MAX_BLOCK and len(engine._wire) <= 2 * MAX_BLOCK + 3
+        engine.data_to_send()

@@ -5,6 +5,13 @@ blocks with ``send(payload, now)``; collect the bytes to write with ``data_to_se
 ``next_deadline()`` tells an adapter when to poll. Remote trouble (NAK, timeouts, BCC
 errors, garbage) never raises: it is retried, and reported as events and counters.
 
+Error types: ``receive`` and ``poll`` never raise, whatever the bytes (a fuzz target may
+allow nothing); ``send`` raises ``TypeError``/``ValueError`` for misuse (not bytes, longer
+than ``MAX_BLOCK``). Bounds: a received block holds at most ``MAX_BLOCK`` payload bytes —
+counted after DLE undoubling, so 2 MB of DLE DLE is refused (NAK) at byte 2048, not held —
+and its wire copy for the BCC at most 2·MAX_BLOCK + 3; at most ``max_pending`` received
+blocks wait to be taken.
+
 States and transitions (QVZ: acknowledgement delay, ZVZ: character delay):
 
     state          input                        next            output
@@ -259,6 +266,9 @@ class Engine3964:
         if s == DATA_DLE:
             self._wire.append(byte)
             if byte == DLE:
+                if len(self._buffer) >= MAX_BLOCK:  # a doubled DLE is a data byte, too
+                    self._nak()
+                    return self._await_repeat(now)
                 self._buffer.append(DLE)
                 self.state = DATA
                 return []
