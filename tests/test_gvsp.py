@@ -32,23 +32,19 @@ def _frames(events) -> list[gvsp.Frame]:
     return [e for e in events if isinstance(e, gvsp.Frame)]
 
 
-def _ramp(block_id: int, height: int = 32, width: int = 64) -> np.ndarray:
+def _ramp(block_id: int, modulo: int, step: int = 1) -> np.ndarray:
     """Aravis' fake-camera test pattern: a diagonal ramp shifted by the frame id."""
-    v, u = np.mgrid[0:height, 0:width]
-    return (u + v + block_id) % 255
+    v, u = np.mgrid[0:32, 0:64]
+    return (step * (u + v + block_id)) % modulo
 
 
 @pytest.mark.parametrize(
     "name, pixel_format, expected",
     [
-        ("aravis-fake-mono8-64x32.hex", pixels.MONO8, lambda ramp: ramp.astype(np.uint8)),
-        # little-endian on the wire: the ramp is the high byte (the fake camera fills the
-        # low byte with 0xff); decoding big-endian gives 0xff in the high byte instead
-        (
-            "aravis-fake-mono16-64x32.hex",
-            pixels.MONO16,
-            lambda ramp: (ramp * 256 + 255).astype(np.uint16),
-        ),
+        ("aravis-fake-mono8-64x32.hex", pixels.MONO8, lambda b: _ramp(b, 255)),
+        # little-endian on the wire: the ramp (steps of 256) is mostly in the high byte,
+        # here with 0xff in the low byte; decoding big-endian gives 0xff as the high byte
+        ("aravis-fake-mono16-64x32.hex", pixels.MONO16, lambda b: _ramp(b, 65535, 256)),
     ],
 )
 def test_frames_captured_from_aravis_fake_camera_decode_to_its_pattern(
@@ -58,7 +54,7 @@ def test_frames_captured_from_aravis_fake_camera_decode_to_its_pattern(
     assembler = gvsp.FrameAssembler(576, expect=gvsp.Expect(pixel_format, 64, 32))
     (frame,) = _frames(_feed(assembler, packets))
     assert frame.pixel_format == pixel_format and frame.image.shape == (32, 64)
-    assert np.array_equal(frame.image, expected(_ramp(frame.block_id)))
+    assert np.array_equal(frame.image, expected(frame.block_id))
     assert assembler.lost == 0 and assembler.malformed == 0
     # and our encoder makes the same payload bytes as the camera
     ours = gvsp.frame_packets(frame.block_id, frame.image, 0, 576, pixel_format)

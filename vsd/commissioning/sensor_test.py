@@ -102,7 +102,7 @@ def sensor_report(name: str, spec: dict, watch: SensorWatch) -> dict:
                 f"mostly {worst!r}: is the object inside the measuring range?"
             )
         if counters.lost > 0.01 * counters.samples:
-            problems.append(f"{name}: {counters.lost} frames lost on the way")
+            problems.append(f"{name}: {counters.lost} frames lost on the way{_why_lost(driver)}")
         if counters.framing_errors:
             problems.append(
                 f"{name}: {counters.framing_errors} framing errors (line noise or wrong settings)"
@@ -123,12 +123,21 @@ def sensor_report(name: str, spec: dict, watch: SensorWatch) -> dict:
         "errors": dict(counters.errors),
         "framing_errors": counters.framing_errors,
         "lost": counters.lost,
+        "stream": getattr(driver, "stream_counts", dict)(),  # a camera's frame accounting
         "reconnects": counters.reconnects,
         "last_error": counters.last_error,
         "last_value": _describe(last.value) if last is not None and last.error is None else None,
         "problems": problems,
         "warnings": warnings,
     }
+
+
+def _why_lost(driver) -> str:
+    """A camera's breakdown of its lost frames, e.g. " (12 incomplete, 3 skipped)"."""
+    counts = getattr(driver, "stream_counts", dict)()
+    parts = [f"{counts[k]} {k}" for k in ("incomplete", "skipped", "leaderless", "refused")]
+    parts = [p for p in parts if not p.startswith("0 ")]
+    return f" ({', '.join(parts)})" if parts else ""
 
 
 def signal_report(name: str, spec: dict, values: np.ndarray) -> dict:

@@ -104,9 +104,19 @@ class DaemonCollector:
             for health in ("connecting", "streaming", "stale", "failed"):
                 up.add_metric([driver.name, health], 1.0 if driver.health == health else 0.0)
             rate.add_metric([driver.name], driver.rate)
+        # a camera's stream: frames complete or lost (skipped, leaderless, incomplete,
+        # refused), packets resent, resend requests, malformed and foreign datagrams
+        stream = _counter(
+            "vsd_sensor_stream", "GigE Vision stream accounting by kind", ["sensor", "kind"]
+        )
+        for driver in self.daemon.drivers:
+            for kind, value in getattr(driver, "stream_counts", dict)().items():
+                stream.add_metric([driver.name, kind], value)
         yield from families.values()
         yield up
         yield rate
+        if stream.samples:  # cameras only
+            yield stream
 
     def _signals(self):
         hub = self.daemon.hub

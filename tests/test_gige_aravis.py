@@ -1,0 +1,104 @@
+"""Our GigE Vision driver against an independent camera: Aravis' ``arv-fake-gv-camera-0.8``
+(CI installs it; skipped cleanly without it). Frames must equal the fake camera's own test
+pattern in Mono8 and Mono16 at two sizes, and with the camera dropping 3 packets in 1000
+every frame that does not arrive complete must be counted."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import shutil
+import subprocess
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from drivers.gige.camera import GigECamera
+from vsd.commissioning.sensor_test import _why_lost
+from vsd.ops.metrics import DaemonCollector
+
+FAKE = shutil.which("arv-fake-gv-camera-0.8")
+pytestmark = pytest.mark.skipif(
+    FAKE is None, reason="Aravis' fake camera is not installed (apt-get install aravis-tools)"
+)
+
+
+@contextlib.contextmanager
+def fake_camera(*args: str):
+    process = subprocess.Popen(
+        [FAKE, "-i", "127.0.0.1", "-s", "VSDARV", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(0.5)  # it binds its GVCP socket
+        yield process
+    finally:
+        process.terminate()
+        process.wait(5)
+
+
+def _stream(seconds: float, **kw) -> tuple[GigECamera, list]:
+    async def run():
+        camera = GigECamera("fake", "127.0.0.1", rate=25, backoff=(0.1, 0.5), **kw)
+        frames = []
+        camera.subscribe(frames.append)
+        task = asyncio.create_task(camera.run())
+        await asyncio.sleep(seconds)
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        return camera, frames
+
+    return asyncio.run(run())
+
+
+def _pattern(block_id: int, height: int, width: int, pixel_format: str) -> np.ndarray:
+    """The fake camera's diagonal ramp (gain 0, exposure 10 ms: scale 1): modulo 255 at
+    8 bits, in steps of 256 modulo 65535 at 16 bits."""
+    v, u = np.mgrid[0:height, 0:width]
+    if pixel_format == "Mono16":
+        return (256 * (u + v + block_id)) % 65535
+    return (u + v + block_id) % 255
+
+
+@pytest.mark.parametrize("pixel_format", ["Mono8", "Mono16"])
+@pytest.mark.parametrize("size", [(512, 512), (320, 200)])
+def test_frames_from_aravis_fake_camera_equal_its_pattern(pixel_format, size):
+    width, height = size
+    with fake_camera():
+        camera, frames = _stream(1.5, pixel_format=pixel_format, width=width, height=height)
+    assert len(frames) >= 5, camera.counters.last_error
+    assert camera.expect.width == width and camera.expect.height == height
+    for frame in frames:
+        assert frame.value.shape == (height, width)
+        expected = _pattern(frame.counter, height, width, pixel_format)
+        assert np.array_equal(frame.value, expected), f"frame {frame.counter}"
+    mean = float(np.mean(frames[-1].value))
+    assert mean > (30000 if pixel_format == "Mono16" else 100)  # not byte-swapped
+    assert camera.counters.lost == camera.stream.lost == 0
+
+
+def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
+    with fake_camera("-r", "3"):  # 3 stream packets in 1000 never sent (nor resent)
+        camera, frames = _stream(3.0, packet_size=1500)
+    ids = [f.counter for f in frames]
+    assert len(ids) >= 10, camera.counters.last_error
+    span = ids[-1] - ids[0] + 1  # the fake camera starts far from the 65535 wrap
+    missing = span - len(ids)
+    assert missing > 0  # 512×512 in 1500-byte packets: over 40 % of frames lose a packet
+    # each one counted; at the edges a frame or two before the first or after the last
+    # delivered one may be counted too
+    assert missing <= camera.counters.lost <= missing + 4
+    counts = camera.stream_counts()
+    assert counts["lost"] == camera.counters.lost
+    assert counts["incomplete"] + counts["leaderless"] + counts["skipped"] == counts["lost"]
+    assert counts["incomplete"] > 0 and counts["resend_requests"] == 0  # it cannot resend
+    # what vsd sensor-test and the metrics show
+    assert f"{counts['incomplete']} incomplete" in _why_lost(camera)
+    families = {f.name: f for f in DaemonCollector(SimpleNamespace(drivers=[camera]))._sensors()}
+    (lost,) = [s.value for s in families["vsd_sensor_lost"].samples]
+    stream = {s.labels["kind"]: s.value for s in families["vsd_sensor_stream"].samples}
+    assert lost == counts["lost"] and stream["incomplete"] == counts["incomplete"]
