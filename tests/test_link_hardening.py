@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
 from drivers.kuka_rsi.process import RsiLink
+from drivers.kuka_rsi.safety import CorrectionGuard
 from drivers.kuka_rsi.server import LinkConfig
 from drivers.kuka_rsi.telegram import (
     TelegramError,
@@ -285,7 +286,9 @@ def test_over_tcp_poison_in_the_robots_stream_is_answered_and_a_second_connectio
             intruder = socket.create_connection(("127.0.0.1", link.port), timeout=5)
             with intruder:
                 intruder.sendall(_job_telegram(1, 1))
-                assert intruder.recv(100) == b""  # closed on it, unanswered
+                # closed on it, unanswered (a reset: its telegram was never read)
+                with contextlib.suppress(ConnectionResetError):
+                    assert intruder.recv(100) == b""
             robot.sendall(_job_telegram(500, 0))
             assert _reply_with(robot, 500, buffer)
         finally:
@@ -315,3 +318,72 @@ def test_the_rsi_socket_binds_to_the_pc_address_not_every_interface():
     assert rsi_robot.link_config({**rsi, "pc_address": None}, {}).host == "0.0.0.0"
     with RsiLink(config).start() as link, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.2", link.port))  # free there: the link holds 127.0.0.1 only
+
+
+# -- the guard fails closed on numbers --------------------------------------------------------
+
+NAN, INF = float("nan"), float("inf")
+FINE_ENVELOPE, FINE_RATE = [5.0] * 3 + [0.5] * 3, [0.02] * 3 + [0.002] * 3
+
+
+def _with(values: list, index: int, value: float) -> list:
+    return [value if i == index else v for i, v in enumerate(values)]
+
+
+@pytest.mark.parametrize(
+    ("envelope", "rate"),
+    [
+        (_with(FINE_ENVELOPE, 0, NAN), FINE_RATE),  # sent 39.98 mm in 8 s (issue 17)
+        ([INF] * 6, [INF] * 6),  # sent 100 mm in one cycle
+        (FINE_ENVELOPE, _with(FINE_RATE, 0, NAN)),  # sent 5 mm in one cycle
+        (FINE_ENVELOPE, _with(FINE_RATE, 5, INF)),
+        ([NAN] * 6, [NAN] * 6),
+    ],
+)
+@pytest.mark.parametrize("mode", ["relative", "absolute"])
+def test_a_guard_fed_non_finite_limits_sends_zero_corrections(envelope, rate, mode):
+    guard = CorrectionGuard(envelope, rate, mode=mode, stale_after=0.05, cycle=0.004)
+    assert guard.refusal
+    outputs = []
+    for k in range(2000):  # 8 s of a target 100 mm away, kept fresh
+        now = 0.004 * (k + 1)
+        guard.set_target([100.0, 0, 0, 0, 0, 0], now)
+        outputs.append(guard.next_cycle(now))
+    assert all(v == 0.0 for out in outputs for v in out)  # relative: zero; absolute: zero total
+    assert guard.total == [0.0] * 6
+    with pytest.raises(ValueError, match=">= 0"):  # a negative limit is misuse
+        CorrectionGuard(_with(FINE_ENVELOPE, 4, -INF), FINE_RATE)
+
+
+@pytest.mark.parametrize("bad", [NAN, INF, -INF])
+def test_a_non_finite_target_is_refused_and_the_guard_holds_still(bad):
+    guard = CorrectionGuard(FINE_ENVELOPE, FINE_RATE, mode="relative", stale_after=0.05)
+    with pytest.raises(ValueError):
+        guard.set_target(_with([1.0] * 6, 2, bad), 0.0)
+    assert guard.next_cycle(0.004) == [0.0] * 6
+
+
+def test_nan_inside_the_guard_state_holds_still_instead_of_moving_on_it():
+    guard = CorrectionGuard(FINE_ENVELOPE, FINE_RATE, mode="relative", stale_after=0.05)
+    guard.set_target([1.0, 0, 0, 0, 0, 0], 0.0)
+    guard._target[1] = NAN  # however it got there
+    assert guard.next_cycle(0.004) == [0.0] * 6 and guard.total == [0.0] * 6
+    guard.set_target([1.0, 0, 0, 0, 0, 0], 0.004)
+    assert guard.next_cycle(0.008)[0] == pytest.approx(0.02)  # a good target moves again
+
+
+def test_an_endpoint_with_corrupted_limits_replies_zero_and_its_config_refuses_them():
+    for bad in (
+        dict(envelope=_with(FINE_ENVELOPE, 0, NAN)),
+        dict(rate=[INF] * 6),
+        dict(cycle=NAN),
+        dict(stale_after=INF),
+    ):
+        with pytest.raises(ValueError, match="finite"):
+            EndpointConfig(**bad)
+    endpoint = RsiEndpoint(EndpointConfig(cycle=0.004))
+    endpoint.guard.rate[0] = NAN  # defence in depth: the guard itself holds still
+    for k in range(50):
+        endpoint.set_target([3.0, 0, 0, 0, 0, 0], 0.004 * k)
+        reply = endpoint.on_telegram(_job_telegram(1 + 4 * k, 0), 0.004 * k)
+        assert b'<RKorr X="0.0000" Y="0.0000" Z="0.0000"' in reply.data

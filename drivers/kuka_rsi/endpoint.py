@@ -28,6 +28,7 @@ TCP passes no peer: its one accepted connection is the lock.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from drivers.kuka_rsi.safety import CorrectionGuard
@@ -73,6 +74,14 @@ class EndpointConfig:
             )
         if self.watchdog_cycles < 1:
             raise ValueError("the watchdog needs at least one cycle")
+        numbers = (self.cycle, self.stale_after, *self.envelope, *self.rate)
+        if not all(math.isfinite(float(v)) for v in numbers):
+            raise ValueError(
+                f"cycle, stale_after, envelope and rate must be finite: {self.cycle}, "
+                f"{self.stale_after}, {self.envelope}, {self.rate}"
+            )
+        if any(float(v) < 0 for v in (*self.envelope, *self.rate)):
+            raise ValueError("envelope and rate must be >= 0")
 
 
 @dataclass

@@ -8,6 +8,11 @@ to the envelope. Relative mode sends the change of the total (the increment), ab
 the total itself. A target older than ``stale_after`` seconds is not fresh: relative mode
 then sends zero increments at once (a held increment keeps a robot moving), absolute mode
 holds the total. After ``stop()`` the increments ramp down to zero over ``ramp_cycles``.
+
+The guard fails closed on numbers (``min``, ``max`` and clipping let NaN through): a limit
+(envelope, rate) that is not finite — whoever let it in — makes every cycle hold still
+(zero increments, or the unchanged total), as does any non-finite intermediate result; a
+non-finite target is refused. ``refusal`` says why the guard holds still ("" when not).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ class CorrectionGuard:
         self.rate = [float(v) for v in rate]
         if len(self.envelope) != len(self.rate) or not self.envelope:
             raise ValueError("envelope and rate limit need one value per DOF")
-        if min(self.envelope) < 0 or min(self.rate) < 0:
+        if any(v < 0 for v in self.envelope + self.rate):
             raise ValueError("envelope and rate limit must be >= 0")
         if mode not in ("relative", "absolute"):
             raise ValueError(f"mode must be relative or absolute, not {mode!r}")
@@ -70,10 +75,25 @@ class CorrectionGuard:
     def fresh(self, now: float) -> bool:
         return now - self._target_time <= self.stale_after
 
+    @property
+    def refusal(self) -> str:
+        """Why every cycle holds still ("": the limits are usable)."""
+        limits = (*self.envelope, *self.rate)
+        if not all(math.isfinite(v) for v in limits):
+            return f"non-finite limits: envelope {self.envelope}, rate {self.rate}"
+        return ""
+
+    def hold_still(self) -> list[float]:
+        self.step = [0.0] * len(self.total)
+        return list(self.step) if self.mode == "relative" else list(self.total)
+
     def next_cycle(self, now: float, cycles: int | None = None) -> list[float]:
         """This cycle's output: the increment (relative) or the total (absolute).
         ``cycles``: how many of the robot's cycles passed since the previous telegram (from
         its IPOC); a ramp advances by that, else by the time that passed here."""
+        if self.refusal:
+            self._last_cycle = now
+            return self.hold_still()
         if self._stopping is not None:
             share = self._stopping / (self._stopping + 1)
             self._stopping = max(0, self._stopping - 1)
@@ -88,12 +108,14 @@ class CorrectionGuard:
             elapsed = self.cycle if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
         ramp = self._speed * min(max(elapsed, 0.0), 4 * self.cycle)
-        new_step = []
+        new_step, new_total = [], []
         for i, want in enumerate(wanted):
             limit = min(self.rate[i], ramp)
             limited = min(max(want, -limit), limit)
             total = min(max(self.total[i] + limited, -self.envelope[i]), self.envelope[i])
             new_step.append(total - self.total[i])
-            self.total[i] = total
-        self.step = new_step
+            new_total.append(total)
+        if not all(math.isfinite(v) for v in new_step + new_total):
+            return self.hold_still()  # NaN got in somewhere: nothing moves on it
+        self.step, self.total = new_step, new_total
         return list(new_step) if self.mode == "relative" else list(self.total)
