@@ -34,6 +34,7 @@ signals:                            # evaluations of the sensors' data
   edge:   {sensor: stripe, evaluation: edge_position, min_step: 2.0}
   step:   {sensor: stripe, evaluation: step_height}
   tilt:   {sensor: stripe, evaluation: base_line_angle}
+  hole:   {sensor: camera, evaluation: hole_x}
 
 control_signals:                    # the matrix C of thesis 3.3, as an engineer writes it
   flush_mean: 0.5*flush1 + 0.5*flush2
@@ -42,6 +43,7 @@ control_signals:                    # the matrix C of thesis 3.3, as an engineer
   edge: edge
   step: step
   tilt: tilt
+  hole: hole
 
 dofs:
   train: [X, Y, Z, A]

@@ -53,12 +53,12 @@ def test_the_install_script_puts_every_file_in_a_scratch_root(tmp_path):
     assert "nothing reloaded or started" in done.stdout
     cell = root / "etc/vsd/cell.yaml"
     assert cell.stat().st_mode & 0o777 == 0o640  # the cell file may name addresses: not world
-    assert load_config(cell)["cell"]["name"]
+    assert load_config(cell).cell.name
     # a second run keeps the engineer's edited cell file
     cell.write_text(cell.read_text().replace("door-left-3", "door-left-4"))
     again = _install(root)
     assert again.returncode == 0 and "kept: it exists" in again.stdout
-    assert load_config(cell)["cell"]["name"] == "door-left-4"
+    assert load_config(cell).cell.name == "door-left-4"
     assert _install(root, "--bogus").returncode == 2
     assert _install(root, "--cell", str(tmp_path / "missing.yaml")).returncode == 2
 
@@ -174,15 +174,13 @@ def test_the_network_files_set_jumbo_frames_and_match_the_example_cell():
         assert set(parser.sections()) == {"Match", "Link", "Network"} and parser["Match"]["Name"]
         ipaddress.ip_interface(parser["Network"]["Address"])
     # the robot interface's address is the example cell's pc_address, on the robot's subnet
-    rsi = load_config(REPO / "etc/cell-example.yaml")["robot"]["rsi"]
+    rsi = load_config(REPO / "etc/cell-example.yaml").robot.rsi
     interface = ipaddress.ip_interface(robot["Network"]["Address"])
-    assert str(interface.ip) == rsi["pc_address"]
-    assert ipaddress.ip_address(rsi["robot_address"]) in interface.network
-    cameras = [s for s in load_config(REPO / "etc/cell-example.yaml")["sensors"].values()]
+    assert str(interface.ip) == rsi.pc_address
+    assert ipaddress.ip_address(rsi.robot_address) in interface.network
+    cameras = list(load_config(REPO / "etc/cell-example.yaml").sensors.values())
     camera_net = ipaddress.ip_interface(camera["Network"]["Address"]).network
-    assert any(
-        s["kind"] == "gige" and ipaddress.ip_address(s["host"]) in camera_net for s in cameras
-    )
+    assert any(s.kind == "gige" and ipaddress.ip_address(s.host) in camera_net for s in cameras)
 
 
 def test_the_setup_guide_names_every_installed_file_and_only_real_commands(tmp_path):

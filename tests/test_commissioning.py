@@ -21,6 +21,7 @@ from simulators.krl_robot import KrlRobotSimulator
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
 from tests.krl_check import krl_problems
+from tests.realtime import measure_floor
 from tests.rsipi_peer import needs_rsipi, start_emulator, stop_emulator
 from vsd.cli.main import main
 from vsd.commissioning import rsi_files
@@ -107,7 +108,7 @@ def test_the_kr_c4_ethernet_config_declares_exactly_what_the_daemon_speaks(
     tmp_path, mode, element, holdon
 ):
     config, out = _export(tmp_path, mode=mode, element=element, job_input="Tech.C23")
-    program = program_name(config["cell"]["name"])
+    program = program_name(config.cell.name)
     root = ET.parse(out / f"{program}.xml").getroot()
     assert root.findtext("CONFIG/IP_NUMBER") == "127.0.0.1"
     assert root.findtext("CONFIG/PORT") == "49152"
@@ -148,7 +149,7 @@ def test_the_kr_c4_ethernet_config_declares_exactly_what_the_daemon_speaks(
 
 def test_the_rsi_context_wires_the_channels_the_ethernet_config_declares(tmp_path):
     config, out = _export(tmp_path)
-    program = program_name(config["cell"]["name"])
+    program = program_name(config.cell.name)
     root = ET.parse(out / f"{program}.rsi.xml").getroot()
     objects = {o.get("ObjID"): o for o in root.findall("RSIObject")}
     params = {
@@ -176,7 +177,7 @@ def test_the_rsi_context_wires_the_channels_the_ethernet_config_declares(tmp_pat
 
 def test_the_kr_c4_program_speaks_the_daemons_handshake(tmp_path):
     config, out = _export(tmp_path, job_input="Tech.C23")
-    program = program_name(config["cell"]["name"])
+    program = program_name(config.cell.name)
     raw = (out / f"{program}.src").read_bytes()
     assert b"\r\n" in raw and b"\n" not in raw.replace(b"\r\n", b"")  # the editor's line ends
     src = raw.decode()
@@ -201,7 +202,7 @@ def test_the_kr_c4_program_speaks_the_daemons_handshake(tmp_path):
 
 def test_the_kr_c2_files_are_tcp_with_the_late_package_limits(tmp_path):
     config, out = _export(tmp_path, transport="tcp", cycle=0.012)
-    program = program_name(config["cell"]["name"])
+    program = program_name(config.cell.name)
     assert sorted(p.name for p in out.iterdir()) == sorted(
         [f"{program}.xml", f"{program}.src", f"{program}.dat", "README.txt"]
     )
@@ -261,7 +262,7 @@ def test_a_controller_set_up_from_the_exported_file_speaks_to_the_daemon(tmp_pat
     """The simulated controller reads our Ethernet XML like a real one; what it then sends
     is what the daemon's link reads (the job request where job_input says)."""
     config, out = _export(tmp_path, mode=mode, job_input="Tech.C14")
-    xml = out / f"{program_name(config['cell']['name'])}.xml"
+    xml = out / f"{program_name(config.cell.name)}.xml"
     robot_config = RobotLinkConfig.from_ethernet_config(xml, 0.004, mode, job_attribute="C14")
     assert (robot_config.host, robot_config.port, robot_config.transport) == (
         "127.0.0.1",
@@ -313,6 +314,7 @@ def _link_test(path: Path, duration: float, robot_start=None, capsys=None, robot
     return code, json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(("transport", "cycle"), [("udp", 0.004), ("tcp", 0.012)])
 def test_link_test_passes_a_healthy_robot_and_never_moves_it(tmp_path, capsys, transport, cycle):
     kind = socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM
@@ -321,26 +323,35 @@ def test_link_test_passes_a_healthy_robot_and_never_moves_it(tmp_path, capsys, t
     physics = SimulatedRobot(RobotConfig(cycle=cycle))
     start_pose = physics.reported_pose().copy()
     robot = SimulatedRsiRobot(
-        RobotLinkConfig(port=config["robot"]["rsi"]["port"], transport=transport, cycle=cycle),
+        RobotLinkConfig(port=config.robot.rsi.port, transport=transport, cycle=cycle),
         physics,
     )
     try:
         code, result = _link_test(path, 4.0, robot.start, capsys)
     finally:
         robot.stop()
-    assert code == 0, result
-    assert result["ready"] and result["summary"].endswith("link ready")
-    assert result["telegrams"] > 1.5 / cycle and result["bad_telegrams"] == 0
-    assert result["cycle_s"] == pytest.approx(cycle, rel=0.1)
+    # late replies: the link in this cell has no real-time priority, so a busy machine makes
+    # some late; no more than a minimal echo under the same conditions has, and only they
+    # may keep the verdict from "ready"
+    floor = measure_floor(transport, cycle, realtime=False)
+    assert result["late"] <= floor.late_bar(result["telegrams"]), (result, floor)
+    assert [p for p in result["problems"] if " replies late " not in p] == [], result
+    assert code == 0 or result["late"] > max(1, result["telegrams"] // 10_000), result
+    assert result["ready"] == (code == 0) == result["summary"].endswith("link ready")
+    # what the stand-in sent (it may have sent a few more after the test's last look)
+    assert 0 < result["telegrams"] <= robot.telegrams_sent and result["bad_telegrams"] == 0
+    # the cycle the telegrams arrived at is the one they were sent at
+    sent_cycle = float(np.median(np.diff(robot.send_times)))
+    assert result["cycle_s"] == pytest.approx(sent_cycle, rel=0.1)
     assert result["ipoc_step"] == round(cycle * 1000)  # the stand-in counts milliseconds
-    assert result["reply_latency_s"]["p50"] < cycle
+    assert result["reply_latency_s"]["p50"] < floor.latency_bar(0.5, cycle), floor
     assert result["pose"] == pytest.approx(list(start_pose), abs=1e-3)
     assert np.allclose(physics.reported_pose(), start_pose) and not robot.broke_off
 
 
 def test_link_test_names_a_cycle_that_does_not_match(tmp_path, capsys):
     path = _cell(tmp_path, port=_free_port(), cycle=0.004)
-    port = load_config(path)["robot"]["rsi"]["port"]
+    port = load_config(path).robot.rsi.port
     robot = SimulatedRsiRobot(
         RobotLinkConfig(port=port, cycle=0.012), SimulatedRobot(RobotConfig(cycle=0.012))
     )
@@ -422,7 +433,7 @@ def test_rsipi_configured_by_our_exported_file_passes_the_link_test(tmp_path, ca
     """An independent robot emulator reads the Ethernet configuration we export (IP_NUMBER,
     PORT, SENTYPE, the element lists) and talks to ``vsd link-test``."""
     config, out = _export(tmp_path, port=_free_port())
-    ethernet = out / f"{program_name(config['cell']['name'])}.xml"
+    ethernet = out / f"{program_name(config.cell.name)}.xml"
     capsys.readouterr()  # the export's own report
     emulator, outputs = [], []
 

@@ -42,9 +42,9 @@ def test_defaults_and_the_control_signal_matrix(tmp_path):
     path = tmp_path / "cell.yaml"
     path.write_text(GOOD)
     config = load_config(path)
-    assert config["robot"]["serial"]["baudrate"] == 9600  # defaults filled in
-    assert config["identification"]["method"] == "lasso"
-    np.testing.assert_allclose(config["C"], [[1.0, 0.5], [1.0, -0.5]])
+    assert config.robot.serial.baudrate == 9600  # defaults filled in
+    assert config.identification.method == "lasso"
+    np.testing.assert_allclose(config.C, [[1.0, 0.5], [1.0, -0.5]])
 
 
 MISTAKES = [
@@ -64,7 +64,7 @@ MISTAKES = [
         ("sensor: l1", "sensor: l9", "signals.a.sensor", "not a configured sensor"),
         ("sum: a + b", "sum: a + c", "control_signals.sum", "'c' is not a sensor signal"),
         ("sum: a + b", "sum: a b", "control_signals.sum", "cannot read"),
-        ("train: [X, Z]", "train: [X, Q]", "dofs.train", "list of DOFs"),
+        ("train: [X, Z]", "train: [X, Q]", "dofs.train", "not a DOF"),
         (
             "dofs: {train: [X, Z]}",
             "dofs: {train: [X], control: [X, Z]}",

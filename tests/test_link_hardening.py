@@ -26,6 +26,7 @@ from drivers.kuka_rsi.telegram import (
 )
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
+from vsd.config import ControlConfig, RsiLinkConfig
 from vsd.daemon import rsi_robot
 
 # each of these ended the link process for good (issue 17), or was taken as a valid value
@@ -299,23 +300,17 @@ def test_over_tcp_poison_in_the_robots_stream_is_answered_and_a_second_connectio
 
 
 def test_the_rsi_socket_binds_to_the_pc_address_not_every_interface():
-    rsi = {
-        "transport": "udp",
-        "host": "0.0.0.0",
-        "pc_address": "127.0.0.1",
-        "port": 0,
-        "robot_address": "127.0.0.1",
-        "cycle": 0.004,
-        "mode": "relative",
-        "sentype": "ImFree",
-        "element": "RKorr",
-        "realtime_priority": None,
-        "cpu": None,
-        "job_input": "Tech.C11",
-    }
-    config = rsi_robot.link_config(rsi, {})
+    rsi = RsiLinkConfig(
+        host="0.0.0.0",
+        pc_address="127.0.0.1",
+        robot_address="127.0.0.1",
+        cycle=0.004,
+        realtime_priority=None,
+    )
+    config = rsi_robot.link_config(rsi, ControlConfig(), port=0)
     assert config.host == "127.0.0.1"
-    assert rsi_robot.link_config({**rsi, "pc_address": None}, {}).host == "0.0.0.0"
+    unset = rsi.model_copy(update={"pc_address": None})
+    assert rsi_robot.link_config(unset, ControlConfig(), port=0).host == "0.0.0.0"
     with RsiLink(config).start() as link, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.2", link.port))  # free there: the link holds 127.0.0.1 only
 

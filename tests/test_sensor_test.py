@@ -35,7 +35,7 @@ def _run(path, *args, capsys) -> tuple[int, dict]:
 def test_the_simulated_sensors_stream_as_configured_and_expectations_are_checked(
     hardware, tmp_path, capsys
 ):
-    signals = load_config(CONFIG)["signals"]
+    signals = load_config(CONFIG).signals
     overrides = {
         "signals": {
             "dz1": {"sensor": "dz1", "evaluation": "distance", "expect": [60, 70]},

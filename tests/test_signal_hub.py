@@ -10,12 +10,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers.sensor import Sample
+from vsd.config import SignalConfig
 from vsd.daemon.jobs import control_signals
 from vsd.daemon.signals import SignalHub
 
 SIGNALS = {
-    "d": {"sensor": "laser", "evaluation": "distance", "params": {}},
-    "edge": {"sensor": "stripe", "evaluation": "edge_position", "params": {}},
+    "d": SignalConfig(sensor="laser", evaluation="distance"),
+    "edge": SignalConfig(sensor="stripe", evaluation="edge_position"),
 }
 
 

@@ -29,12 +29,12 @@ async def serve_hardware(sim: Simulation, stop: asyncio.Event, say=print, rsi_po
         if serial:
             robot = f"robot on {serial} (3964R)"
         else:
-            rsi = config["robot"]["rsi"]
+            rsi = config.robot.rsi
             robot = (
-                f"robot sending to {rsi['host']}:{rsi['port']} "
-                f"({rsi['transport'].upper()}, restarted after a break-off)"
+                f"robot sending to {rsi.host}:{rsi.port} "
+                f"({rsi.transport.upper()}, restarted after a break-off)"
             )
-        say(f"simulated hardware running: {robot}, {len(config['sensors'])} sensors")
+        say(f"simulated hardware running: {robot}, {len(config.sensors)} sensors")
         say(f"cell file: {cell}")
         say(f"try:  vsd link-test {cell}   vsd sensor-test {cell}   vsd run {cell}")
         say("Ctrl-C ends it")

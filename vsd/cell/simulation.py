@@ -11,7 +11,6 @@ The ground truth (the true remaining error) comes from the hardware process.
 from __future__ import annotations
 
 import asyncio
-import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,7 @@ import yaml
 
 from simulators.cell_hardware import HardwareSettings, SimulatedHardware
 from vsd.commissioning.export import export, program_name
-from vsd.config import load_config
+from vsd.config import CellConfig, load_config
 from vsd.daemon import rsi_robot
 from vsd.daemon.cell import CellDaemon
 
@@ -57,7 +56,7 @@ def cell_config(
     serial=None,
     overrides=None,
     rsi_port: int | None = None,
-) -> dict:
+) -> CellConfig:
     """The template with the simulated hardware's addresses, written next to the results
     (so a person can look at what ran) and loaded through the normal validation."""
     data = yaml.safe_load(template.read_text())
@@ -80,18 +79,18 @@ def cell_config(
     return load_config(path)
 
 
-def install_robot_files(config: dict, storage: Path) -> list | None:
+def install_robot_files(config: CellConfig, storage: Path) -> list | None:
     """What ``vsd export-robot-config`` writes for this cell, into ``storage/robot-files``;
     over RSI the arguments of the hardware's ``start_rsi`` that set the simulated controller
     up from that Ethernet XML (None over 3964R)."""
     files = storage / "robot-files"
     export(config, str(storage / "cell.yaml"), files)
-    if config["robot"]["link"] != "rsi":
+    rsi = config.robot.rsi
+    if config.robot.link != "rsi" or rsi is None:
         return None
-    rsi = config["robot"]["rsi"]
-    ethernet = files / f"{program_name(config['cell']['name'])}.xml"
-    job = rsi["job_input"].removeprefix("Tech.")  # the <Tech> attribute the program writes
-    return [rsi["transport"], rsi["port"], rsi["mode"], str(ethernet), job]
+    ethernet = files / f"{program_name(config.cell.name)}.xml"
+    job = rsi.job_input.removeprefix("Tech.")  # the <Tech> attribute the program writes
+    return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job]
 
 
 class RsiProgram:
@@ -104,8 +103,7 @@ class RsiProgram:
     async def start(self) -> None:
         """Install what ``vsd export-robot-config`` writes for this cell on the simulated
         controller (its Ethernet XML sets up the robot's side), then reach RSI_ON."""
-        config = copy.deepcopy(self.daemon.config)
-        config["robot"]["rsi"]["port"] = self.daemon.robot.port  # the port bound (may be 0)
+        config = self.daemon.config.with_rsi_port(self.daemon.robot.port)  # bound (may be 0)
         await self.hw.acall("start_rsi", *install_robot_files(config, self.daemon.storage))
         await wait_until(lambda: self.daemon.robot.linked, 10, "the robot did not link")
 
@@ -113,7 +111,7 @@ class RsiProgram:
         return await self.run_job(1, 300)
 
     async def correct(self) -> dict:
-        return await self.run_job(2, self.daemon.config["control"]["timeout"] + 10)
+        return await self.run_job(2, self.daemon.config.control.timeout + 10)
 
     async def run_job(self, code: int, timeout: float) -> dict:
         done = len(self.daemon.results)
@@ -185,7 +183,7 @@ class KrlProgram:
         return {"ok": False, "converged": False, "reason": reason}
 
     async def correct(self) -> dict:
-        program, results = await self._run(self.daemon.config["control"]["timeout"] + 30)
+        program, results = await self._run(self.daemon.config.control.timeout + 30)
         if results:
             return results[-1]
         return {"ok": False, "converged": False, "reason": f"robot program {program['outcome']}"}
@@ -239,7 +237,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
             training = {"samples": trained["samples"], "duration_s": time.monotonic() - started}
             if scenario is not None:
                 return await scenario(hardware, daemon, program)
-            columns = [DOFS.index(d) for d in config["dofs"]["control"]]
+            columns = [DOFS.index(d) for d in config.dofs.controlled]
             cycles = []
             for _ in range(sim.cycles):
                 offset = np.zeros(6)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vsd.config import ConfigError, load_config
+from vsd.config import CellConfig, ConfigError, load_config
 
 
-def load_cell(path: str, prog: str) -> dict | None:
+def load_cell(path: str, prog: str) -> CellConfig | None:
     """The validated cell configuration, or None after printing every problem to stderr
     (the caller exits 1)."""
     try:

@@ -1,10 +1,11 @@
-"""``vsd check-config FILE``: validate a cell configuration and say what it describes."""
+"""``vsd check-config FILE``: validate a cell configuration and say what it describes;
+``vsd config-schema``: the JSON Schema of a cell file (for an editor)."""
 
 from __future__ import annotations
 
 import json
 
-from vsd.config import ConfigError, load_config
+from vsd.config import ConfigError, json_schema, load_config
 
 
 def register(subparsers) -> None:
@@ -16,6 +17,22 @@ def register(subparsers) -> None:
     p.add_argument("file", help="cell configuration (YAML)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run_check)
+    s = subparsers.add_parser(
+        "config-schema",
+        help="print the JSON Schema of a cell configuration",
+        description="Print the JSON Schema of a cell file (shipped as etc/cell.schema.json); "
+        "an editor with a YAML language server checks and completes a cell file with it.",
+    )
+    s.set_defaults(run=run_schema)
+
+
+def schema_text() -> str:
+    return json.dumps(json_schema(), indent=2, ensure_ascii=False) + "\n"
+
+
+def run_schema(args) -> int:
+    print(schema_text(), end="")
+    return 0
 
 
 def run_check(args) -> int:
@@ -29,25 +46,27 @@ def run_check(args) -> int:
             for problem in exc.problems:
                 print(f"  {problem}")
         return 1
-    link = config["robot"]["link"]
     summary = {
         "file": args.file,
         "valid": True,
-        "cell": config["cell"]["name"],
-        "link": link,
-        "sensors": {n: s["kind"] for n, s in config["sensors"].items()},
-        "signals": list(config["signals"]),
-        "control_signals": config["control_signals"],
-        "train": config["dofs"]["train"],
-        "control": config["dofs"]["control"] or config["dofs"]["train"],
+        "cell": config.cell.name,
+        "link": config.robot.link,
+        "sensors": {n: s.kind for n, s in config.sensors.items()},
+        "signals": list(config.signals),
+        "control_signals": list(config.control_signal_names),
+        "train": list(config.dofs.train),
+        "control": list(config.dofs.controlled),
+        "warnings": list(config.warnings),
     }
     if args.json:
         print(json.dumps(summary))
     else:
         print(
-            f"{args.file}: valid — cell {summary['cell']}, link {link}, "
+            f"{args.file}: valid — cell {summary['cell']}, link {config.robot.link}, "
             f"{len(summary['sensors'])} sensors, {len(summary['signals'])} signals, "
             f"{len(summary['control_signals'])} control signals, "
             f"training {' '.join(summary['train'])}, control {' '.join(summary['control'])}"
         )
+        for warning in config.warnings:
+            print(f"  warning: {warning}")
     return 0

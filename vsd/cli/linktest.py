@@ -42,9 +42,9 @@ def run_link_test(args) -> int:
         if not args.json:
             print(line, flush=True)
 
-    runner = run_rsi if config["robot"]["link"] == "rsi" else run_3964r
+    runner = run_rsi if config.robot.link == "rsi" else run_3964r
     if not args.json:
-        print(f"link test of cell {config['cell']['name']}: zero corrections only", flush=True)
+        print(f"link test of cell {config.cell.name}: zero corrections only", flush=True)
     try:
         result = asyncio.run(runner(config, args.duration, show))
     except LinkError as exc:

@@ -13,7 +13,7 @@ import signal
 import sys
 
 from vsd.cli import load_cell
-from vsd.config import ConfigError, load_config
+from vsd.config import CellConfig, ConfigError, load_config
 
 
 def register(subparsers) -> None:
@@ -51,7 +51,7 @@ def run_daemon(args) -> int:
     return 0
 
 
-async def _serve(config: dict, path: str) -> None:
+async def _serve(config: CellConfig, path: str) -> None:
     import structlog
 
     from vsd.daemon.cell import CellDaemon
@@ -69,7 +69,7 @@ async def _serve(config: dict, path: str) -> None:
     def say(text: str) -> None:
         print(text, flush=True)
 
-    bind_context(cell=config["cell"]["name"])
+    bind_context(cell=config.cell.name)
     daemon = CellDaemon(config, say=say)
     daemon.listeners.append(lambda t: notifier.status(f"{t.target}: {t.reason or t.event}"))
 
@@ -90,23 +90,23 @@ async def _serve(config: dict, path: str) -> None:
 
     async with daemon:
         try:
-            port = daemon.metrics.serve(config["metrics"]["address"])
-            say(f"metrics on http://{config['metrics']['address'].rpartition(':')[0]}:{port}/")
+            port = daemon.metrics.serve(config.metrics.address)
+            say(f"metrics on http://{config.metrics.address.rpartition(':')[0]}:{port}/")
         except OSError as exc:
             log.error(
-                "metrics endpoint not started", address=config["metrics"]["address"], error=str(exc)
+                "metrics endpoint not started", address=config.metrics.address, error=str(exc)
             )
-        operator = config["operator"]
-        server = ControlServer(daemon, operator["socket"], group=operator["group"], reload=reload)
+        operator = config.operator
+        server = ControlServer(daemon, operator.socket, group=operator.group, reload=reload)
         try:
             await server.start()
-            say(f"operator socket {operator['socket']}")
+            say(f"operator socket {operator.socket}")
         except OSError as exc:
-            log.error("operator socket not started", path=operator["socket"], error=str(exc))
+            log.error("operator socket not started", path=operator.socket, error=str(exc))
             server = None
         loop.add_signal_handler(signal.SIGHUP, reload)
         watchdog = asyncio.create_task(notifier.watchdog())
-        notifier.ready(f"{daemon.states.state}: cell {config['cell']['name']}, {daemon.link_kind}")
+        notifier.ready(f"{daemon.states.state}: cell {config.cell.name}, {daemon.link_kind}")
         try:
             await stop.wait()
         finally:

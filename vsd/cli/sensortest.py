@@ -39,8 +39,8 @@ def run_sensor_test_command(args) -> int:
     config = load_cell(args.config, "vsd sensor-test")
     if config is None:
         return 1
-    if args.sensor is not None and args.sensor not in config["sensors"]:
-        known = ", ".join(config["sensors"]) or "none"
+    if args.sensor is not None and args.sensor not in config.sensors:
+        known = ", ".join(config.sensors) or "none"
         print(f"vsd sensor-test: no sensor {args.sensor!r} (configured: {known})", file=sys.stderr)
         return 2
 

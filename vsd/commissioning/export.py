@@ -14,6 +14,7 @@ from pathlib import Path
 
 from vsd.commissioning import rsi_files
 from vsd.commissioning.rsi_files import ExportError
+from vsd.config import CellConfig
 from vsd.daemon import rsi_robot
 from vsd.daemon.modelling import config_hash
 from vsd.daemon.training import TrainingPlan
@@ -39,31 +40,31 @@ def render(template: str, values: dict) -> str:
     return text.replace("\n", "\r\n")  # the controller's editor expects DOS line ends
 
 
-def _krl_values(config: dict, source: str, address: str) -> dict:
-    rsi = config["robot"]["rsi"]
-    generator, parameter = rsi_files.job_parameter(rsi["job_input"])
+def _krl_values(config: CellConfig, source: str, address: str) -> dict:
+    rsi = config.robot.rsi
+    generator, parameter = rsi_files.job_parameter(rsi.job_input)
     _, receive = rsi_files.channels(rsi)
     status_channel = next(c.index for c in receive if c.tag == "DiO")
     train_s = TrainingPlan.from_config(config).duration() + 30.0
-    correct_s = config["control"]["timeout"] + 5.0
-    program = program_name(config["cell"]["name"])
+    correct_s = config.control.timeout + 5.0
+    program = program_name(config.cell.name)
     return {
         "program": program,
-        "cell": config["cell"]["name"],
+        "cell": config.cell.name,
         "source": Path(source).name,
-        "transport": rsi["transport"].upper(),
+        "transport": rsi.transport.upper(),
         "pc_address": address,
-        "port": rsi["port"],
-        "sentype": rsi["sentype"],
-        "mode_text": rsi["mode"],
-        "mode_keyword": rsi["mode"].upper(),
-        "absolute_flag": 1 if rsi["mode"] == "absolute" else 0,
-        "element": rsi["element"],
-        "cycle_ms": round(rsi["cycle"] * 1000),
-        "ipo_mode": "IPO_FAST" if rsi["cycle"] < 0.01 else "IPO",
+        "port": rsi.port,
+        "sentype": rsi.sentype,
+        "mode_text": rsi.mode,
+        "mode_keyword": rsi.mode.upper(),
+        "absolute_flag": 1 if rsi.mode == "absolute" else 0,
+        "element": rsi.element,
+        "cycle_ms": round(rsi.cycle * 1000),
+        "ipo_mode": "IPO_FAST" if rsi.cycle < 0.01 else "IPO",
         "context": f"{program}.rsi",
         "config_file": f"{program}.xml",
-        "job_input": rsi["job_input"],
+        "job_input": rsi.job_input,
         "generator": generator,
         "parameter": parameter,
         "status_pint": rsi_files.STATUS_PINT,
@@ -79,21 +80,21 @@ def _krl_values(config: dict, source: str, address: str) -> dict:
         "correct_timeout_ms": round(correct_s * 1000),
         "ready_wait_ms": 2000,
         "clear_wait_ms": 2000,
-        "timeout_cycles": rsi["timeout_cycles"],
+        "timeout_cycles": rsi.timeout_cycles,
         "late_percent": 50,
         "late_window": 1000,
     }
 
 
-def export(config: dict, source: str, out: Path, pc_address: str | None = None) -> list[Path]:
+def export(config: CellConfig, source: str, out: Path, pc_address: str | None = None) -> list[Path]:
     """Write the robot files for this cell into ``out``; return the paths written."""
     out.mkdir(parents=True, exist_ok=True)
-    link = config["robot"]["link"]
+    link = config.robot.link
     if link == "3964r":
         written = _export_3964r(config, out)
     else:
-        rsi = config["robot"]["rsi"]
-        if rsi["transport"] == "udp" and not rsi["exit_movecorr"]:
+        rsi = config.robot.rsi
+        if rsi.transport == "udp" and not rsi.exit_movecorr:
             raise ExportError(
                 "robot.rsi.exit_movecorr is false: the KR C4 program's RSI_MOVECORR ends on "
                 "vsd's Stop, without it every job would end by its timeout"
@@ -102,8 +103,8 @@ def export(config: dict, source: str, out: Path, pc_address: str | None = None) 
         values = _krl_values(config, source, address)
         program = values["program"]
         files = {f"{program}.xml": rsi_files.ethernet_config(rsi, address)}
-        if rsi["transport"] == "udp":
-            envelope = rsi_robot.limits(config["control"], "envelope", (5.0,) * 3 + (0.5,) * 3)
+        if rsi.transport == "udp":
+            envelope = config.control.limits("envelope")
             files[f"{program}.rsi.xml"] = rsi_files.context(rsi, envelope, f"{program}.xml")
             files[f"{program}.src"] = render("kr_c4.src", values)
             files[f"{program}.dat"] = render("kr_c4.dat", values)
@@ -120,71 +121,71 @@ def export(config: dict, source: str, out: Path, pc_address: str | None = None) 
     return [*written, readme]
 
 
-def _export_3964r(config: dict, out: Path) -> list[Path]:
+def _export_3964r(config: CellConfig, out: Path) -> list[Path]:
     """The shipped 3964R program (its telegrams do not depend on the cell) and the port
     settings of this cell's ``robot.serial``, with the robot's priority opposite vsd's."""
-    serial = config["robot"]["serial"]
+    serial = config.robot.serial
     written = []
     for name in ("vsd_3964r.src", "vsd_3964r.dat"):
         shutil.copyfile(KRL_DIR / name, out / name)
         written.append(out / name)
-    parity = {"N": 0, "O": 1, "E": 2}[serial["parity"]]
-    robot_high = serial["priority"] == "low"
+    parity = {"N": 0, "O": 1, "E": 2}[serial.parity]
+    robot_high = serial.priority == "low"
     ini = (
         "; Serial settings for vsd's 3964R link (generated by vsd export-robot-config for cell "
-        f"{config['cell']['name']}).\n"
+        f"{config.cell.name}).\n"
         "; Key names differ between KSS versions: compare with your CREAD/CWRITE manual and "
         "keep the values.\n"
         "[COM3]\n"
-        f"BAUD={serial['baudrate']}\n"
+        f"BAUD={serial.baudrate}\n"
         "CHAR_LEN=8\n"
-        f"STOP_BIT={serial['stopbits']}\n"
+        f"STOP_BIT={serial.stopbits}\n"
         f"PARITY={parity}              ; 0 none, 1 odd, 2 even\n"
         "[3964R]\n"
-        f"CHAR_TIMEOUT={round(serial['zvz'] * 1000)}      ; ZVZ, ms\n"
-        f"QUITE_TIMEOUT={round(serial['qvz'] * 1000)}    ; QVZ, ms\n"
+        f"CHAR_TIMEOUT={round(serial.zvz * 1000)}      ; ZVZ, ms\n"
+        f"QUITE_TIMEOUT={round(serial.qvz * 1000)}    ; QVZ, ms\n"
         "TRANS_TIMEOUT=6       ; transmission attempts\n"
         "MAX_TX_BUFFER=2\n"
         "MAX_RX_BUFFER=10\n"
         "SIZE_RX_BUFFER=200    ; a telegram is at most 200 characters\n"
         f"SOURCE_PRIORITY={1 if robot_high else 0}     ; vsd's priority is "
-        f"{serial['priority']}: the two must differ\n"
+        f"{serial.priority}: the two must differ\n"
     )
     (out / "serial.ini").write_text(ini)
     written.append(out / "serial.ini")
     return written
 
 
-def _readme(config: dict, source: str, names: list[str]) -> str:
-    link = config["robot"]["link"]
+def _readme(config: CellConfig, source: str, names: list[str]) -> str:
+    link = config.robot.link
     head = [
-        f"Robot-side files for cell {config['cell']['name']}",
+        f"Robot-side files for cell {config.cell.name}",
         f"generated by `vsd export-robot-config {Path(source).name}` "
         f"(configuration {config_hash(config)[:12]}); regenerate them whenever the cell YAML "
         "changes, and install all of them together.",
         "",
     ]
     if link == "3964r":
-        serial = config["robot"]["serial"]
+        serial = config.robot.serial
         body = [
             "3964R (serial, CREAD/CWRITE):",
             "  vsd_3964r.src, vsd_3964r.dat  ->  KRC:\\R1\\Program\\ (expert mode)",
             "  serial.ini                    ->  the values of the robot's serial port:",
             "      KR C2: C:\\KRC\\ROBOTER\\INIT\\SERIAL.INI; KR C4: WorkVisual",
-            f"  vsd side: {serial['port']}, {serial['baudrate']} baud, 8{serial['parity']}"
-            f"{serial['stopbits']}, priority {serial['priority']}.",
+            f"  vsd side: {serial.port}, {serial.baudrate} baud, 8{serial.parity}"
+            f"{serial.stopbits}, priority {serial.priority}.",
             "  Connect a null-modem cable, start vsd, then run vsd_3964r with the robot at",
             "  the working point.",
         ]
         return "\n".join(head + body) + "\n"
-    rsi = config["robot"]["rsi"]
-    program = program_name(config["cell"]["name"])
+    rsi = config.robot.rsi
+    program = program_name(config.cell.name)
     mode_note = (
         "HOLDON=0 on the correction elements: a late reply adds nothing (relative mode)."
-        if rsi["mode"] == "relative"
+        if rsi.mode == "relative"
         else "HOLDON=1 on the correction elements: a late reply keeps the total (absolute)."
     )
-    if rsi["transport"] == "udp":
+    if rsi.transport == "udp":
         body = [
             "KR C4/C5, RSI 3 and later (UDP):",
             f"  {program}.xml      ->  C:\\KRC\\ROBOTER\\Config\\User\\Common\\SensorInterface\\",
@@ -200,9 +201,9 @@ def _readme(config: dict, source: str, names: list[str]) -> str:
             f"                         then call {program}(1) to train and {program}(2) in",
             "                         every production cycle; VSD_RESULT says how it ended.",
             "",
-            f"vsd side: {rsi['transport']} port {rsi['port']} on {rsi['host']}, only "
-            f"{rsi['robot_address']} is answered, {round(rsi['cycle'] * 1000)} ms cycle, "
-            f"{rsi['mode']} {rsi['element']}, job request {rsi['job_input']}.",
+            f"vsd side: {rsi.transport} port {rsi.port} on {rsi.host}, only "
+            f"{rsi.robot_address} is answered, {round(rsi.cycle * 1000)} ms cycle, "
+            f"{rsi.mode} {rsi.element}, job request {rsi.job_input}.",
         ]
     else:
         body = [
@@ -211,10 +212,10 @@ def _readme(config: dict, source: str, names: list[str]) -> str:
             f"  {program}.src/.dat ->  KRC:\\R1\\Program\\ (expert mode); teach VSD_NOMINAL,",
             f"                         call {program}(1) to train, {program}(2) to correct.",
             "                         Late-package limits: maxLatePackages "
-            f"{rsi['timeout_cycles']}, 50 % of 1000.",
+            f"{rsi.timeout_cycles}, 50 % of 1000.",
             "",
-            f"vsd side: tcp port {rsi['port']} on {rsi['host']}, one connection, only from "
-            f"{rsi['robot_address']}.",
+            f"vsd side: tcp port {rsi.port} on {rsi.host}, one connection, only from "
+            f"{rsi.robot_address}.",
         ]
     body += [
         mode_note,

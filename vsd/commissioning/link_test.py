@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from vsd.config import CellConfig, RsiLinkConfig
+
 TEST_MESSAGE = "vsd: link test, no motion"
 
 
@@ -139,13 +141,13 @@ def _live_line(figures: dict) -> str:
     )
 
 
-async def run_rsi(config: dict, duration: float, show) -> dict:
+async def run_rsi(config: CellConfig, duration: float, show) -> dict:
     from drivers.kuka_rsi.process import RsiLink
     from vsd.daemon.rsi_robot import link_config
 
-    rsi = config["robot"]["rsi"]
+    rsi = config.robot.rsi
     settings = dataclasses.replace(
-        link_config(rsi, config["control"]), messages=(TEST_MESSAGE,), job_input=None
+        link_config(rsi, config.control), messages=(TEST_MESSAGE,), job_input=None
     )
     link = RsiLink(settings).start()
     try:
@@ -168,27 +170,25 @@ async def run_rsi(config: dict, duration: float, show) -> dict:
         figures["notes"] = link.notes
     finally:
         link.close()
-    kind = f"rsi-{rsi['transport']}"
-    ready, summary, problems = rsi_verdict(
-        figures, rsi["transport"], rsi["robot_address"], rsi["port"]
-    )
+    kind = f"rsi-{rsi.transport}"
+    ready, summary, problems = rsi_verdict(figures, rsi.transport, rsi.robot_address, rsi.port)
     return {"kind": kind, "ready": ready, "summary": summary, "problems": problems, **figures}
 
 
-def _figures(link, rsi: dict, start: dict, elapsed: float) -> dict:
+def _figures(link, rsi: RsiLinkConfig, start: dict, elapsed: float) -> dict:
     state = link.state()
     count = state.counters["latency_count"] - start["latency_count"]
     latencies = link.latencies()[-count:] if count > 0 else np.zeros(0)
     arrivals = link.arrivals()[-count:] if count > 0 else np.zeros(0)
-    return rsi_figures(state, latencies, arrivals, rsi["cycle"], start, round(elapsed, 3))
+    return rsi_figures(state, latencies, arrivals, rsi.cycle, start, round(elapsed, 3))
 
 
-async def run_3964r(config: dict, duration: float, show) -> dict:
+async def run_3964r(config: CellConfig, duration: float, show) -> dict:
     from drivers.serial3964.link import RobotChannel
     from drivers.serial3964.telegrams import fail, ready
     from vsd.daemon.serial_jobs import serial_link
 
-    serial = config["robot"]["serial"]
+    serial = config.robot.serial
     link = serial_link(serial)
     await link.open()
     channel = RobotChannel(link)
@@ -224,9 +224,9 @@ async def run_3964r(config: dict, duration: float, show) -> dict:
     problems = []
     if not seen:
         problems.append(
-            f"no telegram on {serial['port']}: check the cable (null modem), the robot's port "
-            f"settings (serial.ini from vsd export-robot-config: {serial['baudrate']} baud, "
-            f"8{serial['parity']}{serial['stopbits']}) and that vsd_3964r is running"
+            f"no telegram on {serial.port}: check the cable (null modem), the robot's port "
+            f"settings (serial.ini from vsd export-robot-config: {serial.baudrate} baud, "
+            f"8{serial.parity}{serial.stopbits}) and that vsd_3964r is running"
         )
     if figures["bcc_errors"] or figures["naks_received"] or figures["bad_telegrams"]:
         problems.append(

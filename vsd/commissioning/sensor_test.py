@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.sensor import driver_class
+from vsd.config import CellConfig, SensorConfig, SignalConfig
 from vsd.daemon.signals import SignalHub
 
 MIN_RATE_SHARE = 0.9  # of the configured rate
@@ -80,16 +81,16 @@ class SensorWatch:
         return (samples - 1) / (self.last - self.first)
 
 
-def sensor_report(name: str, spec: dict, watch: SensorWatch) -> dict:
+def sensor_report(name: str, spec: SensorConfig, watch: SensorWatch) -> dict:
     driver, counters = watch.driver, watch.driver.counters
     rate = watch.rate()
     problems = []
-    where = spec.get("url") or f"{spec.get('host')}"
+    where = getattr(spec, "url", None) or getattr(spec, "host", None)
     if counters.samples == 0:
         reason = counters.last_error or "nothing arrived"
         problems.append(f"{name}: no data from {where} ({reason})")
     else:
-        expected = spec["rate"]
+        expected = spec.rate
         if rate is not None and rate < MIN_RATE_SHARE * expected:
             problems.append(
                 f"{name}: {rate:.0f} samples/s, but the configuration says {expected:g}: "
@@ -114,11 +115,11 @@ def sensor_report(name: str, spec: dict, watch: SensorWatch) -> dict:
         warnings.append(f"{name}: {buffer}")
     last = driver.last_sample
     return {
-        "kind": spec["kind"],
+        "kind": spec.kind,
         "health": str(driver.health),
         "samples": counters.samples,
         "rate_hz": rate,
-        "configured_rate_hz": spec["rate"],
+        "configured_rate_hz": spec.rate,
         "missing": counters.missing,
         "errors": dict(counters.errors),
         "framing_errors": counters.framing_errors,
@@ -140,17 +141,17 @@ def _why_lost(driver) -> str:
     return f" ({', '.join(parts)})" if parts else ""
 
 
-def signal_report(name: str, spec: dict, values: np.ndarray) -> dict:
+def signal_report(name: str, spec: SignalConfig, values: np.ndarray) -> dict:
     finite = values[np.isfinite(values)]
     problems = []
     if len(values) == 0:
-        problems.append(f"{name}: no evaluation ran (its sensor {spec['sensor']} sent nothing)")
+        problems.append(f"{name}: no evaluation ran (its sensor {spec.sensor} sent nothing)")
     elif len(finite) < (1 - MAX_MISSING_SHARE) * len(values):
         problems.append(
-            f"{name}: {spec['evaluation']} found a value in only {len(finite)} of "
+            f"{name}: {spec.evaluation} found a value in only {len(finite)} of "
             f"{len(values)} samples"
         )
-    expect = spec.get("expect")
+    expect = spec.expect
     if expect is not None and len(finite):
         outside = np.count_nonzero((finite < expect[0]) | (finite > expect[1]))
         if outside:
@@ -169,29 +170,29 @@ def signal_report(name: str, spec: dict, values: np.ndarray) -> dict:
         else {"mean": None, "min": None, "max": None, "std": None}
     )
     return {
-        "sensor": spec["sensor"],
-        "evaluation": spec["evaluation"],
+        "sensor": spec.sensor,
+        "evaluation": spec.evaluation,
         "evaluations": len(values),
         "valid": len(finite),
-        "expect": expect,
+        "expect": list(expect) if expect else None,
         **stats,
         "problems": problems,
     }
 
 
 async def run_sensor_test(
-    config: dict, only: str | None, duration: float, show, save_frames: Path | None = None
+    config: CellConfig, only: str | None, duration: float, show, save_frames: Path | None = None
 ) -> dict:
-    sensors = {n: s for n, s in config["sensors"].items() if only in (None, n)}
+    sensors = {n: s for n, s in config.sensors.items() if only in (None, n)}
     if not sensors:
         raise KeyError(
-            f"no sensor {only!r} in the configuration; it has {', '.join(config['sensors'])}"
+            f"no sensor {only!r} in the configuration; it has {', '.join(config.sensors)}"
         )
-    signals = {n: s for n, s in config["signals"].items() if s["sensor"] in sensors}
+    signals = {n: s for n, s in config.signals.items() if s.sensor in sensors}
     hub = SignalHub(signals)
     watches = {}
     for name, spec in sensors.items():
-        driver = driver_class(spec["kind"])(name, **{k: v for k, v in spec.items() if k != "kind"})
+        driver = driver_class(spec.kind)(name, **spec.settings())
         hub.attach(driver)
         watches[name] = SensorWatch(driver)
     began = time.monotonic()
@@ -250,9 +251,7 @@ def _live_line(name: str, watch: SensorWatch, hub: SignalHub, signals: dict) -> 
     last = driver.last_sample
     value = "-" if last is None else (last.error or _describe(last.value))
     results = "  ".join(
-        f"{s} {hub.rings[s].latest()[1]:.4f}"
-        for s, spec in signals.items()
-        if spec["sensor"] == name
+        f"{s} {hub.rings[s].latest()[1]:.4f}" for s, spec in signals.items() if spec.sensor == name
     )
     shown = f"{rate:.0f}/s" if rate else "-"
     return (

@@ -30,6 +30,7 @@ from vsd.cell.states import (
     CellStateMachine,
     TransitionRefusedError,
 )
+from vsd.config import CellConfig
 from vsd.daemon import rsi_robot
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
@@ -48,29 +49,29 @@ FRESH = 0.5  # s: a signal with nothing newer is stale (fault recovery waits for
 
 
 class CellDaemon:
-    def __init__(self, config: dict, *, say=print, rsi_port: int | None = None):
+    def __init__(self, config: CellConfig, *, say=print, rsi_port: int | None = None):
         self.config, self._say = config, say
         self.progress: list = []  # called with every progress text (the operator socket)
-        self.storage = Path(config["storage"]["directory"])
+        self.storage = Path(config.storage.directory)
         self.store = ModelStore(self.storage / "models")
-        delays = {name: spec["delay"] for name, spec in config["signals"].items()}
-        self.hub = SignalHub(config["signals"], delays)
+        delays = {name: spec.delay for name, spec in config.signals.items()}
+        self.hub = SignalHub(config.signals, delays)
         self.drivers = [
-            driver_class(spec["kind"])(name, **{k: v for k, v in spec.items() if k != "kind"})
-            for name, spec in config["sensors"].items()
+            driver_class(spec.kind)(name, **spec.settings())
+            for name, spec in config.sensors.items()
         ]
         for driver in self.drivers:
             self.hub.attach(driver)
-        robot = config["robot"]
-        self.link_kind = "3964r" if robot["link"] == "3964r" else f"rsi-{robot['rsi']['transport']}"
+        robot = config.robot
+        self.link_kind = "3964r" if robot.link == "3964r" else f"rsi-{robot.settings.transport}"
         self.robot = None  # RSI: the link process; 3964R: the serial line and its jobs
         self.serial = None
-        if robot["link"] == "rsi":
+        if robot.rsi is not None:
             self.robot = rsi_robot.RsiRobot(
-                rsi_robot.link_config(robot["rsi"], config["control"], rsi_port)
+                rsi_robot.link_config(robot.rsi, config.control, rsi_port)
             )
         else:
-            self.serial = SerialJobs(self, config["training"]["points"])
+            self.serial = SerialJobs(self, config.training.points)
         self.serial_link = None
         self.transitions: Counter = Counter()
         self.job_counts: Counter = Counter()  # (job, "ok" | "failed") → count
@@ -107,12 +108,12 @@ class CellDaemon:
             )
         else:
             self.serial_link = await self._open_serial()
-            self.say(f"robot link 3964R on {self.config['robot']['serial']['port']}")
+            self.say(f"robot link 3964R on {self.config.robot.settings.port}")
             channel = RobotChannel(self.serial_link)
             self._tasks.append(asyncio.create_task(self.serial.serve(channel), name="jobs"))
 
     async def _open_serial(self):
-        link = serial_link(self.config["robot"]["serial"])
+        link = serial_link(self.config.robot.settings)
         await link.__aenter__()
         return link
 
@@ -155,11 +156,11 @@ class CellDaemon:
     def _retain_traces(self, newest: Path) -> None:
         """Old traces go: beyond ``keep_traces`` or older than ``keep_days`` — never the
         newest, nor one a stored model names (the model's trace reference stays valid)."""
-        storage = self.config["storage"]
+        storage = self.config.storage
         keep = {str(newest)} | {str(self.model.trace)} if self.model else {str(newest)}
         traces = sorted(newest.parent.glob("training-*.csv"), key=lambda p: p.stat().st_mtime)
-        cutoff = time.time() - storage["keep_days"] * 86400
-        excess = len(traces) - storage["keep_traces"]
+        cutoff = time.time() - storage.keep_days * 86400
+        excess = len(traces) - storage.keep_traces
         for index, path in enumerate(traces):
             if str(path) in keep:
                 continue
@@ -246,11 +247,11 @@ class CellDaemon:
             log.error("control run not stored", path=str(path), error=str(exc))
             return
         runs = sorted(folder.glob("control-*.json"))
-        for old in runs[: max(0, len(runs) - self.config["storage"]["keep_traces"] * 10)]:
+        for old in runs[: max(0, len(runs) - self.config.storage.keep_traces * 10)]:
             old.unlink(missing_ok=True)
 
     def controlled_dofs(self) -> list:
-        return list(self.config["dofs"]["control"] or self.config["dofs"]["train"])
+        return list(self.config.dofs.controlled)
 
     def job_failed(self, exc: JobFailedError) -> None:
         """A job driven from elsewhere (3964R) failed: the state and the record."""
@@ -266,7 +267,7 @@ class CellDaemon:
         self._record({**result, "job": "train", "ok": True})
 
     # configuration reload (SIGHUP) -----------------------------------------------------------
-    def reload(self, config: dict) -> str:
+    def reload(self, config: CellConfig) -> str:
         """Take a new, validated configuration between jobs. What can change in place:
         control, identification, training, signal delays; a change of the robot link, the
         sensors or the signals needs a restart and is refused (the running one stays)."""
@@ -283,11 +284,11 @@ class CellDaemon:
             "metrics",
             "operator",
         )
-        changed = [k for k in fixed if _plain(config[k]) != _plain(self.config[k])]
+        changed = [k for k in fixed if getattr(config, k) != getattr(self.config, k)]
         if changed:
             self.reloads["refused"] += 1
             return f"refused: {', '.join(changed)} changed; restart the service for that"
-        self.config = {**self.config, **{k: config[k] for k in config if k not in fixed}}
+        self.config = config.model_copy(update={k: getattr(self.config, k) for k in fixed})
         self.reloads["applied"] += 1
         return "applied"
 
@@ -349,7 +350,7 @@ class CellDaemon:
         }
 
     async def _correct(self) -> dict:
-        controlled = self.config["dofs"]["control"] or self.model.dofs
+        controlled = self.config.dofs.control or self.model.dofs
         controller = Controller(
             self.robot, self.hub, ControlModel.of(self.model, controlled), self.config, self.say
         )
@@ -410,11 +411,6 @@ class CellDaemon:
             return
         self.robot.resync()
         self.states.handle("recovered", "the robot link and every signal are back")
-
-
-def _plain(value):
-    """Comparable form of a config section (numpy arrays as lists)."""
-    return value.tolist() if isinstance(value, np.ndarray) else value
 
 
 def _stamp() -> str:

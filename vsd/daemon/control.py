@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vsd.config import CellConfig
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
 from vsd.daemon.jobs import JobFailedError, Watch, fresh_control_signals, settle
@@ -52,18 +53,18 @@ class ControlModel:
 
 
 class Controller:
-    def __init__(self, robot, hub, model: ControlModel, config: dict, say):
+    def __init__(self, robot, hub, model: ControlModel, config: CellConfig, say):
         self.robot, self.hub, self.model, self.say = robot, hub, model, say
-        self.C = config["C"]
-        c = config["control"]
-        self.max_condition = config["identification"]["max_condition"]
-        self.form_limit = c["form_deviation_limit"]
-        self.timeout = c["timeout"]
-        self.link_timeout = c["link_timeout"]
+        self.C = config.C
+        c = config.control
+        self.max_condition = config.identification.max_condition
+        self.form_limit = c.form_deviation_limit
+        self.timeout = c.timeout
+        self.link_timeout = c.link_timeout
         self.columns = [model.dofs.index(d) for d in model.controlled]
         self.axes = [DOFS.index(d) for d in model.controlled]
         settings = ControllerSettings(
-            gain=c["gain"], tolerance=c["tolerance"], hold=c["hold"], envelope=c["envelope"]
+            gain=c.gain, tolerance=dict(c.tolerance), hold=c.hold, envelope=dict(c.envelope)
         )
         self.law = ProportionalController(model.J[:, self.columns], model.controlled, settings)
         self.J_all = model.J

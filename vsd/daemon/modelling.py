@@ -11,6 +11,7 @@ import json
 
 import numpy as np
 
+from vsd.config import CellConfig
 from vsd.daemon.jobs import JobFailedError
 from vsd.hysteresis import compensate
 from vsd.identification.linear_range import resolution
@@ -19,18 +20,18 @@ from vsd.identification.problem import Deactivation, IdentificationError, Identi
 from vsd.model_store import ModelStore, StoredModel
 
 
-def config_hash(config: dict) -> str:
+def config_hash(config: CellConfig) -> str:
     """What the model depends on: the signals, the control signals, the trained DOFs."""
     relevant = {
-        "signals": config["signals"],
-        "control_signals": config["control_signals"],
-        "C": np.asarray(config["C"]).tolist(),
-        "dofs": config["dofs"],
+        "signals": {n: s.model_dump() for n, s in config.signals.items()},
+        "control_signals": list(config.control_signal_names),
+        "C": np.asarray(config.C).tolist(),
+        "dofs": config.dofs.model_dump(),
     }
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def identify_trace(trace, config: dict, *, stop_and_go: bool = False):
+def identify_trace(trace, config: CellConfig, *, stop_and_go: bool = False):
     """(result, notes): the configured identification of one trace.
 
     Tried in this order, the first that passes the quality thresholds is taken (else the
@@ -40,16 +41,18 @@ def identify_trace(trace, config: dict, *, stop_and_go: bool = False):
     range can mistake a play's kink for the end of the linear range: an engineer would try
     the same, in this order. Stop-and-go traces (3964R) have no timing hysteresis and too
     few samples per DOF for the automatic range: only the last applies."""
-    settings = config["identification"]
-    deactivation = Deactivation.of(signals=settings["disable_signals"])
-    kwargs = {"cod_drop": settings["cod_drop"]} if settings["method"] in ("lasso", "ridge") else {}
+    settings = config.identification
+    deactivation = Deactivation.of(
+        signals=settings.disable_signals, pairs=settings.pairs(), dofs=settings.disable_dofs
+    )
+    kwargs = {"cod_drop": settings.cod_drop} if settings.method in ("lasso", "ridge") else {}
 
     def solve(used, range_check):
         problem = IdentificationProblem.from_trace(used, range_check=range_check)
-        return identify(problem, settings["method"], deactivation=deactivation, **kwargs)
+        return identify(problem, settings.method, deactivation=deactivation, **kwargs)
 
     attempts = []
-    if settings["compensate_hysteresis"] and not stop_and_go:
+    if settings.compensate_hysteresis and not stop_and_go:
         attempts.append(("hysteresis compensated", lambda: solve(compensate(trace)[0], True)))
     if not stop_and_go:
         attempts.append(("as recorded, linear range", lambda: solve(trace, True)))
@@ -71,18 +74,18 @@ def identify_trace(trace, config: dict, *, stop_and_go: bool = False):
     return best[0], [*failures, *notes, best[1]]
 
 
-def quality_problems(result, config: dict) -> list[str]:
-    settings = config["identification"]
+def quality_problems(result, config: CellConfig) -> list[str]:
+    settings = config.identification
     problems = []
     for dof, cod in zip(result.dofs, result.cod, strict=True):
-        if not cod >= settings["min_cod"]:
-            problems.append(f"COD of {dof} is {cod:.4f} < {settings['min_cod']}")
-    if not result.condition <= settings["max_condition"]:
-        problems.append(f"condition κ = {result.condition:.3g} > {settings['max_condition']:g}")
+        if not cod >= settings.min_cod:
+            problems.append(f"COD of {dof} is {cod:.4f} < {settings.min_cod}")
+    if not result.condition <= settings.max_condition:
+        problems.append(f"condition κ = {result.condition:.3g} > {settings.max_condition:g}")
     return problems
 
 
-def check_quality(result, config: dict) -> None:
+def check_quality(result, config: CellConfig) -> None:
     """Refuse a model below the configured thresholds, saying which DOF fails and why."""
     problems = quality_problems(result, config)
     if problems:
@@ -105,7 +108,7 @@ def effective_noise(trace) -> np.ndarray:
     return np.maximum(sigma, floor)
 
 
-def store_model(store: ModelStore, result, trace, trace_path, config: dict) -> StoredModel:
+def store_model(store: ModelStore, result, trace, trace_path, config: CellConfig) -> StoredModel:
     noise = effective_noise(trace)
     quality = {
         "method": result.method,

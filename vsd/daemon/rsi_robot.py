@@ -32,6 +32,7 @@ from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from vsd.cell.states import STATES
+from vsd.config import ControlConfig, RsiLinkConfig
 from vsd.daemon.supervise import Backoff, Watcher
 
 log = structlog.get_logger("vsd")
@@ -42,45 +43,45 @@ MESSAGES = tuple(f"vsd: {state}" for state in STATES)
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 
 
-def limits(control: dict, key: str, default: tuple) -> tuple:
-    given = control.get(key) or {}
-    return tuple(float(given.get(d, fallback)) for d, fallback in zip(DOFS, default, strict=True))
+def limits(control: ControlConfig, key: str, default: tuple | None = None) -> tuple:
+    """The envelope or the rate for all six DOFs (the config's defaults filled in)."""
+    return control.limits(key)  # type: ignore[arg-type]
 
 
-def movecorr_stop(rsi: dict) -> bool:
+def movecorr_stop(rsi: RsiLinkConfig) -> bool:
     """Send <Stop> at a job's end? KR C4/C5 (UDP) only: the exported KR C2 program waits for
     the status bits instead of running RSI_MOVECORR."""
-    return bool(rsi.get("exit_movecorr", True)) and rsi["transport"] == "udp"
+    return rsi.exit_movecorr and rsi.transport == "udp"
 
 
-def bind_address(rsi: dict) -> str:
+def bind_address(rsi: RsiLinkConfig) -> str:
     """Where the RSI socket listens: the PC's address on the robot network (what the robot
     sends to), else ``host``; never every interface while the PC's address is known."""
-    return rsi.get("pc_address") or rsi["host"]
+    return rsi.pc_address or rsi.host
 
 
-def link_config(rsi: dict, control: dict, port: int | None = None) -> LinkConfig:
+def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = None) -> LinkConfig:
     """The link process's settings from the cell YAML's ``robot.rsi`` and ``control``."""
     endpoint = EndpointConfig(
-        cycle=rsi["cycle"],
-        mode=rsi["mode"],
-        sentype=rsi["sentype"],
-        element=rsi["element"],
-        envelope=limits(control, "envelope", (5.0,) * 3 + (0.5,) * 3),
-        rate=limits(control, "rate", (0.02,) * 3 + (0.002,) * 3),
-        stale_after=max(control.get("target_timeout", 0.1), 2 * rsi["cycle"]),
-        session_gap_cycles=rsi.get("timeout_cycles", 100),
+        cycle=rsi.cycle,
+        mode=rsi.mode,
+        sentype=rsi.sentype,
+        element=rsi.element,
+        envelope=control.limits("envelope"),
+        rate=control.limits("rate"),
+        stale_after=max(control.target_timeout, 2 * rsi.cycle),
+        session_gap_cycles=rsi.timeout_cycles,
         stop_bits=DONE | FAILED if movecorr_stop(rsi) else 0,
     )
     return LinkConfig(
-        transport=rsi["transport"],
+        transport=rsi.transport,
         host=bind_address(rsi),
-        port=rsi["port"] if port is None else port,
-        robot_address=rsi["robot_address"],
+        port=rsi.port if port is None else port,
+        robot_address=rsi.robot_address,
         endpoint=endpoint,
-        realtime_priority=rsi["realtime_priority"],
-        cpu=rsi["cpu"],
-        job_input=rsi["job_input"],
+        realtime_priority=rsi.realtime_priority,
+        cpu=rsi.cpu,
+        job_input=rsi.job_input,
         messages=MESSAGES,
     )
 

@@ -25,6 +25,7 @@ import numpy as np
 from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Settings
 from drivers.serial3964.link import Link3964, PortSettings
+from vsd.config import SerialLinkConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
 from vsd.trace import NOMINAL, Trace
@@ -34,10 +35,10 @@ NOMINAL_TIME = 0.3  # s of standstill values for the nominal statistics
 NOMINAL_ROWS = 30
 
 
-def serial_link(serial: dict) -> Link3964:
+def serial_link(serial: SerialLinkConfig) -> Link3964:
     """The (unopened) 3964R link of a cell YAML's ``robot.serial``."""
-    port = PortSettings(serial["port"], serial["baudrate"], serial["parity"], serial["stopbits"])
-    timers = {k: serial[k] for k in ("priority", "zvz", "qvz", "block_wait")}
+    port = PortSettings(serial.port, serial.baudrate, serial.parity, serial.stopbits)
+    timers = {k: getattr(serial, k) for k in ("priority", "zvz", "qvz", "block_wait")}
     # vsd's telegrams strictly alternate (request, answer): see the engine's settings
     return Link3964(port, Settings(alternating=True, **timers))
 
@@ -52,12 +53,11 @@ class StopAndGoTraining:
     def __init__(self, daemon, points: int):
         self.daemon = daemon
         config = daemon.config
-        self.dofs = list(config["dofs"]["train"])
+        self.dofs = list(config.dofs.train)
         self.columns = [DOFS.index(d) for d in self.dofs]
-        ranges = config["training"]["range"]
         self.plan = []  # (DOF, target, recorded?)
         for dof, column in zip(self.dofs, self.columns, strict=True):
-            a = float(ranges.get(dof, 1.0 if dof in ("A", "B", "C") else 2.0))
+            a = config.training.half_range(dof)
             # every position of a DOF is approached from the same side: the gear play then
             # stays on one side for the whole sweep (the first point is not an outlier)
             for x, recorded in [(-1.25 * a, False)] + [
@@ -73,7 +73,7 @@ class StopAndGoTraining:
     async def nominal(self, pose) -> None:
         """Standstill values at the working point: the nominal step (its σ are single
         values, interpolated at even instants, not means)."""
-        hub, C = self.daemon.hub, self.daemon.config["C"]
+        hub, C = self.daemon.hub, self.daemon.config.C
         start = time.monotonic()
         await asyncio.sleep(NOMINAL_TIME)
         instants = np.linspace(start, time.monotonic() - 0.05, NOMINAL_ROWS)
@@ -84,7 +84,7 @@ class StopAndGoTraining:
         ]
 
     async def record(self, dof: str, pose) -> None:
-        s = await fresh_control_signals(self.daemon.hub, self.daemon.config["C"], _pause)
+        s = await fresh_control_signals(self.daemon.hub, self.daemon.config.C, _pause)
         row = (time.monotonic() - self.t0, np.asarray(pose)[self.columns], s)
         self.blocks.setdefault(dof, []).append(row)
 
@@ -96,9 +96,9 @@ class StopAndGoTraining:
         config = self.daemon.config
         return Trace.from_blocks(
             self.dofs,
-            config["control_signals"],
+            list(config.control_signal_names),
             ordered,
-            {"cell": config["cell"]["name"], "source": "3964R stop and go"},
+            {"cell": config.cell.name, "source": "3964R stop and go"},
         )
 
 
@@ -169,7 +169,7 @@ class SerialJobs:
             raise JobFailedError("refused", "no model: train the cell first")
         if self.control is None:
             daemon.states.handle("correct", "over 3964R, synchronous")
-            controlled = daemon.config["dofs"]["control"] or daemon.model.dofs
+            controlled = daemon.config.dofs.control or daemon.model.dofs
             self.control = Controller(
                 None,
                 daemon.hub,
@@ -183,7 +183,7 @@ class SerialJobs:
             raise JobFailedError(
                 "control_failed", f"control: not converged in {control.timeout:g} s"
             )
-        s = await fresh_control_signals(daemon.hub, daemon.config["C"], _pause)
+        s = await fresh_control_signals(daemon.hub, daemon.config.C, _pause)
         step = control.decide(s)
         increment = np.zeros(6)
         increment[control.axes] = step.correction

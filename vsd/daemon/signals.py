@@ -9,11 +9,13 @@ sample delay of the signal (what the hysteresis analysis measures, thesis 6.3.3)
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from drivers.sensor import Sample
+from vsd.config import SignalConfig
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
 
 CAPACITY = 1 << 15  # samples kept per signal: 20 s at 1.5 kHz
@@ -61,9 +63,14 @@ class SignalRing:
 
 
 class SignalHub:
-    """The configured signals (``config["signals"]``) fed by the sensor drivers."""
+    """The configured signals (``config.signals``) fed by the sensor drivers."""
 
-    def __init__(self, signals: dict, delays: dict | None = None, capacity: int = CAPACITY):
+    def __init__(
+        self,
+        signals: Mapping[str, SignalConfig],
+        delays: dict | None = None,
+        capacity: int = CAPACITY,
+    ):
         self.names = list(signals)
         self.rings = {name: SignalRing(name, capacity) for name in self.names}
         self.delays = {name: float((delays or {}).get(name, 0.0)) for name in self.names}
@@ -71,11 +78,11 @@ class SignalHub:
         self._distances: dict[str, list] = {}  # recent raw distances per distance sensor
         self._window = 1
         for name, spec in signals.items():
-            evaluate = evaluator(spec["evaluation"], **spec["params"])
-            is_distance = spec["evaluation"] in DISTANCE_EVALUATIONS
+            evaluate = evaluator(spec.evaluation, **spec.params)
+            is_distance = spec.evaluation in DISTANCE_EVALUATIONS
             if is_distance:
-                self._window = max(self._window, int(spec["params"].get("window", 1)))
-            self._by_sensor.setdefault(spec["sensor"], []).append((name, evaluate, is_distance))
+                self._window = max(self._window, int(spec.params.get("window", 1)))
+            self._by_sensor.setdefault(spec.sensor, []).append((name, evaluate, is_distance))
 
     def attach(self, driver) -> None:
         driver.subscribe(self.on_sample)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vsd.config import CellConfig
 from vsd.daemon.jobs import JobFailedError, Watch, control_signals, settle
 from vsd.trace import NOMINAL, Trace
 
@@ -34,17 +35,17 @@ class TrainingPlan:
     nominal_samples: int
 
     @classmethod
-    def from_config(cls, config: dict) -> TrainingPlan:
-        t = config["training"]
-        dofs = list(config["dofs"]["train"])
-        ranges = {d: float(t["range"].get(d, 1.0 if d in ("A", "B", "C") else 2.0)) for d in dofs}
+    def from_config(cls, config: CellConfig) -> TrainingPlan:
+        t = config.training
+        dofs = list(config.dofs.train)
+        ranges = {d: t.half_range(d) for d in dofs}
         return cls(
             dofs,
             ranges,
-            [float(v) for v in t["speeds"]],
-            t["dual_speed"],
-            t["cycles"],
-            t["nominal_samples"],
+            [float(v) for v in t.speeds],
+            list(t.dual_speed) if t.dual_speed else None,
+            t.cycles,
+            t.nominal_samples,
         )
 
     def legs(self, dof: str) -> list[tuple[float, float]]:
@@ -118,13 +119,13 @@ class Recorder:
         return t, r, s
 
 
-async def train_rsi(robot, hub, config: dict, say, on_nominal=lambda count: None) -> Trace:
+async def train_rsi(robot, hub, config: CellConfig, say, on_nominal=lambda count: None) -> Trace:
     """The whole training over RSI; the trace, not yet stored. ``on_nominal(count)`` is
     called once the standstill samples are in."""
     plan = TrainingPlan.from_config(config)
-    C, names = config["C"], config["control_signals"]
+    C, names = config.C, list(config.control_signal_names)
     columns = [DOFS.index(d) for d in plan.dofs]
-    watch = Watch(robot, plan.duration(), "training", config["control"]["link_timeout"])
+    watch = Watch(robot, plan.duration(), "training", config.control.link_timeout)
     t0 = time.monotonic()
     recorder = Recorder(robot, hub, C, columns, t0)
     home = robot.target.copy()
@@ -149,7 +150,7 @@ async def train_rsi(robot, hub, config: dict, say, on_nominal=lambda count: None
         say(f"trained {dof}: {len(blocks[-1][1])} samples", done / steps)
     robot.move_to(home)
     await settle(robot, watch, DWELL, recorder.look)
-    return Trace.from_blocks(plan.dofs, names, blocks, {"cell": config["cell"]["name"]})
+    return Trace.from_blocks(plan.dofs, names, blocks, {"cell": config.cell.name})
 
 
 def _bad_signals(values: np.ndarray, names: list[str]) -> str:

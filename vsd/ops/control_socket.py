@@ -317,7 +317,7 @@ def status(daemon) -> dict:
     model = daemon.model
     last = daemon.results[-1] if daemon.results else None
     return {
-        "cell": daemon.config["cell"]["name"],
+        "cell": daemon.config.cell.name,
         "state": daemon.states.state,
         "link": daemon.link_kind,
         "link_up": daemon.link_up(),

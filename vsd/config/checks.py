@@ -1,0 +1,147 @@
+"""The checks across sections of a typed cell configuration: each a (key path, text)."""
+
+from __future__ import annotations
+
+from vsd.config.combination import parse_combination
+from vsd.config.models import DOFS, PAIR_METHODS, CellConfig
+from vsd.evaluation.registry import EVALUATIONS, FOR_KIND, EvaluationConfigError, evaluator
+
+Problem = tuple[tuple[str | int, ...], str]
+# over 3964R the first stop of a DOF is 1.25 half ranges out (approached from one side)
+STOP_AND_GO_REACH = 1.25
+
+
+def cross_problems(config: CellConfig) -> list[Problem]:
+    return [
+        *_signals(config),
+        *_control_signals(config),
+        *_dofs(config),
+        *_training_inside_envelope(config),
+        *_deactivation(config),
+    ]
+
+
+def warnings(config: CellConfig) -> list[Problem]:
+    used = {signal.sensor for signal in config.signals.values()}
+    return [
+        (("sensors", name), "no signal uses this sensor (its driver runs for nothing)")
+        for name in config.sensors
+        if name not in used
+    ]
+
+
+def _signals(config: CellConfig) -> list[Problem]:
+    out: list[Problem] = []
+    for name, signal in config.signals.items():
+        path = ("signals", name)
+        sensor = config.sensors.get(signal.sensor)
+        if sensor is None:
+            out.append(((*path, "sensor"), f"{signal.sensor!r} is not a configured sensor"))
+        elif signal.evaluation in EVALUATIONS and signal.evaluation not in FOR_KIND[sensor.kind]:
+            out.append(
+                (
+                    (*path, "evaluation"),
+                    f"{signal.evaluation!r} does not fit a {sensor.kind} sensor; "
+                    f"use one of {', '.join(FOR_KIND[sensor.kind])}",
+                )
+            )
+        try:
+            evaluator(signal.evaluation, **signal.params)
+        except EvaluationConfigError as exc:
+            out.append(((*path, "evaluation"), str(exc)))
+    return out
+
+
+def _control_signals(config: CellConfig) -> list[Problem]:
+    out: list[Problem] = []
+    for name, expression in (config.control_signals or {}).items():
+        try:
+            parse_combination(expression, list(config.signals))
+        except ValueError as exc:
+            out.append((("control_signals", name), str(exc)))
+    return out
+
+
+def _dofs(config: CellConfig) -> list[Problem]:
+    out: list[Problem] = []
+    for key in ("train", "control"):
+        chosen = getattr(config.dofs, key) or ()
+        twice = sorted({d for d in chosen if chosen.count(d) > 1})
+        if twice:
+            out.append((("dofs", key), f"{', '.join(twice)} given twice"))
+    untrained = set(config.dofs.controlled) - set(config.dofs.train)
+    if untrained:
+        out.append((("dofs", "control"), f"{', '.join(sorted(untrained))} not trained"))
+    return out
+
+
+def _training_inside_envelope(config: CellConfig) -> list[Problem]:
+    """No training move may leave the envelope the link enforces."""
+    out: list[Problem] = []
+    envelope = config.control.limits("envelope")
+    reach = STOP_AND_GO_REACH if config.robot.link == "3964r" else 1.0
+    for dof in config.dofs.train:
+        half = config.training.half_range(dof)
+        limit = envelope[DOFS.index(dof)]
+        if half * reach > limit:
+            path = ("training", "range", dof) if dof in config.training.range else ("dofs", "train")
+            how = f" (1.25 × {half:g} over 3964R: the approach point)" if reach > 1 else ""
+            out.append(
+                (
+                    path,
+                    f"training {dof} moves {half * reach:g} from the working point{how}, outside "
+                    f"control.envelope {dof} = {limit:g}; make the range smaller or the envelope "
+                    "larger",
+                )
+            )
+    return out
+
+
+def _deactivation(config: CellConfig) -> list[Problem]:
+    """Thesis 4.5: control signals for all DOFs, a control signal for one DOF, DOFs."""
+    settings = config.identification
+    names, trained = config.control_signal_names, config.dofs.train
+    out: list[Problem] = []
+    path = ("identification",)
+    for i, name in enumerate(settings.disable_signals):
+        if name not in names:
+            out.append(
+                (
+                    (*path, "disable_signals", i),
+                    f"{name!r} is not a control signal; control signals: {', '.join(names)}",
+                )
+            )
+    if names and set(names) <= set(settings.disable_signals):
+        out.append(((*path, "disable_signals"), "every control signal is disabled"))
+    for i, pair in enumerate(settings.disable):
+        signal, _, dof = pair.rpartition(":")
+        where = (*path, "disable", i)
+        if not signal or dof not in DOFS:
+            out.append((where, f"{pair!r} is not signal:DOF (e.g. edge:Y)"))
+        elif signal not in names:
+            out.append(
+                (where, f"{signal!r} is not a control signal; control signals: {', '.join(names)}")
+            )
+        elif dof not in trained:
+            out.append((where, f"{dof} is not a trained DOF ({', '.join(trained)})"))
+        elif settings.method not in PAIR_METHODS:
+            out.append(
+                (
+                    where,
+                    f"method {settings.method} cannot leave a signal out for one DOF: the "
+                    "inversion of F cannot be split per DOF (thesis 4.5.2); use direct, ridge "
+                    "or lasso, or disable_signals for all DOFs",
+                )
+            )
+    for i, dof in enumerate(settings.disable_dofs):
+        if dof not in trained:
+            out.append(((*path, "disable_dofs", i), f"{dof} is not a trained DOF"))
+    controlled = set(config.dofs.controlled) & set(settings.disable_dofs)
+    if controlled:
+        out.append(
+            (
+                (*path, "disable_dofs"),
+                f"{', '.join(sorted(controlled))} disabled but controlled (dofs.control)",
+            )
+        )
+    return out

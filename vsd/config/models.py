@@ -1,0 +1,364 @@
+"""The cell configuration as frozen, typed pydantic models: strict types (YAML 1.1 reads
+``no`` as false and ``1.5`` as a number, so nothing is coerced), unknown keys refused,
+NaN and infinity refused, limits on every number. The checks across sections (a signal's
+sensor exists, the control signals' combinations, the training inside the envelope …)
+are ``CellConfig.problems()``; ``load_config`` runs both and names file and line.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import re
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    field_validator,
+    model_validator,
+)
+
+from vsd.config.combination import parse_combination
+
+DOFS = ("X", "Y", "Z", "A", "B", "C")
+ROTATIONS = ("A", "B", "C")
+Dof = Literal["X", "Y", "Z", "A", "B", "C"]
+# the link's limits when the YAML gives none (mm and degrees; per cycle for the rate)
+DEFAULT_ENVELOPE = (5.0,) * 3 + (0.5,) * 3
+DEFAULT_RATE = (0.02,) * 3 + (0.002,) * 3
+JOB_INPUT = re.compile(r"Tech\.C([1-6])(10|[1-9])")
+# the methods that can leave a signal out for one DOF only (thesis 4.5.2)
+PAIR_METHODS = ("direct", "ridge", "lasso")
+Positive = Annotated[float, Field(gt=0)]
+Port = Annotated[int, Field(ge=1, le=65535)]
+
+
+def _as_tuple(value: Any) -> Any:
+    """YAML lists become tuples (frozen); anything else is left for the type to refuse."""
+    return tuple(value) if isinstance(value, list) else value
+
+
+def Tuple(item: Any) -> Any:
+    return Annotated[tuple[item, ...], BeforeValidator(_as_tuple)]
+
+
+def _ipv4(value: str | None) -> str | None:
+    if value is not None:
+        try:
+            ipaddress.IPv4Address(value)
+        except ValueError:
+            raise ValueError(f"{value!r} is not an IPv4 address") from None
+    return value
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+class CellSection(Section):
+    name: str = Field(description="the cell's name (logs, traces, the robot program's name)")
+
+
+class RsiLinkConfig(Section):
+    """KUKA RSI (Ethernet): the robot sends a telegram every cycle, we answer each."""
+
+    transport: Literal["udp", "tcp"] = "udp"
+    host: str = Field("0.0.0.0", description="the address the link binds to")
+    port: Port = 49152
+    robot_address: str = Field(description="only this address is answered")
+    cycle: Literal[0.004, 0.012] = Field(0.012, description="s: IPO_FAST 0.004, IPO 0.012")
+    sentype: str = Field("ImFree", description="SENTYPE of the robot's RSI configuration")
+    mode: Literal["relative", "absolute"] = "relative"
+    element: Literal["RKorr", "AK", "AKorr"] = "RKorr"
+    realtime_priority: Annotated[int, Field(ge=1, le=99)] | None = Field(
+        50, description="SCHED_FIFO priority of the link process (null: none)"
+    )
+    cpu: Annotated[int, Field(ge=0)] | None = Field(None, description="the CPU to pin it to")
+    job_input: str = Field("Tech.C11", description="the robot's job request, Tech.C<1-6><1-10>")
+    pc_address: str | None = Field(
+        None, description="the address the robot sends to (its IP_NUMBER); default: host"
+    )
+    timeout_cycles: Annotated[int, Field(ge=1, le=10000)] = Field(
+        100, description="late telegrams the robot tolerates: after that a new RSI session"
+    )
+    exit_movecorr: bool = Field(True, description="send <Stop>1</Stop> once a job ends")
+
+    _addresses = field_validator("host", "robot_address", "pc_address")(_ipv4)
+
+    @field_validator("job_input")
+    @classmethod
+    def _job_input(cls, value: str) -> str:
+        if not JOB_INPUT.fullmatch(value):
+            raise ValueError(
+                f"{value!r} is not a technology parameter Tech.C<generator 1-6>"
+                "<parameter 1-10> (e.g. Tech.C11, which the robot writes as $TECHPAR_C[1,1])"
+            )
+        return value
+
+
+class SerialLinkConfig(Section):
+    """3964R over a serial line: the robot program asks, we answer (stop and go)."""
+
+    port: str = Field(description="serial port or pyserial URL")
+    baudrate: Annotated[int, Field(ge=300, le=1_000_000)] = 9600
+    parity: Literal["N", "E", "O"] = "E"
+    stopbits: Literal[1, 2] = 1
+    priority: Literal["low", "high"] = "low"
+    zvz: Annotated[float, Field(ge=0.001)] = Field(0.22, description="s: character delay time")
+    qvz: Annotated[float, Field(ge=0.001)] = Field(2.0, description="s: acknowledgement delay")
+    block_wait: Annotated[float, Field(ge=0.001)] = Field(4.0, description="s: reply block wait")
+
+
+class RobotConfig(Section):
+    link: Literal["rsi", "3964r"]
+    rsi: RsiLinkConfig | None = Field(None, description="with link: rsi")
+    serial: SerialLinkConfig | None = Field(None, description="with link: 3964r")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _section_of_the_link(cls, data: Any) -> Any:
+        # the chosen link's section is validated even when it is missing (its required keys)
+        if isinstance(data, dict):
+            key = {"rsi": "rsi", "3964r": "serial"}.get(data.get("link"))  # type: ignore[arg-type]
+            if key is not None and data.get(key) is None:
+                data = {**data, key: {}}
+        return data
+
+    @property
+    def settings(self) -> RsiLinkConfig | SerialLinkConfig:
+        """The chosen link's own section."""
+        chosen = self.rsi if self.link == "rsi" else self.serial
+        assert chosen is not None  # the validator above fills it in
+        return chosen
+
+
+class _Sensor(Section):
+    def settings(self) -> dict[str, Any]:
+        """The driver's keyword arguments (everything but the kind)."""
+        return self.model_dump(exclude={"kind"})
+
+
+class OptoNcdtConfig(_Sensor):
+    kind: Literal["optoncdt"]
+    url: str = Field(description="serial port or pyserial URL")
+    model: Literal["ild1402", "ild1320"] = "ild1402"
+    measuring_range: Annotated[float, Field(ge=0.1)] = 50.0
+    start_of_range: Annotated[float, Field(ge=0.0)] = 0.0
+    rate: Annotated[float, Field(ge=1.0)] = Field(1500.0, description="Hz")
+    baudrate: Annotated[int, Field(ge=300, le=4_000_000)] = 115200
+
+
+class GocatorConfig(_Sensor):
+    kind: Literal["gocator"]
+    host: str
+    control_port: Port = 3190
+    data_port: Port = 3196
+    rate: Annotated[float, Field(ge=1.0)] = Field(500.0, description="Hz")
+
+
+class GigeConfig(_Sensor):
+    kind: Literal["gige"]
+    host: str
+    port: Port = 3956
+    rate: Annotated[float, Field(ge=0.1)] = Field(25.0, description="Hz")
+    packet_size: Annotated[int, Field(ge=576, le=9000)] = 1500
+    width: Annotated[int, Field(ge=1)] | None = None
+    height: Annotated[int, Field(ge=1)] | None = None
+
+
+SensorConfig = Annotated[OptoNcdtConfig | GocatorConfig | GigeConfig, Field(discriminator="kind")]
+SENSOR_KINDS = {"optoncdt": OptoNcdtConfig, "gocator": GocatorConfig, "gige": GigeConfig}
+
+
+class SignalConfig(Section):
+    """A signal: an evaluation of one sensor's data; its other keys are the evaluation's
+    parameters (``window: 5``), checked against the evaluation."""
+
+    model_config = ConfigDict(extra="allow")
+    sensor: str
+    evaluation: str
+    delay: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        0.0, description="s between the robot pose and this signal's data (vsd hysteresis)"
+    )
+    expect: Tuple(float) | None = Field(
+        None, description="[low, high]: the range expected at the nominal pose (sensor-test)"
+    )
+
+    @field_validator("expect")
+    @classmethod
+    def _low_high(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if value is not None and not (len(value) == 2 and value[0] < value[1]):
+            raise ValueError("must be [low, high] with low < high")
+        return value
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The evaluation's parameters."""
+        return dict(self.model_extra or {})
+
+
+class TrainingConfig(Section):
+    range: dict[Dof, Positive] = Field(
+        {}, description="half range per DOF (mm, degrees); default 2 mm, 1°"
+    )
+    speeds: Tuple(Positive) = Field((1.0,), min_length=1, description="one pass per speed")
+    dual_speed: Tuple(Positive) | None = Field(
+        None, description="[positive-half speed, negative-half speed] (thesis 6.3.3)"
+    )
+    cycles: Annotated[int, Field(ge=1)] = 1
+    nominal_samples: Annotated[int, Field(ge=10)] = 200
+    points: Annotated[int, Field(ge=3, le=101)] = Field(
+        9, description="stop-and-go positions per DOF (3964R)"
+    )
+
+    @field_validator("dual_speed")
+    @classmethod
+    def _two(cls, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
+        if value is not None and len(value) != 2:
+            raise ValueError("must be [positive-half speed, negative-half speed]")
+        return value
+
+    def half_range(self, dof: str) -> float:
+        return float(self.range.get(dof, 1.0 if dof in ROTATIONS else 2.0))  # type: ignore[call-overload]
+
+
+class IdentificationConfig(Section):
+    method: Literal["feature", "weighted", "direct", "ridge", "lasso"] = "lasso"
+    cod_drop: Annotated[float, Field(ge=0.0, le=0.9)] = 0.05
+    compensate_hysteresis: bool = True
+    disable_signals: Tuple(str) = Field((), description="control signals left out for all DOFs")
+    disable: Tuple(str) = Field(
+        (), description="signal:DOF pairs left out (direct, ridge, lasso only), e.g. edge:Y"
+    )
+    disable_dofs: Tuple(Dof) = Field((), description="trained DOFs whose column of J is zero")
+    min_cod: Annotated[float, Field(ge=0.0, le=1.0)] = 0.95
+    max_condition: Annotated[float, Field(ge=1.0)] = 100.0
+
+    def pairs(self) -> list[tuple[str, str]]:
+        return [tuple(p.rsplit(":", 1)) for p in self.disable]  # type: ignore[misc]
+
+
+class ControlConfig(Section):
+    gain: Annotated[float, Field(ge=0.01, le=1.0)] = 0.5
+    tolerance: dict[Dof, Positive] = Field({}, description="per DOF, mm or degrees")
+    hold: Annotated[float, Field(ge=0.0)] = Field(0.1, description="s inside the tolerance")
+    envelope: dict[Dof, Positive] = Field(
+        {}, description="the largest total correction per DOF; default 5 mm, 0.5°"
+    )
+    rate: dict[Dof, Positive] = Field(
+        {}, description="the largest correction per RSI cycle; default 0.02 mm, 0.002°"
+    )
+    form_deviation_limit: Annotated[float, Field(ge=0.0)] = 0.5
+    timeout: Annotated[float, Field(ge=0.1)] = Field(10.0, description="s for one control job")
+    link_timeout: Annotated[float, Field(ge=0.02, le=5.0)] = Field(
+        0.1, description="s: a robot link silent this long fails the job"
+    )
+    target_timeout: Annotated[float, Field(ge=0.02, le=1.0)] = Field(
+        0.1, description="s: a target not refreshed this long is stale (the link holds)"
+    )
+
+    def limits(self, key: Literal["envelope", "rate"]) -> tuple[float, ...]:
+        """The envelope or the rate for all six DOFs, defaults filled in."""
+        given = self.envelope if key == "envelope" else self.rate
+        default = DEFAULT_ENVELOPE if key == "envelope" else DEFAULT_RATE
+        return tuple(float(given.get(d, f)) for d, f in zip(DOFS, default, strict=True))  # type: ignore[call-overload]
+
+
+class DofsConfig(Section):
+    train: Tuple(Dof) = Field(min_length=1, description="the DOFs trained")
+    control: Tuple(Dof) | None = Field(None, min_length=1, description="default: train")
+
+    @property
+    def controlled(self) -> tuple[str, ...]:
+        return self.control or self.train
+
+
+class StorageConfig(Section):
+    directory: str = "/var/lib/vsd"  # StateDirectory=vsd
+    keep_traces: Annotated[int, Field(ge=1)] = Field(50, description="training traces kept")
+    keep_days: Annotated[float, Field(ge=1.0)] = Field(365.0, description="… none older")
+
+
+class MetricsConfig(Section):
+    address: str = Field("127.0.0.1:9108", description="host:port of the Prometheus endpoint")
+
+    @field_validator("address")
+    @classmethod
+    def _host_port(cls, value: str) -> str:
+        host, _, port = value.rpartition(":")
+        if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise ValueError(f"{value!r} is not host:port")
+        return value
+
+
+class OperatorConfig(Section):
+    socket: str = "/run/vsd/vsd.sock"  # RuntimeDirectory=vsd
+    group: str | None = Field("vsd", description="who may use the socket besides root")
+
+
+SECTIONS = ("training", "identification", "control", "storage", "metrics", "operator")
+
+
+class CellConfig(Section):
+    """One cell: what ``load_config`` returns. Code reads attributes, never string keys."""
+
+    model_config = ConfigDict(title="vsd cell configuration")
+    cell: CellSection
+    robot: RobotConfig
+    sensors: dict[str, SensorConfig]
+    signals: dict[str, SignalConfig]
+    control_signals: dict[str, str] | None = Field(
+        None, description="the matrix C (thesis 3.3): name → combination, e.g. 0.5*a + 0.5*b"
+    )
+    dofs: DofsConfig
+    training: TrainingConfig = TrainingConfig()
+    identification: IdentificationConfig = IdentificationConfig()
+    control: ControlConfig = ControlConfig()
+    storage: StorageConfig = StorageConfig()
+    metrics: MetricsConfig = MetricsConfig()
+    operator: OperatorConfig = OperatorConfig()
+    _warnings: tuple[str, ...] = PrivateAttr(())
+
+    @model_validator(mode="before")
+    @classmethod
+    def _empty_sections(cls, data: Any) -> Any:
+        # ``training:`` with nothing under it means the defaults, as an omitted section
+        if isinstance(data, dict):
+            return {k: ({} if v is None and k in SECTIONS else v) for k, v in data.items()}
+        return data
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """What is allowed but probably a mistake (file:line: key: text), from load_config."""
+        return self._warnings
+
+    @property
+    def control_signal_names(self) -> tuple[str, ...]:
+        return tuple(self.control_signals) if self.control_signals else tuple(self.signals)
+
+    @property
+    def C(self) -> np.ndarray:
+        """The control-signal matrix (signals × control signals)."""
+        names = list(self.signals)
+        combos = self.control_signals or {name: name for name in names}
+        matrix = np.zeros((len(names), len(combos)))
+        for j, expression in enumerate(combos.values()):
+            for signal, coefficient in parse_combination(expression, names).items():
+                matrix[names.index(signal), j] = coefficient
+        matrix.flags.writeable = False
+        return matrix
+
+    def with_rsi_port(self, port: int) -> CellConfig:
+        """A copy with the RSI port the link bound (``vsd simulate`` binds any free one)."""
+        rsi = self.robot.settings
+        assert isinstance(rsi, RsiLinkConfig)
+        robot = self.robot.model_copy(update={"rsi": rsi.model_copy(update={"port": port})})
+        return self.model_copy(update={"robot": robot})
+
+    def with_warnings(self, warnings: list[str]) -> CellConfig:
+        self._warnings = tuple(warnings)
+        return self
