@@ -199,3 +199,66 @@ def test_a_corrupted_field_is_rejected_or_read_never_crashes(position, junk):
         assert exc.line >= 1
         return
     assert trace.s.shape[1] == 4 and len(trace) >= 3  # a leading "#" makes a comment
+
+
+# -- the fast path and its fallback (issue 23), BOM (issue 21) --------------------------
+
+
+def _big_text(rows: int = 5000) -> str:
+    lines = ["# vsd trace 1", "# cell=big", "step,t,r.X,r.Y,s.a,s.b"]
+    lines += [f"nominal,{i * 0.004!r},1.0,2.0,{i % 7 * 0.1!r}," for i in range(100)]
+    for k, name in enumerate(("X", "Y")):
+        start = 100 + k * rows
+        lines += [
+            f"{name},{(start + i) * 0.004!r},{i * 1e-3!r},-2.5e-3,1.5,{i!r}" for i in range(rows)
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def test_the_fast_reader_gives_what_the_strict_reader_gives(tmp_path):
+    from vsd.trace_csv import _Parser, _read_fast
+
+    text = _big_text()
+    path = tmp_path / "big.csv"
+    path.write_text(text)
+    with path.open("rb") as handle:
+        fast = _read_fast(handle, str(path))
+    assert fast is not None  # a well-formed file takes the fast path
+    strict = _Parser(str(path)).parse(text.split("\n"))
+    assert fast.steps == strict.steps and fast.metadata == strict.metadata == {"cell": "big"}
+    for name in ("t", "r", "s"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(strict, name))
+    assert np.isnan(fast.s[:100, 1]).all()  # empty fields are missing values
+
+
+@pytest.mark.parametrize(
+    ("bad", "column", "words"),
+    [
+        ("X,T,1,2,3,4,5", None, "7 fields"),
+        ("X,T,1,2,1e999,4", "5 (s.a)", "not a finite number"),
+        ("X,T,1,2,nAn,4", "5 (s.a)", "not a finite number"),
+        ("X,T,1,,3,4", "4 (r.Y)", "required"),
+        ("Q,T,1,2,3,4", "1 (step)", "unknown step 'Q'"),
+        ("5,T,1,2,3,4", "1 (step)", "unknown step '5'"),
+        ("X,T,1,2,3,4 # note", "6 (s.b)", "not a number"),
+        ("X,0.0,1,2,3,4", "2 (t)", "backwards"),
+    ],
+)
+def test_an_error_deep_in_a_big_file_is_found_with_line_and_column(tmp_path, bad, column, words):
+    lines = _big_text().split("\n")
+    where = 7000
+    lines[where - 1] = bad.replace("T", lines[where - 1].split(",")[1])
+    path = tmp_path / "bad.csv"
+    path.write_text("\n".join(lines))
+    with pytest.raises(TraceFormatError) as info:
+        read_trace(path)
+    assert (info.value.line, info.value.column) == (where, column)
+    assert words in info.value.problem and str(info.value).startswith(f"{path}:{where}")
+
+
+def test_a_byte_order_mark_is_accepted(tmp_path):
+    path = tmp_path / "excel.csv"
+    path.write_bytes(b"\xef\xbb\xbfstep,t,r.X,s.a\r\nX,0,1,2\r\nX,1,2,3\r\n")
+    trace = read_trace(path)
+    assert trace.dofs == ["X"] and trace.signals == ["a"] and len(trace) == 2
+    assert parse_trace("\ufeffstep,t,r.X,s.a\nX,0,1,2\n").signals == ["a"]

@@ -180,7 +180,13 @@ class Trace:
         """ΔR and ΔS for the given rows (all training rows by default)."""
         if rows is None:
             rows = self.training_rows()
-        return self.r[rows] - self.r0, self.s[rows] - self.s0
+        if isinstance(rows, slice):
+            rows = np.arange(len(self.t))[rows]
+        rows = np.asarray(rows)
+        dR, dS = self.r[rows], self.s[rows]  # copies; subtracted in place (big traces)
+        dR -= self.r0
+        dS -= self.s0
+        return dR, dS
 
     def __len__(self) -> int:
         return len(self.t)

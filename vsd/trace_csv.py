@@ -6,12 +6,16 @@ line (1-based) and, where one is to blame, the column. It never returns a half-r
 
 from __future__ import annotations
 
+import codecs
+import io
 import math
 import os
 import re
 import tempfile
+import warnings
 from collections.abc import Iterable
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -43,18 +47,127 @@ class TraceFormatError(ValueError):
 def read_trace(path: str | os.PathLike) -> Trace:
     """Read a trace CSV file."""
     path = Path(path)
+    with path.open("rb") as handle:
+        fast = _read_fast(handle, str(path))
+    if fast is not None:
+        return fast
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
         raise TraceFormatError(
             f"not UTF-8 text (byte {exc.start})", line=1, source=str(path)
         ) from None
-    return parse_trace(text, source=str(path))
+    return _Parser(str(path)).parse(text.split("\n"))
 
 
 def parse_trace(text: str, source: str = "<trace>") -> Trace:
     """Parse the text of a trace CSV file."""
-    return _Parser(source).parse(text.split("\n"))
+    text = text.removeprefix("\ufeff")
+    fast = _read_fast(io.BytesIO(text.encode("utf-8", "surrogatepass")), source)
+    return fast if fast is not None else _Parser(source).parse(text.split("\n"))
+
+
+# -- the fast path ------------------------------------------------------------------------
+
+_BLOCK = 1 << 20  # bytes converted at once: big enough for numpy, small beside the data
+_NUMBER_BYTES = b"0123456789.eE+-,\n"  # all a body may hold once step names are codes
+
+
+def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
+    """The trace, or None when anything is unusual (the strict reader then decides)."""
+    preamble = []
+    while True:
+        raw = handle.readline()
+        if not raw:
+            return None
+        if not preamble:
+            raw = raw.removeprefix(codecs.BOM_UTF8)
+        try:
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+        preamble.append(line.rstrip("\n"))
+        if line.strip() and not line.strip().startswith("#"):
+            break
+    parser = _Parser(source)
+    try:
+        header, dofs, signals, dof_cols, sig_cols = parser.head(preamble)
+    except TraceFormatError:
+        return None
+    body = handle.tell()
+    capacity = 1 + sum(block.count(b"\n") for block in iter(lambda: handle.read(_BLOCK), b""))
+    handle.seek(body)
+    labels = [(b"\n" + NOMINAL.encode() + b",", b"\n-1,")]
+    labels += [(b"\n" + d.encode() + b",", b"\n%d," % i) for i, d in enumerate(dofs)]
+    values = np.empty((capacity, len(header)))
+    filled, carry = 0, b""
+    while True:
+        block = handle.read(_BLOCK)
+        data = carry + block
+        cut = data.rfind(b"\n") + 1 if block else len(data)
+        data, carry = data[:cut], data[cut:]
+        rows = _convert(data, labels, len(header))
+        if rows is None:
+            return None
+        values[filled : filled + len(rows)] = rows
+        filled += len(rows)
+        if not block:
+            break
+    values = values[:filled]
+    codes, t = values[:, 0], values[:, 1]
+    r, s = values[:, dof_cols], values[:, sig_cols]
+    if (
+        filled == 0
+        or not np.isin(codes, np.arange(-1, len(dofs))).all()
+        or not np.isfinite(t).all()
+        or not np.isfinite(r).all()
+        or np.isinf(s).any()
+        or (np.diff(t) < 0).any()
+    ):
+        return None
+    changes = np.flatnonzero(np.diff(codes)) + 1
+    starts, stops = np.r_[0, changes], np.r_[changes, filled]
+    names = [NOMINAL, *dofs]
+    steps = [
+        Step(names[int(codes[a]) + 1], int(a), int(b)) for a, b in zip(starts, stops, strict=True)
+    ]
+    return Trace(dofs, signals, t, r, s, steps, metadata=parser.metadata)
+
+
+def _convert(data: bytes, labels: list[tuple[bytes, bytes]], fields: int) -> np.ndarray | None:
+    """Complete lines → rows of numbers (step names as codes), or None if unusual."""
+    data = b"\n" + data
+    if b"\r" in data:
+        data = data.replace(b"\r\n", b"\n")
+        if b"\r" in data:
+            return None
+    while b"\n\n" in data:  # blank lines
+        data = data.replace(b"\n\n", b"\n")
+    for label, code in labels:
+        data = data.replace(label, code)
+    if data.translate(None, _NUMBER_BYTES):
+        return None
+    data = data.strip(b"\n")
+    if not data:
+        return np.empty((0, fields))
+    chars = np.frombuffer(data, np.uint8)
+    starts = np.r_[0, np.flatnonzero(chars == 10) + 1]
+    commas = np.add.reduceat((chars == 44).view(np.uint8), starts, dtype=np.int32)
+    if (commas != fields - 1).any():
+        return None
+    # missing values are empty fields
+    data = data.replace(b",,", b",nan,").replace(b",,", b",nan,").replace(b",\n", b",nan\n")
+    if data.endswith(b","):
+        data += b"nan"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns, not raises, on trailing garbage
+        try:
+            numbers = np.fromstring(data.replace(b"\n", b","), sep=",")
+        except (ValueError, DeprecationWarning):
+            return None
+    if numbers.size != len(starts) * fields:
+        return None
+    return numbers.reshape(len(starts), fields)
 
 
 class _Parser:
@@ -137,6 +250,16 @@ class _Parser:
             steps=steps,
             metadata=self.metadata,
         )
+
+    def head(self, lines: list[str]):
+        """The comment lines and the header (the last of ``lines``), as :meth:`parse`
+        reads them: (header fields, dofs, signals, dof columns, signal columns)."""
+        for number, line in enumerate(lines[:-1], start=1):
+            stripped = line.rstrip("\r").strip()
+            if stripped:
+                self.comment(stripped, number, True)
+        fields = [f.strip() for f in lines[-1].rstrip("\r").split(",")]
+        return (fields, *self.header(fields, len(lines)))
 
     def comment(self, text: str, number: int, before_header: bool) -> None:
         version = _VERSION_LINE.match(text)
