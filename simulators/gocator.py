@@ -1,7 +1,8 @@
 """A Gocator stand-in on loopback: control and data channels as asyncio servers, streaming
 uniform profiles of a source (for example the cell physics stripe sensor) at the configured
 rate once started, answering the control commands. Faults on request: lost frames (frame
-index jumps), a data channel that drops, a control client that stops pinging is dropped.
+index jumps), a data channel that drops, a control client that stops pinging is dropped,
+profiles with a wrong size field.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ class Faults:
     lose_every: int = 0  # every n-th frame is not sent (its index is skipped)
     drop_data_after: int | None = None  # close the data connection after this many frames
     silent_until: float = 0.0  # monotonic time: no frames before it (a pulled cable)
+    bad_size_every: int = 0  # every n-th profile's size field says 8 MiB (a corrupt header)
 
 
 def resample(x, z, x_start: float, x_step: float, width: int) -> np.ndarray:
@@ -166,9 +168,10 @@ class GocatorSimulator:
                 continue
             x, z = self.source(time.monotonic() - self._start)
             row = resample(x, z, self.x_start, self.x_step, self.width)
-            message = g.stamp_message(self.frame, self._micros()) + g.profile_message(
-                self.x_start, self.x_step, row
-            )
+            profile = g.profile_message(self.x_start, self.x_step, row)
+            if f.bad_size_every and self.frame % f.bad_size_every == 0:
+                profile = struct.pack("<I", 8 << 20) + profile[4:]
+            message = g.stamp_message(self.frame, self._micros()) + profile
             for writer in list(self._data_writers):
                 if writer.is_closing():
                     self._data_writers.remove(writer)

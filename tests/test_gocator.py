@@ -61,6 +61,63 @@ def test_the_data_parser_raises_only_its_own_error(data):
         g.DataParser().messages(data)
 
 
+def test_a_wrong_length_field_does_not_swallow_the_stream():
+    # the issue's reproducer: a size field of 8 MiB used to be waited for (the stream was
+    # swallowed); now the header's own counts disagree with it, and the parser skips to the
+    # next message, counting one error
+    stamp, profile = g.stamp_message(7, 70), g.profile_message(0.0, 0.1, np.arange(50.0))
+    bad = struct.pack("<I", 8 << 20) + profile[4:]
+    parser = g.DataParser()
+    out = parser.messages(stamp + bad + stamp + profile)
+    assert [type(m) for m in out] == [g.Stamp, g.Stamp, g.Profile]
+    assert parser.errors == 1 and "8388608" in parser.last_error and parser.skipped == len(bad)
+    # a plausible type with counts beyond what a profile can be is no message either
+    huge = g.profile_message(0.0, 0.1, np.zeros(3))
+    huge = huge[:12] + struct.pack("<I", g.MAX_POINTS + 1) + huge[16:]
+    out = g.DataParser().messages(huge + stamp + profile)
+    assert [type(m) for m in out] == [g.Stamp, g.Profile]
+
+
+GOOD_DATA = g.stamp_message(424242, 99) + g.profile_message(-1.0, 0.5, np.linspace(60, 70, 40))
+
+
+def _decoded_after(parser, decode, garbage: bytes, good: bytes, found, split: int) -> int:
+    """Bytes of good messages fed after ``garbage`` until one is found."""
+    for i in range(0, len(garbage), split):
+        decode(parser, garbage[i : i + split])
+    fed, chunk = 0, good * (65536 // len(good) + 1)
+    while not any(found(m) for m in decode(parser, chunk)):
+        fed += len(chunk)
+        assert fed <= parser.limit + len(chunk), "a wrong length swallowed the stream"
+    return fed
+
+
+@given(st.binary(max_size=300), st.integers(1, 50))
+def test_data_messages_after_any_garbage_are_decoded(garbage, split):
+    parser = g.DataParser()
+    found = lambda m: isinstance(m, g.Stamp) and m.frame == 424242  # noqa: E731
+    _decoded_after(parser, g.DataParser.messages, garbage, GOOD_DATA, found, split)
+    assert len(parser._buffer) <= parser.limit
+
+
+@given(st.binary(max_size=300), st.integers(1, 50))
+def test_control_replies_after_any_garbage_are_decoded(garbage, split):
+    parser = g.ControlParser()
+    good = g.reply(g.COMMANDS["protocol_version"], 1, b"\x04\x01")
+    found = lambda r: r.code == 0x4511 and r.data == b"\x04\x01"  # noqa: E731
+    _decoded_after(parser, g.ControlParser.replies, garbage, good, found, split)
+
+
+@pytest.mark.parametrize("parser", [g.DataParser, g.ControlParser])
+@given(st.lists(st.binary(max_size=200), max_size=10))
+def test_the_parsers_never_raise_and_hold_at_most_one_message(parser, pieces):
+    p = parser()
+    for piece in pieces:
+        p.feed(piece)
+        assert len(p._buffer) <= p.limit + len(piece)
+    assert p.skipped <= sum(map(len, pieces)) and p.errors <= p.skipped
+
+
 def test_a_message_split_anywhere_decodes_the_same():
     stream = g.stamp_message(1, 10) + g.profile_message(0.0, 0.1, np.arange(50.0))
     parser = g.DataParser()
@@ -111,6 +168,16 @@ def test_a_dropped_data_channel_is_reconnected():
     driver, samples, health = asyncio.run(_run(sim, 1.5, backoff=(0.1, 0.2)))
     assert driver.counters.reconnects >= 1 and "data channel closed" in driver.counters.last_error
     assert health[-1] == Health.STREAMING and len(samples) > 200
+
+
+def test_a_corrupt_size_field_is_skipped_and_counted_while_streaming_goes_on():
+    sim = GocatorSimulator(_edge_source, rate=500, width=640, faults=Faults(bad_size_every=20))
+    driver, samples, health = asyncio.run(_run(sim, 1.0))
+    c = driver.counters
+    assert c.reconnects == 0 and health[-1] == Health.STREAMING
+    assert c.framing_errors >= 5 and "size 8388608" in c.last_error
+    assert len(samples) > 0.5 * sim.sent
+    assert abs(c.lost - c.framing_errors) <= 1  # each skipped profile is a lost frame
 
 
 def test_profiles_of_the_physics_model_show_the_step_where_the_tool_is():

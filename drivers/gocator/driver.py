@@ -3,8 +3,10 @@
 Connect both channels, check the protocol version, Start, then read message groups from the
 data channel: each profile is paired with the stamp before it (the sensor's µs timestamp
 and frame index; a jump in the frame index counts the profiles that were lost). A ping on
-the control channel keeps it alive (the sensor drops a silent client). Any error ends the
-connection; the base class reconnects with backoff.
+the control channel keeps it alive (the sensor drops a silent client). Garbage on the data
+channel is skipped up to the next message and counted; any other error (a bad control
+reply, a channel that closes) ends the connection, and the base class reconnects with
+backoff.
 """
 
 from __future__ import annotations
@@ -62,10 +64,12 @@ class GocatorDriver(SensorDriver):
             data = await asyncio.wait_for(reader.read(65536), self.reply_timeout)
             if not data:
                 raise DriverError(f"sensor {self.name}: the control channel closed")
-            try:
-                replies = self._replies.replies(data)
-            except g.GocatorProtocolError as exc:
-                raise DriverError(f"sensor {self.name}: control channel: {exc}") from None
+            skipped = self._replies.skipped
+            replies = self._replies.replies(data)
+            if self._replies.skipped > skipped:  # a request/reply channel has no room for garbage
+                raise DriverError(
+                    f"sensor {self.name}: control channel: {self._replies.last_error}"
+                )
             if replies:
                 reply = replies[-1]
                 if reply.code != g.COMMANDS[name]:
@@ -99,11 +103,11 @@ class GocatorDriver(SensorDriver):
             if not data:
                 raise DriverError(f"sensor {self.name}: the data channel closed")
             received = loop.time()
-            try:
-                messages = parser.messages(data)
-            except g.GocatorProtocolError as exc:
-                self.counters.framing_errors += 1
-                raise DriverError(f"sensor {self.name}: {exc}") from None
+            errors = parser.errors
+            messages = parser.messages(data)
+            if parser.errors > errors:  # skipped up to the next message: counted, streaming on
+                self.counters.framing_errors += parser.errors - errors
+                self.counters.last_error = f"data channel: {parser.last_error}"
             for message in messages:
                 if isinstance(message, g.Stamp):
                     stamp = message

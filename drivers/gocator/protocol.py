@@ -1,14 +1,24 @@
-"""Gocator protocol, sans-IO (docs/protocols/gocator.md): control commands and replies,
-and the data channel's message stream (stamps, uniform and point-cloud profiles,
-measurements) cut into messages and decoded. Little-endian throughout.
+"""Gocator protocol, sans-IO: control commands and replies, and the data channel's message
+stream (stamps, uniform and point-cloud profiles, measurements) cut into messages and
+decoded. Little-endian throughout (facts from the Gocator manual's protocol chapter).
 
-``DataParser.feed(bytes)`` returns decoded messages; a message that cannot be one (a size
-smaller than its header or larger than the limit) raises ``GocatorProtocolError`` (the
-peer's fault): the stream cannot be resynchronised and the channel must be reconnected.
+Both channels carry length-prefixed messages without a sync word, so a wrong length field
+could swallow the stream. The parsers therefore only start a message where its header is
+plausible (``DATA_TYPES``: the message type is one we know, and the size agrees exactly with
+the counts in its own header, bounded by what a profile can be: ``MAX_POINTS`` ×
+``MAX_ROWS``; a control reply has a known status and at most ``MAX_REPLY`` bytes), and a
+message that does not decode is not one either. Anything else is skipped up to the next
+plausible header: that is one resynchronisation, counted in ``errors`` (bytes in
+``skipped``, the reason in ``last_error``). A parser holds at most one message.
+
+Errors: ``feed``/``messages``/``replies`` never raise on any input; ``parse_message`` and
+``parse_reply`` (one message each) raise ``GocatorProtocolError`` (a ValueError, the peer's
+fault); building a command that does not exist raises ``KeyError`` (local misuse).
 """
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass
 
@@ -37,7 +47,11 @@ STATUS = {
 }
 STAMP, POINT_CLOUD, UNIFORM_PROFILE, INTENSITY, MEASUREMENT = 1, 5, 6, 7, 10
 NULL16 = -32768
-MAX_MESSAGE = 8 * 1024 * 1024  # bytes; 1280 points × a few rows is far below
+MAX_POINTS = 8192  # points of a profile row: the widest Gocator has 4,096 (resampled ×2)
+MAX_ROWS = 16  # rows (profiles, buddy sensors) in one message
+MAX_STAMPS = 16
+MAX_MEASUREMENTS = 1024
+MAX_REPLY = 64 * 1024  # bytes of a control reply (Get States and the like are far below)
 STAMP_FIELDS = struct.Struct("<QQqqQI")  # frame index, timestamp µs, encoder, at Z, status, serial
 PROFILE_HEADER = struct.Struct("<HIIIIiiBI")  # from @6: attrSize, count, width, scales, offsets…
 ATTRIBUTE_SIZE = 40  # older firmware; newer sends 48: the field tells
@@ -77,25 +91,115 @@ class Reply:
 
 
 class FrameParser:
-    """Length-prefixed frames (u32 length counting itself) of either channel."""
+    """Length-prefixed frames (u32 size counting itself) out of a stream that may hold
+    garbage: a frame starts only where ``_size`` finds a plausible header and ``_decode``
+    accepts the whole frame; other bytes are skipped (see the module docstring).
+    ``_marks`` (a regex for bytes at ``_mark_at`` of every header) finds the next position
+    worth judging at C speed, so that garbage costs little to skip."""
 
-    def __init__(self, minimum: int, limit: int = MAX_MESSAGE):
+    _marks: re.Pattern | None = None
+    _mark_at = 0
+
+    def __init__(self, minimum: int = 6, limit: int = 65536):
         self._buffer = bytearray()
         self.minimum, self.limit = minimum, limit
+        self.errors = self.skipped = 0
+        self.last_error = ""
+        self._skipping = False  # inside a run of skipped bytes (counted once)
 
-    def feed(self, data: bytes) -> list[bytes]:
-        self._buffer += data
-        frames = []
-        while len(self._buffer) >= 4:
-            (size,) = struct.unpack_from("<I", self._buffer)
-            if size < self.minimum or size > self.limit:
-                self._buffer.clear()
-                raise GocatorProtocolError(f"message size {size} out of range")
-            if len(self._buffer) < size:
-                break
-            frames.append(bytes(self._buffer[:size]))
-            del self._buffer[:size]
-        return frames
+    def feed(self, data: bytes) -> list:
+        buffer = self._buffer
+        buffer += data
+        out = []
+        at = 0
+        while len(buffer) - at >= 4:
+            size = self._size(buffer, at)
+            if size is None:
+                break  # not enough bytes to judge this position yet
+            if isinstance(size, str):
+                at = self._skip(at, size)
+                continue
+            if len(buffer) - at < size:
+                break  # a plausible message, still arriving
+            try:
+                item = self._decode(bytes(buffer[at : at + size]))
+            except GocatorProtocolError as exc:
+                at = self._skip(at, str(exc))
+                continue
+            out.append(item)
+            self._skipping = False
+            at += size
+        del buffer[:at]
+        return out
+
+    def _skip(self, at: int, reason: str) -> int:
+        """Past a position that starts no message, to the next one worth judging; one error
+        per run of skipped bytes."""
+        if not self._skipping:
+            self._skipping = True
+            self.errors += 1
+            self.last_error = reason
+        following = at + 1
+        if self._marks is not None:
+            found = self._marks.search(self._buffer, following + self._mark_at)
+            if found is not None:
+                following = found.start() - self._mark_at
+            else:  # keep only what could still begin a header
+                following = max(following, len(self._buffer) - self._mark_at - 8)
+        self.skipped += following - at
+        return following
+
+    def _size(self, buffer: bytearray, at: int) -> int | str | None:
+        """The size of the message at ``at``; why it is none; None: not enough bytes."""
+        (size,) = struct.unpack_from("<I", buffer, at)
+        if not self.minimum <= size <= self.limit:
+            return f"message size {size} out of range {self.minimum}..{self.limit}"
+        return size
+
+    def _decode(self, frame: bytes):
+        return frame
+
+
+def _stamp_size(buffer, at: int, size: int) -> str | int | None:
+    if len(buffer) - at < 14:
+        return None
+    count, each = struct.unpack_from("<IH", buffer, at + 6)
+    if not (1 <= count <= MAX_STAMPS and STAMP_FIELDS.size <= each <= 128):
+        return f"stamp header: {count} stamps of {each} bytes"
+    return 14 + count * each
+
+
+def _profile_size(per_point: int):
+    def size_of(buffer, at: int, size: int) -> str | int | None:
+        if len(buffer) - at < 16:
+            return None
+        attr, count, width = struct.unpack_from("<HII", buffer, at + 6)
+        if not (PROFILE_HEADER.size - 2 <= attr <= 128 and 1 <= count <= MAX_ROWS):
+            return f"profile header: attributes {attr}, {count} rows"
+        if not 1 <= width <= MAX_POINTS:
+            return f"profile header: {width} points"
+        return 8 + attr + count * width * per_point
+
+    return size_of
+
+
+def _measurement_size(buffer, at: int, size: int) -> str | int | None:
+    if len(buffer) - at < 10:
+        return None
+    (count,) = struct.unpack_from("<I", buffer, at + 6)
+    if not 1 <= count <= MAX_MEASUREMENTS:
+        return f"measurement header: {count} items"
+    return 14 + count * 8
+
+
+# data message types we know → the size their own header gives (None: wait for more bytes)
+DATA_TYPES = {
+    STAMP: _stamp_size,
+    POINT_CLOUD: _profile_size(4),
+    UNIFORM_PROFILE: _profile_size(2),
+    INTENSITY: _profile_size(1),
+    MEASUREMENT: _measurement_size,
+}
 
 
 def parse_reply(frame: bytes) -> Reply:
@@ -106,11 +210,26 @@ def parse_reply(frame: bytes) -> Reply:
 
 
 class ControlParser(FrameParser):
+    """Replies: a size of 10 to ``MAX_REPLY`` bytes and a status of ``STATUS``."""
+
+    _marks = re.compile(b"|".join(re.escape(struct.pack("<i", k)) for k in STATUS))
+    _mark_at = 6
+
     def __init__(self):
-        super().__init__(minimum=10, limit=64 * 1024)
+        super().__init__(minimum=10, limit=MAX_REPLY)
+
+    def _size(self, buffer, at: int) -> int | str | None:
+        size = super()._size(buffer, at)
+        if isinstance(size, str) or len(buffer) - at < 10:
+            return size if isinstance(size, str) else None
+        (status,) = struct.unpack_from("<i", buffer, at + 6)
+        return size if status in STATUS else f"reply status {status} unknown"
+
+    def _decode(self, frame: bytes) -> Reply:
+        return parse_reply(frame)
 
     def replies(self, data: bytes) -> list[Reply]:
-        return [parse_reply(f) for f in self.feed(data)]
+        return self.feed(data)
 
 
 # data channel -------------------------------------------------------------------------------
@@ -180,11 +299,36 @@ def _profile(frame: bytes, kind: int, last: bool) -> Profile:
 
 
 class DataParser(FrameParser):
+    """Data messages of the types in ``DATA_TYPES``, each as big as its header says."""
+
+    _marks = re.compile(
+        b"[" + b"".join(re.escape(bytes([k])) for k in DATA_TYPES) + b"][\\x00\\x80]"
+    )
+    _mark_at = 4
+
     def __init__(self):
-        super().__init__(minimum=6)
+        limit = 8 + 128 + MAX_ROWS * MAX_POINTS * 4  # the largest point cloud
+        super().__init__(minimum=6, limit=limit)
+
+    def _size(self, buffer, at: int) -> int | str | None:
+        if len(buffer) - at < 6:
+            return None
+        size, control = struct.unpack_from("<IH", buffer, at)
+        size_of = DATA_TYPES.get(control & 0x7FFF)
+        if size_of is None:
+            return f"message type {control & 0x7FFF} unknown"
+        expected = size_of(buffer, at, size)
+        if expected is None or isinstance(expected, str):
+            return expected
+        if size != expected:
+            return f"message size {size}, its header says {expected}"
+        return size
+
+    def _decode(self, frame: bytes):
+        return parse_message(frame)
 
     def messages(self, data: bytes) -> list:
-        return [parse_message(f) for f in self.feed(data)]
+        return self.feed(data)
 
 
 # building (the simulator) --------------------------------------------------------------------
