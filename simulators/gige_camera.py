@@ -1,7 +1,12 @@
-"""A GigE Vision camera on loopback: GVCP with the bootstrap registers, a GenICam XML in its
-own memory, control privilege and heartbeat like a real camera, GVSP streaming of images
-from a source (the cell physics camera, say) at the configured rate, packet resend, and
-faults on request (packet loss, reordering, stalls).
+"""A GigE Vision camera on loopback: GVCP with the bootstrap registers (current IP and
+subnet filled in), DISCOVERY by unicast and, where it can bind 255.255.255.255, by
+broadcast; a GenICam XML with the SFNC features in its own memory
+(``simulators.gige_genicam``), control privilege and heartbeat like a real camera, values
+checked against the XML's limits and increments, GVSP streaming of images from a source
+(the cell physics camera, say) at the configured rate in the configured pixel format
+(encoded as a camera does), continuous, single-frame or one frame per TriggerSoftware,
+packet resend and test packets, and faults on request (packet loss, reordering, stalls).
+Aravis' arv-tool and arv-camera-test find, read and stream from it.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import random
 import socket
 import struct
 import time
+import zlib
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,62 +25,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.gige import gvcp, gvsp, pixels
+from simulators.gige_genicam import (
+    CONTINUOUS,
+    HEIGHT_INC,
+    READ_ONLY,
+    REG,
+    SINGLE_FRAME,
+    WIDTH_INC,
+    XML,
+    XML_ADDRESS,
+)
 
-XML_ADDRESS = 0x100000
-REG = {
-    "Width": 0x20000,
-    "Height": 0x20004,
-    "PixelFormat": 0x20008,
-    "OffsetX": 0x2000C,
-    "OffsetY": 0x20010,
-    "ExposureTime": 0x20014,
-    "Acquisition": 0x20018,
-    "TriggerMode": 0x2001C,
-    "SensorWidth": 0x20020,
-    "SensorHeight": 0x20024,
-}
+__all__ = ["REG", "XML", "XML_ADDRESS", "Faults", "GigECameraSimulator"]
 
-
-def _int_feature(name: str, register: str, access: str = "RW") -> str:
-    return (
-        f'<Integer Name="{name}" NameSpace="Standard"><pValue>{name}Reg</pValue>'
-        f'</Integer><IntReg Name="{name}Reg" NameSpace="Custom"><Address>'
-        f"{REG[register]:#x}</Address><Length>4</Length><AccessMode>{access}</AccessMode>"
-        f"<pPort>Device</pPort><Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>"
-        "</IntReg>"
-    )
-
-
-XML = (
-    '<?xml version="1.0" encoding="utf-8"?>'
-    '<RegisterDescription ModelName="vsdSimulatedCamera" VendorName="vsd" StandardNameSpace='
-    '"GEV" SchemaMajorVersion="1" SchemaMinorVersion="1" SchemaSubMinorVersion="0" '
-    'MajorVersion="1" MinorVersion="0" SubMinorVersion="0" ToolTip="vsd camera simulator" '
-    'ProductGuid="0" VersionGuid="0" xmlns="http://www.genicam.org/GenApi/Version_1_1">'
-    '<Category Name="Root" NameSpace="Standard"><pFeature>Width</pFeature><pFeature>Height'
-    "</pFeature><pFeature>PixelFormat</pFeature><pFeature>ExposureTime</pFeature><pFeature>"
-    "AcquisitionStart</pFeature><pFeature>AcquisitionStop</pFeature></Category>"
-    + _int_feature("Width", "Width")
-    + _int_feature("Height", "Height")
-    + _int_feature("OffsetX", "OffsetX")
-    + _int_feature("OffsetY", "OffsetY")
-    + _int_feature("ExposureTime", "ExposureTime")
-    + _int_feature("SensorWidth", "SensorWidth", "RO")
-    + _int_feature("SensorHeight", "SensorHeight", "RO")
-    + '<Enumeration Name="PixelFormat" NameSpace="Standard"><EnumEntry Name="Mono8" '
-    f'NameSpace="Standard"><Value>{gvsp.MONO8}</Value></EnumEntry><EnumEntry Name="Mono16" '
-    f'NameSpace="Standard"><Value>{gvsp.MONO16}</Value></EnumEntry><pValue>PixelFormatReg'
-    f'</pValue></Enumeration><IntReg Name="PixelFormatReg" NameSpace="Custom"><Address>'
-    f"{REG['PixelFormat']:#x}</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>"
-    "Device</pPort><Sign>Unsigned</Sign><Endianess>BigEndian</Endianess></IntReg>"
-    '<Command Name="AcquisitionStart" NameSpace="Standard"><pValue>AcquisitionReg</pValue>'
-    '<CommandValue>1</CommandValue></Command><Command Name="AcquisitionStop" NameSpace='
-    '"Standard"><pValue>AcquisitionReg</pValue><CommandValue>0</CommandValue></Command>'
-    f'<IntReg Name="AcquisitionReg" NameSpace="Custom"><Address>{REG["Acquisition"]:#x}'
-    "</Address><Length>4</Length><AccessMode>WO</AccessMode><pPort>Device</pPort><Sign>"
-    "Unsigned</Sign><Endianess>BigEndian</Endianess></IntReg>"
-    '<Port Name="Device" NameSpace="Standard"/></RegisterDescription>'
-).encode()
+FLOAT = struct.Struct(">f")
+SUBNET, GATEWAY = 0x0034, 0x0044  # bootstrap: current subnet mask and default gateway
+TEST_PACKET = 0x80000000  # GevSCPSFireTestPacket: the camera sends one packet of that size
 
 
 def _in_format(image: np.ndarray, code: int) -> np.ndarray:
@@ -112,6 +78,21 @@ class _Gvcp(asyncio.DatagramProtocol):
             self.transport.sendto(reply, addr)
 
 
+class _Discovery(asyncio.DatagramProtocol):
+    """The broadcast socket: DISCOVERY only, answered from the camera's own socket."""
+
+    def __init__(self, camera: GigECameraSimulator):
+        self.camera = camera
+
+    def datagram_received(self, data, addr):
+        with contextlib.suppress(gvcp.GvcpFormatError):
+            command = gvcp.decode_command(data)
+            if command.command == gvcp.DISCOVERY and self.camera._transport is not None:
+                reply = self.camera.handle(command, addr)
+                if reply is not None and command.flags & gvcp.ACK_REQUIRED:
+                    self.camera._transport.sendto(reply, addr)
+
+
 class GigECameraSimulator:
     def __init__(
         self,
@@ -132,12 +113,15 @@ class GigECameraSimulator:
         self.xml = XML
         self.owner: tuple | None = None
         self.last_contact = 0.0
-        self.frames_sent = self.packets_resent = 0
+        self.frames_sent = self.packets_resent = self.triggers = 0
+        self.broadcast = False  # whether the broadcast DISCOVERY socket could be bound
         self._history: OrderedDict[int, list[bytes]] = OrderedDict()
         self._stream = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._stream.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8 * 1024 * 1024)
         self._task: asyncio.Task | None = None
         self._transport = None
+        self._discovery = None
+        self._trigger: asyncio.Event | None = None
         self._block = 0
         self._start = time.monotonic()
         self._setup(width, height, heartbeat_ms, serial)
@@ -148,6 +132,9 @@ class GigECameraSimulator:
             {
                 gvcp.VERSION: 0x00010002,
                 gvcp.DEVICE_MODE: 0x80000000,
+                gvcp.CURRENT_IP: 0,
+                SUBNET: 0,
+                GATEWAY: 0,
                 gvcp.STREAM_CHANNELS: 1,
                 gvcp.GVCP_CAPABILITY: gvcp.CAPABILITY_RESEND | gvcp.CAPABILITY_WRITEMEM,
                 gvcp.HEARTBEAT_TIMEOUT: heartbeat_ms,
@@ -156,32 +143,64 @@ class GigECameraSimulator:
                 gvcp.CCP: 0,
                 gvcp.SCP0: 0,
                 gvcp.SCPS0: 1500,
+                gvcp.SCPD0: 0,
                 gvcp.SCDA0: 0,
                 REG["Width"]: width,
                 REG["Height"]: height,
                 REG["PixelFormat"]: gvsp.MONO8,
+                REG["OffsetX"]: 0,
+                REG["OffsetY"]: 0,
                 REG["SensorWidth"]: width,
                 REG["SensorHeight"]: height,
-                REG["ExposureTime"]: 10_000,
+                REG["ExposureTime"]: _float_bits(10_000.0),
                 REG["Acquisition"]: 0,
+                REG["AcquisitionMode"]: CONTINUOUS,
+                REG["TriggerSelector"]: 0,
+                REG["TriggerMode"]: 0,
+                REG["TriggerSource"]: 0,
+                REG["TriggerSoftware"]: 0,
+                REG["GainRaw"]: 0,
+                REG["TLParamsLocked"]: 0,
             }
         )
+        # a MAC address from the locally administered range, unique per serial number
+        mac = 0x02_00_00_00_00_00 | zlib.crc32(serial.encode())
+        r[gvcp.MAC_HIGH], r[gvcp.MAC_LOW] = mac >> 32, mac & 0xFFFFFFFF
         for address, text, size in (
             (gvcp.MANUFACTURER, "vsd", 32),
             (gvcp.MODEL, "vsd simulated camera", 32),
             (gvcp.DEVICE_VERSION, "1.0", 32),
+            (0x00A8, "GigE Vision camera simulator", 48),  # manufacturer info
             (gvcp.SERIAL, serial, 16),
             (gvcp.USER_NAME, "", 16),
             (gvcp.FIRST_URL, f"Local:vsd-camera.xml;{XML_ADDRESS:x};{len(XML):x}", 512),
         ):
             self.memory[address : address + size] = text.encode().ljust(size, b"\0")[:size]
 
-    async def start(self, host: str = "127.0.0.1", port: int = 0) -> GigECameraSimulator:
+    async def start(
+        self, host: str = "127.0.0.1", port: int = 0, broadcast: bool = False
+    ) -> GigECameraSimulator:
+        """Listen on ``host``:``port`` (0: any free port); with ``broadcast``, also answer
+        DISCOVERY sent to 255.255.255.255 on that port where it can be bound (else it
+        stays unicast only: ``self.broadcast`` says which). Off by default: on a machine
+        in a real network, other hosts' discovery would find the simulator."""
         loop = asyncio.get_running_loop()
+        self._trigger = asyncio.Event()
         self._transport, _ = await loop.create_datagram_endpoint(
             lambda: _Gvcp(self), local_addr=(host, port)
         )
         self.address = self._transport.get_extra_info("sockname")
+        ip = struct.unpack(">I", socket.inet_aton(self.address[0]))[0]
+        self.registers[gvcp.CURRENT_IP] = ip
+        self.registers[SUBNET] = 0xFF000000 if ip >> 24 == 127 else 0xFFFFFF00
+        if broadcast:
+            with contextlib.suppress(OSError):
+                self._discovery, _ = await loop.create_datagram_endpoint(
+                    lambda: _Discovery(self),
+                    local_addr=("255.255.255.255", self.address[1]),
+                    reuse_port=True,
+                )
+                self.broadcast = True
         self._task = asyncio.create_task(self._stream_frames())
         return self
 
@@ -190,8 +209,9 @@ class GigECameraSimulator:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
-        if self._transport is not None:
-            self._transport.close()
+        for transport in (self._transport, self._discovery):
+            if transport is not None:
+                transport.close()
         self._stream.close()
 
     # GVCP ------------------------------------------------------------------------------
@@ -267,20 +287,51 @@ class GigECameraSimulator:
     def _write(self, address, value, peer, controller, now) -> int:
         if address == gvcp.CCP:
             if self.owner is not None and not controller:
-                return 0x8006  # access denied: somebody else has control
+                return gvcp.ACCESS_DENIED  # somebody else has control
             self.owner = peer if value & 0x3 else None
             self.last_contact = now
             self.registers[gvcp.CCP] = value & 0x3
             return 0
         if not controller:
-            return 0x8006
-        if address in (REG["SensorWidth"], REG["SensorHeight"]):
-            return 0x8004
+            return gvcp.ACCESS_DENIED
+        if address in (REG[name] for name in READ_ONLY):
+            return 0x8004  # write protect
         if address not in self.registers:
             return 0x8003
+        status = self._check(address, value)
+        if status:
+            return status
+        if address == gvcp.SCPS0 and value & TEST_PACKET:
+            self._test_packet(value & 0xFFFF)
+            value &= ~TEST_PACKET
+        self.registers[address] = value
+        if address == REG["TriggerSoftware"] and value:
+            self.triggers += 1
+            self._trigger.set()
+        elif address == REG["Acquisition"]:
+            self._trigger.set()  # wake the stream: start, or stop waiting for a trigger
+        return 0
+
+    def _check(self, address: int, value: int) -> int:
+        """A value the camera cannot take is refused (0x8002), as cameras do."""
+        r = self.registers
+        limits = {
+            REG["Width"]: (WIDTH_INC, r[REG["SensorWidth"]] - r[REG["OffsetX"]], WIDTH_INC),
+            REG["Height"]: (HEIGHT_INC, r[REG["SensorHeight"]] - r[REG["OffsetY"]], HEIGHT_INC),
+            REG["OffsetX"]: (0, r[REG["SensorWidth"]] - r[REG["Width"]], WIDTH_INC),
+            REG["OffsetY"]: (0, r[REG["SensorHeight"]] - r[REG["Height"]], HEIGHT_INC),
+            REG["GainRaw"]: (0, 240, 1),
+            gvcp.SCPS0: (576, 9000, 1),
+        }
+        if address in limits:
+            low, high, step = limits[address]
+            plain = value & 0xFFFF if address == gvcp.SCPS0 else value
+            if not low <= plain <= high or (plain - low) % step:
+                return 0x8002
         if address == REG["PixelFormat"] and value not in pixels.FORMATS:
             return 0x8002  # a format this camera cannot send
-        self.registers[address] = value
+        if address == REG["ExposureTime"] and not 10 <= _float(value) <= 1e6:
+            return 0x8002
         return 0
 
     def _expire(self, now: float) -> None:
@@ -297,34 +348,58 @@ class GigECameraSimulator:
         cx, cy = w / 2 + w / 8 * np.sin(t), h / 2
         return np.where((u - cx) ** 2 + (v - cy) ** 2 < (h / 8) ** 2, 20, 200).astype(np.uint8)
 
+    def _streaming(self) -> bool:
+        r = self.registers
+        return bool(r[REG["Acquisition"]] and r[gvcp.SCP0] and r[gvcp.SCDA0])
+
     async def _stream_frames(self) -> None:
         next_time = time.monotonic()
         while True:
-            next_time += 1 / self.rate
-            await asyncio.sleep(max(0.0, next_time - time.monotonic()))
-            self._expire(time.monotonic())
             r = self.registers
-            if not (r[REG["Acquisition"]] and r[gvcp.SCP0] and r[gvcp.SCDA0]):
+            if r[REG["TriggerMode"]]:  # a frame per TriggerSoftware, exposed after it
+                self._trigger.clear()
+                if not r[REG["TriggerSoftware"]]:
+                    await self._trigger.wait()
+                r[REG["TriggerSoftware"]] = 0
+                next_time = time.monotonic()
+            else:
+                next_time += 1 / self.rate
+                await asyncio.sleep(max(0.0, next_time - time.monotonic()))
+            self._expire(time.monotonic())
+            if not self._streaming():
                 continue
-            self._block = self._block % 0xFFFF + 1
-            image = np.ascontiguousarray(self.source(time.monotonic() - self._start))
-            stamp = int((time.monotonic() - self._start) * 1e9)
-            code = r[REG["PixelFormat"]]
-            packets = gvsp.frame_packets(
-                self._block, _in_format(image, code), stamp, r[gvcp.SCPS0] & 0xFFFF, code
-            )
-            self._history[self._block] = packets
-            while len(self._history) > 16:
-                self._history.popitem(last=False)
-            self._send(packets)
-            self.frames_sent += 1
+            self._frame()
+            if r[REG["AcquisitionMode"]] == SINGLE_FRAME:
+                r[REG["Acquisition"]] = 0
             f = self.faults
             if f.stall_every and self.frames_sent % f.stall_every == 0:
                 await asyncio.sleep(f.stall)
 
+    def _frame(self) -> None:
+        r = self.registers
+        self._block = self._block % 0xFFFF + 1
+        image = np.ascontiguousarray(self.source(time.monotonic() - self._start))
+        stamp = int((time.monotonic() - self._start) * 1e9)
+        code = r[REG["PixelFormat"]]
+        packets = gvsp.frame_packets(
+            self._block, _in_format(image, code), stamp, r[gvcp.SCPS0] & 0xFFFF, code
+        )
+        self._history[self._block] = packets
+        while len(self._history) > 16:
+            self._history.popitem(last=False)
+        self._send(packets)
+        self.frames_sent += 1
+
     def _destination(self):
         r = self.registers
         return socket.inet_ntoa(struct.pack(">I", r[gvcp.SCDA0])), r[gvcp.SCP0] & 0xFFFF
+
+    def _test_packet(self, size: int) -> None:
+        """GevSCPSFireTestPacket: one datagram of the packet size (IP and UDP headers
+        included), so the client learns whether packets that large get through."""
+        if self.registers[gvcp.SCP0] and self.registers[gvcp.SCDA0]:
+            with contextlib.suppress(OSError):
+                self._stream.sendto(bytes(max(size - 28, 8)), self._destination())
 
     def _send(self, packets: list[bytes]) -> None:
         f, destination = self.faults, self._destination()
@@ -348,3 +423,11 @@ class GigECameraSimulator:
             with contextlib.suppress(OSError):
                 self._stream.sendto(packets[i], self._destination())
             self.packets_resent += 1
+
+
+def _float_bits(value: float) -> int:
+    return struct.unpack(">I", FLOAT.pack(value))[0]
+
+
+def _float(bits: int) -> float:
+    return FLOAT.unpack(struct.pack(">I", bits & 0xFFFFFFFF))[0]

@@ -7,9 +7,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+import re
 import shutil
 import subprocess
+import sys
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -19,8 +23,9 @@ from drivers.gige.camera import GigECamera
 from vsd.commissioning.sensor_test import _why_lost
 from vsd.ops.metrics import DaemonCollector
 
+REPO = Path(__file__).resolve().parent.parent
 FAKE = shutil.which("arv-fake-gv-camera-0.8")
-pytestmark = pytest.mark.skipif(
+needs_fake = pytest.mark.skipif(
     FAKE is None, reason="Aravis' fake camera is not installed (apt-get install aravis-tools)"
 )
 
@@ -64,6 +69,7 @@ def _pattern(block_id: int, height: int, width: int, pixel_format: str) -> np.nd
     return (u + v + block_id) % 255
 
 
+@needs_fake
 @pytest.mark.parametrize("pixel_format", ["Mono8", "Mono16"])
 @pytest.mark.parametrize("size", [(512, 512), (320, 200)])
 def test_frames_from_aravis_fake_camera_equal_its_pattern(pixel_format, size):
@@ -81,6 +87,7 @@ def test_frames_from_aravis_fake_camera_equal_its_pattern(pixel_format, size):
     assert camera.counters.lost == camera.stream.lost == 0
 
 
+@needs_fake
 def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
     with fake_camera("-r", "3"):  # 3 stream packets in 1000 never sent (nor resent)
         camera, frames = _stream(3.0, packet_size=1500)
@@ -89,10 +96,10 @@ def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
     span = ids[-1] - ids[0] + 1  # the fake camera starts far from the 65535 wrap
     missing = span - len(ids)
     assert missing > 0  # 512×512 in 1500-byte packets: over 40 % of frames lose a packet
-    # each one counted; at the edges a frame or two before the first or after the last
-    # delivered one may be counted too
-    assert missing <= camera.counters.lost <= missing + 4
+    # each one counted, lost, or cut off when the driver stopped (a frame waiting for its
+    # timeout); a frame or two before the first or after the last delivered one may count
     counts = camera.stream_counts()
+    assert missing <= camera.counters.lost + counts["cut"] <= missing + 4
     assert counts["lost"] == camera.counters.lost
     assert counts["incomplete"] + counts["leaderless"] + counts["skipped"] == counts["lost"]
     assert counts["incomplete"] > 0 and counts["resend_requests"] == 0  # it cannot resend
@@ -102,3 +109,42 @@ def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
     (lost,) = [s.value for s in families["vsd_sensor_lost"].samples]
     stream = {s.labels["kind"]: s.value for s in families["vsd_sensor_stream"].samples}
     assert lost == counts["lost"] and stream["incomplete"] == counts["incomplete"]
+
+
+def _can_unshare() -> bool:
+    unshare = shutil.which("unshare")
+    return unshare is not None and subprocess.run([unshare, "-n", "true"]).returncode == 0
+
+
+ARV_TOOL, CAMERA_TEST = shutil.which("arv-tool-0.8"), shutil.which("arv-camera-test-0.8")
+
+
+@pytest.mark.skipif(
+    ARV_TOOL is None or CAMERA_TEST is None,
+    reason="Aravis' tools are not installed (apt-get install aravis-tools aravis-tools-cli)",
+)
+def test_aravis_discovers_reads_and_streams_from_our_simulator_in_a_loopback_namespace():
+    if not _can_unshare():
+        pytest.skip("needs unshare -n (root, as in CI) for a namespace with only loopback")
+    result = subprocess.run(
+        ["unshare", "-n", sys.executable, "-m", "tests.gige_netns"],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        cwd=REPO,
+    )
+    assert result.returncode == 0, result.stderr
+    seen = json.loads(result.stdout)
+    assert seen["broadcast_bound"]
+    # plain broadcast discovery, ours and Aravis' (arv-tool without -a lists what answers
+    # DISCOVERY on 255.255.255.255:3956)
+    assert seen["ours"] == [["127.0.0.1", "VSD-NETNS", "vsd simulated camera"]]
+    assert "VSD-NETNS (127.0.0.1)" in seen["arv_list"]
+    control = seen["arv_control"]
+    assert "Width = 160" in control and "PayloadSize = 38400" in control  # 160×240 Mono8
+    assert "PixelFormat = Mono8" in control and "GevSCPSPacketSize = " in control
+    test = seen["camera_test"]
+    completed = int(re.search(r"n_completed_buffers\s*=\s*(\d+)", test)[1])
+    assert completed >= 10, test
+    for counter in ("n_failures", "n_missing_frames", "n_size_mismatch_errors"):
+        assert re.search(rf"{counter}\s*=\s*0\b", test), test

@@ -191,3 +191,11 @@ def test_the_assembler_stays_bounded_on_any_datagrams(datagrams, block_id):
         assert len(assembler._blocks) <= assembler.max_blocks
         assert len(assembler._awaited) <= gvsp.TRACKED and len(assembler._done) <= gvsp.TRACKED
     assembler.poll(10.0)
+
+
+def test_frames_on_their_way_when_the_stream_stops_are_cut_off_not_lost():
+    assembler = gvsp.FrameAssembler(576)
+    big = gvsp.frame_packets(1, np.zeros((40, 40), np.uint8), 0, 576)
+    _feed(assembler, big[:2] + _block(3)[1:2])  # 1 open, 2 and 3 awaited
+    assert assembler.flush() == 3 and (assembler.cut, assembler.lost) == (3, 0)
+    assert not assembler.poll(10.0) and not assembler._blocks

@@ -150,6 +150,7 @@ class StreamCounts:
     leaderless: int = 0  # packets, but never the leader
     incomplete: int = 0  # leader, but not every packet before the resend timeout
     refused: int = 0  # another format or size than the camera was set to
+    cut: int = 0  # on their way when the stream stopped (not lost)
     resent: int = 0  # packets that came again after a PACKETRESEND
     resend_requests: int = 0
     malformed: int = 0  # datagrams that are not GVSP
@@ -160,7 +161,15 @@ class StreamCounts:
         return self.skipped + self.leaderless + self.incomplete + self.refused
 
 
-_ASSEMBLER_COUNTS = ("frames", "skipped", "leaderless", "incomplete", "refused", "resent")
+_ASSEMBLER_COUNTS = (
+    "frames",
+    "skipped",
+    "leaderless",
+    "incomplete",
+    "refused",
+    "resent",
+    "cut",
+)
 
 
 class GigECamera(SensorDriver):
@@ -389,28 +398,35 @@ class GigECamera(SensorDriver):
                 except OSError:
                     break
                 events += assembler.poll(time.monotonic())
-                for event in events:
-                    if isinstance(event, gvsp.Frame):
-                        loop.call_soon_threadsafe(self._frame, event)
-                    elif isinstance(event, gvsp.Resend):
-                        counts.resend_requests += 1
-                        packet = gvcp.encode_command(
-                            gvcp.PACKETRESEND,
-                            1,
-                            gvcp.packetresend(0, event.block_id, event.first, event.last),
-                            0,
-                        )
-                        resend.sendto(packet, (self.host, self.port))
-                    else:  # Incomplete or Dropped: a frame that will not come
-                        self.counters.lost += getattr(event, "count", 1)
-                        if isinstance(event, gvsp.Dropped) and "refused" in event.reason:
-                            self.counters.last_error = event.reason
                 if events:
+                    self._events(loop, events, resend)
                     for name in _ASSEMBLER_COUNTS:
                         setattr(counts, name, base[name] + getattr(assembler, name))
                 counts.malformed = malformed + assembler.malformed
         finally:
+            assembler.flush()  # frames on their way: counted as cut off, not lost
+            for name in _ASSEMBLER_COUNTS:
+                setattr(counts, name, base[name] + getattr(assembler, name))
             resend.close()
+
+    def _events(self, loop, events: list, resend: socket.socket) -> None:
+        for event in events:
+            if isinstance(event, gvsp.Frame):
+                loop.call_soon_threadsafe(self._frame, event)
+            elif isinstance(event, gvsp.Resend):
+                self.stream.resend_requests += 1
+                packet = gvcp.encode_command(
+                    gvcp.PACKETRESEND,
+                    1,
+                    gvcp.packetresend(0, event.block_id, event.first, event.last),
+                    0,
+                )
+                with contextlib.suppress(OSError):
+                    resend.sendto(packet, (self._address, self.port))
+            else:  # Incomplete or Dropped: a frame that will not come
+                self.counters.lost += event.count if isinstance(event, gvsp.Dropped) else 1
+                if isinstance(event, gvsp.Dropped) and "refused" in event.reason:
+                    self.counters.last_error = event.reason
 
     def _frame(self, frame: gvsp.Frame) -> None:
         self.publish(

@@ -17,7 +17,8 @@ Every frame that does not come out complete is counted once in exactly one of: `
 (no packet of its block id arrived: a gap in the 16-bit counter, which wraps from 65535 to
 1), ``leaderless`` (packets arrived but never its leader), ``incomplete`` (the leader
 arrived, not every packet before the timeout, resends included) and ``refused`` (its leader
-announced a format or size other than the camera was set to). ``lost`` is their sum.
+announced a format or size other than the camera was set to). ``lost`` is their sum;
+frames still on their way when the stream stops are ``cut`` by ``flush``.
 """
 
 from __future__ import annotations
@@ -235,7 +236,7 @@ class FrameAssembler:
         self._awaited: OrderedDict[int, tuple[float, bool]] = OrderedDict()  # id → (t, seen)
         self._newest: int | None = None
         self.malformed = self.refused = self.skipped = self.leaderless = 0
-        self.incomplete = self.resent = self.frames = 0
+        self.incomplete = self.resent = self.frames = self.cut = 0
         self.last_refusal = ""
 
     @property
@@ -390,6 +391,17 @@ class FrameAssembler:
             del self._awaited[block_id]
             out += self._expire_awaited(block_id, state)
         return out
+
+    def flush(self) -> int:
+        """The stream ended: the frames still open or awaited are cut off (counted in
+        ``cut``, not ``lost``: they were on their way, not lost on it). Returns how many."""
+        cut = len(self._blocks) + len(self._awaited)
+        for block_id in list(self._blocks):
+            del self._blocks[block_id]
+            self._finish(block_id)
+        self._awaited.clear()
+        self.cut += cut
+        return cut
 
     def _evict(self) -> list:
         out = []
