@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench fuzz clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,14 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_identification
 	$(BIN)/python -m benchmarks.bench_hysteresis
+
+## fuzz: every fuzz target for FUZZ_SECONDS each (default 300), one after the other;
+## new inputs and crashes in $(FUZZ_WORK)/<target>/; FUZZ_TARGETS picks some (docs/fuzzing.md)
+FUZZ_SECONDS ?= 300
+FUZZ_WORK    ?= .fuzz
+FUZZ_TARGETS ?=
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz.campaign --seconds $(FUZZ_SECONDS) --work $(FUZZ_WORK) $(FUZZ_TARGETS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,149 @@
+"""Fuzz targets of the RSI link: the telegram parser, the TCP framer, and the endpoint
+driven through sequences of telegrams, targets and time (every reply inside the envelope
+and the rate limit)."""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import math
+import re
+
+import atheris
+
+from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
+from drivers.kuka_rsi.framing import END, START, FramingError, TelegramFramer
+from drivers.kuka_rsi.telegram import (
+    MAX_IPOC,
+    TelegramError,
+    parse_robot_telegram,
+    salvage_ipoc,
+)
+from tests.fuzz.common import held_bytes, records
+
+
+def telegram(data: bytes) -> None:
+    """``parse_robot_telegram`` raises only ``TelegramError``; what parses is a usable
+    telegram (an IPOC in range, finite pose values); ``salvage_ipoc`` never raises."""
+    ipoc = salvage_ipoc(data)
+    assert ipoc is None or (isinstance(ipoc, int) and 0 <= ipoc <= MAX_IPOC), ipoc
+    try:
+        parsed = parse_robot_telegram(data)
+    except TelegramError:
+        return
+    assert isinstance(parsed.ipoc, int) and 0 <= parsed.ipoc <= MAX_IPOC
+    for pose in parsed.poses.values():
+        assert all(isinstance(v, float) and math.isfinite(v) for v in pose), pose
+    for value in parsed.tech.values():
+        assert math.isfinite(value), parsed.tech
+
+
+def framer(data: bytes) -> None:
+    """Any stream, cut anywhere: only ``FramingError``; every telegram handed out runs from
+    ``<Rob`` to ``</Rob>``; the buffer never holds more than the limit."""
+    fdp = atheris.FuzzedDataProvider(data)
+    framer_ = TelegramFramer(limit=fdp.ConsumeIntInRange(16, 4096))
+    while fdp.remaining_bytes():
+        chunk = fdp.ConsumeBytes(fdp.ConsumeIntInRange(1, 512))
+        try:
+            out = framer_.feed(chunk)
+        except FramingError:
+            continue
+        for frame in out:
+            assert frame.startswith(START) and frame.endswith(END), frame[:40]
+        assert held_bytes(framer_) <= framer_.limit, held_bytes(framer_)
+
+
+_VALUE = re.compile(rb'([A-Z][A-Z0-9]?)="([^"]*)"')
+_CORRECTION = re.compile(rb"<(RKorr|AKorr|AK) ([^/>]*)/>")
+# the reply rounds to the configured decimals: half a unit of the last one, and a little
+EPSILON = 0.5e-4 + 1e-9
+
+
+def _telegram_from(payload: bytes, ipoc: int) -> bytes:
+    """A well-formed telegram (most of them) or the raw bytes (the rest)."""
+    if payload[:1] == b"!":
+        return payload[1:]
+    tech = f' C11="{payload[1] if len(payload) > 1 else 0}"'
+    return (
+        f'<Rob Type="KUKA"><RIst X="1" Y="2" Z="3" A="0" B="0" C="0"/><Tech{tech}/>'
+        f"<IPOC>{ipoc}</IPOC></Rob>"
+    ).encode()
+
+
+_TAKES_PEER = "peer" in inspect.signature(RsiEndpoint.on_telegram).parameters
+
+
+def endpoint(data: bytes) -> None:
+    """Sequences of telegrams (valid and not, from the robot's and from other ports), targets
+    (any floats, NaN and infinity included), speeds, stops and time: no exception but
+    ``ValueError`` from ``set_target`` (a non-finite target is the caller's fault), and every
+    reply's correction stays inside the rate limit and its total inside the envelope. A
+    limit that is not a finite positive number is refused, or that DOF holds still."""
+    fdp = atheris.FuzzedDataProvider(data[:8])
+    relative = fdp.ConsumeBool()
+    envelope = [fdp.ConsumeIntInRange(1, 200) / 10 for _ in range(6)]
+    rate = [fdp.ConsumeIntInRange(1, 100) / 1000 for _ in range(6)]
+    if fdp.ConsumeIntInRange(0, 3) == 0:  # a limit that is not a finite number: hold still
+        broken = fdp.ConsumeIntInRange(0, 11)
+        limits = envelope if broken < 6 else rate
+        limits[broken % 6] = (math.nan, math.inf, -math.inf, -1.0)[fdp.ConsumeIntInRange(0, 3)]
+    try:
+        config = EndpointConfig(
+            mode="relative" if relative else "absolute",
+            envelope=tuple(envelope),
+            rate=tuple(rate),
+        )
+        link = RsiEndpoint(config)
+    except ValueError:
+        return  # refusing such limits is right too
+    now, ipoc = 0.0, 1000
+    for op, payload in records(data[8:]):
+        kind = op % 6
+        if kind == 0:  # a telegram from the robot (port 1) or another sender (port 2)
+            ipoc += 4 if payload[:1] != b"\xff" else 400
+            peer = ("10.0.0.2", 49152 + (op >> 7))
+            telegram = _telegram_from(payload, ipoc)
+            if _TAKES_PEER:
+                reply = link.on_telegram(telegram, now, peer)
+            else:
+                reply = link.on_telegram(telegram, now)
+            if reply.data is not None:
+                _check_reply(reply.data, link, relative, envelope, rate)
+        elif kind == 1:  # time passes
+            now += (payload[0] if payload else 1) * 0.001
+            link.poll(now)
+        elif kind == 2:  # a target, any floats
+            values = atheris.FuzzedDataProvider(payload)
+            target = [values.ConsumeRegularFloat() if op & 0x80 else values.ConsumeFloat()]
+            target += [values.ConsumeFloat() for _ in range(5)]
+            speed = values.ConsumeFloat() if values.ConsumeBool() else None
+            with contextlib.suppress(ValueError):
+                link.set_target(target, now, speed)
+        elif kind == 3:
+            link.stop()
+        elif kind == 4:
+            link.set_status(payload[0] if payload else None, payload[1:].decode("latin-1"))
+        else:
+            ipoc = int.from_bytes(payload[:8].ljust(8, b"\0"), "little") % MAX_IPOC
+
+
+def _check_reply(data: bytes, link, relative: bool, envelope, rate) -> None:
+    match = _CORRECTION.search(data)
+    assert match, data
+    values = [float(v) for _, v in _VALUE.findall(match.group(2))]
+    assert len(values) == 6 and all(math.isfinite(v) for v in values), data
+    totals = link.guard.total
+    for i, value in enumerate(values):
+        if not (_usable(envelope[i]) and _usable(rate[i])):
+            assert value == 0 and totals[i] == 0, (i, value, envelope[i], rate[i])
+            continue
+        if relative:
+            assert abs(value) <= rate[i] + EPSILON, (i, value, rate[i])
+        else:
+            assert abs(value) <= envelope[i] + EPSILON, (i, value, envelope[i])
+        assert abs(totals[i]) <= envelope[i] + EPSILON, (i, totals[i], envelope[i])
+
+
+def _usable(limit: float) -> bool:
+    return math.isfinite(limit) and limit > 0
