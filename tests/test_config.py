@@ -104,3 +104,132 @@ def test_combinations_read_like_an_engineer_writes_them():
     assert parse_combination("0.25*a + .75 a", ["a"]) == {"a": 1.0}
     with pytest.raises(ValueError):
         parse_combination("", ["a"])
+
+
+def _problems(tmp_path, text: str) -> list[str]:
+    path = tmp_path / "cell.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as raised:
+        load_config(path)
+    for problem in raised.value.problems:  # file:line: key.path: text, one line each
+        assert problem.startswith(f"{path}:") and "\n" not in problem
+        assert int(problem.split(":")[1]) >= 1
+    return raised.value.problems
+
+
+def _one(problems: list[str], where: str, what: str) -> str:
+    found = [p for p in problems if f": {where}: " in p and what in p]
+    assert found, problems
+    return found[0]
+
+
+@pytest.mark.parametrize(
+    ("extra", "where", "what"),
+    [
+        ("control: {gain: .nan}", "control.gain", "finite"),
+        ("control: {envelope: {X: .inf}}", "control.envelope.X", "finite"),
+        ("control: {rate: {X: .nan}}", "control.rate.X", "finite"),
+        ("control: {tolerance: {Z: -.inf}}", "control.tolerance.Z", "finite"),
+        ("training: {speeds: [-1.0]}", "training.speeds.0", "out of range"),
+        ("training: {speeds: [.nan]}", "training.speeds.0", "finite"),
+        ("training: {range: {X: 0}}", "training.range.X", "out of range"),
+        ("training: {range: {X: -1.5}}", "training.range.X", "out of range"),
+        ("training: {range: {Q: 1}}", "training.range.Q", "not a DOF"),
+        ("control: {timeout: 1:30}", "(top)", "base-60"),
+        ("training: {range: {X: 8}}", "training.range.X", "outside control.envelope X = 5"),
+        (
+            "training: {range: {Z: 1}}\ncontrol: {envelope: {Z: 0.5}}",
+            "training.range.Z",
+            "outside control.envelope Z = 0.5",
+        ),
+    ],
+)
+def test_settings_accepted_before_are_refused(tmp_path, extra, where, what):
+    problems = _problems(tmp_path, GOOD + extra + "\n")
+    if where == "(top)":  # a YAML-level refusal names the line
+        assert any(what in p and p.split(":")[1] == str(GOOD.count("\n") + 1) for p in problems)
+    else:
+        _one(problems, where, what)
+
+
+def test_over_3964r_the_approach_point_must_be_inside_the_envelope_too(tmp_path):
+    # stop and go starts each DOF 1.25 half ranges out: 4.5 mm passes RSI, not 3964R
+    text = GOOD + "training: {range: {X: 4.5}}\n"
+    _one(_problems(tmp_path, text), "training.range.X", "1.25")
+
+
+def test_a_key_given_twice_is_refused_with_both_lines(tmp_path):
+    text = GOOD.replace("dofs: {train: [X, Z]}", "dofs: {train: [X, Z]}\ndofs: {train: [X]}")
+    (problem,) = _problems(tmp_path, text)
+    line = text.splitlines().index("dofs: {train: [X]}") + 1
+    assert f":{line}: " in problem and "given twice" in problem
+    assert f"first on line {line - 1}" in problem
+    (problem,) = _problems(tmp_path, GOOD.replace("parity: E", "parity: E, parity: O"))
+    assert "'parity' is given twice" in problem
+
+
+def test_yaml_1_1_base_60_numbers_are_refused(tmp_path):
+    (problem,) = _problems(tmp_path, GOOD + "control: {timeout: 1:30}\n")
+    assert "base-60" in problem and "1:30" in problem
+    # quoted, it is text, and a number field says so
+    problem = _one(
+        _problems(tmp_path, GOOD + "control: {timeout: '1:30'}\n"), "control.timeout", "number"
+    )
+    assert "'1:30'" in problem
+
+
+def test_a_sensor_no_signal_uses_is_a_warning_not_an_error(tmp_path, capsys):
+    path = tmp_path / "cell.yaml"
+    path.write_text(
+        GOOD.replace("  l2: {kind", "  l3: {kind: gocator, host: 10.0.0.1}\n  l2: {kind")
+    )
+    config = load_config(path)
+    (warning,) = config.warnings
+    assert warning.startswith(f"{path}:7: sensors.l3: ") and "no signal uses" in warning
+    assert main(["check-config", str(path)]) == 0
+    assert "warning: " + warning in capsys.readouterr().out
+    path.write_text(GOOD)
+    assert load_config(path).warnings == ()
+
+
+DISABLE = GOOD.replace("dofs: {train: [X, Z]}", "dofs: {train: [X, Z]}\nidentification:\n")
+
+
+@pytest.mark.parametrize(
+    ("settings", "where", "what"),
+    [
+        # checked against the control signals, not the sensor signals (the old bug)
+        ("  disable_signals: [a]", "identification.disable_signals.0", "not a control signal"),
+        ("  disable_signals: [sum, diff]", "identification.disable_signals", "every control"),
+        ("  disable: [sum:Y]", "identification.disable.0", "not a trained DOF"),
+        ("  disable: [a:X]", "identification.disable.0", "not a control signal"),
+        ("  disable: [sum]", "identification.disable.0", "not signal:DOF"),
+        ("  method: feature\n  disable: [sum:X]", "identification.disable.0", "thesis 4.5.2"),
+        ("  method: weighted\n  disable: [sum:X]", "identification.disable.0", "per DOF"),
+        ("  disable_dofs: [Y]", "identification.disable_dofs.0", "not a trained DOF"),
+        ("  disable_dofs: [X]", "identification.disable_dofs", "disabled but controlled"),
+    ],
+)
+def test_deactivation_is_checked_against_the_right_names(tmp_path, settings, where, what):
+    _one(_problems(tmp_path, DISABLE + settings + "\n"), where, what)
+
+
+def test_deactivation_offers_what_the_toolkit_offers(tmp_path):
+    path = tmp_path / "cell.yaml"
+    text = DISABLE.replace("dofs: {train: [X, Z]}", "dofs: {train: [X, Z], control: [X]}")
+    path.write_text(text + "  disable_signals: [diff]\n  disable: ['sum:X']\n  disable_dofs: [Z]\n")
+    settings = load_config(path).identification
+    assert settings.disable_signals == ("diff",)
+    assert settings.pairs() == [("sum", "X")] and settings.disable_dofs == ("Z",)
+
+
+def test_the_configuration_is_frozen_and_typed(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text(GOOD)
+    config = load_config(path)
+    with pytest.raises(ValueError):
+        config.control.gain = 2.0  # type: ignore[misc]
+    assert config.robot.settings is config.robot.serial and config.robot.rsi is None
+    assert config.control.limits("envelope") == (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)
+    assert config.control_signal_names == ("sum", "diff")
+    assert isinstance(config.training.speeds, tuple) and config.dofs.controlled == ("X", "Z")

@@ -90,7 +90,9 @@ def _walk(root: type[BaseModel], loc: tuple) -> tuple[KeyPath, type[BaseModel] |
 
 
 def _kind(value: Any) -> str:
-    return {dict: "a mapping", list: "a list", str: "text", bool: "true/false"}.get(
+    if isinstance(value, str):
+        return f"the text {value[:40]!r}"
+    return {dict: "a mapping", list: "a list", bool: "true/false"}.get(
         type(value), "nothing" if value is None else repr(value)
     )
 
