@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import multiprocessing
+import signal
 import threading
 from dataclasses import dataclass
 
@@ -225,6 +226,15 @@ class _Hardware:
             elif not robot.running:
                 self.run_program()
 
+    def line_faults(self, faults: dict, answer_timeout: float | None = None) -> None:
+        """3964R: make the KRL robot's serial line bad (``LineFaults`` fields; {} for a good
+        line again); ``answer_timeout``: how long its program waits for an answer."""
+        from simulators.krl_robot import LineFaults
+
+        self.robot_link.faults = LineFaults(**faults)
+        if answer_timeout is not None:
+            self.robot_link.answer_timeout = answer_timeout
+
     def pause_robot(self, cycles: int) -> None:
         from simulators.rsi_robot import Fault
 
@@ -249,6 +259,10 @@ class _Hardware:
 
 def _child(settings: HardwareSettings, conn) -> None:
     import sys
+
+    # Ctrl-C reaches the whole process group; the parent ends this process itself
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by start()
 
     # many threads share this process's GIL: switch often, so the robot's 4 ms cycle never
     # waits long behind a sensor thread (the default 5 ms would stall it a cycle or more)
@@ -292,7 +306,12 @@ class SimulatedHardware:
         self._process = context.Process(
             target=_child, args=(self.settings, child), name="vsd-sim-hardware", daemon=True
         )
-        self._process.start()
+        # SIGINT stays blocked in the child until it ignores it (a Ctrl-C while it starts)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         child.close()
         if not self._conn.poll(timeout):
             self.close()

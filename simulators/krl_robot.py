@@ -108,6 +108,7 @@ class KrlRobotSimulator:
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("the robot program is still running")
         self.program = RobotProgram()
+        self._inbox.clear()  # the program opens its channel anew (COPEN): nothing stale
         self._target = self.nominal.copy()
         self._go(self.nominal)
         return self.start()

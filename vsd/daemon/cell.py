@@ -34,7 +34,7 @@ from vsd.config import CellConfig
 from vsd.daemon import rsi_robot
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
-from vsd.daemon.modelling import check_quality, identify_trace, store_model
+from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
 from vsd.daemon.serial_jobs import SerialJobs, serial_link
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.training import train_rsi
@@ -80,6 +80,7 @@ class CellDaemon:
         self.metrics = Metrics(self)
         self.states = CellStateMachine(listeners=[self._on_transition])
         self.model = None
+        self.model_problem: str | None = None  # why the stored model is not used
         self.results: list[dict] = []  # every finished job's result, oldest first
         self.trace = None
         self._tasks: list[asyncio.Task] = []
@@ -100,7 +101,14 @@ class CellDaemon:
 
     async def _start_link(self, loop) -> None:
         if self.robot is not None:
-            await loop.run_in_executor(None, self.robot.start)
+            start = loop.run_in_executor(None, self.robot.start)
+            try:
+                await asyncio.shield(start)
+            except asyncio.CancelledError:
+                # the start goes on in its thread: let it end, so that close() finds it whole
+                with contextlib.suppress(Exception):
+                    await start
+                raise
             self.say(f"robot link {self.robot.kind} on port {self.robot.port}")
             self._tasks.append(asyncio.create_task(self._serve(), name="jobs"))
             self._tasks.append(
@@ -110,6 +118,7 @@ class CellDaemon:
             self.serial_link = await self._open_serial()
             self.say(f"robot link 3964R on {self.config.robot.settings.port}")
             channel = RobotChannel(self.serial_link)
+            self._tasks.append(asyncio.create_task(self._serve(), name="recovery"))
             self._tasks.append(asyncio.create_task(self.serial.serve(channel), name="jobs"))
 
     async def _open_serial(self):
@@ -148,7 +157,11 @@ class CellDaemon:
             raise TransitionRefusedError(
                 f"a model cannot change while {self.states.state}; wait until the job ends"
             )
+        misfit = model_misfit(self.store.load(version), self.config)
+        if misfit:
+            raise TransitionRefusedError(f"model version {version} does not fit: {misfit}")
         self.model = self.store.activate(version)
+        self.model_problem = None
         if self.states.can("model_loaded"):
             self.states.handle("model_loaded", f"model version {version} by the operator")
         return version
@@ -173,10 +186,17 @@ class CellDaemon:
         if removed:
             log.warning("interrupted model saves cleaned up", files=removed)
         try:
-            self.model = self.store.load()
+            model = self.store.load()
         except ModelStoreError as exc:
             self.say(f"no model yet ({exc}); the cell needs training")
             return
+        misfit = model_misfit(model, self.config)
+        if misfit:  # the cell stays idle: a model of another configuration moves wrongly
+            self.model_problem = f"model version {model.version} not used: {misfit}"
+            log.warning("model does not fit the configuration", version=model.version, why=misfit)
+            self.say(f"{self.model_problem}; the cell needs training")
+            return
+        self.model = model
         self.states.handle("model_loaded", f"model version {self.model.version}")
 
     def _on_transition(self, t) -> None:
@@ -330,6 +350,7 @@ class CellDaemon:
         self.model = await loop.run_in_executor(
             None, store_model, self.store, result, trace, path, self.config
         )
+        self.model_problem = None
         self.states.handle(
             "identified",
             f"model version {self.model.version}: COD {np.round(result.cod, 4).tolist()}, "
@@ -363,7 +384,8 @@ class CellDaemon:
         while True:
             await asyncio.sleep(POLL)
             try:
-                self._serve_robot()
+                if self.robot is not None:  # RSI: the job input; 3964R: the program asks
+                    self._serve_robot()
                 self._recover()
                 self._log_health()
             except Exception as exc:  # the loop must outlive any one look, and its log
@@ -403,13 +425,14 @@ class CellDaemon:
     def _recover(self) -> None:
         """Out of fault once the cause is gone: the link is up and every signal has sent a
         valid value since the fault began."""
-        if self.states.state != FAULT or not self.robot.linked:
+        if self.states.state != FAULT or not self.link_up():
             return
         since = self.states.history[-1].at
         _, times, _ = self.hub.latest(time.monotonic(), FRESH)
         if np.any(times <= since):
             return
-        self.robot.resync()
+        if self.robot is not None:
+            self.robot.resync()
         self.states.handle("recovered", "the robot link and every signal are back")
 
 

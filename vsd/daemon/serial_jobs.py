@@ -13,24 +13,40 @@ then CORR <pose> until DONE, standing still whenever it asks. The daemon:
 Every request shows a new pose (a repeat of the same request is the robot asking again
 after a garbled answer, and is answered by the link layer), so the daemon never expects
 the same request twice: a zero MOVE is never sent.
+
+Faults: whatever a request raises (a failed job, a refused transition, a bug) fails the job
+it belongs to and is answered FAIL, so the robot program stops and nothing moves; an answer
+the line cannot deliver fails the running job as a lost link (the cell goes to fault, and
+the daemon's recovery brings it back once the signals are). The loop itself never ends
+before the daemon does. A HELLO during a job means the program started over: the job is
+abandoned.
+
+Moves never leave the envelope: the training plan is built inside it (the approach point
+beyond the first position included), and every MOVE is checked before it goes out — a
+non-finite number fails the job, a goal outside the envelope is clipped to it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import numpy as np
+import structlog
 
 from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Settings
-from drivers.serial3964.link import Link3964, PortSettings
+from drivers.serial3964.link import Link3964, PortSettings, SendError
+from vsd.cell.states import TransitionRefusedError
 from vsd.config import SerialLinkConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
 from vsd.trace import NOMINAL, Trace
 
+log = structlog.get_logger("vsd")
 DOFS = ("X", "Y", "Z", "A", "B", "C")
+APPROACH = 1.25  # the approach point of a DOF's sweep, as a share of its half range
 NOMINAL_TIME = 0.3  # s of standstill values for the nominal statistics
 NOMINAL_ROWS = 30
 
@@ -47,6 +63,40 @@ async def _pause() -> None:
     await asyncio.sleep(POLL)
 
 
+def stop_and_go_plan(ranges: dict, envelope: dict, points: int) -> list:
+    """(DOF, target offset from the working point, recorded?) of each stop, DOF by DOF:
+    an approach point beyond one end, then ``points`` positions across ±half range. Every
+    position of a DOF is approached from the same side: the gear play then stays on one side
+    for the whole sweep (the first point is not an outlier). The half range is capped so that
+    the approach point, too, stays inside the envelope."""
+    plan = []
+    for dof, wanted in ranges.items():
+        limit = float(envelope[dof])
+        if not (np.isfinite(wanted) and np.isfinite(limit) and wanted > 0 and limit > 0):
+            raise JobFailedError(
+                "refused", f"training {dof}: range {wanted} or envelope {limit} is not usable"
+            )
+        a = min(float(wanted), limit / APPROACH)
+        column = DOFS.index(dof)
+        stops = [(-APPROACH * a, False)] + [(x, True) for x in np.linspace(-a, a, points)]
+        for x, recorded in stops:
+            target = np.zeros(6)
+            target[column] = x
+            plan.append((dof, target, recorded))
+    return plan
+
+
+def checked_goal(goal, envelope) -> np.ndarray:
+    """Where a MOVE takes the robot (offset from the working point), fail closed: any
+    non-finite number fails the job; a goal beyond the envelope is clipped to it."""
+    goal, limit = np.asarray(goal, float), np.asarray(envelope, float)
+    if not (np.all(np.isfinite(goal)) and np.all(np.isfinite(limit)) and np.all(limit >= 0)):
+        raise JobFailedError(
+            "abort", f"3964R: a move to {goal.tolist()} within {limit.tolist()} was refused"
+        )
+    return np.clip(goal, -limit, limit)
+
+
 class StopAndGoTraining:
     """The positions, and the rows recorded at each stop."""
 
@@ -55,17 +105,9 @@ class StopAndGoTraining:
         config = daemon.config
         self.dofs = list(config.dofs.train)
         self.columns = [DOFS.index(d) for d in self.dofs]
-        self.plan = []  # (DOF, target, recorded?)
-        for dof, column in zip(self.dofs, self.columns, strict=True):
-            a = config.training.half_range(dof)
-            # every position of a DOF is approached from the same side: the gear play then
-            # stays on one side for the whole sweep (the first point is not an outlier)
-            for x, recorded in [(-1.25 * a, False)] + [
-                (x, True) for x in np.linspace(-a, a, points)
-            ]:
-                target = np.zeros(6)
-                target[column] = x
-                self.plan.append((dof, target, recorded))
+        ranges = {dof: config.training.half_range(dof) for dof in self.dofs}
+        self.envelope = np.array(config.control.limits("envelope"), float)
+        self.plan = stop_and_go_plan(ranges, dict(zip(DOFS, self.envelope, strict=True)), points)
         self.blocks: dict[str, list] = {}
         self.t0 = time.monotonic()
         self.next = 0
@@ -112,21 +154,50 @@ class SerialJobs:
         self.control_started = 0.0
         self.steps = 0
         self.train_requested = False
+        self.link_faults = 0  # answers the line could not deliver
+        self.errors = 0  # anything else that went wrong in the loop
 
     async def serve(self, channel) -> None:
+        """Answer the robot's requests until the daemon ends: no exception ends the loop
+        (a dead loop would leave the robot program waiting for ever)."""
         while True:
-            request = await channel.request()
             try:
-                answer = await self.answer(request)
-            except JobFailedError as exc:
-                self.daemon.job_failed(exc)
-                self.training = self.control = None
-                answer = tg.fail(_code(exc.event), exc.reason[:150])
-            await channel.answer(answer)
+                request = await channel.request()
+                answer = await self._answer_or_fail(request)
+                await channel.answer(answer)
+            except SendError as exc:  # the line: the robot never got the answer
+                self.link_faults += 1
+                self._abandon(JobFailedError("link_lost", f"3964R: an answer was lost ({exc})"))
+            except Exception as exc:  # the loop outlives anything, and says so once a kind
+                self.errors += 1
+                with contextlib.suppress(Exception):
+                    log.exception("3964R jobs loop", error=str(exc), repeat_key="3964r-loop")
+                await asyncio.sleep(POLL)
+
+    async def _answer_or_fail(self, request) -> bytes:
+        try:
+            return await self.answer(request)
+        except JobFailedError as exc:
+            failure = exc
+        except TransitionRefusedError as exc:  # e.g. CORR while the cell is in fault
+            failure = JobFailedError("refused", str(exc))
+        except Exception as exc:
+            log.exception("3964R request failed", verb=request.verb)
+            failure = JobFailedError("abort", f"internal error {type(exc).__name__}: {exc}")
+        self.daemon.job_failed(failure)
+        self.training = self.control = None
+        return tg.fail(_code(failure.event), failure.reason[:150])
+
+    def _abandon(self, failure: JobFailedError) -> None:
+        """The running job (if any) ends without its result."""
+        if self.training is not None or self.control is not None:
+            self.training = self.control = None
+            self.daemon.job_failed(failure)
 
     async def answer(self, request) -> bytes:
         states = self.daemon.states
-        if request.verb == "HELLO":
+        if request.verb == "HELLO":  # a program (re)starts: a job of the last run is over
+            self._abandon(JobFailedError("abort", "the robot program started over"))
             return tg.ready(states.state)
         if request.verb == "ABORT":
             if self.training or self.control:
@@ -156,7 +227,7 @@ class SerialJobs:
         if training.next < len(training.plan):
             target = training.plan[training.next][1]
             training.next += 1
-            return tg.move(target)
+            return tg.move(checked_goal(target, training.envelope))
         self.training = None
         result = await daemon.finish_training(training.trace(), stop_and_go=True)
         daemon.training_done(result)
@@ -187,6 +258,10 @@ class SerialJobs:
         step = control.decide(s)
         increment = np.zeros(6)
         increment[control.axes] = step.correction
+        # the goal is checked (non-finite: fail) and kept inside the envelope
+        here = np.asarray(pose, float)
+        envelope = daemon.config.control.limits("envelope")
+        increment = checked_goal(here + increment, envelope) - here
         if step.converged or not np.any(np.abs(increment) >= 5e-5):
             self.control = None
             result = control.result(step, self.steps, self.control_started)

@@ -1,0 +1,143 @@
+"""3964R jobs after a fault (issue 17): the jobs loop outlives any exception, a fault of the
+cell or of the serial line mid-job ends that job safely, the daemon recovers over 3964R as
+over RSI, and the next job converges. Moves never leave the envelope.
+
+The fault scenarios run on the simulated cell (the KRL program stand-in on a pty) from a
+model trained once over 3964R."""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+import time
+
+import numpy as np
+import pytest
+
+from vsd.cell.simulation import Simulation, run
+from vsd.cell.states import FAULT, READY
+from vsd.daemon.jobs import JobFailedError
+from vsd.daemon.serial_jobs import APPROACH, checked_goal, stop_and_go_plan
+
+
+def _quiet(_text: str) -> None:
+    pass
+
+
+# -- moves inside the envelope (sans I/O) --------------------------------------------------
+
+
+def test_a_training_range_beyond_the_envelope_never_commands_beyond_it():
+    """``training.range: {X: 80}`` with envelope 5: the first MOVE was -100 (issue 17)."""
+    plan = stop_and_go_plan({"X": 80.0, "Y": 2.0}, {"X": 5.0, "Y": 5.0}, 9)
+    targets = np.array([target for _, target, _ in plan])
+    assert np.abs(targets[:, 0]).max() == pytest.approx(5.0)  # the approach point
+    assert np.abs(targets).max() <= 5.0 + 1e-12
+    first = [t[0] for dof, t, _ in plan if dof == "X"]
+    assert first[0] == pytest.approx(-5.0) and len(set(np.round(first, 9))) == 10  # all new
+    # a range inside the envelope is kept as it is
+    y = [t[1] for dof, t, _ in plan if dof == "Y"]
+    assert y[0] == pytest.approx(-APPROACH * 2.0) and max(y) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), 0.0, -1.0])
+def test_a_training_plan_with_an_unusable_range_or_envelope_is_refused(bad):
+    with pytest.raises(JobFailedError, match="not usable"):
+        stop_and_go_plan({"X": bad}, {"X": 5.0}, 9)
+    with pytest.raises(JobFailedError, match="not usable"):
+        stop_and_go_plan({"X": 2.0}, {"X": bad}, 9)
+
+
+def test_every_move_goal_is_checked_non_finite_fails_and_beyond_is_clipped():
+    envelope = [5.0, 5.0, 5.0, 0.5, 0.5, 0.5]
+    np.testing.assert_allclose(
+        checked_goal([100, -100, 1, 0, 0, 2], envelope), [5, -5, 1, 0, 0, 0.5]
+    )
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(JobFailedError):
+            checked_goal([0, 0, bad, 0, 0, 0], envelope)
+        with pytest.raises(JobFailedError):
+            checked_goal([0] * 6, [5, 5, 5, bad, 0.5, 0.5])
+
+
+# -- faults on the simulated cell ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    storage = tmp_path_factory.mktemp("trained-3964r")
+    asyncio.run(run(Simulation(cycles=0, seed=1, link="3964r", storage=storage), _quiet))
+    return storage
+
+
+def _from(trained, tmp_path) -> Simulation:
+    storage = tmp_path / "cell"
+    shutil.copytree(trained, storage)
+    return Simulation(cycles=0, seed=1, link="3964r", storage=storage, retrain=False)
+
+
+async def _until(check, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not check():
+        assert time.monotonic() < deadline, what
+        await asyncio.sleep(0.02)
+
+
+async def _fault_then_converge(hardware, daemon, program, fault, heal):
+    """A correction job, ``fault`` once it controls, ``heal`` once the job failed; then the
+    cell must recover and the next job converge."""
+    await hardware.acall("place", [0.6, -0.5, 0.4, 0, 0, 0], {})
+    done = len(daemon.results)
+    job = asyncio.create_task(program.correct())
+    await _until(lambda: daemon.states.state == "controlling", 30, "the job did not start")
+    await fault()
+    await _until(lambda: len(daemon.results) > done, 60, "the job did not fail")
+    failed = daemon.results[done]
+    await heal()
+    await job  # the robot program ended (stopped on FAIL, or gave up on the line)
+    states = [t.target for t in daemon.states.history]
+    await _until(lambda: daemon.states.state == READY, 30, "the cell did not recover")
+    again = await program.correct()
+    truth = np.array(await hardware.acall("truth"))[:3]
+    jobs_alive = not daemon._tasks[-1].done()
+    return failed, states, again, truth, jobs_alive
+
+
+def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converges(
+    trained, tmp_path
+):
+    async def scenario(hardware, daemon, program):
+        async def fault():  # the only sensor that sees Y, for a second
+            await hardware.acall("silence", "dy", 1.0)
+
+        async def heal():
+            pass
+
+        return await _fault_then_converge(hardware, daemon, program, fault, heal)
+
+    failed, states, again, truth, alive = asyncio.run(
+        run(_from(trained, tmp_path), _quiet, scenario)
+    )
+    assert not failed["ok"] and "dy" in failed["reason"]
+    assert FAULT in states and alive
+    assert again["ok"] and again["converged"], again
+    assert np.abs(truth).max() < 0.01
+
+
+def test_a_serial_line_fault_mid_job_is_recovered_and_the_next_job_converges(trained, tmp_path):
+    async def scenario(hardware, daemon, program):
+        async def fault():  # the robot's side of the line goes dead; its program gives up
+            await hardware.acall("line_faults", {"mute": 1.0}, 1.0)
+
+        async def heal():
+            await hardware.acall("line_faults", {}, 30.0)
+
+        return await _fault_then_converge(hardware, daemon, program, fault, heal)
+
+    failed, states, again, truth, alive = asyncio.run(
+        run(_from(trained, tmp_path), _quiet, scenario)
+    )
+    assert not failed["ok"] and "3964R" in failed["reason"], failed
+    assert FAULT in states and alive
+    assert again["ok"] and again["converged"], again
+    assert np.abs(truth).max() < 0.01
