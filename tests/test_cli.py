@@ -131,7 +131,7 @@ def test_identify_prints_tables_for_people(capsys, trace_file):
         (["--weights", "1,2,3,4"], 2, "--weights goes with --method weighted"),
         (["--method", "weighted", "--weights", "1,2"], 2, "2 values for 4 signals"),
         (["--disable", "d1"], 2, "expected SIGNAL:DOF"),
-        (["--cod-drop", "1.5"], 1, "must be in [0, 1)"),
+        (["--cod-drop", "1.5"], 2, "must be in [0, 1)"),
     ],
 )
 def test_bad_options_give_one_line_and_a_non_zero_exit(capsys, trace_file, args, code, words):
@@ -175,9 +175,9 @@ def test_compare_lists_every_method(capsys, trace_file):
 
 
 def test_compare_explains_a_method_it_cannot_run(capsys, tmp_path):
-    path = tmp_path / "no-nominal.csv"
+    path = tmp_path / "one-nominal-sample.csv"  # no σ from a single nominal sample
     path.write_text(
-        "step,t,r.X,s.a,s.b\n"
+        "step,t,r.X,s.a,s.b\nnominal,-1,0,0,0\n"
         + "".join(f"X,{i},{x},{x * 0.5},{-x}\n" for i, x in enumerate(np.linspace(-1, 1, 30)))
     )
     code, out, _ = run(capsys, "compare", path, "--json")
@@ -200,3 +200,98 @@ def test_the_installed_console_script_runs_the_bundled_example():
     # the bundled trace saturates gap1 above X ≈ 4 mm and loses hole_y below Y ≈ −4.2 mm
     assert 3.8 < doc["linear_range"]["X"][1] < 4.2
     assert -4.3 < doc["linear_range"]["Y"][0] < -4.0
+
+
+# -- issue 21: identify/compare on bad input, pipes, usage errors (H2) --------------------
+
+
+def _no_nominal(tmp_path):
+    path = tmp_path / "no-nominal.csv"
+    path.write_text(
+        "step,t,r.X,s.a,s.b\n"
+        + "".join(f"X,{i},{x},{x * 0.5},{-x}\n" for i, x in enumerate(np.linspace(-1, 1, 30)))
+    )
+    return path
+
+
+@pytest.mark.parametrize("command", ["identify", "compare"])
+def test_a_trace_without_nominal_rows_is_refused_in_one_line(capsys, tmp_path, command):
+    code, out, err = run(capsys, command, _no_nominal(tmp_path))
+    assert code == 1 and out == ""
+    assert "no nominal step" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--lambda", "-5"], "finite and ≥ 0"),
+        (["--lambda", "nan"], "'nan' is not a finite number"),
+        (["--cod-drop", "1.5"], "--cod-drop must be in [0, 1)"),
+        (["--cod-drop", "-0.1"], "--cod-drop must be in [0, 1)"),
+        (["--method", "weighted", "--weights", "abc"], "--weights: 'abc' is not a number"),
+        (["--method", "weighted", "--weights", "1,2"], "2 values for 4 signals (d1, d2, d3, d4)"),
+    ],
+)
+def test_malformed_option_values_are_usage_errors(capsys, trace_file, args, words):
+    code, out, err = run(capsys, "identify", trace_file, *args)
+    assert (code, out) == (2, "")
+    assert err == f"vsd identify: usage error: {err.split('usage error: ', 1)[1]}"
+    assert words in err and err.count("\n") == 1
+
+
+def test_compare_cod_drop_out_of_range_is_a_usage_error(capsys, trace_file):
+    code, _, err = run(capsys, "compare", trace_file, "--cod-drop", "1.5")
+    assert code == 2 and "--cod-drop must be in [0, 1)" in err
+
+
+def test_method_help_shows_the_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["identify", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "solution method (default: lasso)" in text
+
+
+def test_compare_into_a_closed_pipe_ends_quietly(trace_file):
+    script = (
+        "import sys; from vsd.cli.main import main; "
+        f"sys.exit(main(['compare', {str(trace_file)!r}]))"
+    )
+    done = subprocess.run(
+        f"{sys.executable} -c {script!r} | head -n 1",
+        shell=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.stdout.startswith("vsd compare")
+    assert "Broken pipe" not in done.stderr and "Traceback" not in done.stderr, done.stderr
+
+
+def test_an_output_path_that_is_a_file_is_one_clear_line(capsys, tmp_path):
+    blocker = tmp_path / "taken"
+    blocker.write_text("a file, not a folder")
+    from vsd.example_cell import bundled_example_path
+
+    code, _, err = run(capsys, "report", bundled_example_path(), "--out", blocker)
+    assert code == 1 and err.count("\n") == 1
+    assert str(blocker) in err and "File exists" not in err
+
+
+def test_help_lists_every_command_with_its_modules_line():
+    from vsd.cli.main import COMMANDS, build_parser
+
+    full = build_parser()._subparsers._group_actions[0]._choices_actions
+    assert {a.dest: a.help for a in full} == {name: line for name, (_, line) in COMMANDS.items()}
+
+
+def test_help_imports_neither_numpy_nor_scipy_nor_pydantic():
+    code = (
+        "import sys; from vsd.cli.main import main\n"
+        "try: main(['--help'])\nexcept SystemExit: pass\n"
+        "print(sorted(m for m in ('numpy', 'scipy', 'pydantic', 'sklearn') if m in sys.modules))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert done.stdout.strip().splitlines()[-1] == "[]"

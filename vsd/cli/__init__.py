@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
-from vsd.config import CellConfig, ConfigError, load_config
+if TYPE_CHECKING:  # vsd.config brings pydantic: imported when a command loads a cell
+    from vsd.config import CellConfig
 
 
 def load_cell(path: str, prog: str) -> CellConfig | None:
     """The validated cell configuration, or None after printing every problem to stderr
     (the caller exits 1)."""
+    from vsd.config import ConfigError, load_config
+
     try:
         return load_config(path)
     except ConfigError as exc:

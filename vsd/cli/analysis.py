@@ -11,7 +11,6 @@ import numpy as np
 
 from vsd.cli.tables import fmt, table
 from vsd.example_cell import bundled_example_path
-from vsd.hysteresis import compensate
 from vsd.identification import Deactivation, IdentificationProblem, identify
 from vsd.identification.methods import DEFAULT_COD_DROP, METHODS
 from vsd.identification.problem import IdentificationError
@@ -51,7 +50,13 @@ def register(subparsers) -> None:
         description="Identify J (Δr = Jᵀ Δs) from a trace CSV.",
     )
     add_trace_arguments(p)
-    p.add_argument("--method", choices=list(METHODS), default="lasso")
+    p.add_argument(
+        "--method",
+        choices=list(METHODS),
+        default="lasso",
+        help="solution method (default: %(default)s): feature J = F⁺ (4.3.2), weighted "
+        "J = W (F W)⁺ (4.3.3), direct least squares (4.3.1), ridge (4.6.2.3), lasso (4.6.2.4)",
+    )
     p.add_argument(
         "--lambda",
         dest="lam",
@@ -118,10 +123,21 @@ def register(subparsers) -> None:
 
 
 def load(args) -> tuple[Trace, str]:
+    """The trace to identify from; one without a nominal step is refused: its working
+    point (s0, r0) and noise are unknown, and every figure would be a guess."""
     if args.example == bool(args.trace):
         raise UsageError("give a trace file or --example (one of them)")
+    cod_drop = getattr(args, "cod_drop", None)
+    if cod_drop is not None and not (math.isfinite(cod_drop) and 0.0 <= cod_drop < 1.0):
+        raise UsageError(f"--cod-drop must be in [0, 1), got {cod_drop:g}")
     path = bundled_example_path() if args.example else args.trace
-    return read_trace(path), str(path)
+    trace = read_trace(path)
+    if not trace.has_nominal:
+        raise IdentificationError(
+            f"{path}: the trace has no nominal step (standstill at the working point): "
+            "s0, r0 and the noise are unknown; record one (rows with step 'nominal')"
+        )
+    return trace, str(path)
 
 
 def parse_lambda(text: str | None, dofs: list[str]):
@@ -149,16 +165,25 @@ def parse_weights(text: str | None, problem: IdentificationProblem):
         return weights
     if any("=" in item for item in items):
         raise UsageError("--weights: either all 'signal=w' or a plain list, not mixed")
-    if len(items) != problem.n:
-        raise UsageError(f"--weights: {len(items)} values for {problem.n} signals")
-    return np.array([_float(v, "--weights") for v in items])
+    values = [_float(v, "--weights") for v in items]
+    if len(values) != problem.n:
+        raise UsageError(
+            f"--weights: {len(values)} values for {problem.n} signals "
+            f"({', '.join(problem.signals)}), or give 'signal=w,…'"
+        )
+    return np.array(values)
 
 
 def _float(text: str, option: str) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise UsageError(f"{option}: {text!r} is not a number") from None
+    if not math.isfinite(value) and option != "--weights":  # inf weight: signal suppressed
+        raise UsageError(f"{option}: {text!r} is not a finite number")
+    if math.isnan(value):
+        raise UsageError(f"{option}: {text!r} is not a number")
+    return value
 
 
 def parse_pairs(items: list[str]) -> list[tuple[str, str]]:
@@ -250,6 +275,8 @@ def run_identify(args) -> int:
     trace, source = load(args)
     notes = []
     if args.compensate_hysteresis:
+        from vsd.hysteresis import compensate  # scipy: imported when asked for
+
         trace, hysteresis = compensate(trace)
         notes = hysteresis.notes
         for note in notes:

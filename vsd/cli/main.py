@@ -3,31 +3,45 @@
 from __future__ import annotations
 
 import argparse
+import importlib
+import os
 import sys
 
 from vsd import __version__
-from vsd.cli import (
-    analysis,
-    config,
-    ctl,
-    export,
-    hysteresis,
-    linktest,
-    plot,
-    report,
-    run,
-    sensortest,
-    simulate,
-)
-from vsd.identification.problem import IdentificationError
-from vsd.trace_csv import TraceFormatError
+
+# Each subcommand, the module that registers it and its line in ``vsd --help``. Only the
+# module of the command that runs is imported: ``vsd --help`` must not wait for numpy,
+# scipy or pydantic (tests/test_cli.py checks that these lines match the modules').
+COMMANDS = {
+    "identify": ("analysis", "identify the Jacobian from a trace"),
+    "compare": ("analysis", "all methods side by side on one trace"),
+    "hysteresis": ("hysteresis", "determine the hysteresis in trace data (thesis chapter 6)"),
+    "check-config": ("config", "validate a cell configuration (YAML)"),
+    "config-schema": ("config", "print the JSON Schema of a cell configuration"),
+    "simulate": ("simulate", "run the built-in simulated cell"),
+    "run": ("run", "run the cell daemon on a cell configuration"),
+    "ctl": ("ctl", "talk to the running daemon"),
+    "report": ("report", "pictures and diagnostics of a trace (and a model)"),
+    "plot": ("plot", "one figure of a trace"),
+    "export-robot-config": (
+        "export",
+        "write the robot controller's files for a cell (RSI config, context, KRL)",
+    ),
+    "link-test": ("linktest", "run only the robot link, answering zero corrections, and judge it"),
+    "sensor-test": (
+        "sensortest",
+        "stream the sensors, show their values and evaluations, check them",
+    ),
+}
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 1  # the input (file, data, option values) cannot be used
 EXIT_USAGE = 2  # argparse's own code for a malformed command line
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``command``, only that command's module is imported
+    and the others are listed by name and help line (``""``: none is imported)."""
     parser = argparse.ArgumentParser(
         prog="vsd",
         description="vsd — visual-servoing daemon and its analysis tools. The method is the "
@@ -39,38 +53,65 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"vsd {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    analysis.register(subparsers)
-    hysteresis.register(subparsers)
-    config.register(subparsers)
-    simulate.register(subparsers)
-    run.register(subparsers)
-    ctl.register(subparsers)
-    report.register(subparsers)
-    plot.register(subparsers)
-    export.register(subparsers)
-    linktest.register(subparsers)
-    sensortest.register(subparsers)
+    wanted = COMMANDS[command][0] if command else None
+    registered = set()
+    for name, (module, help_line) in COMMANDS.items():
+        if command is None or module == wanted:
+            if module not in registered:
+                importlib.import_module(f"vsd.cli.{module}").register(subparsers)
+                registered.add(module)
+        else:
+            subparsers.add_parser(name, help=help_line, add_help=False)
     return parser
 
 
+def _command_of(argv: list[str]) -> str:
+    """The subcommand named on the command line ("" when there is none)."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in COMMANDS else ""
+    return ""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     prog = f"vsd {args.command}"
+    # imported here, not at the top: they bring numpy
+    from vsd.cli.analysis import UsageError
+    from vsd.identification.problem import IdentificationError
+    from vsd.trace_csv import TraceFormatError
+
     try:
-        return args.run(args)
-    except analysis.UsageError as exc:
+        code = args.run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return code
+    except UsageError as exc:
         print(f"{prog}: usage error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (TraceFormatError, IdentificationError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # e.g. piped into head, which has read enough
+        _silence_stdout()
+        return EXIT_OK
+    except (FileExistsError, NotADirectoryError) as exc:
+        print(f"{prog}: error: {exc.filename}: is a file, a directory is needed", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except OSError as exc:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"{prog}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except BrokenPipeError:  # e.g. piped into head
-        return EXIT_OK
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that Python's final flush finds no broken pipe."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is no file (captured in a test)
+        pass
 
 
 if __name__ == "__main__":

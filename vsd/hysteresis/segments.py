@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 SPEED_WINDOW = 0.1  # s over which the speed is estimated
 SETTLE = 0.15  # s of constant speed needed either side of a sample
@@ -73,6 +72,8 @@ def steady_motion(
         return SteadyMotion(v, np.zeros(k, bool), np.full(k, -1), np.empty(0))
     dt = float(np.median(np.diff(t))) or 1e-3
     size = 2 * max(1, round(settle / dt)) + 1
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d  # 0.15 s to import
+
     # beyond the step's ends the speed is unknown: count it as standstill
     low = minimum_filter1d(v, size, mode="constant", cval=0.0)
     high = maximum_filter1d(v, size, mode="constant", cval=0.0)

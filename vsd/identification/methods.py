@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from vsd.identification.lasso_path import lasso_path
 from vsd.identification.linalg import PINV_RTOL, lstsq, pinv
@@ -356,6 +355,8 @@ class Ridge(_Regularised):
             return 0.0
         if target >= rss_of_zero:
             raise IdentificationError("the COD drop asks for less than the zero solution gives")
+        from scipy.optimize import brentq  # 0.13 s to import, for ridge with a COD drop only
+
         hi = max(float(sigma.max()) ** 2, 1e-300)
         while rss(hi) < target:
             hi *= 10.0
