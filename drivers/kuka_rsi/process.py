@@ -5,6 +5,7 @@ robot state and the counters, stop it. Nothing here blocks on the link process e
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import time
 from dataclasses import dataclass
 
@@ -35,6 +36,10 @@ class LinkState:
 
 def _child(config: LinkConfig, area_name: str, conn) -> None:
     from drivers.kuka_rsi.server import open_socket, serve, take_priority
+
+    # Ctrl-C reaches the whole process group; the daemon ends this process itself
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by start()
 
     area = SharedArea(LAYOUT, area_name)
     try:
@@ -79,7 +84,12 @@ class RsiLink:
         self._process = context.Process(
             target=_child, args=(self.config, self._area.name, child), name="vsd-rsi", daemon=True
         )
-        self._process.start()
+        # SIGINT stays blocked in the child until it ignores it (a Ctrl-C while it starts)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         child.close()
         if not parent.poll(timeout):
             self.close()

@@ -13,6 +13,7 @@ import signal
 import sys
 
 from vsd.cli import load_cell
+from vsd.cli.signals import EXIT_SIGINT, run_until_stopped, say_stopped
 from vsd.config import CellConfig, ConfigError, load_config
 
 
@@ -20,7 +21,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "run",
         help="run the cell daemon on a cell configuration",
-        description="Run the cell daemon in the foreground until SIGTERM or SIGINT.",
+        description="Run the cell daemon in the foreground until SIGTERM (exit 0) or "
+        "Ctrl-C (exit 130).",
     )
     p.add_argument("config", help="cell configuration (YAML)")
     p.add_argument(
@@ -44,14 +46,17 @@ def run_daemon(args) -> int:
     if config is None:
         return 1
     try:
-        asyncio.run(_serve(config, args.config))
+        signum, _ = run_until_stopped(lambda stop: _serve(config, args.config, stop))
     except LinkError as exc:
         print(f"vsd run: the robot link cannot start: {exc}", file=sys.stderr)
         return 1
-    return 0
+    if signum is not None:
+        say_stopped("vsd run", signum)
+    # SIGTERM is the service manager's normal stop; Ctrl-C is an interruption
+    return EXIT_SIGINT if signum == signal.SIGINT else 0
 
 
-async def _serve(config: CellConfig, path: str) -> None:
+async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
     import structlog
 
     from vsd.daemon.cell import CellDaemon
@@ -61,10 +66,7 @@ async def _serve(config: CellConfig, path: str) -> None:
 
     log = structlog.get_logger("vsd")
     notifier = Notifier()
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(signum, stop.set)
+    loop = asyncio.get_running_loop()  # SIGINT and SIGTERM set ``stop`` (vsd.cli.signals)
 
     def say(text: str) -> None:
         print(text, flush=True)

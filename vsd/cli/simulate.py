@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from vsd.cli.signals import (
+    EXIT_SIGINT,
+    EXIT_SIGTERM,
+    run_cancelled_by_signal,
+    run_until_stopped,
+    say_stopped,
+)
 
 
 def register(subparsers) -> None:
@@ -48,19 +57,15 @@ def register(subparsers) -> None:
 
 
 def run_hardware_only(args, simulation) -> int:
-    import signal
-
     from vsd.cell.hardware_only import serve_hardware
 
-    async def serve():
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(signum, stop.set)
-        await serve_hardware(simulation, stop, lambda t: print(t, flush=True), args.rsi_port)
+    def serve(stop: asyncio.Event):
+        return serve_hardware(simulation, stop, lambda t: print(t, flush=True), args.rsi_port)
 
-    asyncio.run(serve())
-    return 0
+    signum, _ = run_until_stopped(serve)
+    if signum is not None:
+        say_stopped("vsd simulate", signum)
+    return EXIT_SIGINT if signum == signal.SIGINT else 0
 
 
 def run_simulate(args) -> int:
@@ -95,7 +100,10 @@ def run_simulate(args) -> int:
         return run_hardware_only(args, simulation)
     if args.rsi_port is not None:
         raise UsageError("--rsi-port goes with --hardware-only")
-    summary = asyncio.run(run_simulation(simulation, say))
+    signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
+    if signum is not None:
+        say_stopped("vsd simulate", signum)
+        return EXIT_SIGINT if signum == signal.SIGINT else EXIT_SIGTERM
     if args.json:
         print(json.dumps(summary))
         return 0
