@@ -20,15 +20,55 @@ from vsd.identification.problem import Deactivation, IdentificationError, Identi
 from vsd.model_store import ModelStore, StoredModel
 
 
-def config_hash(config: CellConfig) -> str:
-    """What the model depends on: the signals, the control signals, the trained DOFs."""
-    relevant = {
-        "signals": {n: s.model_dump() for n, s in config.signals.items()},
-        "control_signals": list(config.control_signal_names),
-        "C": np.asarray(config.C).tolist(),
-        "dofs": config.dofs.model_dump(),
+def _digest(value) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def config_parts(config: CellConfig) -> dict[str, str]:
+    """A hash of each part of the configuration a model depends on: the signals (sensor,
+    evaluation, parameters, delay), the control signals, C, the trained DOFs, the method
+    and its settings (deactivation included)."""
+    settings = config.identification
+    return {
+        "signals": _digest(
+            {n: [s.sensor, s.evaluation, s.params, s.delay] for n, s in config.signals.items()}
+        ),
+        "control_signals": _digest(list(config.control_signal_names)),
+        "C": _digest(np.asarray(config.C).tolist()),
+        "dofs": _digest(list(config.dofs.train)),
+        "method": _digest(
+            settings.model_dump(
+                include={
+                    "method",
+                    "cod_drop",
+                    "compensate_hysteresis",
+                    "disable_signals",
+                    "disable",
+                    "disable_dofs",
+                }
+            )
+        ),
     }
-    return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def config_hash(config: CellConfig) -> str:
+    """What a stored model records: one digest, then each part's (``model_misfit``)."""
+    parts = config_parts(config)
+    return _digest(parts) + "|" + ",".join(f"{k}={v}" for k, v in parts.items())
+
+
+def model_misfit(model: StoredModel, config: CellConfig) -> str | None:
+    """Why a stored model must not be used with this configuration, or None if it fits."""
+    _, _, recorded = model.config_hash.partition("|")
+    stored = dict(p.split("=", 1) for p in recorded.split(",") if "=" in p)
+    if not stored:
+        return "it records no per-part configuration hash (stored by an older vsd)"
+    differ = [k for k, v in config_parts(config).items() if stored.get(k) != v]
+    if differ:
+        return f"{', '.join(differ)} changed since it was trained"
+    if list(model.signals) != list(config.control_signal_names):
+        return "its control signals are not the configured ones"
+    return None
 
 
 def identify_trace(trace, config: CellConfig, *, stop_and_go: bool = False):

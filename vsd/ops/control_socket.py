@@ -322,6 +322,7 @@ def status(daemon) -> dict:
         "link": daemon.link_kind,
         "link_up": daemon.link_up(),
         "model": {"version": model.version, "quality": model.quality} if model else None,
+        "model_problem": getattr(daemon, "model_problem", None),  # why a stored one is unused
         "sensors": {d.name: str(d.health) for d in daemon.drivers},
         "last_job": last,
     }
