@@ -8,6 +8,7 @@ import io
 import json
 import logging
 
+import pytest
 import structlog
 
 from vsd.logs import RepeatLimiter, Throttle, bind_context, configure
@@ -107,3 +108,33 @@ def test_a_flood_from_the_standard_library_is_limited_with_a_summary():
     assert len(accepts) == 2
     assert accepts[1]["repeated"] == 499
     assert len([e for e in lines if e["event"] == "cannot write the trace"]) == 1
+
+
+def test_the_same_warning_about_another_subject_or_with_other_figures():
+    limiter = RepeatLimiter(period=10.0, clock=lambda: 0.0)
+    first = {"event": "sensor not streaming", "sensor": "dz1", "silent_s": 0.51}
+    assert limiter(None, "warning", dict(first))
+    assert limiter(None, "warning", {**first, "sensor": "dz2"})  # another sensor: shown
+    for figures in ({"silent_s": 0.73}, {"timestamp": "2026-12-15T19:00:01Z"}):
+        with pytest.raises(structlog.DropEvent):  # the same sensor, other figures: held back
+            limiter(None, "warning", {**first, **figures})
+
+
+def test_standard_library_messages_are_told_apart_by_their_subject_not_their_figures():
+    out = io.StringIO()
+    configure("info", "json", stream=out, clock=lambda: 0.0)
+    try:
+        drivers = logging.getLogger("vsd.drivers")
+        for sensor in ("dz1", "dz2", "dz1", "dz2"):
+            drivers.warning("sensor %s: connection failed", sensor)
+        for silence in (12.5, 13.1, 17.0):
+            logging.getLogger("asyncio").warning("no telegram for %.1f ms", silence)
+    finally:
+        structlog.reset_defaults()
+        logging.getLogger().handlers.clear()
+    events = [json.loads(line)["event"] for line in out.getvalue().splitlines()]
+    assert events == [
+        "sensor dz1: connection failed",
+        "sensor dz2: connection failed",
+        "no telegram for 12.5 ms",
+    ]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import sys
 import time
 
@@ -61,14 +62,32 @@ class Throttle:
         return len(self._last)
 
 
-# every warning and error is limited by its text, with or without a repeat_key
+# every warning and error is limited by what it says, with or without a repeat_key
 _LIMITED_LEVELS = ("warning", "warn", "error", "exception", "critical", "fatal")
+_NUMBER = re.compile(r"(?<![A-Za-z_])[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+_NOT_SUBJECT = frozenset({"event", "timestamp", "level", "logger", "exc_info", "repeated"})
+
+
+def _gist(text: str, limit: int = 120) -> str:
+    """A message without its numbers: "no telegram for 12.3 ms" repeats whatever the
+    figure, while "sensor dz1" and "sensor dz2" stay apart."""
+    return _NUMBER.sub("#", text[:limit])
+
+
+def _subject(event: dict) -> tuple:
+    """What a message is about: its short text fields (sensor=, child=, path=, error=)."""
+    return tuple(
+        (k, _gist(v))
+        for k, v in sorted(event.items())
+        if k not in _NOT_SUBJECT and isinstance(v, str)
+    )
 
 
 class RepeatLimiter:
     """A structlog processor: the same (event, key) at most once per ``period`` seconds;
-    the next one that passes carries ``repeated=N``. Messages without a ``repeat_key``
-    are limited the same way by their text when they are warnings or errors."""
+    the next one that passes carries ``repeated=N``. Warnings and errors without a
+    ``repeat_key`` are limited the same way by their text and their subject (the short
+    text fields), numbers aside."""
 
     def __init__(self, period: float = 10.0, clock=time.monotonic):
         self.throttle = Throttle(period, clock)
@@ -83,7 +102,10 @@ class RepeatLimiter:
         key = event.pop("repeat_key", None)
         if key is None and method not in _LIMITED_LEVELS:
             return event
-        repeated = self.throttle.passes((str(event.get("event")), event.get("logger"), key))
+        about = key if key is not None else _subject(event)
+        repeated = self.throttle.passes(
+            (_gist(str(event.get("event"))), event.get("logger"), about)
+        )
         if repeated is None:
             raise structlog.DropEvent
         if repeated:
@@ -93,7 +115,7 @@ class RepeatLimiter:
 
 class _StdlibRepeats(logging.Filter):
     """The same limit for the standard library's loggers (asyncio's accept errors came
-    once a second with a traceback each): by logger, level and message template."""
+    once a second with a traceback each): by logger, level and message."""
 
     def __init__(self, throttle: Throttle):
         super().__init__()
@@ -102,7 +124,7 @@ class _StdlibRepeats(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         if record.levelno < logging.WARNING:
             return True
-        repeated = self.throttle.passes((record.name, record.levelno, str(record.msg)))
+        repeated = self.throttle.passes((record.name, record.levelno, _gist(record.getMessage())))
         if repeated is None:
             return False
         if repeated:
