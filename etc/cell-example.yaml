@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=cell.schema.json
 # A real cell: a KUKA KR C4 over RSI (UDP, 4 ms), three optoNCDT laser distance sensors, a
 # Gocator over a door gap and a GigE camera over a locating hole. Check it with
 #   vsd check-config etc/cell-example.yaml

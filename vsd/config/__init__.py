@@ -47,7 +47,10 @@ def is_ipv4(text: str) -> bool:
 
 def json_schema() -> dict:
     """The JSON Schema of a cell file (what an editor checks while it is typed)."""
-    return CellConfig.model_json_schema()
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        **CellConfig.model_json_schema(),
+    }
 
 
 __all__ = [

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=cell.schema.json
 # The built-in simulated cell (simulators/physics/example.py), run by `vsd simulate`: five
 # optoNCDT lasers on ptys, the Gocator stripe sensor on loopback TCP, a KUKA over RSI UDP
 # on loopback. `vsd simulate` starts the simulated hardware, fills in the pty paths and
