@@ -14,7 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers.serial3964 import telegrams as tg
-from drivers.serial3964.engine import Settings
+from drivers.serial3964.engine import Engine3964, Received, Settings
 from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
 from simulators.krl_robot import KrlRobotSimulator, LineFaults
 from tests.krl_check import krl_problems
@@ -204,3 +204,83 @@ def test_the_serial_settings_match_the_link_defaults():
     assert re.search(r"SOURCE_PRIORITY\s*=\s*1", ini)  # KUKA high, vsd low
     defaults = PortSettings("x")
     assert (defaults.baudrate, defaults.parity, defaults.stopbits) == (9600, "E", 1)
+
+
+class _SocketPeer:
+    """A 3964R partner behind ``socket://`` (pyserial's TCP transport): an engine of its
+    own on each accepted connection; ``drop()`` closes the connection (the peer is gone)."""
+
+    def __init__(self):
+        self.engine = Engine3964(Settings(priority="high", **FAST))
+        self.received: list[bytes] = []
+        self.connections = 0
+        self._writer = None
+        self._ticker = None
+
+    async def start(self) -> int:
+        self._server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
+        self._ticker = asyncio.create_task(self._tick())
+        return self._server.sockets[0].getsockname()[1]
+
+    async def _serve(self, reader, writer) -> None:
+        self.connections += 1
+        self.engine = Engine3964(Settings(priority="high", **FAST))  # a fresh line
+        self._writer = writer
+        while data := await reader.read(4096):
+            self._events(self.engine.receive(data, asyncio.get_running_loop().time()))
+
+    def _events(self, events) -> None:
+        self.received += [e.payload for e in events if isinstance(e, Received)]
+        out = self.engine.data_to_send()
+        if out and self._writer is not None and not self._writer.is_closing():
+            self._writer.write(out)
+
+    async def _tick(self) -> None:
+        while True:
+            await asyncio.sleep(0.01)
+            self._events(self.engine.poll(asyncio.get_running_loop().time()))
+
+    def send(self, payload: bytes) -> None:
+        self._events(self.engine.send(payload, asyncio.get_running_loop().time()))
+
+    def drop(self) -> None:
+        self._writer.close()
+        self._writer = None
+
+    async def close(self) -> None:
+        self._ticker.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._ticker
+        if self._writer is not None:
+            self._writer.close()
+        self._server.close()
+        await self._server.wait_closed()
+
+
+async def _until(check, timeout: float, what: str) -> None:
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not check():
+        assert asyncio.get_running_loop().time() < deadline, what
+        await asyncio.sleep(0.02)
+
+
+def test_a_port_that_goes_away_is_opened_again_and_the_link_goes_on():
+    async def go():
+        peer = _SocketPeer()
+        port = await peer.start()
+        link = Link3964(PortSettings(f"socket://127.0.0.1:{port}"), Settings(**FAST))
+        try:
+            async with link:
+                await link.send(b"HELLO 1")
+                await _until(lambda: peer.received == [b"HELLO 1"], 10, "not delivered")
+                peer.drop()  # the peer is gone (a cable pulled, a pty closed)
+                await _until(lambda: link.reopens == 1, 10, "the port was not opened again")
+                assert peer.connections == 2 and link.port_error and not link.port_down
+                await link.send(b"CORR 0 0 0 0 0 0")
+                peer.send(b"MOVE 1 0 0 0 0 0")
+                assert await asyncio.wait_for(link.receive(), 10) == b"MOVE 1 0 0 0 0 0"
+                await _until(lambda: b"CORR 0 0 0 0 0 0" in peer.received, 10, "not delivered")
+        finally:
+            await peer.close()
+
+    asyncio.run(go())

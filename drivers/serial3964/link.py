@@ -6,12 +6,18 @@ The port is opened with ``serial.serial_for_url`` (so ``/dev/ttyS0``, a pty path
 A reader thread feeds received bytes into the event loop; writes go through one writer task,
 each flushed, so that the partner gets its DLE well inside QVZ. Timers are the engine's
 deadlines, scheduled on the loop.
+
+A port that goes away (a USB adapter unplugged, the peer of a pty or socket gone) is opened
+again by the reader thread with back-off (``REOPEN_FIRST`` doubling to ``REOPEN_LONGEST``),
+counted in ``reopens`` with ``port_error`` naming the last cause and logged once per outage;
+blocks in flight meanwhile fail by the engine's own timeouts (QVZ), as on a broken line.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import threading
 from dataclasses import dataclass
 
@@ -21,6 +27,8 @@ from drivers.serial3964.engine import Engine3964, Lost, Received, SendFailed, Se
 from drivers.serial3964.telegrams import Telegram, TelegramFormatError, decode_request, fail
 
 PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
+REOPEN_FIRST, REOPEN_LONGEST = 0.1, 5.0  # s between attempts to open a lost port again
+log = logging.getLogger("vsd.serial3964")
 
 
 class SendError(RuntimeError):
@@ -48,6 +56,9 @@ class Link3964:
         # vsd's telegrams alternate (request, answer): the engine may use that
         self.engine = Engine3964(settings or Settings(alternating=True))
         self.lost = 0
+        self.reopens = 0  # the port went away and was opened again
+        self.port_error = ""  # why it last went away ("" while it never did)
+        self.port_down = False
         self._serial = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._inbox: asyncio.Queue[bytes] = asyncio.Queue()
@@ -57,22 +68,24 @@ class Link3964:
         self._reader: threading.Thread | None = None
         self._writer: asyncio.Task | None = None
         self._running = threading.Event()
+        self._stopping = threading.Event()  # wakes a reader waiting to reopen
+
+    def _open_port(self):
+        p = self.port_settings
+        return serial.serial_for_url(
+            p.url,
+            baudrate=p.baudrate,
+            parity=PARITIES[p.parity],
+            stopbits=p.stopbits,
+            bytesize=p.bytesize,
+            timeout=0.02,
+            write_timeout=2.0,
+        )
 
     async def open(self) -> Link3964:
         self._loop = asyncio.get_running_loop()
-        p = self.port_settings
-        self._serial = await self._loop.run_in_executor(
-            None,
-            lambda: serial.serial_for_url(
-                p.url,
-                baudrate=p.baudrate,
-                parity=PARITIES[p.parity],
-                stopbits=p.stopbits,
-                bytesize=p.bytesize,
-                timeout=0.02,
-                write_timeout=2.0,
-            ),
-        )
+        self._serial = await self._loop.run_in_executor(None, self._open_port)
+        self._stopping.clear()
         self._running.set()
         self._reader = threading.Thread(target=self._read_forever, name="3964r-reader", daemon=True)
         self._reader.start()
@@ -81,6 +94,7 @@ class Link3964:
 
     async def close(self) -> None:
         self._running.clear()
+        self._stopping.set()
         if self._timer is not None:
             self._timer.cancel()
         if self._writer is not None:
@@ -118,10 +132,33 @@ class Link3964:
         while self._running.is_set():
             try:
                 data = self._serial.read(max(1, self._serial.in_waiting))
-            except (serial.SerialException, OSError, TypeError):
-                break  # the port went away; close() cleans up
+            except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
+                if not self._running.is_set() or not self._reopen(exc):
+                    break  # closing: close() cleans up
+                continue
             if data:
                 self._loop.call_soon_threadsafe(self._on_bytes, data)
+
+    def _reopen(self, cause: Exception) -> bool:
+        """The port went away: open it again, with back-off, until it opens (True) or the
+        link is closed (False). Runs in the reader thread: opening may block."""
+        self.port_down, self.port_error = True, f"{type(cause).__name__}: {cause}"
+        log.error("3964R port %s lost (%s); opening it again", self.port_settings.url, cause)
+        with contextlib.suppress(Exception):
+            self._serial.close()
+        delay = REOPEN_FIRST
+        while not self._stopping.wait(delay):
+            try:
+                port = self._open_port()
+            except (serial.SerialException, OSError, ValueError) as exc:
+                self.port_error = f"{type(exc).__name__}: {exc}"
+                delay = min(2 * delay, REOPEN_LONGEST)
+                continue
+            self._serial, self.port_down = port, False
+            self.reopens += 1
+            log.warning("3964R port %s open again", self.port_settings.url)
+            return True
+        return False
 
     def _on_bytes(self, data: bytes) -> None:
         self._handle(self.engine.receive(data, self._loop.time()))

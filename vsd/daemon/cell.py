@@ -149,7 +149,7 @@ class CellDaemon:
     def link_up(self) -> bool:
         if self.robot is not None:
             return self.robot.link.alive and self.robot.linked
-        return self.serial_link is not None
+        return self.serial_link is not None and not self.serial_link.port_down
 
     def use_model(self, version: int) -> int:
         """Accept or roll back: that stored version is used from the next job on."""
