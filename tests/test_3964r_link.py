@@ -168,6 +168,9 @@ def test_arbitrary_requests_only_raise_telegram_format_error(data):
         b"TRAIN 1 2 3 4 5 6\x00",
         "CORR 1 2 3 4 5 6 ü".encode(),
         b"T" * 300,
+        b"CORR 1e308 0 0 0 0 0",  # finite, but no offset from the working point
+        b"TRAIN 0 0 0 0 0 -100000.5",
+        "HELLO ²".encode(),
     ],
 )
 def test_malformed_requests_say_why(bad):

@@ -1,8 +1,10 @@
 """The vsd telegram layer over 3964R (docs/protocols/3964r.md): one ASCII telegram per
 block, a verb and space-separated fields, poses as six decimal numbers X Y Z A B C.
 
-``decode_request`` / ``decode_answer`` raise ``TelegramFormatError`` with a reason; the daemon
-answers a bad request with ``FAIL BADMSG <reason>``.
+``decode_request`` / ``decode_answer`` raise ``TelegramFormatError`` (only) with a reason;
+the daemon answers a bad request with ``FAIL BADMSG <reason>``. Pose numbers must be finite
+and at most ``MAX_POSE`` (mm, degrees: an offset from the working point); the builders raise
+``ValueError`` for misuse.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 
 PROTOCOL_VERSION = 1
 MAX_TELEGRAM = 200  # characters; a KRL string of CHAR[200]
+MAX_POSE = 1e5  # mm, degrees: an offset of 100 m is beyond every cell
 _CODE = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
 _WORD = re.compile(r"[A-Za-z0-9_.\-]{1,32}")
 REQUESTS = ("HELLO", "TRAIN", "CORR", "ABORT")
@@ -40,8 +43,8 @@ def _pose(fields: list[str], verb: str) -> tuple:
             value = float(text)
         except ValueError:
             raise TelegramFormatError(f"{verb} {name}={text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise TelegramFormatError(f"{verb} {name}={text!r} is not finite")
+        if not math.isfinite(value) or abs(value) > MAX_POSE:
+            raise TelegramFormatError(f"{verb} {name}={text!r} is not finite within ±{MAX_POSE:g}")
         values.append(value)
     return tuple(values)
 

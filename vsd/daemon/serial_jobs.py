@@ -46,6 +46,7 @@ from vsd.trace import NOMINAL, Trace
 
 log = structlog.get_logger("vsd")
 DOFS = ("X", "Y", "Z", "A", "B", "C")
+POSE_TOLERANCE = 1e-3  # mm, degrees: the robot's pose as it reports it (KRL %f)
 APPROACH = 1.25  # the approach point of a DOF's sweep, as a share of its half range
 NOMINAL_TIME = 0.3  # s of standstill values for the nominal statistics
 NOMINAL_ROWS = 30
@@ -258,9 +259,15 @@ class SerialJobs:
         step = control.decide(s)
         increment = np.zeros(6)
         increment[control.axes] = step.correction
-        # the goal is checked (non-finite: fail) and kept inside the envelope
+        # the goal is checked (non-finite: fail) and kept inside the envelope; a robot that
+        # stands outside it already is not moved back by a long MOVE: the job fails
         here = np.asarray(pose, float)
-        envelope = daemon.config.control.limits("envelope")
+        envelope = np.asarray(daemon.config.control.limits("envelope"), float)
+        if np.any(np.abs(here) > envelope + POSE_TOLERANCE):
+            raise JobFailedError(
+                "control_failed",
+                f"control: the robot stands outside the envelope ({here.round(4).tolist()})",
+            )
         increment = checked_goal(here + increment, envelope) - here
         if step.converged or not np.any(np.abs(increment) >= 5e-5):
             self.control = None
