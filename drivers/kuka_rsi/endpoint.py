@@ -24,6 +24,11 @@ seen — until the locked sender has been silent for the robot's Timeout
 (``session_gap_cycles``); then the next valid telegram locks again. A telegram that does
 not parse never takes the lock, and is answered only when it comes from the locked sender.
 TCP passes no peer: its one accepted connection is the lock.
+
+Errors: ``on_telegram`` and ``poll`` never raise, whatever the bytes (a telegram that does not
+parse is a counted "bad telegram"); ``EndpointConfig`` raises ``ValueError`` for settings
+that are not usable (non-finite numbers included); ``set_target`` raises ``ValueError`` for
+a non-finite target.
 """
 
 from __future__ import annotations

@@ -118,6 +118,11 @@ class RsiLink:
     def alive(self) -> bool:
         return self._process is not None and self._process.is_alive()
 
+    @property
+    def exitcode(self) -> int | None:
+        """How the link process ended (negative: the signal), None while it runs."""
+        return self._process.exitcode if self._process is not None else None
+
     def _command(self, target, stamp: float, shutdown: float = 0.0) -> None:
         self._area["command"].write(
             [*target, stamp, self._stops, shutdown, *self._status, self._speed]

@@ -124,8 +124,7 @@ class RsiRobot:
         self._retired.clear()
 
     def _died(self, delay: float) -> None:
-        process = self.link._process
-        code = process.exitcode if process is not None else None
+        code = self.link.exitcode
         self.down_reason = (
             f"the RSI link process died (exit code {code}); restarting it in {delay:.1f} s"
         )
