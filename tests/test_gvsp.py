@@ -199,3 +199,18 @@ def test_frames_on_their_way_when_the_stream_stops_are_cut_off_not_lost():
     _feed(assembler, big[:2] + _block(3)[1:2])  # 1 open, 2 and 3 awaited
     assert assembler.flush() == 3 and (assembler.cut, assembler.lost) == (3, 0)
     assert not assembler.poll(10.0) and not assembler._blocks
+
+
+def test_frames_come_out_in_order_a_later_one_waits_for_an_older_ones_resend():
+    assembler = gvsp.FrameAssembler(576, timeout=0.1)
+    first = gvsp.frame_packets(1, np.full((40, 40), 1, np.uint8), 0, 576)
+    events = _feed(assembler, [p for i, p in enumerate(first) if i != 2])  # 2 asked again
+    events += _feed(assembler, _block(2), 0.01)
+    assert not _frames(events)  # block 2 is complete but waits for block 1
+    events = _feed(assembler, [first[2]], 0.02)  # the resend arrives
+    assert [f.block_id for f in _frames(events)] == [1, 2]
+    # an older block that never completes holds a newer one only until its timeout
+    _feed(assembler, _block(3)[:1], 0.03)
+    assert not _frames(_feed(assembler, _block(4), 0.04))
+    assert [f.block_id for f in _frames(assembler.poll(0.2))] == [4]
+    assert (assembler.incomplete, assembler.lost) == (1, 1)

@@ -1,6 +1,14 @@
 """The GigE Vision camera driver: GVCP control (asyncio UDP), GenICam features from the
-device's own XML, GVSP frames from a dedicated receive thread (the event loop need not keep
-up with a gigabit stream) handed to the loop complete.
+device's own XML evaluated by the EMVA GenApi (``drivers.gige.genapi``; the hand-written
+``drivers.gige.genicam`` resolver where GenApi refuses a file), GVSP frames from a
+dedicated receive thread (the event loop need not keep up with a gigabit stream) handed to
+the loop complete, in the pixel format and size the camera was set to, every other frame
+counted (``stream_counts``). Stream packets from any other address than the camera's are
+dropped.
+
+Errors: the camera's faults (GVCP status, malformed answers, a GenICam file that is not)
+are ``DriverError`` subclasses, so ``SensorDriver.run`` reconnects with back-off and
+``counters.last_error`` says why.
 
 Control is taken by writing CCP and kept with a heartbeat (READREG of CCP at half the
 camera's heartbeat timeout); it is released on disconnect. Missing packets are asked for
@@ -17,7 +25,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from drivers.gige import gvcp, gvsp, pixels
+from drivers.gige import genapi, gvcp, gvsp, pixels
 from drivers.gige.genicam import GenICam, GenICamError, parse_url, unpack
 from drivers.sensor import DriverError, Sample, SensorDriver
 
@@ -150,6 +158,7 @@ class StreamCounts:
     leaderless: int = 0  # packets, but never the leader
     incomplete: int = 0  # leader, but not every packet before the resend timeout
     refused: int = 0  # another format or size than the camera was set to
+    late: int = 0  # completed after a newer frame went out
     cut: int = 0  # on their way when the stream stopped (not lost)
     resent: int = 0  # packets that came again after a PACKETRESEND
     resend_requests: int = 0
@@ -158,7 +167,7 @@ class StreamCounts:
 
     @property
     def lost(self) -> int:
-        return self.skipped + self.leaderless + self.incomplete + self.refused
+        return self.skipped + self.leaderless + self.incomplete + self.refused + self.late
 
 
 _ASSEMBLER_COUNTS = (
@@ -167,6 +176,7 @@ _ASSEMBLER_COUNTS = (
     "leaderless",
     "incomplete",
     "refused",
+    "late",
     "resent",
     "cut",
 )
@@ -201,7 +211,12 @@ class GigECamera(SensorDriver):
         self.pixel_format = pixel_format
         self.local_address = local_address
         self.model = ""
-        self.features: GenICam | None = None
+        self.features: GenICam | None = None  # the hand-written resolver (fallback)
+        self.genapi: genapi.Features | None = None  # GenApi over our GVCP port
+        self.feature_source = ""
+        self._genapi_lock = asyncio.Lock()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._loop_thread = 0
         self.tick_frequency = 1.0
         self.stream = StreamCounts()  # over all connections
         self.expect = gvsp.Expect()
@@ -262,11 +277,21 @@ class GigECamera(SensorDriver):
                 what=f"WRITEMEM {address + offset:#x}",
             )
 
-    async def get_feature(self, name: str) -> int:
+    # features: GenApi where it loads the camera's XML, else the hand-written resolver ----
+    async def get_feature(self, name: str):
+        """A feature's value (an enumeration's integer value: PixelFormat gives its
+        PFNC code)."""
+        if self.genapi is not None:
+            return await self._in_genapi(self.genapi.get_int, name)
         register = self.features.register(name)
         return await self.read_register(register.address)
 
-    async def set_feature(self, name: str, value: int | str) -> None:
+    async def set_feature(self, name: str, value: int | float | str) -> None:
+        """Set by name; an enumeration takes its entry's name. GenApi checks the
+        feature's limits and increment first (``GenICamError`` names them)."""
+        if self.genapi is not None:
+            await self._in_genapi(self.genapi.set, name, value)
+            return
         if isinstance(value, str):
             entries = self.features.enum_entries(name)
             if value not in entries:
@@ -276,8 +301,43 @@ class GigECamera(SensorDriver):
         await self.write_register(register.address, value)
 
     async def command(self, name: str) -> None:
+        if self.genapi is not None:
+            await self._in_genapi(self.genapi.execute, name)
+            return
         register, value = self.features.command(name)
         await self.write_register(register.address, value)
+
+    async def _in_genapi(self, function, *args):
+        """GenApi blocks on its port: run it in a worker thread, one call at a time, while
+        the loop answers the port's GVCP requests."""
+        async with self._genapi_lock:
+            return await asyncio.get_running_loop().run_in_executor(None, function, *args)
+
+    def _blocking(self, coroutine, timeout: float = 10.0):
+        """Run a GVCP coroutine on the driver's loop from GenApi's worker thread."""
+        if threading.get_ident() == self._loop_thread:
+            coroutine.close()
+            raise DriverError("GenApi port used from the event loop thread")
+        return asyncio.run_coroutine_threadsafe(coroutine, self._loop).result(timeout)
+
+    def _load_features(self, xml: str) -> None:
+        """The hand-written resolver always (it is the fallback); GenApi on top where the
+        package loads the file (a file GenApi refuses is said in ``feature_source``)."""
+        self.features = GenICam(xml)
+        self.genapi, self.feature_source = None, "vsd resolver (genicam not installed)"
+        if not genapi.available():
+            return
+        read, write = genapi.register_io(
+            lambda a: self._blocking(self.read_register(a)),
+            lambda a, v: self._blocking(self.write_register(a, v)),
+            lambda a, n: self._blocking(self.read_memory(a, n)),
+            lambda a, d: self._blocking(self.write_memory(a, d)),
+        )
+        try:
+            self.genapi = genapi.Features(xml, read, write)
+            self.feature_source = "GenApi"
+        except GenICamError as exc:
+            self.feature_source = f"vsd resolver ({exc})"
 
     async def _connect(self) -> None:
         loop = asyncio.get_running_loop()
@@ -291,7 +351,8 @@ class GigECamera(SensorDriver):
         name, address, size = parse_url(url)
         if size > MAX_XML:
             raise GenICamError(f"the camera announces a GenICam file of {size} bytes")
-        self.features = GenICam(unpack(name, await self.read_memory(address, size)))
+        self._loop, self._loop_thread = loop, threading.get_ident()
+        self._load_features(unpack(name, await self.read_memory(address, size)))
         try:
             await self.write_register(gvcp.CCP, 2)  # take control
         except gvcp.GvcpStatusError as exc:

@@ -17,8 +17,11 @@ Every frame that does not come out complete is counted once in exactly one of: `
 (no packet of its block id arrived: a gap in the 16-bit counter, which wraps from 65535 to
 1), ``leaderless`` (packets arrived but never its leader), ``incomplete`` (the leader
 arrived, not every packet before the timeout, resends included) and ``refused`` (its leader
-announced a format or size other than the camera was set to). ``lost`` is their sum;
-frames still on their way when the stream stops are ``cut`` by ``flush``.
+announced a format or size other than the camera was set to) and ``late`` (completed
+after a newer frame was handed on). ``lost`` is their sum; frames still on their way when
+the stream stops are ``cut`` by ``flush``. Frames come out in block order: a complete frame
+waits while an older block is still open (a resend may complete it), at most that block's
+``timeout``.
 """
 
 from __future__ import annotations
@@ -236,15 +239,23 @@ class FrameAssembler:
         self._awaited: OrderedDict[int, tuple[float, bool]] = OrderedDict()  # id → (t, seen)
         self._newest: int | None = None
         self.malformed = self.refused = self.skipped = self.leaderless = 0
-        self.incomplete = self.resent = self.frames = self.cut = 0
+        self.incomplete = self.resent = self.frames = self.cut = self.late = 0
+        self._ready: dict[int, _Block] = {}  # complete, waiting for older blocks
+        self._last_out: int | None = None
         self.last_refusal = ""
 
     @property
     def lost(self) -> int:
         """Frames that did not come out complete, for whatever reason."""
-        return self.skipped + self.leaderless + self.incomplete + self.refused
+        return self.skipped + self.leaderless + self.incomplete + self.refused + self.late
 
     def feed(self, data: bytes, now: float) -> list:
+        events = self._feed(data, now)
+        if self._ready:
+            events += self._release(now)
+        return events
+
+    def _feed(self, data: bytes, now: float) -> list:
         try:
             packet = parse_packet(data)
         except GvspFormatError:
@@ -274,7 +285,7 @@ class FrameAssembler:
         on the way is awaited too (a reordered leader may still come)."""
         step = 1 if self._newest is None else ahead(block_id, self._newest)
         if step < -TRACKED and is_leader:  # far behind: the camera restarted its counter
-            step = 1
+            step, self._last_out = 1, None
         if step <= 0:
             if block_id in self._awaited and not is_leader:
                 self._awaited[block_id] = (self._awaited[block_id][0], True)
@@ -349,14 +360,33 @@ class FrameAssembler:
         if block.missing == 0:
             del self._blocks[block_id]
             self._finish(block_id)
-            lead = block.leader
-            image = pixels.decode(block.buffer, lead.pixel_format, lead.width, lead.height)
-            self.frames += 1
-            return [Frame(block_id, image, lead.timestamp, now, block.resent, lead.pixel_format)]
+            if self._last_out is not None and ahead(block_id, self._last_out) <= 0:
+                self.late += 1  # a newer frame went out while it waited: order comes first
+                return [Dropped(block_id, "completed after a newer frame")]
+            self._ready[block_id] = block
+            return []  # released in order by feed/poll
         if block.trailer and self.resend and not block.asked:
             block.asked = True
             return [Resend(block_id, first, last) for first, last in _ranges(~block.seen)]
         return []
+
+    def _release(self, now: float) -> list:
+        """Complete frames in block order: one waits while an older block is still open
+        (its resend may yet come), at most until that block's timeout."""
+        out = []
+        newest = self._newest
+        while self._ready:
+            oldest = max(self._ready, key=lambda b: ahead(newest, b))
+            age = ahead(newest, oldest)
+            if any(ahead(newest, b) > age for b in self._blocks):
+                break
+            block = self._ready.pop(oldest)
+            lead = block.leader
+            image = pixels.decode(block.buffer, lead.pixel_format, lead.width, lead.height)
+            self.frames += 1
+            self._last_out = oldest
+            out.append(Frame(oldest, image, lead.timestamp, now, block.resent, lead.pixel_format))
+        return out
 
     def _finish(self, block_id: int) -> None:
         self._done[block_id] = None
@@ -390,16 +420,19 @@ class FrameAssembler:
                 break
             del self._awaited[block_id]
             out += self._expire_awaited(block_id, state)
+        if self._ready:
+            out += self._release(now)
         return out
 
     def flush(self) -> int:
         """The stream ended: the frames still open or awaited are cut off (counted in
         ``cut``, not ``lost``: they were on their way, not lost on it). Returns how many."""
-        cut = len(self._blocks) + len(self._awaited)
+        cut = len(self._blocks) + len(self._awaited) + len(self._ready)
         for block_id in list(self._blocks):
             del self._blocks[block_id]
             self._finish(block_id)
         self._awaited.clear()
+        self._ready.clear()
         self.cut += cut
         return cut
 
