@@ -2,8 +2,12 @@
 
 Frames per second and payload throughput from our camera simulator (its own process) to the
 driver over loopback: 1280×1024 Mono8, 9000-byte packets, with 0 % and 1 % packet loss
-(resend on). Target: ≥ 1 Gbit/s with every frame complete, at most one core. Then the hole
-evaluation time per frame (target under 2 ms). Figures are printed, not asserted.
+(resend on). Target: ≥ 1 Gbit/s with every frame complete, at most one core. The camera
+simulator's own send rate caps the figure (it sends ``--rate`` frames/s and no more), so the
+receive path's headroom is measured too: the CPU time the assembler (packet placement,
+ordering, accounting, decoding) needs per frame, fed the same datagrams without the network.
+Then the hole evaluation time per frame (target under 2 ms). Figures are printed, not
+asserted.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import argparse
 import asyncio
 import contextlib
 import multiprocessing
+import struct
 import time
 
 import numpy as np
@@ -62,6 +67,25 @@ async def _receive(port: int, seconds: float):
     return camera, received, sum(frames[start_frames:]), cpu, wall
 
 
+def _assembler_cost(frames: int = 200) -> float:
+    """CPU seconds per frame of ``FrameAssembler`` alone on 1280×1024 Mono8 frames."""
+    from drivers.gige import gvsp
+
+    packets = gvsp.frame_packets(1, _image(), 0, PACKET)
+    stream = [  # the same frame under successive block ids
+        p[:2] + struct.pack(">H", k % gvsp.RING + 1) + p[4:] for k in range(frames) for p in packets
+    ]
+    assembler = gvsp.FrameAssembler(
+        PACKET, expect=gvsp.Expect(gvsp.MONO8, WIDTH, HEIGHT), max_payload=WIDTH * HEIGHT
+    )
+    start = time.process_time()
+    for datagram in stream:
+        assembler.feed(datagram, 0.0)
+    cost = time.process_time() - start
+    assert assembler.frames == frames and assembler.lost == 0
+    return cost / frames
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
@@ -88,6 +112,12 @@ def main() -> None:
             f"incomplete {camera.incomplete}, "
             f"resend requests {camera.resend_requests}, CPU {cpu / wall:4.0%} of a core"
         )
+    per_frame = _assembler_cost()
+    print(
+        f"  assembler alone: {per_frame * 1e3:.2f} ms CPU per frame, i.e. "
+        f"{1 / per_frame:.0f} frames/s = {WIDTH * HEIGHT * 8 / per_frame / 1e9:.1f} Gbit/s "
+        "per core before the socket reads"
+    )
     image = _image()
     start = time.perf_counter()
     for _ in range(50):
