@@ -67,6 +67,22 @@ def test_base_line_angle_ignores_spikes_and_a_step(rng, degrees):
     assert base_line_angle(x, z).value == pytest.approx(degrees, abs=0.02)
 
 
+@pytest.mark.parametrize("degrees", [-3.0, 0.5, 2.0])
+def test_base_line_angle_of_a_lap_joint_ignores_the_upper_sheet(rng, degrees):
+    # a third of the view is the upper sheet, 20 mm above the base plate
+    x = np.linspace(-32.0, 32.0, 1280)
+    z = 100 + np.tan(np.radians(degrees)) * x + 0.01 * rng.standard_normal(len(x))
+    z[x > 10.0] = 80.0 + 0.01 * rng.standard_normal(np.count_nonzero(x > 10.0))
+    z[rng.choice(len(x), 5, replace=False)] += 20.0  # spikes
+    assert base_line_angle(x, z).value == pytest.approx(degrees, abs=0.02)
+
+
+def test_base_line_angle_with_repeated_x_values(rng):
+    x = np.repeat(np.linspace(-20.0, 20.0, 200), 2)
+    z = 50 + 0.1 * x + 0.01 * rng.standard_normal(len(x))
+    assert base_line_angle(x, z).value == pytest.approx(np.degrees(np.arctan(0.1)), abs=0.02)
+
+
 def test_gap_width_between_two_parts(rng):
     x = np.arange(-20, 20, SPACING)
     z = np.where((x > -1.52) & (x < 2.03), 110.0, 100.0) + 0.01 * rng.standard_normal(len(x))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,7 +42,7 @@ def _find_step(xs, zs, min_step, plateau, window):
     """(StepEdge, index of the corner spot) on sorted valid points, or None."""
     if len(xs) < 4:
         return None
-    low, high = np.percentile(zs, [2, 98])  # a plateau may be a small part of the view
+    low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
     if high - low < min_step:
         return None
     near = zs < (low + high) / 2
@@ -62,6 +65,22 @@ def _find_step(xs, zs, min_step, plateau, window):
     if far_z - near_z < min_step:
         return None
     return StepEdge(float(xs[corner]), near_z, far_z), corner
+
+
+def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
+    """np.percentile's default (linear) quantiles by one partition instead of a sort."""
+    n = len(values)
+    virtual = [n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0 for q in quantiles]
+    below = [min(max(math.floor(v), 0), n - 1) for v in virtual]
+    wanted = sorted({k for b in below for k in (b, min(b + 1, n - 1))})
+    part = np.partition(values, wanted)
+    out = []
+    for v, b in zip(virtual, below, strict=True):
+        lo, hi = float(part[b]), float(part[min(b + 1, n - 1)])
+        t = v - math.floor(v)
+        diff = hi - lo
+        out.append(hi - diff * (1.0 - t) if t >= 0.5 else lo + diff * t)
+    return out
 
 
 def _median(values: np.ndarray) -> float:
@@ -91,7 +110,7 @@ def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
     """The points with both coordinates, in order of x (profiles usually come sorted)."""
     x, z = np.asarray(x, float), np.asarray(z, float)
     keep = np.isfinite(x) & np.isfinite(z)
-    xs, zs = x[keep], z[keep]
+    xs, zs = (x, z) if keep.all() else (x[keep], z[keep])
     if len(xs) > 1 and np.any(xs[1:] < xs[:-1]):
         order = np.argsort(xs, kind="stable")
         xs, zs = xs[order], zs[order]
@@ -154,33 +173,68 @@ TUKEY = 4.685
 def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     """(offset, slope) of z ≈ a + b·x, or None when no line carries half the points.
 
-    Made for one profile per sensor frame (1,000 a second): a least-squares line, refitted
-    through the better half of the points (a start that outliers and a step cannot pull),
-    then Tukey bisquare re-weighting with the scale of that start — a handful of passes
-    over the points instead of a general M-estimator."""
-    a, b = _line(x, z, None)
-    r = np.abs(z - a - b * x)
-    half = np.argpartition(r, len(r) // 2)[: len(r) // 2]
-    a, b = _line(x[half], z[half], None)
+    Made for one profile per sensor frame (1,000 a second): a repeated-median line through
+    a subsample (Siegel: half the points may lie off the line, e.g. a lap joint's upper
+    sheet, without tilting it), then Tukey bisquare re-weighting of all points with the
+    scale of that start — a few passes over the points instead of a general M-estimator."""
+    a, b = _repeated_median_line(x, z)
     r = z - a - b * x
-    scale = 1.4826 * float(np.median(np.abs(r[half] - np.median(r[half]))))
+    scale = 1.4826 * _median(np.abs(r - _median(r)))
     scale = max(scale, 1e-9 * (1.0 + float(np.abs(z).max())))
     inverse = 1.0 / (TUKEY * scale)
+    rows = np.stack([np.ones_like(x), x, z])  # weighted sums of 1, x, z in one product
     for _ in range(iterations):
-        u = r * inverse
-        w = np.clip(1.0 - u * u, 0.0, None)
+        w = np.array([-a * inverse, -b * inverse, inverse]) @ rows  # u = r / (c·scale)
+        w *= w
+        np.subtract(1.0, w, out=w)
+        np.maximum(w, 0.0, out=w)
         w *= w  # the bisquare weight (1 − u²)², zero beyond |u| = 1
         if np.count_nonzero(w) < len(z) / 2:
             return None
-        a_new, b_new = _line(x, z, w)
+        sums = (rows * w) @ rows.T
+        a_new, b_new = _line_of_sums(sums[0, 0], sums[0, 1], sums[0, 2], sums[1, 1], sums[1, 2])
         # settled when the angle moves by less than 1e-5 of itself (far below a
         # profile's resolution) and the offset by less than a micrometre
         done = abs(b_new - b) <= 1e-7 + 1e-5 * abs(b) and abs(a_new - a) <= 1e-3
         a, b = a_new, b_new
-        r = z - a - b * x
         if done:
             break
     return a, b
+
+
+_SUBSAMPLE = 32  # points of the repeated-median start: 32 × 31 slopes, enough for a start
+
+
+def _repeated_median_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float]:
+    """Siegel's repeated median on evenly spread points: each point's median slope to the
+    others, their median; the offset is the median of z − b·x over all points."""
+    pick = _spread(len(x))
+    if len(pick) < 3:
+        return _line(x, z, None)
+    xs, zs = x[pick], z[pick]
+    dx = xs[None, :] - xs[:, None]
+    np.fill_diagonal(dx, np.nan)  # a point has no slope to itself: NaN sorts last
+    slopes = (zs[None, :] - zs[:, None]) / dx
+    if not np.any(dx == 0):
+        k = (len(xs) - 2) // 2
+        part = np.partition(slopes, [k, k + 1], axis=1)
+        per_point = part[:, k] if len(xs) % 2 == 0 else 0.5 * (part[:, k] + part[:, k + 1])
+        b = _median(per_point)
+    else:  # repeated x values: their pairs have no slope
+        slopes[dx == 0] = np.nan
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a point with no pair
+            per_point = np.nanmedian(slopes, axis=1)
+        b = float(np.nanmedian(per_point)) if np.any(np.isfinite(per_point)) else 0.0
+    return _median(z - b * x), b
+
+
+@functools.lru_cache(maxsize=16)
+def _spread(n: int) -> np.ndarray:
+    """Up to _SUBSAMPLE indices spread evenly over n points (profiles keep their size)."""
+    pick = np.unique(np.linspace(0, n - 1, min(n, _SUBSAMPLE)).astype(int))
+    pick.flags.writeable = False  # shared by every call
+    return pick
 
 
 def _line(x: np.ndarray, z: np.ndarray, w) -> tuple[float, float]:
@@ -192,6 +246,11 @@ def _line(x: np.ndarray, z: np.ndarray, w) -> tuple[float, float]:
         wx = w * x
         sw, sx, sz = float(w.sum()), float(wx.sum()), float(w @ z)
         sxx, sxz = float(wx @ x), float(wx @ z)
+    return _line_of_sums(sw, sx, sz, sxx, sxz)
+
+
+def _line_of_sums(sw, sx, sz, sxx, sxz) -> tuple[float, float]:
+    sw, sx, sz, sxx, sxz = float(sw), float(sx), float(sz), float(sxx), float(sxz)
     det = sw * sxx - sx * sx
     if det <= 0:
         return (sz / sw if sw else 0.0), 0.0
