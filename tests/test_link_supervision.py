@@ -4,12 +4,16 @@ meanwhile the link counts as silent, so a running job fails with the reason."""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import os
+import shutil
 import signal
 import socket
 import time
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 from structlog.testing import capture_logs
 
@@ -17,6 +21,8 @@ from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.server import LinkConfig
 from tests.cell_files import cell_file, free_port
 from tests.test_run import _running_daemon
+from vsd.cell.simulation import Simulation, run
+from vsd.cell.states import FAULT, READY
 from vsd.daemon.jobs import JobFailedError, Watch
 from vsd.daemon.rsi_robot import RsiRobot
 from vsd.daemon.supervise import Backoff
@@ -134,3 +140,55 @@ def _link_process_or_none(daemon_pid: int) -> int | None:
         return _link_process(daemon_pid)
     except (AssertionError, OSError):
         return None
+
+
+# -- the whole cell: the link process killed during a correction job ------------------------
+
+
+def _quiet(_text: str) -> None:
+    pass
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    storage = tmp_path_factory.mktemp("trained-rsi")
+    asyncio.run(run(Simulation(cycles=0, seed=1, storage=storage), _quiet))
+    return storage
+
+
+async def _auntil(check, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not check():
+        assert time.monotonic() < deadline, what
+        await asyncio.sleep(0.02)
+
+
+def test_a_link_process_killed_mid_job_fails_the_job_holds_the_cell_and_comes_back(
+    trained, tmp_path
+):
+    storage = tmp_path / "cell"
+    shutil.copytree(trained, storage)
+    sim = Simulation(cycles=0, seed=1, storage=storage, retrain=False)
+
+    async def scenario(hardware, daemon, program):
+        await hardware.acall("place", [0.6, -0.4, 0.5, 0, 0, 0], {})
+        done = len(daemon.results)
+        job = asyncio.create_task(program.correct())
+        await _auntil(lambda: daemon.states.state == "controlling", 30, "no job")
+        os.kill(daemon.robot.link._process.pid, signal.SIGKILL)
+        await _auntil(lambda: len(daemon.results) > done, 30, "the job did not fail")
+        failed, state = daemon.results[done], daemon.states.state
+        with contextlib.suppress(RuntimeError):  # the robot stopped RSI: no replies came
+            await job
+        await _auntil(lambda: daemon.robot.restarts == 1, 30, "the link did not come back")
+        await program.start()  # the operator starts the robot program again: RSI_ON
+        await _auntil(lambda: daemon.states.state == READY, 30, "the cell did not recover")
+        again = await program.correct()
+        truth = np.array(await hardware.acall("truth"))[:3]
+        return failed, state, again, truth
+
+    failed, state, again, truth = asyncio.run(run(sim, _quiet, scenario))
+    assert not failed["ok"] and "RSI link process died" in failed["reason"], failed
+    assert state == FAULT  # the safe state: no motion until the link and signals are back
+    assert again["ok"] and again["converged"], again
+    assert np.abs(truth).max() < 0.01

@@ -94,7 +94,8 @@ class RsiRobot:
         self.target = np.zeros(6)
         self.speed: float | None = None
         self._status = (0, "")
-        self.down_reason = ""  # why the link process is not running ("" while it is)
+        self._restarting = ""  # the supervisor's note while it restarts the process
+        self._started = False
         self._retired: list[RsiLink] = []  # dead links, closed one restart later
         gap = config.endpoint.session_gap_cycles * config.endpoint.cycle
         self.watcher = Watcher(
@@ -107,16 +108,27 @@ class RsiRobot:
         )
 
     @property
+    def down_reason(self) -> str:
+        """Why the link process is not running ("" while it runs): known at once, before
+        the supervisor has noticed the death."""
+        if self._started and not self.link.alive:
+            code = self.link.exitcode
+            return self._restarting or f"the RSI link process died (exit code {code})"
+        return ""
+
+    @property
     def restarts(self) -> int:
         """How often the link process was started again after it died."""
         return self.watcher.restarts
 
     def start(self) -> RsiRobot:
         self.link.start()
+        self._started = True
         self.watcher.start()
         return self
 
     def close(self) -> None:
+        self._started = False
         self.watcher.stop()
         self.link.close()
         for old in self._retired:
@@ -125,7 +137,7 @@ class RsiRobot:
 
     def _died(self, delay: float) -> None:
         code = self.link.exitcode
-        self.down_reason = (
+        self._restarting = (
             f"the RSI link process died (exit code {code}); restarting it in {delay:.1f} s"
         )
         log.error(
@@ -142,7 +154,7 @@ class RsiRobot:
         self.target, self.speed = np.zeros(6), None  # the new process starts from zero
         self._status = None  # tell the new process the status again
         self.link = fresh
-        self.down_reason = ""
+        self._restarting = ""
         log.warning("robot link process restarted", port=fresh.port, restarts=self.restarts + 1)
 
     @property
