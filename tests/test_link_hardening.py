@@ -18,7 +18,8 @@ from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
 from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.safety import CorrectionGuard
-from drivers.kuka_rsi.server import LinkConfig
+from drivers.kuka_rsi.server import LAYOUT, LinkConfig, _Loop
+from drivers.kuka_rsi.shared import SharedArea
 from drivers.kuka_rsi.telegram import (
     TelegramError,
     parse_robot_telegram,
@@ -382,3 +383,16 @@ def test_an_endpoint_with_corrupted_limits_replies_zero_and_its_config_refuses_t
         endpoint.set_target([3.0, 0, 0, 0, 0, 0], 0.004 * k)
         reply = endpoint.on_telegram(_job_telegram(1 + 4 * k, 0), 0.004 * k)
         assert b'<RKorr X="0.0000" Y="0.0000" Z="0.0000"' in reply.data
+
+
+def test_nan_in_the_daemons_command_block_does_not_end_the_link_loop():
+    area = SharedArea(LAYOUT)
+    try:
+        loop = _Loop(LinkConfig(port=0), area, realtime=False)
+        area["command"].write([NAN] * 6 + [1.0, 0.0, 0.0, NAN, NAN, NAN])
+        loop.commands()  # raised ValueError (int(nan)) before
+        assert not loop.shutdown and loop.endpoint.digital_out is None
+        reply = loop.answer(_job_telegram(1, 0), 1.0, ROBOT)
+        assert b'X="0.0000"' in reply.data  # the NaN target was ignored: holding still
+    finally:
+        area.close()

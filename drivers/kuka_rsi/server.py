@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import select
 import socket
@@ -104,7 +105,9 @@ class _Loop:
         if command[7] != self._stops:
             self._stops = command[7]
             self.endpoint.stop()
-        bits, index = int(command[9]), int(command[10])
+        # the daemon's own numbers, but a NaN must not end the link process (int() raises)
+        bits = int(command[9]) if math.isfinite(command[9]) else -1
+        index = int(command[10]) if math.isfinite(command[10]) else 0
         messages = self.config.messages
         message = messages[index - 1] if 0 < index <= len(messages) else None
         self.endpoint.set_status(bits if bits >= 0 else None, message)
