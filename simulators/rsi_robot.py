@@ -23,12 +23,14 @@ reconnect; UDP: silence), ``garbage`` (malformed telegrams), ``ipoc_jump``.
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import struct
 import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,6 +70,9 @@ class RobotLinkConfig:
     send: tuple = ("RIst", "RSol", "AIPos", "Delay", "Tech.C1")
     job_attribute: str = "C11"  # where the program's job request goes in <Tech>
     configured_by: str | None = None  # the Ethernet configuration file it was read from
+    # SCHED_FIFO for the cycle thread where permitted (None: never), as a controller's
+    # interpolation clock has it: otherwise a busy machine stalls the stand-in itself
+    realtime_priority: int | None = 50
 
     @classmethod
     def from_ethernet_config(cls, path, cycle: float, mode: str, **kw) -> RobotLinkConfig:
@@ -115,9 +120,15 @@ class SimulatedRsiRobot:
         self.telegrams_sent = 0  # well-formed telegrams (not the garbage faults)
         self.late_replies = 0  # the daemon's: no valid reply reached us inside its cycle
         self.own_late_cycles = 0  # ours: we sent late or woke late, the reply was in time
+        self.late_episodes = 0  # runs of late replies in a row (a stall of the daemon's)
+        self.unanswered_at_start = 0  # late replies before the first valid one (not serving)
+        self.broke_off_at: float | None = None  # monotonic s
         self.skipped_cycles = 0  # cycles that passed while this stand-in was stalled
         self.stalls = 0  # times it fell behind (its next telegram then jumps in IPOC)
         self._sent_at = 0.0
+        self._send_stalled = False
+        self._late_last = False
+        self.send_times: deque[float] = deque(maxlen=65536)  # monotonic s, per telegram
         self._woke_late = False
         self._last_increment = np.zeros(6)
         self._offset = np.zeros(6)
@@ -130,6 +141,7 @@ class SimulatedRsiRobot:
         self.status: int | None = None  # the daemon's DiO from the last valid reply
         self.messages: list[str] = []  # every EStr the daemon sent
         self.movecorr_stops = 0  # replies carrying <Stop>1</Stop> (a job's end)
+        self.realtime = False  # the cycle thread runs at real-time priority
         # shared with whoever else reads the physics robot (the simulated cell's sensors)
         self._lock = lock or contextlib.nullcontext()
 
@@ -162,6 +174,7 @@ class SimulatedRsiRobot:
         self.run(limit=count)
 
     def run(self, limit: int | None = None) -> None:
+        self.realtime = _take_priority(self.config.realtime_priority)
         period = self.config.cycle
         deadline = time.monotonic()
         try:
@@ -212,7 +225,9 @@ class SimulatedRsiRobot:
             # a garbage telegram gets no valid answer by design: not the daemon's lateness
             self._no_reply(late=not garbage and reply is None)
         else:
-            if self._woke_late or self._sent_at > deadline - self.config.cycle / 2:
+            self._late_last = False
+            late_send = self._send_stalled or self._sent_at > deadline - self.config.cycle / 2
+            if self._woke_late or late_send:
                 self.own_late_cycles += 1
             self.faulty_in_row = 0
             self.replies_applied += 1
@@ -286,13 +301,17 @@ class SimulatedRsiRobot:
         self.robot.move_to(self.rsi_on_pose + self._offset)
 
     def _no_reply(self, late: bool) -> None:
+        self.late_episodes += late and not self._late_last
+        self._late_last = late
         self.delay += 1
         self.late_replies += late
+        self.unanswered_at_start += late and self.replies_applied == 0
         self.faulty_in_row += 1
         if self.config.holdon and self.config.mode == "relative":
             self._apply(self._last_increment)  # HOLDON: the robot keeps going
         if self.faulty_in_row >= self.config.timeout:
             self.broke_off = True  # "RSI stopped" (KSS29002)
+            self.broke_off_at = time.monotonic()
 
     # transport -------------------------------------------------------------------------
     def _exchange(self, telegram: bytes, deadline: float, wellformed: bool) -> bytes | None:
@@ -300,13 +319,19 @@ class SimulatedRsiRobot:
             sock = self._socket()
             if sock is None:
                 return None
-            self._sent_at = time.monotonic()
             sock.settimeout(self.config.cycle)
+            before = time.monotonic()
             if self.config.transport == "udp":
                 sock.sendto(telegram, (self.config.host, self.config.port))
             else:
                 sock.sendall(telegram)
+            # the daemon's cycle starts once the telegram is out: after the send returns (a
+            # thread that lost the GIL around the send would otherwise shorten the daemon's
+            # time); a send that took long is our stall, not the daemon's lateness
+            self._sent_at = time.monotonic()
+            self._send_stalled = self._sent_at - before > self.config.cycle / 4
             self.telegrams_sent += wellformed
+            self.send_times.append(self._sent_at)
             return self._receive(sock, deadline)
         except OSError:
             self._close()
@@ -369,6 +394,17 @@ class SimulatedRsiRobot:
             with contextlib.suppress(OSError):
                 self._sock.close()
             self._sock = None
+
+
+def _take_priority(priority: int | None) -> bool:
+    """SCHED_FIFO for the calling thread (Linux schedules threads on their own)."""
+    if priority is None:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return False
+    return True
 
 
 SO_TIMESTAMP = 29  # Linux: the receive time of each datagram / TCP read, CLOCK_REALTIME

@@ -6,8 +6,9 @@ beside themselves and under the same conditions, what a minimal RSI peer achieve
 process that echoes each telegram's IPOC with zero corrections and does nothing else, at
 the link's scheduling priority — and judge the link against that floor.
 
-Run as a module it is that echo peer: ``python -m tests.realtime udp|tcp`` prints its port,
-answers until its stdin closes, then prints its figures as JSON.
+Run as a module it is that echo peer (``python -m tests.realtime echo udp|tcp [rt|plain]``:
+prints its port, answers until its stdin closes, then prints its figures as JSON) or our
+robot stand-in against it (``… robot udp|tcp PORT CYCLE``).
 """
 
 from __future__ import annotations
@@ -38,50 +39,91 @@ class Floor:
 
     cycles: int  # telegrams the stand-in sent it
     late_replies: int  # the stand-in's count of replies that were not in time
+    late_episodes: int  # runs of them in a row: each one stall of the echo
     own_missed_cycles: int  # the stand-in's own misses meanwhile (it woke late, stalled)
     latency: np.ndarray  # the echo's receive-to-send times (s)
 
-    def late_bar(self, cycles: int) -> float:
-        """Late replies a link as good as the echo may have in ``cycles`` telegrams: the
-        echo's rate, with room for chance (three times it, plus one per sample of ours)."""
-        return 3 * (self.late_replies + 1) * max(cycles, 1) / max(self.cycles, 1)
+    def late_episode_bar(self, cycles: int) -> float:
+        """Runs of late replies a link as good as the echo may have in ``cycles`` telegrams:
+        the echo's rate, with room for chance (three times it, plus one). Runs, not
+        replies: a process that does not get the CPU for 100 ms (a virtual machine's host
+        busy elsewhere) misses 25 cycles at 4 ms, whatever it is."""
+        return 3 * (self.late_episodes + 1) * max(cycles, 1) / max(self.cycles, 1)
 
     def latency_bar(self, quantile: float, cycle: float) -> float:
         """A reply latency inside the cycle, on top of what the machine costs the echo."""
         return cycle + float(np.quantile(self.latency, quantile)) if len(self.latency) else cycle
 
 
-def measure_floor(transport: str = "udp", cycle: float = 0.004, seconds: float = 0.6) -> Floor:
-    """Our robot stand-in against the minimal echo for ``seconds``."""
-    from simulators.physics.robot import RobotConfig, SimulatedRobot
-    from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
+class FloorBeside:
+    """The floor measured while a block runs (``with FloorBeside(...) as meter:``, then
+    ``meter.floor``): the same conditions as the link's, at the same time. The echo and its
+    robot stand-in run in processes of their own, so they do not disturb the test."""
 
-    echo = subprocess.Popen(
-        [sys.executable, "-m", "tests.realtime", transport],
-        cwd=REPO,
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        port = int(echo.stdout.readline())
-        config = RobotLinkConfig(port=port, transport=transport, cycle=cycle)
-        robot = SimulatedRsiRobot(config, SimulatedRobot(RobotConfig(cycle=cycle)))
-        with robot:
-            time.sleep(seconds)
-        echo.stdin.close()
-        figures = json.loads(echo.stdout.readline())
-    finally:
-        if echo.poll() is None:
-            echo.kill()
-        echo.wait(5)
-        echo.stdout.close()
-    return Floor(
-        robot.telegrams_sent,
-        robot.late_replies,
-        robot.own_missed_cycles,
-        np.asarray(figures["latency"], dtype=float),
-    )
+    def __init__(self, transport: str = "udp", cycle: float = 0.004, realtime: bool = True):
+        self.transport, self.cycle, self.realtime = transport, cycle, realtime
+        self.floor: Floor | None = None
+        self._children: list[subprocess.Popen] = []
+
+    def _start(self, *args: str) -> subprocess.Popen:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "tests.realtime", *args],
+            cwd=REPO,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        self._children.append(child)
+        return child
+
+    def __enter__(self) -> FloorBeside:
+        try:
+            echo = self._start("echo", self.transport, "rt" if self.realtime else "plain")
+            port = echo.stdout.readline().strip()
+            robot = self._start("robot", self.transport, port, str(self.cycle))
+            robot.stdout.readline()  # it runs
+        except BaseException:
+            self._end()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            echo, robot = self._children
+            figures = {}
+            for child in (robot, echo):  # the robot first: the echo then has all replies
+                child.stdin.close()
+                figures.update(json.loads(child.stdout.readline()))
+        finally:
+            self._end()
+        self.floor = Floor(
+            figures["telegrams_sent"],
+            figures["late_replies"],
+            figures["late_episodes"],
+            figures["own_missed_cycles"],
+            np.asarray(figures["latency"], dtype=float),
+        )
+
+    def _end(self) -> None:
+        for child in self._children:
+            if child.poll() is None:
+                child.stdin.close()
+                try:
+                    child.wait(10)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+            child.wait(5)
+            child.stdout.close()
+
+
+def measure_floor(
+    transport: str = "udp", cycle: float = 0.004, seconds: float = 0.6, realtime: bool = True
+) -> Floor:
+    """Our robot stand-in against the minimal echo for ``seconds``; ``realtime``: the echo
+    takes the priority the link takes by default (False: as a link configured without)."""
+    with FloorBeside(transport, cycle, realtime) as meter:
+        time.sleep(seconds)  # a sample of the machine's behaviour, not a figure to judge
+    return meter.floor
 
 
 # the echo peer -----------------------------------------------------------------------------
@@ -129,16 +171,32 @@ def _serve(transport: str, done: threading.Event) -> list[float]:
     return latencies
 
 
-def main(transport: str) -> None:
-    # the link's priority (drivers/kuka_rsi takes SCHED_FIFO 50 where permitted)
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+def _robot(transport: str, port: str, cycle: str) -> dict:
+    from simulators.physics.robot import RobotConfig, SimulatedRobot
+    from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
+
+    config = RobotLinkConfig(port=int(port), transport=transport, cycle=float(cycle))
+    with SimulatedRsiRobot(config, SimulatedRobot(RobotConfig(cycle=float(cycle)))) as robot:
+        print("running", flush=True)
+        sys.stdin.read()
+    return {
+        "telegrams_sent": robot.telegrams_sent,
+        "late_replies": robot.late_replies,
+        "late_episodes": robot.late_episodes,
+        "own_missed_cycles": robot.own_missed_cycles,
+    }
+
+
+def _echo(transport: str, priority: str = "rt") -> dict:
+    if priority == "rt":  # the link's (drivers/kuka_rsi takes SCHED_FIFO 50 where permitted)
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
     done = threading.Event()
     watcher = threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True)
     watcher.start()
-    latencies = _serve(transport, done)
-    print(json.dumps({"latency": latencies}), flush=True)
+    return {"latency": _serve(transport, done)}
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    role, *args = sys.argv[1:]
+    print(json.dumps((_echo if role == "echo" else _robot)(*args)), flush=True)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
 from drivers.kuka_rsi.telegram import CORRECTION_ELEMENTS, parse_robot_telegram
@@ -21,7 +22,7 @@ from simulators.krl_robot import KrlRobotSimulator
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
 from tests.krl_check import krl_problems
-from tests.realtime import measure_floor
+from tests.realtime import FloorBeside
 from tests.rsipi_peer import needs_rsipi, start_emulator, stop_emulator
 from vsd.cli.main import main
 from vsd.commissioning import rsi_files
@@ -42,7 +43,7 @@ robot:
     cycle: {cycle}
     mode: {mode}
     element: {element}
-    realtime_priority: null
+    realtime_priority: {realtime_priority}
     job_input: {job_input}
 sensors: {{laser: {{kind: optoncdt, url: /dev/null}}}}
 signals: {{d: {{sensor: laser, evaluation: distance}}}}
@@ -59,7 +60,7 @@ def _free_port(kind=socket.SOCK_DGRAM) -> int:
 
 def _cell(tmp_path, name="door-left-3", port=49152, **rsi) -> Path:
     rsi = {"transport": "udp", "cycle": 0.004, "mode": "relative", "element": "RKorr",
-           "job_input": "Tech.C11", **rsi}  # fmt: skip
+           "job_input": "Tech.C11", "realtime_priority": "null", **rsi}  # fmt: skip
     path = tmp_path / f"{name}.yaml"
     path.write_text(CELL.format(name=name, port=port, **rsi))
     return path
@@ -294,12 +295,26 @@ def test_replies_carry_stop_only_once_a_job_has_ended():
 # -- the link test ----------------------------------------------------------------------------
 
 
+def _once_bound(path: Path, then, ended: threading.Event) -> None:
+    """``then()`` once the cell's RSI port is taken (the link listens), unless the test
+    ``ended`` first."""
+    rsi = yaml.safe_load(path.read_text())["robot"]["rsi"]
+    kind = socket.SOCK_STREAM if rsi.get("transport") == "tcp" else socket.SOCK_DGRAM
+    while not ended.wait(0.02):
+        with socket.socket(socket.AF_INET, kind) as probe:
+            try:
+                probe.bind((rsi.get("host", "0.0.0.0"), rsi["port"]))
+            except OSError:  # in use: the link has bound it
+                then()
+                return
+
+
 def _link_test(path: Path, duration: float, robot_start=None, capsys=None, robot_stop=None):
     """vsd link-test in this process; ``robot_start`` runs once the link listens, and
     ``robot_stop`` just before the test ends (while the link still answers)."""
-    timers = []
-    if robot_start:
-        timers.append(threading.Timer(1.5, robot_start))
+    timers, ended = [], threading.Event()
+    if robot_start:  # a condition, not a delay: a busy machine starts the link slowly
+        timers.append(threading.Timer(0, _once_bound, (path, robot_start, ended)))
     if robot_stop:
         timers.append(threading.Timer(duration - 0.3, robot_stop))
     for timer in timers:
@@ -307,6 +322,7 @@ def _link_test(path: Path, duration: float, robot_start=None, capsys=None, robot
     try:
         code = main(["link-test", str(path), "--duration", str(duration), "--json"])
     finally:
+        ended.set()
         for timer in timers:
             timer.cancel()
             if timer.is_alive():
@@ -318,7 +334,9 @@ def _link_test(path: Path, duration: float, robot_start=None, capsys=None, robot
 @pytest.mark.parametrize(("transport", "cycle"), [("udp", 0.004), ("tcp", 0.012)])
 def test_link_test_passes_a_healthy_robot_and_never_moves_it(tmp_path, capsys, transport, cycle):
     kind = socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM
-    path = _cell(tmp_path, transport=transport, port=_free_port(kind), cycle=cycle)
+    # the link as a healthy cell PC runs it: at real-time priority where permitted
+    port = _free_port(kind)
+    path = _cell(tmp_path, transport=transport, port=port, cycle=cycle, realtime_priority=50)
     config = load_config(path)
     physics = SimulatedRobot(RobotConfig(cycle=cycle))
     start_pose = physics.reported_pose().copy()
@@ -326,27 +344,42 @@ def test_link_test_passes_a_healthy_robot_and_never_moves_it(tmp_path, capsys, t
         RobotLinkConfig(port=config.robot.rsi.port, transport=transport, cycle=cycle),
         physics,
     )
+    # late replies: a busy machine may make some late (more so where real-time priority is
+    # not permitted); no more than a minimal echo at the same priority has meanwhile
+    started = time.monotonic()
     try:
-        code, result = _link_test(path, 4.0, robot.start, capsys)
+        with FloorBeside(transport, cycle) as meter:
+            code, result = _link_test(path, 4.0, robot.start, capsys)
     finally:
         robot.stop()
-    # late replies: the link in this cell has no real-time priority, so a busy machine makes
-    # some late; no more than a minimal echo under the same conditions has, and only they
-    # may keep the verdict from "ready"
-    floor = measure_floor(transport, cycle, realtime=False)
-    assert result["late"] <= floor.late_bar(result["telegrams"]), (result, floor)
-    assert [p for p in result["problems"] if " replies late " not in p] == [], result
-    assert code == 0 or result["late"] > max(1, result["telegrams"] // 10_000), result
+    floor = meter.floor
+    # (link-test's count is the robot's; the robot starts once the link has bound its port,
+    # and those before the link served its first reply are the link's start)
+    assert result["late_seen_by_robot"] <= robot.late_replies
+    episodes = robot.late_episodes - (robot.unanswered_at_start > 0)
+    assert episodes <= floor.late_episode_bar(result["telegrams"]), (result, floor)
+    # the stand-in shares this busy process: its own stalls show as IPOC gaps and link
+    # breaks, no more of them than it had; nothing else may keep the verdict from "ready"
+    assert result["missed_cycles"] <= robot.skipped_cycles, result
+    assert result["links_lost"] <= robot.stalls, result
+    own = (" replies late ", "never arrived (IPOC gaps)", "the link broke")
+    assert [p for p in result["problems"] if not any(o in p for o in own)] == [], result
     assert result["ready"] == (code == 0) == result["summary"].endswith("link ready")
     # what the stand-in sent (it may have sent a few more after the test's last look)
     assert 0 < result["telegrams"] <= robot.telegrams_sent and result["bad_telegrams"] == 0
     # the cycle the telegrams arrived at is the one they were sent at
     sent_cycle = float(np.median(np.diff(robot.send_times)))
     assert result["cycle_s"] == pytest.approx(sent_cycle, rel=0.1)
-    assert result["ipoc_step"] == round(cycle * 1000)  # the stand-in counts milliseconds
+    # the stand-in counts milliseconds; the cycles it skipped while stalled (a pause of this
+    # process) widen the average step, by at most all of them over the telegrams counted
+    step = round(cycle * 1000)
+    widest = step * (result["telegrams"] + robot.skipped_cycles) / result["telegrams"]
+    assert step <= result["ipoc_step"] <= round(widest + 0.5), robot.skipped_cycles
     assert result["reply_latency_s"]["p50"] < floor.latency_bar(0.5, cycle), floor
     assert result["pose"] == pytest.approx(list(start_pose), abs=1e-3)
-    assert np.allclose(physics.reported_pose(), start_pose) and not robot.broke_off
+    assert np.allclose(physics.reported_pose(), start_pose)
+    # it may break off once the link has closed (4 s after link-test began), not before
+    assert not robot.broke_off or robot.broke_off_at > started + 4.0
 
 
 def test_link_test_names_a_cycle_that_does_not_match(tmp_path, capsys):

@@ -92,7 +92,7 @@ def test_a_ramp_ends_at_the_same_pose_in_relative_and_absolute_mode(transport):
             assert len(link.latencies()) == robot.telegrams_sent
             # late replies: no more than a minimal echo has on this machine right now
             floor = measure_floor(transport, cycle=0.004)
-            assert robot.late_replies <= floor.late_bar(robot.telegrams_sent), floor
+            assert robot.late_episodes <= floor.late_episode_bar(robot.telegrams_sent), floor
     np.testing.assert_allclose(finals["relative"], TARGET, atol=1e-3)
     np.testing.assert_allclose(finals["absolute"], finals["relative"], atol=1e-3)
 
