@@ -308,8 +308,8 @@ class GigECameraSimulator:
         if address == REG["TriggerSoftware"] and value:
             self.triggers += 1
             self._trigger.set()
-        elif address == REG["Acquisition"]:
-            self._trigger.set()  # wake the stream: start, or stop waiting for a trigger
+        elif address in (REG["Acquisition"], REG["TriggerMode"]):
+            self._trigger.set()  # wake the stream: it may have to stop waiting for a trigger
         return 0
 
     def _check(self, address: int, value: int) -> int:
@@ -360,11 +360,15 @@ class GigECameraSimulator:
                 self._trigger.clear()
                 if not r[REG["TriggerSoftware"]]:
                     await self._trigger.wait()
+                if not r[REG["TriggerSoftware"]]:
+                    continue  # woken by a mode change, not a trigger
                 r[REG["TriggerSoftware"]] = 0
                 next_time = time.monotonic()
             else:
                 next_time += 1 / self.rate
                 await asyncio.sleep(max(0.0, next_time - time.monotonic()))
+                if r[REG["TriggerMode"]]:
+                    continue  # switched to triggered while it slept: no free-run frame
             self._expire(time.monotonic())
             if not self._streaming():
                 continue

@@ -146,6 +146,7 @@ def _discovered(address: str, payload: bytes) -> Discovered:
 
 
 RECEIVE_BUFFER = 16 * 1024 * 1024  # bytes: about 0.13 s of a 1 Gbit/s stream
+TRIGGERS = ("free", "software")  # free run at the camera's rate, or a frame per trigger
 MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over GVCP
 
 
@@ -196,6 +197,7 @@ class GigECamera(SensorDriver):
         width: int | None = None,
         height: int | None = None,
         pixel_format: str | None = None,
+        trigger: str = "free",
         frame_timeout: float = 0.2,
         local_address: str = "127.0.0.1",
         **kw,
@@ -209,6 +211,11 @@ class GigECamera(SensorDriver):
         self.host, self.port, self.packet_size = host, port, packet_size
         self.width, self.height, self.frame_timeout = width, height, frame_timeout
         self.pixel_format = pixel_format
+        if trigger not in TRIGGERS:
+            raise ValueError(f"camera {name!r}: trigger {trigger!r} is not one of {TRIGGERS}")
+        self.trigger_mode = trigger
+        self._trigger_lock = asyncio.Lock()
+        self._awaited_frame: asyncio.Future | None = None
         self.local_address = local_address
         self.model = ""
         self.features: GenICam | None = None  # the hand-written resolver (fallback)
@@ -380,6 +387,11 @@ class GigECamera(SensorDriver):
     async def _configure(self) -> None:
         """Set what the configuration asks for, then read back what the camera will send:
         frames in any other format or size are refused."""
+        if self.trigger_mode == "software":  # a frame per TriggerSoftware (SFNC)
+            if self.genapi is not None and self.genapi.has("TriggerSelector"):
+                await self.set_feature("TriggerSelector", "FrameStart")
+            await self.set_feature("TriggerMode", "On")
+            await self.set_feature("TriggerSource", "Software")
         if self.pixel_format:
             await self.set_feature("PixelFormat", self.pixel_format)
         if self.width:
@@ -490,18 +502,64 @@ class GigECamera(SensorDriver):
                     self.counters.last_error = event.reason
 
     def _frame(self, frame: gvsp.Frame) -> None:
-        self.publish(
-            Sample(
-                self.name,
-                frame.received,
-                frame.image,
-                device_time=frame.timestamp / self.tick_frequency,
-                counter=frame.block_id,
-            )
+        sample = Sample(
+            self.name,
+            frame.received,
+            frame.image,
+            device_time=frame.timestamp / self.tick_frequency,
+            counter=frame.block_id,
         )
+        self.publish(sample)
+        if self._awaited_frame is not None and not self._awaited_frame.done():
+            self._awaited_frame.set_result(sample)
+
+    async def trigger(self, timeout: float = 1.0) -> Sample:
+        """With ``trigger="software"``: expose a frame now (TriggerSoftware) and return it.
+        Nothing else is triggered meanwhile, so the frame that comes is this one: a
+        synchronous measurement gets a frame exposed after the robot stopped."""
+        if self.trigger_mode != "software":
+            raise DriverError(f"camera {self.name}: trigger() needs trigger: software")
+        async with self._trigger_lock:
+            self._awaited_frame = asyncio.get_running_loop().create_future()
+            try:
+                await self.command("TriggerSoftware")
+                return await asyncio.wait_for(self._awaited_frame, timeout)
+            except TimeoutError:
+                raise DriverError(
+                    f"camera {self.name}: no complete frame {timeout:g} s after TriggerSoftware"
+                ) from None
+            finally:
+                self._awaited_frame = None
+
+    async def _keep_triggering(self) -> None:
+        """In software-trigger mode, trigger at the configured rate between measurements,
+        so the stream's health is watched as in free run (a lost frame is counted, not an
+        error; three in a row are)."""
+        misses = 0
+        while True:
+            await asyncio.sleep(1 / self.rate)
+            try:
+                await self.trigger(timeout=max(0.5, 3 / self.rate))
+                misses = 0
+            except DriverError:
+                misses += 1
+                if misses >= 3:
+                    raise
 
     async def _stream(self) -> None:
-        await self._heartbeat  # ends only with an error: the camera stopped answering
+        # both end only with an error: the camera stopped answering (or, triggered, sending)
+        tasks = [self._heartbeat]
+        if self.trigger_mode == "software":
+            tasks.append(asyncio.create_task(self._keep_triggering()))
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                task.result()
+        finally:
+            for task in tasks[1:]:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
 
     async def _disconnect(self) -> None:
         if self._heartbeat is not None:
