@@ -34,6 +34,8 @@ CASES = [
     ("3000 nested {", b"cell: " + b"{a: " * 3000, 1, "nested deeper"),
     ("an anchor bomb", BOMB.encode(), 5, "expands to more than"),  # 9⁵ > 20,000
     ("a key that is a list", b"? [a]\n: 1\n", 1, "a key must be text"),
+    ("a number as a key", GOOD.replace("window: 3", "1: 3").encode(), 10, "a key must be text"),
+    ("a list as the link", GOOD.replace("link: 3964r", "link: []").encode(), 3, "robot.link"),
     ("an undefined alias", b"cell: *nothing\n", 1, "not valid YAML"),
     ("unclosed", b"cell: {name: [unclosed\n", 2, "not valid YAML"),
     ("a tag", b"cell: !!python/object:os.system {}\n", 1, "not valid YAML"),

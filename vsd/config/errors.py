@@ -151,6 +151,8 @@ def _text(error: ErrorDetails, parent: type[BaseModel] | None) -> str:
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         expected = str(ctx.get("expected_tags", "")).replace("'", "")
         return f"kind must be one of {expected}"
+    if kind == "invalid_key":
+        return "a key must be text (quote it)"
     if kind == "value_error":
         return error["msg"].removeprefix("Value error, ")
     return error["msg"]

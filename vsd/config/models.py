@@ -123,7 +123,8 @@ class RobotConfig(Section):
     def _section_of_the_link(cls, data: Any) -> Any:
         # the chosen link's section is validated even when it is missing (its required keys)
         if isinstance(data, dict):
-            key = {"rsi": "rsi", "3964r": "serial"}.get(data.get("link"))  # type: ignore[arg-type]
+            link = data.get("link")
+            key = {"rsi": "rsi", "3964r": "serial"}.get(link) if isinstance(link, str) else None
             if key is not None and data.get(key) is None:
                 data = {**data, key: {}}
         return data
