@@ -96,10 +96,12 @@ def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
     span = ids[-1] - ids[0] + 1  # the fake camera starts far from the 65535 wrap
     missing = span - len(ids)
     assert missing > 0  # 512×512 in 1500-byte packets: over 40 % of frames lose a packet
-    # each one counted, lost, or cut off when the driver stopped (a frame waiting for its
-    # timeout); a frame or two before the first or after the last delivered one may count
+    # every block id the camera's counter went through is accounted for exactly once:
+    # complete, lost, or cut off when the driver stopped (on its way, or waiting for an
+    # older block's timeout); so each frame missing between the delivered ones is counted
     counts = camera.stream_counts()
-    assert missing <= camera.counters.lost + counts["cut"] <= missing + 4
+    assert counts["frames"] + counts["lost"] + counts["cut"] == counts["blocks"]
+    assert counts["frames"] == len(ids) and missing <= camera.counters.lost + counts["cut"]
     assert counts["lost"] == camera.counters.lost
     assert counts["incomplete"] + counts["leaderless"] + counts["skipped"] == counts["lost"]
     assert counts["incomplete"] > 0 and counts["resend_requests"] == 0  # it cannot resend

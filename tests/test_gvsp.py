@@ -191,6 +191,8 @@ def test_the_assembler_stays_bounded_on_any_datagrams(datagrams, block_id):
         assert len(assembler._blocks) <= assembler.max_blocks
         assert len(assembler._awaited) <= gvsp.TRACKED and len(assembler._done) <= gvsp.TRACKED
     assembler.poll(10.0)
+    assembler.flush()  # every block id accounted for once
+    assert assembler.frames + assembler.lost + assembler.cut == assembler.blocks
 
 
 def test_frames_on_their_way_when_the_stream_stops_are_cut_off_not_lost():

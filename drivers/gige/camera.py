@@ -154,6 +154,7 @@ MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over 
 class StreamCounts:
     """What became of the frames the camera sent (see ``drivers.gige.gvsp``)."""
 
+    blocks: int = 0  # block ids the camera's counter went through (frames + lost + cut)
     frames: int = 0  # complete
     skipped: int = 0  # no packet of the block arrived (block-id gap)
     leaderless: int = 0  # packets, but never the leader
@@ -172,6 +173,7 @@ class StreamCounts:
 
 
 _ASSEMBLER_COUNTS = (
+    "blocks",
     "frames",
     "skipped",
     "leaderless",

@@ -19,7 +19,8 @@ Every frame that does not come out complete is counted once in exactly one of: `
 arrived, not every packet before the timeout, resends included) and ``refused`` (its leader
 announced a format or size other than the camera was set to) and ``late`` (completed
 after a newer frame was handed on). ``lost`` is their sum; frames still on their way when
-the stream stops are ``cut`` by ``flush``. Frames come out in block order: a complete frame
+the stream stops are ``cut`` by ``flush``; after it, ``frames + lost + cut == blocks``, the
+block ids the counter went through. Frames come out in block order: a complete frame
 waits while an older block is still open (a resend may complete it), at most that block's
 ``timeout``.
 """
@@ -240,6 +241,7 @@ class FrameAssembler:
         self._newest: int | None = None
         self.malformed = self.refused = self.skipped = self.leaderless = 0
         self.incomplete = self.resent = self.frames = self.cut = self.late = 0
+        self.blocks = 0  # block ids the counter went through (gaps included)
         self._ready: dict[int, _Block] = {}  # complete, waiting for older blocks
         self._last_out: int | None = None
         self.last_refusal = ""
@@ -291,6 +293,7 @@ class FrameAssembler:
                 self._awaited[block_id] = (self._awaited[block_id][0], True)
             return []
         out = []
+        self.blocks += step
         if step > TRACKED:  # a jump: the far ids are gone for good, count them now
             self.skipped += step - TRACKED
             out.append(Dropped(block_id, "block ids skipped", step - TRACKED))
