@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 from types import SimpleNamespace
 
@@ -190,7 +191,9 @@ def test_daemon_identify_compare_and_report_agree_on_one_trace(capsys, tmp_path)
     lasso = next(
         e for e in json.loads(capsys.readouterr().out)["methods"] if e["method"] == "lasso"
     )
-    report, _, _ = _identification(trace, None)
+    # the report's own identification, without a stored model (its other arguments)
+    others = len(inspect.signature(_identification).parameters) - 1
+    report, _, _ = _identification(trace, *[None] * others)
     for dof in daemon.dofs:
         assert cli["linear_range"][dof] == pytest.approx(list(daemon.linear_range[dof]))
         assert report.linear_range[dof] == daemon.linear_range[dof]

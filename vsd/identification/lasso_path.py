@@ -122,70 +122,69 @@ def lasso_path(
 
     first = int(np.argmax(np.abs(corr)))
     mu = float(abs(corr[first]))
-    active = [first]
-    signs = {first: float(np.sign(corr[first]))}
     excluded = ~allowed  # never join: deactivated, or collinear with the active set
+    # The active set, its signs and the inverse of G_AA, kept up to date by rank-one
+    # updates as signals join and leave (a dozen small solves per path otherwise).
+    A = np.array([first])
+    s_A = np.array([np.sign(corr[first])])
+    inverse = np.array([[1.0 / G[first, first]]])
+    corr = np.array(c, dtype=float)  # c − G β, updated along the path
+    signed = np.array([1.0, -1.0])
+    diagonal = np.diag(G).copy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(20 * n + 20):
+            d = inverse @ s_A
+            q = float(s_A @ d)
+            a = G[:, A] @ d
+            # every inactive signal's step to joining with either sign, in the order a
+            # loop over (signal, +, −) would meet them: the first strictly shortest wins
+            candidate = ~excluded
+            candidate[A] = False
+            denom = 1.0 - a[:, None] * signed
+            g = (mu - corr[:, None] * signed) / denom
+            g[~(candidate[:, None] & (denom > _EPS) & (g > _EPS * mu) & (g < mu))] = np.inf
+            pick = int(np.argmin(g))
+            gamma, event, who = mu, "end", -1
+            if g.flat[pick] < gamma:
+                gamma, event, who = float(g.flat[pick]), "join", pick // 2
+            drop = -beta[A] / d
+            drop[~((d != 0.0) & (drop > _EPS * mu) & (drop < gamma))] = np.inf
+            place = int(np.argmin(drop))
+            if drop[place] < gamma:
+                gamma, event, who = float(drop[place]), "drop", int(A[place])
 
-    order = np.arange(n)
-    for _ in range(20 * n + 20):
-        A = np.array(active, dtype=int)
-        s_A = np.array([signs[i] for i in active])
-        G_A = G[:, A]
-        G_AA = G_A[A]
-        try:
-            d = np.linalg.solve(G_AA, s_A)
-        except np.linalg.LinAlgError:
-            d = np.linalg.lstsq(G_AA, s_A, rcond=None)[0]
-        q = float(s_A @ d)
-        corr = c - G_A @ beta[A]
-        a = G_A @ d
-
-        # every inactive signal's step to joining with either sign, in the order a loop
-        # over (signal, +, −) would meet them: the first strictly shortest step wins
-        candidate = ~excluded
-        candidate[A] = False
-        signed = np.array([1.0, -1.0])
-        denom = 1.0 - signed[None, :] * a[:, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = (mu - signed[None, :] * corr[:, None]) / denom
-        ok = candidate[:, None] & (denom > _EPS) & (g > _EPS * mu) & (g < mu)
-        g = np.where(ok, g, np.inf).ravel()
-        pick = int(np.argmin(g))
-        gamma, event, who = mu, "end", -1
-        if g[pick] < gamma:
-            gamma, event, who = float(g[pick]), "join", int(order[pick // 2])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            drop = np.where(d != 0.0, -beta[A] / np.where(d != 0.0, d, 1.0), np.inf)
-        drop = np.where((drop > _EPS * mu) & (drop < gamma), drop, np.inf)
-        if len(drop) and np.isfinite(drop.min()):
-            pos = int(np.argmin(drop))
-            gamma, event, who = float(drop[pos]), "drop", int(A[pos])
-
-        segments.append(PathSegment(mu, gamma, beta.copy(), A, d, rss, q))
-        beta[A] += gamma * d
-        rss = segments[-1].rss_at(gamma)
-        mu -= gamma
-        if event == "end" or mu <= _EPS * segments[0].mu:
-            mu = 0.0
-            break
-        if event == "join":
-            trial = [*active, who]
-            if _condition(G[np.ix_(trial, trial)]) > 1e12:
-                excluded[who] = True  # collinear: adds no information, keep it at zero
-                continue
-            active = trial
-            signs[who] = float(np.sign(corr[who] - gamma * a[who]))
-        else:
-            active.remove(who)
-            beta[who] = 0.0
+            segments.append(PathSegment(mu, gamma, beta.copy(), A, d, rss, q))
+            beta[A] += gamma * d
+            corr -= gamma * a
+            rss = segments[-1].rss_at(gamma)
+            mu -= gamma
+            if event == "end" or mu <= _EPS * segments[0].mu:
+                mu = 0.0
+                break
+            if event == "join":
+                v = G[A, who]
+                u = inverse @ v
+                schur = float(G[who, who] - v @ u)
+                # collinear with the active set (κ of the grown G_AA ≥ its largest diagonal
+                # over this Schur complement > 1e12): adds no information, keep it at zero
+                if not schur > 1e-12 * max(float(G[who, who]), float(diagonal[A].max())):
+                    excluded[who] = True
+                    continue
+                k = len(A)
+                grown = np.empty((k + 1, k + 1))
+                grown[:k, :k] = inverse + np.outer(u, u) / schur
+                grown[:k, k] = grown[k, :k] = -u / schur
+                grown[k, k] = 1.0 / schur
+                inverse = grown
+                A = np.append(A, who)
+                s_A = np.append(s_A, np.sign(corr[who]))
+            else:
+                keep = who != A
+                p = int(np.flatnonzero(~keep)[0])
+                column = inverse[keep, p]
+                inverse = inverse[np.ix_(keep, keep)] - np.outer(column, column) / inverse[p, p]
+                A, s_A = A[keep], s_A[keep]
+                beta[who] = 0.0
     # RSS at the end from the coefficients themselves (avoids accumulated rounding).
     rss_end = float(rr - 2.0 * c @ beta + beta @ G @ beta)
     return LassoPath(segments, n, float(rr), max(rss_end, 0.0), beta)
-
-
-def _condition(G_sym: np.ndarray) -> float:
-    """The 2-norm condition number of a symmetric positive semi-definite matrix (its
-    eigenvalues are its singular values; cheaper than an SVD)."""
-    eig = np.abs(np.linalg.eigvalsh(G_sym))
-    small = float(eig.min())
-    return math.inf if small == 0.0 else float(eig.max()) / small

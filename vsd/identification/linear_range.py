@@ -30,6 +30,7 @@ CARRY_SIGMAS = 6.0
 
 REASONS = ("end of trace", "hole", "not linear")
 _END, _HOLE, _NOT_LINEAR = 0, 1, 2
+_OUTSIDE, _SPARSE, _HOLE_BIN, _JUDGE = 0, 1, 2, 3  # what a bin is to the growth
 
 
 @dataclass(frozen=True)
@@ -214,6 +215,10 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
         inside & (total >= MIN_BIN_SAMPLES) & (n_valid >= MIN_VALID_SHARE * np.maximum(total, 1))
     )
     sparse = inside & (total < MIN_BIN_SAMPLES)
+    # what the growth meets in each bin; a column of "outside" pads either end
+    kind = np.full((lanes, width + 2), _OUTSIDE, np.int8)
+    kind[:, 1:-1] = np.where(sparse, _SPARSE, np.where(usable, _JUDGE, _HOLE_BIN))
+    kind[:, 1:-1][~inside] = _OUTSIDE
     # σ of a median of N normal samples ≈ 1.25 σ/√N; quantisation does not average out
     with np.errstate(divide="ignore", invalid="ignore"):
         tolerance = NOISE_SIGMAS * 1.2533 * sigma[:, None] / np.sqrt(n_valid)
@@ -221,54 +226,64 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
     weight = n_valid.astype(float)
 
     lane = np.arange(lanes)
-    accepted = np.zeros((lanes, width), bool)
+    seeds = np.zeros((lanes, width), bool)
     for offset in (-1, 0, 1):
         b = centre + offset
         ok = (b >= 0) & (b < width)
         bb = np.clip(b, 0, width - 1)
-        accepted[lane, bb] |= ok & usable[lane, bb]
-    seeded = accepted.sum(axis=1) >= 2
-    accepted[~seeded] = False
-    w = np.where(accepted, weight, 0.0)
+        seeds[lane, bb] |= ok & usable[lane, bb]
+    seeded = seeds.sum(axis=1) >= 2
+    seeds[~seeded] = False
+    w = np.where(seeds, weight, 0.0)
     x_, y_ = np.nan_to_num(med_x), np.nan_to_num(med_y)
-    sums = [w.sum(1), (w * x_).sum(1), (w * y_).sum(1), (w * x_ * x_).sum(1), (w * x_ * y_).sum(1)]
-    sw, sx, sy, sxx, sxy = sums
-    cols = np.where(accepted, np.arange(width), -1)
-    edge = {+1: cols.max(axis=1), -1: np.where(accepted, np.arange(width), width).min(axis=1)}
-    reason = {-1: np.zeros(lanes, int), +1: np.zeros(lanes, int)}
+    sw, sx, sy = w.sum(1), (w * x_).sum(1), (w * y_).sum(1)
+    sxx, sxy = (w * x_ * x_).sum(1), (w * x_ * y_).sum(1)
+    columns = np.arange(width)
+    edge = {
+        -1: np.where(seeds, columns, width).min(axis=1),
+        +1: np.where(seeds, columns, -1).max(axis=1),
+    }
     growing = {-1: seeded.copy(), +1: seeded.copy()}
-    flat_x, flat_y = med_x.ravel(), med_y.ravel()
-    flat_tol, flat_w = tolerance.ravel(), weight.ravel()
-    flat_usable, flat_sparse, flat_inside = usable.ravel(), sparse.ravel(), inside.ravel()
-    while growing[-1].any() or growing[+1].any():
-        for side in (-1, +1):
-            g = growing[side]
-            if not g.any():
-                continue
-            b = edge[side] + side
-            flat = lane * width + np.clip(b, 0, width - 1)
-            there = g & (b >= 0) & (b < width) & flat_inside[flat]
-            skip = there & flat_sparse[flat]
-            judge = there & ~skip
-            hole = judge & ~flat_usable[flat]
-            judge &= ~hole
-            xb, yb = flat_x[flat], flat_y[flat]
-            mx, my = sx / np.where(sw > 0, sw, 1.0), sy / np.where(sw > 0, sw, 1.0)
-            sxx_c = sxx - sw * mx * mx
-            with np.errstate(divide="ignore", invalid="ignore"):
-                slope = np.where(sxx_c > 1e-300, (sxy - sw * mx * my) / sxx_c, 0.0)
-            predicted = my + slope * (xb - mx)
-            tol = np.maximum(flat_tol[flat], 1e-12 * np.maximum(1.0, np.abs(predicted)))
-            on = judge & (np.abs(yb - predicted) <= tol)
-            off = judge & ~on
-            edge[side] = np.where(on | skip, b, edge[side])
-            wb = np.where(on, flat_w[flat], 0.0)
-            xb, yb = np.where(on, xb, 0.0), np.where(on, yb, 0.0)
-            sw, sx, sy = sw + wb, sx + wb * xb, sy + wb * yb
-            sxx, sxy = sxx + wb * xb * xb, sxy + wb * xb * yb
-            accepted[lane[on], b[on]] = True
-            reason[side] = np.where(hole, _HOLE, np.where(off, _NOT_LINEAR, reason[side]))
-            growing[side] = g & (skip | on)
+
+    def flat(values, fill):  # padded like ``kind``, flattened for one gather per round
+        out = np.full((lanes, width + 2), fill)
+        out[:, 1:-1] = np.nan_to_num(values, nan=fill)
+        return out.ravel()
+
+    flat_kind = kind.ravel()
+    flat_x, flat_y, flat_w = flat(med_x, 0.0), flat(med_y, 0.0), flat(weight, 0.0)
+    flat_tol = flat(tolerance, 0.0)
+    row_start = lane * (width + 2) + 1  # the flat index of bin 0 of each lane
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        while growing[-1].any() or growing[+1].any():
+            for side in (-1, +1):
+                g = growing[side]
+                if not g.any():
+                    continue
+                at = row_start + edge[side] + side
+                met = flat_kind[at]
+                xb, yb = flat_x[at], flat_y[at]
+                mx, my = sx / sw, sy / sw
+                sxx_c = sxx - sw * mx * mx
+                slope = (sxy - sw * mx * my) / sxx_c
+                slope[~(sxx_c > 1e-300)] = 0.0
+                predicted = my + slope * (xb - mx)
+                tol = np.maximum(flat_tol[at], 1e-12 * np.maximum(1.0, np.abs(predicted)))
+                on = g & (met == _JUDGE) & (np.abs(yb - predicted) <= tol)
+                moving = on | (g & (met == _SPARSE))
+                edge[side] = edge[side] + side * moving
+                wb = on * flat_w[at]
+                wx = wb * xb
+                sw, sx, sy = sw + wb, sx + wx, sy + wb * yb
+                sxx, sxy = sxx + wx * xb, sxy + wx * yb
+                growing[side] = moving
+    # why each side stopped: the bin beyond its edge ended it
+    reason = {}
+    for side in (-1, +1):
+        met = flat_kind[row_start + edge[side] + side]
+        reason[side] = np.select([met == _HOLE_BIN, met == _JUDGE], [_HOLE, _NOT_LINEAR], _END)
+    between = (columns >= edge[-1][:, None]) & (columns <= edge[+1][:, None])
+    accepted = between & (kind[:, 1:-1] == _JUDGE) & seeded[:, None]
 
     results: list[list[tuple]] = []
     row = 0
