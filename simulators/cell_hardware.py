@@ -169,7 +169,9 @@ class _Hardware:
         return {
             "status": getattr(r, "status", None),
             "messages": list(getattr(r, "messages", [])[-5:]),
-            "late": getattr(r, "late_replies", 0),
+            "late": getattr(r, "late_replies", 0),  # the daemon's (judged at arrival)
+            "late_episodes": getattr(r, "late_episodes", 0),
+            "own_missed": getattr(r, "own_missed_cycles", 0),  # the stand-in's own
             "cycles": getattr(r, "cycles", 0),
             "broke_off": getattr(r, "broke_off", False),
             "movecorr_stops": getattr(r, "movecorr_stops", 0),

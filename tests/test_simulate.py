@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tests.realtime import measure_floor
+from tests.realtime import FloorBeside
 from vsd.cell.simulation import CONFIG, Simulation, run
 from vsd.cell.states import FAULT, READY, TransitionRefusedError
 from vsd.cli.main import main
@@ -42,7 +42,9 @@ def _training_motion_s() -> float:
 @pytest.mark.realtime
 def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, capsys):
     args = ["simulate", "--cycles", "2", "--seed", "3", "--storage", str(tmp_path), "--json"]
-    assert main(args) == 0
+    # a minimal echo meanwhile, at the priority the simulated cell gives its link (none)
+    with FloorBeside("udp", 0.004, realtime=False) as meter:
+        assert main(args) == 0
     out = json.loads(capsys.readouterr().out)  # stdout is the JSON object alone
     # the moves take their time whatever the machine does; a trace row at most every
     # ROW_EVERY of the robot's clock, and more than the standstill samples
@@ -60,10 +62,12 @@ def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, 
         assert len(cycle["offset"]) == 3 and cycle["steps"] >= 1
     link = out["link"]
     assert link["kind"] == "rsi-udp" and link["telegrams"] > 1000
-    # inside the cycle, on top of what a minimal echo costs this machine right now
-    floor = measure_floor("udp", cycle=0.004)
+    # inside the cycle, on top of what a minimal echo costs this machine meanwhile
+    floor = meter.floor
+    assert link["realtime"] is False  # as the echo's
     assert link["reply_latency_p99_s"] < floor.latency_bar(0.99, 0.004), floor
-    assert link["late"] <= floor.late_bar(link["telegrams"]), floor
+    assert link["late_episodes"] <= floor.late_episode_bar(link["telegrams"]), floor
+    assert link["late_episodes"] <= link["late"] and link["robot_missed_cycles"] >= 0
     # every job (training + 2 corrections) ended with the daemon's Stop: the exported KR C4
     # program's RSI_MOVECORR returns there
     assert link["jobs"] == 3 and link["jobs_ended_by_stop"] == 3

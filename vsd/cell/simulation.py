@@ -146,7 +146,11 @@ class RsiProgram:
         return {
             "kind": self.daemon.link_kind,
             "telegrams": state.counters["telegrams"],
-            "late": robot["late"],
+            "late": robot["late"],  # the daemon's replies that reached the robot late
+            "late_episodes": robot["late_episodes"],
+            # cycles the simulated controller itself got wrong (it shares this machine)
+            "robot_missed_cycles": robot["own_missed"],
+            "realtime": state.realtime,  # the link process runs at real-time priority
             "reply_latency_p99_s": float(np.percentile(latencies, 99)) if len(latencies) else None,
             "robot_config": robot["configured_by"],
             "jobs": len(self.movecorr_ended),
@@ -194,6 +198,8 @@ class KrlProgram:
             "kind": "3964r",
             "telegrams": link.engine.counters.blocks_received,
             "late": 0,
+            "late_episodes": 0,
+            "robot_missed_cycles": 0,
             "reply_latency_p99_s": None,
         }
 

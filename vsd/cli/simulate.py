@@ -126,7 +126,10 @@ def run_simulate(args) -> int:
     link = summary["link"]
     p99 = link["reply_latency_p99_s"]
     latency = f", reply p99 {p99 * 1e3:.3f} ms" if p99 is not None else ""
-    print(f"link {link['kind']}: {link['telegrams']} telegrams, {link['late']} late{latency}")
+    print(
+        f"link {link['kind']}: {link['telegrams']} telegrams, {link['late']} late{latency}; "
+        f"the simulated controller missed {link.get('robot_missed_cycles', 0)} cycles itself"
+    )
     ok = all(c["converged"] for c in summary["cycles"])
     print("all cycles converged" if ok else "some cycles did not converge", file=sys.stdout)
     return 0 if ok else 1
