@@ -178,3 +178,14 @@ def test_a_camera_with_malformed_genicam_xml_keeps_the_driver_retrying():
 
     camera, _ = asyncio.run(scenario())
     assert camera.health == Health.FAILED and "'zz'" in camera.counters.last_error
+
+
+def test_a_zip_with_a_corrupt_deflate_stream_is_one_error():
+    good = _zip({"camera.xml": XML})
+    # keep the headers, spoil the compressed data (found by the fuzzer as zlib.error)
+    start = good.index(b"camera.xml") + len("camera.xml")
+    spoiled = (
+        good[:start] + bytes(b ^ 0x5A for b in good[start : start + 200]) + good[start + 200 :]
+    )
+    with pytest.raises(GenICamError, match="not a readable zip"):
+        unpack("camera.zip", spoiled)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass
 from xml.etree.ElementTree import ParseError
 
@@ -73,7 +74,7 @@ def _inflate(name: str, data: bytes) -> bytes:
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, OSError) as exc:
         raise GenICamError(f"{name}: not a readable zip ({exc})") from None
-    except (ValueError, EOFError, RuntimeError) as exc:  # zlib errors, encrypted members
+    except (ValueError, EOFError, RuntimeError, zlib.error) as exc:  # corrupt, encrypted
         raise GenICamError(f"{name}: not a readable zip ({exc})") from None
     if len(out) > MAX_INFLATED:
         raise GenICamError(f"{name}: inflates to more than {MAX_INFLATED} bytes")

@@ -23,8 +23,6 @@ SECONDS = int(os.environ.get("FUZZ_CI_SECONDS", "1"))
 UNFIXED: dict[str, str] = {
     "gocator_data": "drivers/gocator/protocol.py: a stream shifted by one byte is never "
     "resynchronised (corpus found-shifted-by-one-byte: nothing decoded in 8.5 MB)",
-    "genicam": "drivers/gige/genicam.py: a corrupt deflate stream in the zip escapes as "
-    "zlib.error (corpus found-corrupt-deflate)",
 }
 
 
