@@ -4,6 +4,7 @@ non-empty with the expected panels; the HTML is valid and self-contained."""
 
 from __future__ import annotations
 
+import itertools
 from html.parser import HTMLParser
 
 import pytest
@@ -99,7 +100,7 @@ def test_the_html_report_is_valid_and_self_contained(tmp_path):
     trace = _trace(robot=RobotConfig(home=HOME, seed=1, play=play), speeds=(2.0, 4.0))
     write_trace(trace, tmp_path / "t.csv")
     report = build(trace, "t.csv")
-    headings = [h for h, _, _ in report.sections]
+    headings = [s.heading for s in report.sections]
     assert headings[:2] == ["Trace diagnostics", "Nominal samples"]
     assert {"DOF step X", "Identification", "Residuals", "Hysteresis"} <= set(headings)
     step = dict(report.images)["step-X"]
@@ -109,7 +110,7 @@ def test_the_html_report_is_valid_and_self_contained(tmp_path):
     parser = _Strict()
     parser.feed(text)
     assert not parser.stack and not parser.external and parser.images == len(report.images)
-    assert "hysteresis</b> in dx" in text and "sample delay" in text
+    assert "hysteresis</b> in dx" in text and "Sample delay" in text
 
 
 def test_png_and_pdf_reports_are_written(tmp_path):
@@ -129,3 +130,148 @@ def test_vsd_plot_writes_one_figure_and_refuses_a_dof_without_a_step(tmp_path, c
     assert out.read_bytes().startswith(b"\x89PNG")
     assert main(["plot", str(tmp_path / "t.csv"), "step", "--dof", "Z"]) == 2
     assert "--dof must be one of X, Y" in capsys.readouterr().err
+
+
+# -- the PDF carries the HTML's content; figures with units and readable ticks ------------
+
+
+def _texts_of(fig) -> str:
+    return "\n".join(t.get_text() for t in fig.texts)
+
+
+def test_the_pdf_has_a_title_page_and_the_same_text_as_the_html(tmp_path):
+    from vsd.report.document import Items, Text
+    from vsd.report.pdf import pages
+
+    play = JointPlay([0.03] * 6, typical_joint_map())
+    trace = _trace(robot=RobotConfig(home=HOME, seed=1, play=play), dofs=("X", "Z"))
+    report = build(trace, "t.csv")
+    saved = []
+    pages(report, saved.append)
+    title = _texts_of(saved[0])
+    for key, value in report.facts:
+        assert key in title and value in title
+    everything = " ".join(" ".join(_texts_of(f).split()) for f in saved)
+    expected = []
+    for section in report.sections:
+        for block in section.blocks:
+            if isinstance(block, Text):
+                expected.append(block.text)
+            elif isinstance(block, Items):
+                expected += [f"{i.strong} {i.text}" for i in block.items]
+            else:
+                expected += [cell for row in block.rows for cell in row if cell]
+    compact = everything.replace(" ", "")
+    missing = [text for text in expected if text.replace(" ", "") not in compact]
+    assert not missing, missing
+    assert any("hysteresis" in text for text in expected)  # the findings are in it
+    figures_in_pdf = [f for f in saved if f in {fig for _, fig in report.images}]
+    assert len(figures_in_pdf) == len(report.images)
+    (pdf,) = write(report, tmp_path, "pdf")
+    assert pdf.read_bytes().startswith(b"%PDF")
+
+
+def _draw(fig):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig).draw()
+    return fig.canvas.get_renderer()
+
+
+def _tick_labels_overlap(fig) -> list:
+    renderer = _draw(fig)
+    clashes = []
+    for ax in fig.axes:
+        if not ax.get_visible():
+            continue
+        for axis in (ax.xaxis, ax.yaxis):
+            boxes = [
+                label.get_window_extent(renderer)
+                for label in axis.get_ticklabels()
+                if label.get_visible() and label.get_text()
+            ]
+            for a, b in itertools.pairwise(boxes):
+                if a.overlaps(b):
+                    clashes.append((ax.get_title(), axis.axis_name))
+    return clashes
+
+
+def test_figures_have_units_plain_ticks_that_do_not_overlap_and_matching_colours():
+    trace = _trace(dofs=("X", "A"), speeds=(3.0,))
+    trace.metadata.update({f"unit.{s}": "mm" for s in trace.signals})
+    report = build(trace, "t.csv")
+    images = dict(report.images)
+    for name, fig in images.items():
+        assert not _tick_labels_overlap(fig), name
+        _draw(fig)
+        for ax in fig.axes:
+            for axis in (ax.xaxis, ax.yaxis):
+                assert axis.get_major_formatter().get_offset() == "", (name, ax.get_title())
+    step = images["step-X"].axes[0]
+    assert step.get_xlabel() == "ΔX (mm)" and step.get_ylabel() == "value (mm)"
+    assert images["step-A"].axes[0].get_xlabel() == "ΔA (°)"
+    nominal = images["nominal"].axes[0]
+    assert nominal.get_xlabel() == "deviation (mm)" and nominal.get_ylabel() == "samples"
+    residual = images["residuals"].axes[0]
+    assert residual.get_xlabel() == "t (s)" and "(mm)" in residual.get_ylabel()
+    for ax in images["lambda"].axes:
+        ticks = ax.get_yticks()
+        if ax.get_ylabel() == "non-zero weights":
+            assert all(float(t).is_integer() for t in ticks), ticks
+    hysteresis = images["hysteresis"].axes[0]
+    assert hysteresis.get_xlabel() == "speed (mm/s)" and hysteresis.get_ylabel() == "h (mm)"
+    markers = {line.get_label(): line.get_color() for line in hysteresis.get_lines()}
+    legend = {
+        t.get_text(): h.get_color()
+        for t, h in zip(
+            hysteresis.get_legend().get_texts(), hysteresis.get_legend().legend_handles, strict=True
+        )
+    }
+    assert legend and all(markers[name] == colour for name, colour in legend.items())
+
+
+@pytest.mark.parametrize(("umask", "mode"), [(0o022, 0o644), (0o077, 0o600)])
+def test_report_files_get_the_umasks_mode(tmp_path, umask, mode):
+    import os
+
+    report = build(_trace(dofs=("X",)), "x.csv")
+    old = os.umask(umask)
+    try:
+        paths = write(report, tmp_path / "html", "html") + write(report, tmp_path / "png", "png")
+    finally:
+        os.umask(old)
+    assert {p.stat().st_mode & 0o777 for p in paths} == {mode}
+    assert not list(tmp_path.rglob(".*.tmp"))
+
+
+def test_a_stored_models_j_is_shown_with_the_quality_it_was_stored_with(tmp_path):
+    import numpy as np
+
+    from vsd.model_store import ModelStore
+
+    trace = _trace(dofs=("X", "Y"))
+    J = np.arange(len(trace.signals) * 2, dtype=float).reshape(-1, 2) / 10
+    store = ModelStore(tmp_path / "models")
+    version = store.save(
+        dofs=["X", "Y"],
+        signals=list(trace.signals),
+        J=J,
+        F=np.zeros((2, len(trace.signals))),
+        s0=trace.s0,
+        r0=trace.r0[:2],
+        noise=np.ones(len(trace.signals)),
+        quality={"method": "weighted", "cod": [0.99, 0.98], "cod_total": 0.97, "condition": 1.5},
+        trace="t.csv",
+        config_hash="x",
+    )
+    path = tmp_path / "models" / f"model-{version:06d}.json"
+    report = build(trace, "t.csv", path)
+    identification = next(s for s in report.sections if s.heading == "Identification")
+    assert any(
+        f"model version {version} (weighted)" in b.text
+        for b in identification.blocks
+        if hasattr(b, "text")
+    )
+    ((_, table),) = [(k, b) for k, b in enumerate(identification.blocks) if hasattr(b, "rows")]
+    assert table.rows[1] == (trace.signals[1], "0.2", "0.3")
+    assert ("model", f"{path} (version {version}, weighted)") in report.facts

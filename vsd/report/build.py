@@ -1,5 +1,6 @@
 """``vsd report``: one trace (and optionally a stored model) as a self-contained HTML file
-with embedded images, a folder of PNGs, or a PDF; with the diagnostics in words.
+with embedded images, a folder of PNGs (with an HTML page that shows them), or a PDF; with
+the diagnostics in words. HTML and PDF carry the same content (see vsd.report.document).
 
 Without a model the trace is identified here (lasso, p = 0.05, as ``vsd identify``); with
 one (a ``model-NNNNNN.json`` of the daemon's store) its J is shown and used.
@@ -10,129 +11,147 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
-from dataclasses import dataclass, field
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from vsd.hysteresis import compensate, determine
+from vsd.hysteresis import determine
+from vsd.hysteresis.determination import apply_compensation
 from vsd.identification.methods import identify
 from vsd.identification.problem import IdentificationError, IdentificationProblem
 from vsd.report import figures
 from vsd.report.diagnostics import diagnose
+from vsd.report.document import Item, Items, Report, Table, Text, block_html
+from vsd.report.inputs import model_matches, read_control_run, read_model
 from vsd.trace import Trace
-from vsd.trace_csv import atomic_write_text
 
 FORMATS = ("html", "png", "pdf")
+Progress = Callable[[str], None]
 
 
-@dataclass
-class Report:
-    title: str
-    sections: list = field(default_factory=list)  # (heading, [html paragraphs], [(name, fig)])
-
-    def add(self, heading: str, paragraphs=(), images=()) -> None:
-        self.sections.append((heading, list(paragraphs), list(images)))
-
-    @property
-    def images(self) -> list:
-        return [image for _, _, images in self.sections for image in images]
+def _quiet(_text: str) -> None:
+    pass
 
 
 def build(
-    trace: Trace, name: str, model_file: Path | None = None, controls: list | None = None
+    trace: Trace,
+    name: str,
+    model_file: Path | None = None,
+    controls: list | None = None,
+    progress: Progress = _quiet,
 ) -> Report:
+    """The report's content. Model and control files are read (and checked) first, so a
+    bad one is refused before any work is done."""
+    model = read_model(Path(model_file)) if model_file is not None else None
+    runs = [(Path(path), read_control_run(Path(path))) for path in controls or []]
     report = Report(f"vsd report — {name}")
-    findings = diagnose(trace)
-    report.add("Trace diagnostics", _findings_html(findings))
+    report.facts = [
+        ("trace", name),
+        ("date", time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())),
+        ("samples", f"{len(trace)} in {len(trace.steps)} steps; DOFs {', '.join(trace.dofs)}"),
+        ("signals", ", ".join(trace.signals)),
+        (
+            "model",
+            f"{model_file} (version {model.version}, {model.quality.get('method', '?')})"
+            if model is not None
+            else "none given: identified from the trace (lasso, COD drop 5 %)",
+        ),
+    ]
+    report.facts += [(key, value) for key, value in trace.metadata.items() if key == "cell"]
+
+    progress("diagnostics")
+    report.add("Trace diagnostics", [_findings(diagnose(trace))])
     flagged, table = _nominal(trace)
     if trace.has_nominal:
         report.add(
-            "Nominal samples",
-            [table],
-            [("nominal", figures.nominal_figure(trace, flagged))],
+            "Nominal samples", [table], [("nominal", figures.nominal_figure(trace, flagged))]
         )
-    result, problem, notes = _identification(trace, model_file)
+    else:
+        report.add("Nominal samples", [Text("No nominal step in this trace.")])
+
+    progress("identification")
+    result, problem, notes = _identification(trace, model, model_file)
+    progress("hysteresis")
     hysteresis = None
     try:
         hysteresis = determine([trace])
     except IdentificationError as exc:
         notes.append(f"no hysteresis analysis: {exc}")
+
+    progress("figures of the DOF steps")
     for dof in trace.trained_dofs:
         lines = _hysteresis_lines(hysteresis, dof) if hysteresis else None
         span = problem.linear_ranges(np.ones(problem.n, bool)).get(dof) if problem else None
         report.add(
-            f"DOF step {dof}",
-            [],
-            [(f"step-{dof}", figures.step_figure(trace, dof, span, lines))],
+            f"DOF step {dof}", [], [(f"step-{dof}", figures.step_figure(trace, dof, span, lines))]
         )
     if result is not None:
-        paragraphs = [
-            f"<p>{html.escape(result.method)}: COD "
-            + ", ".join(f"{d} {c:.4f}" for d, c in zip(result.dofs, result.cod, strict=True))
-            + f"; COD total {result.cod_total:.4f}; κ(J) {result.condition:.3g}.</p>"
-        ] + [f"<p>{html.escape(n)}</p>" for n in notes]
+        blocks = [Text(_quality(result)), _jacobian_table(result), *(Text(n) for n in notes)]
         images = [("jacobian", figures.jacobian_figure(result))]
         if result.method == "lasso" and problem is not None:
-            curves = _lambda_curves(problem)
+            progress("COD and sparsity against λ")
             chosen = (
                 dict(zip(result.dofs, result.lambdas, strict=True))
                 if result.lambdas is not None
                 else {}
             )
-            images.append(("lambda", figures.lambda_figure(curves, chosen)))
-        report.add("Identification", paragraphs, images)
-        residuals = _residuals(trace, result)
+            images.append(("lambda", figures.lambda_figure(_lambda_curves(problem), chosen)))
+        report.add("Identification", blocks, images)
+        residuals = _residuals(trace, result, hysteresis)
         if residuals is not None:
             report.add(
-                "Residuals", [], [("residuals", figures.residual_figure(result.dofs, *residuals))]
+                "Residuals",
+                [
+                    Text(
+                        "ΔR − ΔS J per DOF over the trace, as recorded and with the hysteresis "
+                        "compensated (only constant-speed samples are kept then)."
+                    )
+                ],
+                [("residuals", figures.residual_figure(result.dofs, *residuals))],
             )
     else:
-        report.add("Identification", [f"<p>{html.escape(n)}</p>" for n in notes])
+        report.add("Identification", [Text(n) for n in notes])
     if hysteresis is not None and hysteresis.entries:
-        delay = hysteresis.sample_delay
-        text = (
-            f"<p>sample delay Δt = {delay * 1e3:.1f} ms</p>"
-            if delay is not None
-            else (
-                "<p>one speed per DOF: the speed model (and the sample delay) needs a second speed "
-                "or the dual-speed trace.</p>"
-            )
-        )
-        report.add("Hysteresis", [text], [("hysteresis", figures.hysteresis_figure(hysteresis))])
-    for k, path in enumerate(controls or [], 1):
-        run = json.loads(Path(path).read_text())
+        units = {s: figures.signal_unit(trace, s) for s in trace.signals}
         report.add(
-            f"Control run {Path(path).name}",
-            [f"<p>{len(run['steps'])} steps; {html.escape(str(run.get('reason')))}</p>"],
+            "Hysteresis",
+            [Text(_delay_text(hysteresis)), _hysteresis_table(hysteresis)],
+            [("hysteresis", figures.hysteresis_figure(hysteresis, units))],
+        )
+    for k, (path, run) in enumerate(runs, 1):
+        outcome = "converged" if run.get("converged") else str(run.get("reason", "not converged"))
+        report.add(
+            f"Control run {path.name}",
+            [Text(f"{len(run['steps'])} steps; {outcome}.")],
             [(f"control-{k}", figures.control_figure(run))],
         )
     return report
 
 
-def _findings_html(findings) -> list[str]:
+def _findings(findings) -> Text | Items:
     if not findings:
-        return [
-            "<p>No irregularity found: no holes, steps, outliers, saturation, periodic "
-            "disturbance or hysteresis beyond the noise.</p>"
-        ]
-    items = "".join(
-        f"<li><b>{html.escape(f.kind)}</b> in {html.escape(f.signal)} (step {html.escape(f.dof)}): "
-        f"{html.escape(f.text)}. <i>{html.escape(f.advice)}</i></li>"
-        for f in findings
+        return Text(
+            "No irregularity found: no holes, steps, outliers, saturation, periodic "
+            "disturbance or hysteresis beyond the noise."
+        )
+    return Items(
+        f"{len(findings)} finding(s):",
+        tuple(Item(f.kind, f"in {f.signal} (step {f.dof}): {f.text}.", f.advice) for f in findings),
     )
-    return [f"<p>{len(findings)} finding(s):</p><ul>{items}</ul>"]
 
 
 def _nominal(trace: Trace):
     if not trace.has_nominal:
-        return set(), "<p>No nominal step in this trace.</p>"
+        return set(), None
     stats = trace.nominal_statistics()
     sigmas = np.array([s.sigma for s in stats], float)
     typical = float(np.nanmedian(sigmas)) if np.any(np.isfinite(sigmas)) else np.nan
-    flagged = set()
-    rows = []
+    flagged, rows = set(), []
     for s in stats:
         notes = []
         if s.missing > 0.05 * max(1, s.count + s.missing):
@@ -141,50 +160,84 @@ def _nominal(trace: Trace):
             notes.append(f"σ {s.sigma / typical:.0f}× the others'")
         if notes:
             flagged.add(s.name)
+        unit = figures.signal_unit(trace, s.name)
         rows.append(
-            f"<tr><td>{html.escape(s.name)}</td><td>{s.count}</td><td>{s.mean:.4f}</td>"
-            f"<td>{s.sigma:.3g}</td><td>{html.escape('; '.join(notes))}</td></tr>"
+            (s.name, unit or "—", str(s.count), f"{s.mean:.4f}", f"{s.sigma:.3g}", "; ".join(notes))
         )
-    table = (
-        "<table><tr><th>signal</th><th>samples</th><th>mean</th><th>σ</th><th>check</th></tr>"
-        + "".join(rows)
-        + "</table>"
+    return flagged, Table(("signal", "unit", "samples", "mean", "σ", "check"), tuple(rows))
+
+
+def _quality(result) -> str:
+    cods = ", ".join(f"{d} {c:.4f}" for d, c in zip(result.dofs, result.cod, strict=True))
+    return (
+        f"{result.method}: COD {cods}; COD total {result.cod_total:.4f}; "
+        f"κ(J) {result.condition:.3g}."
     )
-    return flagged, table
 
 
-def _identification(trace: Trace, model_file: Path | None):
-    notes = []
+def _jacobian_table(result) -> Table:
+    rows = tuple(
+        (signal, *(f"{v:.4g}" for v in result.J[j])) for j, signal in enumerate(result.signals)
+    )
+    return Table(("J", *result.dofs), rows)
+
+
+def _identification(trace: Trace, model, model_file):
+    """(result, problem, notes): the stored model's J when one is given and fits the
+    trace's DOFs and signals, else the trace identified here."""
     try:
         problem = IdentificationProblem.from_trace(trace)
     except IdentificationError as exc:
-        return None, None, [f"cannot identify: {exc}"]
-    if model_file is not None:
-        body = json.loads(Path(model_file).read_text())["model"]
-        result = identify(problem, "lasso")
-        J = np.asarray(body["J"], float)
-        if J.shape == result.J.shape:
-            result = _with_J(result, problem, J, f"model v{body['version']}")
-            notes.append(f"J of model version {body['version']} ({body['quality'].get('method')})")
-        else:
-            notes.append("the model does not fit this trace's signals and DOFs: identified anew")
-        return result, problem, notes
+        problem, notes = None, [f"cannot identify the trace: {exc}"]
+    else:
+        notes = []
+    if model is not None:
+        if model_matches(model, trace.dofs, trace.signals):
+            method = model.quality.get("method", "?")
+            notes.append(
+                f"J of model version {model.version} ({method}); COD and κ as stored with it"
+            )
+            return _ModelView.of(model), problem, notes
+        notes.append(
+            f"the model {model_file} (DOFs {', '.join(model.dofs)}; signals "
+            f"{', '.join(model.signals)}) does not fit this trace's DOFs and signals: the "
+            "trace is identified anew"
+        )
+    if problem is None:
+        return None, None, notes
     try:
         return identify(problem, "lasso"), problem, notes
     except IdentificationError as exc:
-        return None, problem, [f"cannot identify: {exc}"]
+        return None, problem, [*notes, f"cannot identify the trace: {exc}"]
 
 
-def _with_J(result, problem, J, method):
-    """The same problem's quality figures for another J."""
-    from dataclasses import replace
+@dataclass(frozen=True)
+class _ModelView:
+    """A stored model in the place of an identification result: its J and the quality
+    figures it was stored with."""
 
-    rows = np.all(np.isfinite(problem.dS), axis=1)
-    residual = problem.dR[rows] - np.nan_to_num(problem.dS[rows]) @ J
-    centred = problem.dR[rows] - problem.dR[rows].mean(axis=0)
-    return replace(
-        result, J=J, method=method, rss=(residual**2).sum(axis=0), tss=(centred**2).sum(axis=0)
-    )
+    method: str
+    dofs: list
+    signals: list
+    J: np.ndarray
+    cod: np.ndarray
+    cod_total: float
+    condition: float
+    lambdas: None = None
+
+    @classmethod
+    def of(cls, model) -> _ModelView:
+        q = model.quality
+        cod = np.asarray(q.get("cod", [np.nan] * len(model.dofs)), float)
+        return cls(
+            f"model v{model.version}",
+            list(model.dofs),
+            list(model.signals),
+            np.asarray(model.J, float),
+            cod,
+            float(q.get("cod_total", np.nan)),
+            float(q.get("condition", np.nan)),
+        )
 
 
 def _lambda_curves(problem) -> dict:
@@ -202,26 +255,26 @@ def _lambda_curves(problem) -> dict:
     return curves
 
 
-def _residuals(trace: Trace, result):
-    """ΔR − ΔS J per DOF, as recorded and after hysteresis compensation."""
+def _residuals(trace: Trace, result, hysteresis):
+    """(t, ΔR − ΔS J) per DOF, as recorded and after hysteresis compensation."""
     raw = _residual(trace, result)
-    try:
-        compensated = _residual(compensate(trace)[0], result)
-    except IdentificationError:
-        compensated = None
     if raw is None:
         return None
+    compensated = None
+    if hysteresis is not None and hysteresis.entries:
+        compensated = _residual(apply_compensation(trace, hysteresis), result)
     return raw, compensated
 
 
 def _residual(trace: Trace, result):
     columns = [trace.dofs.index(d) for d in result.dofs]
-    dR, dS = trace.deviations()
+    rows = trace.training_rows()
+    dR, dS = trace.deviations(rows)
     signals = [trace.signals.index(s) for s in result.signals]
     ok = np.all(np.isfinite(dS[:, signals]), axis=1)
     if not ok.any():
         return None
-    return dR[ok][:, columns] - dS[ok][:, signals] @ result.J
+    return trace.t[rows][ok], dR[ok][:, columns] - dS[ok][:, signals] @ result.J
 
 
 def _hysteresis_lines(result, dof) -> dict | None:
@@ -232,33 +285,70 @@ def _hysteresis_lines(result, dof) -> dict | None:
     return {s: (e.slope[j], e.h_f[j], e.h_b[j]) for j, s in enumerate(result.signals)}
 
 
+def _delay_text(hysteresis) -> str:
+    delay = hysteresis.sample_delay
+    if delay is not None:
+        return (
+            f"Sample delay Δt = {delay * 1e3:.1f} ms (negative: the sensor data is older than "
+            "the robot position)."
+        )
+    return (
+        "One speed per DOF: the speed model (and the sample delay) needs a second speed or "
+        "the dual-speed trace."
+    )
+
+
+def _hysteresis_table(hysteresis) -> Table:
+    rows = []
+    for e in hysteresis.entries:
+        rows.append((e.dof, f"{e.speed:.3g}", *(f"{v:.3g}" for v in e.h_s)))
+    return Table(("DOF", "speed", *hysteresis.signals), tuple(rows))
+
+
 # -- writing --------------------------------------------------------------------------------
 
 
-def write(report: Report, out: Path, fmt: str) -> list[Path]:
+def write(report: Report, out: Path, fmt: str, progress: Progress = _quiet) -> list[Path]:
+    """The report's files; each written whole (temp file, rename) with the umask's mode."""
     if fmt not in FORMATS:
         raise ValueError(f"format is one of {', '.join(FORMATS)}, not {fmt!r}")
     out.mkdir(parents=True, exist_ok=True)
+    progress(f"writing {fmt}")
     if fmt == "png":
         paths = []
         for name, fig in report.images:
             path = out / f"{name}.png"
-            fig.savefig(path, dpi=110)
+            _write(path, lambda handle, fig=fig: fig.savefig(handle, format="png", dpi=110))
             paths.append(path)
         text = out / "report.html"
-        atomic_write_text(text, _html(report, inline=False))
+        _write(text, lambda handle: handle.write(_html(report, inline=False).encode()))
         return [*paths, text]
     if fmt == "pdf":
-        from matplotlib.backends.backend_pdf import PdfPages
+        from vsd.report.pdf import write_pdf
 
         path = out / "report.pdf"
-        with PdfPages(path) as pdf:
-            for _, fig in report.images:
-                pdf.savefig(fig)
+        _write(path, lambda handle: write_pdf(report, handle))
         return [path]
     path = out / "report.html"
-    atomic_write_text(path, _html(report, inline=True))
+    _write(path, lambda handle: handle.write(_html(report, inline=True).encode()))
     return [path]
+
+
+def _write(path: Path, fill: Callable) -> None:
+    """Write through ``fill(handle)`` into a temp file beside ``path``, then rename: a
+    reader never sees half a file. The file gets the mode any new file would (0666 less
+    the umask), not mkstemp's 0600: a report is for others to read."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+        with os.fdopen(fd, "wb") as handle:
+            fill(handle)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _png(fig) -> str:
@@ -277,11 +367,16 @@ def _html(report: Report, inline: bool) -> str:
         "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%}</style>",
         "</head><body>",
         f"<h1>{html.escape(report.title)}</h1>",
+        "<table>"
+        + "".join(
+            f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in report.facts
+        )
+        + "</table>",
     ]
-    for heading, paragraphs, images in report.sections:
-        parts.append(f"<h2>{html.escape(heading)}</h2>")
-        parts.extend(paragraphs)
-        for name, fig in images:
+    for section in report.sections:
+        parts.append(f"<h2>{html.escape(section.heading)}</h2>")
+        parts.extend(block_html(block) for block in section.blocks)
+        for name, fig in section.images:
             source = f"data:image/png;base64,{_png(fig)}" if inline else f"{name}.png"
             parts.append(f'<p><img alt="{html.escape(name)}" src="{source}"></p>')
     parts.append("</body></html>")
