@@ -26,11 +26,12 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	@# the typed configuration strictly (pydantic's mypy plugin; pyproject's [tool.mypy])
+	$(BIN)/mypy --strict vsd/config
 
-## bench: identification and hysteresis benchmarks with figures and ratios against baselines
+## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up)
 bench: $(STAMP)
-	$(BIN)/python -m benchmarks.bench_identification
-	$(BIN)/python -m benchmarks.bench_hysteresis
+	$(BIN)/python -m benchmarks.table
 
 ## fuzz: every fuzz target for FUZZ_SECONDS each (default 300), one after the other;
 ## new inputs and crashes in $(FUZZ_WORK)/<target>/; FUZZ_TARGETS picks some (docs/fuzzing.md)

@@ -10,6 +10,7 @@ verdict; ``vsd config-schema`` prints its JSON Schema (shipped as etc/cell.schem
 from __future__ import annotations
 
 import ipaddress
+from typing import Any
 
 from vsd.config.combination import parse_combination
 from vsd.config.errors import ConfigError
@@ -45,7 +46,7 @@ def is_ipv4(text: str) -> bool:
     return True
 
 
-def json_schema() -> dict:
+def json_schema() -> dict[str, Any]:
     """The JSON Schema of a cell file (what an editor checks while it is typed)."""
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",

@@ -35,14 +35,15 @@ def _signals(config: CellConfig) -> list[Problem]:
     for name, signal in config.signals.items():
         path = ("signals", name)
         sensor = config.sensors.get(signal.sensor)
+        suited: list[str] = list(FOR_KIND[sensor.kind]) if sensor else []  # type: ignore[call-overload]
         if sensor is None:
             out.append(((*path, "sensor"), f"{signal.sensor!r} is not a configured sensor"))
-        elif signal.evaluation in EVALUATIONS and signal.evaluation not in FOR_KIND[sensor.kind]:
+        elif signal.evaluation in EVALUATIONS and signal.evaluation not in suited:
             out.append(
                 (
                     (*path, "evaluation"),
                     f"{signal.evaluation!r} does not fit a {sensor.kind} sensor; "
-                    f"use one of {', '.join(FOR_KIND[sensor.kind])}",
+                    f"use one of {', '.join(suited)}",
                 )
             )
         try:

@@ -48,7 +48,7 @@ def _unwrap(annotation: Any) -> Any:
             return annotation
 
 
-def _walk(root: type[BaseModel], loc: tuple) -> tuple[KeyPath, type[BaseModel] | None]:
+def _walk(root: type[BaseModel], loc: tuple[Any, ...]) -> tuple[KeyPath, type[BaseModel] | None]:
     """The key path as written in the file (without pydantic's union tags and ``[key]``
     markers) and the model class the location ends in (for the allowed keys)."""
     path: list[str | int] = []

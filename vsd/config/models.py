@@ -42,8 +42,12 @@ def _as_tuple(value: Any) -> Any:
     return tuple(value) if isinstance(value, list) else value
 
 
-def Tuple(item: Any) -> Any:
-    return Annotated[tuple[item, ...], BeforeValidator(_as_tuple)]
+_FROZEN = BeforeValidator(_as_tuple)
+Names = Annotated[tuple[str, ...], _FROZEN]
+Dofs = Annotated[tuple[Dof, ...], _FROZEN]
+Numbers = Annotated[tuple[float, ...], _FROZEN]
+Positives = Annotated[tuple[Positive, ...], _FROZEN]
+CYCLES = (0.004, 0.012)  # s: IPO_FAST, IPO (floats cannot be a Literal)
 
 
 def _ipv4(value: str | None) -> str | None:
@@ -70,7 +74,9 @@ class RsiLinkConfig(Section):
     host: str = Field("0.0.0.0", description="the address the link binds to")
     port: Port = 49152
     robot_address: str = Field(description="only this address is answered")
-    cycle: Literal[0.004, 0.012] = Field(0.012, description="s: IPO_FAST 0.004, IPO 0.012")
+    cycle: float = Field(
+        0.012, description="s: IPO_FAST 0.004, IPO 0.012", json_schema_extra={"enum": list(CYCLES)}
+    )
     sentype: str = Field("ImFree", description="SENTYPE of the robot's RSI configuration")
     mode: Literal["relative", "absolute"] = "relative"
     element: Literal["RKorr", "AK", "AKorr"] = "RKorr"
@@ -88,6 +94,13 @@ class RsiLinkConfig(Section):
     exit_movecorr: bool = Field(True, description="send <Stop>1</Stop> once a job ends")
 
     _addresses = field_validator("host", "robot_address", "pc_address")(_ipv4)
+
+    @field_validator("cycle")
+    @classmethod
+    def _cycle(cls, value: float) -> float:
+        if value not in CYCLES:
+            raise ValueError(f"{value!r} is not one of 0.004, 0.012 (IPO_FAST, IPO)")
+        return value
 
     @field_validator("job_input")
     @classmethod
@@ -185,7 +198,7 @@ class SignalConfig(Section):
     delay: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
         0.0, description="s between the robot pose and this signal's data (vsd hysteresis)"
     )
-    expect: Tuple(float) | None = Field(
+    expect: Numbers | None = Field(
         None, description="[low, high]: the range expected at the nominal pose (sensor-test)"
     )
 
@@ -206,8 +219,8 @@ class TrainingConfig(Section):
     range: dict[Dof, Positive] = Field(
         {}, description="half range per DOF (mm, degrees); default 2 mm, 1°"
     )
-    speeds: Tuple(Positive) = Field((1.0,), min_length=1, description="one pass per speed")
-    dual_speed: Tuple(Positive) | None = Field(
+    speeds: Positives = Field((1.0,), min_length=1, description="one pass per speed")
+    dual_speed: Positives | None = Field(
         None, description="[positive-half speed, negative-half speed] (thesis 6.3.3)"
     )
     cycles: Annotated[int, Field(ge=1)] = 1
@@ -231,16 +244,16 @@ class IdentificationConfig(Section):
     method: Literal["feature", "weighted", "direct", "ridge", "lasso"] = "lasso"
     cod_drop: Annotated[float, Field(ge=0.0, le=0.9)] = 0.05
     compensate_hysteresis: bool = True
-    disable_signals: Tuple(str) = Field((), description="control signals left out for all DOFs")
-    disable: Tuple(str) = Field(
+    disable_signals: Names = Field((), description="control signals left out for all DOFs")
+    disable: Names = Field(
         (), description="signal:DOF pairs left out (direct, ridge, lasso only), e.g. edge:Y"
     )
-    disable_dofs: Tuple(Dof) = Field((), description="trained DOFs whose column of J is zero")
+    disable_dofs: Dofs = Field((), description="trained DOFs whose column of J is zero")
     min_cod: Annotated[float, Field(ge=0.0, le=1.0)] = 0.95
     max_condition: Annotated[float, Field(ge=1.0)] = 100.0
 
     def pairs(self) -> list[tuple[str, str]]:
-        return [tuple(p.rsplit(":", 1)) for p in self.disable]  # type: ignore[misc]
+        return [(p.rpartition(":")[0], p.rpartition(":")[2]) for p in self.disable]
 
 
 class ControlConfig(Section):
@@ -270,12 +283,12 @@ class ControlConfig(Section):
 
 
 class DofsConfig(Section):
-    train: Tuple(Dof) = Field(min_length=1, description="the DOFs trained")
-    control: Tuple(Dof) | None = Field(None, min_length=1, description="default: train")
+    train: Dofs = Field(min_length=1, description="the DOFs trained")
+    control: Dofs | None = Field(None, min_length=1, description="default: train")
 
     @property
     def controlled(self) -> tuple[str, ...]:
-        return self.control or self.train
+        return tuple(self.control or self.train)
 
 
 class StorageConfig(Section):

@@ -9,6 +9,7 @@ YAML 1.1's sexagesimal numbers (``1:30`` read as 90).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,7 @@ class SourceError(ValueError):
         super().__init__(f"{line}: {text}")
 
 
-class _Loader(yaml.SafeLoader):
+class _Loader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML has no types here
     """PyYAML's safe loader with the bounds above checked while the nodes are composed."""
 
     def __init__(self, text: str):
@@ -79,7 +80,7 @@ class _Loader(yaml.SafeLoader):
                 "all its anchor holds); write the values out, or use fewer aliases",
             )
 
-    def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict:
+    def construct_mapping(self, node: MappingNode, deep: bool = False) -> dict[Any, Any]:
         if isinstance(node, MappingNode):
             seen: dict[Any, int] = {}
             for key_node, _ in node.value:
@@ -101,7 +102,8 @@ class _Loader(yaml.SafeLoader):
                         key_node.start_mark,
                     )
                 seen[key] = key_node.start_mark.line + 1
-        return super().construct_mapping(node, deep=deep)
+        out: dict[Any, Any] = super().construct_mapping(node, deep=deep)
+        return out
 
 
 def _children(node: Node) -> list[Node]:
@@ -112,10 +114,10 @@ def _children(node: Node) -> list[Node]:
     return []
 
 
-def _no_sexagesimal(kind: str):
+def _no_sexagesimal(kind: str) -> Callable[[SafeConstructor, ScalarNode], Any]:
     base = getattr(SafeConstructor, f"construct_yaml_{kind}")
 
-    def construct(self, node: ScalarNode):
+    def construct(self: SafeConstructor, node: ScalarNode) -> Any:
         if ":" in str(node.value):
             raise ConstructorError(
                 None,
