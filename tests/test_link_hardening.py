@@ -18,7 +18,7 @@ from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
 from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.safety import CorrectionGuard
-from drivers.kuka_rsi.server import LAYOUT, LinkConfig, _Loop
+from drivers.kuka_rsi.server import LAYOUT, STATE_FIELDS, LinkConfig, _Loop, serve
 from drivers.kuka_rsi.shared import SharedArea
 from drivers.kuka_rsi.telegram import (
     TelegramError,
@@ -396,3 +396,68 @@ def test_nan_in_the_daemons_command_block_does_not_end_the_link_loop():
         assert b'X="0.0000"' in reply.data  # the NaN target was ignored: holding still
     finally:
         area.close()
+
+
+class _RefusingSocket(socket.socket):
+    """A real UDP socket whose first ``refusals`` sends fail as a full buffer would."""
+
+    refusals = 3
+
+    def sendto(self, data, address):
+        if self.refusals > 0:
+            self.refusals -= 1
+            raise OSError(105, "No buffer space available")
+        return super().sendto(data, address)
+
+
+def test_a_reply_that_cannot_be_sent_is_counted_and_the_link_goes_on():
+    area = SharedArea(LAYOUT)
+    sock = _RefusingSocket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    robot.settimeout(0.2)
+    config = LinkConfig(port=0, realtime_priority=None)
+    serving = threading.Thread(target=serve, args=(config, area, sock, False))
+    serving.start()
+    try:
+        answered = []
+        for ipoc in range(1, 40):
+            robot.sendto(_job_telegram(ipoc, 0), sock.getsockname())
+            with contextlib.suppress(TimeoutError):
+                answered.append(robot.recv(65536))
+            if len(answered) >= 3:
+                break
+        assert len(answered) >= 3  # the link went on answering after the failed sends
+        errors = area["state"].read()[STATE_FIELDS.index("socket_errors")]
+        assert errors == 3
+    finally:
+        area["command"].write([0.0] * 8 + [1.0])  # shutdown
+        serving.join(5)
+        robot.close()
+        sock.close()
+        area.close()
+
+
+def test_the_watchdog_sees_a_silent_robot_while_another_sender_floods_the_port():
+    config = EndpointConfig(cycle=0.004, watchdog_cycles=5)
+    with RsiLink(LinkConfig(port=0, host="127.0.0.1", endpoint=config)).start() as link:
+        robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        robot.settimeout(1)
+        try:
+            for ipoc in range(1, 6):  # the robot's session, then it falls silent
+                robot.sendto(_job_telegram(ipoc, 0), ("127.0.0.1", link.port))
+                robot.recv(65536)
+            stop, sent, answers = threading.Event(), [], []
+            attacker = threading.Thread(target=_attack, args=(link.port, stop, sent, answers))
+            attacker.start()
+            try:
+                deadline = time.monotonic() + 10
+                while link.state().link != "lost":
+                    assert time.monotonic() < deadline, "the flood hid the robot's silence"
+                    time.sleep(0.01)
+            finally:
+                stop.set()
+                attacker.join()
+            assert answers == [] and link.state().counters["links_lost"] == 1
+        finally:
+            robot.close()

@@ -40,6 +40,7 @@ STATE_FIELDS = (
     "foreign_datagrams",
     "framing_errors",
     "ipoc_jumps",
+    "socket_errors",  # send/receive/accept failures the loop went on after
     "latency_count",
     "latency_max_us",
     "realtime",
@@ -86,7 +87,7 @@ class _Loop:
         self.arrival = area.raw("arrival")
         self.latency_count = 0
         self.latency_max = 0.0
-        self.refused = self.foreign = self.framing_errors = 0
+        self.refused = self.foreign = self.framing_errors = self.socket_errors = 0
         self._target_time = 0.0
         self._stops = 0
         self.shutdown = False
@@ -150,6 +151,7 @@ class _Loop:
             self.foreign + c.foreign,
             self.framing_errors,
             c.ipoc_jumps,
+            self.socket_errors,
             self.latency_count,
             self.latency_max,
             1.0 if self.realtime else 0.0,
@@ -219,17 +221,25 @@ def _serve_udp(loop: _Loop, sock: socket.socket) -> None:
             data, peer = sock.recvfrom(65536)
         except TimeoutError:
             data = None
+        except OSError:  # e.g. an ICMP error reported on the socket: go on, not spinning
+            loop.socket_errors += 1
+            data = None
+            time.sleep(cycle / 4)
         received = time.monotonic()
         if data is not None and peer[0] != robot:
             loop.foreign += 1
         elif data is not None:
             reply = loop.answer(data, received, peer)  # the endpoint's session lock
             if reply.data is not None:
-                sock.sendto(reply.data, peer)
+                try:
+                    sock.sendto(reply.data, peer)
+                except OSError:  # no buffer, a firewall: this reply is lost, not the link
+                    loop.socket_errors += 1
             if not reply.foreign:
-                loop.sent(received)
+                loop.sent(received)  # commands read, state published: no idle look due
+                next_idle = received + cycle
         # the watchdog, the daemon's commands and the published state also while a flood
-        # of datagrams never lets the receive time out
+        # of foreign datagrams never lets the receive time out
         if data is None or received >= next_idle:
             loop.idle()
             next_idle = received + cycle
@@ -248,7 +258,11 @@ def _serve_tcp(loop: _Loop, listener: socket.socket) -> None:
                 loop.idle()
                 continue
             if listener in readable:
-                newcomer, peer = listener.accept()
+                try:
+                    newcomer, peer = listener.accept()
+                except OSError:  # aborted before we took it, out of descriptors
+                    loop.socket_errors += 1
+                    continue
                 if conn is None and peer[0] == robot:
                     conn, framer = newcomer, TelegramFramer()
                     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
