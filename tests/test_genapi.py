@@ -129,7 +129,7 @@ def test_a_port_failure_is_one_genicam_error_with_the_transport_message():
     f = Features((DATA / "formulas.xml").read_text(), broken, memory.write)
     with pytest.raises(GenICamError, match="READMEM 0x100: invalid address"):
         f.get("Width")
-    with pytest.raises(GenICamError, match="cannot load"):
+    with pytest.raises(GenICamError, match="does not parse"):
         Features("<Reg", memory.read, memory.write)
 
 

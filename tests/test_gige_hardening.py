@@ -8,7 +8,10 @@ import asyncio
 import contextlib
 import io
 import socket
+import subprocess
+import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -57,6 +60,7 @@ def test_genicam_downloads_that_are_not_a_file_are_one_error(name, data, message
     [
         ("<Reg", "does not parse"),
         ('<?xml version="1.0"?><!DOCTYPE r [<!ELEMENT r ANY>]><r/>', "does not parse"),
+        ('<?xml version="1.0" encoding="utf-8p"?><r/>', "unknown encoding"),
         (
             '<?xml version="1.0"?><!DOCTYPE r [<!ENTITY a "aaaa">]><r>&a;</r>',
             "does not parse",
@@ -189,3 +193,30 @@ def test_a_zip_with_a_corrupt_deflate_stream_is_one_error():
     )
     with pytest.raises(GenICamError, match="not a readable zip"):
         unpack("camera.zip", spoiled)
+
+
+CRASHES_GENAPI = """
+import sys
+from drivers.gige.genapi import Features
+from drivers.gige.genicam import GenICamError
+from simulators.gige_camera import XML
+# a register as the port of another register: GenApi 1.6 segfaults on connect
+xml = XML.decode().replace("<pPort>Device</pPort>", "<pPort>GainRawReg</pPort>", 1)
+try:
+    Features(xml, lambda a, n: bytes(n), lambda a, d: None)
+except GenICamError as exc:
+    print(exc)
+"""
+
+
+def test_a_genicam_file_that_would_crash_genapi_is_refused_before_it_gets_there():
+    # in a child process: should the check regress, the crash must not take pytest along
+    done = subprocess.run(
+        [sys.executable, "-c", CRASHES_GENAPI],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    assert done.returncode == 0, f"exit {done.returncode}: {done.stderr[-400:]}"
+    assert "pPort names 'GainRawReg', a IntReg, not a port" in done.stdout

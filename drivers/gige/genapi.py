@@ -22,6 +22,7 @@ import re
 import struct
 from collections.abc import Callable
 
+from drivers.gige.genapi_check import check
 from drivers.gige.genicam import GenICamError
 
 try:
@@ -75,6 +76,7 @@ class Features:
     def __init__(self, xml: str, read: ReadFn, write: WriteFn, port_name: str = "Device"):
         if genapi is None:
             raise GenICamError("the genicam package (EMVA GenApi) is not installed")
+        check(xml)  # what GenApi would crash on
         self._map = genapi.NodeMap()
         try:
             self._map.load_xml_from_string(xml)

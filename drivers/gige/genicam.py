@@ -93,12 +93,17 @@ def number(text: str | None, where: str, default: int | None = None) -> int:
         raise GenICamError(f"{where}: {text[:40]!r} is not an integer") from None
 
 
+def parse_xml(xml: str | bytes):
+    """The root element of a GenICam file, parsed without DTDs or entities."""
+    try:
+        return fromstring(xml.encode() if isinstance(xml, str) else xml, forbid_dtd=True)
+    except (ParseError, DefusedXmlException, ValueError, LookupError) as exc:
+        raise GenICamError(f"the camera's GenICam XML does not parse: {exc}") from None
+
+
 class GenICam:
     def __init__(self, xml: str):
-        try:
-            root = fromstring(xml.encode() if isinstance(xml, str) else xml, forbid_dtd=True)
-        except (ParseError, DefusedXmlException, ValueError) as exc:
-            raise GenICamError(f"the camera's GenICam XML does not parse: {exc}") from None
+        root = parse_xml(xml)
         self._nodes = {}
         for element in root.iter():
             name = element.get("Name")
