@@ -97,6 +97,7 @@ def test_a_killed_link_process_is_restarted_on_its_port_and_a_running_job_fails_
         _until(lambda: robot.state().counters["replies"] >= 1, 5, "no replies counted")
         metrics = {f.name: f for f in DaemonCollector(SimpleNamespace(robot=robot))._link()}
         assert metrics["vsd_rsi_link_restarts"].samples[0].value == 1
+        assert metrics["vsd_rsi_socket_errors"].samples[0].value == 0
     finally:
         peer.close()
         robot.close()

@@ -152,7 +152,8 @@ class DaemonCollector:
                 ("missed_cycles", "RSI cycles without a telegram (IPOC gaps)"),
                 ("links_lost", "RSI links lost (watchdog)"),
                 ("refused_connections", "RSI connections refused (TCP)"),
-                ("foreign_datagrams", "RSI datagrams from other addresses"),
+                ("foreign_datagrams", "RSI datagrams from other senders than the robot's"),
+                ("socket_errors", "RSI socket send, receive or accept failures"),
                 ("framing_errors", "RSI TCP streams that did not frame"),
                 ("ipoc_jumps", "RSI IPOC jumps"),
             ):
