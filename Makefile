@@ -8,12 +8,17 @@ STAMP   = $(VENV)/.installed
 .PHONY: demo test lint bench fuzz clean
 
 $(STAMP): pyproject.toml
+	@echo "== setting up $(VENV) (the first time takes a minute or so)"
 	$(PYTHON) -m venv $(VENV)
+	@echo "== upgrading pip"
 	$(BIN)/pip install --quiet --upgrade pip
+	@echo "== installing vsd with its test and report extras (numpy, scipy, matplotlib ...)"
 	$(BIN)/pip install --quiet -e '.[test,report]'
 	@# an independent RSI robot emulator to test against; its test is skipped without it
+	@echo "== installing the rsipi robot emulator (optional)"
 	$(BIN)/pip install --quiet 'rsipi==0.3.0' || echo "rsipi could not be installed"
 	touch $(STAMP)
+	@echo "== $(VENV) is ready"
 
 ## demo: the main job on the built-in simulated cell (train, identify, correct)
 demo: $(STAMP)

@@ -111,9 +111,11 @@ class GroundTruth:
 
 
 def record_training(
-    cell: Cell, signals: list[Signal], plan: TrainingPlan
+    cell: Cell, signals: list[Signal], plan: TrainingPlan, progress=None
 ) -> tuple[Trace, GroundTruth]:
-    """Run the plan on the cell (its clock must be a manual one) and record the trace."""
+    """Run the plan on the cell (its clock must be a manual one) and record the trace;
+    ``progress(text)`` hears of each stage."""
+    say = progress or (lambda _text: None)
     robot = cell.robot
     max_delay = max(cell.sensor(s.sensor).delay for s in signals)
     if max_delay + CHUNK + robot.config.cycle >= robot.config.history:
@@ -125,8 +127,10 @@ def record_training(
     recorder = _Recorder(cell, signals, columns)
 
     recorder.standstill(None, plan.settle + max_delay)  # until every sensor has sampled
+    say("nominal standstill")
     recorder.standstill(NOMINAL, plan.nominal_time)
-    for dof in plan.dofs:
+    for number, dof in enumerate(plan.dofs, 1):
+        say(f"DOF {dof} ({number} of {len(plan.dofs)})")
         axis = DOF_NAMES.index(dof)
         for legs in plan.moves(dof):
             recorder.standstill(None, plan.settle)
@@ -140,9 +144,19 @@ def record_training(
         list(plan.dofs),
         [s.name for s in signals],
         recorder.blocks,
-        metadata={"cell": "simulated", "source": "simulators.trace"},
+        metadata={
+            "cell": "simulated",
+            "source": "simulators.trace",
+            **{f"unit.{s.name}": _unit(s) for s in signals},
+        },
     )
+    say("ground truth")
     return trace, ground_truth(cell, signals, plan, trace)
+
+
+def _unit(signal: Signal) -> str:
+    """Camera positions are pixels unless scaled (mm per pixel); the rest are mm."""
+    return "px" if signal.evaluation.startswith("hole_") and signal.scale == 1.0 else "mm"
 
 
 class _Recorder:
@@ -291,6 +305,13 @@ def ground_truth(
 # command line ---------------------------------------------------------------------------
 
 
+def _stage_printer():
+    """A line per stage on a terminal (stderr); nothing when stderr is not one."""
+    if not sys.stderr.isatty():
+        return None
+    return lambda text: print(f"simulators.trace: {text} …", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     from simulators.physics.example import example_cell, example_signals
     from simulators.physics.play import JointPlay, typical_joint_map
@@ -369,7 +390,8 @@ def main(argv: list[str] | None = None) -> int:
         for sensor in cell.sensors.values():
             if sensor.kind == "distance":
                 sensor.outlier_rate = args.outliers
-        trace, truth = record_training(cell, example_signals(not args.no_camera), plan)
+        signals = example_signals(not args.no_camera)
+        trace, truth = record_training(cell, signals, plan, _stage_printer())
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

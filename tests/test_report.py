@@ -275,3 +275,45 @@ def test_a_stored_models_j_is_shown_with_the_quality_it_was_stored_with(tmp_path
     ((_, table),) = [(k, b) for k, b in enumerate(identification.blocks) if hasattr(b, "rows")]
     assert table.rows[1] == (trace.signals[1], "0.2", "0.3")
     assert ("model", f"{path} (version {version}, weighted)") in report.facts
+
+
+def _on_a_terminal(args: list[str], cwd) -> tuple[int, str, str]:
+    """Run with stderr on a pseudo-terminal (as a person runs it); stdout a pipe."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    master, slave = pty.openpty()
+    process = subprocess.Popen(
+        [sys.executable, *args], stdout=subprocess.PIPE, stderr=slave, cwd=cwd
+    )
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the child closed its end
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(master)
+    out = process.stdout.read().decode()
+    process.stdout.close()
+    return process.wait(), out, b"".join(chunks).decode(errors="replace")
+
+
+def test_vsd_report_shows_its_stages_on_a_terminal_only(tmp_path):
+    import subprocess
+    import sys
+
+    trace = tmp_path / "t.csv"
+    write_trace(_trace(dofs=("X",)), trace)
+    args = ["-m", "vsd.cli.main", "report", str(trace), "--out", str(tmp_path / "r")]
+    code, out, err = _on_a_terminal(args, tmp_path)
+    assert code == 0 and out.strip() == str(tmp_path / "r" / "report.html"), (out, err)
+    stages = [line for line in err.splitlines() if line.startswith("vsd report: ")]
+    assert len(stages) >= 4 and any("identification" in s for s in stages), err
+    piped = subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=tmp_path)
+    assert piped.returncode == 0 and piped.stderr == ""
