@@ -190,6 +190,7 @@ class GigECameraSimulator:
             lambda: _Gvcp(self), local_addr=(host, port)
         )
         self.address = self._transport.get_extra_info("sockname")
+        self._stream.bind((self.address[0], 0))  # a camera streams from its own address
         ip = struct.unpack(">I", socket.inet_aton(self.address[0]))[0]
         self.registers[gvcp.CURRENT_IP] = ip
         self.registers[SUBNET] = 0xFF000000 if ip >> 24 == 127 else 0xFFFFFF00

@@ -220,3 +220,21 @@ def test_a_genicam_file_that_would_crash_genapi_is_refused_before_it_gets_there(
     )
     assert done.returncode == 0, f"exit {done.returncode}: {done.stderr[-400:]}"
     assert "pPort names 'GainRawReg', a IntReg, not a port" in done.stdout
+
+
+def test_the_stream_goes_to_the_address_the_camera_is_reached_from():
+    # a camera on 127.0.0.2 (as a real one on its own network): without local_address the
+    # driver tells it the interface address the kernel uses to reach it, not a fixed one
+    async def scenario():
+        sim = await GigECameraSimulator(width=64, height=48, rate=40).start("127.0.0.2", 0)
+        camera = GigECamera("cam", "127.0.0.2", port=sim.address[1], rate=40)
+        try:
+            await camera._connect()
+            await _wait_for(lambda: camera.counters.samples > 0)
+            return sim.registers[gvcp.SCDA0], camera.counters.samples
+        finally:
+            await camera._disconnect()
+            await sim.close()
+
+    destination, samples = asyncio.run(scenario())
+    assert socket.inet_ntoa(destination.to_bytes(4, "big")) == "127.0.0.1" and samples > 0

@@ -201,7 +201,7 @@ class GigECamera(SensorDriver):
         pixel_format: str | None = None,
         trigger: str = "free",
         frame_timeout: float = 0.2,
-        local_address: str = "127.0.0.1",
+        local_address: str | None = None,
         **kw,
     ):
         super().__init__(name, rate, **kw)
@@ -218,7 +218,7 @@ class GigECamera(SensorDriver):
         self.trigger_mode = trigger
         self._trigger_lock = asyncio.Lock()
         self._awaited_frame: asyncio.Future | None = None
-        self.local_address = local_address
+        self.local_address = local_address  # None: the address the camera is reached from
         self.model = ""
         self.features: GenICam | None = None  # the hand-written resolver (fallback)
         self.genapi: genapi.Features | None = None  # GenApi over our GVCP port
@@ -231,6 +231,7 @@ class GigECamera(SensorDriver):
         self.expect = gvsp.Expect()
         self.receive_buffer = 0  # bytes the kernel granted the stream socket
         self._address = ""  # the camera's IP: stream packets from elsewhere are dropped
+        self._stream_address = ""  # ours, where the camera sends the stream
         self._control: _Control | None = None
         self._heartbeat: asyncio.Task | None = None
         self._stream_socket: socket.socket | None = None
@@ -352,9 +353,12 @@ class GigECamera(SensorDriver):
         loop = asyncio.get_running_loop()
         infos = await loop.getaddrinfo(self.host, self.port, family=socket.AF_INET)
         self._address = infos[0][4][0]
-        _, self._control = await loop.create_datagram_endpoint(
+        transport, self._control = await loop.create_datagram_endpoint(
             _Control, remote_addr=(self._address, self.port)
         )
+        # the stream goes to the interface the kernel routes to the camera through,
+        # unless the configuration names one
+        self._stream_address = self.local_address or transport.get_extra_info("sockname")[0]
         self.model = (await self.read_memory(gvcp.MODEL, 32)).split(b"\0")[0].decode("latin-1")
         url = (await self.read_memory(gvcp.FIRST_URL, 512)).split(b"\0")[0].decode("latin-1")
         name, address, size = parse_url(url)
@@ -380,7 +384,7 @@ class GigECamera(SensorDriver):
         self._open_stream()
         await self.write_register(gvcp.SCPS0, self.packet_size)
         await self.write_register(gvcp.SCP0, self._stream_socket.getsockname()[1])
-        ip = struct.unpack(">I", socket.inet_aton(self.local_address))[0]
+        ip = struct.unpack(">I", socket.inet_aton(self._stream_address))[0]
         await self.write_register(gvcp.SCDA0, ip)
         await self._configure()
         self._start_receiver(loop, resend=bool(capability & gvcp.CAPABILITY_RESEND))
@@ -433,7 +437,7 @@ class GigECamera(SensorDriver):
         self.receive_buffer = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // 2
         if self.buffer_warning():
             self.counters.last_error = self.buffer_warning()
-        sock.bind((self.local_address, 0))
+        sock.bind((self._stream_address, 0))
         sock.settimeout(0.02)
         self._stream_socket = sock
 
