@@ -59,6 +59,15 @@ class ProportionalController:
         self.total = np.zeros(len(dofs))
         self._inside_since: float | None = None
 
+    def restart_hold(self) -> None:
+        """Judge the hold anew from the next step on (the steps before it are not to be
+        trusted: the loop stalled, a signal was re-derived away, a check failed)."""
+        self._inside_since = None
+
+    def inside(self, error: np.ndarray) -> bool:
+        """Every DOF's estimated error within its tolerance (NaN is not)."""
+        return bool(np.all(np.abs(np.asarray(error, float)) <= self.tolerance))
+
     def error(self, ds: np.ndarray) -> np.ndarray:
         """Δr = Jᵀ Δs; a missing signal (NaN) contributes nothing (it must have been
         deactivated in J before: see ``observability``)."""
@@ -66,7 +75,7 @@ class ProportionalController:
 
     def step(self, ds: np.ndarray, now: float) -> Step:
         error = self.error(ds)
-        inside = bool(np.all(np.abs(error) <= self.tolerance))
+        inside = self.inside(error)
         if inside:
             self._inside_since = now if self._inside_since is None else self._inside_since
         else:

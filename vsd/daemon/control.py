@@ -2,8 +2,14 @@
 
 Each step: wait until the robot stands still at its target, take fresh control signals
 (the mean of each signal's values after the robot stopped), Δs = s − s0, Δr = Jᵀ Δs, move
-by Kp·Δr (the controller). Done when every |Δrᵢ| has stayed inside its tolerance for the
-hold time. Meanwhile:
+by Kp·Δr (the controller). Converged when every |Δrᵢ| has stayed inside its tolerance for
+the hold time — and then verified: one more settled measurement, taken after that decision,
+must have every controlled DOF inside its tolerance with the same signals, or control goes
+on. A measurement is trusted only when it is clean: no look of the loop came late and the
+link did not go silent while it was taken (a stalled loop reads a backlog afterwards: old
+data with new time stamps), and no signal delivered more values than its rate allows (that
+backlog itself). An unclean one is taken again, and the hold starts over, as it does after a
+re-derivation. Meanwhile:
 - a signal without fresh values is failed: J is re-derived without it, and the job goes
   on only if every controlled DOF is still observable (else it fails safely);
 - the form deviation (4.7) — what of Δs the pose cannot explain, Δs − Fᵀ Δr — ends the
@@ -21,10 +27,35 @@ import numpy as np
 from vsd.config import CellConfig
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
-from vsd.daemon.jobs import JobFailedError, Watch, fresh_control_signals, settle
+from vsd.daemon.jobs import POLL, JobFailedError, Watch, fresh_control_signals, settle
 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 STILL = 0.02  # s without pose change: the robot stands
+LATE_LOOK = 0.1  # s between two looks of the loop: it stalled
+SILENT_LINK = 0.03  # s without a telegram: the link hiccupped (a few cycles)
+RATE_SLACK = (1.5, 3)  # values per window allowed: factor × rate × time + count
+BACKLOG_SPAN = 0.05  # s: the backlog check looks at least this far back (a short window
+# of two values cannot tell 2.5 times the rate from chance)
+
+
+class Looks:
+    """The job's watch, noting hiccups at every look: a look that came ``LATE_LOOK`` after
+    the previous one, or a link silent for ``SILENT_LINK``."""
+
+    def __init__(self, watch: Watch, robot):
+        self.watch, self.robot = watch, robot
+        self.hiccups = 0
+        self._last = time.monotonic()
+
+    def check(self) -> None:
+        self.watch.check()
+
+    async def tick(self, seconds: float = POLL) -> None:
+        await self.watch.tick(seconds)
+        now = time.monotonic()
+        if now - self._last > LATE_LOOK or self.robot.silent_for() > SILENT_LINK:
+            self.hiccups += 1
+        self._last = now
 
 
 @dataclass
@@ -71,6 +102,10 @@ class Controller:
         self.failed: set[str] = set()
         self.started = time.monotonic()
         self.run_record: list[dict] = []  # each step, for the report's control-run figure
+        # each hub signal's sample rate (NaN: unknown), to tell a backlog from fresh data
+        self.rates = np.array([_rate(config, name) for name in getattr(hub, "names", [])])
+        self.remeasured = 0  # measurements taken again (unclean)
+        self.verify_failed = 0  # "converged" decisions the verification did not confirm
 
     # one decision, whatever the link -------------------------------------------------------
     def decide(self, s: np.ndarray) -> Step:
@@ -79,6 +114,7 @@ class Controller:
         failed = {name for name, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)}
         if failed != self.failed:
             self._rederive(failed)
+            self.law.restart_hold()  # the steps before saw other signals
         ds = s - self.model.s0
         self._check_form(ds)
         step = self.law.step(ds, time.monotonic())
@@ -93,13 +129,16 @@ class Controller:
         )
         return step
 
-    def result(self, step: Step, steps: int, started: float) -> dict:
+    def result(self, step: Step, steps: int, started: float, verified=None) -> dict:
         return {
             "converged": bool(step.converged),
             "reason": "converged" if step.converged else "not converged",
             "steps": steps,
             "control_time_s": time.monotonic() - started,
-            "estimated_error": step.error.tolist(),
+            "estimated_error": (step.error if verified is None else verified).tolist(),
+            "verified": verified is not None,
+            "remeasured": self.remeasured,
+            "verify_failed": self.verify_failed,
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
             "run": {
@@ -112,19 +151,76 @@ class Controller:
     # over RSI: asynchronous, the robot moves while we wait -----------------------------------
     async def run(self) -> dict:
         started = time.monotonic()
-        watch = Watch(self.robot, self.timeout, "control", self.link_timeout)
+        looks = Looks(Watch(self.robot, self.timeout, "control", self.link_timeout), self.robot)
         self.law.total = self.robot.target[self.axes].copy()
         steps = 0
         while True:
-            await settle(self.robot, watch, STILL)
-            s = await fresh_control_signals(self.hub, self.C, watch.tick)
+            s = await self.measure(looks)
+            if s is None:
+                continue
             step = self.decide(s)
             if step.converged:
-                return self.result(step, steps, started)
+                error = await self.verify(looks)
+                if error is not None:
+                    return self.result(step, steps, started, verified=error)
+                continue
             target = self.robot.target.copy()
             target[self.axes] = step.total
             self.robot.move_to(target)
             steps += 1
+
+    async def measure(self, looks: Looks) -> np.ndarray | None:
+        """Control signals at standstill, or None when the measurement was not clean (the
+        hold then starts over)."""
+        await settle(self.robot, looks, STILL)
+        hiccups, start = looks.hiccups, time.monotonic()
+        s = await fresh_control_signals(self.hub, self.C, looks.tick)
+        backlog = self._backlog(start)
+        if looks.hiccups == hiccups and not backlog:
+            return s
+        self.remeasured += 1
+        self.law.restart_hold()
+        why = f"{', '.join(backlog)} delivered a backlog" if backlog else "the loop or link stalled"
+        self.say(f"control: measurement not clean ({why}); measuring again")
+        return None
+
+    async def verify(self, looks: Looks) -> np.ndarray | None:
+        """The "converged" decision confirmed by one more clean measurement with the same
+        signals: its estimated error (None: not confirmed; control goes on)."""
+        failed = set(self.failed)
+        s = await self.measure(looks)
+        if s is not None:
+            now_failed = {
+                n for n, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)
+            }
+            error = self.law.error(s - self.model.s0)
+            if now_failed == failed and self.law.inside(error):
+                return error
+            why = (
+                f"signals {', '.join(sorted(now_failed ^ failed))} changed"
+                if now_failed != failed
+                else "estimated error "
+                + ", ".join(
+                    f"{d} {e:+.4f}" for d, e in zip(self.model.controlled, error, strict=True)
+                )
+            )
+            self.say(f"control: converged not confirmed ({why}); control goes on")
+        self.verify_failed += 1
+        self.law.restart_hold()
+        return None
+
+    def _backlog(self, start: float) -> list[str]:
+        """Signals with more values since ``start`` (or the last ``BACKLOG_SPAN``) than their
+        rate allows: old data that arrived late, stamped as if new."""
+        if not len(self.rates):
+            return []
+        now = time.monotonic()
+        begin = min(start, now - BACKLOG_SPAN)
+        counts = self.hub.since(begin)
+        factor, extra = RATE_SLACK
+        allowed = factor * self.rates * (now - begin) + extra
+        over = np.isfinite(allowed) & (counts > allowed)
+        return [name for name, o in zip(self.hub.names, over, strict=True) if o]
 
     def _rederive(self, failed: set[str]) -> None:
         m = self.model
@@ -163,3 +259,11 @@ class Controller:
                 f"the pose explains (limit {self.form_limit:g}); the part differs from the "
                 "trained one",
             )
+
+
+def _rate(config: CellConfig, signal: str) -> float:
+    """The sample rate of the sensor behind a hub signal (NaN: not configured)."""
+    spec = config.signals.get(signal)
+    sensor = config.sensors.get(spec.sensor) if spec is not None else None
+    rate = getattr(sensor, "rate", None)
+    return float(rate) if rate else float("nan")
