@@ -12,7 +12,6 @@ import math
 import os
 import re
 import tempfile
-import warnings
 from collections.abc import Iterable
 from pathlib import Path
 from typing import BinaryIO
@@ -95,30 +94,34 @@ def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
     except TraceFormatError:
         return None
     body = handle.tell()
-    capacity = 1 + sum(block.count(b"\n") for block in iter(lambda: handle.read(_BLOCK), b""))
+    end = handle.seek(0, os.SEEK_END)
     handle.seek(body)
-    labels = [(b"\n" + NOMINAL.encode() + b",", b"\n-1,")]
-    labels += [(b"\n" + d.encode() + b",", b"\n%d," % i) for i, d in enumerate(dofs)]
+    # rows can be no shorter than one character per field: an upper bound whose unused
+    # tail numpy never touches (no memory is resident for it)
+    capacity = (end - body) // (2 * len(header) - 1) + 2
+    names = [NOMINAL.encode(), *(d.encode() for d in dofs)]
     values = np.empty((capacity, len(header)))
+    codes = np.empty(capacity, np.int8)
     filled, carry = 0, b""
     while True:
         block = handle.read(_BLOCK)
         data = carry + block
         cut = data.rfind(b"\n") + 1 if block else len(data)
         data, carry = data[:cut], data[cut:]
-        rows = _convert(data, labels, len(header))
-        if rows is None:
+        converted = _convert(data, names, len(header))
+        if converted is None:
             return None
+        step_codes, rows = converted
         values[filled : filled + len(rows)] = rows
+        codes[filled : filled + len(rows)] = step_codes
         filled += len(rows)
         if not block:
             break
-    values = values[:filled]
-    codes, t = values[:, 0], values[:, 1]
+    values, codes = values[:filled], codes[:filled]
+    t = values[:, 1]
     r, s = values[:, dof_cols], values[:, sig_cols]
     if (
         filled == 0
-        or not np.isin(codes, np.arange(-1, len(dofs))).all()
         or not np.isfinite(t).all()
         or not np.isfinite(r).all()
         or np.isinf(s).any()
@@ -134,40 +137,49 @@ def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
     return Trace(dofs, signals, t, r, s, steps, metadata=parser.metadata)
 
 
-def _convert(data: bytes, labels: list[tuple[bytes, bytes]], fields: int) -> np.ndarray | None:
-    """Complete lines → rows of numbers (step names as codes), or None if unusual."""
-    data = b"\n" + data
+def _convert(data: bytes, names: list[bytes], fields: int):
+    """Complete lines → (step codes: −1 nominal, i the i-th DOF; rows of numbers with 0 in
+    the step column), or None if anything is unusual."""
     if b"\r" in data:
         data = data.replace(b"\r\n", b"\n")
         if b"\r" in data:
             return None
     while b"\n\n" in data:  # blank lines
         data = data.replace(b"\n\n", b"\n")
-    for label, code in labels:
-        data = data.replace(label, code)
-    if data.translate(None, _NUMBER_BYTES):
-        return None
     data = data.strip(b"\n")
     if not data:
-        return np.empty((0, fields))
-    chars = np.frombuffer(data, np.uint8)
+        return np.empty(0, np.int8), np.empty((0, fields))
+    text = bytearray(data)
+    chars = np.frombuffer(text, np.uint8)
     starts = np.r_[0, np.flatnonzero(chars == 10) + 1]
-    commas = np.add.reduceat((chars == 44).view(np.uint8), starts, dtype=np.int32)
-    if (commas != fields - 1).any():
+    codes = np.full(len(starts), -2, np.int8)
+    last = len(chars) - 1
+    for code, name in enumerate(names, start=-1):
+        match = chars[np.minimum(starts + len(name), last)] == ord(",")
+        for k, byte in enumerate(name):
+            match &= chars[np.minimum(starts + k, last)] == byte
+        codes[match] = code
+        for k in range(len(name)):  # the step name becomes a 0 (its code is kept here)
+            chars[starts[match] + k] = ord("0")
+    if (codes == -2).any() or text.translate(None, _NUMBER_BYTES):
         return None
-    # missing values are empty fields
-    data = data.replace(b",,", b",nan,").replace(b",,", b",nan,").replace(b",\n", b",nan\n")
-    if data.endswith(b","):
-        data += b"nan"
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # numpy warns, not raises, on trailing garbage
-        try:
-            numbers = np.fromstring(data.replace(b"\n", b","), sep=",")
-        except (ValueError, DeprecationWarning):
-            return None
-    if numbers.size != len(starts) * fields:
+    body = bytes(text)
+    if b",," in body or b",\n" in body or body.endswith(b","):  # missing: empty fields
+        body = body.replace(b",,", b",nan,").replace(b",,", b",nan,")
+        body = body.replace(b",\n", b",nan\n") + (b"nan" if body.endswith(b",") else b"")
+    try:
+        numbers = np.loadtxt(
+            body.decode("ascii").split("\n"),
+            delimiter=",",
+            comments=None,
+            dtype=float,
+            ndmin=2,
+        )
+    except ValueError:  # a field that is no number, a line with another field count
         return None
-    return numbers.reshape(len(starts), fields)
+    if numbers.shape != (len(starts), fields):
+        return None
+    return codes, numbers
 
 
 class _Parser:
