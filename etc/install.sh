@@ -12,6 +12,22 @@
 # --cell FILE  the cell file to start from (default etc/cell-example.yaml)
 set -euo pipefail
 
+usage() {
+    cat <<'EOF_USAGE'
+usage: etc/install.sh [--root DIR] [--no-venv] [--cell FILE]
+
+Install vsd on a cell PC (Debian 12, as root) from this checkout: the program in a
+virtual environment under /opt/vsd, the systemd unit, the udev rules for the serial
+adapters, the sysctl settings, the documents, and /etc/vsd/cell.yaml to start from (an
+existing one is never overwritten). docs/cell-pc-setup.md walks through it.
+
+  --root DIR   install into DIR instead of / (a scratch root: nothing is activated)
+  --no-venv    leave /opt/vsd alone (the program is installed already)
+  --cell FILE  the cell file to start from (default etc/cell-example.yaml)
+  -h, --help   this text
+EOF_USAGE
+}
+
 src="$(cd "$(dirname "$0")/.." && pwd)"
 root=/
 venv=yes
@@ -21,7 +37,8 @@ while [ $# -gt 0 ]; do
         --root) root="${2:?--root needs a directory}"; shift 2 ;;
         --no-venv) venv=no; shift ;;
         --cell) cell="${2:?--cell needs a file}"; shift 2 ;;
-        *) echo "install.sh: unknown option $1 (see the comment at the top)" >&2; exit 2 ;;
+        -h|--help) usage; exit 0 ;;
+        *) echo "install.sh: unknown option $1 (etc/install.sh --help)" >&2; exit 2 ;;
     esac
 done
 [ -f "$cell" ] || { echo "install.sh: no cell file $cell" >&2; exit 2; }
@@ -51,6 +68,10 @@ put 0644 "$src/etc/sysctl.d/60-vsd.conf" /etc/sysctl.d/60-vsd.conf
 for doc in README.md docs/cell-pc-setup.md etc/network/20-vsd-camera.network \
     etc/network/20-vsd-robot.network etc/grafana-dashboard.json systemd/vsd-realtime.conf; do
     put 0644 "$src/$doc" "/usr/share/doc/vsd/$(basename "$doc")"
+done
+# the users' documents, where README.md's links expect them
+for doc in "$src"/docs/*.md "$src"/docs/*/*.md; do
+    put 0644 "$doc" "/usr/share/doc/vsd/${doc#"$src"/}"
 done
 if [ -e "$root/etc/vsd/cell.yaml" ]; then
     echo "  /etc/vsd/cell.yaml (kept: it exists)"

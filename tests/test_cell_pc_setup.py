@@ -49,6 +49,8 @@ def test_the_install_script_puts_every_file_in_a_scratch_root(tmp_path):
             "/usr/share/doc/vsd/grafana-dashboard.json",
             "/usr/share/doc/vsd/vsd-realtime.conf",
         ]
+        # the users' documents keep their place beside README.md (its links work there)
+        + [f"/usr/share/doc/vsd/{p.relative_to(REPO)}" for p in (REPO / "docs").rglob("*.md")]
     )
     assert "nothing reloaded or started" in done.stdout
     cell = root / "etc/vsd/cell.yaml"

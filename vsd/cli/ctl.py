@@ -28,21 +28,25 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the daemon's JSON answers")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds to wait (default 600)")
     p.add_argument(
-        "command",
+        "action",  # not "command": that is the subcommand's own name (vsd ctl)
+        metavar="COMMAND",
         choices=("status", "train", "correct", "models", "accept", "rollback", "trace", "reload"),
+        help="status, train, correct, models, accept N, rollback, trace or reload",
     )
-    p.add_argument("version", nargs="?", type=int, help="accept: the model version")
+    p.add_argument("version", nargs="?", type=int, help="accept: the model version N")
     p.add_argument("--no-follow", action="store_true", help="train/correct: do not wait")
     p.set_defaults(run=run_ctl)
 
 
 def run_ctl(args) -> int:
-    request = {"v": VERSION, "cmd": args.command}
-    if args.command == "accept":
+    request = {"v": VERSION, "cmd": args.action}
+    if args.action == "accept":
         if args.version is None:
             raise UsageError("accept needs the model version: vsd ctl accept N")
         request["version"] = args.version
-    if args.command in ("train", "correct"):
+    elif args.version is not None:
+        raise UsageError(f"{args.action} takes no version (only accept N does)")
+    if args.action in ("train", "correct"):
         request["follow"] = not args.no_follow
     try:
         client = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -54,26 +58,44 @@ def run_ctl(args) -> int:
             file=sys.stderr,
         )
         return 1
-    ok = True
+    ok, answered = False, False
     with client, client.makefile("rwb") as stream:
         stream.write((json.dumps(request) + "\n").encode())
         stream.flush()
         for line in stream:
-            answer = json.loads(line)
+            try:
+                answer = json.loads(line)
+                if not isinstance(answer, dict):
+                    raise ValueError("not an object")
+            except ValueError as exc:
+                print(f"vsd ctl: the daemon's answer is not JSON: {exc}", file=sys.stderr)
+                return 1
+            answered = True
             if args.json:
                 print(json.dumps(answer), flush=True)
             else:
-                _show(args.command, answer)
+                _show(args.action, answer)
             ok = bool(answer.get("ok"))
             if "progress" in answer or (answer.get("started") and not args.no_follow):
                 continue
             break
+    if not answered:
+        print(f"vsd ctl: the daemon at {args.socket} closed without answering", file=sys.stderr)
     return 0 if ok else 1
+
+
+def _numbers(value, fmt: str) -> str:
+    """A number or a list of numbers, rounded for people (None: "?")."""
+    if isinstance(value, list):
+        return " ".join(_numbers(v, fmt) for v in value)
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return format(value, fmt)
+    return "?"
 
 
 def _show(command: str, answer: dict) -> None:
     if not answer.get("ok") and "error" in answer:
-        print(f"refused: {answer['error']}")
+        print(f"vsd ctl {command}: refused: {answer['error']}", file=sys.stderr)
     elif "progress" in answer:
         progress = answer["progress"]
         fraction = progress.get("fraction")
@@ -100,16 +122,24 @@ def _show(command: str, answer: dict) -> None:
         for name, health in answer["sensors"].items():
             print(f"  sensor {name}: {health}")
     elif command == "models":
+        if not answer["models"]:
+            print("no models yet: train the cell (vsd ctl train)")
         for m in answer["models"]:
             mark = "*" if m["version"] == answer["current"] else " "
-            quality = m.get("quality", {})
-            cod = quality.get("cod")
+            if "quality" not in m:
+                print(f"{mark} {m['version']:>4}  damaged: {m['damaged']}")
+                continue
+            quality = m["quality"]
             print(
-                f"{mark} {m['version']:>4}  {quality.get('method', '?'):<9} COD {cod}  "
-                f"κ {quality.get('condition')}"
-                if "quality" in m
-                else f"{mark} {m['version']:>4}  damaged: {m['damaged']}"
+                f"{mark} {m['version']:>4}  {quality.get('method', '?'):<9} "
+                f"COD {_numbers(quality.get('cod'), '.4f')}  "
+                f"κ {_numbers(quality.get('condition'), '.3g')}"
             )
+    elif command == "reload":
+        outcome = answer.get("reload", "")
+        print("configuration reloaded" if outcome == "applied" else f"reload {outcome}")
+    elif command in ("accept", "rollback"):
+        print(f"model version {answer['current']} is used from the next job on")
     elif command == "trace":
         steps = ", ".join(f"{s['name']} {s['rows']}" for s in answer["steps"])
         print(f"{answer['rows']} rows ({steps}); signals {', '.join(answer['signals'])}")

@@ -102,7 +102,7 @@ def result_text(result: HysteresisResult, args) -> str:
     )
     lines += ["", "H_r = H_s J (robot space, at each DOF's first speed)"]
     lines.append(
-        table(["trace", *result.dofs], [[d, *result.H_r[i]] for i, d in enumerate(result.dofs)])
+        table(["DOF", *result.dofs], [[d, *result.H_r[i]] for i, d in enumerate(result.dofs)])
     )
     robot = result.robot_model
     if robot is None:
@@ -116,7 +116,7 @@ def result_text(result: HysteresisResult, args) -> str:
         rows = []
         for i, dof in enumerate(result.dofs):
             rows.append([dof, robot.dT[i, i], robot.dT_error[i, i], *robot.H0[i]])
-        lines.append(table(["trace", "ΔT_r (s)", "± s", *[f"H_r0 {d}" for d in result.dofs]], rows))
+        lines.append(table(["DOF", "ΔT_r (s)", "± s", *[f"H_r0 {d}" for d in result.dofs]], rows))
         delay = result.sample_delay
         first = "robot position" if delay is not None and delay > 0 else "sensor data"
         lines += ["", f"sample delay Δt = {fmt(delay)} s ({first} sampled first, 6.2.1)"]
@@ -124,7 +124,7 @@ def result_text(result: HysteresisResult, args) -> str:
         lines += ["", "Signal delays ΔT_s / F (s; — where the sensitivity is too small)"]
         lines.append(
             table(
-                ["trace", *result.signals], [[d, *per_signal[i]] for i, d in enumerate(result.dofs)]
+                ["DOF", *result.signals], [[d, *per_signal[i]] for i, d in enumerate(result.dofs)]
             )
         )
     if result.notes:

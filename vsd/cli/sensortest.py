@@ -49,6 +49,13 @@ def run_sensor_test_command(args) -> int:
             print(line, flush=True)
 
     frames = Path(args.save_frames) if args.save_frames else None
+    tested = [args.sensor] if args.sensor else list(config.sensors)
+    if frames is not None and not any(config.sensors[n].kind == "gige" for n in tested):
+        print(
+            f"vsd sensor-test: --save-frames: no camera (kind gige) among {', '.join(tested)}: "
+            "no frames will be saved",
+            file=sys.stderr,
+        )
     try:
         result = asyncio.run(run_sensor_test(config, args.sensor, args.duration, show, frames))
     except KeyboardInterrupt:

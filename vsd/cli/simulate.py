@@ -26,7 +26,13 @@ def register(subparsers) -> None:
         description="Train, identify and run production cycles on the "
         "built-in simulated cell (robot over RSI UDP).",
     )
-    p.add_argument("--cycles", type=int, default=3, help="production cycles (default 3)")
+    p.add_argument(
+        "--cycles",
+        type=int,
+        default=3,
+        help="production cycles after the training: the part is moved by up to ±1 mm and "
+        "the daemon corrects it (default 3; 0: train only)",
+    )
     p.add_argument(
         "--link",
         choices=("rsi", "rsi-tcp", "3964r"),
@@ -39,9 +45,19 @@ def register(subparsers) -> None:
         default="warning",
         help="the daemon's structured log on stderr (default warning)",
     )
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--storage", type=Path, default=Path("vsd-simulated"), help="where the training trace goes"
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the simulated cell's randomness (part offsets, sensor noise, the robot's "
+        "repeatability): the same seed gives the same run (default 0)",
+    )
+    p.add_argument(
+        "--storage",
+        type=Path,
+        default=Path("vsd-simulated"),
+        help="folder for cell.yaml, robot-files/, traces/, models/ and controls/ "
+        "(default vsd-simulated/ in the current directory)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
@@ -82,6 +98,11 @@ def run_simulate(args) -> int:
         if not quiet:
             print(text, flush=True)
 
+    if args.rsi_port is not None:  # checked before anything starts or prints
+        if not args.hardware_only:
+            raise UsageError("--rsi-port goes with --hardware-only")
+        if not 1 <= args.rsi_port <= 65535:
+            raise UsageError(f"--rsi-port {args.rsi_port} is not a port (1-65535)")
     configure_logs(args.log_level)
     link = {
         "rsi": "RSI UDP (4 ms)",
@@ -95,11 +116,7 @@ def run_simulate(args) -> int:
     link = "rsi-udp" if args.link == "rsi" else args.link
     simulation = Simulation(cycles=args.cycles, seed=args.seed, link=link, storage=args.storage)
     if args.hardware_only:
-        if args.rsi_port is not None and not 1 <= args.rsi_port <= 65535:
-            raise UsageError(f"--rsi-port {args.rsi_port} is not a port (1-65535)")
         return run_hardware_only(args, simulation)
-    if args.rsi_port is not None:
-        raise UsageError("--rsi-port goes with --hardware-only")
     signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
     if signum is not None:
         say_stopped("vsd simulate", signum)

@@ -264,6 +264,10 @@ class ControlServer:
         version = request.get("version")
         if not isinstance(version, int) or isinstance(version, bool):
             raise ValueError("accept needs a model version (a whole number)")
+        versions = self.daemon.store.versions()
+        if version not in versions:
+            known = ", ".join(map(str, versions)) or "none yet"
+            raise ValueError(f"no model version {version}; versions: {known}")
         return {"ok": True, "current": self.daemon.use_model(version)}
 
     def _cmd_rollback(self, _request) -> dict:
