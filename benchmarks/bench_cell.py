@@ -1,13 +1,19 @@
-"""Control benchmark: ``python -m benchmarks.bench_cell [--cycles N] [--baseline-cycles M]``.
+"""Control benchmark: ``python -m benchmarks.bench_cell [--cycles N] [--sweep R]``.
 
 The simulated cell (robot over RSI UDP, 4 ms; repeatability 0.15 mm, play 0.05 mm; five
 optoNCDT lasers and a Gocator) is trained once; then N production cycles run with the
-shipped controller settings and, in the same process on the same model, M cycles with the
-thesis' gain Kp = 0.2 (its Fig. 7.4 setting) as the baseline. Each part lies up to ±1 mm off
-nominal in X, Y and Z. Printed per run: control time and the true final error (from the
-simulator) as median, p95 and maximum, and the share of cycles within ±0.01 mm; then the
-ratios of our control time to the baseline's and to the thesis' 3.2 s (7.2: 0.01 mm
-reached at Kp = 0.2 in 3.2 s with a 120 ms cycle).
+shipped controller settings and, on the same model and the same parts (same seed, same
+count), N cycles with the thesis' gain Kp = 0.2 (its Fig. 7.4 setting) as the baseline. Each
+part lies up to ±1 mm off nominal in X, Y and Z. Printed per run: control time and the true
+final error (from the simulator) as median, p95 and maximum, the share of cycles within
+±0.01 mm, and the false "converged": cycles that ended converged with a true error over the
+tolerance (the sweep's 0.01 mm; the shipped settings' goal of 0.01 mm; must be 0), and over
+twice it (a gross one, like the 0.416 mm cycle of issue 19).
+Then the ratios of our control time to the baseline's and to the thesis' 3.2 s (7.2: 0.01 mm
+reached at Kp = 0.2 in 3.2 s, on a KR C2 whose RSI cycle was 12 ms; ours is 4 ms).
+
+``--sweep R``: R rounds of five cycles each at Kp 0.1, 0.2, 0.35, 0.5, 0.7 and 1.0 with
+tolerance 0.01 mm and hold 0.12 s on the one model (the sweep that found the 0.416 mm cycle).
 
 Figures are printed, not asserted: this machine is shared and timing is noisy.
 """
@@ -25,7 +31,11 @@ import numpy as np
 from vsd.cell.simulation import Simulation, run
 from vsd.logs import configure as configure_logs
 
-THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2)
+THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2), at the KR C2's 12 ms RSI cycle
+# mm: the simulated cell's goal for the true error (its control.tolerance, 0.005 mm, is on
+# the estimate, so that the true error stays within this)
+GOAL = 0.01
+SWEEP_GAINS = (0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
 
 
 def _quiet(_text: str) -> None:
@@ -37,25 +47,45 @@ def cycles(storage: Path, count: int, seed: int, overrides: dict) -> list[dict]:
     return asyncio.run(run(sim, _quiet))["cycles"]
 
 
-def summary(name: str, runs: list[dict]) -> float:
+def false_converged(runs: list[dict], tolerance: float) -> tuple[int, int]:
+    """Cycles that ended converged with a true error over ``tolerance``, and over twice it."""
+    worst = [np.abs(c["final_error"]).max() for c in runs if c["converged"]]
+    return sum(w > tolerance for w in worst), sum(w > 2 * tolerance for w in worst)
+
+
+def summary(name: str, runs: list[dict], tolerance: float) -> float:
     times = np.array([c["control_time_s"] for c in runs])
     errors = np.array([np.abs(c["final_error"]).max() for c in runs])
     converged = sum(c["converged"] for c in runs)
+    over, gross = false_converged(runs, tolerance)
     print(
         f"{name:<22} {len(runs):>4} cycles, converged {converged}/{len(runs)}, within "
         f"±0.01 mm {np.mean(errors < 0.01):.0%}\n"
         f"{'':<22} control time  median {np.median(times):.2f} s  p95 "
         f"{np.percentile(times, 95):.2f} s  max {times.max():.2f} s\n"
         f"{'':<22} final error   median {np.median(errors) * 1e3:.1f} µm  p95 "
-        f"{np.percentile(errors, 95) * 1e3:.1f} µm  max {errors.max() * 1e3:.1f} µm"
+        f"{np.percentile(errors, 95) * 1e3:.1f} µm  max {errors.max() * 1e3:.1f} µm\n"
+        f"{'':<22} false converged: {over} over the tolerance ({tolerance:g} mm), "
+        f"{gross} over twice it"
     )
     return float(np.median(times))
 
 
+def sweep(storage: Path, rounds: int, seed: int) -> None:
+    print(f"\nsweep: {rounds} × 5 cycles per gain, tolerance 0.01 mm, hold 0.12 s")
+    totals = {gain: [] for gain in SWEEP_GAINS}
+    for r in range(rounds):
+        for gain in SWEEP_GAINS:
+            control = {"gain": gain, "tolerance": dict.fromkeys("XYZ", 0.01), "hold": 0.12}
+            totals[gain] += cycles(storage, 5, seed + 100 * r, {"control": control})
+    for gain, runs in totals.items():
+        summary(f"Kp {gain:g}", runs, 0.01)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cycles", type=int, default=100)
-    parser.add_argument("--baseline-cycles", type=int, default=20)
+    parser.add_argument("--cycles", type=int, default=200)
+    parser.add_argument("--sweep", type=int, default=0, metavar="ROUNDS")
     parser.add_argument("--seed", type=int, default=11)
     args = parser.parse_args()
     configure_logs("warning")
@@ -63,15 +93,20 @@ def main() -> None:
     try:
         print("training the simulated cell once …", flush=True)
         asyncio.run(run(Simulation(cycles=0, seed=args.seed, storage=storage), _quiet))
-        ours = cycles(storage, args.cycles, args.seed, {})
-        baseline = cycles(storage, args.baseline_cycles, args.seed + 1, {"control": {"gain": 0.2}})
-        print()
-        t_ours = summary("shipped (Kp 0.7)", ours)
-        t_base = summary("baseline (Kp 0.2)", baseline)
-        print(
-            f"\ncontrol time, median: {t_ours / t_base:.2f}× the Kp 0.2 baseline's, "
-            f"{t_ours / THESIS_TIME:.2f}× the thesis' {THESIS_TIME} s"
-        )
+        if args.cycles:
+            ours = cycles(storage, args.cycles, args.seed, {})
+            # the baseline on the same parts: the same seed places them, the same count
+            baseline = cycles(storage, args.cycles, args.seed, {"control": {"gain": 0.2}})
+            print()
+            t_ours = summary("shipped (Kp 0.7)", ours, GOAL)
+            t_base = summary("baseline (Kp 0.2)", baseline, GOAL)
+            print(
+                f"\ncontrol time, median: {t_ours / t_base:.2f}× the Kp 0.2 baseline's on the "
+                f"same parts, {t_ours / THESIS_TIME:.2f}× the thesis' {THESIS_TIME} s (Kp 0.2, "
+                "KR C2 at a 12 ms RSI cycle; ours 4 ms)"
+            )
+        if args.sweep:
+            sweep(storage, args.sweep, args.seed)
     finally:
         shutil.rmtree(storage, ignore_errors=True)
 

@@ -273,4 +273,8 @@ def _cycle(offset, result: dict, truth) -> dict:
         "steps": result.get("steps", 0),
         "final_error": truth.tolist(),
         "reason": result["reason"],
+        # a converged job was confirmed by one more clean measurement; unclean ones (taken
+        # across a stall, or with a backlog of sensor data) were taken again
+        "verified": bool(result.get("verified", False)),
+        "remeasured": int(result.get("remeasured", 0)),
     }
