@@ -28,6 +28,9 @@ LINEARITY_SHARE = 0.01  # … or this share of the signal's span over the whole 
 CARRY_SHARE = 0.1
 CARRY_SIGMAS = 6.0
 
+_BIG_BIN = 64  # samples per bin from which medians come from a partition per bin
+_DIFFERENCES = 20_000  # neighbour differences enough for a noise figure
+
 REASONS = ("end of trace", "hole", "not linear")
 _END, _HOLE, _NOT_LINEAR = 0, 1, 2
 _OUTSIDE, _SPARSE, _HOLE_BIN, _JUDGE = 0, 1, 2, 3  # what a bin is to the growth
@@ -101,11 +104,16 @@ class _Bins:
         self.xs = xs = x[order]
         Yt = np.ascontiguousarray(Y[order].T)  # n × k, sorted along the DOF
         self.valid = valid = ~np.isnan(Yt)
-        by_value = np.argsort(Yt, axis=1)  # missing values last
-        self._noise_figures(Yt, valid, xs, np.take_along_axis(Yt, by_value, axis=1))
+        complete = bool(valid.all())
+        bins = int(np.clip(len(x) // 20, 8, 60)) if bins is None else int(bins)
+        # big bins of complete signals: a partition per bin beats one sort of everything
+        by_bin_median = complete and len(x) >= _BIG_BIN * bins
+        by_value = None if by_bin_median else np.argsort(Yt, axis=1)  # missing values last
+        self._noise_figures(
+            Yt, valid, xs, None if by_value is None else np.take_along_axis(Yt, by_value, 1)
+        )
         if not self.spread:
             return
-        bins = int(np.clip(len(x) // 20, 8, 60)) if bins is None else int(bins)
         self.edges = edges = np.linspace(self.lo_x, self.hi_x, bins + 1)
         index = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, bins - 1)
         self.total = total = np.bincount(index, minlength=bins)
@@ -117,7 +125,6 @@ class _Bins:
         second = bounds[:-1] + total // 2
         self.med_x = np.full(bins, np.nan)
         self.med_x[full] = 0.5 * (xs[first[full]] + xs[second[full]])
-        complete = bool(valid.all())
         if complete:
             n_valid = np.broadcast_to(total, (self.n, bins)).copy()
         else:
@@ -127,13 +134,17 @@ class _Bins:
         # values sorted within each bin, missing values last: argsort by value, then a
         # stable sort by bin (a radix sort on small integers); only the middle two of
         # each bin are looked up
-        by_bin = np.argsort(index.astype(np.int16)[by_value], axis=1, kind="stable")
         last = len(xs) - 1
         med = np.zeros((self.n, bins))
-        for middle in (np.maximum(n_valid - 1, 0) // 2, n_valid // 2):
-            where = np.minimum(bounds[:-1] + middle, last)
-            source = np.take_along_axis(by_value, np.take_along_axis(by_bin, where, 1), 1)
-            med += 0.5 * np.take_along_axis(Yt, source, 1)
+        if by_value is None:
+            for b in np.flatnonzero(full):
+                med[:, b] = np.median(Yt[:, bounds[b] : bounds[b + 1]], axis=1)
+        else:
+            by_bin = np.argsort(index.astype(np.int16)[by_value], axis=1, kind="stable")
+            for middle in (np.maximum(n_valid - 1, 0) // 2, n_valid // 2):
+                where = np.minimum(bounds[:-1] + middle, last)
+                source = np.take_along_axis(by_value, np.take_along_axis(by_bin, where, 1), 1)
+                med += 0.5 * np.take_along_axis(Yt, source, 1)
         self.med_y = np.where(n_valid > 0, med, np.nan)
         # where each bin's valid samples start and end along the DOF, per signal
         if complete:
@@ -167,16 +178,21 @@ class _Bins:
             y = Yt[j, valid[j]]
             self.sigma[j] = _noise(y)
             self.resolution[j] = resolution(y)
-        count = valid.sum(axis=1)
-        self.span = np.where(
-            count > 0,
-            _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
-            0.0,
-        )
+        if ascending is None:  # every value present
+            self.span = np.subtract(*np.percentile(Yt, [98, 2], axis=1))
+            sxx = np.full(n, float(xs @ xs))
+            sxy = Yt @ xs
+        else:
+            count = valid.sum(axis=1)
+            self.span = np.where(
+                count > 0,
+                _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
+                0.0,
+            )
+            xx = np.where(valid, xs, 0.0)
+            sxx = (xx * xx).sum(axis=1)
+            sxy = (xx * np.where(valid, Yt, 0.0)).sum(axis=1)
         # the slope through the working point over the valid samples, times the span
-        xx = np.where(valid, xs, 0.0)
-        sxx = (xx * xx).sum(axis=1)
-        sxy = (xx * np.where(valid, Yt, 0.0)).sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             slope = np.where(sxx > 0, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
         self.change = np.abs(slope) * (self.hi_x - self.lo_x)
@@ -382,11 +398,19 @@ def _noise(y_sorted: np.ndarray) -> float:
     return float(_noise_rows(y_sorted[None, :])[0])
 
 
+def _neighbour_differences(rows: np.ndarray) -> np.ndarray:
+    """Differences of neighbours along each row; every k-th of them beyond 20,000
+    (plenty for a σ estimate or a share of equal neighbours)."""
+    count = rows.shape[1] - 1
+    if count <= _DIFFERENCES:
+        return np.diff(rows, axis=1)
+    step = count // _DIFFERENCES
+    return rows[:, 1 : count + 1 : step] - rows[:, 0:count:step]
+
+
 def _noise_rows(rows: np.ndarray) -> np.ndarray:
     """:func:`_noise` of every row (all values present)."""
-    d = np.diff(rows, axis=1)
-    if d.shape[1] > 20_000:  # plenty for a σ estimate
-        d = d[:, :: d.shape[1] // 20_000]
+    d = _neighbour_differences(rows)
     centre = np.median(d, axis=1, keepdims=True)
     return 1.4826 * np.median(np.abs(d - centre), axis=1) / np.sqrt(2.0)
 
@@ -394,7 +418,7 @@ def _noise_rows(rows: np.ndarray) -> np.ndarray:
 def _resolution_rows(rows: np.ndarray) -> np.ndarray:
     """:func:`resolution` of every row (all values present); most signals are not
     quantised, which one comparison per value shows."""
-    d = np.abs(np.diff(rows, axis=1))
+    d = np.abs(_neighbour_differences(rows))
     scale = np.maximum(1.0, np.abs(rows).max(axis=1, initial=0.0))
     quantised = (d <= 1e-9 * scale[:, None]).sum(axis=1) >= d.shape[1] / 2
     out = np.zeros(len(rows))
