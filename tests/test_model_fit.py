@@ -8,6 +8,7 @@ import asyncio
 
 import numpy as np
 import pytest
+from prometheus_client import generate_latest
 
 from tests.cell_files import cell_text
 from vsd.cell.states import TransitionRefusedError
@@ -55,8 +56,9 @@ COMBINED = "control_signals:\n  z: 0.5*dz1 + 0.5*dz2\n  dx: dx\n  dy: dy\n  edge
 def test_a_model_of_the_same_configuration_is_used(tmp_path):
     config = _config(tmp_path)
     version = _store_model(config)
-    model, state, _, _ = asyncio.run(_started(config, []))
+    model, state, answer, daemon = asyncio.run(_started(config, []))
     assert model is not None and model.version == version and state == "ready"
+    assert answer["model_problem"] is None and "vsd_model_unfit 0.0" in _exposition(daemon)
 
 
 @pytest.mark.parametrize(
@@ -82,6 +84,7 @@ def test_after_a_change_and_a_restart_the_old_model_is_not_used(tmp_path, extra,
     assert model is None and state != "ready"
     assert part in answer["model_problem"] and "not used" in answer["model_problem"]
     assert any("needs training" in line and part in line for line in seen)
+    assert "vsd_model_unfit 1.0" in _exposition(daemon)
     with pytest.raises(TransitionRefusedError, match="does not fit"):
         daemon.use_model(1)
 
@@ -98,3 +101,7 @@ def test_which_part_differs_is_named(tmp_path):
     assert model_misfit(model, load_config(path)) == "dofs changed since it was trained"
     older = model.__class__(**{**model.__dict__, "config_hash": "0123456789abcdef"})
     assert "older vsd" in model_misfit(older, old)
+
+
+def _exposition(daemon) -> str:
+    return generate_latest(daemon.metrics.registry).decode()

@@ -75,6 +75,11 @@ class DaemonCollector:
         version = _gauge("vsd_model_version", "version of the model in use (0: none)")
         version.add_metric([], model.version if model else 0)
         yield version
+        unfit = _gauge(
+            "vsd_model_unfit", "1: the stored model does not fit the configuration (train the cell)"
+        )
+        unfit.add_metric([], 1.0 if getattr(self.daemon, "model_problem", None) else 0.0)
+        yield unfit
         if model is None:
             return
         cod = _gauge("vsd_model_cod", "coefficient of determination per DOF", ["dof"])
