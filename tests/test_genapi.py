@@ -19,7 +19,7 @@ import pytest
 
 from drivers.gige import gvcp, pixels
 from drivers.gige.camera import GigECamera
-from drivers.gige.genapi import Features
+from drivers.gige.genapi import Features, register_io
 from drivers.gige.genicam import GenICamError
 from simulators.gige_camera import REG, GigECameraSimulator
 
@@ -250,3 +250,35 @@ def test_aravis_fake_camera_xml_through_genapi_over_gvcp():
     assert seen["payload"] == 256 * 128 * 2
     assert (seen["exposure"], seen["period"], seen["gain"]) == (5000, 50000, 3)
     assert seen["trigger"] == 1 and seen["vendor"] == "Aravis"
+
+
+def test_register_io_uses_whole_words_and_read_modify_write_for_other_spans():
+    words = {a: 0x11223344 + a for a in range(0, 64, 4)}
+    calls = []
+
+    def read_register(address):
+        calls.append(("READREG", address))
+        return words[address]
+
+    def write_register(address, value):
+        calls.append(("WRITEREG", address))
+        words[address] = value
+
+    def read_memory(address, count):
+        calls.append(("READMEM", address, count))
+        return b"".join(struct.pack(">I", words[a]) for a in range(address, address + count, 4))
+
+    def write_memory(address, data):
+        calls.append(("WRITEMEM", address, len(data)))
+        for k in range(0, len(data), 4):
+            words[address + k] = struct.unpack_from(">I", data, k)[0]
+
+    read, write = register_io(read_register, write_register, read_memory, write_memory)
+    assert read(8, 4) == struct.pack(">I", 0x11223344 + 8) and calls[-1] == ("READREG", 8)
+    assert read(6, 4) == struct.pack(">II", 0x11223348, 0x1122334C)[2:6]
+    assert calls[-1] == ("READMEM", 4, 8)
+    write(16, b"\x00\x00\x00\x05")
+    assert words[16] == 5 and calls[-1] == ("WRITEREG", 16)
+    write(21, b"\xaa\xbb")  # two bytes inside a word: the rest of it kept
+    assert words[20] == (0x11223344 + 20) & 0xFF0000FF | 0x00AABB00
+    assert calls[-2:] == [("READMEM", 20, 4), ("WRITEMEM", 20, 4)]
