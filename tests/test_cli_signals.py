@@ -140,3 +140,13 @@ def test_ctrl_c_during_a_simulated_training(tmp_path):
         os.killpg(cmd.group, signal.SIGINT)
         code, after = cmd.finish()
         check_clean_stop(cmd, code, after, 130, "simulate: stopped (Ctrl-C)")
+
+
+def test_ctrl_c_ends_a_link_test_with_one_line(tmp_path):
+    path = cell_file(tmp_path, rsi_port=free_port())
+    with command(["link-test", str(path), "--duration", "120"]) as cmd:
+        cmd.wait_for("zero corrections only")
+        cmd.drain()
+        os.killpg(cmd.group, signal.SIGINT)
+        code, after = cmd.finish()
+        check_clean_stop(cmd, code, after, 130, "link-test: stopped (Ctrl-C)")

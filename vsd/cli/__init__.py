@@ -18,6 +18,9 @@ def load_cell(path: str, prog: str) -> CellConfig | None:
     try:
         return load_config(path)
     except ConfigError as exc:
+        if len(exc.problems) == 1:  # one problem, one line (it names file and place)
+            print(f"{prog}: {exc.problems[0]}", file=sys.stderr)
+            return None
         print(f"{prog}: {path}: {len(exc.problems)} problem(s)", file=sys.stderr)
         for problem in exc.problems:
             print(f"  {problem}", file=sys.stderr)

@@ -48,17 +48,16 @@ def run_link_test(args) -> int:
     try:
         result = asyncio.run(runner(config, args.duration, show))
     except LinkError as exc:
-        print(f"vsd link-test: the robot link cannot start: {exc}", file=sys.stderr)
-        if "in use" in str(exc):
-            print(
-                "  is the vsd service running? stop it first: systemctl stop vsd", file=sys.stderr
-            )
+        hint = " (is the vsd service running? stop it first: systemctl stop vsd)"
+        print(
+            f"vsd link-test: the robot link cannot start: {exc}"
+            + (hint if "in use" in str(exc) else ""),
+            file=sys.stderr,
+        )
         return 1
     except OSError as exc:  # a serial port that does not exist or is taken
         print(f"vsd link-test: cannot open the link: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        return 130
     if args.json:
         print(json.dumps(result))
     else:

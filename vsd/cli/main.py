@@ -37,12 +37,21 @@ COMMANDS = {
 EXIT_OK = 0
 EXIT_BAD_INPUT = 1  # the input (file, data, option values) cannot be used
 EXIT_USAGE = 2  # argparse's own code for a malformed command line
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shells' convention
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a malformed command line is one line that says where the help is
+    (the subcommands' parsers are of this class too)."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: usage error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The whole command line; with ``command``, only that command's module is imported
     and the others are listed by name and help line (``""``: none is imported)."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="vsd",
         description="vsd — visual-servoing daemon and its analysis tools. The method is the "
         "learning approach of Philipp Roebroek, Multi-Sensor Controlled Assembly and "
@@ -93,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     except (TraceFormatError, IdentificationError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # Ctrl-C in a command that does not handle it itself
+        print(f"{prog}: stopped (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # e.g. piped into head, which has read enough
         _silence_stdout()
         return EXIT_OK

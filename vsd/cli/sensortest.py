@@ -56,10 +56,7 @@ def run_sensor_test_command(args) -> int:
             "no frames will be saved",
             file=sys.stderr,
         )
-    try:
-        result = asyncio.run(run_sensor_test(config, args.sensor, args.duration, show, frames))
-    except KeyboardInterrupt:
-        return 130
+    result = asyncio.run(run_sensor_test(config, args.sensor, args.duration, show, frames))
     if args.json:
         print(json.dumps(result))
     else:
