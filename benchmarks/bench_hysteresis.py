@@ -10,8 +10,6 @@ Figures are printed, not asserted: this machine is shared and timing is noisy.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from vsd.hysteresis import apply_compensation, determine
@@ -96,29 +94,50 @@ def baseline(traces: list[Trace]) -> np.ndarray:
     return np.array(out)
 
 
-def main() -> None:
+def rows(repeats: int = 3) -> list:
+    """Table rows: ours and the plain IRLS baseline, interleaved, min and median."""
+    from benchmarks.table import Row, interleaved, spread
+
     traces = synthetic_traces()
     determine(traces[:1], robust="tukey")  # warm up imports and caches
-    start = time.perf_counter()
+
+    def ours():
+        result = determine(traces, robust="tukey")
+        for index, trace in enumerate(traces):
+            apply_compensation(trace, result, index)
+        return result
+
+    times = interleaved({"ours": ours, "base": lambda: baseline(traces)}, repeats)
+    (o, om), (b, bm) = spread(times["ours"]), spread(times["base"])
+    return [
+        Row(
+            "hysteresis Tukey, 12 traces × 5 DOFs × 11 signals × 700 (+ compensation)",
+            "< 500 ms",
+            o * 1e3,
+            b * 1e3,
+            "ms",
+            om * 1e3,
+            bm * 1e3,
+        )
+    ]
+
+
+def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    traces = synthetic_traces()
     result = determine(traces, robust="tukey")
-    for index, trace in enumerate(traces):
-        apply_compensation(trace, result, index)
-    ours = time.perf_counter() - start
-    start = time.perf_counter()
     reference = baseline(traces)
-    theirs = time.perf_counter() - start
     h = np.array([e.h_s for e in result.entries])
     print(f"hysteresis: {len(traces)} traces × {M} DOFs × {N} signals, {SAMPLES} samples per step")
-    print(
-        f"  determination (Tukey) + compensation of every trace: {ours * 1e3:8.1f} ms"
-        f"   (target < 500 ms)"
-    )
-    print(
-        f"  plain per-signal IRLS (determination only):           {theirs * 1e3:8.1f} ms"
-        f"   ratio {theirs / ours:5.1f}×"
-    )
     print(f"  largest difference in h: {np.abs(h - reference).max():.2e}")
     print(f"  sample delay found: {result.sample_delay * 1e3:.1f} ms (generated: -78.0 ms)")
+    from benchmarks.table import render
+
+    print(render(rows(max(3, args.repeats))))
 
 
 if __name__ == "__main__":
