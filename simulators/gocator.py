@@ -166,12 +166,14 @@ class GocatorSimulator:
                 f.lose_every and self.frame % f.lose_every == 0
             ) or time.monotonic() < f.silent_until:
                 continue
-            x, z = self.source(time.monotonic() - self._start)
+            # one moment for the profile and its stamp (rendering takes a while under load)
+            moment = time.monotonic() - self._start
+            x, z = self.source(moment)
             row = resample(x, z, self.x_start, self.x_step, self.width)
             profile = g.profile_message(self.x_start, self.x_step, row)
             if f.bad_size_every and self.frame % f.bad_size_every == 0:
                 profile = struct.pack("<I", 8 << 20) + profile[4:]
-            message = g.stamp_message(self.frame, self._micros()) + profile
+            message = g.stamp_message(self.frame, int(moment * 1e6)) + profile
             for writer in list(self._data_writers):
                 if writer.is_closing():
                     self._data_writers.remove(writer)

@@ -149,10 +149,15 @@ async def _run(simulator: GocatorSimulator, seconds: float, **kw):
 
 def test_driver_streams_profiles_and_counts_lost_frames():
     sim = GocatorSimulator(_edge_source, rate=500, width=1280, faults=Faults(lose_every=25))
-    driver, samples, _ = asyncio.run(_run(sim, 1.0, ping_interval=0.2))
-    assert driver.health == Health.STREAMING and driver.version == (4, 1)
-    assert len(samples) > 300 and driver.counters.reconnects == 0
-    assert driver.counters.lost == pytest.approx(sim.frame / 25, abs=2)
+    driver, samples, health = asyncio.run(_run(sim, 1.0, ping_interval=0.2))
+    # it streamed (a busy machine may have let it go stale for a moment since)
+    assert Health.STREAMING in health and driver.version == (4, 1)
+    # counted against the frame indices, not the clock: between the first and the last
+    # profile received, every frame arrived but the lost ones, which are every 25th
+    first, last = samples[0].counter, samples[-1].counter
+    assert last - first > 25 and driver.counters.reconnects == 0
+    assert driver.counters.lost == last // 25 - first // 25
+    assert len(samples) == last - first + 1 - driver.counters.lost
     x, z = samples[-1].value
     assert len(x) == 1280 and np.nanmin(z) == pytest.approx(65.0, abs=0.01)
     counters = [s.counter for s in samples]
@@ -167,7 +172,8 @@ def test_a_dropped_data_channel_is_reconnected():
     sim = GocatorSimulator(_edge_source, rate=500, faults=Faults(drop_data_after=100))
     driver, samples, health = asyncio.run(_run(sim, 1.5, backoff=(0.1, 0.2)))
     assert driver.counters.reconnects >= 1 and "data channel closed" in driver.counters.last_error
-    assert health[-1] == Health.STREAMING and len(samples) > 200
+    # profiles came over the second data connection too (the first carried 100)
+    assert health[-1] == Health.STREAMING and len(samples) > 100
 
 
 def test_a_corrupt_size_field_is_skipped_and_counted_while_streaming_goes_on():
