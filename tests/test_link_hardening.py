@@ -377,6 +377,9 @@ def test_an_endpoint_with_corrupted_limits_replies_zero_and_its_config_refuses_t
     ):
         with pytest.raises(ValueError, match="finite"):
             EndpointConfig(**bad)
+    for bad in (dict(decimals=400), dict(decimals=-1), dict(session_gap_cycles=0)):
+        with pytest.raises(ValueError):  # a 400-digit reply would not fit the robot's buffer
+            EndpointConfig(**bad)
     endpoint = RsiEndpoint(EndpointConfig(cycle=0.004))
     endpoint.guard.rate[0] = NAN  # defence in depth: the guard itself holds still
     for k in range(50):

@@ -87,6 +87,8 @@ class EndpointConfig:
             )
         if any(float(v) < 0 for v in (*self.envelope, *self.rate)):
             raise ValueError("envelope and rate must be >= 0")
+        if self.session_gap_cycles < 1 or not 0 <= self.decimals <= 8:
+            raise ValueError("session_gap_cycles must be >= 1 and decimals 0 to 8")
 
 
 @dataclass
