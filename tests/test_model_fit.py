@@ -105,3 +105,23 @@ def test_which_part_differs_is_named(tmp_path):
 
 def _exposition(daemon) -> str:
     return generate_latest(daemon.metrics.registry).decode()
+
+
+def test_a_reload_that_the_model_no_longer_fits_says_train(tmp_path):
+    config = _config(tmp_path)
+    _store_model(config)
+    path = tmp_path / "changed.yaml"  # the same file (the same RSI port), another method
+    path.write_text(
+        (tmp_path / "cell.yaml").read_text().replace("method: weighted", "method: lasso")
+    )
+    changed = load_config(path)
+
+    async def go():
+        async with CellDaemon(config, say=lambda _t: None, rsi_port=0) as daemon:
+            same = daemon.reload(config)
+            other = daemon.reload(changed)
+            return same, other, daemon.config.identification.method
+
+    same, other, method = asyncio.run(go())
+    assert same == "applied" and method == "lasso", other
+    assert other.startswith("applied;") and "method changed" in other and "train" in other

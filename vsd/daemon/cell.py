@@ -310,6 +310,10 @@ class CellDaemon:
             return f"refused: {', '.join(changed)} changed; restart the service for that"
         self.config = config.model_copy(update={k: getattr(self.config, k) for k in fixed})
         self.reloads["applied"] += 1
+        misfit = model_misfit(self.model, self.config) if self.model else None
+        if misfit:  # its J still holds (same signals, C, DOFs), but it is not what a restart uses
+            log.warning("the model in use does not fit the new configuration", why=misfit)
+            return f"applied; the model in use no longer fits ({misfit}): train the cell"
         return "applied"
 
     def _fail(self, exc: JobFailedError) -> None:

@@ -295,7 +295,7 @@ class ControlServer:
         if self.reload is None:
             raise ValueError("this daemon has no configuration file to reload")
         outcome = self.reload()
-        return {"ok": outcome == "applied", "reload": outcome}
+        return {"ok": outcome.startswith("applied"), "reload": outcome}
 
 
 def parse_request(line: bytes) -> tuple[str | None, dict]:
