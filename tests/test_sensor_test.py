@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import struct
+import time
 import zlib
 from pathlib import Path
 
@@ -44,21 +45,29 @@ def test_the_simulated_sensors_stream_as_configured_and_expectations_are_checked
     }
     assert {"dz1", "dz2"} <= set(signals)
     cell_config(CONFIG, hardware.ports, tmp_path, "rsi-udp", overrides=overrides)
+    sent, started = hardware.call("streams"), time.monotonic()
     code, result = _run(tmp_path / "cell.yaml", capsys=capsys)
+    after, took = hardware.call("streams"), time.monotonic() - started
     assert code == 1 and not result["ready"]
-    # every sensor streams at its configured rate, with its evaluations
+    # every sensor streams at its configured rate, with its evaluations — where the
+    # simulated sensor kept its rate meanwhile; one that a busy machine slowed is named
+    slowed = []
     for name, sensor in result["sensors"].items():
-        assert sensor["health"] == "streaming" and not sensor["problems"], name
-        assert sensor["rate_hz"] == pytest.approx(sensor["configured_rate_hz"], rel=0.1), name
+        kept = (after[name] - sent[name]) / took >= 0.95 * sensor["configured_rate_hz"]
+        assert sensor["health"] == "streaming", name
+        if kept:
+            assert not sensor["problems"], name
+            assert sensor["rate_hz"] == pytest.approx(sensor["configured_rate_hz"], rel=0.1)
+        else:
+            assert all(" samples/s, but the configuration says " in p for p in sensor["problems"])
+            slowed += sensor["problems"]
     for name, signal in result["signals"].items():
         assert signal["valid"] > 0.95 * signal["evaluations"] > 0, name
     assert 60 < result["signals"]["dz1"]["mean"] < 70 and not result["signals"]["dz1"]["problems"]
     # dz2 sees about 65 mm but is expected within [10, 20]: the one problem, named
-    assert len(result["problems"]) == 1
-    assert (
-        result["problems"][0].startswith("dz2: ")
-        and "outside the expected [10, 20]" in (result["problems"][0])
-    )
+    problems = [p for p in result["problems"] if p not in slowed]
+    assert len(problems) == 1
+    assert problems[0].startswith("dz2: ") and "outside the expected [10, 20]" in problems[0]
 
 
 def test_a_silent_sensor_is_named_with_its_port(hardware, tmp_path, capsys):
@@ -117,17 +126,20 @@ def test_a_camera_frame_is_saved_and_its_hole_evaluated(tmp_path):
                 "  hy: {sensor: cam, evaluation: hole_y, scale: 0.1}\n"
                 "dofs: {train: [X]}\n"
             )
-            return await run_sensor_test(load_config(path), None, 2.0, lambda _: None, tmp_path)
+            result = await run_sensor_test(load_config(path), None, 2.0, lambda _: None, tmp_path)
+            return result, sim.frames_sent / 2.0  # the rate the camera kept meanwhile
         finally:
             await sim.close()
 
-    result = asyncio.run(scenario())
-    assert result["ready"], result["problems"]
+    result, kept = asyncio.run(scenario())
+    # ready, unless a busy machine slowed the simulated camera and that is what it says
+    slowed = kept < 0.95 * 20
+    assert result["ready"] or (slowed and all("samples/s" in p for p in result["problems"]))
     # a stream buffer capped by net.core.rmem_max works here but not at line rate: a warning
     capped = int(Path("/proc/sys/net/core/rmem_max").read_text()) < RECEIVE_BUFFER
     assert bool(result["warnings"]) == capped
     assert all("net.core.rmem_max" in w for w in result["warnings"])
-    assert result["sensors"]["cam"]["rate_hz"] == pytest.approx(20, rel=0.15)
+    assert result["sensors"]["cam"]["rate_hz"] == pytest.approx(kept if slowed else 20, rel=0.15)
     # the hole's centre from the image centre, 0.1 mm per pixel
     assert result["signals"]["hx"]["mean"] == pytest.approx((97.0 - 79.5) * 0.1, abs=0.01)
     assert result["signals"]["hy"]["mean"] == pytest.approx((51.0 - 59.5) * 0.1, abs=0.01)
