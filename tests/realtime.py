@@ -116,6 +116,35 @@ class FloorBeside:
             child.stdout.close()
 
 
+class WakeFloor:
+    """How late a thread of this process wakes from a short sleep while a block runs
+    (``with WakeFloor() as wake:``, then ``wake.worst``): what a reader thread's time stamps
+    may be off by on this machine, at this moment."""
+
+    def __init__(self, period: float = 0.001):
+        self.period, self.lateness = period, [0.0]
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="wake-floor", daemon=True)
+
+    def _run(self) -> None:
+        while not self._done.is_set():
+            before = time.monotonic()
+            time.sleep(self.period)
+            self.lateness.append(max(0.0, time.monotonic() - before - self.period))
+
+    def __enter__(self) -> WakeFloor:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._done.set()
+        self._thread.join(5)
+
+    @property
+    def worst(self) -> float:
+        return max(self.lateness)
+
+
 def measure_floor(
     transport: str = "udp", cycle: float = 0.004, seconds: float = 0.6, realtime: bool = True
 ) -> Floor:
