@@ -16,6 +16,7 @@ from drivers.optoncdt.driver import OptoNcdtDriver
 from drivers.sensor import Health, driver_class
 from simulators.optoncdt import Faults, OptoNcdtSimulator
 from tests.driver_runs import stream
+from tests.realtime import WakeFloor
 
 
 def test_ild1402_value_and_command_vectors():
@@ -169,16 +170,22 @@ async def _run(simulator, seconds: float, model: str | None = None, **kw):
 
 
 @pytest.mark.parametrize("model", ["ild1402", "ild1320"])
+@pytest.mark.realtime
 def test_driver_streams_what_the_sensor_measures(model):
-    with OptoNcdtSimulator(_source, model=model) as sim:
+    with WakeFloor() as wake, OptoNcdtSimulator(_source, model=model) as sim:
         driver, samples, _ = asyncio.run(_run(sim, 0.8))
+        sent = sim.values_sent
     assert driver.health == Health.STREAMING and driver.counters.reconnects == 0
-    assert len(samples) >= 0.5 * sim.rate * 0.8
+    # most of what the simulator sent (the rest was on its way when the driver stopped)
+    assert 0.5 * sent <= len(samples) <= sent
     assert driver.counters.framing_errors == 0 and driver.counters.missing == 0
     resolution = 50 / (16368 if model == "ild1402" else 65520) * 1.1
+    # a stamp is off by as much as a thread's wake-up is late meanwhile, at the source's
+    # steepest slope (2 mm at 1 Hz)
+    slack = 0.05 + resolution + 2 * 2 * math.pi * wake.worst
     for s in samples[-200:]:
         # each sample was measured at its timestamp (back-dated within the chunk)
-        assert abs(s.value - _source(s.received - sim._start)) < 0.05 + resolution
+        assert abs(s.value - _source(s.received - sim._start)) < slack, wake.worst
     stamps = [s.received for s in samples]
     assert all(b >= a for a, b in itertools.pairwise(stamps))
 
