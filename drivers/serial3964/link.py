@@ -59,6 +59,7 @@ class Link3964:
         self.reopens = 0  # the port went away and was opened again
         self.port_error = ""  # why it last went away ("" while it never did)
         self.port_down = False
+        self.write_errors = 0
         self._serial = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._inbox: asyncio.Queue[bytes] = asyncio.Queue()
@@ -197,8 +198,10 @@ class Link3964:
 
     async def _write_forever(self) -> None:
         while (data := await self._writes.get()) is not None:
-            with contextlib.suppress(serial.SerialException, OSError):
+            try:
                 await self._loop.run_in_executor(None, self._write, data)
+            except Exception:  # a port going away (or anything): these bytes are lost, the
+                self.write_errors += 1  # engine's timers repeat them; the writer goes on
 
     def _write(self, data: bytes) -> None:
         self._serial.write(data)
