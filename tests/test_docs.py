@@ -85,7 +85,10 @@ def section(title: str) -> str:
 
 
 def documented(text: str) -> set[str]:
-    return set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)`", text))
+    """Field names: `name` or "name" (inside a JSON-like sketch)."""
+    return set(re.findall(r"`([A-Za-z_][A-Za-z0-9_]*)`", text)) | set(
+        re.findall(r'"([A-Za-z_][A-Za-z0-9_]*)"', text)
+    )
 
 
 @pytest.mark.parametrize(
@@ -94,6 +97,7 @@ def documented(text: str) -> set[str]:
         ("vsd identify", ("identify", str(EXAMPLE)), ("nominal", "disabled")),
         ("vsd compare", ("compare", str(EXAMPLE)), ("methods",)),
         ("vsd hysteresis", ("hysteresis", str(EXAMPLE)), ("per_speed",)),
+        ("vsd check-config", ("check-config", str(REPO / "etc" / "cell-example.yaml")), ()),
     ],
 )
 def test_cli_json_documents_every_field(title, args, nested):
