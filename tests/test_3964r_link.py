@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from drivers.serial3964.engine import Engine3964, Received, Settings
 from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
 from simulators.krl_robot import KrlRobotSimulator, LineFaults
 from tests.krl_check import krl_problems
+from vsd.ops.metrics import DaemonCollector
 
 # quick timers keep retries short in tests; vsd's telegrams alternate
 FAST = dict(zvz=0.05, qvz=0.3, block_wait=0.6, alternating=True)
@@ -283,6 +285,9 @@ def test_a_port_that_goes_away_is_opened_again_and_the_link_goes_on():
                 peer.send(b"MOVE 1 0 0 0 0 0")
                 assert await asyncio.wait_for(link.receive(), 10) == b"MOVE 1 0 0 0 0 0"
                 await _until(lambda: b"CORR 0 0 0 0 0 0" in peer.received, 10, "not delivered")
+                daemon = SimpleNamespace(robot=None, serial_link=link)
+                metrics = {f.name: f for f in DaemonCollector(daemon)._link()}
+                assert metrics["vsd_serial3964_reopens"].samples[0].value == 1
         finally:
             await peer.close()
 

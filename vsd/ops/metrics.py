@@ -178,6 +178,13 @@ class DaemonCollector:
             family = _counter(f"vsd_serial3964_{field.name}", f"3964R {field.name}")
             family.add_metric([], getattr(link.engine.counters, field.name))
             yield family
+        for key, doc in (
+            ("reopens", "3964R serial port opened again after it went away"),
+            ("write_errors", "3964R writes to the serial port that failed"),
+        ):
+            family = _counter(f"vsd_serial3964_{key}", doc)
+            family.add_metric([], getattr(link, key))
+            yield family
 
 
 class Metrics:
