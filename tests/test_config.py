@@ -233,3 +233,12 @@ def test_the_configuration_is_frozen_and_typed(tmp_path):
     assert config.control.limits("envelope") == (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)
     assert config.control_signal_names == ("sum", "diff")
     assert isinstance(config.training.speeds, tuple) and config.dofs.controlled == ("X", "Z")
+
+
+def test_one_mistake_is_one_problem(tmp_path):
+    # a NaN is named once; a broken sensor does not also make its signals "unknown sensor"
+    text = GOOD.replace("url: /dev/ttyUSB0}", "url: /dev/ttyUSB0, rate: fast}")
+    problems = _problems(tmp_path, text + "control: {gain: .nan}\n")
+    assert len(problems) == 2, problems
+    _one(problems, "sensors.l1.rate", "must be a number")
+    _one(problems, "control.gain", "finite")

@@ -163,6 +163,8 @@ def from_validation(
 ) -> list[str]:
     out = []
     for error in exc.errors(include_url=False):
+        if error["type"] == "finite_number":
+            continue  # the loader names every NaN and infinity in the file already
         path, _ = _walk(root, tuple(error["loc"]))
         _, parent = _walk(root, tuple(error["loc"])[:-1])
         if error["type"] in ("union_tag_invalid", "union_tag_not_found"):

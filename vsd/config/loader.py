@@ -34,7 +34,13 @@ def load_config(path: str | Path) -> CellConfig:
         # the checks across sections still run on what is valid: every problem at once
         rest = _without_errors(data, exc)
         if rest is not None:
-            problems += [place(source, lines, p, t) for p, t in checks.cross_problems(rest)]
+            given = data.get("sensors")
+            broken = set(given) - set(rest.sensors) if isinstance(given, dict) else set()
+            problems += [
+                place(source, lines, p, t)
+                for p, t in checks.cross_problems(rest)
+                if not (p[-1] == "sensor" and rest.signals[str(p[1])].sensor in broken)
+            ]
         raise ConfigError(problems) from None
     problems += [place(source, lines, p, text) for p, text in checks.cross_problems(config)]
     if problems:
