@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -67,6 +68,9 @@ def rsi_figures(state, latencies, arrivals, cycle: float, start: dict, duration:
     }
 
 
+BUDGET_TELEGRAMS = 10_000  # at most one late reply in this many (a shorter test allows one)
+
+
 def rsi_verdict(figures: dict, link_kind: str, robot: str, port: int) -> tuple[bool, str, list]:
     """(ready, one sentence, the problems with what to do about each)."""
     problems = []
@@ -97,7 +101,7 @@ def rsi_verdict(figures: dict, link_kind: str, robot: str, port: int) -> tuple[b
             f"{figures['bad_telegrams']} telegrams could not be read: compare the robot's "
             "SEND elements with the exported configuration"
         )
-    late, allowed = figures["late"], max(1, n // 10_000)
+    late, allowed = figures["late"], max(1, n // BUDGET_TELEGRAMS)
     if late > allowed:
         problems.append(
             f"{late} of {n} replies late (the budget is {allowed}): give the link real-time "
@@ -110,6 +114,12 @@ def rsi_verdict(figures: dict, link_kind: str, robot: str, port: int) -> tuple[b
         problems.append(f"{figures['missed_cycles']} telegrams never arrived (IPOC gaps)")
     where = f"{measured * 1e3:.0f} ms cycle" if measured else "one telegram"
     head = f"robot connected, {where}, {late} late in {n}"
+    if n < BUDGET_TELEGRAMS:  # one late reply more or less decides nothing yet
+        seconds = math.ceil(BUDGET_TELEGRAMS * cycle)
+        head += (
+            f" (too short to judge the budget of 1 late reply in {BUDGET_TELEGRAMS:,}: "
+            f"that takes {BUDGET_TELEGRAMS:,} telegrams, --duration {seconds})"
+        )
     if problems:
         return False, f"{head}: not ready — {problems[0]}", problems
     return True, f"{head}: link ready", problems
