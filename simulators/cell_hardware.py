@@ -22,6 +22,7 @@ import numpy as np
 
 from simulators.physics.example import HOME, example_cell
 from simulators.physics.play import JointPlay, typical_joint_map
+from simulators.physics.pose import pose_error
 from simulators.physics.robot import RobotConfig
 
 LASERS = ("dz1", "dz2", "dz3", "dx", "dy")
@@ -191,10 +192,11 @@ class _Hardware:
             self.cell.robot.reposition()
 
     def truth(self) -> list:
-        """The true pose error of the tool against where the placed part wants it."""
+        """The true pose error of the tool against where the placed part wants it, in the
+        part's frame as the tool should stand on it (mm along its axes; A B C in degrees)."""
         robot = self.cell.robot
         with self.cell.lock:
-            return (robot.true - (robot.home + self.offset)).tolist()
+            return pose_error(robot.true, self.cell.wanted_tool_pose(robot.home)).tolist()
 
     def silence(self, name: str, seconds: float) -> None:
         """A sensor stops sending (cable pulled) for ``seconds`` (inf: for good)."""

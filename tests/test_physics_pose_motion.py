@@ -7,8 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from simulators.physics.example import HOME, example_cell
 from simulators.physics.motion import Trapezoid
-from simulators.physics.pose import Pose, interpolate
+from simulators.physics.pose import Pose, interpolate, pose_error
 
 angles = st.tuples(
     st.floats(-1000, 1000),
@@ -83,3 +84,30 @@ def test_a_short_move_is_a_triangle():
     move = Trapezoid(0.2, max_speed=2.0, max_acceleration=4.0)
     assert move.peak_speed == pytest.approx(np.sqrt(0.2 * 4.0))
     assert move.duration == pytest.approx(2 * move.peak_speed / 4.0)
+
+
+def test_the_pose_error_is_seen_from_where_the_tool_should_be():
+    wanted = [100.0, 0.0, 50.0, 90.0, 0.0, 0.0]  # turned by 90° about Z
+    np.testing.assert_allclose(pose_error(wanted, wanted), 0, atol=1e-12)
+    # 0.01 mm off along the base's X is 0.01 mm along the wanted frame's −Y
+    off = [100.01, 0.0, 50.0, 90.0, 0.0, 0.0]
+    np.testing.assert_allclose(pose_error(off, wanted), [0, -0.01, 0, 0, 0, 0], atol=1e-9)
+    # a rotation left over, about the wanted frame's own axes
+    turned = (Pose.from_xyzabc(wanted) @ Pose.from_xyzabc([0, 0, 0, 0, 0.02, 0])).xyzabc()
+    np.testing.assert_allclose(pose_error(turned, wanted), [0, 0, 0, 0, 0.02, 0], atol=1e-9)
+
+
+def test_a_rotated_part_carries_the_wanted_tool_pose_with_it():
+    """A part turned about its own origin: the tool that follows it exactly has no error,
+    although component by component it is off (what the ground truth used to say)."""
+    cell = example_cell(camera=False)
+    offset = np.array([0.3, -0.2, 0.1, 0.5, -0.3, 0.2])
+    cell.place_work_object(offset)
+    wanted = cell.wanted_tool_pose(HOME)
+    naive = wanted - (np.asarray(HOME) + offset)
+    assert np.abs(naive[:3]).max() > 0.05  # the part's origin is not the tool's
+    np.testing.assert_allclose(pose_error(wanted, wanted), 0, atol=1e-9)
+    np.testing.assert_allclose(wanted[3:], offset[3:], atol=1e-9)  # HOME is not rotated
+    # a translated part: the wanted pose is HOME moved by the offset
+    cell.place_work_object([0.4, 0.1, -0.2, 0, 0, 0])
+    np.testing.assert_allclose(cell.wanted_tool_pose(HOME), np.add(HOME, [0.4, 0.1, -0.2, 0, 0, 0]))

@@ -10,6 +10,8 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+import numpy as np
+
 from simulators.physics.clock import ManualClock
 from simulators.physics.pose import Pose
 from simulators.physics.robot import SimulatedRobot
@@ -73,6 +75,12 @@ class Cell:
                 nominal.pose.position + shift.position, shift.rotation * nominal.pose.rotation
             )
             self.work_object = nominal.placed(pose).deformed(**form)
+
+    def wanted_tool_pose(self, nominal_tool) -> np.ndarray:
+        """Where the tool belongs on the placed part (X Y Z A B C): where it stood to the
+        nominal part, ``nominal_tool``, carried along with the part's displacement."""
+        moved = self.work_object.pose @ self.nominal_work_object.pose.inverse()
+        return (moved @ Pose.from_xyzabc(nominal_tool)).xyzabc()
 
     # sensing ----------------------------------------------------------------------------
     def measure(self, name: str, ticks):

@@ -92,3 +92,12 @@ def interpolate(start: Pose, end: Pose, fractions) -> list[Pose]:
     rotations = slerp(np.clip(fractions, 0.0, 1.0))
     positions = start.position + np.outer(fractions, end.position - start.position)
     return [Pose(p, r) for p, r in zip(positions, rotations, strict=True)]
+
+
+def pose_error(actual, wanted) -> np.ndarray:
+    """How far the frame ``actual`` is from ``wanted`` (both X Y Z A B C in one parent
+    frame), seen from ``wanted``: the translation along its axes (mm) and the rotation that
+    remains (A B C, degrees). Component-wise differences are wrong once the poses are
+    rotated: a part turned by 0.5° about its origin, 20 mm away, moves the tool's wanted
+    position by 0.17 mm that is no error at all."""
+    return (Pose.from_xyzabc(wanted).inverse() @ Pose.from_xyzabc(actual)).xyzabc()
