@@ -183,9 +183,14 @@ class Trace:
         if isinstance(rows, slice):
             rows = np.arange(len(self.t))[rows]
         rows = np.asarray(rows)
+        r0, s0 = self.r0, self.s0
+        one_run = rows.dtype != bool and len(rows) and rows[-1] - rows[0] + 1 == len(rows)
+        if one_run and np.all(np.diff(rows) == 1):  # the usual trace: no gather
+            part = slice(int(rows[0]), int(rows[-1]) + 1)
+            return self.r[part] - r0, self.s[part] - s0
         dR, dS = self.r[rows], self.s[rows]  # copies; subtracted in place (big traces)
-        dR -= self.r0
-        dS -= self.s0
+        dR -= r0
+        dS -= s0
         return dR, dS
 
     def __len__(self) -> int:

@@ -105,9 +105,12 @@ def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
     filled, carry = 0, b""
     while True:
         block = handle.read(_BLOCK)
-        data = carry + block
-        cut = data.rfind(b"\n") + 1 if block else len(data)
-        data, carry = data[:cut], data[cut:]
+        cut = block.rfind(b"\n") + 1 if block else 0
+        if block and cut == 0:  # no line ends in this block
+            carry += block
+            continue
+        data = b"".join((carry, memoryview(block)[:cut]))  # one copy
+        carry = block[cut:] if block else b""
         converted = _convert(data, names, len(header))
         if converted is None:
             return None
@@ -163,7 +166,7 @@ def _convert(data: bytes, names: list[bytes], fields: int):
             chars[starts[match] + k] = ord("0")
     if (codes == -2).any() or text.translate(None, _NUMBER_BYTES):
         return None
-    body = bytes(text)
+    body = text
     if b",," in body or b",\n" in body or body.endswith(b","):  # missing: empty fields
         body = body.replace(b",,", b",nan,").replace(b",,", b",nan,")
         body = body.replace(b",\n", b",nan\n") + (b"nan" if body.endswith(b",") else b"")

@@ -109,9 +109,7 @@ class _Bins:
         # big bins of complete signals: a partition per bin beats one sort of everything
         by_bin_median = complete and len(x) >= _BIG_BIN * bins
         by_value = None if by_bin_median else np.argsort(Yt, axis=1)  # missing values last
-        self._noise_figures(
-            Yt, valid, xs, None if by_value is None else np.take_along_axis(Yt, by_value, 1)
-        )
+        self._noise_figures(Yt, valid, xs, by_value)
         if not self.spread:
             return
         self.edges = edges = np.linspace(self.lo_x, self.hi_x, bins + 1)
@@ -163,7 +161,7 @@ class _Bins:
         self.index = index
         self.Yt = Yt
 
-    def _noise_figures(self, Yt, valid, xs, ascending) -> None:
+    def _noise_figures(self, Yt, valid, xs, by_value) -> None:
         n = self.n
         self.sigma = np.zeros(n)
         self.resolution = np.zeros(n)
@@ -178,17 +176,16 @@ class _Bins:
             y = Yt[j, valid[j]]
             self.sigma[j] = _noise(y)
             self.resolution[j] = resolution(y)
-        if ascending is None:  # every value present
+        if by_value is None:  # every value present
             self.span = np.subtract(*np.percentile(Yt, [98, 2], axis=1))
+        else:
+            count = valid.sum(axis=1)
+            high = _percentile(Yt, by_value, count, 0.98)
+            self.span = np.where(count > 0, high - _percentile(Yt, by_value, count, 0.02), 0.0)
+        if complete.all():
             sxx = np.full(n, float(xs @ xs))
             sxy = Yt @ xs
         else:
-            count = valid.sum(axis=1)
-            self.span = np.where(
-                count > 0,
-                _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
-                0.0,
-            )
             xx = np.where(valid, xs, 0.0)
             sxx = (xx * xx).sum(axis=1)
             sxy = (xx * np.where(valid, Yt, 0.0)).sum(axis=1)
@@ -377,15 +374,16 @@ def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
     return float(before.max() if side > 0 else before.min())
 
 
-def _percentile(ascending: np.ndarray, count: np.ndarray, q: float) -> np.ndarray:
-    """Per row, the q-quantile of the first ``count`` values of rows sorted ascending, as
-    numpy's default (linear) percentile computes it; one gather instead of a partition."""
+def _percentile(Yt: np.ndarray, by_value: np.ndarray, count: np.ndarray, q: float):
+    """Per row, the q-quantile of its ``count`` valid values (``by_value`` sorts each row,
+    missing values last), as numpy's default (linear) percentile computes it; two
+    gathers instead of a partition."""
     virtual = count * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0
     below = np.clip(np.floor(virtual).astype(int), 0, np.maximum(count - 1, 0))
     above = np.minimum(below + 1, np.maximum(count - 1, 0))
     t = virtual - np.floor(virtual)
-    rows = np.arange(len(ascending))
-    a, b = ascending[rows, below], ascending[rows, above]
+    rows = np.arange(len(Yt))
+    a, b = Yt[rows, by_value[rows, below]], Yt[rows, by_value[rows, above]]
     diff = b - a
     return np.where(t >= 0.5, b - diff * (1.0 - t), a + diff * t)
 
@@ -411,15 +409,25 @@ def _neighbour_differences(rows: np.ndarray) -> np.ndarray:
 def _noise_rows(rows: np.ndarray) -> np.ndarray:
     """:func:`_noise` of every row (all values present)."""
     d = _neighbour_differences(rows)
-    centre = np.median(d, axis=1, keepdims=True)
-    return 1.4826 * np.median(np.abs(d - centre), axis=1) / np.sqrt(2.0)
+    centre = _row_medians(d)
+    np.subtract(d, centre[:, None], out=d)
+    np.abs(d, out=d)
+    return 1.4826 * _row_medians(d) / np.sqrt(2.0)
+
+
+def _row_medians(values: np.ndarray) -> np.ndarray:
+    """np.median along rows by one partition (its general machinery costs more here)."""
+    k = values.shape[1]
+    middle = [(k - 1) // 2, k // 2]
+    part = np.partition(values, middle, axis=1)
+    return 0.5 * (part[:, middle[0]] + part[:, middle[1]])
 
 
 def _resolution_rows(rows: np.ndarray) -> np.ndarray:
     """:func:`resolution` of every row (all values present); most signals are not
     quantised, which one comparison per value shows."""
     d = np.abs(_neighbour_differences(rows))
-    scale = np.maximum(1.0, np.abs(rows).max(axis=1, initial=0.0))
+    scale = np.maximum(1.0, np.maximum(rows.max(axis=1), -rows.min(axis=1)))
     quantised = (d <= 1e-9 * scale[:, None]).sum(axis=1) >= d.shape[1] / 2
     out = np.zeros(len(rows))
     for j in np.flatnonzero(quantised):

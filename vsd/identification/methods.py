@@ -11,7 +11,7 @@ All return an :class:`IdentificationResult` of the same shape.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,10 +40,16 @@ class _Setup:
     F: np.ndarray  # m×n Feature Jacobian (zero columns for unused signals)
     ranges: dict[str, tuple[float, float]]
     missing: np.ndarray  # bool k×n: NaN in ΔS
+    _row_masks: dict = field(default_factory=dict, compare=False, repr=False)
 
     def dof_rows(self, i: int) -> np.ndarray:
-        """Rows used for DOF i: in range and with every signal active for i present."""
-        return self.rows & ~self.missing[:, self.active[:, i]].any(axis=1)
+        """Rows used for DOF i: in range and with every signal active for i present (one
+        mask per set of active signals, shared by the DOFs that have it)."""
+        key = self.active[:, i].tobytes()
+        if key not in self._row_masks:
+            absent = self.missing[:, self.active[:, i]].any(axis=1)
+            self._row_masks[key] = self.rows & ~absent if absent.any() else self.rows
+        return self._row_masks[key]
 
 
 def _setup(problem: IdentificationProblem, deactivation: Deactivation, allow_pairs: bool):
@@ -131,10 +137,13 @@ def feature_jacobian(
             )
         Y = problem.dS[sel][:, cols]
         ok = ~np.isnan(Y)
-        for j in cols[ok.sum(axis=0) < 2]:
-            raise _no_values(problem.signals[j], dof)
-        numerator = x @ np.where(ok, Y, 0.0)
-        denominator = (x * x) @ ok
+        if ok.all():
+            numerator, denominator = x @ Y, np.full(len(cols), float(x @ x))
+        else:
+            for j in cols[ok.sum(axis=0) < 2]:
+                raise _no_values(problem.signals[j], dof)
+            numerator = x @ np.where(ok, Y, 0.0)
+            denominator = (x * x) @ ok
         if np.any(denominator == 0.0):
             raise IdentificationError(f"the {dof} step does not move where signals have values")
         F[i, cols] = numerator / denominator
@@ -151,15 +160,15 @@ def _finish(setup: _Setup, method: str, J: np.ndarray, **extra) -> Identificatio
     tss = np.zeros(p.m)
     counts = np.zeros(p.m, int)
     union = np.zeros(len(p.dR), bool)
-    for i in range(p.m):
-        sel = setup.dof_rows(i)
+    for dofs, cols, sel in _groups(setup):  # one product for DOFs with the same rows
         union |= sel
-        counts[i] = int(sel.sum())
-        cols = np.flatnonzero(setup.active[:, i])
-        r = p.dR[sel, i]
-        e = _take(p.dS, sel, cols) @ J[cols, i] - r
-        rss[i] = float(e @ e)
-        tss[i] = float(((r - r.mean()) ** 2).sum()) if len(r) else 0.0
+        R = _take(p.dR, sel, np.asarray(dofs))
+        E = _take(p.dS, sel, cols) @ J[np.ix_(cols, dofs)] - R
+        counts[dofs] = int(sel.sum())
+        rss[dofs] = np.einsum("ij,ij->j", E, E)
+        if len(R):
+            centred = R - R.mean(axis=0)
+            tss[dofs] = np.einsum("ij,ij->j", centred, centred)
     d = setup.deactivation
     return IdentificationResult(
         method=method,
@@ -184,13 +193,12 @@ def _finish(setup: _Setup, method: str, J: np.ndarray, **extra) -> Identificatio
 
 def _groups(setup: _Setup):
     """DOFs that share their active signals and rows, so they share one factorisation."""
-    groups: dict[tuple, list[int]] = {}
+    groups: dict[bytes, list[int]] = {}
     masks = {}
     for i in range(setup.problem.m):
-        rows = setup.dof_rows(i)
-        key = (setup.active[:, i].tobytes(), rows.tobytes())
+        key = setup.active[:, i].tobytes()  # the same active signals give the same rows
         groups.setdefault(key, []).append(i)
-        masks[key] = rows
+        masks[key] = setup.dof_rows(i)
     for key, dofs in groups.items():
         cols = setup.active[:, dofs[0]]
         yield dofs, np.flatnonzero(cols), masks[key]
