@@ -10,14 +10,16 @@ from __future__ import annotations
 import asyncio
 import shutil
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from vsd.cell.simulation import Simulation, run
 from vsd.cell.states import FAULT, READY
+from vsd.config.models import ControlConfig, TrainingConfig
 from vsd.daemon.jobs import JobFailedError
-from vsd.daemon.serial_jobs import APPROACH, checked_goal, stop_and_go_plan
+from vsd.daemon.serial_jobs import APPROACH, StopAndGoTraining, checked_goal, stop_and_go_plan
 
 
 def _quiet(_text: str) -> None:
@@ -38,6 +40,21 @@ def test_a_training_range_beyond_the_envelope_never_commands_beyond_it():
     # a range inside the envelope is kept as it is
     y = [t[1] for dof, t, _ in plan if dof == "Y"]
     assert y[0] == pytest.approx(-APPROACH * 2.0) and max(y) == pytest.approx(2.0)
+
+
+def test_the_stop_and_go_training_of_a_cell_caps_its_moves_and_says_so():
+    """The daemon's training object with the typed sections (a range the configuration
+    check refuses, here built past it): every planned target inside the envelope."""
+    said: list[str] = []
+    config = SimpleNamespace(
+        dofs=SimpleNamespace(train=["X", "Y"]),
+        training=TrainingConfig(range={"X": 80.0}),
+        control=ControlConfig(envelope={"X": 5.0}),
+    )
+    training = StopAndGoTraining(SimpleNamespace(config=config, say=said.append), 9)
+    reach = np.abs(np.array([target for _, target, _ in training.plan])).max(axis=0)
+    np.testing.assert_allclose(reach, [5.0, APPROACH * 2.0, 0, 0, 0, 0])
+    assert said == ["  training X: range capped to ±4 by the envelope"]
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), 0.0, -1.0])

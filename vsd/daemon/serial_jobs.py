@@ -109,6 +109,12 @@ class StopAndGoTraining:
         ranges = {dof: config.training.half_range(dof) for dof in self.dofs}
         self.envelope = np.array(config.control.limits("envelope"), float)
         self.plan = stop_and_go_plan(ranges, dict(zip(DOFS, self.envelope, strict=True)), points)
+        for dof, wanted in ranges.items():  # the configuration should have refused it
+            reach = max(abs(t[DOFS.index(dof)]) for d, t, _ in self.plan if d == dof)
+            if reach < APPROACH * wanted - 1e-9:
+                daemon.say(
+                    f"  training {dof}: range capped to ±{reach / APPROACH:g} by the envelope"
+                )
         self.blocks: dict[str, list] = {}
         self.t0 = time.monotonic()
         self.next = 0
