@@ -418,9 +418,10 @@ def _noise_rows(rows: np.ndarray) -> np.ndarray:
 def _row_medians(values: np.ndarray) -> np.ndarray:
     """np.median along rows by one partition (its general machinery costs more here)."""
     k = values.shape[1]
-    middle = [(k - 1) // 2, k // 2]
-    part = np.partition(values, middle, axis=1)
-    return 0.5 * (part[:, middle[0]] + part[:, middle[1]])
+    part = np.partition(values, k // 2, axis=1)  # one k-th: numpy's several are slow
+    upper = part[:, k // 2]
+    lower = upper if k % 2 else part[:, : k // 2].max(axis=1)
+    return 0.5 * (lower + upper)
 
 
 def _resolution_rows(rows: np.ndarray) -> np.ndarray:
