@@ -242,3 +242,16 @@ def test_one_mistake_is_one_problem(tmp_path):
     assert len(problems) == 2, problems
     _one(problems, "sensors.l1.rate", "must be a number")
     _one(problems, "control.gain", "finite")
+
+
+def test_checks_across_sections_run_beside_the_mistakes_of_other_sections(tmp_path):
+    text = GOOD.replace("parity: E", "parity: off").replace(
+        "train: [X, Z]", "train: [X], control: [Z]"
+    )
+    text = text.replace("window: 3", "window: 3, delay: 7")
+    problems = _problems(tmp_path, text + "training: {range: {X: 9}}\n")
+    _one(problems, "robot.serial.parity", "bare yes/no")
+    _one(problems, "signals.b.delay", "out of range")
+    _one(problems, "dofs.control", "Z not trained")
+    # the robot section stands in as a placeholder: its checks (the envelope) wait
+    assert not any("envelope" in p for p in problems) and len(problems) == 3, problems

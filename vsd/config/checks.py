@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from vsd.config.combination import parse_combination
 from vsd.config.models import DOFS, PAIR_METHODS, CellConfig
 from vsd.evaluation.registry import EVALUATIONS, FOR_KIND, EvaluationConfigError, evaluator
@@ -11,14 +13,19 @@ Problem = tuple[tuple[str | int, ...], str]
 STOP_AND_GO_REACH = 1.25
 
 
-def cross_problems(config: CellConfig) -> list[Problem]:
-    return [
-        *_signals(config),
-        *_control_signals(config),
-        *_dofs(config),
-        *_training_inside_envelope(config),
-        *_deactivation(config),
+def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) -> list[Problem]:
+    """Every check whose sections are all known (``unknown``: sections that were wrong in
+    themselves and stand in as placeholders, and ``signals names``, ``control_signals
+    names`` when an entry was left out: those are reported already)."""
+    names = {"signals names", "control_signals names"}
+    checks: list[tuple[set[str], Callable[[CellConfig], list[Problem]]]] = [
+        ({"sensors", "signals"}, _signals),
+        ({"signals", "control_signals", "signals names"}, _control_signals),
+        ({"dofs"}, _dofs),
+        ({"robot", "dofs", "training", "control"}, _training_inside_envelope),
+        ({"identification", "dofs", "signals", "control_signals", *names}, _deactivation),
     ]
+    return [p for needs, check in checks if not needs & unknown for p in check(config)]
 
 
 def warnings(config: CellConfig) -> list[Problem]:

@@ -123,6 +123,8 @@ def _text(error: ErrorDetails, parent: type[BaseModel] | None) -> str:
         if bare:
             return f"YAML read {value} here (a bare yes/no/on/off); quote it"
         return f"must be text, not {_kind(value)} (quote it)"
+    if bare and kind in ("int_type", "float_type"):
+        return f"YAML read {value} here (a bare yes/no/on/off); write a number"
     if kind in ("int_type", "int_from_float", "int_parsing"):
         return f"must be a whole number, not {_kind(value)}"
     if kind in ("float_type", "float_parsing"):
@@ -148,9 +150,11 @@ def _text(error: ErrorDetails, parent: type[BaseModel] | None) -> str:
         return f"needs at least {ctx.get('min_length', 1)} item(s)"
     if kind == "too_long":
         return f"has more than {ctx.get('max_length')} items"
-    if kind in ("union_tag_invalid", "union_tag_not_found"):
+    if kind == "union_tag_invalid":
         expected = str(ctx.get("expected_tags", "")).replace("'", "")
-        return f"kind must be one of {expected}"
+        return f"{ctx.get('tag')!r} is not a kind; kind must be one of {expected}"
+    if kind == "union_tag_not_found":
+        return "is required: the sensor's kind, one of optoncdt, gocator, gige"
     if kind == "invalid_key":
         return "a key must be text (quote it)"
     if kind == "value_error":

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 from typing import Any
 
@@ -32,13 +31,14 @@ def load_config(path: str | Path) -> CellConfig:
     except ValidationError as exc:
         problems += from_validation(exc, CellConfig, source, lines)
         # the checks across sections still run on what is valid: every problem at once
-        rest = _without_errors(data, exc)
-        if rest is not None:
+        partial = _partial(data, exc)
+        if partial is not None:
+            rest, unknown = partial
             given = data.get("sensors")
             broken = set(given) - set(rest.sensors) if isinstance(given, dict) else set()
             problems += [
                 place(source, lines, p, t)
-                for p, t in checks.cross_problems(rest)
+                for p, t in checks.cross_problems(rest, unknown)
                 if not (p[-1] == "sensor" and rest.signals[str(p[1])].sensor in broken)
             ]
         raise ConfigError(problems) from None
@@ -51,26 +51,41 @@ def load_config(path: str | Path) -> CellConfig:
 
 
 ENTRIES = ("sensors", "signals", "control_signals")  # sections that are name → entry
+# what stands in for a required section that is wrong in itself (its checks are skipped)
+PLACEHOLDERS: dict[str, Any] = {
+    "cell": {"name": "?"},
+    "robot": {"link": "3964r", "serial": {"port": "?"}},
+    "sensors": {},
+    "signals": {},
+    "dofs": {"train": ["X"]},
+}
 
 
-def _without_errors(data: Any, exc: ValidationError, tries: int = 3) -> CellConfig | None:
-    """The configuration with each invalid entry (a sensor, a signal) or key left out, if
-    that validates; None when too much is wrong to check across sections."""
+def _partial(data: Any, exc: ValidationError) -> tuple[CellConfig, frozenset[str]] | None:
+    """What of the file is valid, to check across sections too: a wrong sensor, signal or
+    control signal is left out; a wrong section is replaced by a placeholder and named (its
+    checks are skipped), and so are the checks of names when an entry is left out. None when
+    the file is not a mapping of sections."""
     if not isinstance(data, dict):
         return None
-    data = copy.deepcopy(data)
-    for _ in range(tries):
-        for error in exc.errors(include_url=False):
-            loc = [p for p in error["loc"] if p != "[key]"]
-            if loc and loc[0] in ENTRIES:
-                loc = loc[:2]
-            parent = data
-            for key in loc[:-1]:
-                parent = parent.get(key) if isinstance(parent, dict) else None
-            if isinstance(parent, dict) and loc:
-                parent.pop(loc[-1], None)
-        try:
-            return CellConfig.model_validate(data)
-        except ValidationError as again:
-            exc = again
-    return None
+    data = dict(data)
+    unknown: set[str] = set()
+    for error in exc.errors(include_url=False):
+        loc = [p for p in error["loc"] if p != "[key]"]
+        if not loc:
+            return None
+        section = str(loc[0])
+        if section not in CellConfig.model_fields:
+            data.pop(loc[0], None)  # an unknown key at the top
+        elif section in ENTRIES and len(loc) >= 2 and isinstance(data.get(section), dict):
+            data[section] = {k: v for k, v in data[section].items() if k != loc[1]}
+            unknown.add(f"{section} names")
+        else:
+            unknown.add(section)
+            data.pop(section, None)
+            if section in PLACEHOLDERS:
+                data[section] = PLACEHOLDERS[section]
+    try:
+        return CellConfig.model_validate(data), frozenset(unknown)
+    except ValidationError:
+        return None
