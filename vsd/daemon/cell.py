@@ -56,10 +56,7 @@ class CellDaemon:
         self.store = ModelStore(self.storage / "models")
         delays = {name: spec.delay for name, spec in config.signals.items()}
         self.hub = SignalHub(config.signals, delays)
-        self.drivers = [
-            driver_class(spec.kind)(name, **spec.settings())
-            for name, spec in config.sensors.items()
-        ]
+        self.drivers = _drivers(config)
         for driver in self.drivers:
             self.hub.attach(driver)
         robot = config.robot
@@ -289,14 +286,14 @@ class CellDaemon:
     # configuration reload (SIGHUP) -----------------------------------------------------------
     def reload(self, config: CellConfig) -> str:
         """Take a new, validated configuration between jobs. What can change in place:
-        control, identification, training, signal delays; a change of the robot link, the
-        sensors or the signals needs a restart and is refused (the running one stays)."""
+        control, identification, training, the sensors (their drivers are replaced); a change
+        of the robot link or the signals needs a restart and is refused (the running one
+        stays)."""
         if (self._job is not None and not self._job.done()) or self.states.state in WORKING:
             self.reloads["refused"] += 1
             return "refused: a job is running; reload again when the cell is ready"
         fixed = (
             "robot",
-            "sensors",
             "signals",
             "control_signals",
             "dofs",
@@ -308,6 +305,13 @@ class CellDaemon:
         if changed:
             self.reloads["refused"] += 1
             return f"refused: {', '.join(changed)} changed; restart the service for that"
+        if config.sensors != self.config.sensors:
+            try:
+                drivers = _drivers(config)
+            except Exception as exc:  # the running drivers stay
+                self.reloads["refused"] += 1
+                return f"refused: the new sensors cannot be set up ({type(exc).__name__}: {exc})"
+            self._replace_drivers(drivers)
         self.config = config.model_copy(update={k: getattr(self.config, k) for k in fixed})
         self.reloads["applied"] += 1
         misfit = model_misfit(self.model, self.config) if self.model else None
@@ -315,6 +319,20 @@ class CellDaemon:
             log.warning("the model in use does not fit the new configuration", why=misfit)
             return f"applied; the model in use no longer fits ({misfit}): train the cell"
         return "applied"
+
+    def _replace_drivers(self, drivers: list) -> None:
+        """The old sensor drivers stop (their tasks end on their own), the new ones feed the
+        same signals; between jobs, so nothing waits for a sample meanwhile."""
+        running = bool(self._tasks)
+        for task in [t for t in self._tasks if t.get_name().startswith("sensor ")]:
+            task.cancel()
+            self._tasks.remove(task)
+        self.drivers = drivers
+        for driver in drivers:
+            self.hub.attach(driver)
+            if running:
+                self._tasks.append(asyncio.create_task(driver.run(), name=f"sensor {driver.name}"))
+        log.info("sensors replaced (reload)", sensors=[d.name for d in drivers])
 
     def _fail(self, exc: JobFailedError) -> None:
         event = exc.event
@@ -438,6 +456,11 @@ class CellDaemon:
         if self.robot is not None:
             self.robot.resync()
         self.states.handle("recovered", "the robot link and every signal are back")
+
+
+def _drivers(config: CellConfig) -> list:
+    """One driver per configured sensor (not started)."""
+    return [driver_class(s.kind)(name, **s.settings()) for name, s in config.sensors.items()]
 
 
 def _stamp() -> str:
