@@ -284,6 +284,10 @@ def run_identify(args) -> int:
     problem = IdentificationProblem.from_trace(
         trace, range_check=not args.no_range_check, exclude_dofs=args.exclude_dof
     )
+    # what the output needs of the trace itself; the samples are the problem's now, and a
+    # big trace's memory goes back before the numerics start
+    nominal = nominal_json(trace) if args.json else nominal_section(trace)
+    del trace
     deactivation = Deactivation.of(
         signals=args.disable_signal, pairs=parse_pairs(args.disable), dofs=args.disable_dof
     )
@@ -305,15 +309,15 @@ def run_identify(args) -> int:
                 DEFAULT_COD_DROP if args.method in ("ridge", "lasso") and args.lam is None else None
             )
         )
-        out["nominal"] = nominal_json(trace)
+        out["nominal"] = nominal
         out["hysteresis_compensated"] = bool(args.compensate_hysteresis)
         print(json.dumps(out))
         return 0
-    print(_identify_text(trace, source, problem, result, args))
+    print(_identify_text(nominal, source, problem, result, args))
     return 0
 
 
-def _identify_text(trace, source, problem, result, args) -> str:
+def _identify_text(nominal: str, source, problem, result, args) -> str:
     if args.method in ("ridge", "lasso"):
         how = (
             f"λ = {args.lam}"
@@ -331,7 +335,7 @@ def _identify_text(trace, source, problem, result, args) -> str:
         f"{title}; {result.samples} of {training} training samples used "
         f"({len(problem.dofs)} DOFs × {len(problem.signals)} signals)",
         "",
-        nominal_section(trace),
+        nominal,
         "",
         range_section(problem, result),
         "",

@@ -164,7 +164,9 @@ class IdentificationProblem:
         """Per DOF, where each signal is linear in it, and whether it carries the DOF."""
         steps = []
         for i in range(self.m):
-            rows = self.step_dof == i
+            rows = np.flatnonzero(self.step_dof == i)
+            if len(rows) and rows[-1] - rows[0] + 1 == len(rows):
+                rows = slice(int(rows[0]), int(rows[-1]) + 1)  # one block: views, no copies
             steps.append((self.dR[rows, i], self.dS[rows]))
         found = step_ranges(steps)
         carries = carried(
