@@ -145,6 +145,7 @@ def _discovered(address: str, payload: bytes) -> Discovered:
     )
 
 
+POLL_PERIOD = 0.002  # s between the assembler's time-out checks in the receive thread
 RECEIVE_BUFFER = 16 * 1024 * 1024  # bytes: about 0.13 s of a 1 Gbit/s stream
 TRIGGERS = ("free", "software")  # free run at the camera's rate, or a frame per trigger
 MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over GVCP
@@ -464,6 +465,7 @@ class GigECamera(SensorDriver):
         counts, camera = self.stream, self._address
         base = {name: getattr(counts, name) for name in _ASSEMBLER_COUNTS}
         malformed = counts.malformed
+        polled = 0.0
         try:
             while self._running.is_set():
                 try:
@@ -471,12 +473,15 @@ class GigECamera(SensorDriver):
                     if sender != camera:
                         counts.foreign += 1
                         continue
-                    events = assembler.feed(bytes(view[:n]), time.monotonic())
+                    now = time.monotonic()
+                    events = assembler.feed(bytes(view[:n]), now)
                 except TimeoutError:
-                    events = []
+                    now, events = time.monotonic(), []
                 except OSError:
                     break
-                events += assembler.poll(time.monotonic())
+                if now - polled > POLL_PERIOD:  # time-outs and resends: not per packet
+                    polled = now
+                    events += assembler.poll(now)
                 if events:
                     self._events(loop, events, resend)
                     for name in _ASSEMBLER_COUNTS:

@@ -243,6 +243,7 @@ class FrameAssembler:
         self.incomplete = self.resent = self.frames = self.cut = self.late = 0
         self.blocks = 0  # block ids the counter went through (gaps included)
         self._ready: dict[int, _Block] = {}  # complete, waiting for older blocks
+        self._settled = False  # a block was completed or given up since the last release
         self._last_out: int | None = None
         self.last_refusal = ""
 
@@ -253,7 +254,7 @@ class FrameAssembler:
 
     def feed(self, data: bytes, now: float) -> list:
         events = self._feed(data, now)
-        if self._ready:
+        if self._settled:  # a block left the open ones: held frames may go now
             events += self._release(now)
         return events
 
@@ -362,6 +363,7 @@ class FrameAssembler:
     def _progress(self, block_id: int, block: _Block, now: float) -> list:
         if block.missing == 0:
             del self._blocks[block_id]
+            self._settled = True
             self._finish(block_id)
             if self._last_out is not None and ahead(block_id, self._last_out) <= 0:
                 self.late += 1  # a newer frame went out while it waited: order comes first
@@ -377,6 +379,7 @@ class FrameAssembler:
         """Complete frames in block order: one waits while an older block is still open
         (its resend may yet come), at most until that block's timeout."""
         out = []
+        self._settled = False
         newest = self._newest
         while self._ready:
             oldest = max(self._ready, key=lambda b: ahead(newest, b))
@@ -398,6 +401,7 @@ class FrameAssembler:
 
     def _give_up(self, block_id: int, block: _Block) -> list:
         self.incomplete += 1
+        self._settled = True
         self._finish(block_id)
         return [Incomplete(block_id, int((~block.seen).sum()))]
 
@@ -423,7 +427,7 @@ class FrameAssembler:
                 break
             del self._awaited[block_id]
             out += self._expire_awaited(block_id, state)
-        if self._ready:
+        if self._settled:
             out += self._release(now)
         return out
 
