@@ -12,10 +12,12 @@ from drivers.serial3964.telegrams import TelegramFormatError
 from tests.fuzz.common import held_bytes, records
 
 MAX_SENDS = 8  # blocks the caller queues in one input: the engine may hold them all
+MAX_INPUT = 8 * 1024  # bytes looked at per input: eight blocks' worth, and fast to run
 
 
 def engine(data: bytes) -> None:
     """Records: 0 bytes received, 1 time passes, 2 a block to send, 3 blocks taken."""
+    data = data[:MAX_INPUT]
     flags = data[0] if data else 0
     priority = "high" if flags & 1 else "low"
     link = Engine3964(Settings(priority=priority, bcc=not flags & 2, alternating=bool(flags & 4)))

@@ -83,7 +83,7 @@ def _assemble(data: bytes) -> None:
 
 _NAME = re.compile(r'Name="([^"]{1,64})"')
 COMMON = ("Width", "Height", "PixelFormat", "AcquisitionStart", "AcquisitionStop", "TLParamsLocked")
-XML_BUDGET = 256 * 1024 * 1024  # what reading a camera's XML may cost at most, any download
+XML_BUDGET = 128 * 1024 * 1024  # what reading a camera's XML may cost at most, any download
 
 
 def genicam_xml(data: bytes) -> None:

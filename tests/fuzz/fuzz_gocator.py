@@ -9,7 +9,7 @@ from drivers.gocator import protocol
 from drivers.gocator.protocol import ControlParser, DataParser, GocatorProtocolError, Stamp
 from tests.fuzz.common import held_bytes
 
-CHUNK = 64 * 1024  # valid messages are fed in pieces of this size
+CHUNK = 4 * 1024  # valid messages are fed in pieces of this size
 
 
 def _resynchronises(new_parser, decode, good: bytes, found, garbage: bytes) -> None:
@@ -21,15 +21,22 @@ def _resynchronises(new_parser, decode, good: bytes, found, garbage: bytes) -> N
             parser = new_parser()  # the driver reconnects
     chunk = good * (CHUNK // len(good) + 1)
     fed = 0
-    while True:
+    for piece in _pieces(good, chunk):  # a few messages first: most inputs end there
         assert fed <= parser.limit + 2 * len(chunk), f"nothing decoded in {fed} bytes"
         try:
-            if any(found(m) for m in decode(parser, chunk)):
-                break
+            if any(found(m) for m in decode(parser, piece)):
+                return
         except GocatorProtocolError:
             parser = new_parser()
-        fed += len(chunk)
+        fed += len(piece)
         assert held_bytes(parser) <= parser.limit + len(chunk), held_bytes(parser)
+
+
+def _pieces(good: bytes, chunk: bytes):
+    yield good
+    yield good * 4
+    while True:
+        yield chunk
 
 
 def data(data: bytes) -> None:

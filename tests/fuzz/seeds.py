@@ -191,7 +191,7 @@ def generated(target: str) -> dict[str, bytes]:
     if target == "serial3964_engine":  # DLE DLE without end (the issue's 2 MB, smaller)
         return {"issue17-dle-flood": b"\x00" + record(0, STX) + record(0, DLE * 65536)}
     if target == "genicam":
-        return {"issue17-zip-bomb": b"Z" + zip_bomb(256 * 1024 * 1024)}  # past XML_BUDGET
+        return {"issue17-zip-bomb": b"Z" + zip_bomb(160 * 1024 * 1024)}  # past XML_BUDGET
     return {}
 
 

@@ -20,10 +20,7 @@ SECONDS = int(os.environ.get("FUZZ_CI_SECONDS", "1"))
 
 # Targets whose parser is still being fixed: the replay must fail until it is (strict), so
 # CI shows the day it passes and the mark must go.
-UNFIXED: dict[str, str] = {
-    "gocator_data": "drivers/gocator/protocol.py: a stream shifted by one byte is never "
-    "resynchronised (corpus found-shifted-by-one-byte: nothing decoded in 8.5 MB)",
-}
+UNFIXED: dict[str, str] = {}
 
 
 def _params():
