@@ -126,8 +126,9 @@ def _two_dof_problem(rng, range_check=True):
 def test_a_signal_that_hardly_moves_with_a_dof_does_not_limit_its_range(rng):
     problem = _two_dof_problem(rng)
     ranges = {r.signal: r for r in problem.signal_ranges["X"]}
-    assert ranges["s2"].high < 2.5  # it is not linear in X beyond the jump …
-    assert not ranges["s2"].carries and ranges["s1"].carries  # … but does not carry X
+    # s2 jumps in X beyond 2, but it does not carry X: it is not followed, limits nothing
+    assert not ranges["s2"].carries and ranges["s1"].carries
+    assert (ranges["s2"].low, ranges["s2"].high) == pytest.approx((-5.0, 5.0))
     result = identify(problem, "direct")
     assert result.linear_range["X"] == pytest.approx((-5.0, 5.0))
     assert result.samples == len(problem.dR)

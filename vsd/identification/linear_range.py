@@ -55,6 +55,7 @@ class StepRanges:
     ranges: list[tuple]  # (low, high, low_reason, high_reason) per signal
     change: np.ndarray  # |slope| × trained span, per signal
     sigma: np.ndarray  # noise σ from neighbouring samples, per signal
+    carries: np.ndarray  # bool per signal: followed (it carries the DOF)
 
 
 def linear_range(x: np.ndarray, y: np.ndarray, bins: int | None = None) -> tuple:
@@ -79,17 +80,34 @@ def carried(changes: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
     return (changes >= CARRY_SHARE * largest) & enough & (changes > 0)
 
 
-def step_ranges(steps: list[tuple[np.ndarray, np.ndarray]], bins=None) -> list[StepRanges]:
-    """The ranges of every column of Y in every ``(x, Y)`` step."""
-    binned = [_Bins(np.asarray(x, float), np.asarray(Y, float), bins) for x, Y in steps]
-    grown = _grow_all([b for b in binned if b.spread])
-    out, it = [], iter(grown)
-    for b in binned:
-        if not b.spread:
-            flat = (b.lo_x, b.hi_x, REASONS[_END], REASONS[_END])
-            out.append(StepRanges([flat] * b.n, np.zeros(b.n), b.sigma))
-        else:
-            out.append(StepRanges(next(it), b.change, b.sigma))
+def step_ranges(
+    steps: list[tuple[np.ndarray, np.ndarray]], bins=None, carries: np.ndarray | None = None
+) -> list[StepRanges]:
+    """The ranges of every column of Y in every ``(x, Y)`` step. Only the signals that
+    carry a step's DOF (``carries``, m×n; :func:`carried` of the steps when not given)
+    are followed: the others get the whole trained range and limit nothing."""
+    figures = [_Bins(np.asarray(x, float), np.asarray(Y, float), bins) for x, Y in steps]
+    if carries is None:
+        carries = carried(
+            np.array([f.change for f in figures]), np.array([f.sigma for f in figures])
+        )
+    followed = [
+        np.flatnonzero(c) if f.spread else np.empty(0, int)
+        for f, c in zip(figures, carries, strict=True)
+    ]
+    whole_step = [(f.n, f.sigma) for f in figures]  # binning narrows these to the followed
+    for f, columns in zip(figures, followed, strict=True):
+        if len(columns):
+            f.bin_columns(columns)
+    grown = iter(_grow_all([f for f, c in zip(figures, followed, strict=True) if len(c)]))
+    out = []
+    for f, columns, carry, (n, sigma) in zip(figures, followed, carries, whole_step, strict=True):
+        whole = (f.lo_x, f.hi_x, REASONS[_END], REASONS[_END])
+        ranges = [whole] * n
+        if len(columns):
+            for j, found in zip(columns, next(grown), strict=True):
+                ranges[j] = found
+        out.append(StepRanges(ranges, f.change, sigma, np.asarray(carry, bool)))
     return out
 
 
@@ -104,14 +122,25 @@ class _Bins:
         self.xs = xs = x[order]
         Yt = np.ascontiguousarray(Y[order].T)  # n × k, sorted along the DOF
         self.valid = valid = ~np.isnan(Yt)
+        self.bins = bins
+        self.Yt = Yt
+        self._noise_figures(Yt, valid, xs)
+
+    def bin_columns(self, columns: np.ndarray) -> None:
+        """Bin medians of the given signals only; from here on, row j of every per-signal
+        array is signal ``columns[j]``."""
+        xs = x = self.xs
+        bins = self.bins
+        self.n = len(columns)
+        self.Yt = Yt = self.Yt[columns]
+        self.valid = valid = self.valid[columns]
+        self.sigma, self.resolution = self.sigma[columns], self.resolution[columns]
+        self.span = self.span[columns]
         complete = bool(valid.all())
         bins = int(np.clip(len(x) // 20, 8, 60)) if bins is None else int(bins)
         # big bins of complete signals: a partition per bin beats one sort of everything
         by_bin_median = complete and len(x) >= _BIG_BIN * bins
         by_value = None if by_bin_median else np.argsort(Yt, axis=1)  # missing values last
-        self._noise_figures(Yt, valid, xs, by_value)
-        if not self.spread:
-            return
         self.edges = edges = np.linspace(self.lo_x, self.hi_x, bins + 1)
         index = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, bins - 1)
         self.total = total = np.bincount(index, minlength=bins)
@@ -159,9 +188,8 @@ class _Bins:
                 np.where(valid, positions, 0), starts, axis=1
             )
         self.index = index
-        self.Yt = Yt
 
-    def _noise_figures(self, Yt, valid, xs, by_value) -> None:
+    def _noise_figures(self, Yt, valid, xs) -> None:
         n = self.n
         self.sigma = np.zeros(n)
         self.resolution = np.zeros(n)
@@ -176,12 +204,14 @@ class _Bins:
             y = Yt[j, valid[j]]
             self.sigma[j] = _noise(y)
             self.resolution[j] = resolution(y)
-        if by_value is None:  # every value present
-            self.span = np.subtract(*np.percentile(Yt, [98, 2], axis=1))
-        else:
-            count = valid.sum(axis=1)
-            high = _percentile(Yt, by_value, count, 0.98)
-            self.span = np.where(count > 0, high - _percentile(Yt, by_value, count, 0.02), 0.0)
+        # the 2 … 98 % span: from sorted rows (NaN sorts last), per row where values miss
+        ascending = np.sort(Yt, axis=1)
+        count = valid.sum(axis=1)
+        self.span = np.where(
+            count > 0,
+            _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
+            0.0,
+        )
         if complete.all():
             sxx = np.full(n, float(xs @ xs))
             sxy = Yt @ xs
@@ -374,16 +404,15 @@ def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
     return float(before.max() if side > 0 else before.min())
 
 
-def _percentile(Yt: np.ndarray, by_value: np.ndarray, count: np.ndarray, q: float):
-    """Per row, the q-quantile of its ``count`` valid values (``by_value`` sorts each row,
-    missing values last), as numpy's default (linear) percentile computes it; two
-    gathers instead of a partition."""
+def _percentile(ascending: np.ndarray, count: np.ndarray, q: float) -> np.ndarray:
+    """Per row, the q-quantile of the first ``count`` values of rows sorted ascending, as
+    numpy's default (linear) percentile computes it; one gather instead of a partition."""
     virtual = count * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0
     below = np.clip(np.floor(virtual).astype(int), 0, np.maximum(count - 1, 0))
     above = np.minimum(below + 1, np.maximum(count - 1, 0))
     t = virtual - np.floor(virtual)
-    rows = np.arange(len(Yt))
-    a, b = Yt[rows, by_value[rows, below]], Yt[rows, by_value[rows, above]]
+    rows = np.arange(len(ascending))
+    a, b = ascending[rows, below], ascending[rows, above]
     diff = b - a
     return np.where(t >= 0.5, b - diff * (1.0 - t), a + diff * t)
 

@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from vsd.identification.linear_range import SignalRange, carried, step_ranges
+from vsd.identification.linear_range import SignalRange, step_ranges
 from vsd.trace import SignalStatistics, Trace
 
 
@@ -169,16 +169,12 @@ class IdentificationProblem:
                 rows = slice(int(rows[0]), int(rows[-1]) + 1)  # one block: views, no copies
             steps.append((self.dR[rows, i], self.dS[rows]))
         found = step_ranges(steps)
-        carries = carried(
-            np.array([s.change for s in found]).reshape(self.m, self.n),
-            np.array([s.sigma for s in found]).reshape(self.m, self.n),
-        )
         return {
             dof: [
-                SignalRange(signal, *limits, carries=bool(carries[i, j]))
+                SignalRange(signal, *limits, carries=bool(step.carries[j]))
                 for j, (signal, limits) in enumerate(zip(self.signals, step.ranges, strict=True))
             ]
-            for i, (dof, step) in enumerate(zip(self.dofs, found, strict=True))
+            for dof, step in zip(self.dofs, found, strict=True)
         }
 
     def trained_range(self, dof: str) -> tuple[float, float]:
