@@ -9,8 +9,10 @@ so far and has enough valid values. Bin medians make single outliers harmless. T
 range is the intersection over the signals that carry the DOF (:func:`carried`): a signal
 that hardly moves with a DOF says nothing about where that DOF stops being linear.
 
-Speed: one sort per DOF step gives every bin median of every signal; the growth then
-advances all (step, signal) pairs together, one bin per side and round.
+Speed: per DOF step, the noise figures of every signal come first (they decide which
+signals are followed); one sort of the followed signals (a partition per bin when bins
+are big) gives all their bin medians; the growth then advances all followed (step,
+signal) pairs together, one bin per side and round.
 """
 
 from __future__ import annotations
@@ -112,7 +114,8 @@ def step_ranges(
 
 
 class _Bins:
-    """Bin medians of every signal of one step, and the per-signal noise figures."""
+    """One step: every signal's noise figures, then (:meth:`bin_columns`) the bin medians
+    of the signals that are followed."""
 
     def __init__(self, x: np.ndarray, Y: np.ndarray, bins: int | None):
         self.n = Y.shape[1]
