@@ -72,6 +72,7 @@ def _telegram_from(payload: bytes, ipoc: int) -> bytes:
 
 
 _TAKES_PEER = "peer" in inspect.signature(RsiEndpoint.on_telegram).parameters
+ROBOT = ("10.0.0.2", 49152)  # the robot's socket; 49153 is another sender on its IP
 
 
 def endpoint(data: bytes) -> None:
@@ -79,7 +80,9 @@ def endpoint(data: bytes) -> None:
     (any floats, NaN and infinity included), speeds, stops and time: no exception but
     ``ValueError`` from ``set_target`` (a non-finite target is the caller's fault), and every
     reply's correction stays inside the rate limit and its total inside the envelope. A
-    limit that is not a finite positive number is refused, or that DOF holds still."""
+    limit that is not a finite positive number is refused, or that DOF holds still. Once
+    the robot holds the session, each of its telegrams is answered, whatever another port
+    on its IP sends meanwhile."""
     fdp = atheris.FuzzedDataProvider(data[:8])
     relative = fdp.ConsumeBool()
     envelope = [fdp.ConsumeIntInRange(1, 200) / 10 for _ in range(6)]
@@ -102,10 +105,15 @@ def endpoint(data: bytes) -> None:
         kind = op % 6
         if kind == 0:  # a telegram from the robot (port 1) or another sender (port 2)
             ipoc += 4 if payload[:1] != b"\xff" else 400
-            peer = ("10.0.0.2", 49152 + (op >> 7))
+            peer = (ROBOT[0], ROBOT[1] + (op >> 7))
             telegram = _telegram_from(payload, ipoc)
             if _TAKES_PEER:
+                session = getattr(link, "peer", None)
                 reply = link.on_telegram(telegram, now, peer)
+                # the robot's session is never blinded, whatever else arrives on its IP
+                valid = payload[:1] != b"!" and ipoc <= MAX_IPOC
+                if session == ROBOT and peer == ROBOT and valid:
+                    assert reply.data is not None, "no reply to the robot's telegram"
             else:
                 reply = link.on_telegram(telegram, now)
             if reply.data is not None:
