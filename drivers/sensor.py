@@ -1,10 +1,13 @@
 """What every sensor driver shares: samples to subscribers, a health state, counters,
-reconnecting with backoff, and a stale-stream watchdog; and the registry that maps the
+reconnecting with backoff, and stale-stream detection; and the registry that maps the
 ``kind`` of the cell YAML to a driver class, imported only when used.
 
 A driver subclass implements ``_connect`` (open and configure the device), ``_stream``
 (deliver samples with ``self.publish`` until the connection ends) and ``_disconnect``.
-Nothing here blocks the event loop.
+Nothing here blocks the event loop. A driver whose reads bring many scalar values at once
+publishes them as one ``Batch`` (``publish_batch``): a subscriber that asks for batches
+(``subscribe(callback, batches=True)``, the signal hub) handles them with array operations;
+any other subscriber still gets one ``Sample`` per value.
 
 Supervision: whatever a driver raises (a ``DriverError``, a parser's error, a bug's
 ``KeyError``) ends the connection, never ``run``. It is counted by kind
@@ -18,13 +21,14 @@ raises is counted and logged the same way; the stream goes on.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import importlib
 import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+
+import numpy as np
 
 REGISTRY = {
     "optoncdt": "drivers.optoncdt.driver:OptoNcdtDriver",
@@ -50,6 +54,28 @@ class Sample:
     error: str | None = None  # why the value is missing
     device_time: float | None = None  # the device's own timestamp, where it has one
     counter: int | None = None  # the device's frame/sample counter, where it has one
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Scalar values of one sensor that arrived together, oldest first."""
+
+    sensor: str
+    received: np.ndarray  # monotonic seconds, one per value (as in ``Sample``)
+    values: np.ndarray  # mm; NaN where missing
+    errors: tuple[tuple[int, str], ...] = ()  # (index, reason) of each missing value
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def samples(self) -> list[Sample]:
+        reasons = dict(self.errors)
+        return [
+            Sample(self.sensor, t, v, reasons.get(k))
+            for k, (t, v) in enumerate(
+                zip(self.received.tolist(), self.values.tolist(), strict=True)
+            )
+        ]
 
 
 @dataclass
@@ -99,60 +125,110 @@ class SensorDriver:
         # 0.1 s: a busy machine delays reads by tens of milliseconds without anything wrong
         self.stale_after = max(stale_after_periods / rate, 0.1)
         self.backoff = backoff
-        self.health = Health.CONNECTING
-        self.health_reason = ""  # why health is not STREAMING ("" while it is)
+        self._health = Health.CONNECTING
+        self._reason = ""  # why health is not STREAMING ("" while it is)
         self.counters = SensorCounters()
         self.last_sample: Sample | None = None
-        self._subscribers: list[Callable[[Sample], None]] = []
+        self._subscribers: list[tuple[Callable, bool]] = []  # (callback, wants batches)
         self._last_time = -float("inf")
         self._logged: set[str] = set()  # kinds of failure already logged once
 
-    def subscribe(self, callback: Callable[[Sample], None]) -> None:
-        self._subscribers.append(callback)
+    @property
+    def health(self) -> Health:
+        """STALE is read off the clock when asked (a streaming sensor silent for longer than
+        ``stale_after``): no timer wakes the loop for it."""
+        if self._health == Health.STREAMING and self._silent() > self.stale_after:
+            return Health.STALE
+        return self._health
+
+    @health.setter
+    def health(self, value: Health) -> None:
+        self._health = Health(value)
+
+    @property
+    def health_reason(self) -> str:
+        """Why health is not STREAMING ("" while it is)."""
+        if self.health == Health.STALE:
+            return f"no sample for {self._silent():.2f} s"
+        return self._reason
+
+    @health_reason.setter
+    def health_reason(self, text: str) -> None:
+        self._reason = text
+
+    def _silent(self) -> float:
+        return time.monotonic() - self._last_time
+
+    def subscribe(self, callback: Callable, *, batches: bool = False) -> None:
+        """``callback(Sample)`` for every value; with ``batches``, ``callback(Batch)`` for
+        what ``publish_batch`` sends (and ``callback(Sample)`` for the rest)."""
+        self._subscribers.append((callback, batches))
 
     def publish(self, sample: Sample) -> None:
         self.counters.samples += 1
         if sample.error is not None:
-            self.counters.missing += 1
-            self.counters.errors[sample.error] = self.counters.errors.get(sample.error, 0) + 1
+            self._count_error(sample.error)
+        self._arrived(sample)
+        for callback, _ in self._subscribers:
+            self._deliver(callback, sample)
+
+    def publish_batch(self, batch: Batch) -> None:
+        if not len(batch):
+            return
+        self.counters.samples += len(batch)
+        for _, reason in batch.errors:
+            self._count_error(reason)
+        last = len(batch) - 1
+        reason = dict(batch.errors).get(last)
+        self._arrived(
+            Sample(batch.sensor, float(batch.received[last]), float(batch.values[last]), reason)
+        )
+        samples = None
+        for callback, batches in self._subscribers:
+            if batches:
+                self._deliver(callback, batch)
+                continue
+            samples = samples if samples is not None else batch.samples()
+            for sample in samples:
+                self._deliver(callback, sample)
+
+    def _count_error(self, reason: str) -> None:
+        self.counters.missing += 1
+        self.counters.errors[reason] = self.counters.errors.get(reason, 0) + 1
+
+    def _arrived(self, sample: Sample) -> None:
         self.last_sample = sample
         self._last_time = time.monotonic()
-        if self.health != Health.STREAMING:
-            self.health, self.health_reason = Health.STREAMING, ""
-        for callback in self._subscribers:
-            try:
-                callback(sample)
-            except Exception as exc:
-                self.counters.subscriber_errors += 1
-                self._log_once(f"subscriber {type(exc).__name__}", exc, "a subscriber failed")
+        self._health, self._reason = Health.STREAMING, ""
+
+    def _deliver(self, callback: Callable, data) -> None:
+        try:
+            callback(data)
+        except Exception as exc:
+            self.counters.subscriber_errors += 1
+            self._log_once(f"subscriber {type(exc).__name__}", exc, "a subscriber failed")
 
     async def run(self) -> None:
         """Connect, stream, and on any failure reconnect with growing pauses, until
         cancelled."""
         pause = self.backoff[0]
-        watchdog = asyncio.create_task(self._watch())
-        try:
-            while True:
-                if self.health != Health.FAILED:  # FAILED stays until a sample arrives
-                    self.health = Health.CONNECTING
-                samples = self.counters.samples
-                try:
-                    await self._connect()
-                    await self._stream()
-                    raise DriverError(f"sensor {self.name}: the stream ended")
-                except Exception as exc:
-                    self._failed(exc)
-                finally:
-                    await self._disconnect_quietly()
-                if self.counters.samples > samples:  # it streamed: retry soon
-                    pause = self.backoff[0]
-                self.counters.reconnects += 1
-                await asyncio.sleep(pause)
-                pause = min(pause * 2, self.backoff[1])
-        finally:
-            watchdog.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await watchdog
+        while True:
+            if self._health != Health.FAILED:  # FAILED stays until a sample arrives
+                self._health = Health.CONNECTING
+            samples = self.counters.samples
+            try:
+                await self._connect()
+                await self._stream()
+                raise DriverError(f"sensor {self.name}: the stream ended")
+            except Exception as exc:
+                self._failed(exc)
+            finally:
+                await self._disconnect_quietly()
+            if self.counters.samples > samples:  # it streamed: retry soon
+                pause = self.backoff[0]
+            self.counters.reconnects += 1
+            await asyncio.sleep(pause)
+            pause = min(pause * 2, self.backoff[1])
 
     def _failed(self, exc: Exception) -> None:
         kind = type(exc).__name__
@@ -182,14 +258,6 @@ class SensorDriver:
             kind,
             exc_info=None if isinstance(exc, _EXPECTED) else exc,
         )
-
-    async def _watch(self) -> None:
-        while True:
-            await asyncio.sleep(self.stale_after / 4)
-            silent = time.monotonic() - self._last_time
-            if self.health == Health.STREAMING and silent > self.stale_after:
-                self.health = Health.STALE
-                self.health_reason = f"no sample for {silent:.2f} s"
 
     async def _connect(self) -> None:
         raise NotImplementedError

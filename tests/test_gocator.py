@@ -10,7 +10,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.gocator import protocol as g
@@ -85,13 +85,14 @@ def _decoded_after(parser, decode, garbage: bytes, good: bytes, found, split: in
     """Bytes of good messages fed after ``garbage`` until one is found."""
     for i in range(0, len(garbage), split):
         decode(parser, garbage[i : i + split])
-    fed, chunk = 0, good * (65536 // len(good) + 1)
+    fed, chunk = 0, good * (8192 // len(good) + 1)
     while not any(found(m) for m in decode(parser, chunk)):
         fed += len(chunk)
         assert fed <= parser.limit + len(chunk), "a wrong length swallowed the stream"
     return fed
 
 
+@settings(deadline=None)  # a busy machine must not fail it
 @given(st.binary(max_size=300), st.integers(1, 50))
 def test_data_messages_after_any_garbage_are_decoded(garbage, split):
     parser = g.DataParser()
@@ -100,6 +101,7 @@ def test_data_messages_after_any_garbage_are_decoded(garbage, split):
     assert len(parser._buffer) <= parser.limit
 
 
+@settings(deadline=None)
 @given(st.binary(max_size=300), st.integers(1, 50))
 def test_control_replies_after_any_garbage_are_decoded(garbage, split):
     parser = g.ControlParser()

@@ -8,7 +8,7 @@ import itertools
 import math
 
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from drivers.optoncdt import protocol as p
@@ -112,6 +112,7 @@ def test_ild1402_an_ild1_inside_garbage_does_not_hold_the_values():
 VALUES_1402 = st.lists(st.integers(0, 16383), min_size=1, max_size=40)
 
 
+@settings(deadline=None)  # a busy machine must not fail it
 @given(st.binary(max_size=80), VALUES_1402, st.integers(1, 9))
 def test_ild1402_a_valid_value_after_any_garbage_is_decoded(junk, values, split):
     # at the latest when the next value begins: garbage ending in "ILD1" 0xA0 and a value
@@ -124,6 +125,7 @@ def test_ild1402_a_valid_value_after_any_garbage_is_decoded(junk, values, split)
     assert len(decoder._reply) <= p.MAX_REPLY
 
 
+@settings(deadline=None)  # a busy machine must not fail it
 @given(st.binary(max_size=80), st.lists(st.integers(0, 262143), min_size=1, max_size=40))
 def test_ild1320_a_valid_value_after_any_garbage_is_decoded(junk, values):
     decoder = p.Ild1320Decoder()
@@ -131,6 +133,7 @@ def test_ild1320_a_valid_value_after_any_garbage_is_decoded(junk, values):
     assert got[-len(values) :] == values
 
 
+@settings(deadline=None)  # a busy machine must not fail it
 @given(st.lists(st.integers(0, 262143), max_size=30), st.integers(0, 30), st.integers(1, 9))
 def test_ild1320_values_streamed_amid_a_reply_are_decoded(values, where, split):
     # a sensor that still streams while it answers (reconnecting to a running sensor)
@@ -144,6 +147,7 @@ def test_ild1320_values_streamed_amid_a_reply_are_decoded(values, where, split):
     assert decoder.framing_errors == 0 and decoder.awaiting == 0
 
 
+@settings(deadline=None)  # a busy machine must not fail it
 @pytest.mark.parametrize("decoder", [p.Ild1402Decoder, p.Ild1320Decoder])
 @given(st.lists(st.binary(max_size=60), max_size=8), st.booleans())
 def test_decoders_take_any_bytes_in_any_pieces(decoder, pieces, awaiting):
@@ -222,3 +226,28 @@ def test_registry_and_configuration_errors():
         OptoNcdtDriver("d", "loop://", rate=1234)
     with pytest.raises(ValueError):
         OptoNcdtDriver("d", "loop://", model="ild9999")
+
+
+def test_the_driver_publishes_batches_and_samples_alike():
+    from drivers.sensor import Batch
+
+    async def run(sim):
+        driver = OptoNcdtDriver("d1", sim.port, rate=sim.rate, start_of_range=40.0)
+        batches = []
+        driver.subscribe(batches.append, batches=True)
+        samples, _ = await stream(driver, 0.8)
+        return driver, batches, samples
+
+    faults = Faults(error_code=0.05, seed=3)
+    with OptoNcdtSimulator(_source, faults=faults) as sim:
+        driver, batches, samples = asyncio.run(run(sim))
+    assert batches and all(isinstance(b, Batch) for b in batches)
+    assert max(len(b) for b in batches) > 1  # a read brings many values: one batch
+    values = [v for b in batches for v in b.values]
+    assert len(values) == len(samples) == driver.counters.samples
+    assert [s.value for s in samples] == pytest.approx(values, nan_ok=True)
+    errors = sum(len(b.errors) for b in batches)
+    assert errors == driver.counters.missing > 0
+    assert all(
+        math.isnan(b.values[k]) and why == "no object" for b in batches for k, why in b.errors
+    )

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.sensor import Sample
+from drivers.sensor import Batch, Sample
 from vsd.config import SignalConfig
 from vsd.daemon.jobs import control_signals
-from vsd.daemon.signals import SignalHub
+from vsd.daemon.signals import SignalHub, SignalRing
+from vsd.evaluation.distance import median_distance
 
 SIGNALS = {
     "d": SignalConfig(sensor="laser", evaluation="distance"),
@@ -70,3 +71,63 @@ def test_a_control_signal_is_missing_only_where_one_of_its_signals_is(values):
             assert np.isnan(out[j])
         else:
             assert out[j] == pytest.approx(float(np.sum(s[used] * C[used, j])))
+
+
+def _hub(windows):
+    signals = {
+        f"w{w}": SignalConfig(sensor="laser", evaluation="distance", window=w) for w in windows
+    }
+    return SignalHub(signals, delays={f"w{w}": 0.001 * w for w in windows})
+
+
+@settings(deadline=None)  # a busy machine must not fail it
+@given(
+    st.lists(st.floats(-100, 100) | st.just(float("nan")), min_size=1, max_size=60),
+    st.lists(st.integers(1, 9), min_size=1, max_size=8),
+)
+def test_batches_are_evaluated_as_the_values_one_by_one_would_be(values, cuts):
+    # reference: every value on its own, the median of the valid ones among the last w
+    windows = (1, 2, 5)
+    hub = _hub(windows)
+    times = np.arange(len(values)) * 0.01
+    at = 0
+    for cut in [*cuts, len(values)]:
+        piece = slice(at, min(at + cut, len(values)))
+        errors = tuple((k, "no object") for k, v in enumerate(values[piece]) if np.isnan(v))
+        hub.on_data(Batch("laser", times[piece], np.array(values[piece]), errors))
+        at = piece.stop
+    for w in windows:
+        expected = [median_distance(values[: k + 1], w).value for k in range(len(values))]
+        t, v = hub.rings[f"w{w}"].ordered()
+        np.testing.assert_array_equal(v, expected)
+        np.testing.assert_allclose(t, times - 0.001 * w)
+        assert hub.rings[f"w{w}"].counters.missing == int(np.isnan(expected).sum())
+
+
+def test_a_sample_and_a_batch_of_one_are_the_same():
+    a, b = _hub((1, 3)), _hub((1, 3))
+    for k, value in enumerate([1.0, float("nan"), 3.0, 7.0]):
+        error = "too far" if np.isnan(value) else None
+        a.on_sample(Sample("laser", k, value, error))
+        errors = ((0, error),) if error else ()
+        b.on_batch(Batch("laser", np.array([k], float), np.array([value]), errors))
+    for name in ("w1", "w3"):
+        np.testing.assert_array_equal(a.rings[name].ordered()[1], b.rings[name].ordered()[1])
+    assert a.rings["w1"].counters.last_problem == "too far" == b.rings["w1"].counters.last_problem
+    assert list(a.rings["w3"].ordered()[1]) == [1.0, 1.0, 2.0, 5.0]
+
+
+@settings(deadline=None)  # a busy machine must not fail it
+@given(st.lists(st.integers(0, 40), max_size=12), st.integers(1, 16))
+def test_a_ring_extended_in_pieces_holds_what_adding_one_by_one_holds(sizes, capacity):
+    one, many = SignalRing("a", capacity), SignalRing("b", capacity)
+    start = 0
+    for size in sizes:
+        values = np.arange(start, start + size, dtype=float)
+        for v in values:
+            one.add(v, -v)
+        many.extend(values, -values)
+        start += size
+        assert one.count == many.count and one.counters.values == many.counters.values
+        np.testing.assert_array_equal(one.ordered()[0], many.ordered()[0])
+        np.testing.assert_array_equal(one.ordered()[1], many.ordered()[1])

@@ -2,9 +2,11 @@
 
 ``model`` picks the family: ``ild1402`` (2-byte values, binary commands; also ILD1401 mode)
 or ``ild1320`` (3-byte values, ASCII commands; also ILD1420). The port is opened with
-``serial.serial_for_url`` in an executor; a reader thread hands bytes to the event loop.
-Values arriving in one chunk are time-stamped back from the chunk's arrival at the
-sensor's rate, so that timestamps are spaced as the sensor measured them.
+``serial.serial_for_url`` in an executor. A reader thread reads at least ``READ_AHEAD``
+seconds of values at a time, decodes them (the decoder is sans-IO) and hands one batch per
+read to the event loop: the loop wakes a few hundred times a second for all sensors, not
+once per value. Values of one read are time-stamped back from its arrival at the sensor's
+rate, so that timestamps are spaced as the sensor measured them.
 """
 
 from __future__ import annotations
@@ -14,12 +16,14 @@ import contextlib
 import threading
 import time
 
+import numpy as np
 import serial
 
 from drivers.optoncdt import protocol as p
-from drivers.sensor import DriverError, Sample, SensorDriver
+from drivers.sensor import Batch, DriverError, SensorDriver
 
 MODELS = ("ild1402", "ild1320")
+READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
 
 
 class OptoNcdtDriver(SensorDriver):
@@ -54,12 +58,14 @@ class OptoNcdtDriver(SensorDriver):
         self._serial = None
         self._reader: threading.Thread | None = None
         self._running = threading.Event()
-        self._bytes: asyncio.Queue = asyncio.Queue()
         self._replies: asyncio.Queue = asyncio.Queue()
         self._decoder = None
-        self._pump: asyncio.Task | None = None
+        self._lock = threading.Lock()  # the decoder: fed by the reader, told of commands here
+        self._closed: asyncio.Future | None = None  # set when the port goes away
         self.info = ""
         self._last_stamp = 0.0
+        # bytes a read waits for: READ_AHEAD seconds of values, at least one value
+        self._read_size = max(1, int(rate * READ_AHEAD)) * (2 if model == "ild1402" else 3)
 
     # connection -----------------------------------------------------------------------
     async def _connect(self) -> None:
@@ -71,13 +77,12 @@ class OptoNcdtDriver(SensorDriver):
             ),
         )
         self._decoder = p.Ild1402Decoder() if self.model == "ild1402" else p.Ild1320Decoder()
-        self._bytes, self._replies = asyncio.Queue(), asyncio.Queue()
+        self._replies, self._closed = asyncio.Queue(), loop.create_future()
         self._running.set()
         self._reader = threading.Thread(
             target=self._read_forever, args=(loop,), daemon=True, name=f"optoncdt-{self.name}"
         )
         self._reader.start()
-        self._pump = asyncio.create_task(self._decode_forever())
         if self.model == "ild1402":
             self.info = (await self._command(p.ild1402_command("GET_INFO"))).decode("latin-1")
             await self._command(p.ild1402_command("SET_OUTPUT_CHANNEL", 1))  # RS422
@@ -90,7 +95,8 @@ class OptoNcdtDriver(SensorDriver):
 
     async def _command(self, packet: bytes) -> bytes:
         if self.model == "ild1320":
-            self._decoder.expect_reply()
+            with self._lock:
+                self._decoder.expect_reply()
         await asyncio.get_running_loop().run_in_executor(None, self._write, packet)
         try:
             reply = await asyncio.wait_for(self._replies.get(), self.reply_timeout)
@@ -109,11 +115,6 @@ class OptoNcdtDriver(SensorDriver):
         if self._reader is not None:
             await asyncio.get_running_loop().run_in_executor(None, self._reader.join, 1.0)
             self._reader = None
-        if self._pump is not None:
-            self._pump.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._pump
-            self._pump = None
         if self._serial is not None:
             with contextlib.suppress(OSError, serial.SerialException):
                 await asyncio.get_running_loop().run_in_executor(None, self._serial.close)
@@ -121,36 +122,44 @@ class OptoNcdtDriver(SensorDriver):
 
     # streaming ------------------------------------------------------------------------
     def _read_forever(self, loop) -> None:
+        """The reader thread: bytes in, one decoded batch per read out to the loop."""
         while self._running.is_set():
             try:
-                data = self._serial.read(max(1, self._serial.in_waiting))
+                data = self._serial.read(self._read_size)
+                if data and self._serial.in_waiting:  # and whatever came with it, so that
+                    data += self._serial.read(self._serial.in_waiting)  # the stamps hold
             except (serial.SerialException, OSError, TypeError):
-                loop.call_soon_threadsafe(self._bytes.put_nowait, None)
+                loop.call_soon_threadsafe(self._port_closed)
                 return
             if data:
-                loop.call_soon_threadsafe(self._bytes.put_nowait, (time.monotonic(), data))
+                received = time.monotonic()
+                with self._lock:
+                    before = self._decoder.framing_errors
+                    values, replies = self._decoder.feed(data)
+                    framing = self._decoder.framing_errors - before
+                batch = self._batch(received, values) if values else None
+                loop.call_soon_threadsafe(self._arrived_in_loop, batch, replies, framing)
 
-    async def _decode_forever(self) -> None:
-        while (item := await self._bytes.get()) is not None:
-            received, data = item
-            before = self._decoder.framing_errors
-            values, replies = self._decoder.feed(data)
-            self.counters.framing_errors += self._decoder.framing_errors - before
-            for reply in replies:
-                self._replies.put_nowait(reply)
-            period = 1.0 / self.rate
-            for i, raw in enumerate(values):
-                reading = (
-                    p.ild1402_distance(raw, self.measuring_range)
-                    if self.model == "ild1402"
-                    else p.ild1320_distance(raw, self.measuring_range)
-                )
-                # back-dated at the sensor's rate, but never before the previous sample
-                stamp = max(received - (len(values) - 1 - i) * period, self._last_stamp)
-                self._last_stamp = stamp
-                distance = self.start_of_range + reading.distance
-                self.publish(Sample(self.name, stamp, distance, reading.error))
+    def _batch(self, received: float, values: list[int]) -> Batch:
+        convert = p.ild1402_distances if self.model == "ild1402" else p.ild1320_distances
+        distances, errors = convert(values, self.measuring_range)
+        # back-dated at the sensor's rate, but never before the previous sample
+        back = np.arange(len(values) - 1, -1, -1) / self.rate
+        stamps = np.maximum(received - back, self._last_stamp)
+        self._last_stamp = float(stamps[-1])
+        return Batch(self.name, stamps, self.start_of_range + distances, errors)
+
+    def _arrived_in_loop(self, batch: Batch | None, replies: list[bytes], framing: int) -> None:
+        self.counters.framing_errors += framing
+        for reply in replies:
+            self._replies.put_nowait(reply)
+        if batch is not None:
+            self.publish_batch(batch)
+
+    def _port_closed(self) -> None:
+        if self._closed is not None and not self._closed.done():
+            self._closed.set_result(None)
 
     async def _stream(self) -> None:
-        await self._pump  # ends when the port goes away
+        await self._closed  # set when the port goes away
         raise DriverError(f"sensor {self.name}: the serial port closed")

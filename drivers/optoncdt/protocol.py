@@ -32,6 +32,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+import numpy as np
+
 # ILD1402 ---------------------------------------------------------------------------------
 ILD1402_ERRORS = {
     16370: "no object",
@@ -124,6 +126,24 @@ def ild1402_distance(value: int, measuring_range: float, mid: bool = False) -> R
     return Reading(value, (value * 1.02 / 16368 - offset) * measuring_range)
 
 
+def ild1402_distances(values, measuring_range: float, mid: bool = False) -> tuple:
+    """``ild1402_distance`` of many values at once: distances (NaN for error codes) and
+    the (index, reason) of each error code."""
+    raw = np.asarray(values, np.int64)
+    bad = raw >= 16370
+    offset = 0.51 if mid else 0.01
+    distances = np.where(bad, np.nan, (raw * 1.02 / 16368 - offset) * measuring_range)
+    return distances, _reasons(raw, bad, ILD1402_ERRORS)
+
+
+def _reasons(raw: np.ndarray, bad: np.ndarray, table: dict) -> tuple[tuple[int, str], ...]:
+    if not bad.any():
+        return ()
+    return tuple(
+        (int(k), table.get(int(raw[k]), f"error code {int(raw[k])}")) for k in np.flatnonzero(bad)
+    )
+
+
 def ild1402_value(distance: float, measuring_range: float) -> int:
     """The digital value of a distance from the start of the range (inverse of the above)."""
     return round((distance / measuring_range + 0.01) * 16368 / 1.02)
@@ -199,6 +219,14 @@ def ild1320_distance(value: int, measuring_range: float) -> Reading:
     if value in ILD1320_ERRORS or value > 65520:
         return Reading(value, math.nan, ILD1320_ERRORS.get(value, f"error code {value}"))
     return Reading(value, (value * 102 / 65520 - 1) * measuring_range / 100)
+
+
+def ild1320_distances(values, measuring_range: float) -> tuple:
+    """``ild1320_distance`` of many values at once (see ``ild1402_distances``)."""
+    raw = np.asarray(values, np.int64)
+    bad = raw > 65520  # every error code is above the range
+    distances = np.where(bad, np.nan, (raw * 102 / 65520 - 1) * measuring_range / 100)
+    return distances, _reasons(raw, bad, ILD1320_ERRORS)
 
 
 def ild1320_value(distance: float, measuring_range: float) -> int:

@@ -5,6 +5,10 @@ newest value of every signal (control) or for every signal at a robot sample's i
 
 A signal's time is when its raw data was taken: the receive time minus the configured
 sample delay of the signal (what the hysteresis analysis measures, thesis 6.3.3).
+
+Distance sensors publish batches (``drivers.sensor.Batch``, hundreds of values a second):
+their signals are evaluated and stored a batch at a time with array operations; profiles
+and images one sample at a time.
 """
 
 from __future__ import annotations
@@ -14,8 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sensor import Sample
+from drivers.sensor import Batch, Sample
 from vsd.config import SignalConfig
+from vsd.evaluation.distance import median_distances
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
 
 CAPACITY = 1 << 15  # samples kept per signal: 20 s at 1.5 kHz
@@ -43,6 +48,22 @@ class SignalRing:
         self.times[slot], self.values[slot] = time, value
         self.count += 1
         self.counters.values += 1
+
+    def extend(self, times: np.ndarray, values: np.ndarray) -> None:
+        """Many values at once, oldest first (what ``add`` does for each, in two slices)."""
+        n, capacity = len(values), len(self.times)
+        self.counters.values += n
+        if n > capacity:  # only the newest fit
+            self.count += n - capacity
+            times, values, n = times[-capacity:], values[-capacity:], capacity
+        start = self.count % capacity
+        first = min(n, capacity - start)
+        self.times[start : start + first], self.values[start : start + first] = (
+            times[:first],
+            values[:first],
+        )
+        self.times[: n - first], self.values[: n - first] = times[first:], values[first:]
+        self.count += n
 
     def ordered(self) -> tuple[np.ndarray, np.ndarray]:
         n, capacity = self.count, len(self.times)
@@ -75,40 +96,84 @@ class SignalHub:
         self.rings = {name: SignalRing(name, capacity) for name in self.names}
         self.delays = {name: float((delays or {}).get(name, 0.0)) for name in self.names}
         self._by_sensor: dict[str, list] = {}
-        self._distances: dict[str, list] = {}  # recent raw distances per distance sensor
-        self._window = 1
+        self._windows: dict[str, int] = {}  # distance signal → its median window
+        self._recent: dict[str, np.ndarray] = {}  # distance sensor → its last raw values
+        self._keep: dict[str, int] = {}  # distance sensor → how many of them to keep
         for name, spec in signals.items():
             evaluate = evaluator(spec.evaluation, **spec.params)
             is_distance = spec.evaluation in DISTANCE_EVALUATIONS
             if is_distance:
-                self._window = max(self._window, int(spec.params.get("window", 1)))
+                self._windows[name] = max(1, int(spec.params.get("window", 1)))
+                keep = max(self._keep.get(spec.sensor, 0), self._windows[name] - 1)
+                self._keep[spec.sensor] = keep
+                self._recent[spec.sensor] = np.empty(0)
             self._by_sensor.setdefault(spec.sensor, []).append((name, evaluate, is_distance))
 
     def attach(self, driver) -> None:
-        driver.subscribe(self.on_sample)
+        driver.subscribe(self.on_data, batches=True)
+
+    def on_data(self, data: Sample | Batch) -> None:
+        if isinstance(data, Batch):
+            self.on_batch(data)
+        else:
+            self.on_sample(data)
+
+    def on_batch(self, batch: Batch) -> None:
+        """A distance sensor's values at once: each distance signal evaluated with array
+        operations (any other signal of that sensor value by value)."""
+        signals = self._by_sensor.get(batch.sensor)
+        if not signals or not len(batch):
+            return
+        raw = np.asarray(batch.values, float)
+        received = np.asarray(batch.received, float)
+        previous = self._recent.get(batch.sensor, np.empty(0))
+        for name, evaluate, is_distance in signals:
+            if not is_distance:
+                for sample in batch.samples():
+                    self._evaluate(name, evaluate, sample)
+                continue
+            window = self._windows[name]
+            values = median_distances(previous, raw, window)
+            missing = np.count_nonzero(~np.isfinite(values))
+            ring = self.rings[name]
+            if missing:
+                ring.counters.missing += missing
+                ring.counters.last_problem = (
+                    batch.errors[-1][1]
+                    if batch.errors
+                    else f"no valid value among the last {window}"
+                )
+            ring.extend(received - self.delays[name], values)
+        keep = self._keep.get(batch.sensor, 0)
+        if keep:
+            self._recent[batch.sensor] = np.concatenate([previous, raw])[-keep:]
 
     def on_sample(self, sample: Sample) -> None:
-        for name, evaluate, is_distance in self._by_sensor.get(sample.sensor, ()):
-            ring = self.rings[name]
-            if is_distance:
-                recent = self._distances.setdefault(sample.sensor, [])
-                recent.append(float(sample.value) if sample.error is None else np.nan)
-                del recent[: -self._window]
-                result = evaluate(recent)
-            elif sample.error is not None:
-                result = None
-            else:
-                try:
-                    result = evaluate(sample.value)
-                except (ValueError, TypeError, IndexError) as exc:  # a malformed profile
-                    ring.counters.missing += 1
-                    ring.counters.last_problem = f"{type(exc).__name__}: {exc}"
-                    continue
-            value = np.nan if result is None or result.value is None else result.value
-            if not np.isfinite(value):
+        if sample.sensor in self._recent:  # a distance sensor: one value is a batch of one
+            value = float(sample.value) if sample.error is None else np.nan
+            errors = ((0, sample.error),) if sample.error is not None else ()
+            times, values = np.array([sample.received]), np.array([value])
+            self.on_batch(Batch(sample.sensor, times, values, errors))
+            return
+        for name, evaluate, _ in self._by_sensor.get(sample.sensor, ()):
+            self._evaluate(name, evaluate, sample)
+
+    def _evaluate(self, name: str, evaluate, sample: Sample) -> None:
+        ring = self.rings[name]
+        if sample.error is not None:
+            result = None
+        else:
+            try:
+                result = evaluate(sample.value)
+            except (ValueError, TypeError, IndexError) as exc:  # a malformed profile
                 ring.counters.missing += 1
-                ring.counters.last_problem = sample.error or getattr(result, "reason", "") or ""
-            ring.add(sample.received - self.delays[name], value)
+                ring.counters.last_problem = f"{type(exc).__name__}: {exc}"
+                return
+        value = np.nan if result is None or result.value is None else result.value
+        if not np.isfinite(value):
+            ring.counters.missing += 1
+            ring.counters.last_problem = sample.error or getattr(result, "reason", "") or ""
+        ring.add(sample.received - self.delays[name], value)
 
     # what the daemon asks ----------------------------------------------------------------
     def latest(self, now: float, max_age: float) -> tuple[np.ndarray, np.ndarray, list[str]]:
