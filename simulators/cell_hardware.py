@@ -17,6 +17,7 @@ import multiprocessing
 import signal
 import threading
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -38,6 +39,19 @@ class HardwareSettings:
     noise: float = 0.5  # scales every sensor's nominal noise
     stripe_rate: float = 100.0  # Hz
     delay: float = 0.0  # s: every sensor's sample delay (its data is this old when sent)
+    # the RSI stand-in in a process of its own (its cycle shares no GIL with the sensors)
+    robot_process: bool = True
+
+
+def robot_config(s: HardwareSettings) -> RobotConfig:
+    """The physics robot of the simulated cell (the robot process builds the same)."""
+    return RobotConfig(
+        home=HOME,
+        cycle=s.cycle,
+        seed=s.seed,
+        play=JointPlay([s.play] * 6, typical_joint_map()) if s.play else None,
+        repeatability=(s.repeatability, s.repeatability / 100),
+    )
 
 
 class _Hardware:
@@ -45,13 +59,7 @@ class _Hardware:
 
     def __init__(self, settings: HardwareSettings):
         self.settings = s = settings
-        robot = RobotConfig(
-            home=HOME,
-            cycle=s.cycle,
-            seed=s.seed,
-            play=JointPlay([s.play] * 6, typical_joint_map()) if s.play else None,
-            repeatability=(s.repeatability, s.repeatability / 100),
-        )
+        robot = robot_config(s)
         self.cell = example_cell(
             robot=robot, seed=s.seed, noise=s.noise, camera=False, delay=s.delay
         )
@@ -81,6 +89,7 @@ class _Hardware:
 
         def newest(count: int):
             with self.cell.lock:
+                self._sync()
                 last = int(sensor.latest_tick(self.cell.robot.time))
                 ticks = np.arange(max(0, last - count + 1), last + 1)
                 if not len(ticks):  # nothing sampled yet (a sensor delay at start)
@@ -93,6 +102,7 @@ class _Hardware:
     def _profile(self, _t: float):
         sensor = self.cell.sensor("stripe")
         with self.cell.lock:
+            self._sync()
             tick = int(sensor.latest_tick(self.cell.robot.time))
             profile = self.cell.measure("stripe", [max(0, tick)])
         return profile.x[0], profile.z[0]
@@ -119,7 +129,20 @@ class _Hardware:
             config = RobotLinkConfig(
                 port=port, transport=transport, cycle=self.settings.cycle, mode=mode
             )
+        if self.settings.robot_process:
+            from simulators.robot_process import RobotProcess
+
+            with self.cell.lock:
+                self._sync()  # a restarted one continues where the last one left the robot
+                self.robot_link = RobotProcess(self.settings, config, self.cell.robot)
+            return
         self.robot_link = SimulatedRsiRobot(config, self.cell.robot, lock=self.cell.lock).start()
+
+    def _sync(self) -> None:
+        """The physics robot as the robot process last published it (under the cell lock)."""
+        sync = getattr(self.robot_link, "sync_into", None)
+        if sync is not None:
+            sync(self.cell.robot)
 
     def open_krl(self, settings: dict) -> str:
         """The KRL program's serial line (a pty); ``run_program`` starts the program."""
@@ -167,6 +190,8 @@ class _Hardware:
 
     def robot_status(self) -> dict:
         r = self.robot_link
+        if hasattr(r, "status_now"):  # the robot process: one question for all of it
+            r = SimpleNamespace(**r.status_now(), config=r.config)
         return {
             "status": getattr(r, "status", None),
             "messages": list(getattr(r, "messages", [])[-5:]),
@@ -189,13 +214,18 @@ class _Hardware:
         self.offset = np.asarray(offset, float)
         with self.cell.lock:
             self.cell.place_work_object(self.offset, **form)
-            self.cell.robot.reposition()
+            if hasattr(self.robot_link, "reposition"):  # the robot lives in its process
+                self.robot_link.reposition()
+                self._sync()
+            else:
+                self.cell.robot.reposition()
 
     def truth(self) -> list:
         """The true pose error of the tool against where the placed part wants it, in the
         part's frame as the tool should stand on it (mm along its axes; A B C in degrees)."""
         robot = self.cell.robot
         with self.cell.lock:
+            self._sync()
             return pose_error(robot.true, self.cell.wanted_tool_pose(robot.home)).tolist()
 
     def silence(self, name: str, seconds: float) -> None:
@@ -243,6 +273,9 @@ class _Hardware:
         from simulators.rsi_robot import Fault
 
         r = self.robot_link
+        if hasattr(r, "pause"):
+            r.pause(cycles)
+            return
         r.config.faults.append(Fault("pause", r.cycles + 1, cycles))
 
     def close(self) -> None:

@@ -42,8 +42,8 @@ def _training_motion_s() -> float:
 @pytest.mark.realtime
 def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, capsys):
     args = ["simulate", "--cycles", "2", "--seed", "3", "--storage", str(tmp_path), "--json"]
-    # a minimal echo meanwhile, at the priority the simulated cell gives its link (none)
-    with FloorBeside("udp", 0.004, realtime=False) as meter:
+    # a minimal echo meanwhile, at the link's priority (real-time where permitted)
+    with FloorBeside("udp", 0.004) as meter:
         assert main(args) == 0
     out = json.loads(capsys.readouterr().out)  # stdout is the JSON object alone
     # the moves take their time whatever the machine does; a trace row at most every
@@ -64,7 +64,6 @@ def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, 
     assert link["kind"] == "rsi-udp" and link["telegrams"] > 1000
     # inside the cycle, on top of what a minimal echo costs this machine meanwhile
     floor = meter.floor
-    assert link["realtime"] is False  # as the echo's
     assert link["reply_latency_p99_s"] < floor.latency_bar(0.99, 0.004), floor
     assert link["late_episodes"] <= floor.late_episode_bar(link["telegrams"]), floor
     assert link["late_episodes"] <= link["late"] and link["robot_missed_cycles"] >= 0

@@ -32,7 +32,7 @@ from vsd.daemon.jobs import POLL, JobFailedError, Watch, fresh_control_signals, 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 STILL = 0.02  # s without pose change: the robot stands
 LATE_LOOK = 0.1  # s between two looks of the loop: it stalled
-SILENT_LINK = 0.03  # s without a telegram: the link hiccupped (a few cycles)
+SILENT_LINK = 0.05  # s without a telegram: the link hiccupped (a dozen cycles at 4 ms)
 RATE_SLACK = (1.5, 3)  # values per window allowed: factor × rate × time + count
 BACKLOG_SPAN = 0.05  # s: the backlog check looks at least this far back (a short window
 # of two values cannot tell 2.5 times the rate from chance)
@@ -172,8 +172,9 @@ class Controller:
     async def measure(self, looks: Looks) -> np.ndarray | None:
         """Control signals at standstill, or None when the measurement was not clean (the
         hold then starts over)."""
+        hiccups = looks.hiccups  # from before the settling: a silent link looks still
         await settle(self.robot, looks, STILL)
-        hiccups, start = looks.hiccups, time.monotonic()
+        start = time.monotonic()
         s = await fresh_control_signals(self.hub, self.C, looks.tick)
         backlog = self._backlog(start)
         if looks.hiccups == hiccups and not backlog:

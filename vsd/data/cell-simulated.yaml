@@ -16,7 +16,7 @@ robot:
     robot_address: 127.0.0.1
     cycle: 0.004
     mode: absolute          # a late reply makes the robot hold its offset
-    realtime_priority: null # a simulation does not need SCHED_FIFO
+    realtime_priority: 50   # as a cell PC runs it (where permitted): the simulated robot is real-time too
     job_input: Tech.C11
 
 sensors:

@@ -1,0 +1,63 @@
+"""The RSI stand-in in a process of its own: the robot's pose history crosses to the
+sensors' process through shared memory, whole and consistent; commands reach it."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from drivers.kuka_rsi.endpoint import EndpointConfig
+from drivers.kuka_rsi.process import RsiLink
+from drivers.kuka_rsi.server import LinkConfig
+from drivers.kuka_rsi.shared import SharedArea
+from simulators.cell_hardware import HardwareSettings, robot_config
+from simulators.physics.robot import SimulatedRobot
+from simulators.robot_process import PublishingRobot, RobotProcess, _Publisher, layout, sync_into
+from simulators.rsi_robot import RobotLinkConfig
+
+
+def test_a_mirror_synced_from_shared_memory_is_the_robot():
+    settings = HardwareSettings(seed=4)
+    robot = PublishingRobot(robot_config(settings))
+    area = SharedArea(layout(robot))
+    try:
+        robot.publisher = _Publisher(area, robot)
+        robot.publisher.publish()
+        robot.move_to(robot.home + [0.5, -0.2, 0.1, 0, 0, 0], 2.0)
+        for _ in range(200):
+            robot.step()
+        robot.reposition()
+        mirror = SimulatedRobot(robot_config(settings))
+        sync_into(mirror, area)
+        assert mirror.time == robot.time
+        np.testing.assert_array_equal(mirror.true, robot.true)
+        np.testing.assert_array_equal(mirror.reported_pose(), robot.reported_pose())
+        times = robot.time - np.array([0.0, 0.1, 0.333])  # a delayed sensor looks back
+        np.testing.assert_array_equal(mirror.true_poses_at(times), robot.true_poses_at(times))
+    finally:
+        area.close()
+
+
+def test_the_robot_process_follows_the_link_and_takes_commands():
+    endpoint = EndpointConfig(cycle=0.004, mode="relative", envelope=(2.0,) * 6, rate=(0.02,) * 6)
+    settings = HardwareSettings(seed=2)
+    mirror = SimulatedRobot(robot_config(settings))
+    start = mirror.reported_pose()
+    with RsiLink(LinkConfig(port=0, endpoint=endpoint)).start() as link:
+        robot = RobotProcess(settings, RobotLinkConfig(port=link.port), mirror)
+        try:
+            robot.job = 2.0
+            target = np.array([0.3, 0, 0, 0, 0, 0])
+            end = time.monotonic() + 30
+            while True:  # a condition, not a duration
+                link.set_target(target)
+                robot.sync_into(mirror)
+                if np.allclose(mirror.reported_pose() - start, target, atol=1e-6):
+                    break
+                assert time.monotonic() < end, mirror.reported_pose() - start
+                time.sleep(0.01)
+            assert robot.job == 2.0
+            assert robot.telegrams_sent > 15 and not robot.broke_off
+        finally:
+            robot.stop()
