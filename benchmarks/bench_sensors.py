@@ -3,8 +3,10 @@
 Four optoNCDT sensors at 1.5 kHz (ptys) and one Gocator at 1,000 profiles/s × 1,280 points
 (loopback TCP), the simulators in a process of their own, all five drivers in this one,
 every profile evaluated for its edge and its base-line angle. Printed: samples lost
-(target zero), this process' CPU time per second of data, and the evaluation latency per
-profile (target under 0.3 ms). Figures are printed, not asserted.
+(target zero: what the simulators sent and the drivers did not deliver; the simulators
+stop sending first and the drivers drain before they stop, so nothing in flight counts),
+this process' CPU time per second of data, and the evaluation latency per profile (target
+under 0.3 ms). Figures are printed, not asserted.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ def _edge(t: float):
     return x, np.where(x < 2.0 * math.sin(2 * math.pi * t), 85.0, 65.0) + 0.01 * x
 
 
-def _simulators(conn, seconds: float) -> None:
+def _simulators(conn) -> None:
     from simulators.gocator import GocatorSimulator
     from simulators.optoncdt import OptoNcdtSimulator
 
@@ -39,8 +41,13 @@ def _simulators(conn, seconds: float) -> None:
             laser.__enter__()
         gocator = await GocatorSimulator(_edge, rate=PROFILE_RATE, width=POINTS).start()
         conn.send(([s.port for s in lasers], gocator.control_port, gocator.data_port))
-        await asyncio.sleep(seconds)
-        conn.send(([s.values_sent for s in lasers], gocator.frame))
+        await asyncio.get_running_loop().run_in_executor(None, conn.recv)  # "stop sending"
+        for laser in lasers:
+            laser.streaming = False
+        gocator.running = False
+        await asyncio.sleep(0.05)  # a batch being written when told
+        conn.send(([s.values_sent for s in lasers], gocator.sent))
+        await asyncio.get_running_loop().run_in_executor(None, conn.recv)  # "done"
         await gocator.close()
         for laser in lasers:
             laser.__exit__(None, None, None)
@@ -48,7 +55,7 @@ def _simulators(conn, seconds: float) -> None:
     asyncio.run(main())
 
 
-async def _drivers(ports, control, data, seconds: float):
+async def _drivers(ports, control, data, seconds: float, conn):
     lasers = [
         OptoNcdtDriver(f"d{k}", port, rate=1500, start_of_range=40.0)
         for k, port in enumerate(ports)
@@ -68,12 +75,17 @@ async def _drivers(ports, control, data, seconds: float):
     gocator.subscribe(evaluate)
     tasks = [asyncio.create_task(d.run()) for d in (*lasers, gocator)]
     await asyncio.sleep(seconds)
+    loop = asyncio.get_running_loop()
+    conn.send("stop")
+    sent = await loop.run_in_executor(None, conn.recv)
+    await asyncio.sleep(0.5)  # what is in flight arrives
     for task in tasks:
         task.cancel()
     for task in tasks:
         with contextlib.suppress(asyncio.CancelledError):
             await task
-    return lasers, gocator, np.array(latencies)
+    conn.send("done")
+    return lasers, gocator, np.array(latencies), sent
 
 
 def main() -> None:
@@ -83,30 +95,32 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0)
     args = parser.parse_args()
     ctx = multiprocessing.get_context("spawn")
-    receive, send = ctx.Pipe()
-    simulators = ctx.Process(target=_simulators, args=(send, args.seconds + 3.0))
+    here, there = ctx.Pipe()
+    simulators = ctx.Process(target=_simulators, args=(there,))
     simulators.start()
-    ports, control, data = receive.recv()
+    ports, control, data = here.recv()
     cpu, wall = time.process_time(), time.perf_counter()
-    lasers, gocator, latencies = asyncio.run(_drivers(ports, control, data, args.seconds))
+    lasers, gocator, latencies, (sent, frames) = asyncio.run(
+        _drivers(ports, control, data, args.seconds, here)
+    )
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
-    sent, frames = receive.recv()
     simulators.join()
-    # the drivers ran a little shorter than the simulators: compare over the drivers' span
     print(
         f"sensors: {LASERS} optoNCDT at 1.5 kHz + Gocator at {PROFILE_RATE:.0f} profiles/s × "
         f"{POINTS} points, {args.seconds:.0f} s, drivers in one process"
     )
-    for laser in lasers:
+    for laser, count in zip(lasers, sent, strict=True):
         c = laser.counters
         print(
             f"  {laser.name}: {c.samples} samples ({c.samples / args.seconds:.0f}/s), "
-            f"framing errors {c.framing_errors}, reconnects {c.reconnects}"
+            f"lost {count - c.samples} of {count} sent (target 0), framing errors "
+            f"{c.framing_errors}, reconnects {c.reconnects}"
         )
     g = gocator.counters
     print(
-        f"  gocator: {g.samples} profiles ({g.samples / args.seconds:.0f}/s), lost frames "
-        f"{g.lost}, reconnects {g.reconnects}"
+        f"  gocator: {g.samples} profiles ({g.samples / args.seconds:.0f}/s), lost "
+        f"{frames - g.samples} of {frames} sent (frame-index gaps {g.lost}), reconnects "
+        f"{g.reconnects}"
     )
     print(f"  CPU of this process: {cpu / wall * 1e3:.0f} ms per second of data")
     p50, p99 = np.percentile(latencies, [50, 99]) * 1e3
@@ -114,7 +128,6 @@ def main() -> None:
         f"  edge + angle per profile: mean {latencies.mean() * 1e3:.3f} ms, p50 {p50:.3f}, "
         f"p99 {p99:.3f} ms (target < 0.3 ms)"
     )
-    del sent, frames
 
 
 if __name__ == "__main__":
