@@ -107,18 +107,22 @@ def check_clean_stop(cmd: Command, code: int, after: list[str], expected: int, n
 
 
 @pytest.mark.parametrize(
-    ("signum", "expected", "said"),
-    [(signal.SIGINT, 130, "stopped (Ctrl-C)"), (signal.SIGTERM, 0, "stopped (SIGTERM)")],
+    ("signum", "to_group", "expected", "said"),
+    [
+        (signal.SIGINT, True, 130, "stopped (Ctrl-C)"),  # Ctrl-C: the link process gets it too
+        (signal.SIGTERM, False, 0, "stopped (SIGTERM)"),
+        (signal.SIGTERM, True, 0, "stopped (SIGTERM)"),  # systemd's stop: every process
+    ],
 )
-def test_vsd_run_stops_cleanly(tmp_path, signum, expected, said):
+def test_vsd_run_stops_cleanly(tmp_path, signum, to_group, expected, said):
     path = cell_file(tmp_path, rsi_port=free_port())
     with command(["run", str(path), "--log-level", "warning"]) as cmd:
         cmd.wait_for("operator socket")
         cmd.drain()
-        if signum == signal.SIGINT:
-            os.killpg(cmd.group, signal.SIGINT)  # Ctrl-C: the link process gets it too
+        if to_group:
+            os.killpg(cmd.group, signum)
         else:
-            cmd.process.send_signal(signal.SIGTERM)  # the service manager's stop
+            cmd.process.send_signal(signum)
         code, after = cmd.finish()
         check_clean_stop(cmd, code, after, expected, f"run: {said}")
 
