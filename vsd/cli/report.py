@@ -74,6 +74,7 @@ def run_report(args) -> int:
     progress = stage_printer("vsd report")
     progress(f"reading {args.trace}")
     trace = read_trace(args.trace)
+    args.out.mkdir(parents=True, exist_ok=True)  # a folder that cannot be made: say so now
     try:
         report = build(trace, args.trace.name, args.model, args.control, progress)
     except ReportInputError as exc:
