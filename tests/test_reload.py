@@ -45,3 +45,20 @@ def test_a_sensor_change_replaces_its_driver_and_a_signal_change_is_refused(tmp_
     assert after["dz1"] is not before["dz1"] and after["dz1"].rate == 375
     assert set(after) == set(before)
     assert refused.startswith("refused: signals changed")
+
+
+def test_a_change_of_the_sample_delays_alone_is_applied(tmp_path):
+    text = cell_text(tmp_path)
+    first, second = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    first.write_text(text)
+    old = "dz2: {sensor: dz2, evaluation: distance}"
+    assert old in text
+    second.write_text(text.replace(old, old.replace("}", ", delay: 0.03}")))
+
+    async def go():
+        async with CellDaemon(load_config(first), say=lambda _t: None, rsi_port=0) as daemon:
+            return daemon.reload(load_config(second)), dict(daemon.hub.delays), daemon.config
+
+    outcome, delays, config = asyncio.run(go())
+    assert outcome.startswith("applied") and delays["dz2"] == 0.03 and delays["dz1"] == 0.0
+    assert config.signals["dz2"].delay == 0.03

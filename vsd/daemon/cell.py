@@ -286,9 +286,9 @@ class CellDaemon:
     # configuration reload (SIGHUP) -----------------------------------------------------------
     def reload(self, config: CellConfig) -> str:
         """Take a new, validated configuration between jobs. What can change in place:
-        control, identification, training, the sensors (their drivers are replaced); a change
-        of the robot link or the signals needs a restart and is refused (the running one
-        stays)."""
+        control, identification, training, the signals' sample delays, the sensors (their
+        drivers are replaced); a change of the robot link or the signals needs a restart and
+        is refused (the running one stays)."""
         if (self._job is not None and not self._job.done()) or self.states.state in WORKING:
             self.reloads["refused"] += 1
             return "refused: a job is running; reload again when the cell is ready"
@@ -302,6 +302,8 @@ class CellDaemon:
             "operator",
         )
         changed = [k for k in fixed if getattr(config, k) != getattr(self.config, k)]
+        if changed == ["signals"] and _without_delays(config) == _without_delays(self.config):
+            changed = []  # only the sample delays: the hub takes them from the next sample on
         if changed:
             self.reloads["refused"] += 1
             return f"refused: {', '.join(changed)} changed; restart the service for that"
@@ -312,7 +314,8 @@ class CellDaemon:
                 self.reloads["refused"] += 1
                 return f"refused: the new sensors cannot be set up ({type(exc).__name__}: {exc})"
             self._replace_drivers(drivers)
-        self.config = config.model_copy(update={k: getattr(self.config, k) for k in fixed})
+        self.hub.delays.update({name: s.delay for name, s in config.signals.items()})
+        self.config = config
         self.reloads["applied"] += 1
         misfit = model_misfit(self.model, self.config) if self.model else None
         if misfit:  # its J still holds (same signals, C, DOFs), but it is not what a restart uses
@@ -456,6 +459,10 @@ class CellDaemon:
         if self.robot is not None:
             self.robot.resync()
         self.states.handle("recovered", "the robot link and every signal are back")
+
+
+def _without_delays(config: CellConfig) -> dict:
+    return {n: s.model_copy(update={"delay": 0.0}) for n, s in config.signals.items()}
 
 
 def _drivers(config: CellConfig) -> list:
