@@ -92,3 +92,18 @@ def test_bad_input_is_one_line_and_an_exit_status(files, line, expected):
     assert len(lines) == 1, done.stderr
     assert lines[0].startswith("vsd"), lines  # says which program speaks
     assert done.stdout.strip() == "", done.stdout
+
+
+def test_save_frames_without_a_camera_says_so(tmp_path):
+    from tests.cell_files import cell_file
+
+    path = cell_file(tmp_path)  # the simulated cell: lasers and a stripe sensor, no camera
+    done = subprocess.run(
+        [sys.executable, "-m", "vsd.cli.main", "sensor-test", str(path), "dz1"]
+        + ["--duration", "0.5", "--save-frames", str(tmp_path / "frames")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert "Traceback" not in done.stdout + done.stderr
+    assert "--save-frames: no camera (kind gige) among dz1: no frames will be saved" in done.stderr
