@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -171,6 +172,9 @@ def _main(raw: str) -> None:
     from simulators.cell_hardware import HardwareSettings, robot_config
     from simulators.rsi_robot import Fault, RobotLinkConfig, SimulatedRsiRobot
 
+    # Ctrl-C reaches the whole process group; the simulated hardware ends this process
+    # itself (its stdin closes), as it does its other parts
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     args = json.loads(raw)
     settings = HardwareSettings(**args["settings"])
     link = {k: tuple(v) if isinstance(v, list) else v for k, v in args["link"].items()}
