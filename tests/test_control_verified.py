@@ -186,3 +186,38 @@ def test_the_sweep_never_ends_converged_outside_the_tolerance(monkeypatch, gain,
     assert result["converged"]
     assert np.all(np.abs(_true_error(cell)) <= TOLERANCE), (_true_error(cell), result["said"])
     assert result["verified"]
+
+
+@pytest.mark.parametrize("gain", [0.2, 0.7, 1.0])
+def test_stop_and_go_is_not_fooled_by_the_backlog_either(monkeypatch, gain):
+    """The 3964R job's steps (the robot stands whenever it asks): measured again while a
+    backlog comes in, converged confirmed by one more measurement."""
+    cell = Cell(Clock(1.0), stall_at=1.0)
+    monkeypatch.setattr(jobs, "time", cell.clock)
+    monkeypatch.setattr(control, "time", cell.clock)
+    J, noise = np.linalg.pinv(F), np.ones(len(NAMES))
+    model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], NAMES, F, J, S0, noise)
+    robot = Robot(cell)
+    controller = Controller(None, Hub(cell), model, _config(gain, 0.12), lambda _: None)
+
+    async def tick():
+        robot.hold()  # one poll of time passes
+
+    async def job():
+        for _ in range(100):  # the robot's CORR requests
+            step = controller.decide(await controller.measure_standing(tick))
+            while step.converged:
+                verified, s = await controller.confirm_standing(tick)
+                if verified is not None:
+                    return controller.result(step, 0, 0.0, verified)
+                step = controller.decide(s)
+            target = robot.target.copy()
+            target[:3] += step.correction
+            robot.move_to(target)
+            robot.hold()
+        raise AssertionError("no convergence in 100 requests")
+
+    result = asyncio.run(job())
+    assert cell.placed and result["converged"]
+    assert np.all(np.abs(_true_error(cell)) <= TOLERANCE), _true_error(cell)
+    assert result["verified"] and result["remeasured"] >= 1

@@ -190,22 +190,44 @@ class Controller:
         signals: its estimated error (None: not confirmed; control goes on)."""
         failed = set(self.failed)
         s = await self.measure(looks)
-        if s is not None:
-            now_failed = {
-                n for n, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)
-            }
-            error = self.law.error(s - self.model.s0)
-            if now_failed == failed and self.law.inside(error):
-                return error
-            why = (
-                f"signals {', '.join(sorted(now_failed ^ failed))} changed"
-                if now_failed != failed
-                else "estimated error "
-                + ", ".join(
-                    f"{d} {e:+.4f}" for d, e in zip(self.model.controlled, error, strict=True)
-                )
+        return None if s is None else self._confirmed(s, failed)
+
+    async def measure_standing(self, tick) -> np.ndarray:
+        """Control signals of a robot that stands (stop and go asks only then), taken again
+        while a signal brings a backlog; the hold starts over each time."""
+        while True:
+            start = time.monotonic()
+            s = await fresh_control_signals(self.hub, self.C, tick)
+            backlog = self._backlog(start)
+            if not backlog:
+                return s
+            self.remeasured += 1
+            self.law.restart_hold()
+            self.say(f"control: {', '.join(backlog)} delivered a backlog; measuring again")
+            if time.monotonic() - self.started > self.timeout:
+                raise JobFailedError("timeout", f"control: not done within {self.timeout:g} s")
+
+    async def confirm_standing(self, tick) -> tuple[np.ndarray | None, np.ndarray]:
+        """``verify`` for a robot that stands: (the confirmed error or None, the signals of
+        the confirming measurement, which decide the next step when it did not confirm)."""
+        failed = set(self.failed)
+        s = await self.measure_standing(tick)
+        return self._confirmed(s, failed), s
+
+    def _confirmed(self, s: np.ndarray, failed: set[str]) -> np.ndarray | None:
+        names = self.model.signals
+        now_failed = {n for n, v in zip(names, s, strict=True) if not np.isfinite(v)}
+        error = self.law.error(s - self.model.s0)
+        if now_failed == failed and self.law.inside(error):
+            return error
+        if now_failed != failed:
+            why = f"signals {', '.join(sorted(now_failed ^ failed))} changed"
+        else:
+            dofs = self.model.controlled
+            why = "estimated error " + ", ".join(
+                f"{d} {e:+.4f}" for d, e in zip(dofs, error, strict=True)
             )
-            self.say(f"control: converged not confirmed ({why}); control goes on")
+        self.say(f"control: converged not confirmed ({why}); control goes on")
         self.verify_failed += 1
         self.law.restart_hold()
         return None

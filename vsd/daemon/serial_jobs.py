@@ -261,8 +261,14 @@ class SerialJobs:
             raise JobFailedError(
                 "control_failed", f"control: not converged in {control.timeout:g} s"
             )
-        s = await fresh_control_signals(daemon.hub, daemon.config.C, _pause)
+        s = await control.measure_standing(_pause)  # again while a backlog comes in
         step = control.decide(s)
+        verified = None
+        while step.converged:  # confirmed by one more measurement, or that one decides
+            verified, s = await control.confirm_standing(_pause)
+            if verified is not None:
+                break
+            step = control.decide(s)
         increment = np.zeros(6)
         increment[control.axes] = step.correction
         # the goal is checked (non-finite: fail) and kept inside the envelope; a robot that
@@ -277,7 +283,7 @@ class SerialJobs:
         increment = checked_goal(here + increment, envelope) - here
         if step.converged or not np.any(np.abs(increment) >= 5e-5):
             self.control = None
-            result = control.result(step, self.steps, self.control_started)
+            result = control.result(step, self.steps, self.control_started, verified)
             if not step.converged:  # held at the envelope: moving cannot help
                 raise JobFailedError(
                     "control_failed", "control: the correction is held at the envelope"
