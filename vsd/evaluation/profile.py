@@ -50,12 +50,13 @@ def _find_step(xs, zs, min_step, plateau, window):
     if not len(changes):
         return None
 
-    def contrast(i: int) -> float:
-        before = zs[max(0, i - window + 1) : i + 1]
-        after = zs[i + 1 : i + 1 + window]
-        return abs(_median(before) - _median(after))
-
-    i = int(changes[0]) if len(changes) == 1 else int(max(changes, key=contrast))
+    if len(changes) == 1:
+        i = int(changes[0])
+    else:  # the change with the clearest contrast of the medians either side (the first)
+        first = np.maximum(changes - window + 1, 0)
+        before = _window_medians(zs, first, changes + 1 - first, window)
+        after = _window_medians(zs, changes + 1, np.minimum(window, len(zs) - changes - 1), window)
+        i = int(changes[int(np.argmax(np.abs(before - after)))])
     corner = i if near[i] else i + 1
     close = np.abs(xs - xs[corner]) <= plateau
     near_close, far_close = zs[close & near], zs[close & ~near]
@@ -67,13 +68,26 @@ def _find_step(xs, zs, min_step, plateau, window):
     return StepEdge(float(xs[corner]), near_z, far_z), corner
 
 
+def _window_medians(zs: np.ndarray, first: np.ndarray, count: np.ndarray, width: int):
+    """The median of zs[first[i] : first[i] + count[i]] for every i (count ≤ width), as
+    :func:`_median` computes it, in one sort of the padded windows."""
+    place = np.arange(width)
+    inside = place < count[:, None]
+    windows = np.where(inside, zs[np.minimum(first[:, None] + place, len(zs) - 1)], np.nan)
+    windows.sort(axis=1)  # the padding (NaN) sorts last
+    rows, half = np.arange(len(first)), count // 2
+    upper = windows[rows, half]
+    lower = np.where(count % 2 == 1, upper, windows[rows, np.maximum(half - 1, 0)])
+    return (lower + upper) / 2
+
+
 def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
-    """np.percentile's default (linear) quantiles by one partition instead of a sort."""
+    """np.percentile's default (linear) quantiles, from one sort (a partition at several
+    places costs numpy more than sorting a profile)."""
     n = len(values)
     virtual = [n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0 for q in quantiles]
     below = [min(max(math.floor(v), 0), n - 1) for v in virtual]
-    wanted = sorted({k for b in below for k in (b, min(b + 1, n - 1))})
-    part = np.partition(values, wanted)
+    part = np.sort(values)
     out = []
     for v, b in zip(virtual, below, strict=True):
         lo, hi = float(part[b]), float(part[min(b + 1, n - 1)])
@@ -216,9 +230,12 @@ def _repeated_median_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float]:
     np.fill_diagonal(dx, np.nan)  # a point has no slope to itself: NaN sorts last
     slopes = (zs[None, :] - zs[:, None]) / dx
     if not np.any(dx == 0):
-        k = (len(xs) - 2) // 2
-        part = np.partition(slopes, [k, k + 1], axis=1)
-        per_point = part[:, k] if len(xs) % 2 == 0 else 0.5 * (part[:, k] + part[:, k + 1])
+        k = (len(xs) - 2) // 2  # each point has len − 1 slopes; one k-th per partition
+        if len(xs) % 2 == 0:
+            per_point = np.partition(slopes, k, axis=1)[:, k]
+        else:
+            part = np.partition(slopes, k + 1, axis=1)
+            per_point = 0.5 * (part[:, : k + 1].max(axis=1) + part[:, k + 1])
         b = _median(per_point)
     else:  # repeated x values: their pairs have no slope
         slopes[dx == 0] = np.nan
