@@ -250,11 +250,13 @@ class SensorDriver:
         if kind in self._logged:
             return
         self._logged.add(kind)
+        text = describe(exc)
+        if not text.startswith(f"sensor {self.name}"):
+            text = f"sensor {self.name}: {text}"
         log.warning(
-            "%s: sensor %s: %s (further %s are counted, not logged)",
+            "%s: %s (further %s are counted, not logged)",
             event,
-            self.name,
-            describe(exc),
+            text,
             kind,
             exc_info=None if isinstance(exc, _EXPECTED) else exc,
         )

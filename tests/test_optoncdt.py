@@ -4,8 +4,10 @@ driver against the simulator over a pty, with every injected fault."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import math
+import threading
 
 import pytest
 from hypothesis import assume, given, settings
@@ -251,3 +253,49 @@ def test_the_driver_publishes_batches_and_samples_alike():
     assert all(
         math.isnan(b.values[k]) and why == "no object" for b in batches for k, why in b.errors
     )
+
+
+class _ThreadReadDriver(OptoNcdtDriver):
+    read_in_loop = False  # as for a URL port without a descriptor (socket://, rfc2217://)
+
+
+@pytest.mark.parametrize("driver_class", [OptoNcdtDriver, _ThreadReadDriver])
+def test_a_pty_is_read_by_the_loop_and_a_port_without_descriptor_by_a_thread(driver_class):
+    async def run(sim):
+        driver = driver_class("d1", sim.port, rate=sim.rate, start_of_range=40.0)
+        task = asyncio.create_task(driver.run())
+        await asyncio.sleep(0.6)
+        readers = [t for t in threading.enumerate() if t.name == "optoncdt-d1"]
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        return driver, readers
+
+    with OptoNcdtSimulator(_source) as sim:
+        driver, readers = asyncio.run(run(sim))
+    assert len(readers) == (0 if driver_class.read_in_loop else 1)
+    assert driver.health == Health.STREAMING and driver.counters.samples > 0.3 * sim.rate * 0.6
+    assert driver.counters.framing_errors == 0 and driver.counters.reconnects == 0
+    s = driver.last_sample
+    assert abs(s.value - _source(s.received - sim._start)) < 0.06
+
+
+def test_a_port_that_goes_away_is_a_failure_and_retried():
+    async def run(sim):
+        driver = OptoNcdtDriver("d1", sim.port, rate=sim.rate, backoff=(0.05, 0.1))
+        task = asyncio.create_task(driver.run())
+        await asyncio.sleep(0.5)
+        sim.__exit__(None, None, None)  # the adapter is unplugged
+        await asyncio.sleep(0.6)
+        alive = not task.done()
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        return driver, alive
+
+    sim = OptoNcdtSimulator(_source).__enter__()
+    driver, alive = asyncio.run(run(sim))
+    c = driver.counters
+    assert alive and c.samples > 0 and c.reconnects >= 2
+    assert c.failures["DriverError"] == 1 and c.failures["SerialException"] >= 1  # closed, gone
+    assert driver.health == Health.FAILED and "could not open port" in driver.health_reason

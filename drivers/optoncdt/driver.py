@@ -2,17 +2,19 @@
 
 ``model`` picks the family: ``ild1402`` (2-byte values, binary commands; also ILD1401 mode)
 or ``ild1320`` (3-byte values, ASCII commands; also ILD1420). The port is opened with
-``serial.serial_for_url`` in an executor. A reader thread reads at least ``READ_AHEAD``
-seconds of values at a time, decodes them (the decoder is sans-IO) and hands one batch per
-read to the event loop: the loop wakes a few hundred times a second for all sensors, not
-once per value. Values of one read are time-stamped back from its arrival at the sensor's
-rate, so that timestamps are spaced as the sensor measured them.
+``serial.serial_for_url`` in an executor. A tty or pty is then read by the event loop
+(``add_reader``), a URL port without a descriptor by a thread; either way at most every
+``READ_AHEAD`` seconds while values trickle in, each read decoded (the decoder is sans-IO)
+and published as one batch: the loop wakes a few hundred times a second for all sensors,
+not once per value. Values of one read are time-stamped back from its arrival at the
+sensor's rate, so that timestamps are spaced as the sensor measured them.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import threading
 import time
 
@@ -28,6 +30,7 @@ READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the 
 
 class OptoNcdtDriver(SensorDriver):
     kind = "optoncdt"
+    read_in_loop = True  # a port with a descriptor is read by the event loop, not a thread
 
     def __init__(
         self,
@@ -62,6 +65,9 @@ class OptoNcdtDriver(SensorDriver):
         self._decoder = None
         self._lock = threading.Lock()  # the decoder: fed by the reader, told of commands here
         self._closed: asyncio.Future | None = None  # set when the port goes away
+        self._fd: int | None = None  # the port's descriptor while the loop reads it
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._rearm: asyncio.TimerHandle | None = None
         self.info = ""
         self._last_stamp = 0.0
         # bytes a read waits for: READ_AHEAD seconds of values, at least one value
@@ -78,11 +84,17 @@ class OptoNcdtDriver(SensorDriver):
         )
         self._decoder = p.Ild1402Decoder() if self.model == "ild1402" else p.Ild1320Decoder()
         self._replies, self._closed = asyncio.Queue(), loop.create_future()
-        self._running.set()
-        self._reader = threading.Thread(
-            target=self._read_forever, args=(loop,), daemon=True, name=f"optoncdt-{self.name}"
-        )
-        self._reader.start()
+        self._fd = self._descriptor() if self.read_in_loop else None
+        if self._fd is not None:  # a tty or pty: the loop itself waits for its bytes
+            os.set_blocking(self._fd, False)
+            self._loop = loop
+            loop.add_reader(self._fd, self._readable)
+        else:  # a URL port (socket://, rfc2217:// …): a thread blocks in its reads
+            self._running.set()
+            self._reader = threading.Thread(
+                target=self._read_forever, args=(loop,), daemon=True, name=f"optoncdt-{self.name}"
+            )
+            self._reader.start()
         if self.model == "ild1402":
             self.info = (await self._command(p.ild1402_command("GET_INFO"))).decode("latin-1")
             await self._command(p.ild1402_command("SET_OUTPUT_CHANNEL", 1))  # RS422
@@ -111,6 +123,7 @@ class OptoNcdtDriver(SensorDriver):
         self._serial.flush()
 
     async def _disconnect(self) -> None:
+        self._stop_listening()
         self._running.clear()
         if self._reader is not None:
             await asyncio.get_running_loop().run_in_executor(None, self._reader.join, 1.0)
@@ -121,6 +134,44 @@ class OptoNcdtDriver(SensorDriver):
             self._serial = None
 
     # streaming ------------------------------------------------------------------------
+    def _descriptor(self) -> int | None:
+        try:
+            return self._serial.fileno()
+        except (AttributeError, OSError, ValueError, serial.SerialException):
+            return None
+
+    def _readable(self) -> None:
+        """The loop's reader: whatever arrived, decoded and published. After a trickle (less
+        than ``READ_AHEAD`` of values) it waits that long before listening again, so that a
+        continuously streaming sensor wakes the loop once per READ_AHEAD, not per byte."""
+        try:
+            data = os.read(self._fd, 65536)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:  # the device went away
+            self._stop_listening()
+            self._port_closed()
+            return
+        self._arrived_in_loop(*self._decode(time.monotonic(), data))
+        if len(data) < self._read_size:
+            self._loop.remove_reader(self._fd)
+            self._rearm = self._loop.call_later(READ_AHEAD, self._listen)
+
+    def _listen(self) -> None:
+        self._rearm = None
+        if self._fd is not None:
+            self._loop.add_reader(self._fd, self._readable)
+
+    def _stop_listening(self) -> None:
+        if self._rearm is not None:
+            self._rearm.cancel()
+            self._rearm = None
+        if self._fd is not None:
+            self._loop.remove_reader(self._fd)
+            self._fd = None
+
     def _read_forever(self, loop) -> None:
         """The reader thread: bytes in, one decoded batch per read out to the loop."""
         while self._running.is_set():
@@ -132,13 +183,15 @@ class OptoNcdtDriver(SensorDriver):
                 loop.call_soon_threadsafe(self._port_closed)
                 return
             if data:
-                received = time.monotonic()
-                with self._lock:
-                    before = self._decoder.framing_errors
-                    values, replies = self._decoder.feed(data)
-                    framing = self._decoder.framing_errors - before
-                batch = self._batch(received, values) if values else None
-                loop.call_soon_threadsafe(self._arrived_in_loop, batch, replies, framing)
+                decoded = self._decode(time.monotonic(), data)
+                loop.call_soon_threadsafe(self._arrived_in_loop, *decoded)
+
+    def _decode(self, received: float, data: bytes) -> tuple:
+        with self._lock:
+            before = self._decoder.framing_errors
+            values, replies = self._decoder.feed(data)
+            framing = self._decoder.framing_errors - before
+        return (self._batch(received, values) if values else None), replies, framing
 
     def _batch(self, received: float, values: list[int]) -> Batch:
         convert = p.ild1402_distances if self.model == "ild1402" else p.ild1320_distances
