@@ -297,8 +297,14 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
         return out.ravel()
 
     flat_kind = kind.ravel()
-    flat_x, flat_y, flat_w = flat(med_x, 0.0), flat(med_y, 0.0), flat(weight, 0.0)
-    flat_tol = flat(tolerance, 0.0)
+    # x, y, tolerance and weight of every bin: one gather a round
+    table = np.stack([flat(med_x, 0.0), flat(med_y, 0.0), flat(tolerance, 0.0), flat(weight, 0.0)])
+    # the floor 1e-12·|prediction| of a tolerance only matters for a signal that does not
+    # move at all (or a prediction far beyond every median, which is off the line anyway)
+    judged = kind[:, 1:-1] == _JUDGE
+    scale = float(np.abs(np.where(judged, med_y, 0.0)).max(initial=0.0))
+    smallest = float(np.where(judged, tolerance, np.inf).min(initial=np.inf))
+    floor = not smallest > 1e-12 * max(1.0, 10.0 * scale)
     row_start = lane * (width + 2) + 1  # the flat index of bin 0 of each lane
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         while growing[-1].any() or growing[+1].any():
@@ -308,17 +314,18 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
                     continue
                 at = row_start + edge[side] + side
                 met = flat_kind[at]
-                xb, yb = flat_x[at], flat_y[at]
+                xb, yb, tol, wb = table[:, at]
                 mx, my = sx / sw, sy / sw
                 sxx_c = sxx - sw * mx * mx
                 slope = (sxy - sw * mx * my) / sxx_c
                 slope[~(sxx_c > 1e-300)] = 0.0
                 predicted = my + slope * (xb - mx)
-                tol = np.maximum(flat_tol[at], 1e-12 * np.maximum(1.0, np.abs(predicted)))
+                if floor:
+                    tol = np.maximum(tol, 1e-12 * np.maximum(1.0, np.abs(predicted)))
                 on = g & (met == _JUDGE) & (np.abs(yb - predicted) <= tol)
                 moving = on | (g & (met == _SPARSE))
                 edge[side] = edge[side] + side * moving
-                wb = on * flat_w[at]
+                wb = on * wb
                 wx = wb * xb
                 sw, sx, sy = sw + wb, sx + wx, sy + wb * yb
                 sxx, sxy = sxx + wx * xb, sxy + wx * yb
