@@ -31,8 +31,8 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	@# the typed configuration strictly (pydantic's mypy plugin; pyproject's [tool.mypy])
-	$(BIN)/mypy --strict vsd/config
+	@# the typed configuration and what the models depend on, strictly (pydantic's plugin)
+	$(BIN)/mypy --strict vsd/config vsd/daemon/modelling.py
 
 ## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up)
 bench: $(STAMP)

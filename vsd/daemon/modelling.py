@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 
 import numpy as np
 
@@ -17,10 +18,12 @@ from vsd.hysteresis import compensate
 from vsd.identification.linear_range import resolution
 from vsd.identification.methods import identify
 from vsd.identification.problem import Deactivation, IdentificationError, IdentificationProblem
+from vsd.identification.result import IdentificationResult
 from vsd.model_store import ModelStore, StoredModel
+from vsd.trace import Trace
 
 
-def _digest(value) -> str:
+def _digest(value: object) -> str:
     return hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -71,7 +74,9 @@ def model_misfit(model: StoredModel, config: CellConfig) -> str | None:
     return None
 
 
-def identify_trace(trace, config: CellConfig, *, stop_and_go: bool = False):
+def identify_trace(
+    trace: Trace, config: CellConfig, *, stop_and_go: bool = False
+) -> tuple[IdentificationResult, list[str]]:
     """(result, notes): the configured identification of one trace.
 
     Tried in this order, the first that passes the quality thresholds is taken (else the
@@ -85,19 +90,23 @@ def identify_trace(trace, config: CellConfig, *, stop_and_go: bool = False):
     deactivation = Deactivation.of(
         signals=settings.disable_signals, pairs=settings.pairs(), dofs=settings.disable_dofs
     )
-    kwargs = {"cod_drop": settings.cod_drop} if settings.method in ("lasso", "ridge") else {}
+    kwargs: dict[str, float] = (
+        {"cod_drop": settings.cod_drop} if settings.method in ("lasso", "ridge") else {}
+    )
 
-    def solve(used, range_check):
+    def solve(used: Trace, range_check: bool) -> IdentificationResult:
         problem = IdentificationProblem.from_trace(used, range_check=range_check)
         return identify(problem, settings.method, deactivation=deactivation, **kwargs)
 
-    attempts = []
+    attempts: list[tuple[str, Callable[[], IdentificationResult]]] = []
     if settings.compensate_hysteresis and not stop_and_go:
         attempts.append(("hysteresis compensated", lambda: solve(compensate(trace)[0], True)))
     if not stop_and_go:
         attempts.append(("as recorded, linear range", lambda: solve(trace, True)))
     attempts.append(("as recorded, the whole trained range", lambda: solve(trace, False)))
-    notes, best, failures = [], None, []
+    notes: list[str] = []
+    failures: list[str] = []
+    best: tuple[IdentificationResult, str] | None = None
     for name, attempt in attempts:
         try:
             result = attempt()
@@ -114,7 +123,7 @@ def identify_trace(trace, config: CellConfig, *, stop_and_go: bool = False):
     return best[0], [*failures, *notes, best[1]]
 
 
-def quality_problems(result, config: CellConfig) -> list[str]:
+def quality_problems(result: IdentificationResult, config: CellConfig) -> list[str]:
     settings = config.identification
     problems = []
     for dof, cod in zip(result.dofs, result.cod, strict=True):
@@ -125,7 +134,7 @@ def quality_problems(result, config: CellConfig) -> list[str]:
     return problems
 
 
-def check_quality(result, config: CellConfig) -> None:
+def check_quality(result: IdentificationResult, config: CellConfig) -> None:
     """Refuse a model below the configured thresholds, saying which DOF fails and why."""
     problems = quality_problems(result, config)
     if problems:
@@ -135,7 +144,7 @@ def check_quality(result, config: CellConfig) -> None:
         )
 
 
-def effective_noise(trace) -> np.ndarray:
+def effective_noise(trace: Trace) -> np.ndarray:
     """Each signal's σ at standstill, but never below its quantisation (q/√12) nor zero:
     these are the weights J is re-derived with when a sensor fails."""
     sigma = np.array([s.sigma for s in trace.nominal_statistics()], float)
@@ -145,10 +154,17 @@ def effective_noise(trace) -> np.ndarray:
         sigma[j] = max(sigma[j] if np.isfinite(sigma[j]) else 0.0, q / np.sqrt(12.0))
     positive = sigma[sigma > 0]
     floor = 1e-6 * float(positive.max()) if len(positive) else 1.0
-    return np.maximum(sigma, floor)
+    noise: np.ndarray = np.maximum(sigma, floor)
+    return noise
 
 
-def store_model(store: ModelStore, result, trace, trace_path, config: CellConfig) -> StoredModel:
+def store_model(
+    store: ModelStore,
+    result: IdentificationResult,
+    trace: Trace,
+    trace_path: object,
+    config: CellConfig,
+) -> StoredModel:
     noise = effective_noise(trace)
     quality = {
         "method": result.method,
