@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import select
 import socket
 import struct
 import threading
@@ -146,6 +147,8 @@ def _discovered(address: str, payload: bytes) -> Discovered:
 
 
 POLL_PERIOD = 0.002  # s between the assembler's time-out checks in the receive thread
+WAKE_MS = 20  # the receive thread's longest sleep: how soon it sees the driver stop
+DRAIN = 256  # datagrams read per wake-up at most (then time-outs are looked at)
 RECEIVE_BUFFER = 16 * 1024 * 1024  # bytes: about 0.13 s of a 1 Gbit/s stream
 TRIGGERS = ("free", "software")  # free run at the camera's rate, or a frame per trigger
 MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over GVCP
@@ -439,7 +442,7 @@ class GigECamera(SensorDriver):
         if self.buffer_warning():
             self.counters.last_error = self.buffer_warning()
         sock.bind((self._stream_address, 0))
-        sock.settimeout(0.02)
+        sock.setblocking(False)  # the receive thread polls, then drains a burst
         self._stream_socket = sock
 
     def _start_receiver(self, loop, resend: bool) -> None:
@@ -466,19 +469,23 @@ class GigECamera(SensorDriver):
         base = {name: getattr(counts, name) for name in _ASSEMBLER_COUNTS}
         malformed = counts.malformed
         polled = 0.0
+        sock, poller = self._stream_socket, select.poll()
+        poller.register(sock, select.POLLIN)
         try:
             while self._running.is_set():
-                try:
-                    n, (sender, _) = self._stream_socket.recvfrom_into(buffer)
-                    if sender != camera:
-                        counts.foreign += 1
-                        continue
-                    now = time.monotonic()
-                    events = assembler.feed(bytes(view[:n]), now)
-                except TimeoutError:
-                    now, events = time.monotonic(), []
-                except OSError:
-                    break
+                events = []
+                if poller.poll(WAKE_MS):
+                    # a burst: read what is there without a poll per datagram
+                    for _ in range(DRAIN):
+                        try:
+                            n, (sender, _) = sock.recvfrom_into(buffer)
+                        except BlockingIOError:
+                            break
+                        if sender != camera:
+                            counts.foreign += 1
+                            continue
+                        events += assembler.feed(bytes(view[:n]), time.monotonic())
+                now = time.monotonic()
                 if now - polled > POLL_PERIOD:  # time-outs and resends: not per packet
                     polled = now
                     events += assembler.poll(now)
@@ -487,6 +494,8 @@ class GigECamera(SensorDriver):
                     for name in _ASSEMBLER_COUNTS:
                         setattr(counts, name, base[name] + getattr(assembler, name))
                 counts.malformed = malformed + assembler.malformed
+        except OSError:
+            pass  # the socket was closed under us: the connection is going away
         finally:
             assembler.flush()  # frames on their way: counted as cut off, not lost
             for name in _ASSEMBLER_COUNTS:
