@@ -19,6 +19,7 @@ Figures are printed, not asserted: this machine is shared and timing is noisy.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import subprocess
 import sys
 import tempfile
@@ -116,8 +117,7 @@ def path_only(problem: IdentificationProblem) -> list[tuple[float, float]]:
 
 
 def ours_in_process(problem: IdentificationProblem):
-    fresh = IdentificationProblem(**{**problem.__dict__})  # no cached linear ranges
-    fresh.__dict__.pop("signal_ranges", None)
+    fresh = dataclasses.replace(problem)  # the same data, nothing cached (linear ranges)
     return identify(fresh, "lasso", cod_drop=P)
 
 

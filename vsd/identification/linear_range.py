@@ -338,27 +338,35 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
     between = (columns >= edge[-1][:, None]) & (columns <= edge[+1][:, None])
     accepted = between & (kind[:, 1:-1] == _JUDGE) & seeded[:, None]
 
+    # the first and last accepted bin of every lane, and where their valid samples lie
+    count = accepted.sum(axis=1)
+    first_bin = accepted.argmax(axis=1)
+    last_bin = width - 1 - accepted[:, ::-1].argmax(axis=1)
     results: list[list[tuple]] = []
     row = 0
     for b in steps:
+        lanes_b = slice(row, row + b.n)
+        rows_b = np.arange(b.n)
+        first_bin_b = np.minimum(first_bin[lanes_b], len(b.total) - 1)
+        last_bin_b = np.minimum(last_bin[lanes_b], len(b.total) - 1)
+        lows = b.xs[b.first_valid[rows_b, first_bin_b]].tolist()
+        highs = b.xs[b.last_valid[rows_b, last_bin_b]].tolist()
+        low_why, high_why = reason[-1][lanes_b].tolist(), reason[+1][lanes_b].tolist()
         found = []
         for j in range(b.n):
-            lane_j = row + j
-            if not seeded[lane_j]:
+            if not seeded[row + j]:
                 found.append((0.0, 0.0, REASONS[_HOLE], REASONS[_HOLE]))
                 continue
-            inner = np.flatnonzero(accepted[lane_j])
-            why = {s: int(reason[s][lane_j]) for s in (-1, +1)}
-            lo = float(b.xs[b.first_valid[j, inner[0]]])
-            hi = float(b.xs[b.last_valid[j, inner[-1]]])
-            if len(inner) > 4:
-                if why[-1] == _NOT_LINEAR:
+            lo, hi = lows[j], highs[j]
+            if count[row + j] > 4 and _NOT_LINEAR in (low_why[j], high_why[j]):
+                inner = np.flatnonzero(accepted[row + j])
+                if low_why[j] == _NOT_LINEAR:
                     refined = _refine_edge(b, j, inner, side=-1)
                     lo = lo if refined is None else refined
-                if why[+1] == _NOT_LINEAR:
+                if high_why[j] == _NOT_LINEAR:
                     refined = _refine_edge(b, j, inner, side=+1)
                     hi = hi if refined is None else refined
-            found.append((lo, hi, REASONS[why[-1]], REASONS[why[+1]]))
+            found.append((lo, hi, REASONS[low_why[j]], REASONS[high_why[j]]))
         results.append(found)
         row += b.n
     return results

@@ -178,9 +178,15 @@ class IdentificationProblem:
         }
 
     def trained_range(self, dof: str) -> tuple[float, float]:
-        i = self.dof_index(dof)
-        x = self.dR[self.step_dof == i, i]
-        return (float(x.min()), float(x.max())) if len(x) else (0.0, 0.0)
+        return self._trained_ranges[self.dof_index(dof)]
+
+    @cached_property
+    def _trained_ranges(self) -> list[tuple[float, float]]:
+        out = []
+        for i in range(self.m):
+            x = self.dR[self.step_dof == i, i]
+            out.append((float(x.min()), float(x.max())) if len(x) else (0.0, 0.0))
+        return out
 
     def linear_ranges(self, used_signals: np.ndarray) -> dict[str, tuple[float, float]]:
         """Per DOF the range where every used signal that carries the DOF is linear (the
