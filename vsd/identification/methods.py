@@ -68,12 +68,13 @@ def _setup(problem: IdentificationProblem, deactivation: Deactivation, allow_pai
     active = np.repeat(used[:, None], problem.m, axis=1)
     for signal, dof in deactivation.pairs:
         active[problem.signal_index(signal), problem.dof_index(dof)] = False
-    _check_signals_present(problem, used)
+    missing = np.isnan(problem.dS)
+    _check_signals_present(problem, used, missing)
     ranges = problem.linear_ranges(used)
     _check_ranges(problem, used, ranges)
     rows = problem.rows_in_range(used, ranges)
     F = feature_jacobian(problem, rows, used)
-    return _Setup(problem, deactivation, used, active, rows, F, ranges, np.isnan(problem.dS))
+    return _Setup(problem, deactivation, used, active, rows, F, ranges, missing)
 
 
 def _take(A: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -87,10 +88,15 @@ def _take(A: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     return A[rows][:, cols] if not all_cols else A[rows]
 
 
-def _check_signals_present(problem: IdentificationProblem, used: np.ndarray) -> None:
+def _check_signals_present(
+    problem: IdentificationProblem, used: np.ndarray, missing: np.ndarray
+) -> None:
+    steps = np.bincount(problem.step_dof, minlength=problem.m)
+    if not missing.any() and steps.min(initial=2) >= 2:  # every value, ≥ 2 samples a step
+        return
     for i, dof in enumerate(problem.dofs):
         step = problem.step_dof == i
-        counts = (~np.isnan(problem.dS[step])).sum(axis=0)
+        counts = (~missing[step]).sum(axis=0)
         for j in np.flatnonzero(used & (counts < 2)):
             raise _no_values(problem.signals[j], dof)
 
@@ -135,7 +141,7 @@ def feature_jacobian(
                 f"the {dof} step has no movement inside its linear range "
                 f"({int(sel.sum())} samples): retrain {dof} or check the sensors"
             )
-        Y = problem.dS[sel][:, cols]
+        Y = problem.dS[sel] if len(cols) == problem.n else problem.dS[sel][:, cols]
         ok = ~np.isnan(Y)
         if ok.all():
             numerator, denominator = x @ Y, np.full(len(cols), float(x @ x))
