@@ -42,9 +42,25 @@ def _quiet(_text: str) -> None:
     pass
 
 
+CHUNK = 20  # cycles per simulated run: a run that breaks (a robot that stopped RSI on a
+# starved machine) costs these, not the whole benchmark
+failures: list[str] = []
+
+
 def cycles(storage: Path, count: int, seed: int, overrides: dict) -> list[dict]:
-    sim = Simulation(cycles=count, seed=seed, storage=storage, retrain=False, overrides=overrides)
-    return asyncio.run(run(sim, _quiet))["cycles"]
+    """``count`` cycles in runs of ``CHUNK``, the k-th run's parts placed by ``seed + k``
+    (the same seed and count place the same parts)."""
+    out = []
+    for k, start in enumerate(range(0, count, CHUNK)):
+        n = min(CHUNK, count - start)
+        sim = Simulation(
+            cycles=n, seed=seed + k, storage=storage, retrain=False, overrides=overrides
+        )
+        try:
+            out += asyncio.run(run(sim, _quiet))["cycles"]
+        except (RuntimeError, TimeoutError) as exc:
+            failures.append(f"{n} cycles (seed {seed + k}, {overrides or 'shipped'}): {exc}")
+    return out
 
 
 def false_converged(runs: list[dict], tolerance: float) -> tuple[int, int]:
@@ -54,6 +70,9 @@ def false_converged(runs: list[dict], tolerance: float) -> tuple[int, int]:
 
 
 def summary(name: str, runs: list[dict], tolerance: float) -> float:
+    if not runs:
+        print(f"{name:<22} no cycles")
+        return float("nan")
     times = np.array([c["control_time_s"] for c in runs])
     errors = np.array([np.abs(c["final_error"]).max() for c in runs])
     converged = sum(c["converged"] for c in runs)
@@ -107,6 +126,8 @@ def main() -> None:
             )
         if args.sweep:
             sweep(storage, args.sweep, args.seed)
+        for failure in failures:
+            print(f"run lost: {failure}")
     finally:
         shutil.rmtree(storage, ignore_errors=True)
 
