@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import re
+import termios
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -288,6 +289,39 @@ def test_a_port_that_goes_away_is_opened_again_and_the_link_goes_on():
                 daemon = SimpleNamespace(robot=None, serial_link=link)
                 metrics = {f.name: f for f in DaemonCollector(daemon)._link()}
                 assert metrics["vsd_serial3964_reopens"].samples[0].value == 1
+        finally:
+            await peer.close()
+
+    asyncio.run(go())
+
+
+def test_a_write_that_fails_with_any_error_is_counted_and_the_writer_goes_on():
+    """A pty whose peer went away fails ``flush`` with ``termios.error``, which is not an
+    ``OSError``: it ended the writer task for good, so nothing was ever written again."""
+
+    async def go():
+        peer = _SocketPeer()
+        port = await peer.start()
+        link = Link3964(PortSettings(f"socket://127.0.0.1:{port}"), Settings(**FAST))
+        try:
+            async with link:
+                flush, failures = link._serial.flush, []
+
+                def flush_failing_once():
+                    if not failures:
+                        failures.append(1)
+                        raise termios.error(5, "Input/output error")
+                    flush()
+
+                link._serial.flush = flush_failing_once
+                await link.send(b"HELLO 1")  # its STX was lost: the engine repeats it
+                await link.send(b"CORR 0 0 0 0 0 0")
+                await _until(lambda: len(peer.received) == 2, 10, "not delivered")
+                assert peer.received == [b"HELLO 1", b"CORR 0 0 0 0 0 0"]
+                assert link.write_errors == 1
+                daemon = SimpleNamespace(robot=None, serial_link=link)
+                metrics = {f.name: f for f in DaemonCollector(daemon)._link()}
+                assert metrics["vsd_serial3964_write_errors"].samples[0].value == 1
         finally:
             await peer.close()
 
