@@ -19,7 +19,14 @@ from vsd.cell.simulation import Simulation, run
 from vsd.cell.states import FAULT, READY
 from vsd.config.models import ControlConfig, TrainingConfig
 from vsd.daemon.jobs import JobFailedError
-from vsd.daemon.serial_jobs import APPROACH, StopAndGoTraining, checked_goal, stop_and_go_plan
+from vsd.daemon.serial_jobs import (
+    APPROACH,
+    POSE_TOLERANCE,
+    StopAndGoTraining,
+    checked_goal,
+    move_inside,
+    stop_and_go_plan,
+)
 
 
 def _quiet(_text: str) -> None:
@@ -75,6 +82,31 @@ def test_every_move_goal_is_checked_non_finite_fails_and_beyond_is_clipped():
             checked_goal([0, 0, bad, 0, 0, 0], envelope)
         with pytest.raises(JobFailedError):
             checked_goal([0] * 6, [5, 5, 5, bad, 0.5, 0.5])
+
+
+ENVELOPE = [5.0, 5.0, 5.0, 0.5, 0.5, 0.5]
+
+
+def test_a_robot_outside_the_envelope_is_not_moved_back_the_job_fails():
+    """A CORR from X = 6 (envelope 5): clipping the goal alone gave a MOVE of -1 mm,
+    a move the controller never asked for; now the job fails."""
+    for pose in ([6.0, 0, 0, 0, 0, 0], [0, 0, -5.01, 0, 0, 0], [0, 0, 0, 0, 0, 0.6]):
+        with pytest.raises(JobFailedError, match="outside the envelope") as failure:
+            move_inside(pose, [0.1, 0, 0, 0, 0, 0], ENVELOPE)
+        assert failure.value.event == "control_failed"
+
+
+def test_a_robot_inside_the_envelope_moves_at_most_to_its_edge():
+    edge = [5.0 + POSE_TOLERANCE / 2, 0, 0, 0, 0, 0]  # as the robot reports the edge
+    np.testing.assert_allclose(
+        move_inside(edge, [0.1] * 6, ENVELOPE), [-POSE_TOLERANCE / 2] + [0.1] * 3 + [0.1] * 2
+    )
+    np.testing.assert_allclose(
+        move_inside([4.9, 0, 0, 0.45, 0, 0], [1.0, -0.2, 0, 0.2, 0, 0], ENVELOPE),
+        [0.1, -0.2, 0, 0.05, 0, 0],
+    )
+    with pytest.raises(JobFailedError):
+        move_inside([0.0] * 6, [float("nan")] + [0.0] * 5, ENVELOPE)
 
 
 # -- faults on the simulated cell ----------------------------------------------------------

@@ -98,6 +98,21 @@ def checked_goal(goal, envelope) -> np.ndarray:
     return np.clip(goal, -limit, limit)
 
 
+def move_inside(pose, increment, envelope) -> np.ndarray:
+    """The control increment for a robot standing at ``pose`` (offset from the working
+    point), kept inside the envelope (a non-finite number fails the job). A robot that
+    stands outside the envelope already fails the job: it is not moved back by a MOVE as
+    long as its distance outside (that is no correction the controller asked for)."""
+    here = np.asarray(pose, float)
+    limit = np.asarray(envelope, float)
+    if np.any(np.abs(here) > limit + POSE_TOLERANCE):
+        raise JobFailedError(
+            "control_failed",
+            f"control: the robot stands outside the envelope ({here.round(4).tolist()})",
+        )
+    return checked_goal(here + np.asarray(increment, float), limit) - here
+
+
 class StopAndGoTraining:
     """The positions, and the rows recorded at each stop."""
 
@@ -271,16 +286,7 @@ class SerialJobs:
             step = control.decide(s)
         increment = np.zeros(6)
         increment[control.axes] = step.correction
-        # the goal is checked (non-finite: fail) and kept inside the envelope; a robot that
-        # stands outside it already is not moved back by a long MOVE: the job fails
-        here = np.asarray(pose, float)
-        envelope = np.asarray(daemon.config.control.limits("envelope"), float)
-        if np.any(np.abs(here) > envelope + POSE_TOLERANCE):
-            raise JobFailedError(
-                "control_failed",
-                f"control: the robot stands outside the envelope ({here.round(4).tolist()})",
-            )
-        increment = checked_goal(here + increment, envelope) - here
+        increment = move_inside(pose, increment, daemon.config.control.limits("envelope"))
         if step.converged or not np.any(np.abs(increment) >= 5e-5):
             self.control = None
             result = control.result(step, self.steps, self.control_started, verified)
