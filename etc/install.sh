@@ -70,7 +70,8 @@ for doc in README.md docs/cell-pc-setup.md etc/network/20-vsd-camera.network \
     put 0644 "$src/$doc" "/usr/share/doc/vsd/$(basename "$doc")"
 done
 # the users' documents, where README.md's links expect them
-for doc in "$src"/docs/*.md "$src"/docs/*/*.md; do
+for doc in "$src"/docs/architecture.md "$src"/docs/trace-csv.md "$src"/docs/cli-json.md \
+    "$src"/docs/protocols/*.md; do
     put 0644 "$doc" "/usr/share/doc/vsd/${doc#"$src"/}"
 done
 if [ -e "$root/etc/vsd/cell.yaml" ]; then

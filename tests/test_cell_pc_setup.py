@@ -50,7 +50,14 @@ def test_the_install_script_puts_every_file_in_a_scratch_root(tmp_path):
             "/usr/share/doc/vsd/vsd-realtime.conf",
         ]
         # the users' documents keep their place beside README.md (its links work there)
-        + [f"/usr/share/doc/vsd/{p.relative_to(REPO)}" for p in (REPO / "docs").rglob("*.md")]
+        + [
+            f"/usr/share/doc/vsd/docs/{name}"
+            for name in ("architecture.md", "trace-csv.md", "cli-json.md")
+        ]
+        + [
+            f"/usr/share/doc/vsd/{p.relative_to(REPO)}"
+            for p in (REPO / "docs" / "protocols").glob("*.md")
+        ]
     )
     assert "nothing reloaded or started" in done.stdout
     cell = root / "etc/vsd/cell.yaml"
