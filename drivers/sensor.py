@@ -63,13 +63,21 @@ class Batch:
     sensor: str
     received: np.ndarray  # monotonic seconds, one per value (as in ``Sample``)
     values: np.ndarray  # mm; NaN where missing
-    errors: tuple[tuple[int, str], ...] = ()  # (index, reason) of each missing value
+    errors: dict = field(default_factory=dict)  # reason → indices of the values it made missing
 
     def __len__(self) -> int:
         return len(self.values)
 
+    def reason_at(self, index: int) -> str | None:
+        return next((why for why, at in self.errors.items() if index in at), None)
+
+    def last_reason(self) -> str | None:
+        """The reason of the newest missing value."""
+        newest = {int(at[-1]): why for why, at in self.errors.items() if len(at)}
+        return newest[max(newest)] if newest else None
+
     def samples(self) -> list[Sample]:
-        reasons = dict(self.errors)
+        reasons = {int(k): why for why, at in self.errors.items() for k in at}
         return [
             Sample(self.sensor, t, v, reasons.get(k))
             for k, (t, v) in enumerate(
@@ -176,10 +184,10 @@ class SensorDriver:
         if not len(batch):
             return
         self.counters.samples += len(batch)
-        for _, reason in batch.errors:
-            self._count_error(reason)
+        for reason, at in batch.errors.items():
+            self._count_error(reason, len(at))
         last = len(batch) - 1
-        reason = dict(batch.errors).get(last)
+        reason = batch.reason_at(last)
         self._arrived(
             Sample(batch.sensor, float(batch.received[last]), float(batch.values[last]), reason)
         )
@@ -192,9 +200,9 @@ class SensorDriver:
             for sample in samples:
                 self._deliver(callback, sample)
 
-    def _count_error(self, reason: str) -> None:
-        self.counters.missing += 1
-        self.counters.errors[reason] = self.counters.errors.get(reason, 0) + 1
+    def _count_error(self, reason: str, count: int = 1) -> None:
+        self.counters.missing += count
+        self.counters.errors[reason] = self.counters.errors.get(reason, 0) + count
 
     def _arrived(self, sample: Sample) -> None:
         self.last_sample = sample

@@ -93,7 +93,8 @@ def test_batches_are_evaluated_as_the_values_one_by_one_would_be(values, cuts):
     at = 0
     for cut in [*cuts, len(values)]:
         piece = slice(at, min(at + cut, len(values)))
-        errors = tuple((k, "no object") for k, v in enumerate(values[piece]) if np.isnan(v))
+        missing = np.flatnonzero(np.isnan(values[piece]))
+        errors = {"no object": missing} if len(missing) else {}
         hub.on_data(Batch("laser", times[piece], np.array(values[piece]), errors))
         at = piece.stop
     for w in windows:
@@ -109,7 +110,7 @@ def test_a_sample_and_a_batch_of_one_are_the_same():
     for k, value in enumerate([1.0, float("nan"), 3.0, 7.0]):
         error = "too far" if np.isnan(value) else None
         a.on_sample(Sample("laser", k, value, error))
-        errors = ((0, error),) if error else ()
+        errors = {error: np.array([0])} if error else {}
         b.on_batch(Batch("laser", np.array([k], float), np.array([value]), errors))
     for name in ("w1", "w3"):
         np.testing.assert_array_equal(a.rings[name].ordered()[1], b.rings[name].ordered()[1])

@@ -58,6 +58,7 @@ HEADER_1402 = struct.pack(">II", 0x2B2B2B0D, 0x494C4431)
 REPLY_START, REPLY_END = b"ILD1", b"  \r\n"
 MAX_REPLY = 512  # bytes of a reply, header to terminator: GET_INFO's text is far shorter
 MAX_BUFFER = MAX_REPLY  # the old name
+BLOCK = 32  # bytes from which decoding with array operations is the quicker
 _CODES = frozenset(code & 0xFF for code in COMMANDS_1402.values())
 # what each byte of a reply's first 8 can be: "ILD1", the command word with bit 31 set
 # (0xA0 = 0x20 | 0x80 for every code), the code, then the word count (2 + data words)
@@ -128,7 +129,7 @@ def ild1402_distance(value: int, measuring_range: float, mid: bool = False) -> R
 
 def ild1402_distances(values, measuring_range: float, mid: bool = False) -> tuple:
     """``ild1402_distance`` of many values at once: distances (NaN for error codes) and
-    the (index, reason) of each error code."""
+    each error's reason → the indices of the values it made missing."""
     raw = np.asarray(values, np.int64)
     bad = raw >= 16370
     offset = 0.51 if mid else 0.01
@@ -136,12 +137,16 @@ def ild1402_distances(values, measuring_range: float, mid: bool = False) -> tupl
     return distances, _reasons(raw, bad, ILD1402_ERRORS)
 
 
-def _reasons(raw: np.ndarray, bad: np.ndarray, table: dict) -> tuple[tuple[int, str], ...]:
+def _reasons(raw: np.ndarray, bad: np.ndarray, table: dict) -> dict[str, np.ndarray]:
+    """Each error code's reason → the indices of the values that carry it."""
     if not bad.any():
-        return ()
-    return tuple(
-        (int(k), table.get(int(raw[k]), f"error code {int(raw[k])}")) for k in np.flatnonzero(bad)
-    )
+        return {}
+    reasons: dict[str, np.ndarray] = {}
+    for code in np.unique(raw[bad]).tolist():
+        why = table.get(code, f"error code {code}")
+        at = np.flatnonzero(raw == code)
+        reasons[why] = np.union1d(reasons[why], at) if why in reasons else at
+    return reasons
 
 
 def ild1402_value(distance: float, measuring_range: float) -> int:
@@ -160,6 +165,9 @@ class Ild1402Decoder:
     def feed(self, data: bytes) -> tuple[list[int], list[bytes]]:
         values: list[int] = []
         replies: list[bytes] = []
+        if not self._reply and len(data) >= BLOCK and 0x49 not in data:
+            self._decode_block(data, values)  # no reply can start here: values only
+            return values, replies
         sources = [iter(data)]  # bytes of a disproved reply are read again first
         while sources:
             for byte in sources[-1]:
@@ -190,6 +198,21 @@ class Ild1402Decoder:
         again = bytes(reply)
         reply.clear()
         return again
+
+    def _decode_block(self, data: bytes, values: list[int]) -> None:
+        """What ``_value_byte`` does for each byte, with array operations: a value is an
+        H byte followed by an L byte; every other byte is a framing error, but for a last
+        H byte, which waits for its L byte."""
+        block = np.frombuffer(data, np.uint8)
+        if self._high is not None:
+            block = np.concatenate([np.array([0x80 | self._high], np.uint8), block])
+        high = block >= 0x80
+        at = np.flatnonzero(high[:-1] & ~high[1:])
+        pairs = ((block[at].astype(np.int64) & 0x7F) << 7) | block[at + 1]
+        waiting = bool(high[-1])
+        self._high = int(block[-1]) & 0x7F if waiting else None
+        self.framing_errors += len(block) - 2 * len(at) - waiting
+        values.extend(pairs.tolist())
 
     def _value_byte(self, byte: int, values: list[int]) -> None:
         if byte & 0x80:

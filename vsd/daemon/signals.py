@@ -139,9 +139,7 @@ class SignalHub:
             if missing:
                 ring.counters.missing += missing
                 ring.counters.last_problem = (
-                    batch.errors[-1][1]
-                    if batch.errors
-                    else f"no valid value among the last {window}"
+                    batch.last_reason() or f"no valid value among the last {window}"
                 )
             ring.extend(received - self.delays[name], values)
         keep = self._keep.get(batch.sensor, 0)
@@ -151,7 +149,7 @@ class SignalHub:
     def on_sample(self, sample: Sample) -> None:
         if sample.sensor in self._recent:  # a distance sensor: one value is a batch of one
             value = float(sample.value) if sample.error is None else np.nan
-            errors = ((0, sample.error),) if sample.error is not None else ()
+            errors = {sample.error: np.array([0])} if sample.error is not None else {}
             times, values = np.array([sample.received]), np.array([value])
             self.on_batch(Batch(sample.sensor, times, values, errors))
             return
