@@ -310,10 +310,25 @@ def test_the_rsi_socket_binds_to_the_pc_address_not_every_interface():
     )
     config = rsi_robot.link_config(rsi, ControlConfig(), port=0)
     assert config.host == "127.0.0.1"
-    unset = rsi.model_copy(update={"pc_address": None})
+    unset = rsi.model_copy(update={"pc_address": None})  # host set in the YAML: kept
     assert rsi_robot.link_config(unset, ControlConfig(), port=0).host == "0.0.0.0"
     with RsiLink(config).start() as link, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.2", link.port))  # free there: the link holds 127.0.0.1 only
+
+
+@pytest.mark.parametrize("robot", ["127.0.0.1", "127.0.0.9"])
+def test_without_pc_address_the_link_binds_where_this_pc_reaches_the_robot(robot):
+    """Neither ``pc_address`` nor ``host`` in the YAML: the link listened on every
+    interface (0.0.0.0); now on the address the kernel's route to the robot leaves from."""
+    rsi = RsiLinkConfig.model_validate({"robot_address": robot, "realtime_priority": None})
+    assert rsi_robot.link_config(rsi, ControlConfig(), port=0).host == "127.0.0.1"
+
+
+def test_with_no_route_to_the_robot_the_link_still_starts_on_every_interface():
+    rsi = RsiLinkConfig.model_validate({"robot_address": "255.255.255.255"})  # EACCES
+    with pytest.raises(OSError):
+        rsi_robot.address_towards(rsi.robot_address)
+    assert rsi_robot.bind_address(rsi) == "0.0.0.0"
 
 
 # -- the guard fails closed on numbers --------------------------------------------------------

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import socket
 import time
 
 import numpy as np
@@ -55,9 +56,30 @@ def movecorr_stop(rsi: RsiLinkConfig) -> bool:
 
 
 def bind_address(rsi: RsiLinkConfig) -> str:
-    """Where the RSI socket listens: the PC's address on the robot network (what the robot
-    sends to), else ``host``; never every interface while the PC's address is known."""
-    return rsi.pc_address or rsi.host
+    """Where the RSI socket listens: ``pc_address`` (the PC's address on the robot network,
+    what the robot sends to), else a ``host`` the YAML sets, else the address this PC
+    reaches the robot from (the kernel's route to ``robot_address``): every interface
+    (``host``'s default 0.0.0.0) only when there is no route to the robot at all."""
+    if rsi.pc_address:
+        return rsi.pc_address
+    if "host" in rsi.model_fields_set:
+        return rsi.host
+    try:
+        return address_towards(rsi.robot_address)
+    except OSError as exc:
+        log.warning(
+            "no route to the robot: the RSI link listens on every interface",
+            robot_address=rsi.robot_address,
+            error=str(exc),
+        )
+        return rsi.host
+
+
+def address_towards(address: str) -> str:
+    """This PC's address on the way to ``address`` (a UDP connect sends nothing)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect((address, 9))  # any port: only the route is looked up
+        return probe.getsockname()[0]
 
 
 def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = None) -> LinkConfig:
