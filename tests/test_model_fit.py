@@ -125,3 +125,13 @@ def test_a_reload_that_the_model_no_longer_fits_says_train(tmp_path):
     same, other, method = asyncio.run(go())
     assert same == "applied" and method == "lasso", other
     assert other.startswith("applied;") and "method changed" in other and "train" in other
+
+
+def test_vsd_ctl_status_says_why_the_stored_model_is_not_used(tmp_path, capsys):
+    from vsd.cli.ctl import _show
+
+    _store_model(_config(tmp_path))
+    _, _, answer, _ = asyncio.run(_started(_config(tmp_path, COMBINED), []))
+    _show("status", answer)
+    out = capsys.readouterr().out
+    assert "model: none" in out and "control_signals, C changed" in out and "train the cell" in out

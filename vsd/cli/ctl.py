@@ -119,6 +119,8 @@ def _show(command: str, answer: dict) -> None:
             f"{'up' if answer['link_up'] else 'down'}"
         )
         print(f"model: {'version ' + str(model['version']) if model else 'none'}")
+        if answer.get("model_problem"):
+            print(f"  {answer['model_problem']}: train the cell (vsd ctl train)")
         for name, health in answer["sensors"].items():
             print(f"  sensor {name}: {health}")
     elif command == "models":
