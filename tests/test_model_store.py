@@ -170,6 +170,12 @@ WRONG_BODIES = {
     "J with a string": lambda b: b.update(J=[["a", 1.0]]),
     "J not finite": lambda b: b.update(J=[[float("nan"), 1.0]]),
     "F infinite": lambda b: b.update(F=[[float("inf")]]),
+    "J of another model": lambda b: b.update(J=[[1.0, 2.0, 3.0]] * 2),  # 2×3, not 3×2
+    "J a vector": lambda b: b.update(J=[1.0, 2.0, 3.0]),
+    "F transposed": lambda b: b.update(F=[[1.0, 2.0]] * 3),
+    "s0 too short": lambda b: b.update(s0=[0.0, 0.0]),
+    "noise one per DOF": lambda b: b.update(noise=[0.01, 0.01]),
+    "r0 one per signal": lambda b: b.update(r0=[0.0, 0.0, 0.0]),
     "quality a list": lambda b: b.update(quality=[]),
     "trace a number": lambda b: b.update(trace=3),
 }
@@ -191,3 +197,13 @@ def test_a_model_whose_content_has_the_wrong_shape_is_refused(tmp_path, change):
     with pytest.raises(ModelStoreError, match=r"model-000002\.json"):
         store.load(2)
     assert store.load().version == 1
+
+
+def test_only_ascii_digits_name_a_version(tmp_path):
+    """``\\d`` matched "١٢٣٤٥٦" (which ``int`` reads as 123456): a stray file named so was a
+    version, and the next save numbered itself after it."""
+    store = ModelStore(tmp_path)
+    store.save(**_model(1))
+    (tmp_path / "model-١٢٣٤٥٦.json").write_text("{}")
+    assert store.versions() == [1]
+    assert store.save(**_model(2)) == 2

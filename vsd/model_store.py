@@ -20,7 +20,7 @@ import numpy as np
 from vsd.trace_csv import atomic_write_text
 
 POINTER = "current"
-_VERSION = re.compile(r"^model-(\d{6})\.json$")
+_VERSION = re.compile(r"^model-([0-9]{6})\.json$")  # ASCII: int() takes "١" too
 ARRAYS = ("J", "F", "s0", "r0", "noise")
 # the matrices the controller multiplies with: a NaN there would move the robot blindly
 FINITE = ("J", "F")
@@ -143,6 +143,11 @@ class _MalformedError(Exception):
     """A model document that parses but is not a model."""
 
 
+def _shapes(n: int, m: int) -> dict[str, tuple]:
+    """Each array's shape for n signals and m DOFs (the controller multiplies them so)."""
+    return {"J": (n, m), "F": (m, n), "s0": (n,), "r0": (m,), "noise": (n,)}
+
+
 def _model(document, version: int) -> StoredModel:
     """The checked content of a parsed model file: every field of the type it must have."""
     if not isinstance(document, dict) or not isinstance(document.get("model"), dict):
@@ -160,13 +165,16 @@ def _model(document, version: int) -> StoredModel:
         if not isinstance(body.get(key), kind):
             raise _MalformedError(f"{key} must be a {kind.__name__}")
     arrays = {}
+    shapes = _shapes(len(body["signals"]), len(body["dofs"]))
     for key in ARRAYS:
         try:
             array = np.asarray(body.get(key), float)
         except (ValueError, TypeError) as exc:
             raise _MalformedError(f"{key}: not an array of numbers ({exc})") from None
-        if array.ndim > 2 or array.ndim == 0:
-            raise _MalformedError(f"{key}: a vector or a matrix, not {array.ndim}-dimensional")
+        if array.shape != shapes[key]:
+            raise _MalformedError(
+                f"{key}: shape {array.shape}, {shapes[key]} for its signals and DOFs"
+            )
         if key in FINITE and not np.all(np.isfinite(array)):
             raise _MalformedError(f"{key}: not finite")
         arrays[key] = array
