@@ -209,17 +209,52 @@ except GenICamError as exc:
 """
 
 
-def test_a_genicam_file_that_would_crash_genapi_is_refused_before_it_gets_there():
-    # in a child process: should the check regress, the crash must not take pytest along
+def _in_child(code: str) -> list[str]:
+    """Run in a child process (should a guard regress, the crash must not take pytest
+    along): the lines it printed."""
     done = subprocess.run(
-        [sys.executable, "-c", CRASHES_GENAPI],
+        [sys.executable, "-c", code],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=120,
         cwd=Path(__file__).resolve().parent.parent,
     )
     assert done.returncode == 0, f"exit {done.returncode}: {done.stderr[-400:]}"
-    assert "pPort names 'GainRawReg', a IntReg, not a port" in done.stdout
+    return done.stdout.splitlines()
+
+
+def test_a_genicam_file_that_would_crash_genapi_is_refused_before_it_gets_there():
+    (line,) = _in_child(CRASHES_GENAPI)
+    assert "pPort names 'GainRawReg', a IntReg, not a port" in line
+
+
+# a crash the reference check does not know: a pPort naming a ConfRom (a legal node, in
+# the check's list of ports) segfaults GenApi 1.6 on load; GenApi must see the file first
+# in a child process, so an unknown crash costs that child, not the driver
+CRASHES_GENAPI_UNCHECKED = """
+import sys
+from drivers.gige.genapi import Features
+from drivers.gige.genicam import GenICamError
+from simulators.gige_camera import XML
+rom = (
+    '<ConfRom Name="Rom"><Unit>1</Unit><Address>0</Address><Length>4</Length>'
+    '<pPort>Device</pPort></ConfRom><IntReg Name="OnRom"><Address>0</Address>'
+    '<Length>4</Length><AccessMode>RO</AccessMode><pPort>Rom</pPort><Sign>Unsigned</Sign>'
+    '<Endianess>BigEndian</Endianess></IntReg></RegisterDescription>'
+)
+xml = XML.decode().replace("</RegisterDescription>", rom)
+for attempt in range(2):  # a refused file stays refused (only good ones are remembered)
+    try:
+        Features(xml, lambda a, n: bytes(n), lambda a, d: None)
+    except GenICamError as exc:
+        print(exc)
+"""
+
+
+def test_a_genicam_file_that_crashes_genapi_unforeseen_costs_a_child_not_the_driver():
+    lines = _in_child(CRASHES_GENAPI_UNCHECKED)
+    assert len(lines) == 2 and all("GenApi crashed" in line for line in lines), lines
+    assert "SIGSEGV" in lines[0]
 
 
 def test_the_stream_goes_to_the_address_the_camera_is_reached_from():

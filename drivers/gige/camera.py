@@ -369,7 +369,9 @@ class GigECamera(SensorDriver):
         if size > MAX_XML:
             raise GenICamError(f"the camera announces a GenICam file of {size} bytes")
         self._loop, self._loop_thread = loop, threading.get_ident()
-        self._load_features(unpack(name, await self.read_memory(address, size)))
+        xml = unpack(name, await self.read_memory(address, size))
+        # GenApi tries the file in a child process first: not on the loop's thread
+        await loop.run_in_executor(None, self._load_features, xml)
         try:
             await self.write_register(gvcp.CCP, 2)  # take control
         except gvcp.GvcpStatusError as exc:

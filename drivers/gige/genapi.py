@@ -9,6 +9,9 @@ GenApi calls the port synchronously. ``Features`` is therefore used from one wor
 event loop that owns the GVCP socket and waits for the answer: control privilege and
 heartbeat stay on one socket.
 
+A file is loaded here only after it loaded in a child process without crashing it
+(``drivers.gige.genapi_probe``): the XML comes from the network, GenApi is C++.
+
 Errors: every method raises only ``GenICamError`` (a ``DriverError``): an XML GenApi cannot
 load, a feature that does not exist or is not of the right kind, a value outside the
 feature's limits or increment, and a GVCP failure underneath (its message included).
@@ -23,6 +26,7 @@ import struct
 from collections.abc import Callable
 
 from drivers.gige.genapi_check import check
+from drivers.gige.genapi_probe import probe
 from drivers.gige.genicam import GenICamError
 
 try:
@@ -76,7 +80,8 @@ class Features:
     def __init__(self, xml: str, read: ReadFn, write: WriteFn, port_name: str = "Device"):
         if genapi is None:
             raise GenICamError("the genicam package (EMVA GenApi) is not installed")
-        check(xml)  # what GenApi would crash on
+        check(xml)  # what GenApi is known to crash on, with a clear message
+        probe(xml)  # and what nobody knows yet: in a child process first
         self._map = genapi.NodeMap()
         try:
             self._map.load_xml_from_string(xml)
