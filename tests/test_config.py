@@ -255,3 +255,46 @@ def test_checks_across_sections_run_beside_the_mistakes_of_other_sections(tmp_pa
     _one(problems, "dofs.control", "Z not trained")
     # the robot section stands in as a placeholder: its checks (the envelope) wait
     assert not any("envelope" in p for p in problems) and len(problems) == 3, problems
+
+
+RSI = GOOD.replace(
+    "  link: 3964r\n  serial: {port: /dev/ttyS0, parity: E}\n",
+    "  link: rsi\n  rsi: {robot_address: 10.0.0.2, transport: TRANSPORT, cycle: CYCLE}\n",
+)
+
+
+@pytest.mark.parametrize(("transport", "cycle"), [("udp", 0.004), ("udp", 0.012), ("tcp", 0.012)])
+def test_the_rsi_cycles_each_controller_can_do_are_accepted(tmp_path, transport, cycle):
+    path = tmp_path / "cell.yaml"
+    path.write_text(RSI.replace("TRANSPORT", transport).replace("CYCLE", str(cycle)))
+    assert load_config(path).robot.rsi.cycle == cycle
+
+
+def test_a_kr_c2_cell_at_4_ms_is_refused(tmp_path):
+    # RSI over TCP is the KR C2's Ethernet RSI XML: its cycle is IPO, 12 ms, nothing faster
+    text = RSI.replace("TRANSPORT", "tcp").replace("CYCLE", "0.004")
+    _one(_problems(tmp_path, text), "robot.rsi.cycle", "KR C2")
+
+
+def test_a_gige_camera_takes_its_pixel_format_and_trigger(tmp_path):
+    camera = "  cam: {kind: gige, host: 10.0.0.9, pixel_format: Mono12p, trigger: software}\n"
+    text = GOOD.replace("sensors:\n", "sensors:\n" + camera)
+    text = text.replace("\nsignals:\n", "\nsignals:\n  hole: {sensor: cam, evaluation: hole_x}\n")
+    path = tmp_path / "cell.yaml"
+    path.write_text(text)
+    settings = load_config(path).sensors["cam"].settings()
+    assert settings["pixel_format"] == "Mono12p" and settings["trigger"] == "software"
+    from drivers.sensor import driver_class
+
+    camera = driver_class("gige")("cam", **settings)  # the driver takes them as they are
+    assert (camera.pixel_format, camera.trigger_mode) == ("Mono12p", "software")
+    for bad, where in (("pixel_format: RGB8", "pixel_format"), ("trigger: line1", "trigger")):
+        wrong = text.replace("pixel_format: Mono12p, trigger: software", bad)
+        _one(_problems(tmp_path, wrong), f"sensors.cam.{where}", "")
+
+
+def test_check_config_of_a_missing_file_says_so_in_one_line(tmp_path, capsys):
+    missing = tmp_path / "nothing.yaml"
+    assert main(["check-config", str(missing)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and str(missing) in lines[0] and "cannot be read" in lines[0]

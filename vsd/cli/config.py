@@ -41,6 +41,8 @@ def run_check(args) -> int:
     except ConfigError as exc:
         if args.json:
             print(json.dumps({"file": args.file, "valid": False, "problems": exc.problems}))
+        elif len(exc.problems) == 1:  # the problem names the file itself: one line
+            print(exc.problems[0])
         else:
             print(f"{args.file}: {len(exc.problems)} problem(s)")
             for problem in exc.problems:

@@ -11,6 +11,7 @@ from vsd.evaluation.registry import EVALUATIONS, FOR_KIND, EvaluationConfigError
 Problem = tuple[tuple[str | int, ...], str]
 # over 3964R the first stop of a DOF is 1.25 half ranges out (approached from one side)
 STOP_AND_GO_REACH = 1.25
+KR_C2_CYCLE = 0.012  # s: a KR C2's Ethernet RSI XML runs in the IPO cycle, nothing faster
 
 
 def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) -> list[Problem]:
@@ -22,6 +23,7 @@ def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) ->
         ({"sensors", "signals"}, _signals),
         ({"signals", "control_signals", "signals names"}, _control_signals),
         ({"dofs"}, _dofs),
+        ({"robot"}, _rsi_cycle),
         ({"robot", "dofs", "training", "control"}, _training_inside_envelope),
         ({"identification", "dofs", "signals", "control_signals", *names}, _deactivation),
     ]
@@ -68,6 +70,22 @@ def _control_signals(config: CellConfig) -> list[Problem]:
         except ValueError as exc:
             out.append((("control_signals", name), str(exc)))
     return out
+
+
+def _rsi_cycle(config: CellConfig) -> list[Problem]:
+    """RSI over TCP is the KR C2's Ethernet RSI XML: it runs in the IPO cycle only."""
+    rsi = config.robot.rsi
+    if config.robot.link != "rsi" or rsi is None or rsi.transport != "tcp":
+        return []
+    if rsi.cycle == KR_C2_CYCLE:
+        return []
+    return [
+        (
+            ("robot", "rsi", "cycle"),
+            f"{rsi.cycle:g} s: a KR C2 (transport: tcp) runs RSI at {KR_C2_CYCLE:g} s (IPO) "
+            "only; 0.004 needs a KR C4/C5 (transport: udp)",
+        )
+    ]
 
 
 def _dofs(config: CellConfig) -> list[Problem]:

@@ -71,7 +71,11 @@ class RsiLinkConfig(Section):
     """KUKA RSI (Ethernet): the robot sends a telegram every cycle, we answer each."""
 
     transport: Literal["udp", "tcp"] = "udp"
-    host: str = Field("0.0.0.0", description="the address the link binds to")
+    host: str = Field(
+        "0.0.0.0",
+        description="the address the link binds to when there is no pc_address; "
+        "not given: the address this PC reaches robot_address from",
+    )
     port: Port = 49152
     robot_address: str = Field(description="only this address is answered")
     cycle: float = Field(
@@ -86,7 +90,7 @@ class RsiLinkConfig(Section):
     cpu: Annotated[int, Field(ge=0)] | None = Field(None, description="the CPU to pin it to")
     job_input: str = Field("Tech.C11", description="the robot's job request, Tech.C<1-6><1-10>")
     pc_address: str | None = Field(
-        None, description="the address the robot sends to (its IP_NUMBER); default: host"
+        None, description="the PC's address the robot sends to (its IP_NUMBER); the link binds it"
     )
     timeout_cycles: Annotated[int, Field(ge=1, le=10000)] = Field(
         100, description="late telegrams the robot tolerates: after that a new RSI session"
@@ -182,6 +186,12 @@ class GigeConfig(_Sensor):
     packet_size: Annotated[int, Field(ge=576, le=9000)] = 1500
     width: Annotated[int, Field(ge=1)] | None = None
     height: Annotated[int, Field(ge=1)] | None = None
+    pixel_format: Literal["Mono8", "Mono10", "Mono12", "Mono16", "Mono10p", "Mono12p"] | None = (
+        Field(None, description="the camera's PixelFormat (null: as the camera is set)")
+    )
+    trigger: Literal["free", "software"] = Field(
+        "free", description="free: run at the camera's rate; software: a frame when asked"
+    )
 
 
 SensorConfig = Annotated[OptoNcdtConfig | GocatorConfig | GigeConfig, Field(discriminator="kind")]
