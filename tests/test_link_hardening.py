@@ -383,6 +383,64 @@ def test_nan_inside_the_guard_state_holds_still_instead_of_moving_on_it():
     assert guard.next_cycle(0.008)[0] == pytest.approx(0.02)  # a good target moves again
 
 
+# -- the rate limit holds per cycle of time, whatever the robot's address sends -------------
+
+ROBOT = ("127.0.0.1", 6008)
+
+
+def _steady(mode: str) -> tuple[RsiEndpoint, float]:
+    """An endpoint linked to the robot for a few cycles (IPOC step 4), a target 5 mm away."""
+    endpoint = RsiEndpoint(EndpointConfig(mode=mode, rate=tuple(FINE_RATE)))
+    now = 0.0
+    for k in range(3):
+        endpoint.on_telegram(f"<Rob><IPOC>{1000 + 4 * k}</IPOC></Rob>".encode(), now, ROBOT)
+        now += 0.004
+    endpoint.set_target([5.0, 0, 0, 0, 0, 0], now)
+    return endpoint, now
+
+
+@pytest.mark.parametrize("mode", ["relative", "absolute"])
+def test_the_same_ipoc_again_holds_still_and_changes_nothing(mode):
+    """20 repeats of one telegram moved the absolute total from 0.02 to 0.42 mm within one
+    of the robot's cycles (each repeat was given the whole rate)."""
+    endpoint, now = _steady(mode)
+    telegram = b"<Rob><IPOC>1012</IPOC></Rob>"
+    endpoint.on_telegram(telegram, now, ROBOT)
+    assert endpoint.guard.total[0] == pytest.approx(0.02)
+    for k in range(20):
+        reply = endpoint.on_telegram(telegram, now + 1e-4 * (k + 1), ROBOT)
+        held = "0.0200" if mode == "absolute" else "0.0000"
+        assert f'X="{held}"'.encode() in reply.data
+    assert endpoint.guard.total[0] == pytest.approx(0.02)
+    reply = endpoint.on_telegram(b"<Rob><IPOC>1016</IPOC></Rob>", now + 0.004, ROBOT)
+    assert endpoint.guard.total[0] == pytest.approx(0.04)  # the next cycle moves on
+
+
+@pytest.mark.parametrize("mode", ["relative", "absolute"])
+def test_a_flood_from_the_robots_address_and_port_moves_no_faster_than_the_rate(mode):
+    """Spoofed telegrams with rising IPOCs, 100 within one cycle: each was given the whole
+    rate. Now the total moves by at most the rate times (BURST + the cycles that passed)."""
+    endpoint, now = _steady(mode)
+    for k in range(100):
+        endpoint.on_telegram(f"<Rob><IPOC>{1012 + k}</IPOC></Rob>".encode(), now, ROBOT)
+        now += 0.004 / 100
+    assert 0 < endpoint.guard.total[0] <= FINE_RATE[0] * (2 + 1) * (1 + 1e-9)
+
+
+@given(st.lists(st.floats(0.2, 1.8), min_size=1, max_size=200))
+@settings(max_examples=100, deadline=None)
+def test_the_robots_one_telegram_a_cycle_gets_the_whole_rate_despite_arrival_jitter(gaps):
+    """Arrivals due a cycle apart, each up to 0.4 cycle early or late (the IPOC one cycle
+    on each time): every reply moves by the whole rate towards a far target."""
+    guard = CorrectionGuard(FINE_ENVELOPE, FINE_RATE, mode="relative", cycle=0.004)
+    due = arrival = 0.0
+    for gap in gaps:
+        due += 0.004
+        arrival = max(arrival + 1e-5, due + (gap - 1.0) * 0.002)  # ±1.6 ms of a 4 ms cycle
+        guard.set_target([100.0, 0, 0, 0, 0, 0], arrival)
+        assert guard.next_cycle(arrival, cycles=1)[0] == pytest.approx(FINE_RATE[0])
+
+
 def test_an_endpoint_with_corrupted_limits_replies_zero_and_its_config_refuses_them():
     for bad in (
         dict(envelope=_with(FINE_ENVELOPE, 0, NAN)),

@@ -13,11 +13,23 @@ The guard fails closed on numbers (``min``, ``max`` and clipping let NaN through
 (envelope, rate) that is not finite — whoever let it in — makes every cycle hold still
 (zero increments, or the unchanged total), as does any non-finite intermediate result; a
 non-finite target is refused. ``refusal`` says why the guard holds still ("" when not).
+
+The rate limit holds per cycle of time, not only per telegram: a telegram with the IPOC
+of the one before (``cycles == 0``: a repeat, a replayed datagram) holds still without
+changing anything, and each cycle's share of the rate comes from an allowance that grows
+by one cycle's worth per cycle of time that passed (``now``), up to ``BURST`` cycles. The
+robot's one telegram a cycle gets its whole rate while it arrives within half a cycle of
+when it is due (a longer stall's backlog gets less: slower, never faster); a flood
+from the robot's address and port (spoofed, or the same datagram again and again) moves
+the total by at most ``rate × (BURST + T / cycle)`` in any T seconds: the robot, which takes
+one reply a cycle, is never told more than that, and the total stays what it was told.
 """
 
 from __future__ import annotations
 
 import math
+
+BURST = 2.0  # cycles of rate allowance a late telegram may use (arrival jitter)
 
 
 class CorrectionGuard:
@@ -49,6 +61,7 @@ class CorrectionGuard:
         self._stopping: int | None = None  # cycles left in the ramp-down
         self._speed = math.inf  # the current target's own speed, units/s
         self._last_cycle = None  # when the previous cycle's output went out
+        self._allowance = BURST  # cycles of the rate limit available now
 
     def set_target(self, target, now: float, speed: float | None = None) -> None:
         """The controller's wish: total offset per DOF. Non-finite values are refused.
@@ -71,6 +84,7 @@ class CorrectionGuard:
         n = len(self.total)
         self.total, self.step, self._target = [0.0] * n, [0.0] * n, [0.0] * n
         self._target_time, self._stopping = -math.inf, None
+        self._allowance = BURST
 
     def fresh(self, now: float) -> bool:
         return now - self._target_time <= self.stale_after
@@ -87,6 +101,16 @@ class CorrectionGuard:
         self.step = [0.0] * len(self.total)
         return list(self.step) if self.mode == "relative" else list(self.total)
 
+    def _share(self, passed: float) -> float:
+        """The share of the rate limit this cycle may use (1 in steady operation), taken
+        from the allowance after ``passed`` seconds (by our clock: a spoofer sets the IPOC)
+        have added theirs."""
+        gained = passed / self.cycle if passed > 0 else 0.0  # NaN and a clock step back: 0
+        self._allowance = min(BURST, self._allowance + gained)
+        share = min(1.0, self._allowance)
+        self._allowance -= share
+        return share
+
     def next_cycle(self, now: float, cycles: int | None = None) -> list[float]:
         """This cycle's output: the increment (relative) or the total (absolute).
         ``cycles``: how many of the robot's cycles passed since the previous telegram (from
@@ -94,6 +118,8 @@ class CorrectionGuard:
         if self.refusal:
             self._last_cycle = now
             return self.hold_still()
+        if cycles == 0:  # the robot's clock has not moved: nothing may change
+            return [0.0] * len(self.total) if self.mode == "relative" else list(self.total)
         if self._stopping is not None:
             share = self._stopping / (self._stopping + 1)
             self._stopping = max(0, self._stopping - 1)
@@ -102,15 +128,14 @@ class CorrectionGuard:
             wanted = [0.0] * len(self.total)
         else:
             wanted = [t - c for t, c in zip(self._target, self.total, strict=True)]
-        if cycles is not None:
-            elapsed = self.cycle * cycles
-        else:
-            elapsed = self.cycle if self._last_cycle is None else now - self._last_cycle
+        passed = self.cycle if self._last_cycle is None else now - self._last_cycle
+        elapsed = self.cycle * cycles if cycles is not None else passed
         self._last_cycle = now
         ramp = self._speed * min(max(elapsed, 0.0), 4 * self.cycle)
+        allowed = self._share(passed)
         new_step, new_total = [], []
         for i, want in enumerate(wanted):
-            limit = min(self.rate[i], ramp)
+            limit = min(self.rate[i] * allowed, ramp)
             limited = min(max(want, -limit), limit)
             total = min(max(self.total[i] + limited, -self.envelope[i]), self.envelope[i])
             new_step.append(total - self.total[i])
