@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import shutil
 import struct
-import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -22,9 +19,9 @@ from drivers.gige.camera import GigECamera
 from drivers.gige.genapi import Features, register_io
 from drivers.gige.genicam import GenICamError
 from simulators.gige_camera import REG, GigECameraSimulator
+from tests.aravis_peer import fake_camera, needs_fake
 
 DATA = Path(__file__).parent / "data" / "genicam"
-FAKE = shutil.which("arv-fake-gv-camera-0.8")
 
 
 class Memory:
@@ -209,15 +206,9 @@ def test_the_hand_written_resolver_is_the_fallback_for_a_file_genapi_refuses():
     assert width == 32 and (expect.width, expect.height) == (32, 48)
 
 
-@pytest.mark.skipif(FAKE is None, reason="Aravis' fake camera is not installed")
+@needs_fake
 def test_aravis_fake_camera_xml_through_genapi_over_gvcp():
-    fake = subprocess.Popen(
-        [FAKE, "-i", "127.0.0.1", "-s", "GENAPI"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        time.sleep(0.5)
+    with fake_camera("GENAPI"):
 
         async def scenario():
             async with _connected(None, width=256, height=128, pixel_format="Mono16") as cam:
@@ -242,9 +233,6 @@ def test_aravis_fake_camera_xml_through_genapi_over_gvcp():
                 return out
 
         seen = asyncio.run(scenario())
-    finally:
-        fake.terminate()
-        fake.wait(5)
     assert seen["source"] == "GenApi"
     assert seen["size"] == (256, 128) and seen["format"] == pixels.MONO16
     assert seen["payload"] == 256 * 128 * 2

@@ -8,8 +8,6 @@ import asyncio
 import contextlib
 import shutil
 import struct
-import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -21,6 +19,7 @@ from drivers.gige.camera import GigECamera, _Control
 from drivers.gige.genicam import GenICam, parse_url
 from drivers.sensor import driver_class
 from simulators.gige_camera import XML, Faults, GigECameraSimulator
+from tests.aravis_peer import FAKE, fake_camera, needs_fake, stream_until
 from vsd.evaluation.image import edge_along_line, edge_distance, hole_centre
 
 
@@ -181,40 +180,18 @@ def test_genicam_features_of_the_simulator():
     assert driver_class("gige") is GigECamera
 
 
-ARAVIS_CAMERA = shutil.which("arv-fake-gv-camera-0.8")
 ARV_TOOL = shutil.which("arv-tool-0.8")
 
 
-@pytest.mark.skipif(
-    ARAVIS_CAMERA is None,
-    reason="Aravis' fake camera is not installed (apt-get install aravis-tools)",
-)
+@needs_fake
 def test_aravis_fake_camera_streams_to_our_driver():
-    fake = subprocess.Popen(
-        [ARAVIS_CAMERA, "-s", "VSDTEST"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    try:
-        time.sleep(1.0)
-
-        async def run():
-            camera = GigECamera("fake", "127.0.0.1", rate=25)
-            frames = []
-            camera.subscribe(frames.append)
-            task = asyncio.create_task(camera.run())
-            await asyncio.sleep(2.0)
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-            return camera, frames
-
-        camera, frames = asyncio.run(run())
-    finally:
-        fake.terminate()
-        fake.wait(5)
+    with fake_camera("VSDTEST"):
+        camera = GigECamera("fake", "127.0.0.1", rate=25)
+        frames = asyncio.run(stream_until(camera, lambda frames: len(frames) >= 3))
     # a stream; the fake camera cannot resend, so a frame the kernel dropped packets of on
     # a busy machine is lost, but never silently: each one between the first and the last
     # received (block ids) is counted
-    assert len(frames) >= 2 and frames[-1].value.shape == (512, 512)
+    assert len(frames) >= 3 and frames[-1].value.shape == (512, 512)
     span = frames[-1].counter - frames[0].counter + 1
     assert len(frames) + camera.counters.lost >= span and "Fake" in camera.model
 
@@ -304,17 +281,10 @@ def test_discovery_finds_our_simulator_and_aravis_fake_camera():
         "vsd simulated camera",
         "VSD-42",
     )
-    if ARAVIS_CAMERA is None:
+    if FAKE is None:
         return
-    fake = subprocess.Popen(
-        [ARAVIS_CAMERA, "-s", "VSDDISC"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    try:
-        time.sleep(1.0)
+    with fake_camera("VSDDISC"):  # it answered DISCOVERY once: now as a client sees it
         cameras = asyncio.run(discover("127.0.0.1", timeout=0.5))
-    finally:
-        fake.terminate()
-        fake.wait(5)
     assert [c.serial for c in cameras] == ["VSDDISC"]
 
 

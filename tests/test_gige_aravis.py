@@ -6,13 +6,11 @@ every frame that does not arrive complete must be counted."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import re
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -20,42 +18,19 @@ import numpy as np
 import pytest
 
 from drivers.gige.camera import GigECamera
+from tests.aravis_peer import fake_camera, needs_fake, stream_until
 from vsd.commissioning.sensor_test import _why_lost
 from vsd.ops.metrics import DaemonCollector
 
 REPO = Path(__file__).resolve().parent.parent
-FAKE = shutil.which("arv-fake-gv-camera-0.8")
-needs_fake = pytest.mark.skipif(
-    FAKE is None, reason="Aravis' fake camera is not installed (apt-get install aravis-tools)"
-)
 
 
-@contextlib.contextmanager
-def fake_camera(*args: str):
-    process = subprocess.Popen(
-        [FAKE, "-i", "127.0.0.1", "-s", "VSDARV", *args],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        time.sleep(0.5)  # it binds its GVCP socket
-        yield process
-    finally:
-        process.terminate()
-        process.wait(5)
+def _stream(enough: int, **kw) -> tuple[GigECamera, list]:
+    """The driver against the fake camera until ``enough`` frames came."""
 
-
-def _stream(seconds: float, **kw) -> tuple[GigECamera, list]:
     async def run():
         camera = GigECamera("fake", "127.0.0.1", rate=25, backoff=(0.1, 0.5), **kw)
-        frames = []
-        camera.subscribe(frames.append)
-        task = asyncio.create_task(camera.run())
-        await asyncio.sleep(seconds)
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-        return camera, frames
+        return camera, await stream_until(camera, lambda frames: len(frames) >= enough)
 
     return asyncio.run(run())
 
@@ -74,8 +49,8 @@ def _pattern(block_id: int, height: int, width: int, pixel_format: str) -> np.nd
 @pytest.mark.parametrize("size", [(512, 512), (320, 200)])
 def test_frames_from_aravis_fake_camera_equal_its_pattern(pixel_format, size):
     width, height = size
-    with fake_camera():
-        camera, frames = _stream(1.5, pixel_format=pixel_format, width=width, height=height)
+    with fake_camera("VSDARV"):
+        camera, frames = _stream(5, pixel_format=pixel_format, width=width, height=height)
     assert len(frames) >= 5, camera.counters.last_error
     assert camera.expect.width == width and camera.expect.height == height
     for frame in frames:
@@ -90,10 +65,10 @@ def test_frames_from_aravis_fake_camera_equal_its_pattern(pixel_format, size):
 
 @needs_fake
 def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
-    with fake_camera("-r", "3"):  # 3 stream packets in 1000 never sent (nor resent)
-        camera, frames = _stream(3.0, packet_size=1500)
+    with fake_camera("VSDARV", "-r", "3"):  # 3 stream packets in 1000 never sent (nor resent)
+        camera, frames = _stream(20, packet_size=1500)
     ids = [f.counter for f in frames]
-    assert len(ids) >= 10, camera.counters.last_error
+    assert len(ids) >= 20, camera.counters.last_error
     span = ids[-1] - ids[0] + 1  # the fake camera starts far from the 65535 wrap
     missing = span - len(ids)
     assert missing > 0  # 512×512 in 1500-byte packets: over 40 % of frames lose a packet
