@@ -231,6 +231,22 @@ def test_the_fast_reader_gives_what_the_strict_reader_gives(tmp_path):
     assert np.isnan(fast.s[:100, 1]).all()  # empty fields are missing values
 
 
+def test_a_file_without_missing_values_is_read_whole_as_the_strict_reader_reads_it(tmp_path):
+    from vsd.trace_csv import _Parser, _whole_file
+
+    text = _big_text().replace(",\n", ",7.5\n")  # no empty field left
+    path = tmp_path / "whole.csv"
+    path.write_text(text)
+    with path.open("rb") as handle:
+        for _ in range(3):  # the two comment lines and the header
+            handle.readline()
+        assert _whole_file(handle, path, 3, ["X", "Y"], text.split("\n")[2].split(",")) is not None
+    fast, strict = read_trace(path), _Parser(str(path)).parse(text.split("\n"))
+    assert fast.steps == strict.steps and fast.metadata == strict.metadata
+    for name in ("t", "r", "s"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(strict, name))
+
+
 @pytest.mark.parametrize(
     ("bad", "column", "words"),
     [

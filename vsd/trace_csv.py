@@ -47,7 +47,7 @@ def read_trace(path: str | os.PathLike) -> Trace:
     """Read a trace CSV file."""
     path = Path(path)
     with path.open("rb") as handle:
-        fast = _read_fast(handle, str(path))
+        fast = _read_fast(handle, str(path), path)
     if fast is not None:
         return fast
     try:
@@ -69,11 +69,15 @@ def parse_trace(text: str, source: str = "<trace>") -> Trace:
 # -- the fast path ------------------------------------------------------------------------
 
 _BLOCK = 1 << 20  # bytes converted at once: big enough for numpy, small beside the data
+_NOT_N_OR_CR = bytes(b for b in range(256) if b not in b"nN\r")
 _NUMBER_BYTES = b"0123456789.eE+-,\n"  # all a body may hold once step names are codes
 
 
-def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
-    """The trace, or None when anything is unusual (the strict reader then decides)."""
+def _read_fast(handle: BinaryIO, source: str, path: Path | None = None) -> Trace | None:
+    """The trace, or None when anything is unusual (the strict reader then decides).
+
+    A file is first given to numpy's reader whole (the step names through a table);
+    one with empty fields, or anything numpy refuses, is converted a block at a time."""
     preamble = []
     while True:
         raw = handle.readline()
@@ -94,6 +98,10 @@ def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
     except TraceFormatError:
         return None
     body = handle.tell()
+    whole = None if path is None else _whole_file(handle, path, len(preamble), dofs, header)
+    if whole is not None:
+        return _trace_of(*whole, dofs, signals, dof_cols, sig_cols, parser.metadata)
+    handle.seek(body)
     end = handle.seek(0, os.SEEK_END)
     handle.seek(body)
     # rows can be no shorter than one character per field: an upper bound whose unused
@@ -120,15 +128,56 @@ def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
         filled += len(rows)
         if not block:
             break
-    values, codes = values[:filled], codes[:filled]
+    return _trace_of(
+        codes[:filled], values[:filled], dofs, signals, dof_cols, sig_cols, parser.metadata
+    )
+
+
+def _whole_file(handle: BinaryIO, path: Path, skip: int, dofs: list[str], header: list[str]):
+    """(codes, rows) by numpy's reader of the whole file, or None. Its number parser also
+    takes 'nan' and 'inf' in any spelling, which the strict reader refuses (except the
+    missing words in signal columns): the body may hold no 'n' beyond the step names'."""
+    names = [NOMINAL, *dofs]
+    table = {name: float(code) for code, name in enumerate(names, start=-1)}
+    try:
+        values = np.loadtxt(
+            path,
+            delimiter=",",
+            skiprows=skip,
+            comments=None,
+            converters={0: table.__getitem__},
+            encoding="utf-8",
+            ndmin=2,
+        )
+    except (ValueError, KeyError, TypeError, UnicodeError):
+        return None
+    if values.shape[1] != len(header) or not len(values):
+        return None
+    codes = values[:, 0].astype(np.int8)
+    expected = sum(
+        name.lower().count("n") * int(np.count_nonzero(codes == code))
+        for code, name in enumerate(names, start=-1)
+    )
+    found = 0
+    for block in iter(lambda: handle.read(_BLOCK), b""):
+        kept = block.translate(None, _NOT_N_OR_CR)  # one pass: only n, N and \r stay
+        returns = kept.count(b"\r")
+        # a carriage return must end a line (a block edge can split "\r\n": refused too)
+        if returns and returns != block.count(b"\r\n"):
+            return None
+        found += len(kept) - returns
+    return (codes, values) if found == expected else None
+
+
+def _trace_of(codes, values, dofs, signals, dof_cols, sig_cols, metadata) -> Trace | None:
+    """The trace of converted rows, or None if a value breaks a rule of the format."""
+    filled = len(values)
     t = values[:, 1]
     r, s = values[:, dof_cols], values[:, sig_cols]
-    if (
-        filled == 0
-        or not np.isfinite(t).all()
-        or not np.isfinite(r).all()
-        or np.isinf(s).any()
-        or (np.diff(t) < 0).any()
+    if filled == 0 or (np.diff(t) < 0).any():
+        return None
+    if not np.isfinite(values).all() and (  # then only missing signal values are allowed
+        not np.isfinite(t).all() or not np.isfinite(r).all() or np.isinf(s).any()
     ):
         return None
     changes = np.flatnonzero(np.diff(codes)) + 1
@@ -137,7 +186,7 @@ def _read_fast(handle: BinaryIO, source: str) -> Trace | None:
     steps = [
         Step(names[int(codes[a]) + 1], int(a), int(b)) for a, b in zip(starts, stops, strict=True)
     ]
-    return Trace(dofs, signals, t, r, s, steps, metadata=parser.metadata)
+    return Trace(dofs, signals, t, r, s, steps, metadata=metadata)
 
 
 def _convert(data: bytes, names: list[bytes], fields: int):
