@@ -89,9 +89,18 @@ def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
     assert lost == counts["lost"] and stream["incomplete"] == counts["incomplete"]
 
 
-def _can_unshare() -> bool:
+def _unshare() -> list[str] | None:
+    """The command that runs a process in a network namespace with only loopback: as root
+    (CI) ``unshare -n``; elsewhere inside a user namespace of its own, where the kernel
+    allows one; None where neither works (a container without CAP_SYS_ADMIN, say)."""
     unshare = shutil.which("unshare")
-    return unshare is not None and subprocess.run([unshare, "-n", "true"]).returncode == 0
+    for flags in (["-n"], ["-r", "-n"]):
+        if (
+            unshare
+            and subprocess.run([unshare, *flags, "true"], capture_output=True).returncode == 0
+        ):
+            return [unshare, *flags]
+    return None
 
 
 ARV_TOOL, CAMERA_TEST = shutil.which("arv-tool-0.8"), shutil.which("arv-camera-test-0.8")
@@ -102,10 +111,11 @@ ARV_TOOL, CAMERA_TEST = shutil.which("arv-tool-0.8"), shutil.which("arv-camera-t
     reason="Aravis' tools are not installed (apt-get install aravis-tools aravis-tools-cli)",
 )
 def test_aravis_discovers_reads_and_streams_from_our_simulator_in_a_loopback_namespace():
-    if not _can_unshare():
+    unshare = _unshare()
+    if unshare is None:
         pytest.skip("needs unshare -n (root, as in CI) for a namespace with only loopback")
     result = subprocess.run(
-        ["unshare", "-n", sys.executable, "-m", "tests.gige_netns"],
+        [*unshare, sys.executable, "-m", "tests.gige_netns"],
         capture_output=True,
         text=True,
         timeout=90,
