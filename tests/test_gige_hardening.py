@@ -273,3 +273,14 @@ def test_the_stream_goes_to_the_address_the_camera_is_reached_from():
 
     destination, samples = asyncio.run(scenario())
     assert socket.inet_ntoa(destination.to_bytes(4, "big")) == "127.0.0.1" and samples > 0
+
+
+def test_a_frame_completed_after_the_loop_closed_does_not_kill_the_receive_thread():
+    # the driver's loop may close while its receive thread still hands on a frame (a
+    # busy machine: the join on disconnect timed out); the thread must end quietly
+    camera = GigECamera("cam", "127.0.0.1")
+    loop = asyncio.new_event_loop()
+    loop.close()
+    frame = gvsp.Frame(1, np.zeros((2, 2), np.uint8), 0, 0.0, 0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as resend:
+        assert camera._events(loop, [frame], resend) is True  # the thread is told to end

@@ -456,13 +456,19 @@ class GigECamera(SensorDriver):
             max_payload=pixels.pixel_format(e.pixel_format).payload_size(e.width, e.height),
             expect=e,
         )
-        self._running.set()
+        # an event per connection: a thread of the last one that outlived its join (a busy
+        # machine) must not be kept going by this one's
+        self._running = running = threading.Event()
+        running.set()
         self._receiver = threading.Thread(
-            target=self._receive, args=(loop, assembler), name=f"gvsp-{self.name}", daemon=True
+            target=self._receive,
+            args=(loop, assembler, running),
+            name=f"gvsp-{self.name}",
+            daemon=True,
         )
         self._receiver.start()
 
-    def _receive(self, loop, assembler: gvsp.FrameAssembler) -> None:
+    def _receive(self, loop, assembler: gvsp.FrameAssembler, running: threading.Event) -> None:
         """The receive thread: packets into frames; complete frames go to the loop."""
         resend = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         buffer = bytearray(65536)
@@ -474,7 +480,7 @@ class GigECamera(SensorDriver):
         sock, poller = self._stream_socket, select.poll()
         poller.register(sock, select.POLLIN)
         try:
-            while self._running.is_set():
+            while running.is_set():
                 events = []
                 if poller.poll(WAKE_MS):
                     # a burst: read what is there without a poll per datagram
@@ -491,8 +497,9 @@ class GigECamera(SensorDriver):
                 if now - polled > POLL_PERIOD:  # time-outs and resends: not per packet
                     polled = now
                     events += assembler.poll(now)
+                if events and self._events(loop, events, resend):
+                    break  # the loop is gone: nobody to hand frames to
                 if events:
-                    self._events(loop, events, resend)
                     for name in _ASSEMBLER_COUNTS:
                         setattr(counts, name, base[name] + getattr(assembler, name))
                 counts.malformed = malformed + assembler.malformed
@@ -504,10 +511,15 @@ class GigECamera(SensorDriver):
                 setattr(counts, name, base[name] + getattr(assembler, name))
             resend.close()
 
-    def _events(self, loop, events: list, resend: socket.socket) -> None:
+    def _events(self, loop, events: list, resend: socket.socket) -> bool:
+        """Act on the assembler's events; True when the loop has closed (the driver
+        stopped while this thread was still on its way out)."""
         for event in events:
             if isinstance(event, gvsp.Frame):
-                loop.call_soon_threadsafe(self._frame, event)
+                try:
+                    loop.call_soon_threadsafe(self._frame, event)
+                except RuntimeError:  # the loop is closed
+                    return True
             elif isinstance(event, gvsp.Resend):
                 self.stream.resend_requests += 1
                 packet = gvcp.encode_command(
@@ -522,6 +534,7 @@ class GigECamera(SensorDriver):
                 self.counters.lost += event.count if isinstance(event, gvsp.Dropped) else 1
                 if isinstance(event, gvsp.Dropped) and "refused" in event.reason:
                     self.counters.last_error = event.reason
+        return False
 
     def _frame(self, frame: gvsp.Frame) -> None:
         sample = Sample(
