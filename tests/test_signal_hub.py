@@ -53,9 +53,10 @@ def test_bad_data_is_counted_never_raised():
     hub.on_sample(Sample("laser", 0.1, float("nan"), error="no object"))
     hub.on_sample(Sample("unknown", 0.1, 1.0))  # a sensor no signal reads: ignored
     assert hub.rings["edge"].counters.missing == 1
-    assert (
-        hub.rings["d"].counters.missing == 1 and "no object" in hub.rings["d"].counters.last_problem
-    )
+    assert "no object" in hub.rings["d"].counters.last_problem
+    hub.on_sample(Sample("laser", 0.2, (np.zeros(3), np.zeros(3))))  # a profile, not a distance
+    assert hub.rings["d"].counters.missing == 2
+    assert "not a distance" in hub.rings["d"].counters.last_problem
 
 
 @given(

@@ -148,8 +148,12 @@ class SignalHub:
 
     def on_sample(self, sample: Sample) -> None:
         if sample.sensor in self._recent:  # a distance sensor: one value is a batch of one
-            value = float(sample.value) if sample.error is None else np.nan
-            errors = {sample.error: np.array([0])} if sample.error is not None else {}
+            error = sample.error
+            try:
+                value = float(sample.value) if error is None else np.nan
+            except (TypeError, ValueError):  # not a distance at all: a missing value
+                value, error = np.nan, f"not a distance: {type(sample.value).__name__}"
+            errors = {error: np.array([0])} if error is not None else {}
             times, values = np.array([sample.received]), np.array([value])
             self.on_batch(Batch(sample.sensor, times, values, errors))
             return
