@@ -9,8 +9,8 @@ p = 0.05 in closed form on that path; no linear range.
    against the baseline script, on ~3,800 rows (5 DOFs × 740 + 100 nominal, 11 signals)
    and on 1,020,000 rows. Goals: ≤ 1× the baseline's time at 3,800 rows; ≤ 1.5× its time
    and ≤ 1.5× its peak memory (max RSS) at 1e6 rows.
-2. In this process, 11 signals × 5 DOFs × 700 samples: identification with the linear
-   range (F, exact path, λ per DOF) against the baseline's path and crossing alone.
+2. In this process (CPU time), 11 signals × 5 DOFs × 700 samples: identification with the
+   linear range (F, exact path, λ per DOF) against the baseline's path and crossing alone.
    Goal ≤ 1.5×. Both give the same λ (to rounding).
 
 Figures are printed, not asserted: this machine is shared and timing is noisy.
@@ -23,6 +23,7 @@ import dataclasses
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -129,11 +130,12 @@ def rows(repeats: int = 3) -> list[Row]:
     times = interleaved(
         {"ours": lambda: ours_in_process(problem), "base": lambda: path_only(problem)},
         max(repeats, 20),
+        clock=time.process_time,  # CPU time: a shared machine's waits are not ours
     )
     (o, om), (b, bm) = spread(times["ours"]), spread(times["base"])
     out.append(
         Row(
-            f"identify in process, 5×11×700, linear range (λ rel. diff {lam_error:.0e})",
+            f"identify in process (CPU), 5×11×700, linear range (λ rel. diff {lam_error:.0e})",
             "≤ 1.5× path only",
             o * 1e3,
             b * 1e3,

@@ -34,14 +34,15 @@ def profiles(count: int, seed: int = 5) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def percentile_50(fn, items, repeats: int) -> list[float]:
-    """p50 of the per-profile time, once per repeat."""
+    """p50 of the per-profile CPU time (a shared machine's waits are not ours), once per
+    repeat."""
     medians = []
     for _ in range(repeats):
         times = []
         for x, z in items:
-            start = time.perf_counter()
+            start = time.process_time()
             fn(x, z)
-            times.append(time.perf_counter() - start)
+            times.append(time.process_time() - start)
         medians.append(statistics.median(times))
     return medians
 
@@ -62,7 +63,7 @@ def rows(repeats: int = 3) -> list[Row]:
         base_p50 += percentile_50(base, items, 1)
     return [
         Row(
-            "stripe profile edge + angle p50, 1,280 points (baseline np.polyfit)",
+            "stripe profile edge + angle p50 (CPU), 1,280 points (baseline np.polyfit)",
             "≤ 0.15 ms",
             min(ours_p50) * 1e3,
             min(base_p50) * 1e3,

@@ -36,14 +36,16 @@ def spread(samples: list[float]) -> tuple[float, float]:
     return min(samples), statistics.median(samples)
 
 
-def interleaved(functions: dict, repeats: int) -> dict[str, list[float]]:
-    """Wall time of each function, the functions taking turns ``repeats`` times."""
+def interleaved(functions: dict, repeats: int, clock=time.perf_counter) -> dict[str, list[float]]:
+    """Time of each function by ``clock`` (wall time; ``time.process_time`` for the CPU
+    this process used, which waiting for a busy machine's cores does not inflate), the
+    functions taking turns ``repeats`` times."""
     times: dict[str, list[float]] = {name: [] for name in functions}
     for _ in range(repeats):
         for name, fn in functions.items():
-            start = time.perf_counter()
+            start = clock()
             fn()
-            times[name].append(time.perf_counter() - start)
+            times[name].append(clock() - start)
     return times
 
 
