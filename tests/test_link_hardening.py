@@ -5,6 +5,7 @@ link process is restarted, and the guard holds still on non-finite numbers."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import socket
 import threading
 import time
@@ -298,6 +299,42 @@ def test_over_tcp_poison_in_the_robots_stream_is_answered_and_a_second_connectio
         state = link.state()
         assert link.alive and state.counters["refused_connections"] == 1
         assert state.counters["bad_telegrams"] == len(POISON) and state.job == 0.0
+
+
+def test_over_tcp_a_robot_that_stops_reading_is_cut_off_and_the_link_goes_on():
+    """A connection that sends but never reads filled the send buffer and blocked the link
+    loop in sendall for good: no watchdog, no daemon commands, no other connection taken,
+    closing the link waited for the process to be killed."""
+    config = LinkConfig(
+        transport="tcp", port=0, host="127.0.0.1", endpoint=EndpointConfig(cycle=0.004)
+    )
+    with RsiLink(dataclasses.replace(config, realtime_priority=None)).start() as link:
+        stuck = socket.socket()
+        stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+        stuck.connect(("127.0.0.1", link.port))
+        stuck.settimeout(1.0)
+        try:
+            ipoc, deadline, sending = 0, time.monotonic() + 60, True
+            while link.state().counters["socket_errors"] == 0:
+                assert time.monotonic() < deadline, "the link never cut the reader off"
+                if not sending:
+                    time.sleep(0.05)
+                    continue
+                batch = (f"<Rob><IPOC>{ipoc + k}</IPOC></Rob>" for k in range(100))
+                try:
+                    stuck.sendall("".join(batch).encode())
+                    ipoc += 100
+                except TimeoutError:
+                    pass  # the link is still busy with what it has
+                except OSError:
+                    sending = False  # reset: the link cut it off
+            robot = socket.create_connection(("127.0.0.1", link.port), timeout=5)
+            with robot:
+                robot.sendall(_job_telegram(7, 0))
+                assert _reply_with(robot, 7, bytearray())
+        finally:
+            stuck.close()
+        assert link.state().counters["socket_errors"] >= 1
 
 
 def test_the_rsi_socket_binds_to_the_pc_address_not_every_interface():

@@ -266,6 +266,9 @@ def _serve_tcp(loop: _Loop, listener: socket.socket) -> None:
                 if conn is None and peer[0] == robot:
                     conn, framer = newcomer, TelegramFramer()
                     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                    # a peer that stops reading must not block the loop in sendall (no
+                    # watchdog, no commands): a reply that cannot go out in a cycle ends it
+                    conn.settimeout(cycle)
                 else:  # one robot at a time, and only the configured one
                     loop.refused += 1
                     newcomer.close()
@@ -298,8 +301,10 @@ def _tcp_receive(loop: _Loop, conn: socket.socket, framer: TelegramFramer):
         if reply is not None:
             try:
                 conn.sendall(reply)
-            except OSError:
+            except OSError:  # a time-out included: the robot reconnects
+                loop.socket_errors += 1
                 conn.close()
+                loop.idle()
                 return None
         loop.sent(received)
     return conn
