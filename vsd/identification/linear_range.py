@@ -137,8 +137,8 @@ class _Bins:
         self.n = len(columns)
         self.Yt = Yt = self.Yt[columns]
         self.valid = valid = self.valid[columns]
-        self.sigma, self.resolution = self.sigma[columns], self.resolution[columns]
-        self.span = self.span[columns]
+        self.sigma = self.sigma[columns]
+        self._tolerance_figures(Yt, valid)
         complete = bool(valid.all())
         bins = int(np.clip(len(x) // 20, 8, 60)) if bins is None else int(bins)
         # big bins of complete signals: a partition per bin beats one sort of everything
@@ -193,28 +193,14 @@ class _Bins:
         self.index = index
 
     def _noise_figures(self, Yt, valid, xs) -> None:
+        """Noise σ and change of every signal: what decides which signals are followed."""
         n = self.n
         self.sigma = np.zeros(n)
-        self.resolution = np.zeros(n)
-        self.span = np.zeros(n)
-        self.change = np.zeros(n)
         complete = valid.all(axis=1)
         if complete.any() and Yt.shape[1] >= 3:
-            block = Yt[complete]
-            self.sigma[complete] = _noise_rows(block)
-            self.resolution[complete] = _resolution_rows(block)
+            self.sigma[complete] = _noise_rows(Yt[complete])
         for j in np.flatnonzero(~complete | (Yt.shape[1] < 3)):
-            y = Yt[j, valid[j]]
-            self.sigma[j] = _noise(y)
-            self.resolution[j] = resolution(y)
-        # the 2 … 98 % span: from sorted rows (NaN sorts last), per row where values miss
-        ascending = np.sort(Yt, axis=1)
-        count = valid.sum(axis=1)
-        self.span = np.where(
-            count > 0,
-            _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
-            0.0,
-        )
+            self.sigma[j] = _noise(Yt[j, valid[j]])
         if complete.all():
             sxx = np.full(n, float(xs @ xs))
             sxy = Yt @ xs
@@ -226,6 +212,22 @@ class _Bins:
         with np.errstate(invalid="ignore", divide="ignore"):
             slope = np.where(sxx > 0, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
         self.change = np.abs(slope) * (self.hi_x - self.lo_x)
+
+    def _tolerance_figures(self, Yt, valid) -> None:
+        """Quantisation step and 2 … 98 % span of the followed signals (the tolerance)."""
+        self.resolution = np.zeros(len(Yt))
+        complete = valid.all(axis=1)
+        if complete.any() and Yt.shape[1] >= 3:
+            self.resolution[complete] = _resolution_rows(Yt[complete])
+        for j in np.flatnonzero(~complete | (Yt.shape[1] < 3)):
+            self.resolution[j] = resolution(Yt[j, valid[j]])
+        ascending = np.sort(Yt, axis=1)  # missing values (NaN) sort last
+        count = valid.sum(axis=1)
+        self.span = np.where(
+            count > 0,
+            _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
+            0.0,
+        )
 
 
 def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
