@@ -1,10 +1,21 @@
 """The daemon's handle on the real-time link process: start it, hand it targets, read the
 robot state and the counters, stop it. Nothing here blocks on the link process except
-``start`` (until the socket is bound) and ``close``."""
+``start`` (until the socket is bound) and ``close``.
+
+Threads of the link process (docs/protocols/kuka-rsi.md, "Threads of the link process"):
+one. Its main thread does all of the link's work — receive, answer, send, publish — and is
+the one that gets SCHED_FIFO. The link needs no other: numpy there is only a view of the
+shared memory, never linear algebra, so the process is started with its BLAS thread pool at
+one thread (``BLAS_THREADS``); without that, numpy's import alone would leave an idle
+OpenBLAS worker per further core, at SCHED_OTHER. ``server.take_priority`` leaves any
+thread that exists anyway at SCHED_OTHER and says so in the start notes.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
 import signal
 import time
 from dataclasses import dataclass
@@ -15,6 +26,24 @@ from drivers.kuka_rsi.server import LATENCY_RING, LAYOUT, STATE_FIELDS, LinkConf
 from drivers.kuka_rsi.shared import SharedArea
 
 LINK_NAMES = {0: "idle", 1: "linked", 2: "lost"}
+# the environment the link process starts with: no BLAS worker threads (see above)
+BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def _child_environment(values: dict):
+    """``values`` in the environment while a child is spawned (it copies the environment
+    then), the daemon's own environment as it was afterwards."""
+    saved = {name: os.environ.get(name) for name in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 class LinkError(RuntimeError):
@@ -87,7 +116,8 @@ class RsiLink:
         # SIGINT stays blocked in the child until it ignores it (a Ctrl-C while it starts)
         old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
-            self._process.start()
+            with _child_environment(BLAS_THREADS):
+                self._process.start()
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
         child.close()

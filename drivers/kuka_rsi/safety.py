@@ -92,6 +92,8 @@ class CorrectionGuard:
     @property
     def refusal(self) -> str:
         """Why every cycle holds still ("": the limits are usable)."""
+        if math.isfinite(sum(self.envelope) + sum(self.rate)):  # every cycle: the cheap test
+            return ""
         limits = (*self.envelope, *self.rate)
         if not all(math.isfinite(v) for v in limits):
             return f"non-finite limits: envelope {self.envelope}, rate {self.rate}"
@@ -140,7 +142,8 @@ class CorrectionGuard:
             total = min(max(self.total[i] + limited, -self.envelope[i]), self.envelope[i])
             new_step.append(total - self.total[i])
             new_total.append(total)
-        if not all(math.isfinite(v) for v in new_step + new_total):
+        finite = math.isfinite(sum(new_step) + sum(new_total))  # a finite sum: all finite
+        if not finite and not all(math.isfinite(v) for v in new_step + new_total):
             return self.hold_still()  # NaN got in somewhere: nothing moves on it
         self.step, self.total = new_step, new_total
         return list(new_step) if self.mode == "relative" else list(self.total)

@@ -1,9 +1,12 @@
 """The real-time link process: blocking socket loops that answer every telegram at once.
 
 Runs in a process of its own (see ``process``): a thread doing numeric work in the daemon
-would delay replies by milliseconds (the GIL). The loop reads the daemon's latest target
-from shared memory without waiting, lets the sans-IO endpoint answer, sends, and publishes
-the robot state, the counters and the reply latency (receive to send, at the socket).
+would delay replies by milliseconds (the GIL). One thread: the one that calls ``serve`` does
+everything and is the one ``take_priority`` gives SCHED_FIFO (``process`` explains why
+there are no others, and what happens to one that exists anyway). The loop reads the
+daemon's latest target from shared memory without waiting, lets the sans-IO endpoint
+answer, sends, and publishes the robot state, the counters and the reply latency (receive
+to send, at the socket).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import math
 import os
 import select
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -83,8 +87,9 @@ class _Loop:
     def __init__(self, config: LinkConfig, area: SharedArea, realtime: bool):
         self.config, self.area, self.realtime = config, area, realtime
         self.endpoint = RsiEndpoint(config.endpoint)
-        self.latency = area.raw("latency")
-        self.arrival = area.raw("arrival")
+        # memoryviews: a Python float stored per telegram, not a numpy scalar
+        self.latency = memoryview(area.raw("latency"))
+        self.arrival = memoryview(area.raw("arrival"))
         self.latency_count = 0
         self.latency_max = 0.0
         self.refused = self.foreign = self.framing_errors = self.socket_errors = 0
@@ -92,12 +97,21 @@ class _Loop:
         self._stops = 0
         self.shutdown = False
         self._parent = os.getppid()
+        self._command = area["command"]
+        self._command_sequence = -1.0
 
     def commands(self) -> None:
-        command = self.area["command"].read()
         # a daemon that died without telling us (SIGKILL, a crash) must not leave the link
         # answering on its own: the robot then sees the link break and stops RSI
-        if command[8] or os.getppid() != self._parent:
+        if os.getppid() != self._parent:
+            self.shutdown = True
+        if self._command.sequence == self._command_sequence:
+            return  # nothing new since the last look (most cycles)
+        snapshot = self._command.snapshot()
+        if snapshot is None:
+            return  # the daemon is writing: its command is read next cycle
+        self._command_sequence, command = snapshot
+        if command[8]:
             self.shutdown = True
         if command[6] != self._target_time:
             self._target_time = command[6]
@@ -170,9 +184,32 @@ class _Loop:
         return float(value) if value is not None else float("nan")
 
 
+def other_threads() -> list[int]:
+    """The thread ids of this process besides the calling thread (Linux /proc)."""
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return []
+    own = threading.get_native_id()
+    return [int(t) for t in tasks if t.isdigit() and int(t) != own]
+
+
 def take_priority(config: LinkConfig) -> tuple[bool, str]:
-    """Real-time scheduling and CPU pinning where permitted; the link works without them."""
+    """Real-time scheduling and CPU pinning where permitted; the link works without them.
+
+    SCHED_FIFO goes to the calling thread only (Linux schedules threads one by one), which
+    must be the one that answers the robot. Any other thread of the process is not on the
+    reply path: it is put to (or left at) SCHED_OTHER, as a real-time thread that spins —
+    BLAS workers spin before they sleep — would take a core from everything else, the
+    daemon included. Threads started later inherit the caller's policy: start none."""
     notes = []
+    others = other_threads()
+    for tid in others:
+        with contextlib.suppress(OSError):
+            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    if others:
+        notes.append(f"{len(others)} other thread(s) at SCHED_OTHER (not on the reply path)")
     if config.cpu is not None:
         try:
             os.sched_setaffinity(0, {config.cpu})

@@ -5,20 +5,27 @@ reader that catches a write in progress simply reads again."""
 
 from __future__ import annotations
 
+from array import array
 from multiprocessing import shared_memory
 
 import numpy as np
 
 
 class SeqlockBlock:
+    """Writes and ``values``/``sequence`` go through a memoryview of the same memory: plain
+    Python floats, no numpy scalar per element (the link loop does this every 4 ms)."""
+
     def __init__(self, array: np.ndarray):
         self._array = array  # [sequence, payload…]
+        self._view = memoryview(array)  # the same doubles
         self.size = len(array) - 1
 
     def write(self, values) -> None:
-        self._array[0] += 1
-        self._array[1 : 1 + len(values)] = values
-        self._array[0] += 1
+        view = self._view
+        sequence = view[0]
+        view[0] = sequence + 1
+        view[1 : 1 + len(values)] = array("d", values)
+        view[0] = sequence + 2
 
     def read(self) -> np.ndarray:
         while True:
@@ -27,6 +34,23 @@ class SeqlockBlock:
                 payload = self._array[1:].copy()
                 if self._array[0] == before:
                     return payload
+
+    def snapshot(self) -> tuple[float, list[float]] | None:
+        """The payload as Python floats with the sequence it was read at, or None while a
+        write is in progress: a real-time reader must not spin on a writer that its own
+        scheduler (or the writer's GIL) has paused halfway; it looks again next time."""
+        view = self._view
+        before = view[0]
+        if before % 2 == 0:
+            payload = view[1:].tolist()
+            if view[0] == before:
+                return before, payload
+        return None
+
+    @property
+    def sequence(self) -> float:
+        """Changes with every write: a reader that saw it unchanged has nothing new."""
+        return self._view[0]
 
     @property
     def payload(self) -> np.ndarray:
@@ -66,6 +90,8 @@ class SharedArea:
         return self.blocks[key].payload
 
     def close(self) -> None:
+        for block in self.blocks.values():
+            block._view.release()
         self.blocks.clear()
         del self._data
         self._shm.close()

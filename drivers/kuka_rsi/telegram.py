@@ -17,10 +17,18 @@ an IPOC at most 2**64, Delay and IO values 32-bit; numbers are plain ASCII decim
 ``1_0``, no Unicode digits), finite and at most ``MAX_MAGNITUDE``. The document is read as
 UTF-8 whatever its XML declaration says (telegrams are ASCII; an unknown declared encoding
 must not reach Python's codec lookup).
+
+Cost: the link answers every 4 ms and this parse was the largest part of its CPU (issue 23).
+The numbers of one element are checked together: plain decimals (ASCII digits, sign, point,
+no exponent, at most 40 characters) need no regex — ``float`` reads exactly them the same
+way — and anything else goes through the per-value check, which also names the offender.
+Values found good are remembered (a few dozen elements' worth): a robot standing still
+sends the same strings every cycle.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass, field
@@ -54,6 +62,12 @@ _NUMBER = re.compile(
     r"[ \t\r\n]*",
     re.ASCII,
 )
+# what is left of a plain decimal once these are deleted: nothing
+_PLAIN_DECIMAL = str.maketrans("", "", "0123456789+-. \t\r\n")
+# values of an element already read and found good: a robot standing still sends the same
+# strings every cycle (bounded: emptied when full)
+_FLOATS_SEEN: dict[tuple, tuple] = {}
+_FLOATS_KEPT = 64
 
 
 class TelegramError(ValueError):
@@ -105,16 +119,24 @@ def _parse(data: bytes) -> RobotTelegram:
         if tag == "IPOC":
             ipoc = _integer(text, "IPOC", limit=MAX_IPOC)
         elif tag in POSE_ELEMENTS:
-            upper = {k.upper(): v for k, v in attrs.items()}
-            poses[tag] = tuple(_number(upper, tag, axis) for axis in POSE_ELEMENTS[tag])
+            axes = POSE_ELEMENTS[tag]
+            values = [attrs.get(axis) for axis in axes]
+            pose = _floats(values) if len(attrs) == len(axes) else None
+            if pose is None:  # other letter cases, extra or missing attributes, errors
+                upper = {k.upper(): v for k, v in attrs.items()}
+                pose = tuple(_number(upper, tag, axis) for axis in axes)
+            poses[tag] = pose
         elif tag == "Delay":
             upper = {k.upper(): v for k, v in attrs.items()}
             if "D" not in upper:
                 raise TelegramError("<Delay> lacks attribute D")
             delay = _integer(upper["D"], "Delay D")
         elif tag == "Tech":
-            for name, value in attrs.items():
-                tech[f"Tech.{name}"] = _float(value, f"Tech {name}")
+            values = _floats(list(attrs.values()))
+            if values is None:  # the per-value check names the offending one
+                values = [_float(value, f"Tech {name}") for name, value in attrs.items()]
+            for name, value in zip(attrs, values, strict=True):
+                tech[f"Tech.{name}"] = value
         elif tag.startswith(("Dig", "Di", "Do")):
             if attrs:
                 for name, value in attrs.items():
@@ -200,6 +222,31 @@ def _number(attrs: dict, tag: str, attribute: str) -> float:
     return _float(value, f"{tag} {attribute}")
 
 
+def _floats(values: list) -> tuple | None:
+    """The values as numbers if every one is a plain decimal (see the module docstring)
+    within ``MAX_MAGNITUDE``; None otherwise (missing ones too): the caller then checks them
+    one by one. Plain decimals are all that ``_NUMBER`` takes without an exponent, and at
+    most 40 characters cannot hold more digits than it allows."""
+    if not values or None in values:
+        return None
+    key = tuple(values)
+    known = _FLOATS_SEEN.get(key)
+    if known is not None:
+        return known
+    if "".join(values).translate(_PLAIN_DECIMAL) or max(map(len, values)) > 40:
+        return None
+    try:
+        numbers = tuple(map(float, values))
+    except ValueError:  # "", "+", "1.2.3", "1 2": the per-value check says which
+        return None
+    if max(map(abs, numbers)) > MAX_MAGNITUDE:
+        return None
+    if len(_FLOATS_SEEN) >= _FLOATS_KEPT:
+        _FLOATS_SEEN.clear()
+    _FLOATS_SEEN[key] = numbers
+    return numbers
+
+
 def _float(text: str, where: str) -> float:
     """A plain ASCII decimal, finite and within ``MAX_MAGNITUDE`` (``float()`` alone would
     take "1_0", "١", "infinity" and 1e308)."""
@@ -238,6 +285,21 @@ def _shown(text) -> str:
     return shown if len(shown) <= 40 else shown[:37] + "..."
 
 
+@functools.lru_cache(maxsize=16)
+def _reply_template(sentype: str, element: str, decimals: int) -> tuple[str, str, int]:
+    """The reply's fixed parts, checked once per combination: ``<Sen …>``, the correction
+    element as a format string, and its number of values."""
+    if element not in CORRECTION_ELEMENTS:
+        raise ValueError(f"unknown correction element {element!r}")
+    if not isinstance(sentype, str) or not re.fullmatch(r"[A-Za-z0-9_]{1,32}", sentype):
+        raise ValueError(f"SENTYPE {sentype!r} is not a plain name")
+    if not isinstance(decimals, int) or not 0 <= decimals <= 8:
+        raise ValueError(f"decimals must be an integer 0 to 8, got {decimals!r}")
+    axes = CORRECTION_ELEMENTS[element]
+    values = " ".join(f'{a}="{{:.{decimals}f}}"' for a in axes)
+    return f'<Sen Type="{sentype}">', f"<{element} {values} />", len(axes)
+
+
 def build_reply(
     ipoc: int,
     correction,
@@ -251,20 +313,15 @@ def build_reply(
     tech: dict | None = None,
 ) -> bytes:
     """One ``<Sen>`` reply with the echoed IPOC and fixed-decimal numbers."""
-    if element not in CORRECTION_ELEMENTS:
-        raise ValueError(f"unknown correction element {element!r}")
-    axes = CORRECTION_ELEMENTS[element]
-    if len(correction) != len(axes):
-        raise ValueError(f"{element} needs {len(axes)} values, got {len(correction)}")
     if not isinstance(ipoc, int) or ipoc < 0:
         raise ValueError(f"IPOC must be a non-negative integer, got {ipoc!r}")
-    if not re.fullmatch(r"[A-Za-z0-9_]{1,32}", sentype):
-        raise ValueError(f"SENTYPE {sentype!r} is not a plain name")
-    parts = [f'<Sen Type="{sentype}">']
+    head, values, count = _reply_template(sentype, element, decimals)
+    if len(correction) != count:
+        raise ValueError(f"{element} needs {count} values, got {len(correction)}")
+    parts = [head]
     if message is not None:
         parts.append(f"<EStr>{escape(message[:80])}</EStr>")
-    values = " ".join(f'{a}="{v:.{decimals}f}"' for a, v in zip(axes, correction, strict=True))
-    parts.append(f"<{element} {values} />")
+    parts.append(values.format(*correction))
     if tech:
         parts.append(
             "<Tech " + " ".join(f'{k}="{v:.{decimals}f}"' for k, v in tech.items()) + " />"
