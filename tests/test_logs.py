@@ -33,16 +33,24 @@ def test_json_lines_carry_the_context_and_the_stdlib_goes_the_same_way():
     assert second["level"] == "warning" and second["cell"] == "door-left-3"
 
 
+def _flood(limiter, now: list, method: str, event: dict, *, count: int, every: float) -> list:
+    """``count`` copies of ``event`` ``every`` seconds apart on the manual clock ``now``:
+    the ones the limiter let through."""
+    passed = []
+    for step in range(count):
+        now[0] = step * every
+        with contextlib.suppress(structlog.DropEvent):
+            passed.append(limiter(None, method, dict(event)))
+    return passed
+
+
 def test_a_repeating_message_passes_once_per_period_with_the_count_suppressed():
     now = [0.0]
     limiter = RepeatLimiter(period=10.0, clock=lambda: now[0])
-    passed = []
-    for step in range(250):  # one a cycle for a second at 4 ms
-        now[0] = step * 0.004
-        with contextlib.suppress(structlog.DropEvent):
-            passed.append(limiter(None, "warning", {"event": "bad telegram", "repeat_key": "rsi"}))
+    event = {"event": "bad telegram", "repeat_key": "rsi"}
+    passed = _flood(limiter, now, "warning", event, count=250, every=0.004)  # 1 s at 4 ms
     now[0] = 10.5
-    passed.append(limiter(None, "warning", {"event": "bad telegram", "repeat_key": "rsi"}))
+    passed.append(limiter(None, "warning", dict(event)))
     assert len(passed) == 2 and passed[1]["repeated"] == 249
     # other keys and plain messages are not held back
     assert limiter(None, "info", {"event": "bad telegram", "repeat_key": "other"})
@@ -64,11 +72,8 @@ def test_a_closed_log_stream_never_breaks_the_caller():
 def test_every_repeated_warning_or_error_is_limited_even_without_a_key():
     now = [0.0]
     limiter = RepeatLimiter(period=10.0, clock=lambda: now[0])
-    passed = []
-    for step in range(1000):
-        now[0] = step * 0.01
-        with contextlib.suppress(structlog.DropEvent):
-            passed.append(limiter(None, "error", {"event": "accept failed", "logger": "vsd"}))
+    event = {"event": "accept failed", "logger": "vsd"}
+    passed = _flood(limiter, now, "error", event, count=1000, every=0.01)
     now[0] = 10.0
     passed.append(limiter(None, "error", {"event": "accept failed", "logger": "vsd"}))
     assert len(passed) == 2 and passed[1]["repeated"] == 999
