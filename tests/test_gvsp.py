@@ -216,3 +216,18 @@ def test_frames_come_out_in_order_a_later_one_waits_for_an_older_ones_resend():
     assert not _frames(_feed(assembler, _block(4), 0.04))
     assert [f.block_id for f in _frames(assembler.poll(0.2))] == [4]
     assert (assembler.incomplete, assembler.lost) == (1, 1)
+
+
+def test_a_resend_that_is_lost_too_is_asked_for_again_until_the_timeout():
+    # on a busy machine the kernel drops resent packets as it dropped the first ones: one
+    # round of PACKETRESEND is not enough; rounds are spaced a quarter of the timeout
+    assembler = gvsp.FrameAssembler(576, timeout=0.2)
+    packets = gvsp.frame_packets(3, np.full((40, 40), 7, np.uint8), 0, 576)
+    events = _feed(assembler, [p for i, p in enumerate(packets) if i not in (1, 2)])
+    assert [(e.first, e.last) for e in events if isinstance(e, gvsp.Resend)] == [(1, 2)]
+    events = _feed(assembler, [packets[1]], 0.01)  # packet 2's resend is lost as well
+    assert not assembler.poll(0.04)  # not yet: the first round may still be on its way
+    again = assembler.poll(0.06)
+    assert [(e.first, e.last) for e in again if isinstance(e, gvsp.Resend)] == [(2, 2)]
+    assert [f.block_id for f in _frames(_feed(assembler, [packets[2]], 0.07))] == [3]
+    assert (assembler.frames, assembler.lost, assembler.resent) == (1, 0, 2)

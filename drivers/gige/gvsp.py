@@ -3,7 +3,8 @@
 The camera splits a frame (a block) into a leader, payload packets and a trailer, each with
 the block id and a packet id. ``FrameAssembler`` fills a preallocated buffer by packet id
 (packets may come in any order, twice, or not at all), asks for resends of missing ranges
-when the camera supports it, and after ``timeout`` gives up on a block: a frame is either
+when the camera supports it (again every ``ROUND`` of the timeout while some are missing:
+resent packets get lost too), and after ``timeout`` gives up on a block: a frame is either
 complete or reported lost, never handed on torn.
 
 Headers are big-endian; multi-byte pixels little-endian (``drivers.gige.pixels``).
@@ -46,6 +47,7 @@ RING = 0xFFFF  # block ids 1…65535; 0 is reserved
 __all__ = ["MONO8", "MONO16", "PixelFormatError"]  # re-exported from drivers.gige.pixels
 MAX_PAYLOAD = 64 * 1024 * 1024  # bytes: the largest frame any caller gets without saying so
 TRACKED = 64  # block ids remembered as done or awaited (bounded memory, any traffic)
+ROUND = 0.25  # of the timeout between PACKETRESEND rounds for a block (resends get lost too)
 
 
 class GvspFormatError(ValueError):
@@ -216,7 +218,7 @@ class _Block:
         self.missing = self.count
         self.started = now
         self.trailer = False
-        self.asked = False
+        self.asked_at: float | None = None  # the last PACKETRESEND round
         self.resent = 0
 
 
@@ -355,7 +357,7 @@ class FrameAssembler:
         block.buffer[start:end] = np.frombuffer(packet.data, np.uint8)
         block.seen[i] = True
         block.missing -= 1
-        if block.asked:
+        if block.asked_at is not None:
             block.resent += 1
             self.resent += 1
         return self._progress(block_id, block, now)
@@ -370,10 +372,13 @@ class FrameAssembler:
                 return [Dropped(block_id, "completed after a newer frame")]
             self._ready[block_id] = block
             return []  # released in order by feed/poll
-        if block.trailer and self.resend and not block.asked:
-            block.asked = True
-            return [Resend(block_id, first, last) for first, last in _ranges(~block.seen)]
+        if block.trailer and self.resend and block.asked_at is None:
+            return self._ask(block_id, block, now)
         return []
+
+    def _ask(self, block_id: int, block: _Block, now: float) -> list:
+        block.asked_at = now
+        return [Resend(block_id, first, last) for first, last in _ranges(~block.seen)]
 
     def _release(self, now: float) -> list:
         """Complete frames in block order: one waits while an older block is still open
@@ -418,9 +423,11 @@ class FrameAssembler:
             if now - block.started > self.timeout:
                 del self._blocks[block_id]
                 out += self._give_up(block_id, block)
-            elif self.resend and not block.asked and now - block.started > self.timeout / 2:
-                block.asked = True  # no trailer yet: ask for what is missing so far
-                out += [Resend(block_id, a, b) for a, b in _ranges(~block.seen)]
+            elif self.resend and (
+                (block.asked_at is None and now - block.started > self.timeout / 2)
+                or (block.asked_at is not None and now - block.asked_at > self.timeout * ROUND)
+            ):  # no trailer yet, or the last round's packets did not all come: ask again
+                out += self._ask(block_id, block, now)
         while self._awaited:
             block_id, state = next(iter(self._awaited.items()))
             if now - state[0] <= self.timeout:
