@@ -131,6 +131,8 @@ def lasso_path(
     corr = np.array(c, dtype=float)  # c − G β, updated along the path
     signed = np.array([1.0, -1.0])
     diagonal = np.diag(G).copy()
+    candidate = ~excluded  # may join: neither active nor excluded
+    candidate[first] = False
     with np.errstate(divide="ignore", invalid="ignore"):
         for _ in range(20 * n + 20):
             d = inverse @ s_A
@@ -138,8 +140,6 @@ def lasso_path(
             a = G[:, A] @ d
             # every inactive signal's step to joining with either sign, in the order a
             # loop over (signal, +, −) would meet them: the first strictly shortest wins
-            candidate = ~excluded
-            candidate[A] = False
             denom = 1.0 - a[:, None] * signed
             g = (mu - corr[:, None] * signed) / denom
             g[~(candidate[:, None] & (denom > _EPS) & (g > _EPS * mu) & (g < mu))] = np.inf
@@ -148,10 +148,11 @@ def lasso_path(
             if g.flat[pick] < gamma:
                 gamma, event, who = float(g.flat[pick]), "join", pick // 2
             drop = -beta[A] / d
-            drop[~((d != 0.0) & (drop > _EPS * mu) & (drop < gamma))] = np.inf
-            place = int(np.argmin(drop))
-            if drop[place] < gamma:
-                gamma, event, who = float(drop[place]), "drop", int(A[place])
+            if (drop > _EPS * mu).any():  # an active coefficient heads for zero
+                drop[~((d != 0.0) & (drop > _EPS * mu) & (drop < gamma))] = np.inf
+                place = int(np.argmin(drop))
+                if drop[place] < gamma:
+                    gamma, event, who = float(drop[place]), "drop", int(A[place])
 
             segments.append(PathSegment(mu, gamma, beta.copy(), A, d, rss, q))
             beta[A] += gamma * d
@@ -169,6 +170,7 @@ def lasso_path(
                 # over this Schur complement > 1e12): adds no information, keep it at zero
                 if not schur > 1e-12 * max(float(G[who, who]), float(diagonal[A].max())):
                     excluded[who] = True
+                    candidate[who] = False
                     continue
                 k = len(A)
                 grown = np.empty((k + 1, k + 1))
@@ -178,6 +180,7 @@ def lasso_path(
                 inverse = grown
                 A = np.append(A, who)
                 s_A = np.append(s_A, np.sign(corr[who]))
+                candidate[who] = False
             else:
                 keep = who != A
                 p = int(np.flatnonzero(~keep)[0])
@@ -185,6 +188,7 @@ def lasso_path(
                 inverse = inverse[np.ix_(keep, keep)] - np.outer(column, column) / inverse[p, p]
                 A, s_A = A[keep], s_A[keep]
                 beta[who] = 0.0
+                candidate[who] = not excluded[who]
     # RSS at the end from the coefficients themselves (avoids accumulated rounding).
     rss_end = float(rr - 2.0 * c @ beta + beta @ G @ beta)
     return LassoPath(segments, n, float(rr), max(rss_end, 0.0), beta)
