@@ -3,8 +3,8 @@ block, a verb and space-separated fields, poses as six decimal numbers X Y Z A B
 
 ``decode_request`` / ``decode_answer`` raise ``TelegramFormatError`` (only) with a reason;
 the daemon answers a bad request with ``FAIL BADMSG <reason>``. Pose numbers must be finite
-and at most ``MAX_POSE`` (mm, degrees: an offset from the working point); the builders raise
-``ValueError`` for misuse.
+plain decimals (ASCII digits, an optional exponent) and at most ``MAX_POSE`` (mm, degrees:
+an offset from the working point); the builders raise ``ValueError`` for misuse.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ MAX_TELEGRAM = 200  # characters; a KRL string of CHAR[200]
 MAX_POSE = 1e5  # mm, degrees: an offset of 100 m is beyond every cell
 _CODE = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
 _WORD = re.compile(r"[A-Za-z0-9_.\-]{1,32}")
+# what KRL's %f writes (float() alone would also take "1_0", "nan" and "infinity")
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,3})?")
 REQUESTS = ("HELLO", "TRAIN", "CORR", "ABORT")
 ANSWERS = ("READY", "MOVE", "DONE", "FAIL", "OK")
 
@@ -39,10 +41,9 @@ def _pose(fields: list[str], verb: str) -> tuple:
         raise TelegramFormatError(f"{verb} needs 6 numbers X Y Z A B C, got {len(fields)}")
     values = []
     for name, text in zip("XYZABC", fields, strict=True):
-        try:
-            value = float(text)
-        except ValueError:
-            raise TelegramFormatError(f"{verb} {name}={text!r} is not a number") from None
+        if not _NUMBER.fullmatch(text):
+            raise TelegramFormatError(f"{verb} {name}={text!r} is not a number")
+        value = float(text)
         if not math.isfinite(value) or abs(value) > MAX_POSE:
             raise TelegramFormatError(f"{verb} {name}={text!r} is not finite within ±{MAX_POSE:g}")
         values.append(value)
