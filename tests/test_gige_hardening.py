@@ -284,3 +284,13 @@ def test_a_frame_completed_after_the_loop_closed_does_not_kill_the_receive_threa
     frame = gvsp.Frame(1, np.zeros((2, 2), np.uint8), 0, 0.0, 0)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as resend:
         assert camera._events(loop, [frame], resend) is True  # the thread is told to end
+
+
+def test_the_assembler_keeps_open_every_block_its_timeout_can_hold():
+    # 100 frames/s and a 0.5 s timeout: ~50 blocks may wait for a resend at once; evicting
+    # all but 8 lost frames whose resend was on its way (bench_gige at 1 % loss)
+    camera = GigECamera("cam", "127.0.0.1", rate=100, frame_timeout=0.5)
+    camera.expect = gvsp.Expect(gvsp.MONO8, 1280, 1024)
+    assert camera._assembler(resend=True).max_blocks >= 50
+    camera.expect = gvsp.Expect(gvsp.MONO16, 8192, 8192)  # 128 MiB a frame: the budget
+    assert camera._assembler(resend=True).max_blocks == 8

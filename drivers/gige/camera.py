@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import select
 import socket
 import struct
@@ -152,6 +153,8 @@ DRAIN = 256  # datagrams read per wake-up at most (then time-outs are looked at)
 RECEIVE_BUFFER = 16 * 1024 * 1024  # bytes: about 0.13 s of a 1 Gbit/s stream
 TRIGGERS = ("free", "software")  # free run at the camera's rate, or a frame per trigger
 MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over GVCP
+MIN_OPEN = 8  # blocks the assembler keeps open at least
+OPEN_BUDGET = 256 * 1024 * 1024  # bytes: open blocks' buffers at most
 
 
 @dataclass
@@ -447,15 +450,24 @@ class GigECamera(SensorDriver):
         sock.setblocking(False)  # the receive thread polls, then drains a burst
         self._stream_socket = sock
 
-    def _start_receiver(self, loop, resend: bool) -> None:
+    def _assembler(self, resend: bool) -> gvsp.FrameAssembler:
+        """Room for every block that can be open within the frame timeout at the
+        configured rate (an older one evicted early would be lost while its resend is
+        still on the way), within a memory budget."""
         e = self.expect
-        assembler = gvsp.FrameAssembler(
+        payload = pixels.pixel_format(e.pixel_format).payload_size(e.width, e.height)
+        in_flight = math.ceil(self.rate * self.frame_timeout) + 2
+        return gvsp.FrameAssembler(
             self.packet_size,
             self.frame_timeout,
             resend=resend,
-            max_payload=pixels.pixel_format(e.pixel_format).payload_size(e.width, e.height),
+            max_blocks=max(MIN_OPEN, min(in_flight, OPEN_BUDGET // max(payload, 1))),
+            max_payload=payload,
             expect=e,
         )
+
+    def _start_receiver(self, loop, resend: bool) -> None:
+        assembler = self._assembler(resend)
         # an event per connection: a thread of the last one that outlived its join (a busy
         # machine) must not be kept going by this one's
         self._running = running = threading.Event()
