@@ -194,7 +194,7 @@ def _emulator_against_echo(tmp_path, seconds: float) -> int:
     """The emulator's faulty packets against a minimal echo (tests/realtime.py) for as long
     as it ran against the link: what the machine costs it right now."""
     echo = subprocess.Popen(
-        [sys.executable, "-m", "tests.realtime", "udp"],
+        [sys.executable, "-m", "tests.realtime", "echo", "udp"],
         cwd=REPO,
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
