@@ -109,7 +109,7 @@ def main() -> None:
         print(
             f"  loss {loss:4.0%}: {frames / wall:6.1f} frames/s complete, "
             f"{payload * 8 / wall / 1e9:5.2f} Gbit/s payload (camera sent {sent} in all), "
-            f"incomplete {camera.incomplete}, "
+            f"lost {camera.stream.lost} (incomplete {camera.incomplete}), "
             f"resend requests {camera.resend_requests}, CPU {cpu / wall:4.0%} of a core"
         )
     per_frame = _assembler_cost()
