@@ -10,13 +10,19 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-from simulators.cell_hardware import HardwareSettings, SimulatedHardware
-from vsd.cell.simulation import ROBOT_3964R, Simulation, cell_config, install_robot_files
+from simulators.cell_hardware import SimulatedHardware
+from vsd.cell.simulation import (
+    ROBOT_3964R,
+    Simulation,
+    cell_config,
+    install_robot_files,
+    link_hardware,
+)
 
 
 async def serve_hardware(sim: Simulation, stop: asyncio.Event, say=print, rsi_port=None) -> Path:
     """Run until ``stop`` is set; returns the cell file written."""
-    with SimulatedHardware(sim.hardware or HardwareSettings(seed=sim.seed)) as hardware:
+    with SimulatedHardware(link_hardware(sim)) as hardware:
         serial = None
         if sim.link == "3964r":
             serial = hardware.call("open_krl", ROBOT_3964R)

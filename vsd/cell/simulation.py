@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,16 @@ LINKS = ("rsi-udp", "rsi-tcp", "3964r")
 # quick 3964R timers for a pty (the Siemens defaults are for slow serial lines)
 FAST_3964R = dict(zvz=0.05, qvz=0.3, block_wait=0.6)
 ROBOT_3964R = {"priority": "high", "alternating": True, **FAST_3964R}  # the KRL side's engine
+KRC2_CYCLE = 0.012  # s: a KR C2 runs RSI over TCP in its IPO cycle only
+
+
+def link_hardware(sim: Simulation) -> HardwareSettings:
+    """The hardware for the simulation's link: over RSI TCP the simulated KR C2 sends at
+    its real 12 ms (the cell file says the same, see ``cell_config``)."""
+    settings = sim.hardware or HardwareSettings(seed=sim.seed)
+    if sim.link == "rsi-tcp":
+        return replace(settings, cycle=KRC2_CYCLE)
+    return settings
 
 
 @dataclass
@@ -72,6 +82,8 @@ def cell_config(
         data["robot"] = {"link": "3964r", "serial": {"port": serial, **FAST_3964R}}
     else:
         data["robot"]["rsi"]["transport"] = link.removeprefix("rsi-")
+        if link == "rsi-tcp":
+            data["robot"]["rsi"]["cycle"] = KRC2_CYCLE
     data["storage"]["directory"] = str(storage)
     storage.mkdir(parents=True, exist_ok=True)
     path = storage / "cell.yaml"
@@ -218,7 +230,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
     if sim.link not in LINKS:
         raise ValueError(f"link is one of {', '.join(LINKS)}, not {sim.link!r}")
     rng = np.random.default_rng(sim.seed)
-    hardware_settings = sim.hardware or HardwareSettings(seed=sim.seed)
+    hardware_settings = link_hardware(sim)
     with SimulatedHardware(hardware_settings) as hardware:
         serial = None
         if sim.link == "3964r":
