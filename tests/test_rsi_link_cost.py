@@ -123,3 +123,44 @@ def test_the_link_process_runs_one_thread_and_that_one_answers_at_its_priority()
         policy = os.sched_getscheduler(pid)
         assert (policy == os.SCHED_FIFO) == link.state().realtime, (policy, link.notes)
     assert os.environ.get("OPENBLAS_NUM_THREADS") == BLAS_BEFORE  # the daemon's own unchanged
+
+
+BASES = [
+    b'<Rob TYPE="KUKA"><RIst X="1" Y="2" Z="3" A="0" B="0" C="0" /><Delay D="0" />'
+    b"<IPOC>{}</IPOC></Rob>",
+    b"<Rob><IPOC>5</IPOC><Foo><IPOC>{}</IPOC></Foo></Rob>",  # not the root's IPOC
+    b"<Rob><Tech C11='1.5' /><IPOC>{}</IPOC></Rob>",
+    b"<Rob><IPOC>{}</IPOC>  </Rob>",
+]
+
+
+def _outcome(parse, data):
+    try:
+        return parse(data)
+    except TelegramError as exc:
+        return str(exc)
+
+
+@given(
+    st.sampled_from(BASES),
+    st.integers(0, 2**64),
+    st.one_of(
+        st.integers(0, 2**65).map(lambda v: str(v).encode()),
+        st.binary(max_size=24),
+        st.sampled_from([b" 7", b"7 ", b"", b"0" * 21, b"\xd9\xa3", b"1</IPOC><IPOC>2"]),
+    ),
+)
+@settings(max_examples=400)
+def test_a_repeat_of_the_last_telegram_reads_as_a_full_parse_would(base, first, digits):
+    parse_robot_telegram(base.replace(b"{}", str(first).encode()))  # remembered, if good
+    data = base.replace(b"{}", digits)
+    assert _outcome(parse_robot_telegram, data) == _outcome(telegram._parse, data)
+
+
+def test_a_repeat_is_a_telegram_of_its_own():
+    data = b'<Rob><RIst X="1" Y="2" Z="3" A="0" B="0" C="0" /><IPOC>{}</IPOC></Rob>'
+    first = parse_robot_telegram(data.replace(b"{}", b"1"))
+    second = parse_robot_telegram(data.replace(b"{}", b"5"))
+    assert (first.ipoc, second.ipoc) == (1, 5) and second.poses == first.poses
+    second.poses["RIst"] = None  # what one holder does to its dicts, the other never sees
+    assert first.pose("RIst") == (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)

@@ -22,8 +22,9 @@ Cost: the link answers every 4 ms and this parse was the largest part of its CPU
 The numbers of one element are checked together: plain decimals (ASCII digits, sign, point,
 no exponent, at most 40 characters) need no regex — ``float`` reads exactly them the same
 way — and anything else goes through the per-value check, which also names the offender.
-Values found good are remembered (a few dozen elements' worth): a robot standing still
-sends the same strings every cycle.
+Values found good are remembered (a few dozen elements' worth), and so is the last good
+telegram: a robot standing still sends the same bytes every cycle but for the IPOC's digits,
+and such a repeat is recognised by comparing bytes (``_repeat_of_last``).
 """
 
 from __future__ import annotations
@@ -93,12 +94,61 @@ class RobotTelegram:
 
 def parse_robot_telegram(data: bytes) -> RobotTelegram:
     """The telegram in ``data``; ``TelegramError`` (only) when it is not a usable one."""
+    repeated = _repeat_of_last(data)
+    if repeated is not None:
+        return repeated
     try:
-        return _parse(data)
+        telegram = _parse(data)
     except TelegramError:
         raise
     except Exception as exc:  # defence in depth: a parser bug must not end the link
         raise TelegramError(f"unreadable telegram ({type(exc).__name__}: {exc})") from None
+    _remember(data, telegram)
+    return telegram
+
+
+# The last good telegram that ends in its IPOC, cut after "<IPOC>" (one tuple: one
+# assignment replaces it whole). A robot standing still sends these bytes every cycle with
+# nothing but the IPOC's digits changed: the same document, so the same telegram but for
+# the IPOC — recognised by comparing bytes, without parsing again.
+_IPOC_LAST = b"</IPOC></Rob>"
+_last_good: tuple[bytes, RobotTelegram] | None = None
+
+
+def _remember(data, telegram: RobotTelegram) -> None:
+    global _last_good
+    if type(data) is bytes and data.endswith(_IPOC_LAST):
+        cut = data.rfind(b"<IPOC>") + len(b"<IPOC>")
+        if cut >= len(b"<IPOC>") and data[cut : -len(_IPOC_LAST)].isdigit():
+            _last_good = (data[:cut], telegram)
+
+
+def _repeat_of_last(data) -> RobotTelegram | None:
+    """The telegram when ``data`` is the last good one with other IPOC digits, else None.
+    "<IPOC>" there is the start tag of the root's last child (``<`` cannot be in a value or
+    a text of a document that parsed) and the digits are its whole text, so the document is
+    as well-formed as before and reads the same but for the IPOC."""
+    known = _last_good
+    if known is None or type(data) is not bytes or len(data) > MAX_TELEGRAM:
+        return None
+    head, last = known
+    if not (data.startswith(head) and data.endswith(_IPOC_LAST)):
+        return None
+    digits = data[len(head) : -len(_IPOC_LAST)]
+    if not (0 < len(digits) <= 20 and digits.isdigit()):  # bytes.isdigit: ASCII only
+        return None
+    ipoc = int(digits)
+    if ipoc > MAX_IPOC:
+        return None  # the parse names the problem
+    return RobotTelegram(
+        ipoc,
+        last.type,
+        dict(last.poses),
+        last.delay,
+        dict(last.digital),
+        dict(last.tech),
+        dict(last.other),
+    )
 
 
 def _parse(data: bytes) -> RobotTelegram:
