@@ -143,3 +143,21 @@ def test_standard_library_messages_are_told_apart_by_their_subject_not_their_fig
         "sensor dz2: connection failed",
         "no telegram for 12.5 ms",
     ]
+
+
+def test_a_repeat_key_keeps_its_subjects_apart_through_the_configured_chain():
+    """The secrets filter ran first and masked ``repeat_key`` (its name holds "key") to
+    "***": one sensor's warning then held back every other sensor's for the period."""
+    out, now = io.StringIO(), [0.0]
+    configure("info", "json", stream=out, clock=lambda: now[0])
+    try:
+        log = structlog.get_logger("vsd")
+        for sensor in ("dz1", "dz2", "dz1"):
+            log.warning("sensor stale", sensor=sensor, repeat_key=sensor)
+        log.info("job progress", secret_key="abc", repeat_key="job")
+    finally:
+        structlog.reset_defaults()
+        logging.getLogger().handlers.clear()
+    lines = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [line.get("sensor") for line in lines[:2]] == ["dz1", "dz2"] and len(lines) == 3
+    assert lines[2]["secret_key"] == "***" and "repeat_key" not in lines[2]

@@ -141,8 +141,8 @@ def configure(level: str = "info", fmt: str = "auto", stream=None, clock=time.mo
         structlog.contextvars.merge_contextvars,
         structlog.processors.add_log_level,
         structlog.processors.TimeStamper(fmt="iso", utc=True),
+        RepeatLimiter(clock=clock),  # first: it takes repeat_key, which _drop_secrets masks
         _drop_secrets,
-        RepeatLimiter(clock=clock),
     ]
     renderer = (
         structlog.processors.JSONRenderer()
