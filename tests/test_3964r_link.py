@@ -8,7 +8,6 @@ import contextlib
 import re
 import termios
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,7 +19,8 @@ from drivers.serial3964.engine import Engine3964, Received, Settings
 from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
 from simulators.krl_robot import KrlRobotSimulator, LineFaults
 from tests.krl_check import krl_problems
-from vsd.ops.metrics import DaemonCollector
+from vsd.daemon.links.serial import SerialRobotLink
+from vsd.ops.metrics import link_families
 
 # quick timers keep retries short in tests; vsd's telegrams alternate
 FAST = dict(zvz=0.05, qvz=0.3, block_wait=0.6, alternating=True)
@@ -286,8 +286,8 @@ def test_a_port_that_goes_away_is_opened_again_and_the_link_goes_on():
                 peer.send(b"MOVE 1 0 0 0 0 0")
                 assert await asyncio.wait_for(link.receive(), 10) == b"MOVE 1 0 0 0 0 0"
                 await _until(lambda: b"CORR 0 0 0 0 0 0" in peer.received, 10, "not delivered")
-                daemon = SimpleNamespace(robot=None, serial_link=link)
-                metrics = {f.name: f for f in DaemonCollector(daemon)._link()}
+                status = SerialRobotLink(link, None, "socket").status()
+                metrics = {f.name: f for f in link_families(status)}
                 assert metrics["vsd_serial3964_reopens"].samples[0].value == 1
         finally:
             await peer.close()
@@ -319,8 +319,8 @@ def test_a_write_that_fails_with_any_error_is_counted_and_the_writer_goes_on():
                 await _until(lambda: len(peer.received) == 2, 10, "not delivered")
                 assert peer.received == [b"HELLO 1", b"CORR 0 0 0 0 0 0"]
                 assert link.write_errors == 1
-                daemon = SimpleNamespace(robot=None, serial_link=link)
-                metrics = {f.name: f for f in DaemonCollector(daemon)._link()}
+                status = SerialRobotLink(link, None, "socket").status()
+                metrics = {f.name: f for f in link_families(status)}
                 assert metrics["vsd_serial3964_write_errors"].samples[0].value == 1
         finally:
             await peer.close()

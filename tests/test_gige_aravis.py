@@ -12,7 +12,6 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -20,7 +19,8 @@ import pytest
 from drivers.gige.camera import GigECamera
 from tests.aravis_peer import fake_camera, needs_fake, stream_until
 from vsd.commissioning.sensor_test import _why_lost
-from vsd.ops.metrics import DaemonCollector
+from vsd.daemon.status import SensorStatus
+from vsd.ops.metrics import sensor_families
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -83,7 +83,7 @@ def test_every_frame_the_fake_camera_drops_packets_of_is_counted_lost():
     assert counts["incomplete"] > 0 and counts["resend_requests"] == 0  # it cannot resend
     # what vsd sensor-test and the metrics show
     assert f"{counts['incomplete']} incomplete" in _why_lost(camera)
-    families = {f.name: f for f in DaemonCollector(SimpleNamespace(drivers=[camera]))._sensors()}
+    families = {f.name: f for f in sensor_families([SensorStatus.of(camera)])}
     (lost,) = [s.value for s in families["vsd_sensor_lost"].samples]
     stream = {s.labels["kind"]: s.value for s in families["vsd_sensor_stream"].samples}
     assert lost == counts["lost"] and stream["incomplete"] == counts["incomplete"]

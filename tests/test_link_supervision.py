@@ -11,7 +11,6 @@ import shutil
 import signal
 import socket
 import time
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -24,9 +23,10 @@ from tests.test_run import _running_daemon
 from vsd.cell.simulation import Simulation, run
 from vsd.cell.states import FAULT, READY
 from vsd.daemon.jobs import JobFailedError, Watch
+from vsd.daemon.links.rsi import RsiRobotLink
 from vsd.daemon.rsi_robot import RsiRobot
 from vsd.daemon.supervise import Backoff
-from vsd.ops.metrics import DaemonCollector
+from vsd.ops.metrics import link_families
 
 
 def test_the_backoff_doubles_up_to_its_longest_and_resets_after_a_healthy_run():
@@ -95,7 +95,7 @@ def test_a_killed_link_process_is_restarted_on_its_port_and_a_running_job_fails_
         assert len(died) == 1 and died[0]["exit_code"] == -signal.SIGKILL
         # the new process's own counters (published just after its reply went out)
         _until(lambda: robot.state().counters["replies"] >= 1, 5, "no replies counted")
-        metrics = {f.name: f for f in DaemonCollector(SimpleNamespace(robot=robot))._link()}
+        metrics = {f.name: f for f in link_families(RsiRobotLink(robot).status())}
         assert metrics["vsd_rsi_link_restarts"].samples[0].value == 1
         assert metrics["vsd_rsi_socket_errors"].samples[0].value == 0
     finally:

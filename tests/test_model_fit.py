@@ -47,7 +47,7 @@ def _store_model(config) -> int:
 async def _started(config, seen: list[str]):
     daemon = CellDaemon(config, say=seen.append, rsi_port=0)
     async with daemon:
-        return daemon.model, daemon.states.state, status(daemon), daemon
+        return daemon.model, daemon.states.state, status(daemon.status), daemon
 
 
 COMBINED = "control_signals:\n  z: 0.5*dz1 + 0.5*dz2\n  dx: dx\n  dy: dy\n  edge_x: edge_x\n"

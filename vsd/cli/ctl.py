@@ -118,6 +118,13 @@ def _show(command: str, answer: dict) -> None:
             f"cell {answer['cell']}: {answer['state']}, link {answer['link']} "
             f"{'up' if answer['link_up'] else 'down'}"
         )
+        if answer.get("link_down_reason"):
+            print(f"  link down: {answer['link_down_reason']}")
+        if answer.get("link_restarts") or answer.get("link_foreign"):
+            print(
+                f"  link restarts {answer.get('link_restarts', 0)}, "
+                f"foreign senders {answer.get('link_foreign', 0)}"
+            )
         print(f"model: {'version ' + str(model['version']) if model else 'none'}")
         if answer.get("model_problem"):
             print(f"  {answer['model_problem']}: train the cell (vsd ctl train)")

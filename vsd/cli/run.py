@@ -38,7 +38,7 @@ def register(subparsers) -> None:
 
 
 def run_daemon(args) -> int:
-    from drivers.kuka_rsi.process import LinkError
+    from vsd.daemon.links import LinkStartError
     from vsd.logs import configure
 
     configure(args.log_level, args.log_format)
@@ -47,7 +47,7 @@ def run_daemon(args) -> int:
         return 1
     try:
         signum, _ = run_until_stopped(lambda stop: _serve(config, args.config, stop))
-    except LinkError as exc:
+    except LinkStartError as exc:
         print(f"vsd run: the robot link cannot start: {exc}", file=sys.stderr)
         return 1
     if signum is not None:
@@ -83,11 +83,12 @@ async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
             outcome = daemon.reload(load_config(path))
         except (ConfigError, OSError) as exc:
             daemon.reloads["refused"] += 1
+            daemon.publish()
             problems = exc.problems if isinstance(exc, ConfigError) else [str(exc)]
             outcome = f"refused: {'; '.join(problems)}"
         log.info("configuration reload", file=path, outcome=outcome)
         notifier.ready()
-        notifier.status(f"{daemon.states.state}: reload {outcome}"[:200])
+        notifier.status(f"{daemon.status.state}: reload {outcome}"[:200])
         return outcome
 
     async with daemon:
@@ -108,7 +109,8 @@ async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
             server = None
         loop.add_signal_handler(signal.SIGHUP, reload)
         watchdog = asyncio.create_task(notifier.watchdog())
-        notifier.ready(f"{daemon.states.state}: cell {config.cell.name}, {daemon.link_kind}")
+        now = daemon.status
+        notifier.ready(f"{now.state}: cell {config.cell.name}, {now.link.kind}")
         try:
             await stop.wait()
         finally:

@@ -40,6 +40,7 @@ import numpy as np
 import structlog
 
 from vsd.cell.states import TransitionRefusedError
+from vsd.daemon.status import CellStatus
 from vsd.model_store import ModelStoreError
 
 VERSION = 1
@@ -218,7 +219,7 @@ class ControlServer:
 
     # commands -----------------------------------------------------------------------------
     def _cmd_status(self, _request) -> dict:
-        return {"ok": True, **status(self.daemon)}
+        return {"ok": True, **status(self.daemon.status)}
 
     async def _job(self, job: str, follow: bool, writer) -> None:
         queue: asyncio.Queue = asyncio.Queue()
@@ -243,14 +244,16 @@ class ControlServer:
             while not queue.empty():
                 await self._send(writer, {"ok": True, "progress": queue.get_nowait()})
             result = task.result()
-            await self._send(writer, {"ok": bool(result.get("ok")), "done": True, "result": result})
+            answer = {"ok": bool(result.get("ok")), "done": True, "result": dict(result)}
+            await self._send(writer, answer)
         finally:
             with contextlib.suppress(ValueError):
                 self.daemon.progress.remove(queue.put_nowait)
 
     def _cmd_models(self, _request) -> dict:
         store = self.daemon.store
-        current = self.daemon.model.version if self.daemon.model else None
+        model = self.daemon.status.model
+        current = model.version if model else None
         models = []
         for version in store.versions():
             try:
@@ -271,7 +274,8 @@ class ControlServer:
         return {"ok": True, "current": self.daemon.use_model(version)}
 
     def _cmd_rollback(self, _request) -> dict:
-        current = self.daemon.model.version if self.daemon.model else None
+        model = self.daemon.status.model
+        current = model.version if model else None
         older = [v for v in self.daemon.store.versions() if current is None or v < current]
         if not older:
             raise ValueError("no older model to roll back to")
@@ -317,19 +321,9 @@ def parse_request(line: bytes) -> tuple[str | None, dict]:
     return None, request
 
 
-def status(daemon) -> dict:
-    model = daemon.model
-    last = daemon.results[-1] if daemon.results else None
-    return {
-        "cell": daemon.config.cell.name,
-        "state": daemon.states.state,
-        "link": daemon.link_kind,
-        "link_up": daemon.link_up(),
-        "model": {"version": model.version, "quality": model.quality} if model else None,
-        "model_problem": getattr(daemon, "model_problem", None),  # why a stored one is unused
-        "sensors": {d.name: str(d.health) for d in daemon.drivers},
-        "last_job": last,
-    }
+def status(cell: CellStatus) -> dict:
+    """The ``status`` answer: the daemon's published snapshot, as JSON."""
+    return cell.as_json()
 
 
 def _error(text: str) -> dict:

@@ -1,22 +1,23 @@
 """The daemon's Prometheus metrics: what a cell engineer graphs and alerts on.
 
-Counters and gauges are read from the daemon at scrape time (a collector: nothing to keep
-in step); histograms are observed as things happen (control jobs) or from the link
-process's latency ring (a sampler task). One registry per daemon, served over HTTP on the
-configured address (localhost by default). SI base units: seconds, metres.
+Counters and gauges are read from a status snapshot the daemon publishes, taken at scrape
+time (a collector: nothing to keep in step); histograms are observed as things happen
+(control jobs) or from the link's latency ring (a sampler task). One registry per daemon,
+served over HTTP on the configured address (localhost by default). SI base units: seconds, metres.
 """
 
 from __future__ import annotations
 
 import asyncio
-import dataclasses
+from collections.abc import Callable, Iterable
 
-import numpy as np
 from prometheus_client import CollectorRegistry, Histogram, start_http_server
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, InfoMetricFamily
 
 from vsd import __version__
 from vsd.cell.states import STATES
+from vsd.daemon.links.base import LinkStatus
+from vsd.daemon.status import CellStatus, SensorStatus, SignalStatus
 
 # a production cycle: most take a second or less, a timeout is ten
 CONTROL_BUCKETS = (0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 20.0)
@@ -36,164 +37,134 @@ def _gauge(name, doc, labels=()):
 
 
 class DaemonCollector:
-    """Everything that is already counted somewhere, read when Prometheus scrapes."""
+    """Everything that is already counted somewhere, read from a fresh status snapshot
+    (``snapshot()``: the daemon publishes one) when Prometheus scrapes."""
 
-    def __init__(self, daemon):
-        self.daemon = daemon
+    def __init__(self, snapshot: Callable[[], CellStatus]):
+        self.snapshot = snapshot
 
     def describe(self):
         return []  # collected on demand; no fixed description (the sensors come from YAML)
 
     def collect(self):
-        d = self.daemon
+        status = self.snapshot()
         yield InfoMetricFamily("vsd_build", "vsd version", value={"version": __version__})
         state = _gauge("vsd_cell_state", "1 for the state the cell is in", ["state"])
         for name in STATES:
-            state.add_metric([name], 1.0 if d.states.state == name else 0.0)
+            state.add_metric([name], 1.0 if status.state == name else 0.0)
         yield state
         transitions = _counter(
             "vsd_state_transitions", "cell state transitions", ["source", "trigger", "target"]
         )
-        for (source, trigger, target), count in sorted(d.transitions.items()):
+        for (source, trigger, target), count in sorted(status.transitions.items()):
             transitions.add_metric([source, trigger, target], count)
         yield transitions
         jobs = _counter("vsd_jobs", "finished jobs by kind and result", ["job", "result"])
-        for (job, result), count in sorted(d.job_counts.items()):
+        for (job, result), count in sorted(status.jobs.items()):
             jobs.add_metric([job, result], count)
         yield jobs
-        yield from self._model()
-        yield from self._sensors()
-        yield from self._signals()
-        yield from self._link()
+        yield from model_families(status)
+        yield from sensor_families(status.sensors)
+        yield from signal_families(status.signals)
+        yield from link_families(status.link)
         reloads = _counter("vsd_config_reloads", "configuration reloads (SIGHUP)", ["result"])
         for result in ("applied", "refused"):
-            reloads.add_metric([result], d.reloads.get(result, 0))
+            reloads.add_metric([result], status.reloads.get(result, 0))
         yield reloads
 
-    def _model(self):
-        model = self.daemon.model
-        version = _gauge("vsd_model_version", "version of the model in use (0: none)")
-        version.add_metric([], model.version if model else 0)
-        yield version
-        unfit = _gauge(
-            "vsd_model_unfit", "1: the stored model does not fit the configuration (train the cell)"
-        )
-        unfit.add_metric([], 1.0 if getattr(self.daemon, "model_problem", None) else 0.0)
-        yield unfit
-        if model is None:
-            return
-        cod = _gauge("vsd_model_cod", "coefficient of determination per DOF", ["dof"])
-        for dof, value in zip(model.dofs, model.quality.get("cod", []), strict=False):
-            cod.add_metric([dof], value)
-        yield cod
-        condition = _gauge("vsd_model_condition", "condition number κ of J")
-        condition.add_metric([], model.quality.get("condition", float("nan")))
-        yield condition
 
-    def _sensors(self):
-        fields = {
-            "samples": "samples received",
-            "missing": "samples carrying a device error code",
-            "framing_errors": "bytes or frames that did not parse",
-            "reconnects": "reconnections",
-            "lost": "frames the device counted but never arrived",
-        }
-        families = {
-            key: _counter(f"vsd_sensor_{key}", doc, ["sensor"]) for key, doc in fields.items()
-        }
-        up = _gauge("vsd_sensor_health", "1 for the sensor's health state", ["sensor", "health"])
-        rate = _gauge("vsd_sensor_expected_rate_hertz", "configured sample rate", ["sensor"])
-        for driver in self.daemon.drivers:
-            for key, family in families.items():
-                family.add_metric([driver.name], getattr(driver.counters, key))
-            for health in ("connecting", "streaming", "stale", "failed"):
-                up.add_metric([driver.name, health], 1.0 if driver.health == health else 0.0)
-            rate.add_metric([driver.name], driver.rate)
-        # a camera's stream: frames complete or lost (skipped, leaderless, incomplete,
-        # refused), packets resent, resend requests, malformed and foreign datagrams
-        stream = _counter(
-            "vsd_sensor_stream", "GigE Vision stream accounting by kind", ["sensor", "kind"]
-        )
-        for driver in self.daemon.drivers:
-            for kind, value in getattr(driver, "stream_counts", dict)().items():
-                stream.add_metric([driver.name, kind], value)
-        yield from families.values()
-        yield up
-        yield rate
-        if stream.samples:  # cameras only
-            yield stream
+def model_families(status: CellStatus):
+    model = status.model
+    version = _gauge("vsd_model_version", "version of the model in use (0: none)")
+    version.add_metric([], model.version if model else 0)
+    yield version
+    unfit = _gauge(
+        "vsd_model_unfit", "1: the stored model does not fit the configuration (train the cell)"
+    )
+    unfit.add_metric([], 1.0 if status.model_problem else 0.0)
+    yield unfit
+    if model is None:
+        return
+    cod = _gauge("vsd_model_cod", "coefficient of determination per DOF", ["dof"])
+    for dof, value in zip(model.dofs, model.quality.get("cod", []), strict=False):
+        cod.add_metric([dof], value)
+    yield cod
+    condition = _gauge("vsd_model_condition", "condition number κ of J")
+    condition.add_metric([], model.quality.get("condition", float("nan")))
+    yield condition
 
-    def _signals(self):
-        hub = self.daemon.hub
-        values = _counter("vsd_signal_values", "evaluated values per signal", ["signal"])
-        missing = _counter("vsd_signal_missing", "evaluations without a value", ["signal"])
-        delay = _gauge("vsd_signal_delay_seconds", "configured sample delay", ["signal"])
-        for name in hub.names:
-            ring = hub.rings[name]
-            values.add_metric([name], ring.counters.values)
-            missing.add_metric([name], ring.counters.missing)
-            delay.add_metric([name], hub.delays[name])
-        yield values
-        yield missing
-        yield delay
 
-    def _link(self):
-        d = self.daemon
-        linked = _gauge("vsd_robot_link_up", "1 while the robot link is up")
-        if d.robot is not None:
-            state = d.robot.state() if d.robot.link.alive else None
-            linked.add_metric([], 1.0 if state and state.link == "linked" else 0.0)
-            yield linked
-            restarts = _counter("vsd_rsi_link_restarts", "RSI link process restarts after it died")
-            restarts.add_metric([], d.robot.restarts)
-            yield restarts
-            if state is None:
-                return
-            for key, doc in (
-                ("telegrams", "RSI telegrams received"),
-                ("replies", "RSI replies sent"),
-                ("bad_telegrams", "RSI telegrams that did not parse"),
-                ("unanswerable", "RSI telegrams without a readable IPOC"),
-                ("missed_cycles", "RSI cycles without a telegram (IPOC gaps)"),
-                ("links_lost", "RSI links lost (watchdog)"),
-                ("refused_connections", "RSI connections refused (TCP)"),
-                ("foreign_datagrams", "RSI datagrams from other senders than the robot's"),
-                ("socket_errors", "RSI socket send, receive or accept failures"),
-                ("framing_errors", "RSI TCP streams that did not frame"),
-                ("ipoc_jumps", "RSI IPOC jumps"),
-            ):
-                family = _counter(f"vsd_rsi_{key}", doc)
-                family.add_metric([], state.counters[key])
-                yield family
-            delay = _gauge("vsd_rsi_robot_delay", "the robot's Delay counter (its late replies)")
-            delay.add_metric([], state.counters["robot_delay"])
-            yield delay
-            return
-        link = d.serial_link
-        linked.add_metric([], 1.0 if link is not None else 0.0)
-        yield linked
-        if link is None:
-            return
-        for field in dataclasses.fields(link.engine.counters):
-            family = _counter(f"vsd_serial3964_{field.name}", f"3964R {field.name}")
-            family.add_metric([], getattr(link.engine.counters, field.name))
-            yield family
-        for key, doc in (
-            ("reopens", "3964R serial port opened again after it went away"),
-            ("write_errors", "3964R writes to the serial port that failed"),
-        ):
-            family = _counter(f"vsd_serial3964_{key}", doc)
-            family.add_metric([], getattr(link, key))
-            yield family
+def sensor_families(sensors: Iterable[SensorStatus]):
+    sensors = list(sensors)
+    fields = {
+        "samples": "samples received",
+        "missing": "samples carrying a device error code",
+        "framing_errors": "bytes or frames that did not parse",
+        "reconnects": "reconnections",
+        "lost": "frames the device counted but never arrived",
+    }
+    families = {key: _counter(f"vsd_sensor_{key}", doc, ["sensor"]) for key, doc in fields.items()}
+    up = _gauge("vsd_sensor_health", "1 for the sensor's health state", ["sensor", "health"])
+    rate = _gauge("vsd_sensor_expected_rate_hertz", "configured sample rate", ["sensor"])
+    for sensor in sensors:
+        for key, family in families.items():
+            family.add_metric([sensor.name], sensor.counters[key])
+        for health in ("connecting", "streaming", "stale", "failed"):
+            up.add_metric([sensor.name, health], 1.0 if sensor.health == health else 0.0)
+        rate.add_metric([sensor.name], sensor.rate)
+    # a camera's stream: frames complete or lost (skipped, leaderless, incomplete,
+    # refused), packets resent, resend requests, malformed and foreign datagrams
+    stream = _counter(
+        "vsd_sensor_stream", "GigE Vision stream accounting by kind", ["sensor", "kind"]
+    )
+    for sensor in sensors:
+        for kind, value in sensor.stream.items():
+            stream.add_metric([sensor.name, kind], value)
+    yield from families.values()
+    yield up
+    yield rate
+    if stream.samples:  # cameras only
+        yield stream
+
+
+def signal_families(signals: Iterable[SignalStatus]):
+    values = _counter("vsd_signal_values", "evaluated values per signal", ["signal"])
+    missing = _counter("vsd_signal_missing", "evaluations without a value", ["signal"])
+    delay = _gauge("vsd_signal_delay_seconds", "configured sample delay", ["signal"])
+    for signal in signals:
+        values.add_metric([signal.name], signal.values)
+        missing.add_metric([signal.name], signal.missing)
+        delay.add_metric([signal.name], signal.delay)
+    yield values
+    yield missing
+    yield delay
+
+
+def link_families(link: LinkStatus):
+    """The robot link's families, whichever kind it is (its counters name themselves)."""
+    linked = _gauge("vsd_robot_link_up", "1 while the robot link is up")
+    linked.add_metric([], 1.0 if link.up else 0.0)
+    yield linked
+    restarts = _counter(
+        "vsd_robot_link_restarts", "robot link process or port back after it died or went away"
+    )
+    restarts.add_metric([], link.restarts)
+    yield restarts
+    foreign = _counter("vsd_robot_link_foreign", "telegrams from other senders than the robot")
+    foreign.add_metric([], link.foreign)
+    yield foreign
+    for number in link.counters:
+        family = (_gauge if number.gauge else _counter)(f"vsd_{number.name}", number.doc)
+        family.add_metric([], number.value)
+        yield family
 
 
 class Metrics:
     """The registry, the histograms, and the HTTP endpoint of one daemon."""
 
-    def __init__(self, daemon):
-        self.daemon = daemon
+    def __init__(self, snapshot: Callable[[], CellStatus]):
         self.registry = CollectorRegistry(auto_describe=False)
-        self.registry.register(DaemonCollector(daemon))
+        self.registry.register(DaemonCollector(snapshot))
         self.control_time = Histogram(
             "vsd_control_time_seconds",
             "duration of correction jobs",
@@ -240,20 +211,9 @@ class Metrics:
             if translations:
                 self.residual.observe(max(translations) / 1000.0)  # mm → m
 
-    async def sample_latencies(self, period: float = 1.0) -> None:
-        """Move the link process's new reply latencies into the histogram, once a second."""
-        robot = self.daemon.robot
-        if robot is None:
-            return
+    async def sample_latencies(self, link, period: float = 1.0) -> None:
+        """Move the link's new reply latencies into the histogram, once a second."""
         while True:
             await asyncio.sleep(period)
-            if not robot.link.alive:
-                continue
-            count = robot.link.state().counters["latency_count"]
-            if count < self._latency_seen:  # a restarted link process counts from zero
-                self._latency_seen = 0
-            new = min(count - self._latency_seen, 65536)
-            if new > 0:
-                for value in np.asarray(robot.link.latencies())[-new:]:
-                    self.latency.observe(float(value))
-            self._latency_seen = count
+            for value in link.new_latencies():
+                self.latency.observe(float(value))

@@ -1,0 +1,131 @@
+"""The RSI link: the supervised link process (``vsd.daemon.rsi_robot.RsiRobot``) as a
+``RobotLink``. The robot asks for jobs with its job input in every telegram; the daemon
+answers with the READY/BUSY/DONE/FAILED bits (the handshake in ``rsi_robot``)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any
+
+import numpy as np
+
+from drivers.kuka_rsi.process import LinkError
+from vsd.cell.states import TransitionRefusedError
+from vsd.daemon import rsi_robot
+from vsd.daemon.links.base import Counter, LinkStartError, LinkStatus, RobotLink
+
+COUNTERS = (
+    ("telegrams", "RSI telegrams received"),
+    ("replies", "RSI replies sent"),
+    ("bad_telegrams", "RSI telegrams that did not parse"),
+    ("unanswerable", "RSI telegrams without a readable IPOC"),
+    ("missed_cycles", "RSI cycles without a telegram (IPOC gaps)"),
+    ("links_lost", "RSI links lost (watchdog)"),
+    ("refused_connections", "RSI connections refused (TCP)"),
+    ("foreign_datagrams", "RSI datagrams from other senders than the robot's"),
+    ("socket_errors", "RSI socket send, receive or accept failures"),
+    ("framing_errors", "RSI TCP streams that did not frame"),
+    ("ipoc_jumps", "RSI IPOC jumps"),
+)
+LATENCIES_AT_ONCE = 65536  # the link process's latency ring
+
+
+class RsiRobotLink(RobotLink):
+    asynchronous = True
+
+    def __init__(self, robot: rsi_robot.RsiRobot):
+        self.robot = self.motion = robot
+        self.kind = robot.kind
+        self._latched = 0  # DONE or FAILED until the robot takes its job request back
+        self._latency_seen = 0
+
+    @classmethod
+    def of(cls, config: Any, jobs: Any, *, rsi_port: int | None = None) -> RsiRobotLink:
+        rsi = config.robot.rsi
+        return cls(rsi_robot.RsiRobot(rsi_robot.link_config(rsi, config.control, rsi_port)))
+
+    async def start(self) -> str:
+        start = asyncio.get_running_loop().run_in_executor(None, self.robot.start)
+        try:
+            await asyncio.shield(start)
+        except LinkError as exc:
+            raise LinkStartError(str(exc)) from exc
+        except asyncio.CancelledError:
+            # the start goes on in its thread: let it end, so that close() finds it whole
+            with contextlib.suppress(Exception):
+                await start
+            raise
+        return f"robot link {self.kind} on port {self.robot.port}"
+
+    async def close(self) -> None:
+        await asyncio.get_running_loop().run_in_executor(None, self.robot.close)
+
+    @property
+    def linked(self) -> bool:
+        return self.robot.link.alive and self.robot.linked
+
+    @property
+    def restarts(self) -> int:
+        return self.robot.restarts
+
+    @property
+    def down_reason(self) -> str:
+        return self.robot.down_reason
+
+    def status(self) -> LinkStatus:
+        state = self.robot.state() if self.robot.link.alive else None
+        counters: list[Counter] = [
+            Counter("rsi_link_restarts", "RSI link process restarts after it died", self.restarts)
+        ]
+        if state is not None:
+            counters += [Counter(f"rsi_{k}", doc, state.counters[k]) for k, doc in COUNTERS]
+            counters.append(
+                Counter(
+                    "rsi_robot_delay",
+                    "the robot's Delay counter (its late replies)",
+                    state.counters["robot_delay"],
+                    gauge=True,
+                )
+            )
+        return LinkStatus(
+            kind=self.kind,
+            up=state is not None and state.link == "linked",
+            restarts=self.restarts,
+            down_reason=self.down_reason,
+            foreign=int(state.counters["foreign_datagrams"]) if state is not None else 0,
+            counters=tuple(counters),
+        )
+
+    def poll(self, runner: Any) -> None:
+        busy = runner.busy
+        if self._latched and self.robot.job_cleared():
+            self._latched = 0
+        job = self.robot.job()
+        if job and not busy and not self._latched:
+            try:
+                runner.request(job)
+                busy = True
+            except TransitionRefusedError as exc:
+                runner.say(f"robot asked for {job}: refused ({exc})")
+                self._latched = rsi_robot.FAILED
+        bits = (rsi_robot.READY if runner.states.has_model else 0) | self._latched
+        bits |= rsi_robot.BUSY if busy else 0
+        self.robot.report(bits, runner.states.state)
+
+    def finished(self, ok: bool) -> None:
+        self._latched = rsi_robot.DONE if ok else rsi_robot.FAILED
+
+    def recovered(self) -> None:
+        self.robot.resync()
+
+    def new_latencies(self) -> np.ndarray:
+        link = self.robot.link
+        if not link.alive:
+            return np.zeros(0)
+        count = link.state().counters["latency_count"]
+        if count < self._latency_seen:  # a restarted link process counts from zero
+            self._latency_seen = 0
+        new = min(count - self._latency_seen, LATENCIES_AT_ONCE)
+        self._latency_seen = count
+        return np.asarray(link.latencies(), float)[-new:] if new > 0 else np.zeros(0)

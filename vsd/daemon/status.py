@@ -1,0 +1,119 @@
+"""The cell as operators see it: a frozen snapshot the daemon publishes after every change
+(a transition, a job's end, a reload, a model taken) and a few times a second for the
+counters. Metrics, the operator socket and ``vsd ctl status`` read this, never the
+daemon's attributes."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+from vsd.daemon.links.base import LinkStatus
+
+SENSOR_COUNTERS = ("samples", "missing", "framing_errors", "reconnects", "lost")
+
+
+def _frozen(mapping: Mapping[Any, Any]) -> Mapping[Any, Any]:
+    return MappingProxyType(dict(mapping))
+
+
+@dataclass(frozen=True)
+class SensorStatus:
+    name: str
+    health: str
+    rate: float
+    last_error: str
+    counters: Mapping[str, int]  # SENSOR_COUNTERS
+    stream: Mapping[str, int]  # a camera's stream accounting (empty for others)
+
+    @classmethod
+    def of(cls, driver: Any) -> SensorStatus:
+        counters = driver.counters
+        stream = getattr(driver, "stream_counts", dict)()
+        return cls(
+            name=driver.name,
+            health=str(driver.health),
+            rate=float(driver.rate),
+            last_error=str(counters.last_error or ""),
+            counters=_frozen({k: getattr(counters, k) for k in SENSOR_COUNTERS}),
+            stream=_frozen(stream),
+        )
+
+
+@dataclass(frozen=True)
+class SignalStatus:
+    name: str
+    values: int
+    missing: int
+    delay: float
+
+
+@dataclass(frozen=True)
+class ModelStatus:
+    version: int
+    dofs: tuple[str, ...]
+    quality: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class CellStatus:
+    cell: str
+    state: str
+    link: LinkStatus
+    model: ModelStatus | None
+    model_problem: str | None  # why a stored model is not used
+    sensors: tuple[SensorStatus, ...]
+    signals: tuple[SignalStatus, ...]
+    transitions: Mapping[tuple[str, str, str], int]  # (source, trigger, target) → count
+    jobs: Mapping[tuple[str, str], int]  # (job, "ok" | "failed") → count
+    reloads: Mapping[str, int]  # "applied" | "refused" → count
+    last_job: Mapping[str, Any] | None  # the last finished job's JobResult
+
+    def as_json(self) -> dict[str, Any]:
+        """The operator socket's ``status`` answer."""
+        model = self.model
+        link = self.link
+        return {
+            "cell": self.cell,
+            "state": self.state,
+            "link": link.kind,
+            "link_up": link.up,
+            "link_restarts": link.restarts,
+            "link_down_reason": link.down_reason,
+            "link_foreign": link.foreign,
+            "model": {"version": model.version, "quality": dict(model.quality)} if model else None,
+            "model_problem": self.model_problem,
+            "sensors": {s.name: s.health for s in self.sensors},
+            "last_job": dict(self.last_job) if self.last_job is not None else None,
+        }
+
+
+def snapshot(daemon_parts: Any) -> CellStatus:
+    """Build a ``CellStatus`` from the daemon's parts (only the daemon calls this)."""
+    d = daemon_parts
+    runner, hub, model = d.runner, d.hub, d.runner.model
+    return CellStatus(
+        cell=d.config.cell.name,
+        state=runner.states.state,
+        link=d.link.status(),
+        model=ModelStatus(model.version, tuple(model.dofs), _frozen(model.quality))
+        if model is not None
+        else None,
+        model_problem=runner.model_problem,
+        sensors=tuple(SensorStatus.of(driver) for driver in d.drivers),
+        signals=tuple(
+            SignalStatus(
+                name,
+                hub.rings[name].counters.values,
+                hub.rings[name].counters.missing,
+                float(hub.delays[name]),
+            )
+            for name in hub.names
+        ),
+        transitions=_frozen(runner.transitions),
+        jobs=_frozen(runner.job_counts),
+        reloads=_frozen(d.reloads),
+        last_job=runner.results[-1] if runner.results else None,
+    )
