@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import re
 import socket
 import threading
@@ -295,10 +296,27 @@ def test_replies_carry_stop_only_once_a_job_has_ended():
 # -- the link test ----------------------------------------------------------------------------
 
 
+def _opened(port: str) -> int:
+    """How often this process (where link-test runs) has the serial port open."""
+    count = 0
+    for fd in Path("/proc/self/fd").iterdir():
+        with contextlib.suppress(OSError):  # an fd closed while we look
+            count += os.readlink(fd) == port
+    return count
+
+
 def _once_bound(path: Path, then, ended: threading.Event) -> None:
-    """``then()`` once the cell's RSI port is taken (the link listens), unless the test
-    ``ended`` first."""
-    rsi = yaml.safe_load(path.read_text())["robot"]["rsi"]
+    """``then()`` once the link listens — the cell's RSI port is taken, or its serial port
+    open — unless the test ``ended`` first."""
+    robot = yaml.safe_load(path.read_text())["robot"]
+    if robot.get("link") == "3964r":
+        while not ended.wait(0.02):
+            # the stand-in holds its pty's port end open itself: the link is the second
+            if _opened(robot["serial"]["port"]) > 1:
+                then()
+                return
+        return
+    rsi = robot["rsi"]
     kind = socket.SOCK_STREAM if rsi.get("transport") == "tcp" else socket.SOCK_DGRAM
     while not ended.wait(0.02):
         with socket.socket(socket.AF_INET, kind) as probe:
