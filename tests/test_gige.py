@@ -93,16 +93,12 @@ def test_assembly_in_any_order_with_repeats_and_a_resend_for_what_is_missing(rng
     assert [type(e) for e in assembler.poll(1.5)] == [gvsp.Incomplete]
 
 
-async def _stream(simulator: GigECameraSimulator, seconds: float, **kw):
+async def _stream(simulator: GigECameraSimulator, enough: int, **kw):
+    """The driver against the simulator until ``enough`` frames came (not for a fixed
+    time: connecting, the XML and GenApi's first load take long on a busy machine)."""
     await simulator.start()
     camera = GigECamera("cam", "127.0.0.1", port=simulator.address[1], rate=simulator.rate, **kw)
-    frames = []
-    camera.subscribe(frames.append)
-    task = asyncio.create_task(camera.run())
-    await asyncio.sleep(seconds)
-    task.cancel()
-    with contextlib.suppress(asyncio.CancelledError):
-        await task
+    frames = await stream_until(camera, lambda frames: len(frames) >= enough)
     owner = simulator.owner
     await simulator.close()
     return camera, frames, owner
@@ -117,7 +113,7 @@ def test_driver_gets_every_frame_complete_despite_loss_and_reordering(loss):
         rate=40,
         faults=Faults(loss=loss, reorder=0.05, seed=3),
     )
-    camera, frames, owner = asyncio.run(_stream(sim, 1.5, packet_size=576))
+    camera, frames, owner = asyncio.run(_stream(sim, 40, packet_size=576))
     assert camera.model == "vsd simulated camera" and owner is None  # control released
     # every frame from the first to the last received one arrived (by block id, not by
     # the clock: the ones still on their way at the end are not missing)
@@ -140,7 +136,7 @@ def test_without_resend_a_lossy_frame_is_reported_incomplete_never_delivered_tor
         faults=Faults(loss=0.05, seed=5),
     )
     sim.registers[gvcp.GVCP_CAPABILITY] = 0  # this camera cannot resend
-    camera, frames, _ = asyncio.run(_stream(sim, 1.5, packet_size=576, frame_timeout=0.1))
+    camera, frames, _ = asyncio.run(_stream(sim, 40, packet_size=576, frame_timeout=0.1))
     assert camera.incomplete > 0 and camera.resend_requests == 0
     assert all(np.all(f.value == f.value[0, 0]) for f in frames)
 
