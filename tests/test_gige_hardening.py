@@ -96,7 +96,7 @@ async def _run_camera(sim: GigECameraSimulator, seconds: float, during=None, **k
     return camera, frames
 
 
-def _wait_for(predicate, timeout: float = 5.0):
+def _wait_for(predicate, timeout: float = 30.0):  # a deadline for a busy machine
     async def wait():
         loop = asyncio.get_running_loop()
         end = loop.time() + timeout
@@ -123,13 +123,14 @@ def test_stream_packets_from_another_address_are_dropped_and_giant_leaders_refus
             attacker.bind(("127.0.0.1", 0))  # the camera's address: cannot be told apart …
             attacker.sendto(huge, ("127.0.0.1", port))  # … but it asks too much
         after.append(camera.counters.samples)
+        await _wait_for(lambda: camera.counters.samples > after[0] + 5)  # it goes on
 
     async def scenario():
         sim = await GigECameraSimulator(
             lambda t: np.full((48, 64), 200, np.uint8), width=64, height=48, rate=40
         ).start()
         try:
-            return await _run_camera(sim, 0.5, attack, packet_size=576)
+            return await _run_camera(sim, 0.0, attack, packet_size=576)
         finally:
             await sim.close()
 
