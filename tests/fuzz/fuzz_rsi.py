@@ -13,6 +13,7 @@ import atheris
 
 from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
 from drivers.kuka_rsi.framing import END, START, FramingError, TelegramFramer
+from drivers.kuka_rsi.safety import BURST
 from drivers.kuka_rsi.telegram import (
     MAX_IPOC,
     TelegramError,
@@ -79,18 +80,13 @@ def endpoint(data: bytes) -> None:
     """Sequences of telegrams (valid and not, from the robot's and from other ports), targets
     (any floats, NaN and infinity included), speeds, stops and time: no exception but
     ``ValueError`` from ``set_target`` (a non-finite target is the caller's fault), and every
-    reply's correction stays inside the rate limit and its total inside the envelope. A
-    limit that is not a finite positive number is refused, or that DOF holds still. Once
+    reply's correction stays inside the rate limit and its total inside the envelope; in
+    relative mode the increments sent within any one cycle of time add up to at most
+    ``BURST + 1`` cycles' worth of the rate, however many telegrams came. A limit that is
+    not a finite positive number is refused, or that DOF holds still. Once
     the robot holds the session, each of its telegrams is answered, whatever another port
     on its IP sends meanwhile."""
-    fdp = atheris.FuzzedDataProvider(data[:8])
-    relative = fdp.ConsumeBool()
-    envelope = [fdp.ConsumeIntInRange(1, 200) / 10 for _ in range(6)]
-    rate = [fdp.ConsumeIntInRange(1, 100) / 1000 for _ in range(6)]
-    if fdp.ConsumeIntInRange(0, 3) == 0:  # a limit that is not a finite number: hold still
-        broken = fdp.ConsumeIntInRange(0, 11)
-        limits = envelope if broken < 6 else rate
-        limits[broken % 6] = (math.nan, math.inf, -math.inf, -1.0)[fdp.ConsumeIntInRange(0, 3)]
+    relative, envelope, rate = _limits(data[:HEADER])
     try:
         config = EndpointConfig(
             mode="relative" if relative else "absolute",
@@ -101,7 +97,8 @@ def endpoint(data: bytes) -> None:
     except ValueError:
         return  # refusing such limits is right too
     now, ipoc = 0.0, 1000
-    for op, payload in records(data[8:]):
+    sent: list = []  # (when, increments) of the replies within the last cycle (relative)
+    for op, payload in records(data[HEADER:]):
         kind = op % 6
         if kind == 0:  # a telegram from the robot (port 1) or another sender (port 2)
             ipoc += 4 if payload[:1] != b"\xff" else 400
@@ -117,7 +114,9 @@ def endpoint(data: bytes) -> None:
             else:
                 reply = link.on_telegram(telegram, now)
             if reply.data is not None:
-                _check_reply(reply.data, link, relative, envelope, rate)
+                values = _check_reply(reply.data, link, relative, envelope, rate)
+                if relative:
+                    _check_window(sent, now, values, config.cycle, rate)
         elif kind == 1:  # time passes
             now += (payload[0] if payload else 1) * 0.001
             link.poll(now)
@@ -136,7 +135,25 @@ def endpoint(data: bytes) -> None:
             ipoc = int.from_bytes(payload[:8].ljust(8, b"\0"), "little") % MAX_IPOC
 
 
-def _check_reply(data: bytes, link, relative: bool, envelope, rate) -> None:
+HEADER = 16  # bytes of an endpoint input that choose the mode and the limits
+
+
+def _limits(header: bytes) -> tuple[bool, list, list]:
+    """(relative?, envelope, rate) from the input's first bytes, plainly: byte 0 the mode
+    and whether a limit is broken, bytes 1-12 the limits, 13-14 which one and how. (Eight
+    bytes read by FuzzedDataProvider ran out before its last choice, which then always
+    broke a limit: every input was refused at the configuration, no telegram was ever
+    sent, and the target checked nothing.)"""
+    header = header.ljust(HEADER, b"\0")
+    envelope = [(b % 200 + 1) / 10 for b in header[1:7]]
+    rate = [(b % 100 + 1) / 1000 for b in header[7:13]]
+    if header[0] & 0x06 == 0x06:  # one input in four: a limit that is not a finite number
+        limits = envelope if header[13] % 12 < 6 else rate
+        limits[header[13] % 6] = (math.nan, math.inf, -math.inf, -1.0)[header[14] % 4]
+    return bool(header[0] & 1), envelope, rate
+
+
+def _check_reply(data: bytes, link, relative: bool, envelope, rate) -> list[float]:
     match = _CORRECTION.search(data)
     assert match, data
     values = [float(v) for _, v in _VALUE.findall(match.group(2))]
@@ -151,6 +168,17 @@ def _check_reply(data: bytes, link, relative: bool, envelope, rate) -> None:
         else:
             assert abs(value) <= envelope[i] + EPSILON, (i, value, envelope[i])
         assert abs(totals[i]) <= envelope[i] + EPSILON, (i, totals[i], envelope[i])
+    return values
+
+
+def _check_window(sent: list, now: float, values: list, cycle: float, rate) -> None:
+    """The rate limit per cycle of time: what the replies of the last cycle moved."""
+    sent.append((now, values))
+    sent[:] = [(t, v) for t, v in sent if t > now - cycle]
+    for i in range(6):
+        moved = sum(abs(v[i]) for _, v in sent)
+        if _usable(rate[i]):
+            assert moved <= rate[i] * (BURST + 1) + EPSILON * len(sent), (i, moved, rate[i])
 
 
 def _usable(limit: float) -> bool:

@@ -92,14 +92,18 @@ def stored() -> dict[str, dict[str, bytes]]:
             "junk-and-telegrams": b"\0\0\n\n" + _telegram(1) + b"xx" + _telegram(2) + b"<Rob",
         },
         "rsi_endpoint": {
-            "issue17-second-sender": b"\x01" * 8
+            "issue17-second-sender": b"\x01"
+            + bytes(range(40, 52))
+            + b"\0\0\0"
             + record(0, b"ok")
             + record(0x80, b"!" + ENCODING_X)
             + record(0x80, b"!" + SUPERSCRIPT)
             + record(0x80, b"\x01\x01")  # a job request from the other port
             + record(2, struct.pack("<6d", 50, 0, 0, 0, 0, 0))
             + b"".join(record(0, b"ok") + record(1, b"\x04") for _ in range(20)),
-            "issue17-nan-target": b"\x00" * 8
+            "issue17-nan-target": b"\x00"
+            + bytes(range(40, 52))
+            + b"\0\0\0"
             + record(0, b"ok")
             + record(2, struct.pack("<6d", float("nan"), float("inf"), 1, 1, 1, 1))
             + b"".join(record(0, b"ok") + record(1, b"\x04") for _ in range(10)),
