@@ -101,6 +101,14 @@ def stored() -> dict[str, dict[str, bytes]]:
             + record(0x80, b"\x01\x01")  # a job request from the other port
             + record(2, struct.pack("<6d", 50, 0, 0, 0, 0, 0))
             + b"".join(record(0, b"ok") + record(1, b"\x04") for _ in range(20)),
+            # 30 telegrams at one instant, a far target: each was given the whole rate
+            "found-rate-per-telegram": b"\x01"
+            + bytes(range(40, 52))
+            + b"\0\0\0"
+            + record(0, b"ok")
+            + record(1, b"\x04")
+            + record(0x80, bytes([0x40] * 64))
+            + b"".join(record(0, b"ok") for _ in range(30)),
             "issue17-nan-target": b"\x00"
             + bytes(range(40, 52))
             + b"\0\0\0"
