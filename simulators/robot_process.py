@@ -77,6 +77,11 @@ class PublishingRobot(SimulatedRobot):
 
 def sync_into(robot: SimulatedRobot, area: SharedArea) -> None:
     """Overwrite ``robot``'s state with the published one (a consistent copy)."""
+    _apply(robot, _read(area))
+
+
+def _read(area: SharedArea) -> tuple:
+    """A consistent copy of the published history: times, true, commanded, count, time."""
     header = area.raw("header")
     while True:
         before = header[0]
@@ -87,7 +92,11 @@ def sync_into(robot: SimulatedRobot, area: SharedArea) -> None:
         commanded = area.raw("commanded").copy()
         count, now = int(header[1]), float(header[2])
         if header[0] == before:
-            break
+            return times, true, commanded, count, now
+
+
+def _apply(robot: SimulatedRobot, published: tuple) -> None:
+    times, true, commanded, count, now = published
     size = len(times)
     robot._times[:] = times
     robot._true_hist[:] = true.reshape(size, 6)
@@ -104,6 +113,7 @@ class RobotProcess:
 
     def __init__(self, settings, link_config, robot: SimulatedRobot):
         self.area = SharedArea(layout(robot))
+        self._final: tuple | None = None  # the published state when stopped
         self.config = link_config
         self._lock = threading.Lock()
         args = {
@@ -153,9 +163,12 @@ class RobotProcess:
         self._ask({"pause": int(cycles)})
 
     def sync_into(self, robot: SimulatedRobot) -> None:
-        sync_into(robot, self.area)
+        # once stopped, where it left the robot: a restarted stand-in continues from there
+        _apply(robot, self._final if self._final is not None else _read(self.area))
 
     def stop(self) -> None:
+        if self._final is not None:  # stopped before
+            return
         if self._child.poll() is None:
             self._child.stdin.close()
             try:
@@ -164,6 +177,7 @@ class RobotProcess:
                 self._child.kill()
                 self._child.wait(5)
         self._child.stdout.close()
+        self._final = _read(self.area)
         self.area.close()
 
 

@@ -61,3 +61,25 @@ def test_the_robot_process_follows_the_link_and_takes_commands():
             assert robot.telegrams_sent > 15 and not robot.broke_off
         finally:
             robot.stop()
+
+
+def test_a_stopped_robot_process_still_tells_where_it_left_the_robot():
+    """The simulated hardware restarts a broken-off stand-in from where the last one left
+    the robot: that one's shared memory is gone by then (it raised, and no robot came)."""
+    endpoint = EndpointConfig(cycle=0.004, mode="relative", envelope=(2.0,) * 6, rate=(0.02,) * 6)
+    settings = HardwareSettings(seed=3)
+    mirror = SimulatedRobot(robot_config(settings))
+    with RsiLink(LinkConfig(port=0, endpoint=endpoint)).start() as link:
+        robot = RobotProcess(settings, RobotLinkConfig(port=link.port), mirror)
+        try:
+            end = time.monotonic() + 30
+            while robot.telegrams_sent < 20:  # a condition, not a duration
+                assert time.monotonic() < end
+                time.sleep(0.01)
+        finally:
+            robot.stop()
+    robot.stop()  # again: nothing left to do
+    robot.sync_into(mirror)
+    assert mirror.time >= 20 * 0.004  # the stand-in's clock ran, and its last state stays
+    again = RobotProcess(settings, RobotLinkConfig(port=link.port), mirror)
+    again.stop()
