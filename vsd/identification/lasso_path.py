@@ -142,14 +142,21 @@ def lasso_path(
             # loop over (signal, +, −) would meet them: the first strictly shortest wins
             denom = 1.0 - a[:, None] * signed
             g = (mu - corr[:, None] * signed) / denom
-            g[~(candidate[:, None] & (denom > _EPS) & (g > _EPS * mu) & (g < mu))] = np.inf
+            ok = denom > _EPS  # (a where instead of a masked store: fewer passes)
+            ok &= g > _EPS * mu
+            ok &= g < mu
+            ok &= candidate[:, None]
+            g = np.where(ok, g, np.inf)
             pick = int(np.argmin(g))
             gamma, event, who = mu, "end", -1
             if g.flat[pick] < gamma:
                 gamma, event, who = float(g.flat[pick]), "join", pick // 2
             drop = -beta[A] / d
             if (drop > _EPS * mu).any():  # an active coefficient heads for zero
-                drop[~((d != 0.0) & (drop > _EPS * mu) & (drop < gamma))] = np.inf
+                ok = drop > _EPS * mu
+                ok &= drop < gamma
+                ok &= d != 0.0
+                drop = np.where(ok, drop, np.inf)
                 place = int(np.argmin(drop))
                 if drop[place] < gamma:
                     gamma, event, who = float(drop[place]), "drop", int(A[place])
@@ -174,18 +181,18 @@ def lasso_path(
                     continue
                 k = len(A)
                 grown = np.empty((k + 1, k + 1))
-                grown[:k, :k] = inverse + np.outer(u, u) / schur
+                grown[:k, :k] = inverse + u[:, None] * u / schur
                 grown[:k, k] = grown[k, :k] = -u / schur
                 grown[k, k] = 1.0 / schur
                 inverse = grown
-                A = np.append(A, who)
-                s_A = np.append(s_A, np.sign(corr[who]))
+                A = np.concatenate((A, [who]))
+                s_A = np.concatenate((s_A, [np.sign(corr[who])]))
                 candidate[who] = False
             else:
                 keep = who != A
                 p = int(np.flatnonzero(~keep)[0])
                 column = inverse[keep, p]
-                inverse = inverse[np.ix_(keep, keep)] - np.outer(column, column) / inverse[p, p]
+                inverse = inverse[np.ix_(keep, keep)] - column[:, None] * column / inverse[p, p]
                 A, s_A = A[keep], s_A[keep]
                 beta[who] = 0.0
                 candidate[who] = not excluded[who]

@@ -138,17 +138,21 @@ class _Bins:
         self.Yt = Yt = self.Yt[columns]
         self.valid = valid = self.valid[columns]
         self.sigma = self.sigma[columns]
-        self._tolerance_figures(Yt, valid)
         complete = bool(valid.all())
-        bins = int(np.clip(len(x) // 20, 8, 60)) if bins is None else int(bins)
+        bins = min(max(len(x) // 20, 8), 60) if bins is None else int(bins)
         # big bins of complete signals: a partition per bin beats one sort of everything
         by_bin_median = complete and len(x) >= _BIG_BIN * bins
         by_value = None if by_bin_median else np.argsort(Yt, axis=1)  # missing values last
+        # the sorted values, from that sort when there is one (NaN last either way)
+        ascending = np.sort(Yt, axis=1) if by_value is None else np.take_along_axis(Yt, by_value, 1)
+        self._tolerance_figures(Yt, valid, ascending)
         self.edges = edges = np.linspace(self.lo_x, self.hi_x, bins + 1)
-        index = np.clip(np.searchsorted(edges, xs, side="right") - 1, 0, bins - 1)
+        # np.clip costs more than the search itself on arrays this small
+        index = np.minimum(np.maximum(np.searchsorted(edges, xs, side="right") - 1, 0), bins - 1)
         self.total = total = np.bincount(index, minlength=bins)
         self.bounds = bounds = np.concatenate([[0], np.cumsum(total)])
-        self.centre = int(np.clip(np.searchsorted(edges, 0.0, side="right") - 1, 0, bins - 1))
+        centre = int(np.searchsorted(edges, 0.0, side="right")) - 1
+        self.centre = min(max(centre, 0), bins - 1)
         full = total > 0
         starts = bounds[:-1][full]
         first = bounds[:-1] + (total - 1) // 2
@@ -213,7 +217,7 @@ class _Bins:
             slope = np.where(sxx > 0, sxy / np.where(sxx > 0, sxx, 1.0), 0.0)
         self.change = np.abs(slope) * (self.hi_x - self.lo_x)
 
-    def _tolerance_figures(self, Yt, valid) -> None:
+    def _tolerance_figures(self, Yt, valid, ascending) -> None:
         """Quantisation step and 2 … 98 % span of the followed signals (the tolerance)."""
         self.resolution = np.zeros(len(Yt))
         complete = valid.all(axis=1)
@@ -221,13 +225,9 @@ class _Bins:
             self.resolution[complete] = _resolution_rows(Yt[complete])
         for j in np.flatnonzero(~complete | (Yt.shape[1] < 3)):
             self.resolution[j] = resolution(Yt[j, valid[j]])
-        ascending = np.sort(Yt, axis=1)  # missing values (NaN) sort last
         count = valid.sum(axis=1)
-        self.span = np.where(
-            count > 0,
-            _percentile(ascending, count, 0.98) - _percentile(ascending, count, 0.02),
-            0.0,
-        )
+        low, high = _percentile(ascending, count, np.array([[0.02], [0.98]]))
+        self.span = np.where(count > 0, high - low, 0.0)
 
 
 def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
@@ -278,7 +278,7 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
     for offset in (-1, 0, 1):
         b = centre + offset
         ok = (b >= 0) & (b < width)
-        bb = np.clip(b, 0, width - 1)
+        bb = np.minimum(np.maximum(b, 0), width - 1)
         seeds[lane, bb] |= ok & usable[lane, bb]
     seeded = seeds.sum(axis=1) >= 2
     seeds[~seeded] = False
@@ -424,12 +424,14 @@ def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
     return float(before.max() if side > 0 else before.min())
 
 
-def _percentile(ascending: np.ndarray, count: np.ndarray, q: float) -> np.ndarray:
+def _percentile(ascending: np.ndarray, count: np.ndarray, q) -> np.ndarray:
     """Per row, the q-quantile of the first ``count`` values of rows sorted ascending, as
-    numpy's default (linear) percentile computes it; one gather instead of a partition."""
+    numpy's default (linear) percentile computes it; one gather instead of a partition.
+    ``q`` a number, or a column of them (one row of results per q)."""
     virtual = count * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0
-    below = np.clip(np.floor(virtual).astype(int), 0, np.maximum(count - 1, 0))
-    above = np.minimum(below + 1, np.maximum(count - 1, 0))
+    last = np.maximum(count - 1, 0)
+    below = np.minimum(np.maximum(np.floor(virtual).astype(int), 0), last)
+    above = np.minimum(below + 1, last)
     t = virtual - np.floor(virtual)
     rows = np.arange(len(ascending))
     a, b = ascending[rows, below], ascending[rows, above]
