@@ -1,9 +1,10 @@
 """The simulated cell's hardware, in a process of its own: the physics cell, the KUKA
 stand-in (RSI over UDP or TCP, or the KRL program over 3964R on a pty), five optoNCDT
-lasers on ptys and a Gocator on loopback TCP. The daemon talks to it only through those
-wire protocols, exactly as to a real cell; the parent holds a ``SimulatedHardware``
-handle for what only a simulation can do: place a new part, kill a sensor, pause the
-robot, and tell the true remaining pose error (ground truth).
+lasers on ptys, a Gocator on loopback TCP and a GigE camera over the hole on loopback
+UDP. The daemon talks to it only through those wire protocols, exactly as to a real cell;
+the parent holds a ``SimulatedHardware`` handle for what only a simulation can do: place a
+new part, kill a sensor, pause the robot, and tell the true remaining pose error (ground
+truth).
 
 Its own process keeps the 4 ms robot loop and the sensor streams off the daemon's GIL,
 as real hardware is.
@@ -39,6 +40,9 @@ class HardwareSettings:
     noise: float = 0.5  # scales every sensor's nominal noise
     stripe_rate: float = 100.0  # Hz
     delay: float = 0.0  # s: every sensor's sample delay (its data is this old when sent)
+    # the camera: a 160×120 Mono8 image rendered per frame (~5 ms CPU each), so a modest
+    # rate keeps it affordable beside the robot loop on a shared 2-core machine
+    camera_rate: float = 15.0  # Hz
     # the RSI stand-in in a process of its own (its cycle shares no GIL with the sensors)
     robot_process: bool = True
 
@@ -60,8 +64,10 @@ class _Hardware:
     def __init__(self, settings: HardwareSettings):
         self.settings = s = settings
         robot = robot_config(s)
+        # the physics camera exposes every robot cycle (only the frames sent are rendered):
+        # a frame shows the part as it was when sent, not up to a frame period earlier
         self.cell = example_cell(
-            robot=robot, seed=s.seed, noise=s.noise, camera=False, delay=s.delay
+            robot=robot, seed=s.seed, noise=s.noise, delay=s.delay, camera_rate=1 / s.cycle
         )
         self.offset = np.zeros(6)
         self.robot_link = None
@@ -83,6 +89,20 @@ class _Hardware:
 
         self.stripe = GocatorSimulator(self._profile, rate=s.stripe_rate, **STRIPE)
         asyncio.run_coroutine_threadsafe(self.stripe.start(), self.loop).result(10)
+        from simulators.gige_camera import GigECameraSimulator
+
+        # a loop of its own: rendering a frame must not delay the Gocator's frames or the
+        # camera's own GVCP answers behind it
+        self.camera_loop = asyncio.new_event_loop()
+        self._camera_thread = threading.Thread(
+            target=self.camera_loop.run_forever, name="hw-camera", daemon=True
+        )
+        self._camera_thread.start()
+        camera = self.cell.sensor("camera")
+        self.camera = GigECameraSimulator(
+            self._image, width=camera.width, height=camera.height, rate=s.camera_rate
+        )
+        asyncio.run_coroutine_threadsafe(self.camera.start(), self.camera_loop).result(10)
 
     def _laser(self, name: str):
         sensor = self.cell.sensor(name)
@@ -107,10 +127,22 @@ class _Hardware:
             profile = self.cell.measure("stripe", [max(0, tick)])
         return profile.x[0], profile.z[0]
 
+    def _image(self, _t: float) -> np.ndarray:
+        """What the physics camera sees now: its newest exposure of the part."""
+        sensor = self.cell.sensor("camera")
+        with self.cell.lock:  # only the pose under the lock: the lasers' threads need it
+            self._sync()
+            tick = max(0, int(sensor.latest_tick(self.cell.robot.time)))
+            poses = self.cell.robot.true_tool_poses_at(sensor.physical_time([tick]))
+            part = self.cell.work_object
+        # rendering (~5 ms) outside it; only this thread uses the camera's noise generator
+        return sensor.measure(lambda _times: poses, part, [tick]).image[0]
+
     def ports(self) -> dict:
         return {
             "lasers": {name: sim.port for name, sim in self.lasers.items()},
             "stripe": (self.stripe.control_port, self.stripe.data_port),
+            "camera": tuple(self.camera.address),
         }
 
     # commands from the parent ------------------------------------------------------------
@@ -207,7 +239,7 @@ class _Hardware:
     def streams(self) -> dict:
         """Values sent so far per sensor (a stream that stopped shows here)."""
         sent = {name: sim.values_sent for name, sim in self.lasers.items()}
-        return {**sent, "stripe": self.stripe.sent}
+        return {**sent, "stripe": self.stripe.sent, "camera": self.camera.frames_sent}
 
     def place(self, offset, form: dict) -> None:
         """A new part: placed off nominal, maybe deformed; the robot approached it anew."""
@@ -234,6 +266,9 @@ class _Hardware:
 
         if name == "stripe":
             self.stripe.faults.silent_until = time.monotonic() + seconds
+            return
+        if name == "camera":
+            self.camera.faults.silent_until = time.monotonic() + seconds
             return
         sim = self.lasers[name]
         sim.faults.silent_from = time.monotonic() - sim._start
@@ -289,9 +324,14 @@ class _Hardware:
         for sim in self.lasers.values():
             sim.__exit__(None, None, None)
         asyncio.run_coroutine_threadsafe(self.stripe.close(), self.loop).result(10)
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self._loop_thread.join(5)
-        self.loop.close()
+        asyncio.run_coroutine_threadsafe(self.camera.close(), self.camera_loop).result(10)
+        for loop, thread in (
+            (self.loop, self._loop_thread),
+            (self.camera_loop, self._camera_thread),
+        ):
+            loop.call_soon_threadsafe(loop.stop)
+            thread.join(5)
+            loop.close()
 
 
 def _child(settings: HardwareSettings, conn) -> None:

@@ -58,6 +58,7 @@ class Faults:
     reorder: float = 0.0  # share of packets swapped with the next one
     stall_every: int = 0  # every n-th frame pauses the stream …
     stall: float = 0.0  # … this long
+    silent_until: float = 0.0  # time.monotonic() until which no frame is sent (cable pulled)
     seed: int = 0
 
 
@@ -371,7 +372,7 @@ class GigECameraSimulator:
                 if r[REG["TriggerMode"]]:
                     continue  # switched to triggered while it slept: no free-run frame
             self._expire(time.monotonic())
-            if not self._streaming():
+            if not self._streaming() or time.monotonic() < self.faults.silent_until:
                 continue
             self._frame()
             if r[REG["AcquisitionMode"]] == SINGLE_FRAME:

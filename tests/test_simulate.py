@@ -1,5 +1,6 @@
 """The cell daemon end to end on the simulated cell: the hardware in its own process (the
-robot over RSI UDP, RSI TCP or 3964R, five optoNCDT lasers on ptys, a Gocator on TCP),
+robot over RSI UDP, RSI TCP or 3964R, five optoNCDT lasers on ptys, a Gocator on TCP, a
+GigE camera over the part's hole on loopback UDP),
 the daemon on the cell YAML, trained, identified, and production cycles that end within a
 hundredth of a millimetre of the moved part (the true error, from the simulator).
 
@@ -54,7 +55,9 @@ def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, 
     assert nominal < training["samples"] <= training["duration_s"] / ROW_EVERY
     ident = out["identification"]
     assert ident["dofs"] == ["X", "Y", "Z"] and min(ident["cod"]) > 0.98
-    assert len(ident["signals"]) == 6 and ident["condition"] < 10
+    # the camera's hole centre is trained and controlled with like the lasers
+    assert len(ident["signals"]) == 8 and {"hole_x", "hole_y"} <= set(ident["signals"])
+    assert ident["condition"] < 10
     assert len(out["cycles"]) == 2
     for cycle in out["cycles"]:
         assert cycle["converged"] and cycle["reason"] == "converged"
@@ -147,12 +150,42 @@ def test_a_sensor_killed_mid_control_is_dropped_when_the_rest_still_sees_every_d
     assert np.abs(truth).max() < 0.01
 
 
+def test_the_camera_signals_see_x_and_y_in_the_trained_model(trained):
+    model = ModelStore(trained / "models").load()
+    names = list(model.signals)
+    J = np.asarray(model.J)  # n×m: per signal, how much it contributes to each DOF
+    X, Y = model.dofs.index("X"), model.dofs.index("Y")
+    # the hole moves one for one with the part in X and Y (0.575 mm per pixel, thesis 3.1.3)
+    for signal, dof in (("hole_x", X), ("hole_y", Y)):
+        row = J[names.index(signal)]
+        assert abs(row[dof]) > 0.05, (signal, row)
+
+
+def test_the_camera_failing_mid_control_is_dropped_and_j_is_re_derived(trained, tmp_path):
+    async def scenario(hardware, daemon, program):
+        await _place(hardware, [0.7, -0.6, 0.4])
+        job = asyncio.create_task(program.correct())
+        await _controlling(daemon)
+        sent = (await hardware.acall("streams"))["camera"]
+        await hardware.acall("silence", "camera", 1e9)  # its cable pulled
+        result = await job
+        return result, np.array(await hardware.acall("truth"))[:3], sent
+
+    result, truth, sent = asyncio.run(run(_from(trained, tmp_path), _quiet, scenario))
+    assert sent > 0  # the camera streamed to the daemon until then
+    assert result["converged"], result
+    assert {"hole_x", "hole_y"} <= set(result["failed_signals"])
+    assert np.abs(truth).max() < 0.01
+
+
 def test_a_sensor_killed_mid_control_fails_the_job_safely_when_a_dof_goes_blind(trained, tmp_path):
     async def scenario(hardware, daemon, program):
         await _place(hardware, [0.6, -0.8, 0.5])
         job = asyncio.create_task(program.correct())
         await _controlling(daemon)
-        await hardware.acall("silence", "dy", 1e9)  # the only sensor that sees Y
+        # the only sensors that see Y: the side wall's laser and the camera over the hole
+        await hardware.acall("silence", "dy", 1e9)
+        await hardware.acall("silence", "camera", 1e9)
         result = await job
         state = daemon.states.state
         held = daemon.robot.state().total
@@ -161,7 +194,7 @@ def test_a_sensor_killed_mid_control_fails_the_job_safely_when_a_dof_goes_blind(
 
     result, state, held, later = asyncio.run(run(_from(trained, tmp_path), _quiet, scenario))
     # the other signals see Y only through noise: unobservable, or hopelessly conditioned
-    assert not result["ok"] and "dy failed" in result["reason"]
+    assert not result["ok"] and "dy, hole_x, hole_y failed" in result["reason"]
     assert "no working signal sees Y" in result["reason"] or "Y is barely seen" in result["reason"]
     assert state == FAULT  # and it stays there: dy is gone for good
     np.testing.assert_allclose(later, held)  # the robot is told nothing new: no motion

@@ -48,7 +48,9 @@ def _at(x, y, z, a=0.0, b=0.0, c=0.0) -> Pose:
     return Pose.from_xyzabc([x, y, z, a, b, c])
 
 
-def example_sensors(seed: int = 0, delay: float = 0.0, noise: float = 1.0, camera=True):
+def example_sensors(
+    seed: int = 0, delay: float = 0.0, noise: float = 1.0, camera=True, camera_rate: float = 25.0
+):
     """The sensor tree. ``noise`` scales every sensor's nominal noise (0: exact)."""
     down = dict(start_of_range=40.0, measuring_range=50.0, noise=0.002 * noise, delay=delay)
     sensors = [
@@ -73,7 +75,7 @@ def example_sensors(seed: int = 0, delay: float = 0.0, noise: float = 1.0, camer
             Camera(
                 "camera",
                 _at(0, 40, 50, *DOWN[3:]),
-                rate=25.0,
+                rate=camera_rate,
                 width=160,
                 height=120,
                 focal=CAMERA_FOCAL,
@@ -103,11 +105,12 @@ def example_cell(
     noise: float = 1.0,
     camera: bool = True,
     clock=None,
+    camera_rate: float = 25.0,
 ) -> Cell:
     config = robot or RobotConfig(home=HOME, seed=seed)
     return Cell(
         SimulatedRobot(config),
         example_work_object(),
-        example_sensors(seed, delay, noise, camera),
+        example_sensors(seed, delay, noise, camera, camera_rate),
         clock,
     )

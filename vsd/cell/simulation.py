@@ -78,6 +78,9 @@ def cell_config(
         data["sensors"][name]["url"] = path
     control, data_port = ports["stripe"]
     data["sensors"]["stripe"].update(control_port=control, data_port=data_port)
+    if "camera" in data["sensors"] and "camera" in ports:
+        host, port = ports["camera"]
+        data["sensors"]["camera"].update(host=host, port=port)
     if link == "3964r":
         data["robot"] = {"link": "3964r", "serial": {"port": serial, **FAST_3964R}}
     else:

@@ -111,7 +111,7 @@ def run_simulate(args) -> int:
     }[args.link]
     say(
         f"vsd simulate — the built-in cell: KUKA over {link}, five optoNCDT lasers, a "
-        "Gocator; joint play 0.05 mm, repeatability 0.15 mm"
+        "Gocator, a GigE camera; joint play 0.05 mm, repeatability 0.15 mm"
     )
     link = "rsi-udp" if args.link == "rsi" else args.link
     simulation = Simulation(cycles=args.cycles, seed=args.seed, link=link, storage=args.storage)

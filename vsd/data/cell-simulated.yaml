@@ -1,7 +1,7 @@
 # yaml-language-server: $schema=cell.schema.json
 # The built-in simulated cell (simulators/physics/example.py), run by `vsd simulate`: five
-# optoNCDT lasers on ptys, the Gocator stripe sensor on loopback TCP, a KUKA over RSI UDP
-# on loopback. `vsd simulate` starts the simulated hardware, fills in the pty paths and
+# optoNCDT lasers on ptys, the Gocator stripe sensor on loopback TCP, a GigE camera over
+# the part's hole on loopback UDP, a KUKA over RSI UDP on loopback. `vsd simulate` starts the simulated hardware, fills in the pty paths and
 # ports it got (the `simulated` placeholders below) and runs the daemon on the result, so
 # this file is also a working example of a cell's configuration.
 cell:
@@ -26,6 +26,8 @@ sensors:
   dx: {kind: optoncdt, url: simulated, start_of_range: 40, rate: 750}
   dy: {kind: optoncdt, url: simulated, start_of_range: 40, rate: 750}
   stripe: {kind: gocator, host: 127.0.0.1, rate: 100}
+  # 160×120 Mono8 at 15 Hz: a small ROI the simulated hardware can render in real time
+  camera: {kind: gige, host: 127.0.0.1, port: 3956, rate: 15, pixel_format: Mono8, width: 160, height: 120}
 
 signals:
   dz1: {sensor: dz1, evaluation: distance}
@@ -34,6 +36,9 @@ signals:
   dx: {sensor: dx, evaluation: distance}
   dy: {sensor: dy, evaluation: distance}
   edge_x: {sensor: stripe, evaluation: edge_position}
+  # the hole's centre in mm on the sheet (115 mm / 200 px focal length: 0.575 mm per pixel)
+  hole_x: {sensor: camera, evaluation: hole_x, scale: 0.575, delay: 0.02}
+  hole_y: {sensor: camera, evaluation: hole_y, scale: 0.575, delay: 0.02}
 
 dofs:
   train: [X, Y, Z]
