@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import random
 import socket
 import struct
@@ -115,6 +116,7 @@ class GigECameraSimulator:
         self.owner: tuple | None = None
         self.last_contact = 0.0
         self.frames_sent = self.packets_resent = self.triggers = 0
+        self.sending_since: float | None = None  # monotonic time of the first frame sent
         self.broadcast = False  # whether the broadcast DISCOVERY socket could be bound
         self._history: OrderedDict[int, list[bytes]] = OrderedDict()
         self._stream = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -395,6 +397,15 @@ class GigECameraSimulator:
             self._history.popitem(last=False)
         self._send(packets)
         self.frames_sent += 1
+        if self.sending_since is None:
+            self.sending_since = time.monotonic()
+
+    def rate_kept(self) -> float:
+        """Frames per second sent since the first one (what a busy machine let it keep;
+        NaN before two frames)."""
+        if self.sending_since is None or self.frames_sent < 2:
+            return math.nan
+        return (self.frames_sent - 1) / max(time.monotonic() - self.sending_since, 1e-9)
 
     def _destination(self):
         r = self.registers

@@ -127,7 +127,8 @@ def test_a_camera_frame_is_saved_and_its_hole_evaluated(tmp_path):
                 "dofs: {train: [X]}\n"
             )
             result = await run_sensor_test(load_config(path), None, 2.0, lambda _: None, tmp_path)
-            return result, sim.frames_sent / 2.0  # the rate the camera kept meanwhile
+            # the rate the camera kept while it sent (connecting takes part of the 2 s)
+            return result, sim.rate_kept()
         finally:
             await sim.close()
 
