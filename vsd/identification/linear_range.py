@@ -308,30 +308,35 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
     smallest = float(np.where(judged, tolerance, np.inf).min(initial=np.inf))
     floor = not smallest > 1e-12 * max(1.0, 10.0 * scale)
     row_start = lane * (width + 2) + 1  # the flat index of bin 0 of each lane
+    # per side, the flat index of the next bin to look at; what kind of bin each index is
+    front = {side: row_start + edge[side] + side for side in (-1, +1)}
+    flat_judge, flat_sparse = flat_kind == _JUDGE, flat_kind == _SPARSE
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        while growing[-1].any() or growing[+1].any():
+        grew = True
+        while grew:  # rounds until neither side of any lane grows
+            grew = False
             for side in (-1, +1):
                 g = growing[side]
                 if not g.any():
                     continue
-                at = row_start + edge[side] + side
-                met = flat_kind[at]
+                grew = True
+                at = front[side]
                 xb, yb, tol, wb = table[:, at]
                 mx, my = sx / sw, sy / sw
                 sxx_c = sxx - sw * mx * mx
-                slope = (sxy - sw * mx * my) / sxx_c
-                slope[~(sxx_c > 1e-300)] = 0.0
+                slope = np.where(sxx_c > 1e-300, (sxy - sw * mx * my) / sxx_c, 0.0)
                 predicted = my + slope * (xb - mx)
                 if floor:
                     tol = np.maximum(tol, 1e-12 * np.maximum(1.0, np.abs(predicted)))
-                on = g & (met == _JUDGE) & (np.abs(yb - predicted) <= tol)
-                moving = on | (g & (met == _SPARSE))
-                edge[side] = edge[side] + side * moving
+                on = g & flat_judge[at] & (np.abs(yb - predicted) <= tol)
+                moving = on | (g & flat_sparse[at])
+                front[side] = at + side * moving
                 wb = on * wb
                 wx = wb * xb
                 sw, sx, sy = sw + wb, sx + wx, sy + wb * yb
                 sxx, sxy = sxx + wx * xb, sxy + wx * yb
                 growing[side] = moving
+    edge = {side: front[side] - row_start - side for side in (-1, +1)}
     # why each side stopped: the bin beyond its edge ended it
     reason = {}
     for side in (-1, +1):
