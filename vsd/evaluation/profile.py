@@ -39,7 +39,8 @@ def step_edge(x, z, min_step: float = 1.0, plateau: float = 5.0, window: int = 1
 
 
 def _find_step(xs, zs, min_step, plateau, window):
-    """(StepEdge, index of the corner spot) on sorted valid points, or None."""
+    """(StepEdge, index of the corner spot, mask of the points within ``plateau`` of it)
+    on sorted valid points, or None."""
     if len(xs) < 4:
         return None
     low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
@@ -54,8 +55,9 @@ def _find_step(xs, zs, min_step, plateau, window):
         i = int(changes[0])
     else:  # the change with the clearest contrast of the medians either side (the first)
         first = np.maximum(changes - window + 1, 0)
-        before = _window_medians(zs, first, changes + 1 - first, window)
-        after = _window_medians(zs, changes + 1, np.minimum(window, len(zs) - changes - 1), window)
+        starts = np.concatenate((first, changes + 1))  # the windows before, then after
+        counts = np.concatenate((changes + 1 - first, np.minimum(window, len(zs) - changes - 1)))
+        before, after = np.split(_window_medians(zs, starts, counts, window), 2)
         i = int(changes[int(np.argmax(np.abs(before - after)))])
     corner = i if near[i] else i + 1
     close = np.abs(xs - xs[corner]) <= plateau
@@ -65,7 +67,7 @@ def _find_step(xs, zs, min_step, plateau, window):
     near_z, far_z = _median(near_close), _median(far_close)
     if far_z - near_z < min_step:
         return None
-    return StepEdge(float(xs[corner]), near_z, far_z), corner
+    return StepEdge(float(xs[corner]), near_z, far_z), corner, close
 
 
 def _window_medians(zs: np.ndarray, first: np.ndarray, count: np.ndarray, width: int):
@@ -140,10 +142,9 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     found = _find_step(xs, zs, min_step, plateau, 10)
     if found is None:
         return Evaluation.missing(f"no step of at least {min_step} mm in the profile")
-    edge, i = found
+    edge, i, zone = found  # zone: the points within ``plateau`` of the corner
     low, high = edge.near_z, edge.far_z
     margin = 0.2 * (high - low)
-    zone = np.abs(xs - xs[i]) <= plateau
     wall = zone & (zs > low + margin) & (zs < high - margin)
     if np.count_nonzero(wall) >= 2:
         return Evaluation(_median(xs[wall]))
@@ -173,12 +174,12 @@ def base_line_angle(x, z, min_points: int = 20) -> Evaluation:
     xs, zs = _valid(x, z)
     if len(xs) < min_points:
         return Evaluation.missing(f"{len(xs)} valid points, fewer than {min_points}")
-    if np.ptp(xs) <= 0:
+    if not xs[-1] > xs[0]:  # sorted by _valid: the span is last − first
         return Evaluation.missing("all points at one x")
     fit = robust_line(xs - xs.mean(), zs)
     if fit is None:
         return Evaluation.missing("less than half of the points lie on one line")
-    return Evaluation(float(np.degrees(np.arctan(fit[1]))))
+    return Evaluation(math.degrees(math.atan(fit[1])))
 
 
 TUKEY = 4.685
