@@ -152,14 +152,14 @@ def test_only_the_controller_may_write_and_a_lost_heartbeat_frees_the_camera():
             await second.request(gvcp.WRITEREG, gvcp.writereg([(gvcp.CCP, 2)]))
         await asyncio.sleep(0.4)  # the first stops its heartbeat
         await second.request(gvcp.WRITEREG, gvcp.writereg([(gvcp.CCP, 2)]))
-        owner = sim.owner
+        owner, taker = sim.owner, second.transport.get_extra_info("sockname")
         for protocol in (first, second):
             protocol.transport.close()
         await sim.close()
-        return owner, second.transport
+        return owner, taker
 
-    owner, _ = asyncio.run(run())
-    assert owner is not None
+    owner, taker = asyncio.run(run())
+    assert tuple(owner) == tuple(taker)  # the second client has control now
 
 
 def test_genicam_features_of_the_simulator():
