@@ -28,7 +28,7 @@ from tests.rsipi_peer import needs_rsipi, start_emulator, stop_emulator
 from vsd.cli.main import main
 from vsd.commissioning import rsi_files
 from vsd.commissioning.export import program_name
-from vsd.commissioning.link_test import figures_line, rsi_verdict
+from vsd.commissioning.link_test import RobotWatch, figures_line, rsi_verdict
 from vsd.config import load_config
 from vsd.daemon import rsi_robot
 
@@ -513,6 +513,16 @@ def test_rsipi_configured_by_our_exported_file_passes_the_link_test(tmp_path, ca
     assert not others, result["problems"]
 
 
+def _link_test_once_the_robot_sends(cell: Path, capsys, deadline: float) -> tuple[int, dict]:
+    """vsd link-test, again while no telegram came: a broken-off stand-in is restarted by
+    the bench (a process of its own, which takes its time on a busy machine)."""
+    while True:
+        code = main(["link-test", str(cell), "--duration", "3", "--json"])
+        result = json.loads(capsys.readouterr().out)
+        if result["telegrams"] or time.monotonic() > deadline:
+            return code, result
+
+
 def test_the_simulated_hardware_is_a_bench_for_the_commissioning_commands(tmp_path, capsys):
     """`vsd simulate --hardware-only`: the commands run against it as against a cell, and
     the robot program comes back after each link test ends (RSI broke off: restarted)."""
@@ -539,9 +549,21 @@ def test_the_simulated_hardware_is_a_bench_for_the_commissioning_commands(tmp_pa
                 seen.append(lines.get(timeout=1.0))
         cell = tmp_path / "cell.yaml"
         for _ in range(2):  # the second time the stand-in has broken off and come back
-            code = main(["link-test", str(cell), "--duration", "3", "--json"])
-            result = json.loads(capsys.readouterr().out)
-            assert code == 0 and result["ready"], result
+            with FloorBeside("udp", 0.004) as meter:
+                code, result = _link_test_once_the_robot_sends(cell, capsys, deadline + 60)
+            assert result["ready"] == (code == 0) and result["telegrams"] > 0, result
+            assert result["bad_telegrams"] == 0 and result["ipoc_step"] == 4, result
+            assert result["cycle_s"] == pytest.approx(0.004, rel=0.1), result
+            # the stand-in shares the busy machine with the bench: late replies and breaks
+            # only where a minimal echo beside it (its own stand-in) also had its cycles
+            # disturbed meanwhile; on a quiet moment the bench's link is ready
+            floor = meter.floor
+            own = (" replies late ", "never arrived (IPOC gaps)", "the link broke")
+            assert [p for p in result["problems"] if not any(o in p for o in own)] == [], result
+            assert result["ready"] or floor.late_replies + floor.own_missed_cycles > 0, (
+                result,
+                floor,
+            )
         code = main(["sensor-test", str(cell), "dz1", "--duration", "1.5", "--json"])
         assert code == 0, capsys.readouterr().out
         assert (tmp_path / "robot-files" / "vsd_simulated.xml").exists()
@@ -550,3 +572,54 @@ def test_the_simulated_hardware_is_a_bench_for_the_commissioning_commands(tmp_pa
         bench.wait(timeout=30)
         reader.join(10)
     assert bench.returncode == 0, "".join(seen) + "".join(lines.queue)
+
+
+def _watched(snapshots) -> RobotWatch:
+    """A RobotWatch fed recorded link snapshots: (IPOC, telegrams, replies, Delay, lost)."""
+    watch = RobotWatch()
+    for ipoc, telegrams, replies, delay, lost in snapshots:
+        watch.see(ipoc, telegrams, replies, delay, lost)
+    return watch
+
+
+def test_the_robots_delay_counts_from_the_first_telegram_after_the_first_reply():
+    # the robot sent into the void before the link listened (Delay 40), and its first
+    # telegram's reply is the link's start: from telegram 2 on each Delay step is late
+    watch = _watched([(0, 0, 0, 0, 0), (1000, 1, 1, 40, 0), (1004, 2, 2, 41, 0)])
+    assert watch.late == 0
+    watch.see(1404, 102, 102, 41, 0)
+    assert watch.late == 0
+    watch.see(1804, 202, 202, 44, 0)  # three late replies while the link served
+    assert watch.late == 3
+    # a new RSI session (Delay from zero again) counts what it counted with the link serving
+    watch.see(9000, 260, 260, 2, 1)
+    assert watch.late == 5
+
+
+def test_a_session_begun_before_the_link_listened_may_break_off_on_its_own_count():
+    # the robot had sent into the void (Delay 90 of its Timeout 100): it broke off 12
+    # telegrams in, before our replies could reset its count; a new session came
+    watch = _watched([(1000, 1, 1, 90, 0), (1008, 3, 3, 92, 0), (1044, 12, 12, 99, 1)])
+    watch.see(7000, 40, 40, 0, 1)
+    assert watch.inherited_losses == 1 and watch.late == 7
+    watch.see(7400, 140, 140, 0, 2)  # the next loss is the link's own
+    assert watch.inherited_losses == 1
+    # a robot that started with the link listening has nothing to inherit
+    assert (
+        _watched([(1000, 1, 1, 0, 0), (1008, 3, 3, 0, 0), (1044, 12, 12, 0, 1)]).inherited_losses
+        == 0
+    )
+    # nor one whose loss came after its Timeout's worth of our replies
+    late_loss = _watched([(1000, 1, 1, 90, 0), (1400, 101, 101, 90, 0), (1440, 111, 111, 90, 1)])
+    assert late_loss.inherited_losses == 0
+
+
+def test_the_ipoc_step_is_the_median_step_not_the_mean_across_a_robot_stall():
+    # 4 ms steps, with one stall of the robot that skipped 250 cycles (IPOC +1000 ms)
+    snapshots = [(0, 0, 0, 0, 0), (1000, 1, 1, 0, 0)]
+    ipoc, telegrams = 1000, 1
+    for stall in (0, 0, 1000, 0, 0):
+        ipoc, telegrams = ipoc + 25 * 4 + stall, telegrams + 25
+        snapshots.append((ipoc, telegrams, telegrams, 0, 0))
+    assert _watched(snapshots).ipoc_step == 4
+    assert _watched(snapshots[:2]).ipoc_step is None  # one telegram: no step yet

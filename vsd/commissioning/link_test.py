@@ -32,6 +32,54 @@ def _percentiles(values: np.ndarray) -> dict:
     return {"p50": float(p50), "p99": float(p99), "p999": float(p999), "max": float(values.max())}
 
 
+class RobotWatch:
+    """What the robot's telegrams tell over the test, from the link's snapshots (sans-IO:
+    fed recorded ones in the tests). ``late``: the robot's Delay steps while this link
+    served it — from the first telegram after the first answered one (what the robot
+    counted before, sending into the void or waiting for our first reply, is the link's
+    start); a new RSI session (its Delay from zero again) adds what it counted.
+    ``ipoc_step``: the median IPOC step per telegram between snapshots (a mean would carry
+    the robot's own stalls). ``inherited_losses``: sessions that broke off within the
+    robot's Timeout of the test's first telegram, having counted Delay before our first
+    reply (sending into the void): their faulty run began before this link listened."""
+
+    def __init__(self, timeout_cycles: int = 100) -> None:
+        self.timeout_cycles = timeout_cycles
+        self.late = 0
+        self.inherited_losses = 0
+        self._void: bool | None = None  # the robot had counted Delay before we answered
+        self._delay: int | None = None  # the Delay last seen, once the base is set
+        self._last: tuple[int, int, int] | None = None  # IPOC, telegrams, links lost
+        self._steps: list[float] = []
+
+    def see(self, ipoc: int, telegrams: int, replies: int, delay: int, lost: int) -> None:
+        if not ipoc or replies == 0:
+            return
+        ipoc, telegrams, delay, lost = int(ipoc), int(telegrams), int(delay), int(lost)
+        if self._void is None:
+            self._void = delay > 0
+        if self._delay is None:
+            if telegrams >= 2:  # the newest came after the first answered one
+                self._delay = delay
+        elif delay < self._delay:  # a new session: its Delay counts from its RSI_ON
+            self.late += delay
+            self._delay = delay
+        else:
+            self.late += delay - self._delay
+            self._delay = delay
+        last, self._last = self._last, (ipoc, telegrams, lost)
+        before = last[2] if last is not None else 0
+        if lost > before and self._void and telegrams <= self.timeout_cycles + 1:
+            self.inherited_losses += lost - before
+            self._void = False  # the next session is this link's own
+        if last is not None and telegrams > last[1] and ipoc > last[0] and lost == last[2]:
+            self._steps.append((ipoc - last[0]) / (telegrams - last[1]))
+
+    @property
+    def ipoc_step(self) -> int | None:
+        return round(float(np.median(self._steps))) if self._steps else None
+
+
 def rsi_figures(state, latencies, arrivals, cycle: float, start: dict, duration: float) -> dict:
     """The link-test report from the link's state and rings (pure: tested on its own)."""
     counters = state.counters
@@ -39,11 +87,9 @@ def rsi_figures(state, latencies, arrivals, cycle: float, start: dict, duration:
     measured = float(np.median(intervals)) if len(intervals) else None
     jitter = float(np.percentile(np.abs(intervals - measured), 99)) if measured else None
     telegrams = counters["telegrams"] - start["telegrams"]
-    # the IPOC step from the first telegram seen (ipoc_base: its IPOC and telegram count)
-    base_ipoc, base_count = start.get("ipoc_base") or (state.ipoc, counters["telegrams"])
-    steps, counted = state.ipoc - base_ipoc, counters["telegrams"] - base_count
+    watch: RobotWatch = start["watch"]
     slow = int(np.count_nonzero(latencies >= cycle))
-    robot_late = max(0, counters["robot_delay"] - start["robot_delay"])
+    robot_late = watch.late
     return {
         "link": state.link,
         "duration_s": duration,
@@ -55,14 +101,16 @@ def rsi_figures(state, latencies, arrivals, cycle: float, start: dict, duration:
         "replies_slower_than_cycle": slow,
         "missed_cycles": counters["missed_cycles"] - start["missed_cycles"],
         "ipoc_jumps": counters["ipoc_jumps"] - start["ipoc_jumps"],
-        "links_lost": counters["links_lost"] - start["links_lost"],
+        "links_lost": counters["links_lost"] - start["links_lost"] - watch.inherited_losses,
+        # a session the robot began before the link listened, broken off on its own count
+        "links_lost_before_served": watch.inherited_losses,
         "refused_connections": counters["refused_connections"],
         "foreign_datagrams": counters["foreign_datagrams"],
         "configured_cycle_s": cycle,
         "cycle_s": measured,
         "cycle_jitter_p99_s": jitter,
         "reply_latency_s": _percentiles(latencies),
-        "ipoc_step": round(steps / counted) if counted > 0 and steps > 0 else None,
+        "ipoc_step": watch.ipoc_step,
         "pose": [round(v, 4) for v in state.rist],
         "realtime": state.realtime,
     }
@@ -164,15 +212,15 @@ async def run_rsi(config: CellConfig, duration: float, show) -> dict:
         link.set_status(0, 1)  # no target is ever set: every reply is a zero correction
         first = link.state()
         start = {key: first.counters[key] for key in first.counters}
-        start["ipoc_base"] = None
+        start["watch"] = watch = RobotWatch(rsi.timeout_cycles)
         began = time.monotonic()
         next_line = began + 1.0
         while (now := time.monotonic()) < began + duration:
-            await asyncio.sleep(min(0.1, began + duration - now))
-            if start["ipoc_base"] is None and (state := link.state()).ipoc:
-                start["ipoc_base"] = (state.ipoc, state.counters["telegrams"])
-                # the robot's Delay counts since its RSI_ON, misses before we listened too
-                start["robot_delay"] = state.counters["robot_delay"]
+            # often until the Delay base is set (it should be the robot's second telegram)
+            wait = 0.1 if watch.ipoc_step is not None else rsi.cycle / 2
+            await asyncio.sleep(min(wait, max(0.0, began + duration - now)))
+            c = (state := link.state()).counters
+            watch.see(state.ipoc, c["telegrams"], c["replies"], c["robot_delay"], c["links_lost"])
             if time.monotonic() >= next_line:
                 next_line += 1.0
                 show(_live_line(_figures(link, rsi, start, time.monotonic() - began)))
