@@ -506,8 +506,9 @@ def test_rsipi_configured_by_our_exported_file_passes_the_link_test(tmp_path, ca
     # the emulator is stopped just before the test ends, while our link still answers (its
     # statistics then show no break-off), so the link sees it go: one loss, at the end. It
     # is not real-time either: on a loaded machine a few replies come late, and it waits
-    # for each reply before its --delay, so its period is longer than 4 ms.
-    assert result["links_lost"] <= 1
+    # for each reply before its --delay, so its period is longer than 4 ms; a stall of it
+    # longer than the link's watchdog is a loss, with the silence to show for it.
+    assert result["links_lost"] <= result["silences"] + 1, result
     expected = ("broke", "late", "the robot sends every")
     others = [p for p in result["problems"] if not any(e in p for e in expected)]
     assert not others, result["problems"]
@@ -623,3 +624,23 @@ def test_the_ipoc_step_is_the_median_step_not_the_mean_across_a_robot_stall():
         snapshots.append((ipoc, telegrams, telegrams, 0, 0))
     assert _watched(snapshots).ipoc_step == 4
     assert _watched(snapshots[:2]).ipoc_step is None  # one telegram: no step yet
+
+
+def test_the_figures_count_the_robots_silences_a_lost_link_needs():
+    from types import SimpleNamespace
+
+    from vsd.commissioning.link_test import rsi_figures
+
+    names = ("telegrams", "replies", "bad_telegrams", "missed_cycles", "ipoc_jumps")
+    counters = dict.fromkeys((*names, "links_lost", "robot_delay"), 0)
+    counters.update(telegrams=6, replies=6, links_lost=1, refused_connections=0)
+    counters["foreign_datagrams"] = 0
+    state = SimpleNamespace(
+        counters=counters, link="linked", rist=(0.0,) * 6, realtime=False, ipoc=1
+    )
+    arrivals = np.array([0.0, 0.004, 0.008, 0.060, 0.064, 0.068])  # one 52 ms silence
+    start = {**dict.fromkeys(counters, 0), "watch": RobotWatch()}
+    figures = rsi_figures(state, np.zeros(6), arrivals, 0.004, start, 1.0, watchdog=0.02)
+    assert figures["silences"] == 1 and figures["links_lost"] == 1
+    _, summary, _ = rsi_verdict({**figures, "telegrams": 6}, "udp", "10.0.0.2", 1)
+    assert "the link broke 1 times during the test (the robot fell silent 1 times" in summary

@@ -80,10 +80,15 @@ class RobotWatch:
         return round(float(np.median(self._steps))) if self._steps else None
 
 
-def rsi_figures(state, latencies, arrivals, cycle: float, start: dict, duration: float) -> dict:
-    """The link-test report from the link's state and rings (pure: tested on its own)."""
+def rsi_figures(
+    state, latencies, arrivals, cycle: float, start: dict, duration: float, watchdog=None
+) -> dict:
+    """The link-test report from the link's state and rings (pure: tested on its own);
+    ``watchdog``: the silence (s) after which the link counts as lost."""
     counters = state.counters
     intervals = np.diff(arrivals) if len(arrivals) > 1 else np.zeros(0)
+    # silences between two telegrams long enough to lose the link: what a loss needs
+    silences = int(np.count_nonzero(intervals > watchdog)) if watchdog else 0
     measured = float(np.median(intervals)) if len(intervals) else None
     jitter = float(np.percentile(np.abs(intervals - measured), 99)) if measured else None
     telegrams = counters["telegrams"] - start["telegrams"]
@@ -102,6 +107,7 @@ def rsi_figures(state, latencies, arrivals, cycle: float, start: dict, duration:
         "missed_cycles": counters["missed_cycles"] - start["missed_cycles"],
         "ipoc_jumps": counters["ipoc_jumps"] - start["ipoc_jumps"],
         "links_lost": counters["links_lost"] - start["links_lost"] - watch.inherited_losses,
+        "silences": silences,
         # a session the robot began before the link listened, broken off on its own count
         "links_lost_before_served": watch.inherited_losses,
         "refused_connections": counters["refused_connections"],
@@ -157,7 +163,9 @@ def rsi_verdict(figures: dict, link_kind: str, robot: str, port: int) -> tuple[b
             "(robot.rsi.cpu), see docs/cell-pc-setup.md"
         )
     if figures["links_lost"]:
-        problems.append(f"the link broke {figures['links_lost']} times during the test")
+        quiet = figures.get("silences", 0)
+        why = f" (the robot fell silent {quiet} times past the watchdog)" if quiet else ""
+        problems.append(f"the link broke {figures['links_lost']} times during the test{why}")
     if figures["missed_cycles"]:
         problems.append(f"{figures['missed_cycles']} telegrams never arrived (IPOC gaps)")
     where = f"{measured * 1e3:.0f} ms cycle" if measured else "one telegram"
@@ -238,7 +246,8 @@ def _figures(link, rsi: RsiLinkConfig, start: dict, elapsed: float) -> dict:
     count = state.counters["latency_count"] - start["latency_count"]
     latencies = link.latencies()[-count:] if count > 0 else np.zeros(0)
     arrivals = link.arrivals()[-count:] if count > 0 else np.zeros(0)
-    return rsi_figures(state, latencies, arrivals, rsi.cycle, start, round(elapsed, 3))
+    watchdog = link.config.endpoint.watchdog_cycles * rsi.cycle
+    return rsi_figures(state, latencies, arrivals, rsi.cycle, start, round(elapsed, 3), watchdog)
 
 
 async def run_3964r(config: CellConfig, duration: float, show) -> dict:
