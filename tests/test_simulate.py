@@ -352,3 +352,22 @@ def test_the_sample_delay_is_measured_and_after_alignment_is_close_to_zero(tmp_p
     # (the analysis reports a signal that lags the robot with a negative Δt)
     assert before == pytest.approx(-0.04, abs=0.012)
     assert abs(after) < 0.012
+
+
+# -- six DOFs: rotated and shifted parts ----------------------------------------------------
+
+
+def test_the_six_dof_scenario_corrects_rotated_and_shifted_parts(tmp_path, capsys):
+    args = ["simulate", "--scenario", "six-dof", "--cycles", "2", "--seed", "0"]
+    assert main([*args, "--storage", str(tmp_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    ident = out["identification"]
+    assert ident["dofs"] == ["X", "Y", "Z", "A", "B", "C"]
+    # every DOF observable: the model was accepted (min_cod) and is well conditioned
+    assert min(ident["cod"]) >= 0.95 and ident["condition"] < 20
+    for cycle in out["cycles"]:
+        offset, error = np.array(cycle["offset"]), np.array(cycle["final_error"])
+        assert len(offset) == 6 and np.abs(offset[3:]).max() > 0.05  # the part was turned
+        assert cycle["converged"], cycle
+        # the true error in the part's frame: ±0.01 mm and ±0.01°
+        assert np.abs(error[:3]).max() < 0.01 and np.abs(error[3:]).max() < 0.01, error

@@ -26,6 +26,8 @@ from vsd.daemon.cell import CellDaemon
 
 # shipped in the package (etc/cell-simulated.yaml links here), so an installed vsd has it
 CONFIG = Path(__file__).resolve().parents[1] / "data" / "cell-simulated.yaml"
+# `vsd simulate --scenario NAME`: the same hardware, another cell file
+SCENARIOS = {"default": CONFIG, "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml")}
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 
 
@@ -51,6 +53,7 @@ class Simulation:
     seed: int = 0
     link: str = "rsi-udp"
     offset: float = 1.0  # mm: production parts lie within ± this
+    rotation: float = 0.3  # degrees: … and are turned by up to ± this about A, B, C
     retrain: bool = True  # False: use the stored model when there is one
     overrides: dict = field(default_factory=dict)  # {section: {key: value}} over the YAML
     storage: Path = field(default_factory=lambda: Path("vsd-simulated"))
@@ -262,7 +265,8 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
             cycles = []
             for _ in range(sim.cycles):
                 offset = np.zeros(6)
-                offset[columns] = rng.uniform(-sim.offset, sim.offset, len(columns))
+                limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
+                offset[columns] = rng.uniform(-limit, limit)
                 await hardware.acall("place", offset.tolist(), {})
                 result = await program.correct()
                 truth = np.array(await hardware.acall("truth"))[columns]

@@ -59,6 +59,13 @@ def register(subparsers) -> None:
         help="folder for cell.yaml, robot-files/, traces/, models/ and controls/ "
         "(default vsd-simulated/ in the current directory)",
     )
+    p.add_argument(
+        "--scenario",
+        choices=("default", "six-dof"),
+        default="default",
+        help="default: X, Y, Z trained and controlled (cell-simulated.yaml); six-dof: X, Y, Z, A, "
+        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
         "--hardware-only",
@@ -85,7 +92,7 @@ def run_hardware_only(args, simulation) -> int:
 
 
 def run_simulate(args) -> int:
-    from vsd.cell.simulation import Simulation
+    from vsd.cell.simulation import SCENARIOS, Simulation
     from vsd.cell.simulation import run as run_simulation
     from vsd.cli.analysis import UsageError
     from vsd.logs import configure as configure_logs
@@ -114,7 +121,13 @@ def run_simulate(args) -> int:
         "Gocator, a GigE camera; joint play 0.05 mm, repeatability 0.15 mm"
     )
     link = "rsi-udp" if args.link == "rsi" else args.link
-    simulation = Simulation(cycles=args.cycles, seed=args.seed, link=link, storage=args.storage)
+    simulation = Simulation(
+        cycles=args.cycles,
+        seed=args.seed,
+        link=link,
+        storage=args.storage,
+        config=SCENARIOS[args.scenario],
+    )
     if args.hardware_only:
         return run_hardware_only(args, simulation)
     signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
