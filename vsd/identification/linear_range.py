@@ -88,7 +88,11 @@ def step_ranges(
     """The ranges of every column of Y in every ``(x, Y)`` step. Only the signals that
     carry a step's DOF (``carries``, m×n; :func:`carried` of the steps when not given)
     are followed: the others get the whole trained range and limit nothing."""
-    figures = [_Bins(np.asarray(x, float), np.asarray(Y, float), bins) for x, Y in steps]
+    figures = [
+        _Bins(np.asarray(x, float), np.asarray(Y, float), bins, noise=False) for x, Y in steps
+    ]
+    for f, sigma in zip(figures, _step_sigmas(figures), strict=True):
+        f._noise_figures(f.Yt, f.valid, f.xs, sigma)
     if carries is None:
         carries = carried(
             np.array([f.change for f in figures]), np.array([f.sigma for f in figures])
@@ -117,7 +121,7 @@ class _Bins:
     """One step: every signal's noise figures, then (:meth:`bin_columns`) the bin medians
     of the signals that are followed."""
 
-    def __init__(self, x: np.ndarray, Y: np.ndarray, bins: int | None):
+    def __init__(self, x: np.ndarray, Y: np.ndarray, bins: int | None, noise: bool = True):
         self.n = Y.shape[1]
         self.lo_x, self.hi_x = float(np.min(x)), float(np.max(x))
         self.spread = self.hi_x > self.lo_x
@@ -127,7 +131,8 @@ class _Bins:
         self.valid = valid = ~np.isnan(Yt)
         self.bins = bins
         self.Yt = Yt
-        self._noise_figures(Yt, valid, xs)
+        if noise:  # else the caller computes them (for several steps at once)
+            self._noise_figures(Yt, valid, xs)
 
     def bin_columns(self, columns: np.ndarray) -> None:
         """Bin medians of the given signals only; from here on, row j of every per-signal
@@ -196,15 +201,19 @@ class _Bins:
             )
         self.index = index
 
-    def _noise_figures(self, Yt, valid, xs) -> None:
-        """Noise σ and change of every signal: what decides which signals are followed."""
+    def _noise_figures(self, Yt, valid, xs, sigma: np.ndarray | None = None) -> None:
+        """Noise σ (unless given) and change of every signal: what decides which signals
+        are followed."""
         n = self.n
-        self.sigma = np.zeros(n)
         complete = valid.all(axis=1)
-        if complete.any() and Yt.shape[1] >= 3:
-            self.sigma[complete] = _noise_rows(Yt[complete])
-        for j in np.flatnonzero(~complete | (Yt.shape[1] < 3)):
-            self.sigma[j] = _noise(Yt[j, valid[j]])
+        if sigma is not None:
+            self.sigma = sigma
+        else:
+            self.sigma = np.zeros(n)
+            if complete.any() and Yt.shape[1] >= 3:
+                self.sigma[complete] = _noise_rows(Yt[complete])
+            for j in np.flatnonzero(~complete | (Yt.shape[1] < 3)):
+                self.sigma[j] = _noise(Yt[j, valid[j]])
         if complete.all():
             sxx = np.full(n, float(xs @ xs))
             sxy = Yt @ xs
@@ -228,6 +237,23 @@ class _Bins:
         count = valid.sum(axis=1)
         low, high = _percentile(ascending, count, np.array([[0.02], [0.98]]))
         self.span = np.where(count > 0, high - low, 0.0)
+
+
+def _step_sigmas(figures: list[_Bins]) -> list[np.ndarray | None]:
+    """The noise σ of every signal of each step without missing values, in one pass per
+    sample count for all such steps (row by row the figures of one step at a time); None
+    for the other steps."""
+    out: list[np.ndarray | None] = [None] * len(figures)
+    by_length: dict[int, list[int]] = {}
+    for i, f in enumerate(figures):
+        if f.Yt.shape[1] >= 3 and f.valid.all():
+            by_length.setdefault(f.Yt.shape[1], []).append(i)
+    for members in by_length.values():
+        sigma = _noise_rows(np.concatenate([figures[i].Yt for i in members]))
+        ends = np.cumsum([figures[i].n for i in members])
+        for i, end in zip(members, ends, strict=True):
+            out[i] = sigma[end - figures[i].n : end].copy()
+    return out
 
 
 def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
