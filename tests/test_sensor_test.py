@@ -168,3 +168,29 @@ def test_a_signal_must_fit_its_sensor_kind(tmp_path):
     text = str(caught.value)
     assert "signals.h.evaluation" in text and "does not fit a optoncdt sensor" in text
     assert "signals.d.expect" in text and "low < high" in text
+
+
+def test_the_health_is_the_sensors_as_the_test_ended_not_after_its_drivers_stopped(
+    hardware, tmp_path, monkeypatch
+):
+    """A driver that takes its time to stop (a device closed over the network, or a busy
+    machine) leaves its sensor silent by the time the report is written: not "stale"."""
+    import vsd.commissioning.sensor_test as sensor_test
+
+    real = sensor_test.driver_class
+
+    def slow_to_stop(kind):
+        class Slow(real(kind)):
+            async def run(self):
+                try:
+                    await super().run()
+                finally:
+                    time.sleep(0.3)  # longer than a 750 Hz laser's stale_after (0.1 s)
+
+        return Slow
+
+    monkeypatch.setattr(sensor_test, "driver_class", slow_to_stop)
+    config = cell_config(CONFIG, hardware.ports, tmp_path, "rsi-udp")
+    result = asyncio.run(run_sensor_test(config, "dz1", 1.0, lambda line: None))
+    assert result["sensors"]["dz1"]["samples"] > 0
+    assert result["sensors"]["dz1"]["health"] == "streaming", result["sensors"]["dz1"]

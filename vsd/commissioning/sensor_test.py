@@ -81,7 +81,9 @@ class SensorWatch:
         return (samples - 1) / (self.last - self.first)
 
 
-def sensor_report(name: str, spec: SensorConfig, watch: SensorWatch) -> dict:
+def sensor_report(
+    name: str, spec: SensorConfig, watch: SensorWatch, health: str | None = None
+) -> dict:
     driver, counters = watch.driver, watch.driver.counters
     rate = watch.rate()
     problems = []
@@ -116,7 +118,8 @@ def sensor_report(name: str, spec: SensorConfig, watch: SensorWatch) -> dict:
     last = driver.last_sample
     return {
         "kind": spec.kind,
-        "health": str(driver.health),
+        # as the test ended (read later, a stopped driver's silence would be "stale")
+        "health": health or str(driver.health),
         "samples": counters.samples,
         "rate_hz": rate,
         "configured_rate_hz": spec.rate,
@@ -197,6 +200,7 @@ async def run_sensor_test(
         watches[name] = SensorWatch(driver)
     began = time.monotonic()
     tasks = [asyncio.create_task(w.driver.run()) for w in watches.values()]
+    ended: dict[str, str] = {}
     try:
         next_line = began + 1.0
         while (now := time.monotonic()) < began + duration:
@@ -206,6 +210,10 @@ async def run_sensor_test(
                 show(f"-- {time.monotonic() - began:.0f} s")
                 for name, watch in watches.items():
                     show(_live_line(name, watch, hub, signals))
+        # the readers first take what arrived while this process waited for a core
+        for _ in range(3):
+            await asyncio.sleep(0)
+        ended = {name: str(watch.driver.health) for name, watch in watches.items()}
     finally:
         for task in tasks:
             task.cancel()
@@ -218,7 +226,7 @@ async def run_sensor_test(
                 path = save_frames / f"{name}.png"
                 path.write_bytes(png_bytes(watch.frame))
                 saved.append(str(path))
-    sensor_reports = {n: sensor_report(n, sensors[n], w) for n, w in watches.items()}
+    sensor_reports = {n: sensor_report(n, sensors[n], w, ended.get(n)) for n, w in watches.items()}
     signal_reports = {
         n: signal_report(n, spec, _values_since(hub, n, began)) for n, spec in signals.items()
     }
