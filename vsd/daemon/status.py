@@ -31,7 +31,7 @@ class SensorStatus:
     @classmethod
     def of(cls, driver: Any) -> SensorStatus:
         counters = driver.counters
-        stream = getattr(driver, "stream_counts", dict)()
+        stream: dict[str, int] = getattr(driver, "stream_counts", dict)()
         return cls(
             name=driver.name,
             health=str(driver.health),

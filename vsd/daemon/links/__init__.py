@@ -35,4 +35,4 @@ def link_class(kind: str) -> type[RobotLink]:
 
 def open_link(config: Any, jobs: Any, **options: Any) -> RobotLink:
     """The (not started) link of a ``CellConfig``; ``jobs`` is the cell's job runner."""
-    return link_class(config.robot.link).of(config, jobs, **options)  # type: ignore[attr-defined]
+    return link_class(config.robot.link).of(config, jobs, **options)

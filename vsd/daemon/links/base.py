@@ -55,6 +55,11 @@ class RobotLink(ABC):
     # the robot program stops for each step (3964R). Ask this, not the link's kind.
     asynchronous: ClassVar[bool] = False
 
+    @classmethod
+    @abstractmethod
+    def of(cls, config: Any, jobs: Any, **options: Any) -> RobotLink:
+        """The (not started) link of a ``CellConfig``; ``jobs``: the cell's job runner."""
+
     @abstractmethod
     async def start(self) -> str:
         """Open the link; a line for people saying where it listens. LinkStartError when

@@ -41,9 +41,10 @@ class RsiRobotLink(RobotLink):
         self._latency_seen = 0
 
     @classmethod
-    def of(cls, config: Any, jobs: Any, *, rsi_port: int | None = None) -> RsiRobotLink:
+    def of(cls, config: Any, jobs: Any, **options: Any) -> RsiRobotLink:
         rsi = config.robot.rsi
-        return cls(rsi_robot.RsiRobot(rsi_robot.link_config(rsi, config.control, rsi_port)))
+        port = options.get("rsi_port")  # None: the cell file's (vsd simulate binds any: 0)
+        return cls(rsi_robot.RsiRobot(rsi_robot.link_config(rsi, config.control, port)))
 
     async def start(self) -> str:
         start = asyncio.get_running_loop().run_in_executor(None, self.robot.start)
@@ -74,7 +75,8 @@ class RsiRobotLink(RobotLink):
         return self.robot.down_reason
 
     def status(self) -> LinkStatus:
-        state = self.robot.state() if self.robot.link.alive else None
+        alive = self.robot.link.alive
+        state = self.robot.state() if alive else None  # type: ignore[no-untyped-call]
         counters: list[Counter] = [
             Counter("rsi_link_restarts", "RSI link process restarts after it died", self.restarts)
         ]
