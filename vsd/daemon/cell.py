@@ -56,7 +56,7 @@ class CellDaemon:
         self.runner.link = self.link
         self.status: CellStatus = snapshot(self)
         self.runner.changed = self.publish
-        self.metrics = Metrics(self.publish)
+        self.metrics = Metrics(lambda: self.status)  # scrapes run in their own thread
         self.runner.finished.append(lambda r: self.metrics.control_finished(r, self.controlled))
         self._tasks: list[asyncio.Task] = []
         self._published = 0.0
