@@ -147,7 +147,7 @@ def lasso_path(
             ok &= g < mu
             ok &= candidate[:, None]
             g = np.where(ok, g, np.inf)
-            pick = int(np.argmin(g))
+            pick = int(g.argmin())  # (the method: np.argmin adds a Python wrapper)
             gamma, event, who = mu, "end", -1
             if g.flat[pick] < gamma:
                 gamma, event, who = float(g.flat[pick]), "join", pick // 2
@@ -157,7 +157,7 @@ def lasso_path(
                 ok &= drop < gamma
                 ok &= d != 0.0
                 drop = np.where(ok, drop, np.inf)
-                place = int(np.argmin(drop))
+                place = int(drop.argmin())
                 if drop[place] < gamma:
                     gamma, event, who = float(drop[place]), "drop", int(A[place])
 
