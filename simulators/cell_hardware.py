@@ -42,7 +42,7 @@ class HardwareSettings:
     delay: float = 0.0  # s: every sensor's sample delay (its data is this old when sent)
     # the camera: a 160×120 Mono8 image rendered per frame (~5 ms CPU each), so a modest
     # rate keeps it affordable beside the robot loop on a shared 2-core machine
-    camera_rate: float = 15.0  # Hz
+    camera_rate: float = 10.0  # Hz
     # the RSI stand-in in a process of its own (its cycle shares no GIL with the sensors)
     robot_process: bool = True
 

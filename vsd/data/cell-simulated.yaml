@@ -26,8 +26,8 @@ sensors:
   dx: {kind: optoncdt, url: simulated, start_of_range: 40, rate: 750}
   dy: {kind: optoncdt, url: simulated, start_of_range: 40, rate: 750}
   stripe: {kind: gocator, host: 127.0.0.1, rate: 100}
-  # 160×120 Mono8 at 15 Hz: a small ROI the simulated hardware can render in real time
-  camera: {kind: gige, host: 127.0.0.1, port: 3956, rate: 15, pixel_format: Mono8, width: 160, height: 120}
+  # 160×120 Mono8 at 10 Hz: a small ROI the simulated hardware can render in real time
+  camera: {kind: gige, host: 127.0.0.1, port: 3956, rate: 10, pixel_format: Mono8, width: 160, height: 120}
 
 signals:
   dz1: {sensor: dz1, evaluation: distance}
