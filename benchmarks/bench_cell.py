@@ -12,6 +12,11 @@ twice it (a gross one, like the 0.416 mm cycle of issue 19).
 Then the ratios of our control time to the baseline's and to the thesis' 3.2 s (7.2: 0.01 mm
 reached at Kp = 0.2 in 3.2 s, on a KR C2 whose RSI cycle was 12 ms; ours is 4 ms).
 
+``--mode sync|async|both``: instead, the shipped settings in each mode (issue 20) on the same
+parts and model: control time, true final error, false "converged", and the ratio of each
+cycle's control time to its physical limit (its largest |offset| over that DOF's rate
+limit, plus the hold time).
+
 ``--sweep R``: R rounds of five cycles each at Kp 0.1, 0.2, 0.35, 0.5, 0.7 and 1.0 with
 tolerance 0.01 mm and hold 0.12 s on the one model (the sweep that found the 0.416 mm cycle).
 
@@ -47,20 +52,54 @@ CHUNK = 20  # cycles per simulated run: a run that breaks (a robot that stopped 
 failures: list[str] = []
 
 
-def cycles(storage: Path, count: int, seed: int, overrides: dict) -> list[dict]:
+def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> list[dict]:
     """``count`` cycles in runs of ``CHUNK``, the k-th run's parts placed by ``seed + k``
     (the same seed and count place the same parts)."""
     out = []
     for k, start in enumerate(range(0, count, CHUNK)):
         n = min(CHUNK, count - start)
         sim = Simulation(
-            cycles=n, seed=seed + k, storage=storage, retrain=False, overrides=overrides
+            cycles=n,
+            seed=seed + k,
+            storage=storage,
+            retrain=False,
+            overrides=overrides,
+            control_mode=mode,
         )
         try:
-            out += asyncio.run(run(sim, _quiet))["cycles"]
+            result = asyncio.run(run(sim, _quiet))
+            for cycle in result["cycles"]:
+                cycle["limit_s"] = physical_limit(cycle, result["control"])
+            out += result["cycles"]
         except (RuntimeError, TimeoutError) as exc:
             failures.append(f"{n} cycles (seed {seed + k}, {overrides or 'shipped'}): {exc}")
     return out
+
+
+def physical_limit(cycle: dict, control: dict) -> float:
+    """The shortest time the cycle can take: its largest |offset| over that DOF's rate
+    limit, plus the hold time (NaN without rates: 3964R)."""
+    rates = control["rate_per_s"]
+    if not rates:
+        return float("nan")
+    travel = max(abs(o) / rates[d] for d, o in zip(control["dofs"], cycle["offset"], strict=True))
+    return travel + control["hold"]
+
+
+def compare_modes(storage: Path, count: int, seed: int, modes: list[str]) -> None:
+    medians = {}
+    for mode in modes:
+        runs = cycles(storage, count, seed, {}, mode)
+        print()
+        medians[mode] = summary(f"{mode} (shipped)", runs, GOAL)
+        ratio = [c["control_time_s"] / c["limit_s"] for c in runs if c["limit_s"] > 0]
+        if ratio:
+            print(
+                f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
+                f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
+            )
+    if len(medians) == 2:
+        print(f"\nasync median control time: {medians['async'] / medians['sync']:.2f}× sync's")
 
 
 def false_converged(runs: list[dict], tolerance: float) -> tuple[int, int]:
@@ -106,13 +145,17 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=200)
     parser.add_argument("--sweep", type=int, default=0, metavar="ROUNDS")
     parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--mode", choices=("sync", "async", "both"))
     args = parser.parse_args()
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-bench-cell-"))
     try:
         print("training the simulated cell once …", flush=True)
         asyncio.run(run(Simulation(cycles=0, seed=args.seed, storage=storage), _quiet))
-        if args.cycles:
+        if args.mode:
+            modes = ["sync", "async"] if args.mode == "both" else [args.mode]
+            compare_modes(storage, args.cycles, args.seed, modes)
+        elif args.cycles:
             ours = cycles(storage, args.cycles, args.seed, {})
             # the baseline on the same parts: the same seed places them, the same count
             baseline = cycles(storage, args.cycles, args.seed, {"control": {"gain": 0.2}})

@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from simulators.cell_hardware import HardwareSettings, SimulatedHardware
+from vsd.cell.control_summary import control_summary
 from vsd.commissioning.export import export, program_name
 from vsd.config import CellConfig, load_config
 from vsd.daemon import rsi_robot
@@ -59,6 +60,7 @@ class Simulation:
     storage: Path = field(default_factory=lambda: Path("vsd-simulated"))
     config: Path = CONFIG
     hardware: HardwareSettings | None = None
+    control_mode: str | None = None  # sync or async over the YAML's control.mode
 
 
 def cell_config(
@@ -241,9 +243,10 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
         serial = None
         if sim.link == "3964r":
             serial = hardware.call("open_krl", ROBOT_3964R)
-        config = cell_config(
-            sim.config, hardware.ports, sim.storage, sim.link, serial, sim.overrides
-        )
+        overrides = dict(sim.overrides)
+        if sim.control_mode is not None:
+            overrides["control"] = {**overrides.get("control", {}), "mode": sim.control_mode}
+        config = cell_config(sim.config, hardware.ports, sim.storage, sim.link, serial, overrides)
         daemon = CellDaemon(config, say=say, rsi_port=0)
         async with daemon:
             program = (KrlProgram if serial else RsiProgram)(hardware, daemon)
@@ -277,6 +280,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
                 )
             link = await program.link_summary()
     return {
+        "control": control_summary(config),
         "training": training,
         "identification": {k: v for k, v in trained["identification"].items() if k != "notes"},
         "cycles": cycles,

@@ -40,6 +40,12 @@ def register(subparsers) -> None:
         help="robot link: RSI over UDP (KR C4, default), RSI over TCP (KR C2), or 3964R over a pty",
     )
     p.add_argument(
+        "--control-mode",
+        choices=("sync", "async"),
+        help="measure with the robot standing (sync) or while it moves (async, RSI only); "
+        "default the cell's control.mode (sync when it has none)",
+    )
+    p.add_argument(
         "--log-level",
         choices=("debug", "info", "warning"),
         default="warning",
@@ -121,11 +127,14 @@ def run_simulate(args) -> int:
         "Gocator, a GigE camera; joint play 0.05 mm, repeatability 0.15 mm"
     )
     link = "rsi-udp" if args.link == "rsi" else args.link
+    if args.control_mode == "async" and link == "3964r":
+        raise UsageError("--control-mode async needs RSI: 3964R is stop and go (sync)")
     simulation = Simulation(
         cycles=args.cycles,
         seed=args.seed,
         link=link,
         storage=args.storage,
+        control_mode=args.control_mode,
         config=SCENARIOS[args.scenario],
     )
     if args.hardware_only:

@@ -24,6 +24,7 @@ def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) ->
         ({"signals", "control_signals", "signals names"}, _control_signals),
         ({"dofs"}, _dofs),
         ({"robot"}, _rsi_cycle),
+        ({"robot", "control"}, _control_mode),
         ({"robot", "dofs", "training", "control"}, _training_inside_envelope),
         ({"identification", "dofs", "signals", "control_signals", *names}, _deactivation),
     ]
@@ -84,6 +85,18 @@ def _rsi_cycle(config: CellConfig) -> list[Problem]:
             ("robot", "rsi", "cycle"),
             f"{rsi.cycle:g} s: a KR C2 (transport: tcp) runs RSI at {KR_C2_CYCLE:g} s (IPO) "
             "only; 0.004 needs a KR C4/C5 (transport: udp)",
+        )
+    ]
+
+
+def _control_mode(config: CellConfig) -> list[Problem]:
+    """Async control streams a target every cycle: 3964R (stop and go) cannot."""
+    if config.robot.link != "3964r" or config.control.mode != "async":
+        return []
+    return [
+        (
+            ("control", "mode"),
+            "async needs a real-time link (robot.link: rsi); 3964R is stop and go: use sync",
         )
     ]
 

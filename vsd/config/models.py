@@ -267,6 +267,11 @@ class IdentificationConfig(Section):
 
 
 class ControlConfig(Section):
+    mode: Literal["sync", "async"] | None = Field(
+        None,
+        description="sync: measure with the robot standing; async: while it moves (RSI "
+        "only); default sync",
+    )
     gain: Annotated[float, Field(ge=0.01, le=1.0)] = 0.5
     tolerance: dict[Dof, Positive] = Field({}, description="per DOF, mm or degrees")
     hold: Annotated[float, Field(ge=0.0)] = Field(0.1, description="s inside the tolerance")

@@ -1,15 +1,16 @@
 """A production cycle's control job (thesis 7.2) and what it watches.
 
-Each step: wait until the robot stands still at its target, take fresh control signals
-(the mean of each signal's values after the robot stopped), Δs = s − s0, Δr = Jᵀ Δs, move
-by Kp·Δr (the controller). Converged when every |Δrᵢ| has stayed inside its tolerance for
-the hold time — and then verified: one more settled measurement, taken after that decision,
-must have every controlled DOF inside its tolerance with the same signals, or control goes
-on. A measurement is trusted only when it is clean: no look of the loop came late and the
-link did not go silent while it was taken (a stalled loop reads a backlog afterwards: old
-data with new time stamps), and no signal delivered more values than its rate allows (that
-backlog itself). An unclean one is taken again, and the hold starts over, as it does after a
-re-derivation. Meanwhile:
+Two modes (``control.mode``): sync (the default) and async over RSI (``async_control``:
+measure while the robot moves, same checks). In sync, each step: wait until the robot stands
+still at its target, take fresh control signals (the mean of each signal's values after the
+robot stopped), Δs = s − s0, Δr = Jᵀ Δs, move by Kp·Δr (the controller). Converged when
+every |Δrᵢ| has stayed inside its tolerance for the hold time — and then verified: one more
+settled measurement, taken after that decision, must have every controlled DOF inside its
+tolerance with the same signals, or control goes on. A measurement is trusted only when it
+is clean: no look of the loop came late and the link did not go silent while it was taken (a
+stalled loop reads a backlog afterwards: old data with new time stamps), and no signal
+delivered more values than its rate allows (that backlog itself). An unclean one is taken
+again, and the hold starts over, as it does after a re-derivation. Meanwhile:
 - a signal without fresh values is failed: J is re-derived without it, and the job goes
   on only if every controlled DOF is still observable (else it fails safely);
 - the form deviation (4.7) — what of Δs the pose cannot explain, Δs − Fᵀ Δr — ends the
@@ -27,6 +28,7 @@ import numpy as np
 from vsd.config import CellConfig
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
+from vsd.daemon.async_control import control_mode, run_async
 from vsd.daemon.jobs import POLL, JobFailedError, Watch, fresh_control_signals, settle
 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
@@ -106,17 +108,22 @@ class Controller:
         self.rates = np.array([_rate(config, name) for name in getattr(hub, "names", [])])
         self.remeasured = 0  # measurements taken again (unclean)
         self.verify_failed = 0  # "converged" decisions the verification did not confirm
+        self.mode = control_mode(config)
 
     # one decision, whatever the link -------------------------------------------------------
-    def decide(self, s: np.ndarray) -> Step:
+    def decide(self, s: np.ndarray, pose: np.ndarray | None = None) -> Step:
         """The next step from fresh control signals (NaN: failed): re-derive J when the
-        failed set changed, check the form deviation, then the control law."""
+        failed set changed, check the form deviation, then the control law. ``pose``: the
+        correction the robot had executed when the signals were taken (async: the step
+        starts from there, not from the last target)."""
         failed = {name for name, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)}
         if failed != self.failed:
             self._rederive(failed)
             self.law.restart_hold()  # the steps before saw other signals
         ds = s - self.model.s0
         self._check_form(ds)
+        if pose is not None:
+            self.law.total = np.asarray(pose, float).copy()
         step = self.law.step(ds, time.monotonic())
         self.run_record.append(
             {
@@ -139,6 +146,7 @@ class Controller:
             "verified": verified is not None,
             "remeasured": self.remeasured,
             "verify_failed": self.verify_failed,
+            "mode": self.mode,
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
             "run": {
@@ -148,8 +156,13 @@ class Controller:
             },
         }
 
-    # over RSI: asynchronous, the robot moves while we wait -----------------------------------
+    # over RSI: the robot stands at each measurement (sync) or moves meanwhile (async) -------
     async def run(self) -> dict:
+        if self.mode == "async":
+            return await run_async(self)
+        return await self.run_sync()
+
+    async def run_sync(self) -> dict:
         started = time.monotonic()
         looks = Looks(Watch(self.robot, self.timeout, "control", self.link_timeout), self.robot)
         self.law.total = self.robot.target[self.axes].copy()

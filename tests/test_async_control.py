@@ -1,0 +1,169 @@
+"""Asynchronous control over RSI (issue 20): the pose history a sample is paired with, the
+samples taken while the robot moves or stands, the mode's configuration, the simulated cell
+converging in async mode over RSI TCP, and a lost link failing the job in either mode.
+(Async over RSI UDP and a sensor killed in async still fail on a loaded machine: signals
+flicker between failed and back; see docs/control.md.)"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+
+from drivers.sensor import Sample
+from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet, trained
+from vsd.cell.simulation import Simulation, run
+from vsd.cell.states import FAULT
+from vsd.cli.main import main
+from vsd.config import ConfigError, SignalConfig, load_config
+from vsd.daemon.async_control import PoseHistory, control_mode, next_sample
+from vsd.daemon.signals import SignalHub
+
+__all__ = ["trained"]  # the fixture, shared with the sync end-to-end tests
+
+
+# -- the pose at a sample's instant ----------------------------------------------------------
+
+
+def test_the_pose_history_gives_the_executed_correction_at_a_past_instant():
+    # the robot stood at RIst 100 with a total correction of 0.5 already applied
+    history = PoseHistory(1.0, np.array([100.0]), np.array([0.5]))
+    history.add(1.1, np.array([100.2]))
+    history.add(1.2, np.array([100.4]))
+    np.testing.assert_allclose(history.at(1.15), [0.8])  # between two telegrams
+    np.testing.assert_allclose(history.at(5.0), [0.9])  # after the newest: the newest
+    assert history.at(0.5) is None  # before what is kept: no pose to pair with
+    assert history.spread(1.0, 1.2) == pytest.approx(0.4)
+    assert history.spread(1.2, 1.3) == 0.0  # stood since the last telegram
+
+
+def test_the_pose_history_keeps_its_newest_poses_and_ignores_repeats_and_non_finite():
+    history = PoseHistory(0.0, np.zeros(2), np.zeros(2), capacity=4)
+    for k in range(1, 10):
+        history.add(float(k), np.array([k, -k], float))
+    history.add(9.0, np.array([99.0, 99.0]))  # the same telegram seen again
+    history.add(10.0, np.array([np.nan, 0.0]))
+    assert history.at(5.0) is None  # overwritten
+    np.testing.assert_allclose(history.at(8.5), [8.5, -8.5])
+    np.testing.assert_allclose(history.at(20.0), [9.0, -9.0])
+
+
+def _hub(delay_b: float = 0.0) -> SignalHub:
+    signals = {
+        "a": SignalConfig(sensor="a", evaluation="distance"),
+        "b": SignalConfig(sensor="b", evaluation="distance", delay=delay_b),
+    }
+    return SignalHub(signals, delays={"b": delay_b})
+
+
+def test_a_sample_is_taken_at_the_slowest_signals_newest_instant_shifted_by_its_delay():
+    hub = _hub(delay_b=0.02)
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    history.add(1.0, np.array([1.0]))  # the robot moving: 1 mm/s
+    for k in range(11):  # a: 100 Hz, value 10 + t
+        t = 0.9 + k * 0.01
+        hub.on_sample(Sample("a", t, 10.0 + t))
+    hub.on_sample(Sample("b", 0.97, 5.0))  # taken at 0.95 (its delay)
+    hub.on_sample(Sample("b", 1.02, 6.0))  # taken at 1.00
+    C = np.eye(2)
+    sample = next_sample(hub, C, history, after=0.96, now=1.03, opened=1.0)
+    assert sample is not None and sample.t == pytest.approx(1.0)
+    assert not sample.still  # the robot moved between 0.96 and 1.0
+    np.testing.assert_allclose(sample.s, [11.0, 6.0])  # both at t = 1.0
+    assert next_sample(hub, C, history, sample.t, 1.03, 1.03) is None  # nothing newer
+
+
+def test_a_standing_robots_sample_averages_its_window_and_a_silent_signal_fails_in_time():
+    hub = _hub()
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    for k in range(10):
+        t = 0.5 + k * 0.01
+        hub.on_sample(Sample("a", t, 1.0 + (-1) ** k * 0.1))  # noise about 1.0
+    hub.on_sample(Sample("b", 0.1, 3.0))  # b fell silent long ago
+    # b is waited for during FRESH_WAIT of looking (a stall of its driver is not a failure) …
+    assert next_sample(hub, np.eye(2), history, after=0.5, now=0.6, opened=0.5) is None
+    # … then failed; once failed, it is not waited for again
+    for opened, failed in ((0.3, ()), (0.6, {"b"})):
+        sample = next_sample(hub, np.eye(2), history, 0.5, 0.6, opened, failed)
+        assert sample is not None and sample.still
+        assert sample.s[0] == pytest.approx(1.0, abs=0.02)  # the mean of the window
+        assert np.isnan(sample.s[1])  # failed: J is re-derived without it
+
+
+# -- configuration ----------------------------------------------------------------------
+
+
+def test_the_mode_defaults_to_sync_and_async_is_chosen_in_the_yaml(tmp_path):
+    config = load_config(_config_file(tmp_path))
+    assert config.control.mode is None and control_mode(config) == "sync"
+    chosen = config.control.model_copy(update={"mode": "async"})
+    assert control_mode(config.model_copy(update={"control": chosen})) == "async"
+    serial = config.robot.model_copy(update={"link": "3964r"})
+    assert control_mode(config.model_copy(update={"robot": serial})) == "sync"
+    sync = config.control.model_copy(update={"mode": "sync"})
+    assert control_mode(config.model_copy(update={"control": sync})) == "sync"
+
+
+def test_async_over_3964r_is_refused_at_configuration_time(tmp_path):
+    path = _config_file(tmp_path)
+    text = path.read_text()
+    text = text.replace(
+        "robot:\n  link: rsi\n", "robot:\n  link: 3964r\n  serial: {port: /dev/x}\n"
+    )
+    text = text.replace("control:\n  gain:", "control:\n  mode: async\n  gain:")
+    path.write_text(text)
+    with pytest.raises(ConfigError) as refused:
+        load_config(path)
+    problems = [p for p in refused.value.problems if "control.mode" in p]
+    assert len(problems) == 1 and "3964R is stop and go" in problems[0], refused.value.problems
+
+
+# -- the simulated cell --------------------------------------------------------------------
+
+
+@pytest.mark.realtime
+def test_vsd_simulate_json_reports_the_controller_and_each_cycles_offset(tmp_path, capsys):
+    args = ["simulate", "--control-mode", "sync", "--cycles", "1", "--seed", "4"]
+    assert main([*args, "--storage", str(tmp_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    control = out["control"]
+    assert control["mode"] == "sync" and control["dofs"] == ["X", "Y", "Z"]
+    assert set(control["tolerance"]) == {"X", "Y", "Z"} and control["hold"] >= 0
+    assert control["rate_per_s"]["X"] == pytest.approx(0.02 / 0.004)  # the YAML's, per second
+    for cycle in out["cycles"]:
+        assert len(cycle["offset"]) == 3 and max(abs(o) for o in cycle["offset"]) > 0
+        assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01
+
+
+def test_vsd_simulate_async_over_rsi_tcp_converges(tmp_path):
+    sim = Simulation(cycles=1, seed=6, link="rsi-tcp", storage=tmp_path, control_mode="async")
+    out = asyncio.run(run(sim, _quiet))
+    assert out["control"]["mode"] == "async" and out["link"]["kind"] == "rsi-tcp"
+    cycle = out["cycles"][0]
+    assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01
+
+
+def test_vsd_simulate_refuses_async_over_3964r(tmp_path, capsys):
+    args = ["simulate", "--link", "3964r", "--control-mode", "async", "--storage", str(tmp_path)]
+    assert main(args) != 0
+    assert "3964R is stop and go" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_a_robot_link_lost_mid_job_fails_it_in_either_mode(trained, tmp_path, mode):
+    async def scenario(hardware, daemon, program):
+        await _place(hardware, [0.8, 0.3, -0.6])
+        job = asyncio.create_task(program.correct())
+        await _controlling(daemon)
+        await hardware.acall("pause_robot", 60)  # 0.24 s of silence: past the daemon's grace
+        result = await job
+        return result, [t.target for t in daemon.states.history]
+
+    sim = _from(trained, tmp_path)
+    sim.control_mode = mode
+    sim.overrides = {"control": {"link_timeout": 0.1}}
+    result, states = asyncio.run(run(sim, _quiet, scenario))
+    assert not result["ok"] and "link was lost" in result["reason"]
+    assert FAULT in states

@@ -1,0 +1,188 @@
+"""Asynchronous control over RSI (thesis 7.1–7.2): measure while the robot moves.
+
+The sync loop waits for the robot to stand before each measurement. Here every new
+control-signal sample (its time is when the data was taken: the hub already shifted it by
+the signal's delay) is paired with the pose the robot had at that instant, looked up in the
+IPOC-timed poses recorded every look, and the new target is that pose plus the control
+law's step (Kp·Jᵀ Δs, rotations along the great circle as in sync). So the loop does not
+re-apply what the robot executed during the sensor delay. The link keeps streaming the
+buffered target every cycle at the rate limit. The stop criterion is judged only on
+samples taken while the robot stood (nearly) still; a "converged" decision is then
+confirmed by the sync path's settled, clean measurement, so DONE means the same in both
+modes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsd.config import CellConfig
+from vsd.daemon.jobs import FRESH_WAIT, control_signals, settle
+
+MODES = ("sync", "async")
+DEFAULT_MODE = "sync"  # over RSI too, for now (issue 20 wants async there)
+STILL_POSE = 1e-4  # mm or °: pose change across a sample's window that still counts as standing
+HISTORY = 4096  # poses kept: 16 s at one look per 4 ms, far more than any sensor delay
+
+
+def control_mode(config: CellConfig) -> str:
+    """The configured ``control.mode``; sync by default (over 3964R, stop and go, the only
+    mode: the config check refuses async there). Async is opt-in over RSI until its signal
+    failure judgement holds on a loaded machine (see docs/control.md)."""
+    mode = getattr(config.control, "mode", None)
+    return DEFAULT_MODE if mode is None else mode
+
+
+class PoseHistory:
+    """The robot's executed correction (controlled DOFs) at each telegram's instant, to look
+    the pose up at a sample's time. The correction is the reported pose's change since a
+    standstill at a known total correction (RIst and RKorr share the base frame)."""
+
+    def __init__(self, t0: float, pose0: np.ndarray, total0: np.ndarray, capacity=HISTORY):
+        self.offset = np.asarray(total0, float) - np.asarray(pose0, float)
+        self.times = np.full(capacity, np.nan)
+        self.poses = np.full((capacity, len(self.offset)), np.nan)
+        self.count = 0
+        self.add(t0, pose0)
+
+    def add(self, t: float, pose: np.ndarray) -> None:
+        if self.count and t <= self.times[(self.count - 1) % len(self.times)]:
+            return  # the same telegram seen again
+        if not np.all(np.isfinite(pose)) or not np.isfinite(t):
+            return
+        slot = self.count % len(self.times)
+        self.times[slot], self.poses[slot] = t, np.asarray(pose, float) + self.offset
+        self.count += 1
+
+    def _ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        n, cap = self.count, len(self.times)
+        if n <= cap:
+            return self.times[:n], self.poses[:n]
+        order = np.r_[n % cap : cap, 0 : n % cap]
+        return self.times[order], self.poses[order]
+
+    def at(self, t: float) -> np.ndarray | None:
+        """The executed correction at ``t`` (interpolated; the newest after the newest
+        telegram); None when ``t`` is older than what is kept."""
+        times, poses = self._ordered()
+        if t < times[0]:
+            return None
+        k = int(np.searchsorted(times, t))
+        if k >= len(times):
+            return poses[-1].copy()
+        if times[k] == t or k == 0:
+            return poses[k].copy()
+        f = (t - times[k - 1]) / (times[k] - times[k - 1])
+        return poses[k - 1] + f * (poses[k] - poses[k - 1])
+
+    def spread(self, begin: float, end: float) -> float:
+        """Largest pose change over [begin, end] (inf when that is not all kept)."""
+        first, last = self.at(begin), self.at(end)
+        if first is None or last is None:
+            return float("inf")
+        times, poses = self._ordered()
+        inside = poses[(times >= begin) & (times <= end)]
+        every = np.vstack([first, last, inside]) if len(inside) else np.vstack([first, last])
+        return float(np.max(every.max(axis=0) - every.min(axis=0)))
+
+
+@dataclass(frozen=True)
+class AsyncSample:
+    t: float  # when the data was taken (the slowest live signal's newest value)
+    begin: float  # the previous sample's instant: this one's window is (begin, t]
+    s: np.ndarray  # control signals (NaN: failed)
+    still: bool  # the robot stood over the whole window
+
+
+def next_sample(hub, C, history: PoseHistory, after: float, now: float, opened: float, failed=()):
+    """The newest control-signal sample taken after ``after``, or None while a signal has
+    nothing newer. As in sync, a signal is failed (NaN) when it brought no valid value within
+    ``FRESH_WAIT`` of this job's looking (``opened``: when the wait for this sample began);
+    one failed already (``failed``: hub names) is not waited for until it is back. Standing,
+    each signal is its mean over the window (sensor noise averaged as in sync); moving, every
+    signal is interpolated at the one instant."""
+    values, times, _ = hub.latest(now, np.inf)
+    newer = np.isfinite(values) & (times > after)
+    waited = np.array([name in failed for name in hub.names]) & ~newer
+    if not newer.any() or (not np.all(newer | waited) and now - opened <= FRESH_WAIT):
+        return None
+    live = newer
+    t = float(times[live].min())
+    begin = after if np.isfinite(after) else t
+    still = history.spread(begin, t) <= STILL_POSE
+    sensor = _window_means(hub, begin, t) if still and t > begin else hub.at([t])[0]
+    sensor = np.where(live, sensor, np.nan)
+    return AsyncSample(t, begin, control_signals(sensor, C), still)
+
+
+def _window_means(hub, begin: float, end: float) -> np.ndarray:
+    out = np.full(len(hub.names), np.nan)
+    for k, name in enumerate(hub.names):
+        times, values = hub.rings[name].ordered()
+        chosen = values[(times > begin) & (times <= end) & np.isfinite(values)]
+        if len(chosen):
+            out[k] = float(np.mean(chosen))
+    return out
+
+
+async def run_async(controller) -> dict:
+    """``Controller.run`` in async mode: the same decisions, checks and result."""
+    from vsd.daemon.control import STILL, Looks
+    from vsd.daemon.jobs import Watch
+
+    c, robot = controller, controller.robot
+    started = time.monotonic()
+    looks = Looks(Watch(robot, c.timeout, "control", c.link_timeout), robot)
+    c.law.total = robot.target[c.axes].copy()
+    await settle(robot, looks, STILL)  # the reference: a standing robot at a known total
+    t0, pose0, _ = robot.pose()
+    history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
+    after = opened = time.monotonic()  # samples of data taken from now on
+    hiccups = looks.hiccups
+    steps = 0
+    while True:
+        await looks.tick()
+        t, pose, _ = robot.pose()
+        history.add(t, pose[c.axes])
+        failed = _failed_hub_signals(c)
+        sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
+        if sample is None:
+            continue
+        after, opened = sample.t, time.monotonic()
+        if looks.hiccups != hiccups or c._backlog(sample.begin):
+            hiccups = looks.hiccups  # a stall: this window's data are not to be trusted
+            c.remeasured += 1
+            c.law.restart_hold()
+            continue
+        at = history.at(sample.t)
+        if at is None:
+            continue
+        if not sample.still:
+            c.law.restart_hold()  # the stop criterion is judged on standing samples only
+        step = c.decide(sample.s, at)
+        if step.converged and sample.still:
+            error = await c.verify(looks)
+            if error is not None:
+                return c.result(step, steps, started, verified=error)
+            t, pose, _ = robot.pose()  # the robot stands: its pose bridges the verification
+            history.add(t, pose[c.axes])
+            after = opened = time.monotonic()
+            hiccups = looks.hiccups
+            continue
+        target = robot.target.copy()
+        target[c.axes] = step.total
+        robot.move_to(target)  # a step per decision, as in sync (the run record's steps)
+        steps += 1
+
+
+def _failed_hub_signals(c) -> set[str]:
+    """The hub signals behind the control signals failed so far (not waited for)."""
+    if not c.failed:
+        return set()
+    C = np.asarray(c.C)
+    columns = [c.model.signals.index(n) for n in c.failed if n in c.model.signals]
+    used = np.flatnonzero(np.any(C[:, columns] != 0, axis=1)) if columns else []
+    return {c.hub.names[k] for k in used}
