@@ -24,6 +24,7 @@ import structlog
 from drivers.sensor import driver_class
 from vsd.cell.states import FAULT, WORKING
 from vsd.config import CellConfig
+from vsd.daemon.health_log import LINK, SENSOR, HealthLog
 from vsd.daemon.links import RobotLink, open_link
 from vsd.daemon.modelling import model_misfit
 from vsd.daemon.runner import JobResult, JobRunner
@@ -60,6 +61,7 @@ class CellDaemon:
         self.runner.finished.append(lambda r: self.metrics.control_finished(r, self.controlled))
         self._tasks: list[asyncio.Task] = []
         self._published = 0.0
+        self._health = HealthLog()
 
     def publish(self) -> CellStatus:
         """A new status snapshot, for everyone who reads it (and returned)."""
@@ -179,18 +181,21 @@ class CellDaemon:
                     log.exception("job loop", error=str(exc))
 
     def _log_health(self) -> None:
-        """Warnings for what is wrong right now, at most once per 10 s each (the limiter)."""
+        """Info while a part is awaited, a warning when one that worked stops (HealthLog)."""
+        now = time.monotonic()
         for driver in self.drivers:
-            if driver.health != "streaming":
-                log.warning(
-                    "sensor not streaming",
+            line = self._health.look(driver.name, driver.health == "streaming", now, SENSOR)
+            if line is not None:
+                getattr(log, line.level)(
+                    line.event,
                     sensor=driver.name,
                     health=str(driver.health),
                     error=driver.counters.last_error,
                     repeat_key=driver.name,
                 )
-        if not self.link.linked:
-            log.warning("robot link down", link=self.link.kind, repeat_key="link")
+        line = self._health.look("link", self.link.linked, now, LINK)
+        if line is not None:
+            getattr(log, line.level)(line.event, link=self.link.kind, repeat_key="link")
 
     def _recover(self) -> None:
         """Out of fault once the cause is gone: the link is up and every signal has sent a
