@@ -1,7 +1,7 @@
 """The daemon's health lines on a manual clock: a starting cell only waits (info), a part
 that worked and stops is warned about (then every REPEAT s), its return is said once."""
 
-from vsd.daemon.health_log import LINK, SENSOR, HealthLog
+from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
 
 
 def _run(log: HealthLog, states, kind=SENSOR, step=0.01):
@@ -41,3 +41,13 @@ def test_a_second_outage_is_warned_about_at_once():
         (2.0, "info"),
         (3.0, "warning"),
     ]
+
+
+def test_a_counter_that_should_stay_still_is_said_when_it_grows_at_most_every_repeat():
+    growth = Growth(repeat=10.0)
+    assert growth.grew("foreign", 0, 0.0) == 0
+    assert growth.grew("foreign", 3, 1.0) == 3  # said at once
+    assert growth.grew("foreign", 9, 2.0) == 0  # held back inside the repeat time …
+    assert growth.grew("foreign", 9, 11.5) == 6  # … then the growth since it was said
+    assert growth.grew("foreign", 9, 30.0) == 0  # no growth: nothing to say
+    assert growth.grew("foreign", 2, 31.0) == 2  # a restarted link counts from zero again

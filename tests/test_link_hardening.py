@@ -202,6 +202,7 @@ def test_the_lock_moves_only_after_the_session_timed_out_and_starts_from_zero():
     moved = endpoint.on_telegram(_job_telegram(900, 0), 0.41, SAME_IP)
     assert moved.data is not None and endpoint.peer == SAME_IP
     assert "session moved" in [e.kind for e in moved.events] and b'X="0.0000"' in moved.data
+    assert endpoint.counters.session_moves == 1  # the daemon says it in the log and status
     assert endpoint.on_telegram(_job_telegram(904, 0), 0.414, ROBOT).foreign
 
 

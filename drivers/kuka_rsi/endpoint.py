@@ -102,6 +102,7 @@ class Counters:
     links_lost: int = 0
     ipoc_jumps: int = 0  # IPOC leapt further than the time that passed allows
     foreign: int = 0  # datagrams from a sender other than the session's (never answered)
+    session_moves: int = 0  # a new session locked to another sender than the last one
     last_error: str = ""
 
 
@@ -171,6 +172,7 @@ class RsiEndpoint:
         if peer is not None and telegram is not None and peer != self.peer:
             if self.peer is not None:  # the old session timed out: this is a new RSI_ON
                 events.append(Event("session moved", f"from {self.peer} to {peer}"))
+                self.counters.session_moves += 1
                 self.guard.restart()
                 self.last, self._ipoc_step = None, None
             self.peer = peer

@@ -45,6 +45,7 @@ STATE_FIELDS = (
     "framing_errors",
     "ipoc_jumps",
     "socket_errors",  # send/receive/accept failures the loop went on after
+    "session_moves",  # the robot's session came back from another address or port
     "latency_count",
     "latency_max_us",
     "realtime",
@@ -166,6 +167,7 @@ class _Loop:
             self.framing_errors,
             c.ipoc_jumps,
             self.socket_errors,
+            c.session_moves,
             self.latency_count,
             self.latency_max,
             1.0 if self.realtime else 0.0,

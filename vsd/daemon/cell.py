@@ -24,7 +24,7 @@ import structlog
 from drivers.sensor import driver_class
 from vsd.cell.states import FAULT, WORKING
 from vsd.config import CellConfig
-from vsd.daemon.health_log import LINK, SENSOR, HealthLog
+from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
 from vsd.daemon.links import RobotLink, open_link
 from vsd.daemon.modelling import model_misfit
 from vsd.daemon.runner import JobResult, JobRunner
@@ -62,6 +62,7 @@ class CellDaemon:
         self._tasks: list[asyncio.Task] = []
         self._published = 0.0
         self._health = HealthLog()
+        self._growth = Growth()
 
     def publish(self) -> CellStatus:
         """A new status snapshot, for everyone who reads it (and returned)."""
@@ -196,6 +197,23 @@ class CellDaemon:
         line = self._health.look("link", self.link.linked, now, LINK)
         if line is not None:
             getattr(log, line.level)(line.event, link=self.link.kind, repeat_key="link")
+        link = self.status.link
+        counters = {c.name: int(c.value) for c in link.counters}
+        if more := self._growth.grew("foreign", link.foreign, now):
+            log.warning(
+                "datagrams from another sender than the robot's session (never answered)",
+                link=link.kind,
+                new=more,
+                total=link.foreign,
+            )
+        moves = counters.get("rsi_session_moves", 0)
+        if more := self._growth.grew("session_moves", moves, now):
+            log.warning(
+                "the robot's RSI session came back from another address or port",
+                link=link.kind,
+                new=more,
+                total=moves,
+            )
 
     def _recover(self) -> None:
         """Out of fault once the cause is gone: the link is up and every signal has sent a

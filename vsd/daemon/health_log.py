@@ -64,3 +64,24 @@ class HealthLog:
             return None
         part.warned_at = now
         return Line("warning", kind.down, subject)
+
+
+@dataclass
+class Growth:
+    """A counter that should stay still (datagrams from another sender, a robot session
+    from a new port): how much it grew since it was last said, said at most every
+    ``repeat`` seconds."""
+
+    repeat: float = REPEAT
+    _said: dict[str, tuple[int, float]] = field(default_factory=dict)
+
+    def grew(self, name: str, value: int, now: float) -> int:
+        """The growth to say now (0: nothing to say)."""
+        said, at = self._said.get(name, (0, float("-inf")))
+        if value < said:  # the counter started over (a restarted link process)
+            said = 0
+        if value == said or now - at < self.repeat:
+            self._said.setdefault(name, (said, at))
+            return 0
+        self._said[name] = (value, now)
+        return value - said

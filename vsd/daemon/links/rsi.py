@@ -25,6 +25,7 @@ COUNTERS = (
     ("refused_connections", "RSI connections refused (TCP)"),
     ("foreign_datagrams", "RSI datagrams from other senders than the robot's"),
     ("socket_errors", "RSI socket send, receive or accept failures"),
+    ("session_moves", "RSI sessions that came back from another address or port"),
     ("framing_errors", "RSI TCP streams that did not frame"),
     ("ipoc_jumps", "RSI IPOC jumps"),
 )
