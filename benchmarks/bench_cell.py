@@ -92,7 +92,11 @@ def compare_modes(storage: Path, count: int, seed: int, modes: list[str]) -> Non
         runs = cycles(storage, count, seed, {}, mode)
         print()
         medians[mode] = summary(f"{mode} (shipped)", runs, GOAL)
-        ratio = [c["control_time_s"] / c["limit_s"] for c in runs if c["limit_s"] > 0]
+        ratio = [
+            c["control_time_s"] / c["limit_s"]
+            for c in runs
+            if c["limit_s"] > 0 and c["control_time_s"] is not None
+        ]
         if ratio:
             print(
                 f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
@@ -112,7 +116,9 @@ def summary(name: str, runs: list[dict], tolerance: float) -> float:
     if not runs:
         print(f"{name:<22} no cycles")
         return float("nan")
-    times = np.array([c["control_time_s"] for c in runs])
+    # a failed job may report no control time (it ended before control began)
+    times = np.array([c["control_time_s"] for c in runs if c["control_time_s"] is not None])
+    times = times if len(times) else np.array([np.nan])
     errors = np.array([np.abs(c["final_error"]).max() for c in runs])
     converged = sum(c["converged"] for c in runs)
     over, gross = false_converged(runs, tolerance)
