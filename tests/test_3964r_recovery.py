@@ -156,8 +156,9 @@ def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converg
     trained, tmp_path
 ):
     async def scenario(hardware, daemon, program):
-        async def fault():  # the only sensor that sees Y, for a second
+        async def fault():  # the only sensors that see Y (the side laser, the camera), 1 s
             await hardware.acall("silence", "dy", 1.0)
+            await hardware.acall("silence", "camera", 1.0)
 
         async def heal():
             pass

@@ -575,3 +575,12 @@ def test_the_watchdog_sees_a_silent_robot_while_another_sender_floods_the_port()
             assert answers == [] and link.state().counters["links_lost"] == 1
         finally:
             robot.close()
+
+
+def test_a_message_that_is_not_ascii_is_shown_plain_and_never_ends_the_reply():
+    """The fuzzer's found-non-ascii-message: a daemon message with '\\xf0' raised
+    UnicodeEncodeError in build_reply (the reply is ASCII)."""
+    from drivers.kuka_rsi.telegram import build_reply
+
+    data = build_reply(7, (0.0,) * 6, message="Prüfung \xf0 ✓ <ok>\n")
+    assert b"<EStr>Pr?fung ? ? &lt;ok&gt;?</EStr>" in data and data.endswith(b"</Sen>")

@@ -350,6 +350,12 @@ def _reply_template(sentype: str, element: str, decimals: int) -> tuple[str, str
     return f'<Sen Type="{sentype}">', f"<{element} {values} />", len(axes)
 
 
+def _plain_ascii(text: str) -> str:
+    """A message the robot's EStr can show: printable ASCII, anything else as '?' (the
+    reply is ASCII; a daemon message with an umlaut must not end the link)."""
+    return "".join(c if " " <= c <= "~" else "?" for c in text)
+
+
 def build_reply(
     ipoc: int,
     correction,
@@ -370,7 +376,7 @@ def build_reply(
         raise ValueError(f"{element} needs {count} values, got {len(correction)}")
     parts = [head]
     if message is not None:
-        parts.append(f"<EStr>{escape(message[:80])}</EStr>")
+        parts.append(f"<EStr>{escape(_plain_ascii(message[:80]))}</EStr>")
     parts.append(values.format(*correction))
     if tech:
         parts.append(
