@@ -4,7 +4,9 @@ test's own places, and sensors that point nowhere (their drivers keep retrying).
 
 from __future__ import annotations
 
+import asyncio
 import socket
+import sys
 from pathlib import Path
 
 from vsd.cell.simulation import CONFIG
@@ -31,3 +33,20 @@ def cell_file(tmp_path: Path, **kw) -> Path:
     path = tmp_path / "cell.yaml"
     path.write_text(cell_text(tmp_path, **kw))
     return path
+
+
+async def vsd_ctl(sock, *args) -> tuple[int, str, str]:
+    """``vsd ctl --socket SOCK ARGS…`` as its own process: exit status, stdout, stderr."""
+    process = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "vsd.cli.main",
+        "ctl",
+        "--socket",
+        str(sock),
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    out, err = await asyncio.wait_for(process.communicate(), 60)
+    return process.returncode, out.decode(), err.decode()

@@ -5,30 +5,13 @@ command line is one usage line with exit 2."""
 from __future__ import annotations
 
 import asyncio
-import sys
 
 import numpy as np
 
-from tests.cell_files import cell_text
+from tests.cell_files import cell_text, vsd_ctl
 from vsd.config import load_config
 from vsd.daemon.cell import CellDaemon
 from vsd.ops.control_socket import ControlServer
-
-
-async def _vsd_ctl(sock, *args) -> tuple[int, str, str]:
-    process = await asyncio.create_subprocess_exec(
-        sys.executable,
-        "-m",
-        "vsd.cli.main",
-        "ctl",
-        "--socket",
-        str(sock),
-        *args,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE,
-    )
-    out, err = await asyncio.wait_for(process.communicate(), 60)
-    return process.returncode, out.decode(), err.decode()
 
 
 def _save_model(daemon, cod: float) -> int:
@@ -65,13 +48,13 @@ def test_vsd_ctl_speaks_to_people(tmp_path):
 
             server = await ControlServer(daemon, sock, reload=reload).start()
             try:
-                results = {"none": await _vsd_ctl(sock, "models")}
+                results = {"none": await vsd_ctl(sock, "models")}
                 _save_model(daemon, 0.987654321987)
-                results["models"] = await _vsd_ctl(sock, "models")
-                results["accept 5"] = await _vsd_ctl(sock, "accept", "5")
-                results["accept"] = await _vsd_ctl(sock, "accept")
-                results["reload"] = await _vsd_ctl(sock, "reload")
-                results["status 3"] = await _vsd_ctl(sock, "status", "3")
+                results["models"] = await vsd_ctl(sock, "models")
+                results["accept 5"] = await vsd_ctl(sock, "accept", "5")
+                results["accept"] = await vsd_ctl(sock, "accept")
+                results["reload"] = await vsd_ctl(sock, "reload")
+                results["status 3"] = await vsd_ctl(sock, "status", "3")
                 return results
             finally:
                 await server.close()

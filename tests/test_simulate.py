@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.cell_files import vsd_ctl
 from tests.realtime import FloorBeside
 from vsd.cell.simulation import CONFIG, Simulation, run
 from vsd.cell.states import FAULT, READY, TransitionRefusedError
@@ -273,25 +274,13 @@ def test_a_part_that_differs_from_the_trained_one_ends_the_job_with_the_form_dev
 
 
 def test_vsd_ctl_runs_a_correction_job_through_the_operator_socket(trained, tmp_path):
-    import sys
-
     from vsd.ops.control_socket import ControlServer
 
     sock = tmp_path / "vsd.sock"
 
     async def ctl(*args):
-        proc = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "vsd.cli.main",
-            "ctl",
-            "--socket",
-            str(sock),
-            *args,
-            stdout=asyncio.subprocess.PIPE,
-        )
-        out, _ = await asyncio.wait_for(proc.communicate(), 60)
-        return proc.returncode, out.decode()
+        code, out, _ = await vsd_ctl(sock, *args)
+        return code, out
 
     async def scenario(hardware, daemon, program):
         server = await ControlServer(daemon, sock).start()
