@@ -197,8 +197,7 @@ class CellDaemon:
         line = self._health.look("link", self.link.linked, now, LINK)
         if line is not None:
             getattr(log, line.level)(line.event, link=self.link.kind, repeat_key="link")
-        link = self.status.link
-        counters = {c.name: int(c.value) for c in link.counters}
+        link = self.status.link  # its counters change with each snapshot, not every look
         if more := self._growth.grew("foreign", link.foreign, now):
             log.warning(
                 "datagrams from another sender than the robot's session (never answered)",
@@ -206,13 +205,12 @@ class CellDaemon:
                 new=more,
                 total=link.foreign,
             )
-        moves = counters.get("rsi_session_moves", 0)
-        if more := self._growth.grew("session_moves", moves, now):
+        if more := self._growth.grew("session_moves", link.session_moves, now):
             log.warning(
                 "the robot's RSI session came back from another address or port",
                 link=link.kind,
                 new=more,
-                total=moves,
+                total=link.session_moves,
             )
 
     def _recover(self) -> None:

@@ -83,9 +83,7 @@ class CellStatus:
             "link_restarts": link.restarts,
             "link_down_reason": link.down_reason,
             "link_foreign": link.foreign,
-            "link_session_moves": next(
-                (int(c.value) for c in link.counters if c.name == "rsi_session_moves"), 0
-            ),
+            "link_session_moves": link.session_moves,
             "model": {"version": model.version, "quality": dict(model.quality)} if model else None,
             "model_problem": self.model_problem,
             "sensors": {s.name: s.health for s in self.sensors},

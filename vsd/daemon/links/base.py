@@ -42,6 +42,7 @@ class LinkStatus:
     restarts: int = 0  # the link's process or port came back after it died / went away
     down_reason: str = ""  # why it is down right now ("" while it is up or just silent)
     foreign: int = 0  # datagrams or connections from other senders than the robot
+    session_moves: int = 0  # the robot's session came back from another address or port
     counters: tuple[Counter, ...] = field(default_factory=tuple)
 
 

@@ -97,6 +97,7 @@ class RsiRobotLink(RobotLink):
             restarts=self.restarts,
             down_reason=self.down_reason,
             foreign=int(state.counters["foreign_datagrams"]) if state is not None else 0,
+            session_moves=int(state.counters["session_moves"]) if state is not None else 0,
             counters=tuple(counters),
         )
 
