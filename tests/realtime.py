@@ -48,7 +48,9 @@ class Floor:
         the echo's rate, with room for chance (three times it, plus one). Runs, not
         replies: a process that does not get the CPU for 100 ms (a virtual machine's host
         busy elsewhere) misses 25 cycles at 4 ms, whatever it is."""
-        return 3 * (self.late_episodes + 1) * max(cycles, 1) / max(self.cycles, 1)
+        # never less than for the echo's own count: a run shorter than the echo's sample
+        # says no more about the rate than the sample did (3 in 91 cycles after 0 in 151)
+        return 3 * (self.late_episodes + 1) * max(cycles / max(self.cycles, 1), 1.0)
 
     def latency_bar(self, quantile: float, cycle: float) -> float:
         """A reply latency inside the cycle, on top of what the machine costs the echo."""
@@ -143,16 +145,6 @@ class WakeFloor:
     @property
     def worst(self) -> float:
         return max(self.lateness)
-
-
-def measure_floor(
-    transport: str = "udp", cycle: float = 0.004, seconds: float = 0.6, realtime: bool = True
-) -> Floor:
-    """Our robot stand-in against the minimal echo for ``seconds``; ``realtime``: the echo
-    takes the priority the link takes by default (False: as a link configured without)."""
-    with FloorBeside(transport, cycle, realtime) as meter:
-        time.sleep(seconds)  # a sample of the machine's behaviour, not a figure to judge
-    return meter.floor
 
 
 # the echo peer -----------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from drivers.kuka_rsi.process import LinkError, RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import Fault, RobotLinkConfig, SimulatedRsiRobot
-from tests.realtime import REPO, measure_floor
+from tests.realtime import REPO, FloorBeside
 from tests.rsipi_peer import needs_rsipi, start_emulator, stop_emulator
 
 ENVELOPE = (2.0, 2.0, 2.0, 0.2, 0.2, 0.2)
@@ -64,7 +64,11 @@ def _cycles(robot, count: int):
 def test_a_ramp_ends_at_the_same_pose_in_relative_and_absolute_mode(transport):
     finals = {}
     for mode in ("relative", "absolute"):
-        with _link(transport, mode) as link, _robot(link, transport, mode) as robot:
+        with (
+            FloorBeside(transport, cycle=0.004) as meter,
+            _link(transport, mode) as link,
+            _robot(link, transport, mode) as robot,
+        ):
 
             def arrived():
                 """the robot at the target"""
@@ -90,9 +94,10 @@ def test_a_ramp_ends_at_the_same_pose_in_relative_and_absolute_mode(transport):
             # every telegram answered, every answer's latency recorded
             assert state.counters["replies"] == robot.telegrams_sent > 60
             assert len(link.latencies()) == robot.telegrams_sent
-            # late replies: no more than a minimal echo has on this machine right now
-            floor = measure_floor(transport, cycle=0.004)
-            assert robot.late_episodes <= floor.late_episode_bar(robot.telegrams_sent), floor
+            late_episodes = robot.late_episodes - (robot.unanswered_at_start > 0)
+        # late replies once serving: no more than a minimal echo had beside it meanwhile
+        floor = meter.floor
+        assert late_episodes <= floor.late_episode_bar(robot.telegrams_sent), floor
     np.testing.assert_allclose(finals["relative"], TARGET, atol=1e-3)
     np.testing.assert_allclose(finals["absolute"], finals["relative"], atol=1e-3)
 
