@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vsd.cell.simulation import Simulation, run
+from simulators.simulated_cell import Simulation, run
 from vsd.logs import configure as configure_logs
 
 THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2), at the KR C2's 12 ms RSI cycle

@@ -29,7 +29,7 @@ CHUNK = 1.0  # s of rows evaluated at once; the robot history must cover it plus
 
 
 @dataclass
-class TrainingPlan:
+class SyntheticPlan:
     dofs: tuple = ("X", "Y", "Z")
     amplitude: dict = field(default_factory=dict)  # per DOF; default 2 mm / 0.5 deg
     speeds: tuple = (1.0,)  # one step per speed (mm/s, deg/s for rotations)
@@ -111,7 +111,7 @@ class GroundTruth:
 
 
 def record_training(
-    cell: Cell, signals: list[Signal], plan: TrainingPlan, progress=None
+    cell: Cell, signals: list[Signal], plan: SyntheticPlan, progress=None
 ) -> tuple[Trace, GroundTruth]:
     """Run the plan on the cell (its clock must be a manual one) and record the trace;
     ``progress(text)`` hears of each stage."""
@@ -267,7 +267,7 @@ def sensitivity(
 
 
 def ground_truth(
-    cell: Cell, signals: list[Signal], plan: TrainingPlan, trace: Trace
+    cell: Cell, signals: list[Signal], plan: SyntheticPlan, trace: Trace
 ) -> GroundTruth:
     F = sensitivity(cell, signals, plan.dofs, {d: plan.amplitude_of(d) for d in plan.dofs}, 41)
     # the recorder takes each sensor's newest sample: on average half a sensor period old
@@ -360,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         dofs = tuple(d.strip() for d in args.dofs.split(",") if d.strip())
         amplitude = {d: args.amplitude for d in dofs} if args.amplitude else {}
-        plan = TrainingPlan(
+        plan = SyntheticPlan(
             dofs=dofs,
             amplitude=amplitude,
             speeds=tuple(args.speed or [1.0]),

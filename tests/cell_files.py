@@ -9,7 +9,7 @@ import socket
 import sys
 from pathlib import Path
 
-from vsd.cell.simulation import CONFIG
+from simulators.simulated_cell import CONFIG
 
 
 def free_port(kind=socket.SOCK_DGRAM) -> int:

@@ -15,8 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from vsd.cell.simulation import Simulation, run
-from vsd.cell.states import FAULT, READY
+from simulators.simulated_cell import Simulation, run
 from vsd.config.models import ControlConfig, TrainingConfig
 from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.serial_jobs import (
@@ -27,6 +26,7 @@ from vsd.daemon.serial_jobs import (
     move_inside,
     stop_and_go_plan,
 )
+from vsd.daemon.states import FAULT, READY
 
 
 def _quiet(_text: str) -> None:

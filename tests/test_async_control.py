@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from drivers.sensor import Sample
+from simulators.simulated_cell import Simulation, run
 from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet, trained
-from vsd.cell.simulation import Simulation, run
-from vsd.cell.states import FAULT
 from vsd.cli.main import main
 from vsd.config import ConfigError, SignalConfig, load_config
 from vsd.daemon.async_control import PoseHistory, control_mode, next_sample
 from vsd.daemon.signals import SignalHub
+from vsd.daemon.states import FAULT
 
 __all__ = ["trained"]  # the fixture, shared with the sync end-to-end tests
 

@@ -211,7 +211,7 @@ def test_what_the_commands_read_at_run_time_is_shipped_in_the_package():
     import tomllib
 
     import vsd
-    from vsd.cell.simulation import CONFIG
+    from simulators.simulated_cell import CONFIG
     from vsd.commissioning.export import KRL_DIR
 
     package = Path(vsd.__file__).parent

@@ -30,7 +30,7 @@ from vsd.commissioning import rsi_files
 from vsd.commissioning.export import program_name
 from vsd.commissioning.link_test import RobotWatch, figures_line, rsi_verdict
 from vsd.config import load_config
-from vsd.daemon import rsi_robot
+from vsd.daemon import rsi_jobs
 
 CELL = """
 cell: {{name: {name}}}
@@ -130,9 +130,9 @@ def test_the_kr_c4_ethernet_config_declares_exactly_what_the_daemon_speaks(
     # daemon → robot: every element of a reply is declared, with the right type and HOLDON
     receive = {e["TAG"]: e for e in _elements(root, "RECEIVE")}
     endpoint = RsiEndpoint(
-        EndpointConfig(mode=mode, element=element, stop_bits=rsi_robot.DONE | rsi_robot.FAILED)
+        EndpointConfig(mode=mode, element=element, stop_bits=rsi_jobs.DONE | rsi_jobs.FAILED)
     )
-    endpoint.set_status(rsi_robot.DONE, "vsd: done")
+    endpoint.set_status(rsi_jobs.DONE, "vsd: done")
     reply = ET.fromstring(endpoint.on_telegram(_telegram_from_send_list(send, 2.0), 0.0).data)
     assert reply.get("Type") == root.findtext("CONFIG/SENTYPE")
     sent = {"DEF_EStr" if child.tag == "EStr" else child.tag for child in reply} - {"IPOC"}
@@ -190,8 +190,8 @@ def test_the_kr_c4_program_speaks_the_daemons_handshake(tmp_path):
     assert "RSI_ON(#RELATIVE, #IPO_FAST)" in src and "RSI_MOVECORR()" in src
     assert "$TECHPAR_C[2,3] = JOB" in src and "$TECHPAR_C[2,3] = 0" in src
     bits = {int(b) for b in re.findall(r"\$SEN_PINT\[1\] B_AND (\d+)", src)}
-    assert bits == {rsi_robot.READY, rsi_robot.DONE}
-    assert f"VSD_WAIT_STATUS({rsi_robot.DONE | rsi_robot.FAILED}, 0," in src
+    assert bits == {rsi_jobs.READY, rsi_jobs.DONE}
+    assert f"VSD_WAIT_STATUS({rsi_jobs.DONE | rsi_jobs.FAILED}, 0," in src
     # a timeout ends the job: the correction job's limit is control.timeout + 5 s
     assert "$TIMER[7] = -17000" in src
     dat = (out / f"{program}.dat").read_text()
@@ -281,13 +281,13 @@ def test_a_controller_set_up_from_the_exported_file_speaks_to_the_daemon(tmp_pat
 
 
 def test_replies_carry_stop_only_once_a_job_has_ended():
-    endpoint = RsiEndpoint(EndpointConfig(stop_bits=rsi_robot.DONE | rsi_robot.FAILED))
+    endpoint = RsiEndpoint(EndpointConfig(stop_bits=rsi_jobs.DONE | rsi_jobs.FAILED))
     telegram = b'<Rob Type="KUKA"><IPOC>1</IPOC></Rob>'
     for bits, stop in [
-        (rsi_robot.READY | rsi_robot.BUSY, False),
-        (rsi_robot.READY | rsi_robot.DONE, True),
-        (rsi_robot.FAILED, True),
-        (rsi_robot.READY, False),
+        (rsi_jobs.READY | rsi_jobs.BUSY, False),
+        (rsi_jobs.READY | rsi_jobs.DONE, True),
+        (rsi_jobs.FAILED, True),
+        (rsi_jobs.READY, False),
     ]:
         endpoint.set_status(bits, None)
         assert (b"<Stop>1</Stop>" in endpoint.on_telegram(telegram, 0.0).data) == stop

@@ -9,8 +9,10 @@ import pytest
 from simulators.physics.example import HOME, example_cell, example_signals
 from simulators.physics.play import JointPlay, typical_joint_map
 from simulators.physics.robot import RobotConfig
-from simulators.trace import TrainingPlan, record_training
-from vsd.cell.states import (
+from simulators.trace import SyntheticPlan, record_training
+from vsd.control.law import ControllerSettings, ProportionalController
+from vsd.control.observability import rederive
+from vsd.daemon.states import (
     CONTROLLING,
     FAULT,
     IDLE,
@@ -18,8 +20,6 @@ from vsd.cell.states import (
     CellStateMachine,
     TransitionRefusedError,
 )
-from vsd.control.law import ControllerSettings, ProportionalController
-from vsd.control.observability import rederive
 from vsd.identification.methods import identify
 from vsd.identification.problem import IdentificationProblem
 
@@ -86,7 +86,7 @@ def test_closed_loop_on_the_physics_converges_to_a_hundredth_despite_play():
         robot=RobotConfig(home=HOME, play=play, seed=1), seed=1, noise=0.5, camera=False
     )
     signals = [s for s in example_signals(camera=False) if s.evaluation == "distance"]
-    plan = TrainingPlan(dofs=("X", "Y", "Z"), speeds=(2.0,), amplitude=dict.fromkeys("XYZ", 2.0))
+    plan = SyntheticPlan(dofs=("X", "Y", "Z"), speeds=(2.0,), amplitude=dict.fromkeys("XYZ", 2.0))
     trace, _ = record_training(cell, signals, plan)
     result = identify(IdentificationProblem.from_trace(trace), "weighted")
     home = cell.robot.home.copy()

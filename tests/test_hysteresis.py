@@ -14,7 +14,7 @@ from hypothesis.extra.numpy import arrays
 from simulators.physics.example import HOME, example_cell, example_signals
 from simulators.physics.play import JointPlay, typical_joint_map
 from simulators.physics.robot import RobotConfig
-from simulators.trace import TrainingPlan, record_training
+from simulators.trace import SyntheticPlan, record_training
 from vsd.cli.main import main
 from vsd.hysteresis import compensate, determine, robust_fit
 from vsd.hysteresis.segments import steady_motion
@@ -36,7 +36,7 @@ def _trace(speeds=(1.0,), dual=None, delay=DELAY, play=PLAY, seed=0, signals=Non
         noise=0.5,
         camera=False,
     )
-    plan = TrainingPlan(
+    plan = SyntheticPlan(
         dofs=("X", "Y", "Z"),
         speeds=speeds,
         dual_speed=dual,

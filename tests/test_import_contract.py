@@ -1,5 +1,5 @@
 """Imports point down (issue 18 part 4): drivers ← vsd core (trace, identification,
-hysteresis, evaluation, control law, config …) ← daemon (vsd.daemon, vsd.cell) ← ops, CLI and
+hysteresis, evaluation, control law, config …) ← daemon (vsd.daemon) ← ops, CLI and
 commissioning; simulators use vsd, vsd does not use simulators except lazily (inside a
 function) from the CLI. Parsed from the source, nothing imported."""
 
@@ -9,15 +9,10 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DAEMON = {"daemon", "cell"}
+DAEMON = {"daemon"}
 TOP = {"ops", "cli", "commissioning"}
-# what still points up, to be moved (issue 18 part 4); nothing may be added to this list
-KNOWN = {
-    ("vsd.daemon.cell", "vsd.ops.metrics"),
-    ("vsd.cell.hardware_only", "simulators.cell_hardware"),
-    ("vsd.cell.simulation", "simulators.cell_hardware"),
-    ("vsd.cell.simulation", "vsd.commissioning.export"),
-}
+# nothing points up any more (issue 18 part 4); keep it so
+KNOWN: set[tuple[str, str]] = set()
 
 
 def layer(module: str) -> int | None:
@@ -76,7 +71,7 @@ def test_what_points_up_and_what_does_not(tmp_path):
     assert points_up("vsd.cli.simulate", "simulators.cell_hardware", True)
     assert not points_up("vsd.cli.simulate", "simulators.cell_hardware", False)  # lazy CLI
     assert not points_up("vsd.daemon.cell", "vsd.config", True)
-    assert not points_up("simulators.rsi_robot", "vsd.daemon.rsi_robot", True)
+    assert not points_up("simulators.rsi_robot", "vsd.daemon.rsi_jobs", True)
     source = tmp_path / "m.py"
     source.write_text("import numpy\nfrom vsd.cli import main\ndef f():\n    import simulators\n")
     assert imports(source) == [("numpy", True), ("vsd.cli", True), ("simulators", False)]

@@ -29,7 +29,7 @@ from drivers.kuka_rsi.telegram import (
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
 from vsd.config import ControlConfig, RsiLinkConfig
-from vsd.daemon import rsi_robot
+from vsd.daemon import rsi_jobs
 
 # each of these ended the link process for good (issue 17), or was taken as a valid value
 POISON = [
@@ -346,10 +346,10 @@ def test_the_rsi_socket_binds_to_the_pc_address_not_every_interface():
         cycle=0.004,
         realtime_priority=None,
     )
-    config = rsi_robot.link_config(rsi, ControlConfig(), port=0)
+    config = rsi_jobs.link_config(rsi, ControlConfig(), port=0)
     assert config.host == "127.0.0.1"
     unset = rsi.model_copy(update={"pc_address": None})  # host set in the YAML: kept
-    assert rsi_robot.link_config(unset, ControlConfig(), port=0).host == "0.0.0.0"
+    assert rsi_jobs.link_config(unset, ControlConfig(), port=0).host == "0.0.0.0"
     with RsiLink(config).start() as link, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.2", link.port))  # free there: the link holds 127.0.0.1 only
 
@@ -359,14 +359,14 @@ def test_without_pc_address_the_link_binds_where_this_pc_reaches_the_robot(robot
     """Neither ``pc_address`` nor ``host`` in the YAML: the link listened on every
     interface (0.0.0.0); now on the address the kernel's route to the robot leaves from."""
     rsi = RsiLinkConfig.model_validate({"robot_address": robot, "realtime_priority": None})
-    assert rsi_robot.link_config(rsi, ControlConfig(), port=0).host == "127.0.0.1"
+    assert rsi_jobs.link_config(rsi, ControlConfig(), port=0).host == "127.0.0.1"
 
 
 def test_with_no_route_to_the_robot_the_link_still_starts_on_every_interface():
     rsi = RsiLinkConfig.model_validate({"robot_address": "255.255.255.255"})  # EACCES
     with pytest.raises(OSError):
-        rsi_robot.address_towards(rsi.robot_address)
-    assert rsi_robot.bind_address(rsi) == "0.0.0.0"
+        rsi_jobs.address_towards(rsi.robot_address)
+    assert rsi_jobs.bind_address(rsi) == "0.0.0.0"
 
 
 # -- the guard fails closed on numbers --------------------------------------------------------

@@ -18,13 +18,13 @@ from structlog.testing import capture_logs
 
 from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.server import LinkConfig
+from simulators.simulated_cell import Simulation, run
 from tests.cell_files import cell_file, free_port
 from tests.test_run import _running_daemon
-from vsd.cell.simulation import Simulation, run
-from vsd.cell.states import FAULT, READY
 from vsd.daemon.jobs import JobFailedError, Watch
 from vsd.daemon.links.rsi import RsiRobotLink
-from vsd.daemon.rsi_robot import RsiRobot
+from vsd.daemon.rsi_jobs import RsiRobot
+from vsd.daemon.states import FAULT, READY
 from vsd.daemon.supervise import Backoff
 from vsd.ops.metrics import link_families
 

@@ -11,12 +11,13 @@ import pytest
 from prometheus_client import generate_latest
 
 from tests.cell_files import cell_text
-from vsd.cell.states import TransitionRefusedError
 from vsd.config import load_config
 from vsd.daemon.cell import CellDaemon
 from vsd.daemon.modelling import config_hash, model_misfit
+from vsd.daemon.states import TransitionRefusedError
 from vsd.model_store import ModelStore
 from vsd.ops.control_socket import status
+from vsd.ops.metrics import Metrics
 
 
 def _config(tmp_path, extra: str = "", replace: tuple[str, str] = ("", "")):
@@ -45,7 +46,7 @@ def _store_model(config) -> int:
 
 
 async def _started(config, seen: list[str]):
-    daemon = CellDaemon(config, say=seen.append, rsi_port=0)
+    daemon = CellDaemon(config, say=seen.append, rsi_port=0, metrics=Metrics)
     async with daemon:
         return daemon.model, daemon.states.state, status(daemon.status), daemon
 
@@ -117,7 +118,7 @@ def test_a_reload_that_the_model_no_longer_fits_says_train(tmp_path):
     changed = load_config(path)
 
     async def go():
-        async with CellDaemon(config, say=lambda _t: None, rsi_port=0) as daemon:
+        async with CellDaemon(config, say=lambda _t: None, rsi_port=0, metrics=Metrics) as daemon:
             same = daemon.reload(config)
             other = daemon.reload(changed)
             return same, other, daemon.config.identification.method

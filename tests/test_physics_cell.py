@@ -22,7 +22,7 @@ from simulators.physics.robot import RobotConfig, SawTooth, SimulatedRobot
 from simulators.physics.sensors import DistanceStatus, LaserDistanceSensor
 from simulators.physics.stripe import StripeSensor
 from simulators.physics.workobject import Face, Hole, WorkObject
-from simulators.trace import TrainingPlan, main, record_training
+from simulators.trace import SyntheticPlan, main, record_training
 from vsd.evaluation.image import dark_blob_centroid
 from vsd.evaluation.profile import step_edge
 from vsd.identification.methods import identify
@@ -322,7 +322,7 @@ def _identified_F(trace):
 def test_identified_feature_jacobian_matches_the_physics_sensitivity():
     cell = example_cell(seed=1, camera=True)
     amplitude = {"X": 1.0, "Y": 1.0, "Z": 1.0, "A": 0.5}
-    plan = TrainingPlan(dofs=("X", "Y", "Z", "A"), speeds=(1.0,), amplitude=amplitude)
+    plan = SyntheticPlan(dofs=("X", "Y", "Z", "A"), speeds=(1.0,), amplitude=amplitude)
     trace, truth = record_training(cell, example_signals(), plan)
     F = _identified_F(trace)
     assert truth.feature_jacobian.shape == F.shape == (4, 9)
@@ -360,7 +360,7 @@ def _steps(trace, dof):
 
 def test_a_pure_sample_delay_gives_hysteresis_proportional_to_speed():
     cell = example_cell(seed=2, delay=0.08, noise=0.2, camera=False)
-    plan = TrainingPlan(dofs=("X", "Z"), speeds=(1.0, 3.0))
+    plan = SyntheticPlan(dofs=("X", "Z"), speeds=(1.0, 3.0))
     trace, truth = record_training(cell, example_signals(camera=False), plan)
     for i, dof in enumerate(plan.dofs):
         for speed, step in zip(plan.speeds, _steps(trace, dof), strict=True):
@@ -377,7 +377,7 @@ def test_a_pure_joint_play_gives_speed_independent_hysteresis_across_dofs():
     cell = example_cell(
         robot=RobotConfig(home=HOME, play=play, seed=3), seed=3, noise=0.2, camera=False
     )
-    plan = TrainingPlan(dofs=("X", "Y"), speeds=(2.0,))
+    plan = SyntheticPlan(dofs=("X", "Y"), speeds=(2.0,))
     trace, truth = record_training(cell, example_signals(camera=False), plan)
     for i, dof in enumerate(plan.dofs):
         (step,) = _steps(trace, dof)

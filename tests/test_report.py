@@ -12,7 +12,7 @@ import pytest
 from simulators.physics.example import example_cell, example_signals
 from simulators.physics.play import JointPlay, typical_joint_map
 from simulators.physics.robot import RobotConfig, SawTooth
-from simulators.trace import TrainingPlan, record_training
+from simulators.trace import SyntheticPlan, record_training
 from vsd.report import figures
 from vsd.report.build import build, write
 from vsd.report.diagnostics import diagnose
@@ -27,7 +27,7 @@ def _trace(dofs=("X", "Y", "Z"), amplitude=2.0, speeds=(3.0,), robot=None, **cel
     for name, value in cell.items():
         sensor, attribute = name.split("__")
         setattr(c.sensor(sensor), attribute, value)
-    plan = TrainingPlan(dofs=dofs, amplitude={d: amplitude for d in dofs}, speeds=speeds)
+    plan = SyntheticPlan(dofs=dofs, amplitude={d: amplitude for d in dofs}, speeds=speeds)
     return record_training(c, example_signals(camera=False), plan)[0]
 
 

@@ -25,6 +25,7 @@ from vsd.daemon.links.serial import SerialRobotLink
 from vsd.daemon.runner import JobResult
 from vsd.daemon.status import CellStatus
 from vsd.ops.control_socket import status
+from vsd.ops.metrics import Metrics
 
 REPO = Path(__file__).resolve().parents[1]
 SERIAL = "robot:\n  link: 3964r\n  serial: {port: 'socket://127.0.0.1:9', qvz: 0.05}\n"
@@ -64,7 +65,7 @@ def test_nothing_above_the_seam_asks_which_link_it_holds():
     registry (vsd/daemon/links) and the link modules themselves know the kinds."""
     kinds = {"rsi", "3964r", "rsi-udp", "rsi-tcp"}
     typed = {"RsiLinkConfig", "SerialLinkConfig", "RsiRobot", "Link3964", "SerialJobs"}
-    own = {"links", "rsi_robot.py", "serial_jobs.py", "supervise.py"}
+    own = {"links", "rsi_jobs.py", "serial_jobs.py", "supervise.py"}
     files = [
         p
         for folder in ("vsd/daemon", "vsd/ops")
@@ -83,7 +84,7 @@ def test_nothing_above_the_seam_asks_which_link_it_holds():
                 if names & typed:
                     found.append(f"{path.relative_to(REPO)}:{node.lineno}: isinstance of a kind")
             if isinstance(node, ast.ImportFrom) and node.module in (
-                "vsd.daemon.rsi_robot",
+                "vsd.daemon.rsi_jobs",
                 "vsd.daemon.serial_jobs",
                 "drivers.serial3964.link",
                 "drivers.kuka_rsi.process",
@@ -98,7 +99,7 @@ def test_the_status_snapshot_is_frozen_and_says_what_operators_must_see(tmp_path
     path.write_text(cell_text(tmp_path))
 
     async def scenario():
-        daemon = CellDaemon(load_config(path), say=lambda _t: None, rsi_port=0)
+        daemon = CellDaemon(load_config(path), say=lambda _t: None, rsi_port=0, metrics=Metrics)
         async with daemon:
             before = daemon.status
             assert isinstance(before, CellStatus)

@@ -16,7 +16,7 @@ import pytest
 from drivers.gige.camera import RECEIVE_BUFFER
 from simulators.cell_hardware import SimulatedHardware
 from simulators.gige_camera import GigECameraSimulator
-from vsd.cell.simulation import CONFIG, cell_config
+from simulators.simulated_cell import CONFIG, cell_config
 from vsd.cli.main import main
 from vsd.commissioning.sensor_test import png_bytes, run_sensor_test
 from vsd.config import load_config

@@ -18,14 +18,14 @@ import numpy as np
 import pytest
 import yaml
 
+from simulators.simulated_cell import CONFIG, Simulation, run
 from tests.cell_files import vsd_ctl
 from tests.realtime import FloorBeside
-from vsd.cell.simulation import CONFIG, Simulation, run
-from vsd.cell.states import FAULT, READY, TransitionRefusedError
 from vsd.cli.main import main
 from vsd.config import load_config
-from vsd.daemon import rsi_robot
+from vsd.daemon import rsi_jobs
 from vsd.daemon.cell import CellDaemon
+from vsd.daemon.states import FAULT, READY, TransitionRefusedError
 from vsd.daemon.training import ROW_EVERY
 from vsd.model_store import ModelStore
 
@@ -236,7 +236,7 @@ def test_the_robot_asking_for_a_job_in_the_wrong_state_is_refused(trained, tmp_p
 
     refused, status, state = asyncio.run(run(_from(trained, tmp_path), _quiet, scenario))
     assert not refused["ok"] and refused["reason"] == "refused"
-    assert not status & rsi_robot.BUSY and state == READY
+    assert not status & rsi_jobs.BUSY and state == READY
 
 
 def test_a_second_job_while_one_runs_is_refused(tmp_path):
@@ -252,7 +252,7 @@ def test_a_second_job_while_one_runs_is_refused(tmp_path):
 
 
 def _config_file(tmp_path):
-    from vsd.cell.simulation import CONFIG
+    from simulators.simulated_cell import CONFIG
 
     text = CONFIG.read_text().replace("./vsd-simulated", str(tmp_path))
     path = tmp_path / "cell.yaml"
@@ -308,7 +308,7 @@ def test_the_sample_delay_is_measured_and_after_alignment_is_close_to_zero(tmp_p
     import yaml
 
     from simulators.cell_hardware import HardwareSettings
-    from vsd.cell.simulation import CONFIG
+    from simulators.simulated_cell import CONFIG
     from vsd.hysteresis import determine
     from vsd.trace_csv import read_trace
 

@@ -62,6 +62,7 @@ async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
     from vsd.daemon.cell import CellDaemon
     from vsd.logs import bind_context
     from vsd.ops.control_socket import ControlServer
+    from vsd.ops.metrics import Metrics
     from vsd.ops.notify import Notifier
 
     log = structlog.get_logger("vsd")
@@ -72,7 +73,7 @@ async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
         print(text, flush=True)
 
     bind_context(cell=config.cell.name)
-    daemon = CellDaemon(config, say=say)
+    daemon = CellDaemon(config, say=say, metrics=Metrics)
     daemon.listeners.append(lambda t: notifier.status(f"{t.target}: {t.reason or t.event}"))
 
     def reload() -> str:

@@ -1,4 +1,4 @@
-"""``vsd simulate``: the built-in simulated cell (see vsd.cell.simulation)."""
+"""``vsd simulate``: the built-in simulated cell (see simulators.simulated_cell)."""
 
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def register(subparsers) -> None:
 
 
 def run_hardware_only(args, simulation) -> int:
-    from vsd.cell.hardware_only import serve_hardware
+    from simulators.hardware_bench import serve_hardware
 
     def serve(stop: asyncio.Event):
         return serve_hardware(simulation, stop, lambda t: print(t, flush=True), args.rsi_port)
@@ -98,8 +98,8 @@ def run_hardware_only(args, simulation) -> int:
 
 
 def run_simulate(args) -> int:
-    from vsd.cell.simulation import SCENARIOS, Simulation
-    from vsd.cell.simulation import run as run_simulation
+    from simulators.simulated_cell import SCENARIOS, Simulation
+    from simulators.simulated_cell import run as run_simulation
     from vsd.cli.analysis import UsageError
     from vsd.logs import configure as configure_logs
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from vsd.commissioning import rsi_files
 from vsd.commissioning.rsi_files import ExportError
 from vsd.config import CellConfig
-from vsd.daemon import rsi_robot
+from vsd.daemon import rsi_jobs
 from vsd.daemon.modelling import config_hash
 from vsd.daemon.training import TrainingPlan
 
@@ -69,10 +69,10 @@ def _krl_values(config: CellConfig, source: str, address: str) -> dict:
         "parameter": parameter,
         "status_pint": rsi_files.STATUS_PINT,
         "status_channel": status_channel,
-        "status_ready": rsi_robot.READY,
-        "status_done": rsi_robot.DONE,
-        "status_failed": rsi_robot.FAILED,
-        "status_end": rsi_robot.DONE | rsi_robot.FAILED,
+        "status_ready": rsi_jobs.READY,
+        "status_done": rsi_jobs.DONE,
+        "status_failed": rsi_jobs.FAILED,
+        "status_end": rsi_jobs.DONE | rsi_jobs.FAILED,
         "status_end_any": -1,
         "timer": TIMER,
         "interrupt": INTERRUPT,

@@ -209,7 +209,7 @@ def _live_line(figures: dict) -> str:
 
 async def run_rsi(config: CellConfig, duration: float, show) -> dict:
     from drivers.kuka_rsi.process import RsiLink
-    from vsd.daemon.rsi_robot import link_config
+    from vsd.daemon.rsi_jobs import link_config
 
     rsi = config.robot.rsi
     settings = dataclasses.replace(

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from drivers.kuka_rsi.telegram import CORRECTION_ELEMENTS
 from vsd.config import JOB_INPUT, RsiLinkConfig
-from vsd.daemon.rsi_robot import movecorr_stop
+from vsd.daemon.rsi_jobs import movecorr_stop
 
 STATUS_PINT = 1  # the daemon's DiO status arrives in the robot program as $SEN_PINT[1]
 MOVECORR_STOP_MODE = 4  # STOP object mode: end RSI_MOVECORR (not an RSI error stop)

@@ -16,22 +16,23 @@ import asyncio
 import contextlib
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import structlog
 
 from drivers.sensor import driver_class
-from vsd.cell.states import FAULT, WORKING
 from vsd.config import CellConfig
 from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
 from vsd.daemon.links import RobotLink, open_link
 from vsd.daemon.modelling import model_misfit
 from vsd.daemon.runner import JobResult, JobRunner
 from vsd.daemon.signals import SignalHub
+from vsd.daemon.states import FAULT, WORKING
 from vsd.daemon.status import CellStatus, snapshot
 from vsd.daemon.storage import CellStorage
-from vsd.ops.metrics import Metrics
 
 log = structlog.get_logger("vsd")
 POLL = 0.01  # s between looks at the robot's job request
@@ -41,8 +42,40 @@ PUBLISH = 0.25  # s between status snapshots for the counters (changes publish a
 __all__ = ["CellDaemon", "JobResult"]
 
 
+class CellObserver(Protocol):
+    """What watches the daemon from above (``vsd.ops.metrics.Metrics``): the daemon hands it
+    the status snapshot and tells it of each finished job; it never imports it (imports
+    point down)."""
+
+    def control_finished(self, result: JobResult, controlled: list) -> None: ...
+
+    async def sample_latencies(self, link: RobotLink) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _Unobserved:
+    """No metrics (tests, tools): the jobs run the same."""
+
+    def control_finished(self, result: JobResult, controlled: list) -> None:
+        pass
+
+    async def sample_latencies(self, link: RobotLink) -> None:
+        await asyncio.Event().wait()  # nothing to sample; ends when cancelled
+
+    def close(self) -> None:
+        pass
+
+
 class CellDaemon:
-    def __init__(self, config: CellConfig, *, say=print, rsi_port: int | None = None):
+    def __init__(
+        self,
+        config: CellConfig,
+        *,
+        say=print,
+        rsi_port: int | None = None,
+        metrics: Callable[[Callable[[], CellStatus]], CellObserver] | None = None,
+    ):
         self.config, self._say = config, say
         self.progress: list = []  # called with every progress text (the operator socket)
         self.listeners: list = []  # called with each transition (STATUS=, the socket …)
@@ -57,7 +90,8 @@ class CellDaemon:
         self.runner.link = self.link
         self.status: CellStatus = snapshot(self)
         self.runner.changed = self.publish
-        self.metrics = Metrics(lambda: self.status)  # scrapes run in their own thread
+        # ``metrics(snapshot)``: e.g. vsd.ops.metrics.Metrics; scrapes run in their own thread
+        self.metrics = metrics(lambda: self.status) if metrics else _Unobserved()
         self.runner.finished.append(lambda r: self.metrics.control_finished(r, self.controlled))
         self._tasks: list[asyncio.Task] = []
         self._published = 0.0

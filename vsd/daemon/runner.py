@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 import structlog
 
-from vsd.cell.states import CONTROLLING, WORKING, CellStateMachine, TransitionRefusedError
 from vsd.config import CellConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
+from vsd.daemon.states import CONTROLLING, WORKING, CellStateMachine, TransitionRefusedError
 from vsd.daemon.storage import CellStorage, ModelUnfitError, new_stamp
 from vsd.daemon.training import train_rsi
 from vsd.logs import bind_context

@@ -38,10 +38,10 @@ import structlog
 from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Settings
 from drivers.serial3964.link import Link3964, PortSettings, SendError
-from vsd.cell.states import TransitionRefusedError
 from vsd.config import SerialLinkConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
+from vsd.daemon.states import TransitionRefusedError
 from vsd.trace import NOMINAL, Trace
 
 log = structlog.get_logger("vsd")

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import structlog
 
-from vsd.cell.states import TransitionRefusedError
+from vsd.daemon.states import TransitionRefusedError
 from vsd.daemon.status import CellStatus
 from vsd.model_store import ModelStoreError
 

@@ -15,8 +15,8 @@ from prometheus_client import CollectorRegistry, Histogram, start_http_server
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, InfoMetricFamily
 
 from vsd import __version__
-from vsd.cell.states import STATES
 from vsd.daemon.links.base import LinkStatus
+from vsd.daemon.states import STATES
 from vsd.daemon.status import CellStatus, SensorStatus, SignalStatus
 
 # a production cycle: most take a second or less, a timeout is ten

@@ -1,6 +1,6 @@
-"""The RSI link: the supervised link process (``vsd.daemon.rsi_robot.RsiRobot``) as a
+"""The RSI link: the supervised link process (``vsd.daemon.rsi_jobs.RsiRobot``) as a
 ``RobotLink``. The robot asks for jobs with its job input in every telegram; the daemon
-answers with the READY/BUSY/DONE/FAILED bits (the handshake in ``rsi_robot``)."""
+answers with the READY/BUSY/DONE/FAILED bits (the handshake in ``vsd.daemon.rsi_jobs``)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from drivers.kuka_rsi.process import LinkError
-from vsd.cell.states import TransitionRefusedError
-from vsd.daemon import rsi_robot
+from vsd.daemon import rsi_jobs
 from vsd.daemon.links.base import Counter, LinkStartError, LinkStatus, RobotLink
+from vsd.daemon.states import TransitionRefusedError
 
 COUNTERS = (
     ("telegrams", "RSI telegrams received"),
@@ -35,7 +35,7 @@ LATENCIES_AT_ONCE = 65536  # the link process's latency ring
 class RsiRobotLink(RobotLink):
     asynchronous = True
 
-    def __init__(self, robot: rsi_robot.RsiRobot):
+    def __init__(self, robot: rsi_jobs.RsiRobot):
         self.robot = self.motion = robot
         self.kind = robot.kind
         self._latched = 0  # DONE or FAILED until the robot takes its job request back
@@ -45,7 +45,7 @@ class RsiRobotLink(RobotLink):
     def of(cls, config: Any, jobs: Any, **options: Any) -> RsiRobotLink:
         rsi = config.robot.rsi
         port = options.get("rsi_port")  # None: the cell file's (vsd simulate binds any: 0)
-        return cls(rsi_robot.RsiRobot(rsi_robot.link_config(rsi, config.control, port)))
+        return cls(rsi_jobs.RsiRobot(rsi_jobs.link_config(rsi, config.control, port)))
 
     async def start(self) -> str:
         start = asyncio.get_running_loop().run_in_executor(None, self.robot.start)
@@ -112,13 +112,13 @@ class RsiRobotLink(RobotLink):
                 busy = True
             except TransitionRefusedError as exc:
                 runner.say(f"robot asked for {job}: refused ({exc})")
-                self._latched = rsi_robot.FAILED
-        bits = (rsi_robot.READY if runner.states.has_model else 0) | self._latched
-        bits |= rsi_robot.BUSY if busy else 0
+                self._latched = rsi_jobs.FAILED
+        bits = (rsi_jobs.READY if runner.states.has_model else 0) | self._latched
+        bits |= rsi_jobs.BUSY if busy else 0
         self.robot.report(bits, runner.states.state)
 
     def finished(self, ok: bool) -> None:
-        self._latched = rsi_robot.DONE if ok else rsi_robot.FAILED
+        self._latched = rsi_jobs.DONE if ok else rsi_jobs.FAILED
 
     def recovered(self) -> None:
         self.robot.resync()

@@ -9,9 +9,9 @@ from collections.abc import Coroutine
 from typing import Any
 
 from drivers.serial3964.link import Link3964, RobotChannel
-from vsd.cell.states import TransitionRefusedError
 from vsd.daemon.links.base import Counter, LinkStartError, LinkStatus, RobotLink
 from vsd.daemon.serial_jobs import SerialJobs, serial_link
+from vsd.daemon.states import TransitionRefusedError
 
 
 class SerialRobotLink(RobotLink):

@@ -11,7 +11,7 @@ import asyncio
 from pathlib import Path
 
 from simulators.cell_hardware import SimulatedHardware
-from vsd.cell.simulation import (
+from simulators.simulated_cell import (
     ROBOT_3964R,
     Simulation,
     cell_config,

@@ -32,8 +32,8 @@ import structlog
 from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.server import LinkConfig
-from vsd.cell.states import STATES
 from vsd.config import ControlConfig, RsiLinkConfig
+from vsd.daemon.states import STATES
 from vsd.daemon.supervise import Backoff, Watcher
 
 log = structlog.get_logger("vsd")

@@ -18,15 +18,17 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+import vsd
 from simulators.cell_hardware import HardwareSettings, SimulatedHardware
-from vsd.cell.control_summary import control_summary
+from simulators.control_summary import control_summary
 from vsd.commissioning.export import export, program_name
 from vsd.config import CellConfig, load_config
-from vsd.daemon import rsi_robot
+from vsd.daemon import rsi_jobs
 from vsd.daemon.cell import CellDaemon
+from vsd.ops.metrics import Metrics
 
 # shipped in the package (etc/cell-simulated.yaml links here), so an installed vsd has it
-CONFIG = Path(__file__).resolve().parents[1] / "data" / "cell-simulated.yaml"
+CONFIG = Path(vsd.__file__).resolve().parent / "data" / "cell-simulated.yaml"
 # `vsd simulate --scenario NAME`: the same hardware, another cell file
 SCENARIOS = {"default": CONFIG, "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml")}
 DOFS = ("X", "Y", "Z", "A", "B", "C")
@@ -138,7 +140,7 @@ class RsiProgram:
         await self.hw.acall("job", code)
         deadline = time.monotonic() + timeout
         stops = (await self.hw.acall("robot_status"))["movecorr_stops"]
-        while not (await self._status()) & (rsi_robot.DONE | rsi_robot.FAILED):
+        while not (await self._status()) & (rsi_jobs.DONE | rsi_jobs.FAILED):
             if time.monotonic() > deadline:
                 raise TimeoutError(f"job {code}: no DONE or FAILED within {timeout:g} s")
             if (await self.hw.acall("robot_status"))["broke_off"]:
@@ -148,7 +150,7 @@ class RsiProgram:
         ended = (await self.hw.acall("robot_status"))["movecorr_stops"] > stops
         self.movecorr_ended.append(ended)
         await self.hw.acall("job", 0)
-        while (await self._status()) & (rsi_robot.DONE | rsi_robot.FAILED):
+        while (await self._status()) & (rsi_jobs.DONE | rsi_jobs.FAILED):
             if time.monotonic() > deadline:
                 raise TimeoutError(f"job {code}: DONE or FAILED was not cleared")
             await asyncio.sleep(0.02)
@@ -247,7 +249,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
         if sim.control_mode is not None:
             overrides["control"] = {**overrides.get("control", {}), "mode": sim.control_mode}
         config = cell_config(sim.config, hardware.ports, sim.storage, sim.link, serial, overrides)
-        daemon = CellDaemon(config, say=say, rsi_port=0)
+        daemon = CellDaemon(config, say=say, rsi_port=0, metrics=Metrics)
         async with daemon:
             program = (KrlProgram if serial else RsiProgram)(hardware, daemon)
             await program.start()
