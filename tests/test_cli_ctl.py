@@ -42,7 +42,7 @@ def test_vsd_ctl_speaks_to_people(tmp_path):
         daemon = CellDaemon(load_config(path), say=lambda _t: None, rsi_port=0)
         async with daemon:
 
-            def reload() -> str:
+            async def reload() -> str:
                 reloads.append(1)
                 return "applied"
 

@@ -119,8 +119,8 @@ def test_a_reload_that_the_model_no_longer_fits_says_train(tmp_path):
 
     async def go():
         async with CellDaemon(config, say=lambda _t: None, rsi_port=0, metrics=Metrics) as daemon:
-            same = daemon.reload(config)
-            other = daemon.reload(changed)
+            same = await daemon.reload(config)
+            other = await daemon.reload(changed)
             return same, other, daemon.config.identification.method
 
     same, other, method = asyncio.run(go())

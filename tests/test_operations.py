@@ -115,7 +115,7 @@ def test_the_service_notifies_systemd_pings_the_watchdog_reloads_and_exports_met
             if f.name == "vsd_config_reloads"
             for s in f.samples
         }
-        assert reloads == {"applied": 1.0, "refused": 1.0}
+        assert reloads == {"applied": 1.0, "refused": 1.0, "rolled_back": 0.0}
 
         daemon.send_signal(signal.SIGTERM)
         notify.until(lambda m: m == "STOPPING=1")

@@ -76,12 +76,12 @@ async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
     daemon = CellDaemon(config, say=say, metrics=Metrics)
     daemon.listeners.append(lambda t: notifier.status(f"{t.target}: {t.reason or t.event}"))
 
-    def reload() -> str:
+    async def reload() -> str:
         """SIGHUP and the operator's reload: validate the whole file, then swap between
         jobs; a bad file keeps the running configuration and says why."""
         notifier.reloading()
         try:
-            outcome = daemon.reload(load_config(path))
+            outcome = await daemon.reload(load_config(path))
         except (ConfigError, OSError) as exc:
             daemon.reloads["refused"] += 1
             daemon.publish()
@@ -108,7 +108,14 @@ async def _serve(config: CellConfig, path: str, stop: asyncio.Event) -> None:
         except OSError as exc:
             log.error("operator socket not started", path=operator.socket, error=str(exc))
             server = None
-        loop.add_signal_handler(signal.SIGHUP, reload)
+        reloads: set[asyncio.Task] = set()  # held until done (the loop keeps weak references)
+
+        def hangup() -> None:
+            task = asyncio.create_task(reload())
+            reloads.add(task)
+            task.add_done_callback(reloads.discard)
+
+        loop.add_signal_handler(signal.SIGHUP, hangup)
         watchdog = asyncio.create_task(notifier.watchdog())
         now = daemon.status
         notifier.ready(f"{now.state}: cell {config.cell.name}, {now.link.kind}")

@@ -26,11 +26,11 @@ import structlog
 from drivers.sensor import driver_class
 from vsd.config import CellConfig
 from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
-from vsd.daemon.links import RobotLink, open_link
+from vsd.daemon.links import LinkStartError, RobotLink, link_class, open_link
 from vsd.daemon.modelling import model_misfit
 from vsd.daemon.runner import JobResult, JobRunner
 from vsd.daemon.signals import SignalHub
-from vsd.daemon.states import FAULT, WORKING
+from vsd.daemon.states import FAULT, WORKING, TransitionRefusedError
 from vsd.daemon.status import CellStatus, snapshot
 from vsd.daemon.storage import CellStorage
 
@@ -80,13 +80,15 @@ class CellDaemon:
         self.progress: list = []  # called with every progress text (the operator socket)
         self.listeners: list = []  # called with each transition (STATUS=, the socket …)
         self.files = CellStorage(config.storage)
-        self.hub = SignalHub(config.signals, {n: s.delay for n, s in config.signals.items()})
+        self.hub = SignalHub(config.signals, _delays(config))
         self.drivers = _drivers(config)
         for driver in self.drivers:
             self.hub.attach(driver)
-        self.reloads: Counter = Counter()  # "applied" | "refused" → count
+        self.reloads: Counter = Counter()  # "applied" | "refused" | "rolled_back" → count
+        self._reloading = False  # a reload swaps the link or the sensors: no job begins
         self.runner = JobRunner(config, self.hub, self.files, self.say, self.listeners)
-        self.link: RobotLink = open_link(config, self.runner, rsi_port=rsi_port)
+        self._link_options = {"rsi_port": rsi_port}
+        self.link: RobotLink = open_link(config, self.runner, **self._link_options)
         self.runner.link = self.link
         self.status: CellStatus = snapshot(self)
         self.runner.changed = self.publish
@@ -114,10 +116,14 @@ class CellDaemon:
             await self.__aexit__(None, None, None)
             raise
         self._tasks.append(asyncio.create_task(self._serve(), name="loop"))
-        self._tasks.append(asyncio.create_task(self.metrics.sample_latencies(self.link)))
-        self._tasks += [asyncio.create_task(c, name="jobs") for c in self.link.tasks()]
+        self._tasks += self._link_tasks()
         self.publish()
         return self
+
+    def _link_tasks(self) -> list[asyncio.Task]:
+        link = self.link
+        latencies = asyncio.create_task(self.metrics.sample_latencies(link), name="link latencies")
+        return [latencies, *(asyncio.create_task(c, name="link jobs") for c in link.tasks())]
 
     async def __aexit__(self, *exc) -> None:
         job = self.runner.job
@@ -139,6 +145,8 @@ class CellDaemon:
 
     # what the operator asks (the socket, the CLI) ----------------------------------------
     def request(self, job: str) -> asyncio.Task | None:
+        if self._reloading:
+            raise TransitionRefusedError(f"{job!r} is not possible: a reload is under way")
         return self.runner.request(job)
 
     def use_model(self, version: int) -> int:
@@ -149,51 +157,116 @@ class CellDaemon:
         return list(self.config.dofs.controlled)
 
     # configuration reload (SIGHUP) -----------------------------------------------------------
-    def reload(self, config: CellConfig) -> str:
-        """Take a new, validated configuration between jobs. What can change in place:
-        control, identification, training, the signals' sample delays, the sensors (their
-        drivers are replaced); a change of the robot link or the signals needs a restart and
-        is refused (the running one stays)."""
+    async def reload(self, config: CellConfig) -> str:
+        """Take a new, validated configuration between jobs (a running job refuses it).
+        Everything but the storage, metrics and operator sections can change: a changed
+        robot link (or what its process enforces) is closed and the new one started, changed
+        sensors or signals get new drivers; no job begins meanwhile. A new link that cannot
+        start rolls back: the old one runs again and the old configuration stays. A model
+        the new signals, control signals or DOFs do not fit is no longer used."""
+        if self._reloading:
+            self.reloads["refused"] += 1
+            return "refused: another reload is under way"
+        self._reloading = True
         try:
-            return self._reload(config)
+            return await self._reload(config)
         finally:
+            self._reloading = False
             self.publish()
 
-    def _reload(self, config: CellConfig) -> str:
+    async def _reload(self, config: CellConfig) -> str:
+        old = self.config
         if self.runner.busy or self.runner.states.state in WORKING:
             self.reloads["refused"] += 1
             return "refused: a job is running; reload again when the cell is ready"
-        fixed = ("robot", "signals", "control_signals", "dofs", "storage", "metrics", "operator")
-        changed = [k for k in fixed if getattr(config, k) != getattr(self.config, k)]
-        if changed == ["signals"] and _without_delays(config) == _without_delays(self.config):
-            changed = []  # only the sample delays: the hub takes them from the next sample on
+        fixed = ("storage", "metrics", "operator")
+        changed = [k for k in fixed if getattr(config, k) != getattr(old, k)]
         if changed:
             self.reloads["refused"] += 1
             return f"refused: {', '.join(changed)} changed; restart the service for that"
-        if config.sensors != self.config.sensors:
+        signals = _without_delays(config) != _without_delays(old)
+        drivers, hub = None, None
+        if signals or config.sensors != old.sensors:
             try:
                 drivers = _drivers(config)
+                hub = SignalHub(config.signals, _delays(config)) if signals else None
             except Exception as exc:  # the running drivers stay
                 self.reloads["refused"] += 1
                 return f"refused: the new sensors cannot be set up ({type(exc).__name__}: {exc})"
-            self._replace_drivers(drivers)
-        self.hub.delays.update({name: s.delay for name, s in config.signals.items()})
+        if link_class(config.robot.link).settings(config) != type(self.link).settings(old):
+            problem = await self._swap_link(config)
+            if problem:
+                self.reloads["rolled_back"] += 1
+                log.error("reload rolled back: the running configuration stays", why=problem)
+                return f"refused: {problem}"
+        if drivers is not None:
+            self._replace_drivers(drivers, hub)
+        self.hub.delays.update(_delays(config))
         self.config = self.runner.config = config
         self.reloads["applied"] += 1
+        return self._refit(old, config)
+
+    def _refit(self, old: CellConfig, config: CellConfig) -> str:
+        """ "applied", or what the new configuration means for the model in use."""
         model = self.runner.model
         misfit = model_misfit(model, config) if model else None
-        if misfit:  # its J still holds (same signals, C, DOFs), but it is not what a restart uses
+        if not misfit:
+            return "applied"
+        if _without_delays(config) != _without_delays(old) or (
+            (config.control_signals, config.dofs) != (old.control_signals, old.dofs)
+        ):  # its J relates other signals or DOFs: moving with it would be wrong
+            self.runner.model = None
+            self.runner.model_problem = f"model version {model.version} not used: {misfit}"
+            self.runner.states.handle("model_dropped", f"reload: {misfit}")
             log.warning("the model in use does not fit the new configuration", why=misfit)
-            return f"applied; the model in use no longer fits ({misfit}): train the cell"
-        return "applied"
+            return f"applied; the model is not used ({misfit}): train the cell"
+        # its J still holds (same signals, C, DOFs), but it is not what a restart uses
+        log.warning("the model in use does not fit the new configuration", why=misfit)
+        return f"applied; the model in use no longer fits ({misfit}): train the cell"
 
-    def _replace_drivers(self, drivers: list) -> None:
+    async def _swap_link(self, config: CellConfig) -> str | None:
+        """Close the running link and start the one ``config`` names. None when it runs;
+        else why not, after the old link (made again from the running configuration) has
+        started again."""
+        for task in [t for t in self._tasks if t.get_name().startswith("link ")]:
+            task.cancel()
+            self._tasks.remove(task)
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        await self.link.close()
+        log.info("robot link closed (reload)", link=self.link.kind)
+        try:
+            self.say(await self._open_link(config))
+            return None
+        except (LinkStartError, OSError) as exc:
+            problem = f"the new robot link cannot start ({exc})"
+        try:
+            self.say(await self._open_link(self.config))
+            return f"{problem}; the old one runs again"
+        except (LinkStartError, OSError) as exc:  # its port went meanwhile: no link now
+            return f"{problem}, nor the old one ({exc}): no robot link until a restart"
+
+    async def _open_link(self, config: CellConfig) -> str:
+        link = open_link(config, self.runner, **self._link_options)
+        self.link = self.runner.link = link
+        try:
+            line = await link.start()
+        except BaseException:
+            await link.close()
+            raise
+        self._tasks += self._link_tasks()
+        return line
+
+    def _replace_drivers(self, drivers: list, hub: SignalHub | None) -> None:
         """The old sensor drivers stop (their tasks end on their own), the new ones feed the
-        same signals; between jobs, so nothing waits for a sample meanwhile."""
+        signals (a new hub when the signals changed); between jobs, so nothing waits for a
+        sample meanwhile."""
         running = bool(self._tasks)
         for task in [t for t in self._tasks if t.get_name().startswith("sensor ")]:
             task.cancel()
             self._tasks.remove(task)
+        if hub is not None:
+            self.hub = self.runner.hub = hub
         self.drivers = drivers
         for driver in drivers:
             self.hub.attach(driver)
@@ -205,6 +278,8 @@ class CellDaemon:
     async def _serve(self) -> None:
         while True:
             await asyncio.sleep(POLL)
+            if self._reloading:  # the link may be half swapped: no job request is taken
+                continue
             try:
                 self.link.poll(self.runner)  # what the robot asks for (RSI's job input)
                 self._recover()
@@ -308,6 +383,10 @@ class CellDaemon:
     def _retain_traces(self, newest: Path) -> None:
         keep = self.runner.model.trace if self.runner.model else None
         self.files.retain_traces(newest, keep)
+
+
+def _delays(config: CellConfig) -> dict[str, float]:
+    return {name: s.delay for name, s in config.signals.items()}
 
 
 def _without_delays(config: CellConfig) -> dict:

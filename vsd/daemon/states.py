@@ -4,6 +4,7 @@
     -----------  ----------------------  -----------  ---------------------------------
     idle         train                   nominal      standstill samples of all signals
     idle         model_loaded            ready        the last good model from disk
+    idle / ready model_dropped           idle         a reload the model no longer fits
     nominal      nominal_done            training     the trace motion per DOF
     training     training_done           identifying  the trace is stored, then solved
     identifying  identified              ready        the model is stored, versioned
@@ -16,6 +17,7 @@
     any working  sensor_failed           fault        when the rest cannot see every DOF
     any working  abort                   idle / ready (ready when a model exists)
     fault        recovered               idle / ready
+    fault        model_dropped           fault        (recovered then goes to idle)
 A job asked for in a state that has no such transition is refused with the reason.
 """
 
@@ -40,6 +42,8 @@ TRANSITIONS: dict[tuple[str, str], str] = {
     (READY, "train"): NOMINAL,
     (READY, "correct"): CONTROLLING,
     (READY, "model_loaded"): READY,
+    **{(state, "model_dropped"): state for state in (IDLE, FAULT)},
+    (READY, "model_dropped"): IDLE,
     (CONTROLLING, "converged"): READY,
     (CONTROLLING, "control_failed"): READY,
     **{(state, "link_lost"): FAULT for state in WORKING},
@@ -86,6 +90,8 @@ class CellStateMachine:
             )
         if event in ("identified", "model_loaded"):
             self.has_model = True
+        if event == "model_dropped":
+            self.has_model = False
         transition = Transition(self.clock(), self.state, event, target, reason)
         self.state = target
         self.history.append(transition)

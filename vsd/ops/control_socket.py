@@ -33,7 +33,7 @@ import os
 import pwd
 import socket
 import struct
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +83,7 @@ class ControlServer:
         *,
         group: str | None = None,
         allowed: set[int] | None = None,
-        reload: Callable[[], str] | None = None,
+        reload: Callable[[], Awaitable[str]] | None = None,
         max_clients: int = MAX_CLIENTS,
         idle_timeout: float = IDLE_TIMEOUT,
     ):
@@ -213,6 +213,8 @@ class ControlServer:
                 await self._job(command, bool(request.get("follow")), writer)
                 return
             answer = getattr(self, f"_cmd_{command}")(request)
+            if command == "reload":  # the link or the sensors may restart meanwhile
+                answer = await answer
         except (TransitionRefusedError, ModelStoreError, ValueError, KeyError) as exc:
             answer = _error(str(exc))
         await self._send(writer, answer)
@@ -295,10 +297,10 @@ class ControlServer:
             "nominal": [{"signal": s.name, "mean": s.mean, "sigma": s.sigma} for s in stats],
         }
 
-    def _cmd_reload(self, _request) -> dict:
+    async def _cmd_reload(self, _request) -> dict:
         if self.reload is None:
             raise ValueError("this daemon has no configuration file to reload")
-        outcome = self.reload()
+        outcome = await self.reload()
         return {"ok": outcome.startswith("applied"), "reload": outcome}
 
 

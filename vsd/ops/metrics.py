@@ -68,7 +68,7 @@ class DaemonCollector:
         yield from signal_families(status.signals)
         yield from link_families(status.link)
         reloads = _counter("vsd_config_reloads", "configuration reloads (SIGHUP)", ["result"])
-        for result in ("applied", "refused"):
+        for result in ("applied", "refused", "rolled_back"):
             reloads.add_metric([result], status.reloads.get(result, 0))
         yield reloads
 

@@ -61,6 +61,12 @@ class RobotLink(ABC):
     def of(cls, config: Any, jobs: Any, **options: Any) -> RobotLink:
         """The (not started) link of a ``CellConfig``; ``jobs``: the cell's job runner."""
 
+    @classmethod
+    def settings(cls, config: Any) -> object:
+        """What of a ``CellConfig`` this kind of link is made from: a reload restarts the
+        link when it differs (another kind of link always differs)."""
+        return cls, config.robot
+
     @abstractmethod
     async def start(self) -> str:
         """Open the link; a line for people saying where it listens. LinkStartError when

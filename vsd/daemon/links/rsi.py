@@ -47,6 +47,11 @@ class RsiRobotLink(RobotLink):
         port = options.get("rsi_port")  # None: the cell file's (vsd simulate binds any: 0)
         return cls(rsi_jobs.RsiRobot(rsi_jobs.link_config(rsi, config.control, port)))
 
+    @classmethod
+    def settings(cls, config: Any) -> object:
+        # the link process also enforces the envelope, the rate and the target timeout
+        return cls, rsi_jobs.link_config(config.robot.rsi, config.control)
+
     async def start(self) -> str:
         start = asyncio.get_running_loop().run_in_executor(None, self.robot.start)
         try:

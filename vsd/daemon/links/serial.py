@@ -26,6 +26,10 @@ class SerialRobotLink(RobotLink):
         serial = config.robot.serial
         return cls(serial_link(serial), SerialJobs(jobs, config.training.points), serial.port)
 
+    @classmethod
+    def settings(cls, config: Any) -> object:
+        return cls, config.robot, config.training.points  # the robot program's points too
+
     async def start(self) -> str:
         try:
             await self.line.__aenter__()
