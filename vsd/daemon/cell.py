@@ -26,8 +26,8 @@ import structlog
 from drivers.sensor import driver_class
 from vsd.config import CellConfig
 from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
-from vsd.daemon.links import LinkStartError, RobotLink, link_class, open_link
-from vsd.daemon.modelling import model_misfit
+from vsd.daemon.links import LinkStartError, RobotLink, open_link
+from vsd.daemon.reload import delays, plan, refit
 from vsd.daemon.runner import JobResult, JobRunner
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.states import FAULT, WORKING, TransitionRefusedError
@@ -80,7 +80,7 @@ class CellDaemon:
         self.progress: list = []  # called with every progress text (the operator socket)
         self.listeners: list = []  # called with each transition (STATUS=, the socket …)
         self.files = CellStorage(config.storage)
-        self.hub = SignalHub(config.signals, _delays(config))
+        self.hub = SignalHub(config.signals, delays(config))
         self.drivers = _drivers(config)
         for driver in self.drivers:
             self.hub.attach(driver)
@@ -175,54 +175,31 @@ class CellDaemon:
             self.publish()
 
     async def _reload(self, config: CellConfig) -> str:
-        old = self.config
         if self.runner.busy or self.runner.states.state in WORKING:
             self.reloads["refused"] += 1
             return "refused: a job is running; reload again when the cell is ready"
-        fixed = ("storage", "metrics", "operator")
-        changed = [k for k in fixed if getattr(config, k) != getattr(old, k)]
-        if changed:
+        changed = plan(self.config, config, type(self.link))
+        if changed.refused:
             self.reloads["refused"] += 1
-            return f"refused: {', '.join(changed)} changed; restart the service for that"
-        signals = _without_delays(config) != _without_delays(old)
+            return f"refused: {changed.refused}"
         drivers, hub = None, None
-        if signals or config.sensors != old.sensors:
+        if changed.sensors:
             try:
                 drivers = _drivers(config)
-                hub = SignalHub(config.signals, _delays(config)) if signals else None
+                hub = SignalHub(config.signals, delays(config)) if changed.signals else None
             except Exception as exc:  # the running drivers stay
                 self.reloads["refused"] += 1
                 return f"refused: the new sensors cannot be set up ({type(exc).__name__}: {exc})"
-        if link_class(config.robot.link).settings(config) != type(self.link).settings(old):
-            problem = await self._swap_link(config)
-            if problem:
-                self.reloads["rolled_back"] += 1
-                log.error("reload rolled back: the running configuration stays", why=problem)
-                return f"refused: {problem}"
+        if changed.link and (problem := await self._swap_link(config)):
+            self.reloads["rolled_back"] += 1
+            log.error("reload rolled back: the running configuration stays", why=problem)
+            return f"refused: {problem}"
         if drivers is not None:
             self._replace_drivers(drivers, hub)
-        self.hub.delays.update(_delays(config))
+        self.hub.delays.update(delays(config))
         self.config = self.runner.config = config
         self.reloads["applied"] += 1
-        return self._refit(old, config)
-
-    def _refit(self, old: CellConfig, config: CellConfig) -> str:
-        """ "applied", or what the new configuration means for the model in use."""
-        model = self.runner.model
-        misfit = model_misfit(model, config) if model else None
-        if not misfit:
-            return "applied"
-        if _without_delays(config) != _without_delays(old) or (
-            (config.control_signals, config.dofs) != (old.control_signals, old.dofs)
-        ):  # its J relates other signals or DOFs: moving with it would be wrong
-            self.runner.model = None
-            self.runner.model_problem = f"model version {model.version} not used: {misfit}"
-            self.runner.states.handle("model_dropped", f"reload: {misfit}")
-            log.warning("the model in use does not fit the new configuration", why=misfit)
-            return f"applied; the model is not used ({misfit}): train the cell"
-        # its J still holds (same signals, C, DOFs), but it is not what a restart uses
-        log.warning("the model in use does not fit the new configuration", why=misfit)
-        return f"applied; the model in use no longer fits ({misfit}): train the cell"
+        return refit(self.runner, config, changed)
 
     async def _swap_link(self, config: CellConfig) -> str | None:
         """Close the running link and start the one ``config`` names. None when it runs;
@@ -383,14 +360,6 @@ class CellDaemon:
     def _retain_traces(self, newest: Path) -> None:
         keep = self.runner.model.trace if self.runner.model else None
         self.files.retain_traces(newest, keep)
-
-
-def _delays(config: CellConfig) -> dict[str, float]:
-    return {name: s.delay for name, s in config.signals.items()}
-
-
-def _without_delays(config: CellConfig) -> dict:
-    return {n: s.model_copy(update={"delay": 0.0}) for n, s in config.signals.items()}
 
 
 def _drivers(config: CellConfig) -> list:
