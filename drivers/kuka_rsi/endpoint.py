@@ -34,6 +34,7 @@ a non-finite target.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from drivers.kuka_rsi.safety import CorrectionGuard
@@ -55,8 +56,8 @@ class EndpointConfig:
     mode: str = "relative"
     sentype: str = "ImFree"
     element: str = "RKorr"
-    envelope: tuple = (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)  # mm, deg: total offset per DOF
-    rate: tuple = (0.02, 0.02, 0.02, 0.002, 0.002, 0.002)  # per cycle
+    envelope: tuple[float, ...] = (5.0, 5.0, 5.0, 0.5, 0.5, 0.5)  # mm, deg: total offset per DOF
+    rate: tuple[float, ...] = (0.02, 0.02, 0.02, 0.002, 0.002, 0.002)  # per cycle
     stale_after: float = 0.05  # s without a new target: not fresh
     watchdog_cycles: int = 5  # missing telegrams until the link counts as lost
     # silence after which the robot has certainly broken RSI off (its Timeout, 100 cycles
@@ -67,7 +68,7 @@ class EndpointConfig:
     # (DONE, FAILED) ends the robot's RSI_MOVECORR through its context's STOP object
     stop_bits: int = 0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.cycle <= 0:
             raise ValueError("the cycle must be > 0 s")
         if self.element not in CORRECTION_ELEMENTS:
@@ -116,7 +117,7 @@ class Event:
 class Reply:
     data: bytes | None
     telegram: RobotTelegram | None
-    events: list = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
     foreign: bool = False  # from another sender than the session's: not even parsed
 
 
@@ -133,29 +134,31 @@ class RsiEndpoint:
         self.counters = Counters()
         self.state = IDLE
         self.last: RobotTelegram | None = None
-        self.last_time = None
+        self.last_time: float | None = None
         self._ipoc_step: int | None = None
         self._last_valid_time = 0.0
         self._bad_since_valid = 0  # telegrams that arrived but did not parse
         self.digital_out: int | None = None  # the daemon's status bits for the robot (DiO)
         self.message: str | None = None  # the daemon's state, shown on the robot (EStr)
         self._message_sent: str | None = None
-        self.peer = None  # the session's sender (address, port), once locked
+        self.peer: object = None  # the session's sender (address, port), once locked
 
-    def locked_out(self, peer, now: float) -> bool:
+    def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
         if peer is None or self.peer is None or peer == self.peer:
             return False
         silent = now - self._last_valid_time
         return silent <= self.config.session_gap_cycles * self.config.cycle
 
-    def on_telegram(self, data: bytes, now: float, peer=None) -> Reply:
+    def on_telegram(self, data: bytes, now: float, peer: object = None) -> Reply:
         """``peer``: the sender (UDP address and port), for the session lock."""
         if self.locked_out(peer, now):
             self.counters.foreign += 1
             return Reply(None, None, [], foreign=True)
-        events = []
+        events: list[Event] = []
         self.counters.telegrams += 1
+        telegram: RobotTelegram | None  # None: it did not parse
+        ipoc: int | None
         try:
             telegram = parse_robot_telegram(data)
             ipoc = telegram.ipoc
@@ -179,7 +182,7 @@ class RsiEndpoint:
         if self.state != LINKED:
             events.append(Event("link up" if self.state == IDLE else "link back"))
             gap = self.config.session_gap_cycles * self.config.cycle
-            if self.state == IDLE or now - self.last_time > gap:
+            if self.state == IDLE or self.last_time is None or now - self.last_time > gap:
                 self.guard.restart()  # a new RSI session: the robot starts from zero offset
             self._ipoc_step = None
             self.state = LINKED
@@ -228,6 +231,7 @@ class RsiEndpoint:
         counts milliseconds, simulators often +1): the smallest positive step seen. A gap
         of more cycles than could have passed in the time since the last telegram is a jump
         of the robot's clock, not lost telegrams."""
+        assert self.last is not None  # called once a telegram is known
         step = ipoc - self.last.ipoc
         if step <= 0:
             return
@@ -251,7 +255,7 @@ class RsiEndpoint:
                 return [Event("link lost", f"no telegram for {silent * 1e3:.1f} ms")]
         return []
 
-    def set_target(self, target, now: float, speed: float | None = None) -> None:
+    def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
         """``speed`` (units/s, > 0): approach the target no faster than that."""
         self.guard.set_target(target, now, speed or None)
 

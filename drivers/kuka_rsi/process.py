@@ -18,9 +18,13 @@ import multiprocessing
 import os
 import signal
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 
 import numpy as np
+import numpy.typing as npt
 
 from drivers.kuka_rsi.server import LATENCY_RING, LAYOUT, STATE_FIELDS, LinkConfig
 from drivers.kuka_rsi.shared import SharedArea
@@ -31,7 +35,7 @@ BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_TH
 
 
 @contextlib.contextmanager
-def _child_environment(values: dict):
+def _child_environment(values: dict[str, str]) -> Iterator[None]:
     """``values`` in the environment while a child is spawned (it copies the environment
     then), the daemon's own environment as it was afterwards."""
     saved = {name: os.environ.get(name) for name in values}
@@ -55,15 +59,15 @@ class LinkState:
     ipoc: int
     link: str
     last_telegram: float
-    counters: dict
+    counters: dict[str, int]
     realtime: bool
-    rist: tuple
-    rsol: tuple
-    total: tuple  # the correction offset the robot has been told so far
+    rist: tuple[float, ...]
+    rsol: tuple[float, ...]
+    total: tuple[float, ...]  # the correction offset the robot has been told so far
     job: float  # the robot's job request (the configured input element; NaN: none sent)
 
 
-def _child(config: LinkConfig, area_name: str, conn) -> None:
+def _child(config: LinkConfig, area_name: str, conn: Connection) -> None:
     from drivers.kuka_rsi.server import open_socket, serve, take_priority
 
     # Ctrl-C reaches the whole process group; the daemon ends this process itself
@@ -100,7 +104,7 @@ class RsiLink:
         self.port: int | None = None
         self.notes = ""
         self._area: SharedArea | None = None
-        self._process = None
+        self._process: BaseProcess | None = None
         self._stops = 0
         self._last_target = np.zeros(6)
         self._status = (-1.0, 0.0)  # status bits (−1: none), message index
@@ -141,8 +145,14 @@ class RsiLink:
     def __enter__(self) -> RsiLink:
         return self if self._process is not None else self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def _shared(self) -> SharedArea:
+        if self._area is None:
+            raise LinkError("the RSI link process is not started")
+        return self._area
 
     @property
     def alive(self) -> bool:
@@ -153,8 +163,8 @@ class RsiLink:
         """How the link process ended (negative: the signal), None while it runs."""
         return self._process.exitcode if self._process is not None else None
 
-    def _command(self, target, stamp: float, shutdown: float = 0.0) -> None:
-        self._area["command"].write(
+    def _command(self, target: Iterable[float], stamp: float, shutdown: float = 0.0) -> None:
+        self._shared["command"].write(
             [*target, stamp, self._stops, shutdown, *self._status, self._speed]
         )
 
@@ -162,9 +172,9 @@ class RsiLink:
         """Status bits for the robot's DiO and the index of a ``LinkConfig.messages`` text
         for its EStr, sent with every reply from now on (the target is unchanged)."""
         self._status = (-1.0 if bits is None else float(bits), float(message))
-        self._command(self._last_target, self._area["command"].read()[6])
+        self._command(self._last_target, self._shared["command"].read()[6])
 
-    def set_target(self, target, speed: float | None = None) -> None:
+    def set_target(self, target: npt.ArrayLike, speed: float | None = None) -> None:
         """The total correction offset wanted now (X Y Z A B C or A1…A6), fresh for the
         endpoint's ``stale_after`` seconds; ``speed`` (mm/s or °/s per DOF) makes the link
         process ramp there at that constant speed (training), else at the rate limit."""
@@ -183,7 +193,7 @@ class RsiLink:
         self._command(self._last_target, time.monotonic())
 
     def state(self) -> LinkState:
-        values = self._area["state"].read()
+        values = self._shared["state"].read()
         n = len(STATE_FIELDS)
         fields = dict(zip(STATE_FIELDS, values[:n], strict=True))
         flags = ("ipoc", "link", "last_telegram", "realtime", "job")
@@ -202,7 +212,7 @@ class RsiLink:
 
     def latencies(self) -> np.ndarray:
         """Reply latencies (s) of up to the last 65,536 telegrams, oldest first."""
-        return self._ring("latency") / 1e6
+        return np.asarray(self._ring("latency") / 1e6)
 
     def arrivals(self) -> np.ndarray:
         """Receive times (monotonic s) of up to the last 65,536 telegrams, oldest first."""
@@ -210,7 +220,7 @@ class RsiLink:
 
     def _ring(self, key: str) -> np.ndarray:
         count = self.state().counters["latency_count"]
-        ring = self._area.raw(key)
+        ring = self._shared.raw(key)
         if count <= LATENCY_RING:
             return ring[:count].copy()
         start = count % LATENCY_RING

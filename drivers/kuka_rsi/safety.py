@@ -28,6 +28,7 @@ one reply a cycle, is never told more than that, and the total stays what it was
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 BURST = 2.0  # cycles of rate allowance a late telegram may use (arrival jitter)
 
@@ -35,8 +36,8 @@ BURST = 2.0  # cycles of rate allowance a late telegram may use (arrival jitter)
 class CorrectionGuard:
     def __init__(
         self,
-        envelope,
-        rate,
+        envelope: Sequence[float],
+        rate: Sequence[float],
         *,
         mode: str = "relative",
         stale_after: float = 0.05,
@@ -60,10 +61,10 @@ class CorrectionGuard:
         self._target_time = -math.inf
         self._stopping: int | None = None  # cycles left in the ramp-down
         self._speed = math.inf  # the current target's own speed, units/s
-        self._last_cycle = None  # when the previous cycle's output went out
+        self._last_cycle: float | None = None  # when the previous cycle's output went out
         self._allowance = BURST  # cycles of the rate limit available now
 
-    def set_target(self, target, now: float, speed: float | None = None) -> None:
+    def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
         """The controller's wish: total offset per DOF. Non-finite values are refused.
         ``speed`` (> 0, units/s) moves there no faster than that in every DOF, below the
         rate limit: a training ramp at constant speed, made here, cycle by cycle — by the

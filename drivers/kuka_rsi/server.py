@@ -20,10 +20,12 @@ import socket
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 from drivers.kuka_rsi.endpoint import LINKED, LOST, EndpointConfig, Reply, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
 from drivers.kuka_rsi.shared import SharedArea
+from drivers.kuka_rsi.telegram import RobotTelegram
 
 RECEIVE_BUFFER = 256 * 1024  # ≥ 64 KiB (protocol notes): telegrams can exceed 1 KiB
 LATENCY_RING = 65536
@@ -72,9 +74,9 @@ class LinkConfig:
     realtime_priority: int | None = 50  # SCHED_FIFO priority where permitted; None: never
     cpu: int | None = None  # pin the process to this CPU
     job_input: str | None = None  # e.g. "Tech.C11" or "DiL": carries the robot's job request
-    messages: tuple = ()  # the EStr texts the daemon may choose by index (1-based; 0: none)
+    messages: tuple[str, ...] = ()  # EStr texts the daemon may choose by index (1-based; 0: none)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.transport not in ("udp", "tcp"):
             raise ValueError(f"transport must be udp or tcp, not {self.transport!r}")
         if not 0 <= self.port <= 65535:
@@ -89,13 +91,13 @@ class _Loop:
         self.config, self.area, self.realtime = config, area, realtime
         self.endpoint = RsiEndpoint(config.endpoint)
         # memoryviews: a Python float stored per telegram, not a numpy scalar
-        self.latency = memoryview(area.raw("latency"))
-        self.arrival = memoryview(area.raw("arrival"))
+        self.latency: Any = area.raw("latency").data
+        self.arrival: Any = area.raw("arrival").data  # typeshed types their items int
         self.latency_count = 0
         self.latency_max = 0.0
         self.refused = self.foreign = self.framing_errors = self.socket_errors = 0
         self._target_time = 0.0
-        self._stops = 0
+        self._stops: float = 0
         self.shutdown = False
         self._parent = os.getppid()
         self._command = area["command"]
@@ -128,7 +130,7 @@ class _Loop:
         message = messages[index - 1] if 0 < index <= len(messages) else None
         self.endpoint.set_status(bits if bits >= 0 else None, message)
 
-    def answer(self, data: bytes, received: float, peer=None) -> Reply:
+    def answer(self, data: bytes, received: float, peer: object = None) -> Reply:
         self.commands()
         return self.endpoint.on_telegram(data, received, peer)
 
@@ -178,7 +180,7 @@ class _Loop:
         ]
         self.area["state"].write(values)
 
-    def job(self, last) -> float:
+    def job(self, last: RobotTelegram | None) -> float:
         name = self.config.job_input
         if last is None or name is None:
             return float("nan")
@@ -318,7 +320,7 @@ def _serve_tcp(loop: _Loop, listener: socket.socket) -> None:
             conn.close()
 
 
-def _tcp_receive(loop: _Loop, conn: socket.socket, framer: TelegramFramer):
+def _tcp_receive(loop: _Loop, conn: socket.socket, framer: TelegramFramer) -> socket.socket | None:
     try:
         data = conn.recv(65536)
     except OSError:

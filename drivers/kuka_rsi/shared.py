@@ -6,7 +6,9 @@ reader that catches a write in progress simply reads again."""
 from __future__ import annotations
 
 from array import array
+from collections.abc import Sequence
 from multiprocessing import shared_memory
+from typing import Any
 
 import numpy as np
 
@@ -17,10 +19,10 @@ class SeqlockBlock:
 
     def __init__(self, array: np.ndarray):
         self._array = array  # [sequence, payload…]
-        self._view = memoryview(array)  # the same doubles
+        self._view: Any = array.data  # the same doubles (typeshed types a view's items int)
         self.size = len(array) - 1
 
-    def write(self, values) -> None:
+    def write(self, values: Sequence[float]) -> None:
         view = self._view
         sequence = view[0]
         view[0] = sequence + 1
@@ -50,7 +52,7 @@ class SeqlockBlock:
     @property
     def sequence(self) -> float:
         """Changes with every write: a reader that saw it unchanged has nothing new."""
-        return self._view[0]
+        return float(self._view[0])
 
     @property
     def payload(self) -> np.ndarray:

@@ -32,7 +32,9 @@ from __future__ import annotations
 import functools
 import math
 import re
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
+from typing import Any, NoReturn
 from xml.parsers import expat
 from xml.sax.saxutils import escape
 
@@ -67,7 +69,7 @@ _NUMBER = re.compile(
 _PLAIN_DECIMAL = str.maketrans("", "", "0123456789+-. \t\r\n")
 # values of an element already read and found good: a robot standing still sends the same
 # strings every cycle (bounded: emptied when full)
-_FLOATS_SEEN: dict[tuple, tuple] = {}
+_FLOATS_SEEN: dict[tuple[str, ...], tuple[float, ...]] = {}
 _FLOATS_KEPT = 64
 
 
@@ -82,13 +84,13 @@ class RobotTelegram:
 
     ipoc: int
     type: str | None = None
-    poses: dict = field(default_factory=dict)  # "RIst" → (X, Y, Z, A, B, C), …
+    poses: dict[str, tuple[float, ...]] = field(default_factory=dict)  # "RIst" → (X, Y, Z, A, B, C)
     delay: int | None = None
-    digital: dict = field(default_factory=dict)  # "Digout.o1" → 1, "DiL" → 0
-    tech: dict = field(default_factory=dict)  # "Tech.C11" → 0.0
-    other: dict = field(default_factory=dict)  # unknown elements: attributes or text
+    digital: dict[str, int] = field(default_factory=dict)  # "Digout.o1" → 1, "DiL" → 0
+    tech: dict[str, float] = field(default_factory=dict)  # "Tech.C11" → 0.0
+    other: dict[str, Any] = field(default_factory=dict)  # unknown elements: attributes or text
 
-    def pose(self, name: str):
+    def pose(self, name: str) -> tuple[float, ...] | None:
         return self.poses.get(name)
 
 
@@ -115,7 +117,7 @@ _IPOC_LAST = b"</IPOC></Rob>"
 _last_good: tuple[bytes, RobotTelegram] | None = None
 
 
-def _remember(data, telegram: RobotTelegram) -> None:
+def _remember(data: bytes, telegram: RobotTelegram) -> None:
     global _last_good
     if type(data) is bytes and data.endswith(_IPOC_LAST):
         cut = data.rfind(b"<IPOC>") + len(b"<IPOC>")
@@ -123,7 +125,7 @@ def _remember(data, telegram: RobotTelegram) -> None:
             _last_good = (data[:cut], telegram)
 
 
-def _repeat_of_last(data) -> RobotTelegram | None:
+def _repeat_of_last(data: bytes) -> RobotTelegram | None:
     """The telegram when ``data`` is the last good one with other IPOC digits, else None.
     "<IPOC>" there is the start tag of the root's last child (``<`` cannot be in a value or
     a text of a document that parsed) and the digits are its whole text, so the document is
@@ -170,7 +172,7 @@ def _parse(data: bytes) -> RobotTelegram:
             ipoc = _integer(text, "IPOC", limit=MAX_IPOC)
         elif tag in POSE_ELEMENTS:
             axes = POSE_ELEMENTS[tag]
-            values = [attrs.get(axis) for axis in axes]
+            values: Any = [attrs.get(axis) for axis in axes]
             pose = _floats(values) if len(attrs) == len(axes) else None
             if pose is None:  # other letter cases, extra or missing attributes, errors
                 upper = {k.upper(): v for k, v in attrs.items()}
@@ -200,11 +202,11 @@ def _parse(data: bytes) -> RobotTelegram:
     return RobotTelegram(ipoc, kind, poses, delay, digital, tech, other)
 
 
-def _refuse(*_args):
+def _refuse(*_args: object) -> NoReturn:
     raise TelegramError("DTDs and entities are not allowed in a telegram")
 
 
-def _elements(data: bytes):
+def _elements(data: bytes) -> tuple[str, dict[str, str], list[list[Any]]]:
     """(root tag, root attributes, [(tag, attributes, text) of each child]) by expat, with
     the protections defusedxml applies (no DTD, no entity declarations or references)."""
     # the encoding is forced: a declared one ("x") would otherwise be looked up by Python
@@ -213,12 +215,12 @@ def _elements(data: bytes):
     parser.EntityDeclHandler = _refuse
     parser.UnparsedEntityDeclHandler = _refuse
     parser.ExternalEntityRefHandler = _refuse
-    root: list = []
-    children: list = []
+    root: list[Any] = []
+    children: list[list[Any]] = []
     depth = 0
-    text: list = []
+    text: list[str] = []
 
-    def start(tag, attrs):
+    def start(tag: str, attrs: dict[str, str]) -> None:
         nonlocal depth
         depth += 1
         if depth > MAX_DEPTH:
@@ -231,13 +233,13 @@ def _elements(data: bytes):
             text.clear()
             children.append([tag, attrs, ""])
 
-    def end(_tag):
+    def end(_tag: str) -> None:
         nonlocal depth
         if depth == 2:
             children[-1][2] = "".join(text)
         depth -= 1
 
-    def characters(chunk):
+    def characters(chunk: str) -> None:
         if depth == 2:
             text.append(chunk)
 
@@ -264,7 +266,7 @@ def salvage_ipoc(data: bytes) -> int | None:
     return int(found[0])
 
 
-def _number(attrs: dict, tag: str, attribute: str) -> float:
+def _number(attrs: dict[str, str], tag: str, attribute: str) -> float:
     """The attribute (any letter case: Type/TYPE, d/D) as a finite number."""
     value = attrs.get(attribute.upper())
     if value is None:
@@ -272,7 +274,7 @@ def _number(attrs: dict, tag: str, attribute: str) -> float:
     return _float(value, f"{tag} {attribute}")
 
 
-def _floats(values: list) -> tuple | None:
+def _floats(values: Sequence[Any]) -> tuple[float, ...] | None:
     """The values as numbers if every one is a plain decimal (see the module docstring)
     within ``MAX_MAGNITUDE``; None otherwise (missing ones too): the caller then checks them
     one by one. Plain decimals are all that ``_NUMBER`` takes without an exponent, and at
@@ -329,7 +331,7 @@ def _whole(text: str, where: str) -> int:
     return int(value)
 
 
-def _shown(text) -> str:
+def _shown(text: str | None) -> str:
     """The offending value for an error message, short (it goes into counters and logs)."""
     shown = repr(text)
     return shown if len(shown) <= 40 else shown[:37] + "..."
@@ -358,7 +360,7 @@ def _plain_ascii(text: str) -> str:
 
 def build_reply(
     ipoc: int,
-    correction,
+    correction: Collection[float],
     *,
     sentype: str = "ImFree",
     element: str = "RKorr",
@@ -366,7 +368,7 @@ def build_reply(
     digital_out: int | None = None,
     message: str | None = None,
     stop: bool = False,
-    tech: dict | None = None,
+    tech: dict[str, float] | None = None,
 ) -> bytes:
     """One ``<Sen>`` reply with the echoed IPOC and fixed-decimal numbers."""
     if not isinstance(ipoc, int) or ipoc < 0:

@@ -71,7 +71,7 @@ class Settings:
     # arrived (the partner answers only what it got), so it is not sent again.
     alternating: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.priority not in ("low", "high"):
             raise ValueError("priority is low or high")
         if min(self.zvz, self.block_wait) <= 0 or (self.qvz is not None and self.qvz <= 0):
@@ -107,6 +107,9 @@ class Lost:
     reason: str
 
 
+Event = Received | Sent | SendFailed | Lost  # what receive(), poll() and send() report
+
+
 @dataclass
 class Counters:
     blocks_sent: int = 0
@@ -124,7 +127,7 @@ class Counters:
     implicit_acks: int = 0
 
 
-def bcc_of(wire: bytes) -> int:
+def bcc_of(wire: bytes | bytearray) -> int:
     value = 0
     for byte in wire:
         value ^= byte
@@ -159,8 +162,14 @@ class Engine3964:
         self._last_received: tuple[bytes, float] | None = None  # for drop_repeats
         self._yielded: _Outgoing | None = None  # our block put back after a conflict
 
+    @property
+    def _sending(self) -> _Outgoing:
+        """The block being sent: wait_dle and wait_ack have one."""
+        assert self._current is not None, self.state
+        return self._current
+
     # the caller's side --------------------------------------------------------------
-    def send(self, payload: bytes, now: float) -> list:
+    def send(self, payload: bytes, now: float) -> list[Event]:
         if not isinstance(payload, bytes | bytearray):
             raise TypeError("a block is bytes")
         if len(payload) > MAX_BLOCK:
@@ -184,7 +193,7 @@ class Engine3964:
         self.pending = max(0, self.pending - count)
 
     # time ---------------------------------------------------------------------------
-    def poll(self, now: float) -> list:
+    def poll(self, now: float) -> list[Event]:
         if self._deadline is None or now < self._deadline:
             return []
         self._deadline = None
@@ -206,13 +215,13 @@ class Engine3964:
         return []
 
     # bytes in -------------------------------------------------------------------------
-    def receive(self, data: bytes, now: float) -> list:
-        events: list = []
+    def receive(self, data: bytes, now: float) -> list[Event]:
+        events: list[Event] = []
         for byte in data:
             events.extend(self._byte(byte, now))
         return events
 
-    def _byte(self, byte: int, now: float) -> list:
+    def _byte(self, byte: int, now: float) -> list[Event]:
         s = self.state
         if s in (IDLE, REPEAT_WAIT):
             if byte == STX:
@@ -232,7 +241,7 @@ class Engine3964:
             if byte == STX:
                 if self.settings.priority == "low":
                     self.counters.conflicts += 1
-                    self._queue.appendleft(self._current)  # ours goes again afterwards
+                    self._queue.appendleft(self._sending)  # ours goes again afterwards
                     self._yielded, self._current = self._current, None
                     return self._accept(now)
                 return []  # high priority: wait on for the DLE
@@ -241,7 +250,7 @@ class Engine3964:
             return self._attempt_failed(now, f"answer {byte:#04x} instead of DLE")
         if s == WAIT_ACK:
             if byte == DLE:
-                sent = self._current.payload
+                sent = self._sending.payload
                 self._current, self.state, self._deadline = None, IDLE, None
                 self.counters.blocks_sent += 1
                 self._last_received = None  # a new exchange: an equal block is no repeat
@@ -288,28 +297,28 @@ class Engine3964:
         raise AssertionError(f"unknown state {s}")
 
     # the steps ------------------------------------------------------------------------
-    def _start_next(self, now: float) -> list:
+    def _start_next(self, now: float) -> list[Event]:
         if self.state != IDLE or self._current is not None or not self._queue:
             return []
         self._current = self._queue.popleft()
         self._yielded = None
         return self._connect(now)
 
-    def _connect(self, now: float) -> list:
-        self._current.connection_tries += 1
-        if self._current.connection_tries > 1 or self._current.transmissions > 0:
+    def _connect(self, now: float) -> list[Event]:
+        self._sending.connection_tries += 1
+        if self._sending.connection_tries > 1 or self._sending.transmissions > 0:
             self.counters.retries += 1
         self._out.append(STX)
         self.state, self._deadline = WAIT_DLE, now + self.settings.acknowledgement_delay
         return []
 
     def _transmit(self, now: float) -> None:
-        self._current.transmissions += 1
-        self._out += frame(self._current.payload, self.settings.bcc)
+        self._sending.transmissions += 1
+        self._out += frame(self._sending.payload, self.settings.bcc)
         self.state, self._deadline = WAIT_ACK, now + self.settings.acknowledgement_delay
 
-    def _attempt_failed(self, now: float, reason: str, transmission: bool = False) -> list:
-        block = self._current
+    def _attempt_failed(self, now: float, reason: str, transmission: bool = False) -> list[Event]:
+        block = self._sending
         if transmission or self.state == WAIT_ACK:
             block.connection_tries = 0  # a new transmission attempt starts from step 1
             if block.transmissions >= self.settings.transmission_attempts:
@@ -322,14 +331,14 @@ class Engine3964:
             )
         return self._connect(now)
 
-    def _give_up(self, now: float, reason: str) -> list:
-        block, self._current = self._current, None
+    def _give_up(self, now: float, reason: str) -> list[Event]:
+        block, self._current = self._sending, None
         self._nak()
         self.state, self._deadline = IDLE, None
         self.counters.send_failures += 1
         return [SendFailed(block.payload, reason), *self._start_next(now)]
 
-    def _accept(self, now: float) -> list:
+    def _accept(self, now: float) -> list[Event]:
         if self.pending >= self.settings.max_pending:
             self._nak()  # no free buffer
             self.state, self._deadline = IDLE, None
@@ -340,7 +349,7 @@ class Engine3964:
         self.state, self._deadline = DATA, now + self.settings.zvz
         return []
 
-    def _deliver(self, now: float) -> list:
+    def _deliver(self, now: float) -> list[Event]:
         self._out.append(DLE)
         payload = bytes(self._buffer)
         self.state, self._deadline = IDLE, None
@@ -358,10 +367,10 @@ class Engine3964:
         self._last_received = (payload, now)
         self.counters.blocks_received += 1
         self.pending += 1
-        events: list = [Received(payload)]
+        events: list[Event] = [Received(payload)]
         ours = self._yielded
         waiting = ours is not None and ours in self._queue
-        if self.settings.alternating and waiting and ours.transmissions > 0:
+        if self.settings.alternating and waiting and ours is not None and ours.transmissions > 0:
             self._queue.remove(ours)
             self.counters.implicit_acks += 1
             self.counters.blocks_sent += 1
@@ -369,7 +378,7 @@ class Engine3964:
         self._yielded = None
         return [*events, *self._start_next(now)]
 
-    def _await_repeat(self, now: float) -> list:
+    def _await_repeat(self, now: float) -> list[Event]:
         self.state, self._deadline = REPEAT_WAIT, now + self.settings.block_wait
         return []
 

@@ -20,10 +20,11 @@ import contextlib
 import logging
 import threading
 from dataclasses import dataclass
+from typing import Any
 
 import serial
 
-from drivers.serial3964.engine import Engine3964, Lost, Received, SendFailed, Sent, Settings
+from drivers.serial3964.engine import Engine3964, Event, Lost, Received, SendFailed, Sent, Settings
 from drivers.serial3964.telegrams import Telegram, TelegramFormatError, decode_request, fail
 
 PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
@@ -43,7 +44,7 @@ class PortSettings:
     stopbits: int = 1
     bytesize: int = 8
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.parity not in PARITIES:
             raise ValueError(f"parity is one of {', '.join(PARITIES)}, not {self.parity!r}")
         if self.stopbits not in (1, 2) or self.bytesize not in (7, 8) or self.baudrate <= 0:
@@ -60,18 +61,18 @@ class Link3964:
         self.port_error = ""  # why it last went away ("" while it never did)
         self.port_down = False
         self.write_errors = 0
-        self._serial = None
-        self._loop: asyncio.AbstractEventLoop | None = None
+        self._serial: Any = None  # a pyserial port once open (pyserial has no types)
+        self._loop: asyncio.AbstractEventLoop = None  # type: ignore[assignment]  # open() sets it
         self._inbox: asyncio.Queue[bytes] = asyncio.Queue()
         self._writes: asyncio.Queue[bytes | None] = asyncio.Queue()
-        self._sending: list[tuple[bytes, asyncio.Future]] = []
+        self._sending: list[tuple[bytes, asyncio.Future[None]]] = []
         self._timer: asyncio.TimerHandle | None = None
         self._reader: threading.Thread | None = None
-        self._writer: asyncio.Task | None = None
+        self._writer: asyncio.Task[None] | None = None
         self._running = threading.Event()
         self._stopping = threading.Event()  # wakes a reader waiting to reopen
 
-    def _open_port(self):
+    def _open_port(self) -> Any:
         p = self.port_settings
         return serial.serial_for_url(
             p.url,
@@ -112,7 +113,7 @@ class Link3964:
     async def __aenter__(self) -> Link3964:
         return await self.open()
 
-    async def __aexit__(self, *exc) -> None:
+    async def __aexit__(self, *exc: object) -> None:
         await self.close()
 
     # blocks ---------------------------------------------------------------------------
@@ -168,7 +169,7 @@ class Link3964:
         self._timer = None
         self._handle(self.engine.poll(self._loop.time()))
 
-    def _handle(self, events: list) -> None:
+    def _handle(self, events: list[Event]) -> None:
         for event in events:
             if isinstance(event, Received):
                 self._inbox.put_nowait(event.payload)
@@ -186,7 +187,7 @@ class Link3964:
         if deadline is not None:
             self._timer = self._loop.call_at(deadline, self._on_timer)
 
-    def _settle(self, event) -> None:
+    def _settle(self, event: Sent | SendFailed) -> None:
         for index, (payload, future) in enumerate(self._sending):
             if payload == event.payload and not future.done():
                 del self._sending[index]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 PROTOCOL_VERSION = 1
@@ -31,12 +32,12 @@ class TelegramFormatError(ValueError):
 @dataclass(frozen=True)
 class Telegram:
     verb: str
-    pose: tuple | None = None  # six numbers for TRAIN, CORR, MOVE, DONE
+    pose: tuple[float, ...] | None = None  # six numbers for TRAIN, CORR, MOVE, DONE
     word: str | None = None  # HELLO version, READY state, ABORT/FAIL code
     text: str = ""  # FAIL text
 
 
-def _pose(fields: list[str], verb: str) -> tuple:
+def _pose(fields: list[str], verb: str) -> tuple[float, ...]:
     if len(fields) != 6:
         raise TelegramFormatError(f"{verb} needs 6 numbers X Y Z A B C, got {len(fields)}")
     values = []
@@ -99,7 +100,7 @@ def decode_answer(data: bytes) -> Telegram:
     raise TelegramFormatError(f"unknown answer {verb[:16]!r}; expected one of {', '.join(ANSWERS)}")
 
 
-def _numbers(pose) -> str:
+def _numbers(pose: Iterable[float]) -> str:
     values = [float(v) for v in pose]
     if len(values) != 6 or not all(math.isfinite(v) for v in values):
         raise ValueError(f"a pose is six finite numbers, got {pose!r}")
@@ -110,11 +111,11 @@ def hello(version: int = PROTOCOL_VERSION) -> bytes:
     return f"HELLO {int(version)}".encode()
 
 
-def train(pose) -> bytes:
+def train(pose: Iterable[float]) -> bytes:
     return f"TRAIN {_numbers(pose)}".encode()
 
 
-def corr(pose) -> bytes:
+def corr(pose: Iterable[float]) -> bytes:
     return f"CORR {_numbers(pose)}".encode()
 
 
@@ -130,11 +131,11 @@ def ready(state: str) -> bytes:
     return f"READY {state}".encode()
 
 
-def move(pose) -> bytes:
+def move(pose: Iterable[float]) -> bytes:
     return f"MOVE {_numbers(pose)}".encode()
 
 
-def done(pose) -> bytes:
+def done(pose: Iterable[float]) -> bytes:
     return f"DONE {_numbers(pose)}".encode()
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Awaitable, Callable
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +37,7 @@ class Watch:
     more is sent, and the endpoint holds still on its own meanwhile (no fresh target: no
     motion)."""
 
-    def __init__(self, robot, timeout: float, what: str, grace: float = 0.1):
+    def __init__(self, robot: Any, timeout: float, what: str, grace: float = 0.1):
         self.robot, self.what, self.grace = robot, what, grace
         self.deadline = time.monotonic() + timeout
         self.timeout = timeout
@@ -64,7 +66,9 @@ MIN_VALUES = 2  # fresh values per signal before a measurement uses it
 FRESH_WAIT = 0.25  # s: a signal with no fresh value by then has failed
 
 
-async def fresh_control_signals(hub, C: np.ndarray, tick) -> np.ndarray:
+async def fresh_control_signals(
+    hub: Any, C: np.ndarray, tick: Callable[[], Awaitable[None]]
+) -> np.ndarray:
     """Control signals from values taken from now on (the robot stands still): each sensor
     signal's mean over its fresh values, NaN for one that delivered none in time (failed).
     ``tick()`` waits a little (and does the caller's checks)."""
@@ -86,7 +90,9 @@ async def fresh_control_signals(hub, C: np.ndarray, tick) -> np.ndarray:
     return control_signals(sensor, C)
 
 
-async def settle(robot, watch: Watch, still_for: float, on_tick=None) -> None:
+async def settle(
+    robot: Any, watch: Watch, still_for: float, on_tick: Callable[[], None] | None = None
+) -> None:
     """Until the robot has been told the whole target and its pose has not changed for
     ``still_for`` seconds; ``on_tick()`` runs at every look (training records meanwhile)."""
     still_since, last = None, None

@@ -27,10 +27,11 @@ import socket
 import time
 
 import numpy as np
+import numpy.typing as npt
 import structlog
 
 from drivers.kuka_rsi.endpoint import EndpointConfig
-from drivers.kuka_rsi.process import RsiLink
+from drivers.kuka_rsi.process import LinkState, RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from vsd.config import ControlConfig, RsiLinkConfig
 from vsd.daemon.states import STATES
@@ -44,7 +45,9 @@ MESSAGES = tuple(f"vsd: {state}" for state in STATES)
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 
 
-def limits(control: ControlConfig, key: str, default: tuple | None = None) -> tuple:
+def limits(
+    control: ControlConfig, key: str, default: tuple[float, ...] | None = None
+) -> tuple[float, ...]:
     """The envelope or the rate for all six DOFs (the config's defaults filled in)."""
     return control.limits(key)  # type: ignore[arg-type]
 
@@ -79,7 +82,7 @@ def address_towards(address: str) -> str:
     """This PC's address on the way to ``address`` (a UDP connect sends nothing)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.connect((address, 9))  # any port: only the route is looked up
-        return probe.getsockname()[0]
+        return str(probe.getsockname()[0])
 
 
 def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = None) -> LinkConfig:
@@ -115,7 +118,7 @@ class RsiRobot:
         self.link = RsiLink(config)
         self.target = np.zeros(6)
         self.speed: float | None = None
-        self._status = (0, "")
+        self._status: tuple[int, str] | None = (0, "")
         self._restarting = ""  # the supervisor's note while it restarts the process
         self._started = False
         self._retired: list[RsiLink] = []  # dead links, closed one restart later
@@ -169,7 +172,9 @@ class RsiRobot:
     def _restart(self) -> None:
         """A new link process on the port the robot sends to; the dead one's shared memory
         stays open until the next restart (a reader may still hold it)."""
-        fresh = RsiLink(dataclasses.replace(self.config, port=self.link.port)).start()
+        fresh = RsiLink(
+            dataclasses.replace(self.config, port=self.port or self.config.port)
+        ).start()
         for old in self._retired:
             old.close()
         self._retired = [self.link]
@@ -184,7 +189,7 @@ class RsiRobot:
         return self.link.port
 
     # what the robot tells us ---------------------------------------------------------------
-    def state(self):
+    def state(self) -> LinkState:
         return self.link.state()
 
     @property
@@ -215,7 +220,7 @@ class RsiRobot:
         return not math.isfinite(value) or round(value) == 0
 
     # what we tell the robot --------------------------------------------------------------
-    def move_to(self, target, speed: float | None = None) -> None:
+    def move_to(self, target: npt.ArrayLike, speed: float | None = None) -> None:
         """The total correction wanted now (fresh for the endpoint's ``stale_after``);
         with ``speed`` the link ramps there at that constant speed (training)."""
         self.target = np.asarray(target, float).copy()

@@ -70,8 +70,8 @@ class Transition:
 class CellStateMachine:
     state: str = IDLE
     has_model: bool = False
-    history: list = field(default_factory=list)
-    listeners: list = field(default_factory=list)  # called with each Transition (logs, metrics)
+    history: list[Transition] = field(default_factory=list)
+    listeners: list[Callable[[Transition], object]] = field(default_factory=list)  # logs, metrics
     clock: Callable[[], float] = time.monotonic
 
     def can(self, event: str) -> bool:

@@ -28,7 +28,7 @@ class Backoff:
     _delay: float | None = None
     _started: float | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not 0 < self.first <= self.longest or self.healthy <= 0:
             raise ValueError("back-off needs 0 < first <= longest and healthy > 0")
 

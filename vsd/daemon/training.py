@@ -11,7 +11,9 @@ after that instant (or ``PAIR_WAIT`` has passed: the silent ones are missing the
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -27,17 +29,17 @@ ROW_EVERY = 0.008  # s: at most one trace row per this (every second telegram at
 
 @dataclass(frozen=True)
 class TrainingPlan:
-    dofs: list
-    ranges: dict  # DOF → half range (mm or °)
-    speeds: list  # one trace per speed
-    dual_speed: list | None  # [positive-half speed, negative-half speed]
+    dofs: list[str]
+    ranges: dict[str, float]  # DOF → half range (mm or °)
+    speeds: list[float]  # one trace per speed
+    dual_speed: list[float] | None  # [positive-half speed, negative-half speed]
     cycles: int
     nominal_samples: int
 
     @classmethod
     def from_config(cls, config: CellConfig) -> TrainingPlan:
         t = config.training
-        dofs = list(config.dofs.train)
+        dofs: list[str] = list(config.dofs.train)
         ranges = {d: t.half_range(d) for d in dofs}
         return cls(
             dofs,
@@ -75,7 +77,7 @@ class Recorder:
     """Trace rows while the robot moves: (time, pose) from each new telegram, paired with
     the signals once they have arrived."""
 
-    def __init__(self, robot, hub, C, columns: list[int], t0: float):
+    def __init__(self, robot: Any, hub: Any, C: np.ndarray, columns: list[int], t0: float):
         self.robot, self.hub, self.C, self.columns, self.t0 = robot, hub, C, columns, t0
         self.pending: list[tuple[float, np.ndarray]] = []
         self.rows: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -119,7 +121,13 @@ class Recorder:
         return t, r, s
 
 
-async def train_rsi(robot, hub, config: CellConfig, say, on_nominal=lambda count: None) -> Trace:
+async def train_rsi(
+    robot: Any,
+    hub: Any,
+    config: CellConfig,
+    say: Callable[..., None],
+    on_nominal: Callable[[int], object] = lambda count: None,
+) -> Trace:
     """The whole training over RSI; the trace, not yet stored. ``on_nominal(count)`` is
     called once the standstill samples are in."""
     plan = TrainingPlan.from_config(config)

@@ -82,7 +82,7 @@ class RsiRobotLink(RobotLink):
 
     def status(self) -> LinkStatus:
         alive = self.robot.link.alive
-        state = self.robot.state() if alive else None  # type: ignore[no-untyped-call]
+        state = self.robot.state() if alive else None
         counters: list[Counter] = [
             Counter("rsi_link_restarts", "RSI link process restarts after it died", self.restarts)
         ]
