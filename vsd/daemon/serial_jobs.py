@@ -31,13 +31,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from typing import Any
 
 import numpy as np
 import structlog
+from numpy.typing import ArrayLike
 
 from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Settings
-from drivers.serial3964.link import Link3964, PortSettings, SendError
+from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
 from vsd.config import SerialLinkConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
@@ -48,6 +50,7 @@ log = structlog.get_logger("vsd")
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 POSE_TOLERANCE = 1e-3  # mm, degrees: the robot's pose as it reports it (KRL %f)
 APPROACH = 1.25  # the approach point of a DOF's sweep, as a share of its half range
+Stop = tuple[str, np.ndarray, bool]  # (DOF, target offset, recorded?) of stop_and_go_plan
 NOMINAL_TIME = 0.3  # s of standstill values for the nominal statistics
 NOMINAL_ROWS = 30
 
@@ -64,7 +67,9 @@ async def _pause() -> None:
     await asyncio.sleep(POLL)
 
 
-def stop_and_go_plan(ranges: dict, envelope: dict, points: int) -> list:
+def stop_and_go_plan(
+    ranges: dict[str, float], envelope: dict[str, float], points: int
+) -> list[Stop]:
     """(DOF, target offset from the working point, recorded?) of each stop, DOF by DOF:
     an approach point beyond one end, then ``points`` positions across ±half range. Every
     position of a DOF is approached from the same side: the gear play then stays on one side
@@ -87,7 +92,7 @@ def stop_and_go_plan(ranges: dict, envelope: dict, points: int) -> list:
     return plan
 
 
-def checked_goal(goal, envelope) -> np.ndarray:
+def checked_goal(goal: ArrayLike, envelope: ArrayLike) -> np.ndarray:
     """Where a MOVE takes the robot (offset from the working point), fail closed: any
     non-finite number fails the job; a goal beyond the envelope is clipped to it."""
     goal, limit = np.asarray(goal, float), np.asarray(envelope, float)
@@ -95,10 +100,10 @@ def checked_goal(goal, envelope) -> np.ndarray:
         raise JobFailedError(
             "abort", f"3964R: a move to {goal.tolist()} within {limit.tolist()} was refused"
         )
-    return np.clip(goal, -limit, limit)
+    return np.asarray(np.clip(goal, -limit, limit))
 
 
-def move_inside(pose, increment, envelope) -> np.ndarray:
+def move_inside(pose: ArrayLike, increment: ArrayLike, envelope: ArrayLike) -> np.ndarray:
     """The control increment for a robot standing at ``pose`` (offset from the working
     point), kept inside the envelope (a non-finite number fails the job). A robot that
     stands outside the envelope already fails the job: it is not moved back by a MOVE as
@@ -110,13 +115,13 @@ def move_inside(pose, increment, envelope) -> np.ndarray:
             "control_failed",
             f"control: the robot stands outside the envelope ({here.round(4).tolist()})",
         )
-    return checked_goal(here + np.asarray(increment, float), limit) - here
+    return np.asarray(checked_goal(here + np.asarray(increment, float), limit) - here)
 
 
 class StopAndGoTraining:
     """The positions, and the rows recorded at each stop."""
 
-    def __init__(self, daemon, points: int):
+    def __init__(self, daemon: Any, points: int):
         self.daemon = daemon
         config = daemon.config
         self.dofs = list(config.dofs.train)
@@ -130,11 +135,11 @@ class StopAndGoTraining:
                 daemon.say(
                     f"  training {dof}: range capped to ±{reach / APPROACH:g} by the envelope"
                 )
-        self.blocks: dict[str, list] = {}
+        self.blocks: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = {}
         self.t0 = time.monotonic()
         self.next = 0
 
-    async def nominal(self, pose) -> None:
+    async def nominal(self, pose: ArrayLike) -> None:
         """Standstill values at the working point: the nominal step (its σ are single
         values, interpolated at even instants, not means)."""
         hub, C = self.daemon.hub, self.daemon.config.C
@@ -147,13 +152,13 @@ class StopAndGoTraining:
             (t - self.t0, here, v) for t, v in zip(instants, values, strict=True)
         ]
 
-    async def record(self, dof: str, pose) -> None:
+    async def record(self, dof: str, pose: ArrayLike) -> None:
         s = await fresh_control_signals(self.daemon.hub, self.daemon.config.C, _pause)
         row = (time.monotonic() - self.t0, np.asarray(pose)[self.columns], s)
         self.blocks.setdefault(dof, []).append(row)
 
     def trace(self) -> Trace:
-        ordered = [
+        ordered: list[Any] = [
             (name, *[np.array(x) for x in zip(*rows, strict=True)])
             for name, rows in self.blocks.items()
         ]
@@ -169,7 +174,7 @@ class StopAndGoTraining:
 class SerialJobs:
     """Answers the robot program's requests for a ``CellDaemon`` on a 3964R link."""
 
-    def __init__(self, daemon, points: int = 9):
+    def __init__(self, daemon: Any, points: int = 9):
         self.daemon, self.points = daemon, points
         self.training: StopAndGoTraining | None = None
         self.control: Controller | None = None
@@ -179,7 +184,7 @@ class SerialJobs:
         self.link_faults = 0  # answers the line could not deliver
         self.errors = 0  # anything else that went wrong in the loop
 
-    async def serve(self, channel) -> None:
+    async def serve(self, channel: RobotChannel) -> None:
         """Answer the robot's requests until the daemon ends: no exception ends the loop
         (a dead loop would leave the robot program waiting for ever)."""
         while True:
@@ -196,7 +201,7 @@ class SerialJobs:
                     log.exception("3964R jobs loop", error=str(exc), repeat_key="3964r-loop")
                 await asyncio.sleep(POLL)
 
-    async def _answer_or_fail(self, request) -> bytes:
+    async def _answer_or_fail(self, request: tg.Telegram) -> bytes:
         try:
             return await self.answer(request)
         except JobFailedError as exc:
@@ -216,7 +221,7 @@ class SerialJobs:
             self.training = self.control = None
             self.daemon.job_failed(failure)
 
-    async def answer(self, request) -> bytes:
+    async def answer(self, request: tg.Telegram) -> bytes:
         states = self.daemon.states
         if request.verb == "HELLO":  # a program (re)starts: a job of the last run is over
             self._abandon(JobFailedError("abort", "the robot program started over"))
@@ -231,7 +236,7 @@ class SerialJobs:
         return await self._correct(request.pose)
 
     # training ----------------------------------------------------------------------------
-    async def _train(self, pose) -> bytes:
+    async def _train(self, pose: Any) -> bytes:
         daemon = self.daemon
         if self.training is None:
             if daemon.model is not None and not self.train_requested:
@@ -256,7 +261,7 @@ class SerialJobs:
         return tg.done(np.zeros(6))
 
     # control -------------------------------------------------------------------------------
-    async def _correct(self, pose) -> bytes:
+    async def _correct(self, pose: Any) -> bytes:
         daemon = self.daemon
         if daemon.model is None:
             raise JobFailedError("refused", "no model: train the cell first")
