@@ -61,7 +61,9 @@ class JobResult(Mapping[str, Any]):
         return len(self.as_dict())
 
     @classmethod
-    def of(cls, job: str, ok: bool, figures: Mapping[str, Any], duration_s=None) -> JobResult:
+    def of(
+        cls, job: str, ok: bool, figures: Mapping[str, Any], duration_s: float | None = None
+    ) -> JobResult:
         rest = dict(figures)
         converged = rest.pop("converged", None)
         reason = str(rest.pop("reason", ""))
@@ -94,7 +96,7 @@ class JobRunner:
         self.model_problem: str | None = None  # why the stored model is not used
         self.results: list[JobResult] = []  # every finished job's result, oldest first
         self.trace: Any = None
-        self.job: asyncio.Task | None = None
+        self.job: asyncio.Task[JobResult] | None = None
 
     @property
     def busy(self) -> bool:
@@ -141,7 +143,7 @@ class JobRunner:
         self.changed()
 
     # jobs --------------------------------------------------------------------------------
-    def request(self, job: str) -> asyncio.Task | None:
+    def request(self, job: str) -> asyncio.Task[JobResult] | None:
         """Start a job ("train" or "correct") now; refused (TransitionRefusedError) when
         the cell's state has no such transition or another job runs. None: the link runs
         it itself (a robot program that drives)."""

@@ -13,14 +13,17 @@ and images one sample at a time.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from drivers.sensor import Batch, Sample
 from vsd.config import SignalConfig
 from vsd.evaluation.distance import median_distances
+from vsd.evaluation.profile import Evaluation
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
 
 CAPACITY = 1 << 15  # samples kept per signal: 20 s at 1.5 kHz
@@ -89,13 +92,13 @@ class SignalHub:
     def __init__(
         self,
         signals: Mapping[str, SignalConfig],
-        delays: dict | None = None,
+        delays: Mapping[str, float] | None = None,
         capacity: int = CAPACITY,
     ):
         self.names = list(signals)
         self.rings = {name: SignalRing(name, capacity) for name in self.names}
         self.delays = {name: float((delays or {}).get(name, 0.0)) for name in self.names}
-        self._by_sensor: dict[str, list] = {}
+        self._by_sensor: dict[str, list[tuple[str, Callable[..., Evaluation], bool]]] = {}
         self._windows: dict[str, int] = {}  # distance signal → its median window
         self._recent: dict[str, np.ndarray] = {}  # distance sensor → its last raw values
         self._keep: dict[str, int] = {}  # distance sensor → how many of them to keep
@@ -109,7 +112,7 @@ class SignalHub:
                 self._recent[spec.sensor] = np.empty(0)
             self._by_sensor.setdefault(spec.sensor, []).append((name, evaluate, is_distance))
 
-    def attach(self, driver) -> None:
+    def attach(self, driver: Any) -> None:
         driver.subscribe(self.on_data, batches=True)
 
     def on_data(self, data: Sample | Batch) -> None:
@@ -134,7 +137,7 @@ class SignalHub:
                 continue
             window = self._windows[name]
             values = median_distances(previous, raw, window)
-            missing = np.count_nonzero(~np.isfinite(values))
+            missing = int(np.count_nonzero(~np.isfinite(values)))
             ring = self.rings[name]
             if missing:
                 ring.counters.missing += missing
@@ -150,7 +153,7 @@ class SignalHub:
         if sample.sensor in self._recent:  # a distance sensor: one value is a batch of one
             error = sample.error
             try:
-                value = float(sample.value) if error is None else np.nan
+                value = float(sample.value) if error is None else np.nan  # type: ignore[arg-type]
             except (TypeError, ValueError):  # not a distance at all: a missing value
                 value, error = np.nan, f"not a distance: {type(sample.value).__name__}"
             errors = {error: np.array([0])} if error is not None else {}
@@ -160,7 +163,7 @@ class SignalHub:
         for name, evaluate, _ in self._by_sensor.get(sample.sensor, ()):
             self._evaluate(name, evaluate, sample)
 
-    def _evaluate(self, name: str, evaluate, sample: Sample) -> None:
+    def _evaluate(self, name: str, evaluate: Callable[..., Evaluation], sample: Sample) -> None:
         ring = self.rings[name]
         if sample.error is not None:
             result = None
@@ -216,7 +219,7 @@ class SignalHub:
                 out[k] = float(np.mean(recent))
         return out
 
-    def at(self, instants) -> np.ndarray:
+    def at(self, instants: ArrayLike) -> np.ndarray:
         """Every signal at the given instants (rows), linearly interpolated between its own
         two neighbouring values; NaN where a neighbour is missing or the instant lies
         outside what the ring still holds."""
