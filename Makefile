@@ -31,12 +31,9 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	@# strictly (pydantic's plugin): the typed configuration, the robot-link drivers and the
-	@# daemon (drivers/gige, optoncdt, gocator and sensor.py are not in the list yet)
-	$(BIN)/mypy --strict vsd/config drivers/__init__.py drivers/kuka_rsi drivers/serial3964 \
-		vsd/daemon/modelling.py vsd/daemon/links vsd/daemon/status.py vsd/daemon/storage.py \
-		vsd/daemon/states.py vsd/daemon/supervise.py vsd/daemon/health_log.py \
-		vsd/daemon/jobs.py vsd/daemon/training.py vsd/daemon/reload.py vsd/daemon/rsi_jobs.py
+	@# strictly (pydantic's plugin): the typed configuration, the daemon and the robot-link
+	@# drivers (drivers/gige, optoncdt, gocator and sensor.py are not in the list yet)
+	$(BIN)/mypy --strict vsd/config vsd/daemon drivers/__init__.py drivers/kuka_rsi drivers/serial3964
 
 ## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up)
 bench: $(STAMP)

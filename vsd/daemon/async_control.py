@@ -15,12 +15,17 @@ modes.
 from __future__ import annotations
 
 import time
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from vsd.config import CellConfig
 from vsd.daemon.jobs import FRESH_WAIT, control_signals, settle
+
+if TYPE_CHECKING:  # control.py imports this module
+    from vsd.daemon.control import Controller
 
 MODES = ("sync", "async")
 DEFAULT_MODE = "sync"  # over RSI too, for now (issue 20 wants async there)
@@ -41,7 +46,7 @@ class PoseHistory:
     the pose up at a sample's time. The correction is the reported pose's change since a
     standstill at a known total correction (RIst and RKorr share the base frame)."""
 
-    def __init__(self, t0: float, pose0: np.ndarray, total0: np.ndarray, capacity=HISTORY):
+    def __init__(self, t0: float, pose0: np.ndarray, total0: np.ndarray, capacity: int = HISTORY):
         self.offset = np.asarray(total0, float) - np.asarray(pose0, float)
         self.times = np.full(capacity, np.nan)
         self.poses = np.full((capacity, len(self.offset)), np.nan)
@@ -72,11 +77,11 @@ class PoseHistory:
             return None
         k = int(np.searchsorted(times, t))
         if k >= len(times):
-            return poses[-1].copy()
+            return np.array(poses[-1])
         if times[k] == t or k == 0:
-            return poses[k].copy()
+            return np.array(poses[k])
         f = (t - times[k - 1]) / (times[k] - times[k - 1])
-        return poses[k - 1] + f * (poses[k] - poses[k - 1])
+        return np.asarray(poses[k - 1] + f * (poses[k] - poses[k - 1]))
 
     def spread(self, begin: float, end: float) -> float:
         """Largest pose change over [begin, end] (inf when that is not all kept)."""
@@ -97,7 +102,15 @@ class AsyncSample:
     still: bool  # the robot stood over the whole window
 
 
-def next_sample(hub, C, history: PoseHistory, after: float, now: float, opened: float, failed=()):
+def next_sample(
+    hub: Any,
+    C: np.ndarray,
+    history: PoseHistory,
+    after: float,
+    now: float,
+    opened: float,
+    failed: Collection[str] = (),
+) -> AsyncSample | None:
     """The newest control-signal sample taken after ``after``, or None while a signal has
     nothing newer. As in sync, a signal is failed (NaN) when it brought no valid value within
     ``FRESH_WAIT`` of this job's looking (``opened``: when the wait for this sample began);
@@ -118,7 +131,7 @@ def next_sample(hub, C, history: PoseHistory, after: float, now: float, opened: 
     return AsyncSample(t, begin, control_signals(sensor, C), still)
 
 
-def _window_means(hub, begin: float, end: float) -> np.ndarray:
+def _window_means(hub: Any, begin: float, end: float) -> np.ndarray:
     out = np.full(len(hub.names), np.nan)
     for k, name in enumerate(hub.names):
         times, values = hub.rings[name].ordered()
@@ -128,7 +141,7 @@ def _window_means(hub, begin: float, end: float) -> np.ndarray:
     return out
 
 
-async def run_async(controller) -> dict:
+async def run_async(controller: Controller) -> dict[str, Any]:
     """``Controller.run`` in async mode: the same decisions, checks and result."""
     from vsd.daemon.control import STILL, Looks
     from vsd.daemon.jobs import Watch
@@ -178,11 +191,11 @@ async def run_async(controller) -> dict:
         steps += 1
 
 
-def _failed_hub_signals(c) -> set[str]:
+def _failed_hub_signals(c: Controller) -> set[str]:
     """The hub signals behind the control signals failed so far (not waited for)."""
     if not c.failed:
         return set()
     C = np.asarray(c.C)
     columns = [c.model.signals.index(n) for n in c.failed if n in c.model.signals]
-    used = np.flatnonzero(np.any(C[:, columns] != 0, axis=1)) if columns else []
+    used: Iterable[Any] = np.flatnonzero(np.any(C[:, columns] != 0, axis=1)) if columns else []
     return {c.hub.names[k] for k in used}

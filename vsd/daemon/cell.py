@@ -18,7 +18,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import structlog
@@ -30,9 +30,10 @@ from vsd.daemon.links import LinkStartError, RobotLink, open_link
 from vsd.daemon.reload import delays, plan, refit
 from vsd.daemon.runner import JobResult, JobRunner
 from vsd.daemon.signals import SignalHub
-from vsd.daemon.states import FAULT, WORKING, TransitionRefusedError
+from vsd.daemon.states import FAULT, WORKING, CellStateMachine, Transition, TransitionRefusedError
 from vsd.daemon.status import CellStatus, snapshot
 from vsd.daemon.storage import CellStorage
+from vsd.model_store import ModelStore
 
 log = structlog.get_logger("vsd")
 POLL = 0.01  # s between looks at the robot's job request
@@ -47,7 +48,7 @@ class CellObserver(Protocol):
     the status snapshot and tells it of each finished job; it never imports it (imports
     point down)."""
 
-    def control_finished(self, result: JobResult, controlled: list) -> None: ...
+    def control_finished(self, result: JobResult, controlled: list[str]) -> None: ...
 
     async def sample_latencies(self, link: RobotLink) -> None: ...
 
@@ -57,7 +58,7 @@ class CellObserver(Protocol):
 class _Unobserved:
     """No metrics (tests, tools): the jobs run the same."""
 
-    def control_finished(self, result: JobResult, controlled: list) -> None:
+    def control_finished(self, result: JobResult, controlled: list[str]) -> None:
         pass
 
     async def sample_latencies(self, link: RobotLink) -> None:
@@ -72,19 +73,19 @@ class CellDaemon:
         self,
         config: CellConfig,
         *,
-        say=print,
+        say: Callable[[str], object] = print,
         rsi_port: int | None = None,
         metrics: Callable[[Callable[[], CellStatus]], CellObserver] | None = None,
     ):
         self.config, self._say = config, say
-        self.progress: list = []  # called with every progress text (the operator socket)
-        self.listeners: list = []  # called with each transition (STATUS=, the socket …)
+        self.progress: list[Callable[[dict[str, Any]], object]] = []  # progress texts (the socket)
+        self.listeners: list[Callable[[Transition], object]] = []  # each transition (STATUS= …)
         self.files = CellStorage(config.storage)
         self.hub = SignalHub(config.signals, delays(config))
         self.drivers = _drivers(config)
         for driver in self.drivers:
             self.hub.attach(driver)
-        self.reloads: Counter = Counter()  # "applied" | "refused" | "rolled_back" → count
+        self.reloads: Counter[str] = Counter()  # "applied" | "refused" | "rolled_back" → count
         self._reloading = False  # a reload swaps the link or the sensors: no job begins
         self.runner = JobRunner(config, self.hub, self.files, self.say, self.listeners)
         self._link_options = {"rsi_port": rsi_port}
@@ -95,7 +96,7 @@ class CellDaemon:
         # ``metrics(snapshot)``: e.g. vsd.ops.metrics.Metrics; scrapes run in their own thread
         self.metrics = metrics(lambda: self.status) if metrics else _Unobserved()
         self.runner.finished.append(lambda r: self.metrics.control_finished(r, self.controlled))
-        self._tasks: list[asyncio.Task] = []
+        self._tasks: list[asyncio.Task[Any]] = []
         self._published = 0.0
         self._health = HealthLog()
         self._growth = Growth()
@@ -120,12 +121,12 @@ class CellDaemon:
         self.publish()
         return self
 
-    def _link_tasks(self) -> list[asyncio.Task]:
+    def _link_tasks(self) -> list[asyncio.Task[Any]]:
         link = self.link
         latencies = asyncio.create_task(self.metrics.sample_latencies(link), name="link latencies")
         return [latencies, *(asyncio.create_task(c, name="link jobs") for c in link.tasks())]
 
-    async def __aexit__(self, *exc) -> None:
+    async def __aexit__(self, *exc: object) -> None:
         job = self.runner.job
         tasks = [*self._tasks, *([job] if job else [])]
         for task in tasks:
@@ -144,7 +145,7 @@ class CellDaemon:
             listener({"text": text, "fraction": fraction})
 
     # what the operator asks (the socket, the CLI) ----------------------------------------
-    def request(self, job: str) -> asyncio.Task | None:
+    def request(self, job: str) -> asyncio.Task[JobResult] | None:
         if self._reloading:
             raise TransitionRefusedError(f"{job!r} is not possible: a reload is under way")
         return self.runner.request(job)
@@ -153,7 +154,7 @@ class CellDaemon:
         return self.runner.use_model(version)
 
     @property
-    def controlled(self) -> list:
+    def controlled(self) -> list[str]:
         return list(self.config.dofs.controlled)
 
     # configuration reload (SIGHUP) -----------------------------------------------------------
@@ -234,7 +235,7 @@ class CellDaemon:
         self._tasks += self._link_tasks()
         return line
 
-    def _replace_drivers(self, drivers: list, hub: SignalHub | None) -> None:
+    def _replace_drivers(self, drivers: list[Any], hub: SignalHub | None) -> None:
         """The old sensor drivers stop (their tasks end on their own), the new ones feed the
         signals (a new hub when the signals changed); between jobs, so nothing waits for a
         sample meanwhile."""
@@ -314,15 +315,15 @@ class CellDaemon:
 
     # the daemon's parts by their old names (the simulated cell and tests use them) -------
     @property
-    def states(self):
+    def states(self) -> CellStateMachine:
         return self.runner.states
 
     @property
-    def model(self):
+    def model(self) -> Any:
         return self.runner.model
 
     @model.setter
-    def model(self, model) -> None:
+    def model(self, model: Any) -> None:
         self.runner.model = model
 
     @property
@@ -330,11 +331,11 @@ class CellDaemon:
         return self.runner.results
 
     @property
-    def trace(self):
+    def trace(self) -> Any:
         return self.runner.trace
 
     @property
-    def store(self):
+    def store(self) -> ModelStore:
         return self.files.models
 
     @property
@@ -346,12 +347,12 @@ class CellDaemon:
         return self.link.kind
 
     @property
-    def robot(self):
+    def robot(self) -> Any:
         """The RSI link's robot (its motion), None over 3964R."""
         return self.link.motion
 
     @property
-    def serial_link(self):
+    def serial_link(self) -> Any:
         return getattr(self.link, "line", None)
 
     def link_up(self) -> bool:
@@ -362,6 +363,6 @@ class CellDaemon:
         self.files.retain_traces(newest, keep)
 
 
-def _drivers(config: CellConfig) -> list:
+def _drivers(config: CellConfig) -> list[Any]:
     """One driver per configured sensor (not started)."""
     return [driver_class(s.kind)(name, **s.settings()) for name, s in config.sensors.items()]

@@ -21,7 +21,9 @@ again, and the hold starts over, as it does after a re-derivation. Meanwhile:
 from __future__ import annotations
 
 import time
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +46,7 @@ class Looks:
     """The job's watch, noting hiccups at every look: a look that came ``LATE_LOOK`` after
     the previous one, or a link silent for ``SILENT_LINK``."""
 
-    def __init__(self, watch: Watch, robot):
+    def __init__(self, watch: Watch, robot: Any):
         self.watch, self.robot = watch, robot
         self.hiccups = 0
         self._last = time.monotonic()
@@ -64,16 +66,16 @@ class Looks:
 class ControlModel:
     """The model restricted to what this job controls."""
 
-    dofs: list  # trained DOFs (the model's)
-    controlled: list  # DOFs moved (a subset)
-    signals: list  # control signals
+    dofs: list[str]  # trained DOFs (the model's)
+    controlled: list[str]  # DOFs moved (a subset)
+    signals: list[str]  # control signals
     F: np.ndarray
     J: np.ndarray
     s0: np.ndarray
     noise: np.ndarray
 
     @classmethod
-    def of(cls, model, controlled: list) -> ControlModel:
+    def of(cls, model: Any, controlled: Sequence[str]) -> ControlModel:
         return cls(
             list(model.dofs),
             list(controlled),
@@ -86,7 +88,14 @@ class ControlModel:
 
 
 class Controller:
-    def __init__(self, robot, hub, model: ControlModel, config: CellConfig, say):
+    def __init__(
+        self,
+        robot: Any,
+        hub: Any,
+        model: ControlModel,
+        config: CellConfig,
+        say: Callable[..., None],
+    ):
         self.robot, self.hub, self.model, self.say = robot, hub, model, say
         self.C = config.C
         c = config.control
@@ -103,7 +112,7 @@ class Controller:
         self.J_all = model.J
         self.failed: set[str] = set()
         self.started = time.monotonic()
-        self.run_record: list[dict] = []  # each step, for the report's control-run figure
+        self.run_record: list[dict[str, Any]] = []  # each step, for the report's control-run figure
         # each hub signal's sample rate (NaN: unknown), to tell a backlog from fresh data
         self.rates = np.array([_rate(config, name) for name in getattr(hub, "names", [])])
         self.remeasured = 0  # measurements taken again (unclean)
@@ -136,7 +145,9 @@ class Controller:
         )
         return step
 
-    def result(self, step: Step, steps: int, started: float, verified=None) -> dict:
+    def result(
+        self, step: Step, steps: int, started: float, verified: np.ndarray | None = None
+    ) -> dict[str, Any]:
         return {
             "converged": bool(step.converged),
             "reason": "converged" if step.converged else "not converged",
@@ -157,12 +168,12 @@ class Controller:
         }
 
     # over RSI: the robot stands at each measurement (sync) or moves meanwhile (async) -------
-    async def run(self) -> dict:
+    async def run(self) -> dict[str, Any]:
         if self.mode == "async":
             return await run_async(self)
         return await self.run_sync()
 
-    async def run_sync(self) -> dict:
+    async def run_sync(self) -> dict[str, Any]:
         started = time.monotonic()
         looks = Looks(Watch(self.robot, self.timeout, "control", self.link_timeout), self.robot)
         self.law.total = self.robot.target[self.axes].copy()
@@ -205,7 +216,7 @@ class Controller:
         s = await self.measure(looks)
         return None if s is None else self._confirmed(s, failed)
 
-    async def measure_standing(self, tick) -> np.ndarray:
+    async def measure_standing(self, tick: Callable[[], Awaitable[None]]) -> np.ndarray:
         """Control signals of a robot that stands (stop and go asks only then), taken again
         while a signal brings a backlog; the hold starts over each time."""
         while True:
@@ -220,7 +231,9 @@ class Controller:
             if time.monotonic() - self.started > self.timeout:
                 raise JobFailedError("timeout", f"control: not done within {self.timeout:g} s")
 
-    async def confirm_standing(self, tick) -> tuple[np.ndarray | None, np.ndarray]:
+    async def confirm_standing(
+        self, tick: Callable[[], Awaitable[None]]
+    ) -> tuple[np.ndarray | None, np.ndarray]:
         """``verify`` for a robot that stands: (the confirmed error or None, the signals of
         the confirming measurement, which decide the next step when it did not confirm)."""
         failed = set(self.failed)

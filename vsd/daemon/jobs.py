@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -29,6 +29,12 @@ def control_signals(sensor_values: np.ndarray, C: np.ndarray) -> np.ndarray:
     out = np.where(missing, 0.0, values) @ C
     spoiled = missing.astype(float) @ (np.asarray(C) != 0).astype(float) > 0
     return np.where(spoiled, np.nan, out)
+
+
+class Ticking(Protocol):
+    """What waits a little and checks (a ``Watch``, or the control job's ``Looks``)."""
+
+    async def tick(self, seconds: float = ...) -> None: ...
 
 
 class Watch:
@@ -91,7 +97,7 @@ async def fresh_control_signals(
 
 
 async def settle(
-    robot: Any, watch: Watch, still_for: float, on_tick: Callable[[], None] | None = None
+    robot: Any, watch: Ticking, still_for: float, on_tick: Callable[[], None] | None = None
 ) -> None:
     """Until the robot has been told the whole target and its pose has not changed for
     ``still_for`` seconds; ``on_tick()`` runs at every look (training records meanwhile)."""

@@ -82,8 +82,8 @@ class JobRunner:
         hub: Any,
         storage: CellStorage,
         say: Callable[..., None],
-        listeners: list[Callable[[Any], None]],
-        changed: Callable[[], None] = lambda: None,
+        listeners: list[Callable[[Any], object]],
+        changed: Callable[[], object] = lambda: None,
     ):
         self.config, self.hub, self.storage, self.say = config, hub, storage, say
         self.listeners, self.changed = listeners, changed
