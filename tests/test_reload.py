@@ -118,14 +118,15 @@ def test_a_new_rsi_port_closes_the_old_link_and_no_job_begins_meanwhile(tmp_path
             with pytest.raises(TransitionRefusedError, match="a reload is under way"):
                 daemon.request("train")
             outcome = await reload
+            during = list(states)
             new, old = await _answered(new_port, 11), await _answered(old_port, 12, 0.3)
             daemon.request("train").cancel()  # after the reload, jobs begin again
-            return outcome, new, old, daemon
+            return outcome, during, new, old, daemon
 
-    outcome, new, old, daemon = asyncio.run(go())
+    outcome, during, new, old, daemon = asyncio.run(go())
     assert outcome == "applied" and new and not old
     assert daemon.config.robot.rsi.port == new_port and daemon.reloads["applied"] == 1
-    assert not set(states[:-1]) & set(WORKING)  # only the last request worked
+    assert during == [] and states[0] in WORKING  # no job during the reload, one after it
 
 
 def test_a_cell_goes_from_rsi_to_3964r_and_back(tmp_path):
@@ -217,3 +218,26 @@ def test_a_reload_the_model_does_not_fit_stops_its_use_and_asks_for_training(tmp
     assert daemon.status.model is None and "changed since it was trained" in str(
         daemon.status.model_problem
     )
+
+
+def test_the_envelope_restarts_the_rsi_link_that_enforces_it_and_the_gain_does_not(tmp_path):
+    port = free_port()
+    text = cell_text(tmp_path, rsi_port=port)
+    envelope = "envelope: {X: 5, Y: 5, Z: 5, A: 0.5, B: 0.5, C: 0.5}"
+    assert envelope in text and "gain: 0.7" in text
+    first, gain, narrow = (tmp_path / f"{n}.yaml" for n in ("a", "b", "c"))
+    first.write_text(text)
+    gain.write_text(text.replace("gain: 0.7", "gain: 0.5"))
+    narrow.write_text(gain.read_text().replace(envelope, envelope.replace("X: 5", "X: 2")))
+
+    async def go():
+        async with CellDaemon(load_config(first), say=_quiet) as daemon:
+            link = daemon.link
+            assert await daemon.reload(load_config(gain)) == "applied"
+            same = daemon.link is link
+            assert await daemon.reload(load_config(narrow)) == "applied"
+            return same, daemon.link is not link, await _answered(port, 40), daemon
+
+    same, restarted, answered, daemon = asyncio.run(go())
+    assert same and restarted and answered
+    assert daemon.robot.config.endpoint.envelope[0] == 2.0  # what the link process enforces
