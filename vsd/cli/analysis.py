@@ -6,12 +6,14 @@ import argparse
 import json
 import math
 import sys
+from typing import Any
 
 import numpy as np
 
 from vsd.cli.tables import fmt, table
 from vsd.example_cell import bundled_example_path
 from vsd.identification import Deactivation, IdentificationProblem, identify
+from vsd.identification.configured import COMPENSATED, Configured, identify_configured
 from vsd.identification.methods import DEFAULT_COD_DROP, METHODS
 from vsd.identification.problem import IdentificationError
 from vsd.identification.result import json_number, json_vector
@@ -41,6 +43,13 @@ def add_trace_arguments(parser: argparse.ArgumentParser) -> None:
         help="use every sample, not only those inside the linear range",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--cell",
+        metavar="CELL.yaml",
+        help="identify as the daemon of this cell does: its identification settings "
+        "(method, λ choice, deactivations, hysteresis compensation, min_cod, max_condition) "
+        "and the same attempts in the same order (docs/cli-json.md); no other method option",
+    )
 
 
 def register(subparsers) -> None:
@@ -53,8 +62,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--method",
         choices=list(METHODS),
-        default="lasso",
-        help="solution method (default: %(default)s): feature J = F⁺ (4.3.2), weighted "
+        help="solution method (default: lasso): feature J = F⁺ (4.3.2), weighted "
         "J = W (F W)⁺ (4.3.3), direct least squares (4.3.1), ridge (4.6.2.3), lasso (4.6.2.4)",
     )
     p.add_argument(
@@ -264,7 +272,50 @@ def range_section(problem: IdentificationProblem, result) -> str:
 # -- identify -----------------------------------------------------------------------------
 
 
+# the options --cell takes from the cell file, with their "not given" values
+_CELL_OPTIONS = {
+    "method": None,
+    "lam": None,
+    "cod_drop": None,
+    "weights": None,
+    "disable": [],
+    "disable_dof": [],
+    "disable_signal": [],
+    "exclude_dof": [],
+    "compensate_hysteresis": False,
+    "no_range_check": False,
+}
+
+
+def configured(args) -> tuple[Trace, str, Configured, Any]:
+    """``--cell``: the trace identified as that cell's daemon does, and its settings."""
+    given = [
+        "--" + k.replace("_", "-").replace("lam", "lambda")
+        for k, v in _CELL_OPTIONS.items()
+        if getattr(args, k, v) != v
+    ]
+    if given:
+        raise UsageError(f"--cell takes the settings from the cell file: drop {', '.join(given)}")
+    from vsd.config import ConfigError, load_config
+
+    try:
+        config = load_config(args.cell)
+    except ConfigError as exc:
+        raise IdentificationError("; ".join(exc.problems)) from None
+    trace, source = load(args)
+    stop_and_go = config.robot.link == "3964r"  # as the 3964R training identifies
+    return (
+        trace,
+        source,
+        identify_configured(trace, config.identification, stop_and_go=stop_and_go),
+        config.identification,
+    )
+
+
 def run_identify(args) -> int:
+    if args.cell:
+        return _identify_as_configured(args)
+    args.method = args.method or "lasso"
     regularised = args.method in ("ridge", "lasso")
     if not regularised and (args.lam is not None or args.cod_drop is not None):
         raise UsageError("--lambda and --cod-drop go with --method ridge or lasso")
@@ -314,6 +365,34 @@ def run_identify(args) -> int:
         print(json.dumps(out))
         return 0
     print(_identify_text(nominal, source, problem, result, args))
+    return 0
+
+
+def _identify_as_configured(args) -> int:
+    trace, source, found, settings = configured(args)
+    args.method = settings.method
+    args.cod_drop = settings.cod_drop if settings.method in ("ridge", "lasso") else None
+    args.compensate_hysteresis = found.attempt == COMPENSATED
+    result = found.result
+    if args.json:
+        out = result.to_json()
+        out.update(
+            trace=source,
+            cod_drop=args.cod_drop,
+            nominal=nominal_json(trace),
+            hysteresis_compensated=args.compensate_hysteresis,
+            cell=str(args.cell),
+            identified=found.attempt,
+            passed=found.passed,
+            notes=found.notes,
+        )
+        print(json.dumps(out))
+        return 0
+    text = _identify_text(nominal_section(trace), source, found.problem, result, args)
+    verdict = "passes" if found.passed else "is refused (below min_cod or above max_condition)"
+    lines = [f"cell {args.cell}: identified {found.attempt}; the model {verdict}"]
+    lines += [f"  not taken: {note}" for note in found.notes]
+    print(text + "\n\n" + "\n".join(lines))
     return 0
 
 
@@ -373,9 +452,21 @@ def _identify_text(nominal: str, source, problem, result, args) -> str:
 
 
 def run_compare(args) -> int:
-    trace, source = load(args)
-    problem = IdentificationProblem.from_trace(trace, range_check=not args.no_range_check)
-    deactivation = Deactivation.of(signals=args.disable_signal)
+    identified = None
+    if args.cell:
+        # every method on the problem the cell's daemon solved: the same range, the same
+        # deactivation; its own method's column is the daemon's answer
+        cod_drop, args.cod_drop = args.cod_drop, None  # compare's default is no choice
+        trace, source, found, settings = configured(args)
+        args.cod_drop = settings.cod_drop if cod_drop == DEFAULT_COD_DROP else cod_drop
+        problem, identified = found.problem, found.attempt
+        deactivation = Deactivation.of(
+            signals=settings.disable_signals, pairs=settings.pairs(), dofs=settings.disable_dofs
+        )
+    else:
+        trace, source = load(args)
+        problem = IdentificationProblem.from_trace(trace, range_check=not args.no_range_check)
+        deactivation = Deactivation.of(signals=args.disable_signal)
     p = args.cod_drop
     entries = []
     for method in METHODS:
@@ -411,11 +502,13 @@ def run_compare(args) -> int:
                     "signals": problem.signals,
                     "cod_drop": p,
                     "methods": entries,
+                    **({"cell": str(args.cell), "identified": identified} if args.cell else {}),
                 }
             )
         )
         return 0
-    print(_compare_text(source, problem, entries, p))
+    text = _compare_text(source, problem, entries, p)
+    print(text + (f"\n\ncell {args.cell}: identified {identified}" if args.cell else ""))
     return 0
 
 

@@ -42,6 +42,12 @@ def register(subparsers) -> None:
         help="a recorded correction job (controls/control-*.json in the storage directory); "
         "repeatable",
     )
+    p.add_argument(
+        "--cell",
+        metavar="CELL.yaml",
+        help="without --model: identify the trace as the daemon of this cell does (its "
+        "identification settings and attempts, as vsd identify --cell)",
+    )
     p.set_defaults(run=run_report)
 
 
@@ -71,12 +77,20 @@ def run_report(args) -> int:
     if args.out.exists() and not args.out.is_dir():
         print(f"vsd report: error: --out {args.out} is a file, not a folder", file=sys.stderr)
         return 1
+    settings = None
+    if args.cell:
+        from vsd.cli import load_cell
+
+        config = load_cell(args.cell, "vsd report")
+        if config is None:
+            return 1
+        settings = config.identification
     progress = stage_printer("vsd report")
     progress(f"reading {args.trace}")
     trace = read_trace(args.trace)
     args.out.mkdir(parents=True, exist_ok=True)  # a folder that cannot be made: say so now
     try:
-        report = build(trace, args.trace.name, args.model, args.control, progress)
+        report = build(trace, args.trace.name, args.model, args.control, progress, settings)
     except ReportInputError as exc:
         print(f"vsd report: error: {exc}", file=sys.stderr)
         return 1

@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
 
 import numpy as np
 
 from vsd.config import CellConfig
 from vsd.daemon.jobs import JobFailedError
-from vsd.hysteresis import compensate
+from vsd.identification.configured import identify_configured
+from vsd.identification.configured import quality_problems as configured_quality
 from vsd.identification.linear_range import resolution
-from vsd.identification.methods import identify
-from vsd.identification.problem import Deactivation, IdentificationError, IdentificationProblem
+from vsd.identification.problem import IdentificationError
 from vsd.identification.result import IdentificationResult
 from vsd.model_store import ModelStore, StoredModel
 from vsd.trace import Trace
@@ -77,61 +76,18 @@ def model_misfit(model: StoredModel, config: CellConfig) -> str | None:
 def identify_trace(
     trace: Trace, config: CellConfig, *, stop_and_go: bool = False
 ) -> tuple[IdentificationResult, list[str]]:
-    """(result, notes): the configured identification of one trace.
-
-    Tried in this order, the first that passes the quality thresholds is taken (else the
-    best, for the refusal's report): the hysteresis-compensated trace (6.3.2); the trace
-    as recorded with the automatic linear range (4.2); the trace as recorded over the
-    whole trained range. Compensation keeps only constant-speed samples, and the linear
-    range can mistake a play's kink for the end of the linear range: an engineer would try
-    the same, in this order. Stop-and-go traces (3964R) have no timing hysteresis and too
-    few samples per DOF for the automatic range: only the last applies."""
-    settings = config.identification
-    deactivation = Deactivation.of(
-        signals=settings.disable_signals, pairs=settings.pairs(), dofs=settings.disable_dofs
-    )
-    kwargs: dict[str, float] = (
-        {"cod_drop": settings.cod_drop} if settings.method in ("lasso", "ridge") else {}
-    )
-
-    def solve(used: Trace, range_check: bool) -> IdentificationResult:
-        problem = IdentificationProblem.from_trace(used, range_check=range_check)
-        return identify(problem, settings.method, deactivation=deactivation, **kwargs)
-
-    attempts: list[tuple[str, Callable[[], IdentificationResult]]] = []
-    if settings.compensate_hysteresis and not stop_and_go:
-        attempts.append(("hysteresis compensated", lambda: solve(compensate(trace)[0], True)))
-    if not stop_and_go:
-        attempts.append(("as recorded, linear range", lambda: solve(trace, True)))
-    attempts.append(("as recorded, the whole trained range", lambda: solve(trace, False)))
-    notes: list[str] = []
-    failures: list[str] = []
-    best: tuple[IdentificationResult, str] | None = None
-    for name, attempt in attempts:
-        try:
-            result = attempt()
-        except (IdentificationError, ValueError, np.linalg.LinAlgError) as exc:
-            failures.append(f"{name}: {exc}")
-            continue
-        if quality_problems(result, config) == []:
-            return result, [*failures, name]
-        notes.append(f"{name}: {'; '.join(quality_problems(result, config))}")
-        if best is None or result.cod_total > best[0].cod_total:
-            best = (result, name)
-    if best is None:
-        raise JobFailedError("identification_failed", "identification: " + "; ".join(failures))
-    return best[0], [*failures, *notes, best[1]]
+    """(result, notes): the configured identification of one trace
+    (:func:`vsd.identification.configured.identify_configured`, which ``vsd identify
+    --cell`` runs too); the last note names the attempt taken."""
+    try:
+        found = identify_configured(trace, config.identification, stop_and_go=stop_and_go)
+    except IdentificationError as exc:
+        raise JobFailedError("identification_failed", f"identification: {exc}") from None
+    return found.result, [*found.notes, found.attempt]
 
 
 def quality_problems(result: IdentificationResult, config: CellConfig) -> list[str]:
-    settings = config.identification
-    problems = []
-    for dof, cod in zip(result.dofs, result.cod, strict=True):
-        if not cod >= settings.min_cod:
-            problems.append(f"COD of {dof} is {cod:.4f} < {settings.min_cod}")
-    if not result.condition <= settings.max_condition:
-        problems.append(f"condition κ = {result.condition:.3g} > {settings.max_condition:g}")
-    return problems
+    return configured_quality(result, config.identification)
 
 
 def check_quality(result: IdentificationResult, config: CellConfig) -> None:
@@ -171,6 +127,9 @@ def store_model(
         "cod": [float(c) for c in result.cod],
         "cod_total": float(result.cod_total),
         "condition": float(result.condition),
+        # how it was identified: vsd identify --cell and vsd report show the same
+        "identified": result.identified,
+        "linear_range": {d: [float(v) for v in r] for d, r in result.linear_range.items()},
     }
     version = store.save(
         dofs=result.dofs,

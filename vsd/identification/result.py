@@ -32,6 +32,7 @@ class IdentificationResult:
     disabled_signals: list[str] = field(default_factory=list)
     disabled_pairs: list[tuple[str, str]] = field(default_factory=list)
     disabled_dofs: list[str] = field(default_factory=list)
+    identified: str = ""  # how a cell's settings got it (vsd.identification.configured)
 
     # -- quality ------------------------------------------------------------------------
 

@@ -17,11 +17,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from vsd.hysteresis import determine
 from vsd.hysteresis.determination import apply_compensation
+from vsd.identification.configured import identify_configured
 from vsd.identification.methods import identify
 from vsd.identification.problem import IdentificationError, IdentificationProblem
 from vsd.report import figures
@@ -44,6 +46,7 @@ def build(
     model_file: Path | None = None,
     controls: list | None = None,
     progress: Progress = _quiet,
+    settings: Any = None,
 ) -> Report:
     """The report's content. Model and control files are read (and checked) first, so a
     bad one is refused before any work is done."""
@@ -59,6 +62,8 @@ def build(
             "model",
             f"{model_file} (version {model.version}, {model.quality.get('method', '?')})"
             if model is not None
+            else "none given: identified from the trace as the cell's daemon does"
+            if settings is not None
             else "none given: identified from the trace (lasso, COD drop 5 %)",
         ),
     ]
@@ -75,7 +80,7 @@ def build(
         report.add("Nominal samples", [Text("No nominal step in this trace.")])
 
     progress("identification")
-    result, problem, notes = _identification(trace, model, model_file)
+    result, problem, notes = _identification(trace, model, model_file, settings)
     progress("hysteresis")
     hysteresis = None
     try:
@@ -86,7 +91,7 @@ def build(
     progress("figures of the DOF steps")
     for dof in trace.trained_dofs:
         lines = _hysteresis_lines(hysteresis, dof) if hysteresis else None
-        span = problem.linear_ranges(np.ones(problem.n, bool)).get(dof) if problem else None
+        span = _span(result, problem, dof)
         report.add(
             f"DOF step {dof}", [], [(f"step-{dof}", figures.step_figure(trace, dof, span, lines))]
         )
@@ -182,10 +187,26 @@ def _jacobian_table(result) -> Table:
     return Table(("J", *result.dofs), rows)
 
 
-def _identification(trace: Trace, model, model_file):
+def _span(result, problem, dof: str):
+    """The range of a DOF the identification used: the stored model's (as recorded with
+    it), else the problem's."""
+    stored = getattr(result, "linear_range", None)
+    if stored and dof in stored:
+        return tuple(stored[dof])
+    return problem.linear_ranges(np.ones(problem.n, bool)).get(dof) if problem else None
+
+
+def _identification(trace: Trace, model, model_file, settings=None):
     """(result, problem, notes): the stored model's J when one is given and fits the
-    trace's DOFs and signals, else the trace identified here."""
+    trace's DOFs and signals, else the trace identified here: as a cell's daemon does
+    when its ``settings`` are given (``vsd report --cell``), else with lasso."""
     try:
+        if settings is not None and model is None:
+            found = identify_configured(trace, settings)
+            verdict = "passes" if found.passed else "is refused"
+            notes = [f"identified {found.attempt} (as the cell's daemon does); it {verdict}"]
+            notes += [f"not taken: {note}" for note in found.notes]
+            return found.result, found.problem, notes
         problem = IdentificationProblem.from_trace(trace)
     except IdentificationError as exc:
         problem, notes = None, [f"cannot identify the trace: {exc}"]
@@ -194,8 +215,11 @@ def _identification(trace: Trace, model, model_file):
     if model is not None:
         if model_matches(model, trace.dofs, trace.signals):
             method = model.quality.get("method", "?")
+            how = model.quality.get("identified")
             notes.append(
-                f"J of model version {model.version} ({method}); COD and κ as stored with it"
+                f"J of model version {model.version} ({method}"
+                + (f", identified {how}" if how else "")
+                + "); COD, κ and the linear ranges as stored with it"
             )
             return _ModelView.of(model), problem, notes
         notes.append(
@@ -224,6 +248,7 @@ class _ModelView:
     cod_total: float
     condition: float
     lambdas: None = None
+    linear_range: dict | None = None  # per DOF, as stored (None: an older model)
 
     @classmethod
     def of(cls, model) -> _ModelView:
@@ -237,7 +262,24 @@ class _ModelView:
             cod,
             float(q.get("cod_total", np.nan)),
             float(q.get("condition", np.nan)),
+            linear_range=_stored_ranges(q.get("linear_range")),
         )
+
+
+def _stored_ranges(value) -> dict | None:
+    """A model's recorded linear ranges, when they are well formed (else None)."""
+    if not isinstance(value, dict):
+        return None
+    out = {}
+    for dof, pair in value.items():
+        try:
+            low, high = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            return None
+        if not (np.isfinite(low) and np.isfinite(high) and low <= high):
+            return None
+        out[str(dof)] = (low, high)
+    return out
 
 
 def _lambda_curves(problem) -> dict:
