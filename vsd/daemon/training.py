@@ -108,6 +108,11 @@ class Recorder:
         for (when, pose), s in zip(ready, signals, strict=True):
             self.rows.append((when - self.t0, pose, s))
 
+    def discard(self) -> None:
+        """Drop every row so far, paired or still waiting for its signals (a sensor that
+        is still connecting keeps them waiting up to PAIR_WAIT)."""
+        self.rows, self.pending = [], []
+
     def take(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rows so far; the few newest ones whose signals are still on their way are
         dropped (the robot stands there: the dwell has plenty of others)."""
@@ -131,7 +136,7 @@ async def train_rsi(robot, hub, config: CellConfig, say, on_nominal=lambda count
     home = robot.target.copy()
     robot.move_to(home)
     await settle(robot, watch, DWELL, recorder.look)
-    recorder.take()  # what came before the nominal step is not part of the trace
+    recorder.discard()  # what came before the nominal step is not part of the trace
     while len(recorder.pending) + len(recorder.rows) < plan.nominal_samples:
         await watch.tick()
         recorder.look()
