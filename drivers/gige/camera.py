@@ -511,6 +511,8 @@ class GigECamera(SensorDriver):
         synchronous measurement gets a frame exposed after the robot stopped."""
         if self.trigger_mode != "software":
             raise DriverError(f"camera {self.name}: trigger() needs trigger: software")
+        if self._control is None or (self.genapi is None and self.features is None):
+            raise DriverError(f"camera {self.name}: not connected, no frame to trigger")
         async with self._trigger_lock:
             self._awaited_frame = asyncio.get_running_loop().create_future()
             try:

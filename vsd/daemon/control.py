@@ -30,6 +30,7 @@ from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
 from vsd.daemon.async_control import control_mode, run_async
 from vsd.daemon.jobs import POLL, JobFailedError, Watch, fresh_control_signals, settle
+from vsd.daemon.triggers import with_frames
 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 STILL = 0.02  # s without pose change: the robot stands
@@ -188,7 +189,7 @@ class Controller:
         hiccups = looks.hiccups  # from before the settling: a silent link looks still
         await settle(self.robot, looks, STILL)
         start = time.monotonic()
-        s = await fresh_control_signals(self.hub, self.C, looks.tick)
+        s = await with_frames(self.hub, fresh_control_signals(self.hub, self.C, looks.tick))
         backlog = self._backlog(start)
         if looks.hiccups == hiccups and not backlog:
             return s
@@ -210,7 +211,7 @@ class Controller:
         while a signal brings a backlog; the hold starts over each time."""
         while True:
             start = time.monotonic()
-            s = await fresh_control_signals(self.hub, self.C, tick)
+            s = await with_frames(self.hub, fresh_control_signals(self.hub, self.C, tick))
             backlog = self._backlog(start)
             if not backlog:
                 return s

@@ -20,6 +20,7 @@ import numpy as np
 
 from drivers.sensor import Batch, Sample
 from vsd.config import SignalConfig
+from vsd.daemon.triggers import software_triggered
 from vsd.evaluation.distance import median_distances
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
 
@@ -96,6 +97,7 @@ class SignalHub:
         self.rings = {name: SignalRing(name, capacity) for name in self.names}
         self.delays = {name: float((delays or {}).get(name, 0.0)) for name in self.names}
         self._by_sensor: dict[str, list] = {}
+        self.triggered: list = []  # drivers with trigger: software
         self._windows: dict[str, int] = {}  # distance signal → its median window
         self._recent: dict[str, np.ndarray] = {}  # distance sensor → its last raw values
         self._keep: dict[str, int] = {}  # distance sensor → how many of them to keep
@@ -111,6 +113,8 @@ class SignalHub:
 
     def attach(self, driver) -> None:
         driver.subscribe(self.on_data, batches=True)
+        if software_triggered(driver):  # measurements trigger its frames (vsd.daemon.triggers)
+            self.triggered = [d for d in self.triggered if d.name != driver.name] + [driver]
 
     def on_data(self, data: Sample | Batch) -> None:
         if isinstance(data, Batch):
