@@ -78,10 +78,10 @@ def test_a_declared_encoding_is_never_looked_up_the_telegram_is_read_as_utf8(enc
 
 def test_plain_telegrams_still_parse_at_the_bounds():
     t = parse_robot_telegram(
-        b'<Rob><IPOC> 18446744073709551616 </IPOC><Delay D="3"/><Digout o1="1.0" o2="0"/>'
+        b'<Rob><IPOC> 18446744073709551615 </IPOC><Delay D="3"/><Digout o1="1.0" o2="0"/>'
         b'<RIst X="+1.5E+03" Y="-.5" Z="2." A="0" B="0" C="0"/><DiL>-4</DiL></Rob>'
     )
-    assert t.ipoc == 2**64 and t.delay == 3 and t.digital["Digout.o1"] == 1
+    assert t.ipoc == 2**64 - 1 and t.delay == 3 and t.digital["Digout.o1"] == 1
     assert t.pose("RIst") == (1500.0, -0.5, 2.0, 0.0, 0.0, 0.0) and t.digital["DiL"] == -4
     assert salvage_ipoc("<Rob><IPOC>²</IPOC>".encode()) is None
     assert salvage_ipoc(b"<Rob><IPOC>" + b"9" * 25 + b"</IPOC></Rob>") is None
@@ -363,7 +363,9 @@ def test_without_pc_address_the_link_binds_where_this_pc_reaches_the_robot(robot
 
 
 def test_with_no_route_to_the_robot_the_link_still_starts_on_every_interface():
-    rsi = RsiLinkConfig.model_validate({"robot_address": "255.255.255.255"})  # EACCES
+    # the broadcast address has no route (EACCES); the configuration refuses it now, so it
+    # is built here without validation
+    rsi = RsiLinkConfig.model_construct(robot_address="255.255.255.255")
     with pytest.raises(OSError):
         rsi_jobs.address_towards(rsi.robot_address)
     assert rsi_jobs.bind_address(rsi) == "0.0.0.0"

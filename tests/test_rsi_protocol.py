@@ -225,20 +225,22 @@ def test_endpoint_echoes_ipoc_counts_missed_cycles_and_holds_still_on_bad_telegr
     assert b"<IPOC>1000</IPOC>" in reply.data and reply.events[0].kind == "link up"
     endpoint.set_target([1, 0, 0, 0, 0, 0], 0.0)
     assert b'X="0.0200"' in endpoint.on_telegram(_rob(1004), 0.004).data  # rate limited
-    endpoint.on_telegram(_rob(1016), 0.016)  # 1008 and 1012 never came
+    endpoint.on_telegram(_rob(1008), 0.008)
+    endpoint.on_telegram(_rob(1012), 0.012)  # three equal steps: the IPOC step is known
+    endpoint.on_telegram(_rob(1024), 0.024)  # 1016 and 1020 never came
     assert endpoint.counters.missed_cycles == 2
-    broken = endpoint.on_telegram(b"<Rob><RIst X='q'/><IPOC>1020</IPOC></Rob>", 0.02)
-    assert b"<IPOC>1020</IPOC>" in broken.data and b'X="0.0000"' in broken.data
+    broken = endpoint.on_telegram(b"<Rob><RIst X='q'/><IPOC>1028</IPOC></Rob>", 0.028)
+    assert b"<IPOC>1028</IPOC>" in broken.data and b'X="0.0000"' in broken.data
     assert endpoint.counters.bad_telegrams == 1
-    assert endpoint.on_telegram(b"\xff\x00", 0.024).data is None
+    assert endpoint.on_telegram(b"\xff\x00", 0.032).data is None
     assert endpoint.counters.unanswerable == 1
-    unknown = endpoint.on_telegram(_rob(1024, "<Weird><Thing/></Weird>"), 0.024)
+    unknown = endpoint.on_telegram(_rob(1032, "<Weird><Thing/></Weird>"), 0.032)
     assert unknown.data is not None and unknown.telegram.other["Weird"] == ""
 
 
 def test_simulators_that_count_ipoc_by_one_are_tracked_too():
     endpoint = RsiEndpoint()
-    for k, ipoc in enumerate([5, 6, 7, 9, 10]):
+    for k, ipoc in enumerate([5, 6, 7, 8, 10, 11]):
         endpoint.on_telegram(_rob(ipoc), 0.004 * k)
     assert endpoint.counters.missed_cycles == 1
 

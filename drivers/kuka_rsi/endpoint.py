@@ -47,6 +47,7 @@ from drivers.kuka_rsi.telegram import (
 )
 
 IDLE, LINKED, LOST = "idle", "linked", "lost"
+STEP_AGREEMENT = 3  # equal IPOC steps in a row before the step is taken as the robot's
 
 
 @dataclass
@@ -77,8 +78,17 @@ class EndpointConfig:
                 f"{self.element} needs {len(CORRECTION_ELEMENTS[self.element])} "
                 "envelope and rate values"
             )
-        if self.watchdog_cycles < 1:
-            raise ValueError("the watchdog needs at least one cycle")
+        # `not x >= 1`: NaN compares false both ways and would pass `x < 1`
+        if not (math.isfinite(self.watchdog_cycles) and self.watchdog_cycles >= 1):
+            raise ValueError(
+                f"watchdog_cycles must be a finite number >= 1: {self.watchdog_cycles}"
+            )
+        if not (math.isfinite(self.session_gap_cycles) and self.session_gap_cycles >= 1):
+            raise ValueError(
+                f"session_gap_cycles must be a finite number >= 1: {self.session_gap_cycles}"
+            )
+        if not self.stale_after >= 0:
+            raise ValueError(f"stale_after must be >= 0 s: {self.stale_after}")
         numbers = (self.cycle, self.stale_after, *self.envelope, *self.rate)
         if not all(math.isfinite(float(v)) for v in numbers):
             raise ValueError(
@@ -135,6 +145,7 @@ class RsiEndpoint:
         self.last: RobotTelegram | None = None
         self.last_time = None
         self._ipoc_step: int | None = None
+        self._step_seen: tuple[int, int] = (0, 0)  # (step, how many in a row) while learning
         self._last_valid_time = 0.0
         self._bad_since_valid = 0  # telegrams that arrived but did not parse
         self.digital_out: int | None = None  # the daemon's status bits for the robot (DiO)
@@ -174,14 +185,14 @@ class RsiEndpoint:
                 events.append(Event("session moved", f"from {self.peer} to {peer}"))
                 self.counters.session_moves += 1
                 self.guard.restart()
-                self.last, self._ipoc_step = None, None
+                self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
             self.peer = peer
         if self.state != LINKED:
             events.append(Event("link up" if self.state == IDLE else "link back"))
             gap = self.config.session_gap_cycles * self.config.cycle
             if self.state == IDLE or now - self.last_time > gap:
                 self.guard.restart()  # a new RSI session: the robot starts from zero offset
-            self._ipoc_step = None
+            self._ipoc_step, self._step_seen = None, (0, 0)
             self.state = LINKED
         elif self.last is not None and telegram is not None:
             self._track_ipoc(ipoc, now - self._last_valid_time)
@@ -231,8 +242,9 @@ class RsiEndpoint:
         step = ipoc - self.last.ipoc
         if step <= 0:
             return
-        if self._ipoc_step is None or step < self._ipoc_step:
-            self._ipoc_step = step
+        self._learn_step(step)
+        if self._ipoc_step is None:
+            return
         missed = step // self._ipoc_step - 1 - self._bad_since_valid
         if missed <= 0:
             return
@@ -240,6 +252,16 @@ class RsiEndpoint:
             self.counters.ipoc_jumps += 1
         else:
             self.counters.missed_cycles += missed
+
+    def _learn_step(self, step: int) -> None:
+        """The IPOC step is the smallest positive step seen ``STEP_AGREEMENT`` times in a
+        row: one odd step (a clock glitch, a duplicate) would make every later regular
+        step look like lost telegrams."""
+        seen, count = self._step_seen
+        count = count + 1 if step == seen else 1
+        self._step_seen = (step, count)
+        if count >= STEP_AGREEMENT and (self._ipoc_step is None or step < self._ipoc_step):
+            self._ipoc_step = step
 
     def poll(self, now: float) -> list[Event]:
         """The watchdog: a link without telegrams for ``watchdog_cycles`` cycles is lost."""

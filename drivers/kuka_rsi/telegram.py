@@ -13,7 +13,8 @@ Error types (the fuzz targets allow nothing else):
 
 What a telegram's values must be: integers (IPOC, Delay, digital IO) are ASCII digits only
 ("²" and other Unicode digits are refused, though ``str.isdigit`` and ``int`` accept some),
-an IPOC at most 2**64, Delay and IO values 32-bit; numbers are plain ASCII decimals (no
+an IPOC an unsigned 64-bit number (at most 2**64 − 1), one per telegram, Delay and IO
+values 32-bit; numbers are plain ASCII decimals (no
 ``1_0``, no Unicode digits), finite and at most ``MAX_MAGNITUDE``. The document is read as
 UTF-8 whatever its XML declaration says (telegrams are ASCII; an unknown declared encoding
 must not reach Python's codec lookup).
@@ -39,7 +40,7 @@ from xml.sax.saxutils import escape
 MAX_TELEGRAM = 64 * 1024  # bytes; real telegrams are well under 2 KiB
 MAX_DEPTH = 3  # <Rob><Element><Child/></Element></Rob> at most
 MAX_ELEMENTS = 256
-MAX_IPOC = 2**64
+MAX_IPOC = 2**64 - 1  # the IPOC is an unsigned 64-bit counter
 MAX_INT = 2**32  # Delay and digital IO: KRL INT is 32 bit (sign allowed for IO)
 MAX_MAGNITUDE = 1e7  # mm, degrees, any Tech value: 10 km is beyond every cell
 
@@ -167,6 +168,8 @@ def _parse(data: bytes) -> RobotTelegram:
     delay = None
     for tag, attrs, text in children:
         if tag == "IPOC":
+            if ipoc is not None:  # which one would the reply echo?
+                raise TelegramError("more than one <IPOC> in a telegram")
             ipoc = _integer(text, "IPOC", limit=MAX_IPOC)
         elif tag in POSE_ELEMENTS:
             axes = POSE_ELEMENTS[tag]
@@ -322,9 +325,11 @@ def _integer(text: str | None, where: str, *, signed: bool = False, limit: int =
 
 
 def _whole(text: str, where: str) -> int:
-    """An IO attribute: a number with an integer value (some configs write 1.0), 32-bit."""
-    value = _float(text, where)
-    if not value.is_integer() or abs(value) > MAX_INT:
+    """An IO attribute: a number with an integer value (some configs write 1.0), 32-bit:
+    not limited to ``MAX_MAGNITUDE`` (an IO word's high bits are above it)."""
+    match = _NUMBER.fullmatch(text) if isinstance(text, str) else None
+    value = float(match.group(1)) if match else math.nan
+    if not math.isfinite(value) or not value.is_integer() or abs(value) > MAX_INT:
         raise TelegramError(f"{where}: {_shown(text)} is not an integer up to {MAX_INT}")
     return int(value)
 

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+# imported with this module, not in the target: atheris instruments what is imported while
+# the targets are loaded, and code imported later runs without coverage guidance
+from vsd.config import ConfigError, load_config
 from vsd.model_store import ModelStore, ModelStoreError
 from vsd.ops.control_socket import COMMANDS, parse_request
 from vsd.trace_csv import TraceFormatError, read_trace
@@ -30,8 +33,6 @@ def _file(name: str, data: bytes) -> Path:
 
 
 def config(data: bytes) -> None:
-    from vsd.config import ConfigError, load_config
-
     try:
         load_config(_file("cell.yaml", data))
     except ConfigError as exc:

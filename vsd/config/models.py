@@ -59,6 +59,13 @@ def _ipv4(value: str | None) -> str | None:
     return value
 
 
+def _one_host(value: str | None) -> str | None:
+    """An address of one machine: 0.0.0.0 (any) and 255.255.255.255 (everyone) are not."""
+    if value is not None and value in ("0.0.0.0", "255.255.255.255"):
+        raise ValueError(f"{value} is not one host's address: give the machine's own address")
+    return value
+
+
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
@@ -98,6 +105,7 @@ class RsiLinkConfig(Section):
     exit_movecorr: bool = Field(True, description="send <Stop>1</Stop> once a job ends")
 
     _addresses = field_validator("host", "robot_address", "pc_address")(_ipv4)
+    _hosts = field_validator("robot_address", "pc_address")(_one_host)
 
     @field_validator("cycle")
     @classmethod

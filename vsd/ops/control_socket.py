@@ -313,7 +313,8 @@ def parse_request(line: bytes) -> tuple[str | None, dict]:
         return "not a JSON object: nested too deeply", {}
     if not isinstance(request, dict):
         return "not a JSON object: a request is a JSON object", {}
-    if request.get("v") != VERSION:
+    version = request.get("v")
+    if type(version) is not int or version != VERSION:  # True and 1.0 equal 1 in Python
         return f"protocol version {VERSION} expected", {}
     command = request.get("cmd")
     if not isinstance(command, str) or command not in COMMANDS:
