@@ -14,14 +14,16 @@ and images one sample at a time.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from drivers.sensor import Batch, Sample
+from drivers.stream_clock import DeviceClock
 from vsd.config import SignalConfig
+from vsd.daemon.triggers import software_triggered
 from vsd.evaluation.distance import median_distances
 from vsd.evaluation.profile import Evaluation
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
@@ -99,6 +101,8 @@ class SignalHub:
         self.rings = {name: SignalRing(name, capacity) for name in self.names}
         self.delays = {name: float((delays or {}).get(name, 0.0)) for name in self.names}
         self._by_sensor: dict[str, list[tuple[str, Callable[..., Evaluation], bool]]] = {}
+        self.triggered: list[Any] = []  # drivers with trigger: software
+        self._clocks: dict[str, DeviceClock] = {}  # sensor → its device clock on ours
         self._windows: dict[str, int] = {}  # distance signal → its median window
         self._recent: dict[str, np.ndarray] = {}  # distance sensor → its last raw values
         self._keep: dict[str, int] = {}  # distance sensor → how many of them to keep
@@ -114,6 +118,8 @@ class SignalHub:
 
     def attach(self, driver: Any) -> None:
         driver.subscribe(self.on_data, batches=True)
+        if software_triggered(driver):  # measurements trigger its frames (vsd.daemon.triggers)
+            self.triggered = [d for d in self.triggered if d.name != driver.name] + [driver]
 
     def on_data(self, data: Sample | Batch) -> None:
         if isinstance(data, Batch):
@@ -150,6 +156,9 @@ class SignalHub:
             self._recent[batch.sensor] = np.concatenate([previous, raw])[-keep:]
 
     def on_sample(self, sample: Sample) -> None:
+        if sample.device_time is not None:  # its own time on our clock, not the read's
+            clock = self._clocks.setdefault(sample.sensor, DeviceClock())
+            sample = replace(sample, received=clock.stamp(sample.received, sample.device_time))
         if sample.sensor in self._recent:  # a distance sensor: one value is a batch of one
             error = sample.error
             try:
