@@ -1,8 +1,7 @@
 """Asynchronous control over RSI (issue 20): the pose history a sample is paired with, the
 samples taken while the robot moves or stands, the mode's configuration, the simulated cell
-converging in async mode over RSI TCP, and a lost link failing the job in either mode.
-(Async over RSI UDP and a sensor killed in async still fail on a loaded machine: signals
-flicker between failed and back; see docs/control.md.)"""
+converging in async mode over RSI TCP, and a lost link failing the job in either mode
+(async is the default over RSI: the other end-to-end tests in test_simulate run in it)."""
 
 from __future__ import annotations
 
@@ -17,7 +16,7 @@ from simulators.simulated_cell import Simulation, run
 from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet, trained
 from vsd.cli.main import main
 from vsd.config import ConfigError, SignalConfig, load_config
-from vsd.daemon.async_control import PoseHistory, control_mode, next_sample
+from vsd.daemon.async_control import SIGNAL_WAIT, PoseHistory, control_mode, next_sample
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.states import FAULT
 
@@ -82,28 +81,69 @@ def test_a_standing_robots_sample_averages_its_window_and_a_silent_signal_fails_
         t = 0.5 + k * 0.01
         hub.on_sample(Sample("a", t, 1.0 + (-1) ** k * 0.1))  # noise about 1.0
     hub.on_sample(Sample("b", 0.1, 3.0))  # b fell silent long ago
-    # b is waited for during FRESH_WAIT of looking (a stall of its driver is not a failure) …
+    # b is waited for during SIGNAL_WAIT of looking (a stall of its driver is not a failure) …
     assert next_sample(hub, np.eye(2), history, after=0.5, now=0.6, opened=0.5) is None
     # … then failed; once failed, it is not waited for again
-    for opened, failed in ((0.3, ()), (0.6, {"b"})):
+    for opened, failed in ((0.59 - SIGNAL_WAIT, ()), (0.6, {"b"})):
         sample = next_sample(hub, np.eye(2), history, 0.5, 0.6, opened, failed)
         assert sample is not None and sample.still
         assert sample.s[0] == pytest.approx(1.0, abs=0.02)  # the mean of the window
         assert np.isnan(sample.s[1])  # failed: J is re-derived without it
 
 
+def test_a_live_signal_without_a_value_inside_the_window_is_interpolated_not_failed():
+    # b has data after the window, but none inside it (a burst-delivering driver whose
+    # values came late and were stamped around the window): it is not missing, so the sample
+    # takes its value at the instant, NaN-free (NaN would fail b and re-derive J)
+    hub = _hub()
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    for k in range(10):
+        hub.on_sample(Sample("a", 0.5 + k * 0.01, 1.0))
+    hub.on_sample(Sample("b", 0.40, 2.0))
+    hub.on_sample(Sample("b", 0.62, 2.0))
+    sample = next_sample(hub, np.eye(2), history, after=0.5, now=0.63, opened=0.5)
+    assert sample is not None and sample.still and sample.t == pytest.approx(0.59)
+    np.testing.assert_allclose(sample.s, [1.0, 2.0])
+
+
+def test_a_moving_sample_interpolates_over_valid_values_only():
+    hub = _hub()
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    history.add(1.0, np.array([1.0]))  # moving
+    for k in range(11):
+        hub.on_sample(Sample("a", 0.9 + k * 0.01, 3.0))
+    hub.on_sample(Sample("b", 0.95, 4.0))
+    hub.on_sample(Sample("b", 0.99, float("nan")))  # one invalid value just before t
+    hub.on_sample(Sample("b", 1.01, 6.0))
+    sample = next_sample(hub, np.eye(2), history, after=0.96, now=1.02, opened=0.96)
+    assert sample is not None and not sample.still and sample.t == pytest.approx(1.0)
+    np.testing.assert_allclose(sample.s, [3.0, 4.0 + 2.0 * 5 / 6])
+
+
+def test_a_burst_gap_shorter_than_the_signal_wait_is_waited_out_not_failed():
+    # a healthy driver on a loaded machine: nothing for 0.4 s, then its backlog
+    hub = _hub()
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    hub.on_sample(Sample("a", 1.0, 1.0))
+    hub.on_sample(Sample("b", 0.55, 2.0))
+    assert next_sample(hub, np.eye(2), history, after=0.6, now=1.0, opened=0.6) is None
+    late = 0.6 + SIGNAL_WAIT + 0.01
+    sample = next_sample(hub, np.eye(2), history, after=0.6, now=late, opened=0.6)
+    assert sample is not None and np.isnan(sample.s[1])  # silent for the whole wait: failed
+
+
 # -- configuration ----------------------------------------------------------------------
 
 
-def test_the_mode_defaults_to_sync_and_async_is_chosen_in_the_yaml(tmp_path):
+def test_the_mode_defaults_to_async_over_rsi_and_sync_over_3964r_and_is_chosen_in_the_yaml(
+    tmp_path,
+):
     config = load_config(_config_file(tmp_path))
-    assert config.control.mode is None and control_mode(config) == "sync"
-    chosen = config.control.model_copy(update={"mode": "async"})
-    assert control_mode(config.model_copy(update={"control": chosen})) == "async"
+    assert config.control.mode is None and control_mode(config) == "async"
+    chosen = config.control.model_copy(update={"mode": "sync"})
+    assert control_mode(config.model_copy(update={"control": chosen})) == "sync"
     serial = config.robot.model_copy(update={"link": "3964r"})
     assert control_mode(config.model_copy(update={"robot": serial})) == "sync"
-    sync = config.control.model_copy(update={"mode": "sync"})
-    assert control_mode(config.model_copy(update={"control": sync})) == "sync"
 
 
 def test_async_over_3964r_is_refused_at_configuration_time(tmp_path):

@@ -270,7 +270,7 @@ class ControlConfig(Section):
     mode: Literal["sync", "async"] | None = Field(
         None,
         description="sync: measure with the robot standing; async: while it moves (RSI "
-        "only); default sync",
+        "only); default async over RSI, sync over 3964R",
     )
     gain: Annotated[float, Field(ge=0.01, le=1.0)] = 0.5
     tolerance: dict[Dof, Positive] = Field({}, description="per DOF, mm or degrees")

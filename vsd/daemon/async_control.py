@@ -20,20 +20,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsd.config import CellConfig
-from vsd.daemon.jobs import FRESH_WAIT, control_signals, settle
+from vsd.daemon.jobs import control_signals, settle
 
 MODES = ("sync", "async")
-DEFAULT_MODE = "sync"  # over RSI too, for now (issue 20 wants async there)
 STILL_POSE = 1e-4  # mm or °: pose change across a sample's window that still counts as standing
 HISTORY = 4096  # poses kept: 16 s at one look per 4 ms, far more than any sensor delay
+# s of the job's own, unstalled looking without a value at a sample's instant: the signal
+# has failed. Longer than sync's FRESH_WAIT: a healthy driver on a loaded machine delivers
+# its backlog in bursts (0.4 s apart seen at load 15 on 2 cores), and while a sample waits the
+# loop decides nothing (the robot ends the step decided on fresh data and stands).
+SIGNAL_WAIT = 1.0
 
 
 def control_mode(config: CellConfig) -> str:
-    """The configured ``control.mode``; sync by default (over 3964R, stop and go, the only
-    mode: the config check refuses async there). Async is opt-in over RSI until its signal
-    failure judgement holds on a loaded machine (see docs/control.md)."""
+    """The configured ``control.mode``; by default async over RSI (a real-time link streams
+    the target every cycle) and sync over 3964R (stop and go, its only mode: the config
+    check refuses async there)."""
     mode = getattr(config.control, "mode", None)
-    return DEFAULT_MODE if mode is None else mode
+    if mode is not None:
+        return mode
+    return "async" if config.robot.link == "rsi" else "sync"
 
 
 class PoseHistory:
@@ -97,25 +103,45 @@ class AsyncSample:
     still: bool  # the robot stood over the whole window
 
 
-def next_sample(hub, C, history: PoseHistory, after: float, now: float, opened: float, failed=()):
+def next_sample(
+    hub, C, history: PoseHistory, after: float, now: float, opened: float, failed=(), wait=None
+):
     """The newest control-signal sample taken after ``after``, or None while a signal has
-    nothing newer. As in sync, a signal is failed (NaN) when it brought no valid value within
-    ``FRESH_WAIT`` of this job's looking (``opened``: when the wait for this sample began);
-    one failed already (``failed``: hub names) is not waited for until it is back. Standing,
-    each signal is its mean over the window (sensor noise averaged as in sync); moving, every
-    signal is interpolated at the one instant."""
+    nothing newer. A signal is failed (NaN) only when it brought no valid value within
+    ``wait`` (default ``SIGNAL_WAIT``) of this job's looking (``opened``: when the wait for
+    this sample began, or the loop's last stall: data queued meanwhile are not missing); one
+    failed already (``failed``: hub names) is not waited for until it is back. Every other
+    signal has data after the instant, so it has a value there: standing, its mean over the
+    window (sensor noise averaged as in sync); moving, or with no value inside the window
+    (a burst stamped around it), its valid values interpolated at the one instant."""
+    wait = SIGNAL_WAIT if wait is None else wait
     values, times, _ = hub.latest(now, np.inf)
     newer = np.isfinite(values) & (times > after)
     waited = np.array([name in failed for name in hub.names]) & ~newer
-    if not newer.any() or (not np.all(newer | waited) and now - opened <= FRESH_WAIT):
+    if not newer.any() or (not np.all(newer | waited) and now - opened <= wait):
         return None
     live = newer
     t = float(times[live].min())
     begin = after if np.isfinite(after) else t
     still = history.spread(begin, t) <= STILL_POSE
-    sensor = _window_means(hub, begin, t) if still and t > begin else hub.at([t])[0]
+    at_t = _valid_at(hub, t)
+    sensor = _window_means(hub, begin, t) if still and t > begin else at_t
+    sensor = np.where(np.isfinite(sensor), sensor, at_t)
     sensor = np.where(live, sensor, np.nan)
     return AsyncSample(t, begin, control_signals(sensor, C), still)
+
+
+def _valid_at(hub, t: float) -> np.ndarray:
+    """Every signal at ``t``, interpolated between its valid values (an invalid value next
+    to the instant does not make a live signal missing); NaN outside what is kept."""
+    out = np.full(len(hub.names), np.nan)
+    for k, name in enumerate(hub.names):
+        times, values = hub.rings[name].ordered()
+        valid = np.isfinite(values)
+        times, values = times[valid], values[valid]
+        if len(times) and times[0] <= t <= times[-1]:
+            out[k] = float(np.interp(t, times, values))
+    return out
 
 
 def _window_means(hub, begin: float, end: float) -> np.ndarray:
@@ -141,10 +167,12 @@ async def run_async(controller) -> dict:
     t0, pose0, _ = robot.pose()
     history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
     after = opened = time.monotonic()  # samples of data taken from now on
-    hiccups = looks.hiccups
+    hiccups = stalls = looks.hiccups
     steps = 0
     while True:
         await looks.tick()
+        if looks.hiccups != stalls:  # the loop stalled: what the drivers queued is not missing
+            stalls, opened = looks.hiccups, time.monotonic()
         t, pose, _ = robot.pose()
         history.add(t, pose[c.axes])
         failed = _failed_hub_signals(c)
@@ -162,6 +190,9 @@ async def run_async(controller) -> dict:
             continue
         if not sample.still:
             c.law.restart_hold()  # the stop criterion is judged on standing samples only
+            if not c.form_fits(sample.s):  # a timing error of a moving robot's sample
+                c.remeasured += 1
+                continue
         step = c.decide(sample.s, at)
         if step.converged and sample.still:
             error = await c.verify(looks)

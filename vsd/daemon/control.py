@@ -1,6 +1,6 @@
 """A production cycle's control job (thesis 7.2) and what it watches.
 
-Two modes (``control.mode``): sync (the default) and async over RSI (``async_control``:
+Two modes (``control.mode``): async (the default over RSI, ``async_control``:
 measure while the robot moves, same checks). In sync, each step: wait until the robot stands
 still at its target, take fresh control signals (the mean of each signal's values after the
 robot stopped), Δs = s − s0, Δr = Jᵀ Δs, move by Kp·Δr (the controller). Converged when
@@ -282,16 +282,32 @@ class Controller:
                 f"(κ {found.condition:.3g}), control goes on"
             )
 
-    def _check_form(self, ds: np.ndarray) -> None:
+    def form_fits(self, s: np.ndarray) -> bool:
+        """Is the form deviation of these signals within its limit (with the J of their
+        working signals)? Async asks it of a moving robot's sample, whose Δs also holds
+        the robot's motion over the sample's timing error (receive-time stamps of a loaded
+        machine): one over the limit is not decided on, and the standing robot's samples
+        judge the part."""
+        failed = {name for name, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)}
+        if failed != self.failed:
+            return True  # judged by decide() after the re-derivation
+        _, value = self._form_residual(s - self.model.s0)
+        return abs(value) <= self.form_limit
+
+    def _form_residual(self, ds: np.ndarray) -> tuple[int, float]:
         working = np.isfinite(ds)
         d = np.where(working, ds, 0.0)
         explained = self.model.F.T @ (self.J_all.T @ d)
         residual = np.where(working, d - explained, 0.0)
         worst = int(np.argmax(np.abs(residual)))
-        if abs(residual[worst]) > self.form_limit:
+        return worst, float(residual[worst])
+
+    def _check_form(self, ds: np.ndarray) -> None:
+        worst, value = self._form_residual(ds)
+        if abs(value) > self.form_limit:
             raise JobFailedError(
                 "control_failed",
-                f"form deviation: {self.model.signals[worst]} is {residual[worst]:+.3f} off what "
+                f"form deviation: {self.model.signals[worst]} is {value:+.3f} off what "
                 f"the pose explains (limit {self.form_limit:g}); the part differs from the "
                 "trained one",
             )
