@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from vsd.config.combination import parse_combination
 from vsd.config.models import DOFS, PAIR_METHODS, CellConfig
+from vsd.control.stability import loop_timing
 from vsd.evaluation.registry import EVALUATIONS, FOR_KIND, EvaluationConfigError, evaluator
 
 Problem = tuple[tuple[str | int, ...], str]
@@ -25,6 +26,7 @@ def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) ->
         ({"dofs"}, _dofs),
         ({"robot"}, _rsi_cycle),
         ({"robot", "control"}, _control_mode),
+        ({"robot", "control", "sensors", "signals"}, _async_gain),
         ({"robot", "dofs", "training", "control"}, _training_inside_envelope),
         ({"identification", "dofs", "signals", "control_signals", *names}, _deactivation),
     ]
@@ -97,6 +99,33 @@ def _control_mode(config: CellConfig) -> list[Problem]:
         (
             ("control", "mode"),
             "async needs a real-time link (robot.link: rsi); 3964R is stop and go: use sync",
+        )
+    ]
+
+
+def _async_gain(config: CellConfig) -> list[Problem]:
+    """A gain the delay analysis says oscillates in async (see vsd.control.stability)."""
+    rsi = config.robot.rsi
+    if config.robot.link != "rsi" or rsi is None or config.control.mode == "sync":
+        return []
+    rates = {}
+    for signal in config.signals.values():
+        rate = getattr(config.sensors.get(signal.sensor), "rate", None)
+        if rate:
+            rates[signal.sensor] = float(rate)
+    if not rates:
+        return []
+    delays = {name: signal.delay for name, signal in config.signals.items()}
+    timing = loop_timing(rates, delays, rsi.cycle)
+    limit = timing.limit()
+    if config.control.gain < limit:
+        return []
+    return [
+        (
+            ("control", "gain"),
+            f"{config.control.gain:g} oscillates in async: {timing.pace} sets the pace "
+            f"({timing.period:g} s a sample) and the data are {timing.delay_samples} samples "
+            f"old when decided on, which allows Kp < {limit:.2f}; choose less or mode: sync",
         )
     ]
 

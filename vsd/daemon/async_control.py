@@ -39,7 +39,8 @@ def control_mode(config: CellConfig) -> str:
     mode = getattr(config.control, "mode", None)
     if mode is not None:
         return mode
-    return "async" if config.robot.link == "rsi" else "sync"
+    link = getattr(getattr(config, "robot", None), "link", None)
+    return "async" if link == "rsi" else "sync"
 
 
 class PoseHistory:
