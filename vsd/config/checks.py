@@ -118,12 +118,15 @@ def _async_gain(config: CellConfig) -> list[Problem]:
     delays = {name: signal.delay for name, signal in config.signals.items()}
     timing = loop_timing(rates, delays, rsi.cycle)
     limit = timing.limit()
-    if config.control.gain < limit:
+    schedule = config.control.gain_schedule
+    gain = config.control.gain if schedule is None else max(schedule.near, schedule.far)
+    if gain < limit:
         return []
+    key = "gain" if schedule is None else "gain_schedule"
     return [
         (
-            ("control", "gain"),
-            f"{config.control.gain:g} oscillates in async: {timing.pace} sets the pace "
+            ("control", key),
+            f"{gain:g} oscillates in async: {timing.pace} sets the pace "
             f"({timing.period:g} s a sample) and the data are {timing.delay_samples} samples "
             f"old when decided on, which allows Kp < {limit:.2f}; choose less or mode: sync",
         )

@@ -266,6 +266,14 @@ class IdentificationConfig(Section):
         return [(p.rpartition(":")[0], p.rpartition(":")[2]) for p in self.disable]
 
 
+class GainSchedule(Section):
+    """An adaptive gain: Kp(x) = far + (near − far)·exp(−x / width), x the largest |Δr|."""
+
+    near: Annotated[float, Field(ge=0.01, le=1.0)] = Field(description="Kp at the target")
+    far: Annotated[float, Field(ge=0.01, le=1.0)] = Field(description="Kp far from it")
+    width: Positive = Field(description="mm or degrees of error over which Kp goes from near")
+
+
 class ControlConfig(Section):
     mode: Literal["sync", "async"] | None = Field(
         None,
@@ -273,6 +281,9 @@ class ControlConfig(Section):
         "only); default async over RSI, sync over 3964R",
     )
     gain: Annotated[float, Field(ge=0.01, le=1.0)] = 0.5
+    gain_schedule: GainSchedule | None = Field(
+        None, description="adaptive gain instead of the fixed one: high far, low near"
+    )
     tolerance: dict[Dof, Positive] = Field({}, description="per DOF, mm or degrees")
     hold: Annotated[float, Field(ge=0.0)] = Field(0.1, description="s inside the tolerance")
     envelope: dict[Dof, Positive] = Field(

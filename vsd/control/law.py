@@ -24,10 +24,27 @@ class ControllerSettings:
     tolerance: dict = field(default_factory=dict)  # per DOF; default 0.01 mm / 0.01°
     hold: float = 0.1  # s inside the tolerance before the job counts as converged
     envelope: dict = field(default_factory=dict)  # per DOF |total correction|; default 5/0.5
+    # adaptive gain (near, far, width): Kp(x) = far + (near − far)·exp(−x / width), x the
+    # largest |Δr|: ViSP's exponential shape, high far from the target and low near it
+    schedule: tuple[float, float, float] | None = None
 
     def __post_init__(self):
         if not 0 < self.gain <= 1:
             raise ValueError("the gain Kp must be in (0, 1]")
+        if self.schedule is not None:
+            near, far, width = self.schedule
+            if not (0 < near <= 1 and 0 < far <= 1 and width > 0):
+                raise ValueError("the gain schedule needs near, far in (0, 1] and width > 0")
+
+    def gain_at(self, error: np.ndarray) -> float:
+        """Kp for this estimated error (the fixed gain without a schedule)."""
+        if self.schedule is None:
+            return self.gain
+        near, far, width = self.schedule
+        x = float(np.max(np.abs(error))) if len(error) else 0.0
+        if not np.isfinite(x):
+            return near  # fail closed: the smallest step
+        return far + (near - far) * float(np.exp(-x / width))
         if self.hold < 0:
             raise ValueError("the hold time must be >= 0 s")
 
@@ -91,7 +108,7 @@ class ProportionalController:
 
     def _move(self, full: np.ndarray) -> np.ndarray:
         """Kp of the way: translations linearly, rotations along the great circle."""
-        gain = self.settings.gain
+        gain = self.settings.gain_at(full)
         move = gain * full
         rot = [i for i, d in enumerate(self.dofs) if d in ROTATIONS]
         if len(rot) > 1:

@@ -96,8 +96,13 @@ class Controller:
         self.link_timeout = c.link_timeout
         self.columns = [model.dofs.index(d) for d in model.controlled]
         self.axes = [DOFS.index(d) for d in model.controlled]
+        schedule = getattr(c, "gain_schedule", None)
         settings = ControllerSettings(
-            gain=c.gain, tolerance=dict(c.tolerance), hold=c.hold, envelope=dict(c.envelope)
+            gain=c.gain,
+            tolerance=dict(c.tolerance),
+            hold=c.hold,
+            envelope=dict(c.envelope),
+            schedule=None if schedule is None else (schedule.near, schedule.far, schedule.width),
         )
         self.law = ProportionalController(model.J[:, self.columns], model.controlled, settings)
         self.J_all = model.J
