@@ -17,8 +17,18 @@ parts and model: control time, true final error, false "converged", and the rati
 cycle's control time to its physical limit (its largest |offset| over that DOF's rate
 limit, plus the hold time).
 
+``--stop thesis`` with ``--mode``: the thesis' stop criterion (0.01 mm held 0.12 s) instead
+of the shipped one.
+
 ``--sweep R``: R rounds of five cycles each at Kp 0.1, 0.2, 0.35, 0.5, 0.7 and 1.0 with
-tolerance 0.01 mm and hold 0.12 s on the one model (the sweep that found the 0.416 mm cycle).
+tolerance 0.01 mm and hold 0.12 s on the one model (the sweep that found the 0.416 mm cycle);
+with ``--mode``, in each mode.
+
+``--methods``: the table of identification method (feature, weighted, direct, ridge, lasso)
+× mode (sync, async; or ``--mode``'s): a model trained with each method (the same seed: the
+same training), N cycles each on the same parts, the thesis' stop criterion.
+
+``--schedule``: the adaptive gain (``control.gain_schedule``) against fixed gains, async.
 
 Figures are printed, not asserted: this machine is shared and timing is noisy.
 """
@@ -34,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from simulators.simulated_cell import Simulation, run
+from vsd.config.models import IdentificationConfig
 from vsd.logs import configure as configure_logs
 
 THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2), at the KR C2's 12 ms RSI cycle
@@ -41,6 +52,7 @@ THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2), at the KR C2's 12 ms
 # the estimate, so that the true error stays within this)
 GOAL = 0.01
 SWEEP_GAINS = (0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
+METHODS = IdentificationConfig.model_fields["method"].annotation.__args__  # type: ignore[union-attr]
 
 
 def _quiet(_text: str) -> None:
@@ -86,12 +98,12 @@ def physical_limit(cycle: dict, control: dict) -> float:
     return travel + control["hold"]
 
 
-def compare_modes(storage: Path, count: int, seed: int, modes: list[str]) -> None:
+def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=None) -> None:
     medians = {}
     for mode in modes:
-        runs = cycles(storage, count, seed, {}, mode)
+        runs = cycles(storage, count, seed, stop or {}, mode)
         print()
-        medians[mode] = summary(f"{mode} (shipped)", runs, GOAL)
+        medians[mode] = summary(f"{mode} ({'thesis stop' if stop else 'shipped'})", runs, GOAL)
         ratio = [
             c["control_time_s"] / c["limit_s"]
             for c in runs
@@ -135,15 +147,67 @@ def summary(name: str, runs: list[dict], tolerance: float) -> float:
     return float(np.median(times))
 
 
-def sweep(storage: Path, rounds: int, seed: int) -> None:
-    print(f"\nsweep: {rounds} × 5 cycles per gain, tolerance 0.01 mm, hold 0.12 s")
-    totals = {gain: [] for gain in SWEEP_GAINS}
-    for r in range(rounds):
-        for gain in SWEEP_GAINS:
-            control = {"gain": gain, "tolerance": dict.fromkeys("XYZ", 0.01), "hold": 0.12}
-            totals[gain] += cycles(storage, 5, seed + 100 * r, {"control": control})
-    for gain, runs in totals.items():
-        summary(f"Kp {gain:g}", runs, 0.01)
+STOP = {"tolerance": dict.fromkeys("XYZ", 0.01), "hold": 0.12}  # the thesis' stop criterion
+
+
+def sweep(storage: Path, rounds: int, seed: int, modes=(None,)) -> None:
+    """Kp 0.1 … 1.0, per mode (None: the cell's default), with the thesis' stop criterion."""
+    for mode in modes:
+        print(f"\nsweep ({mode or 'default mode'}): {rounds} × 5 cycles per gain, {STOP}")
+        totals = {gain: [] for gain in SWEEP_GAINS}
+        for r in range(rounds):
+            for gain in SWEEP_GAINS:
+                control = {"gain": gain, **STOP}
+                totals[gain] += cycles(storage, 5, seed + 100 * r, {"control": control}, mode)
+        for gain, runs in totals.items():
+            summary(f"{mode or ''} Kp {gain:g}", runs, 0.01)
+
+
+def methods_table(seed: int, count: int, modes: list[str]) -> None:
+    """Thesis 8.3: identification method × controller mode, the same parts per cell: a
+    model trained (same seed: the same training) and identified with each method."""
+    rows = []
+    for method in METHODS:
+        storage = Path(tempfile.mkdtemp(prefix=f"vsd-bench-{method}-"))
+        try:
+            identification = {"identification": {"method": method}}
+            train = Simulation(cycles=0, seed=seed, storage=storage, overrides=identification)
+            try:
+                asyncio.run(run(train, _quiet))
+            except (RuntimeError, TimeoutError) as exc:
+                failures.append(f"training with {method}: {exc}")
+                continue
+            for mode in modes:
+                runs = cycles(storage, count, seed, {"control": dict(STOP)}, mode)
+                rows.append((method, mode, runs))
+        finally:
+            shutil.rmtree(storage, ignore_errors=True)
+    print(
+        "\n| method | mode | cycles | converged | control time median / max (s) | "
+        "true error median / max (µm) | false converged |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for method, mode, runs in rows:
+        times = [c["control_time_s"] for c in runs if c["control_time_s"] is not None]
+        errors = [np.abs(c["final_error"]).max() * 1e3 for c in runs]
+        over, _ = false_converged(runs, 0.01)
+        converged = sum(c["converged"] for c in runs)
+        t = f"{np.median(times):.2f} / {max(times):.2f}" if times else "–"
+        e = f"{np.median(errors):.1f} / {max(errors):.1f}" if errors else "–"
+        print(f"| {method} | {mode} | {len(runs)} | {converged} | {t} | {e} | {over} |")
+
+
+def schedule_compare(storage: Path, count: int, seed: int) -> None:
+    """The adaptive gain against fixed gains, async, the thesis' stop criterion."""
+    print(f"\ngain schedule (async, {STOP}):")
+    variants = {
+        "Kp 0.7": {"gain": 0.7},
+        "Kp 1.0": {"gain": 1.0},
+        "schedule 0.4→1.0 (0.1 mm)": {"gain_schedule": {"near": 0.4, "far": 1.0, "width": 0.1}},
+    }
+    for name, control in variants.items():
+        runs = cycles(storage, count, seed, {"control": {**control, **STOP}}, "async")
+        summary(name, runs, 0.01)
 
 
 def main() -> None:
@@ -152,16 +216,33 @@ def main() -> None:
     parser.add_argument("--sweep", type=int, default=0, metavar="ROUNDS")
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--mode", choices=("sync", "async", "both"))
+    parser.add_argument(
+        "--stop",
+        choices=("shipped", "thesis"),
+        default="shipped",
+        help="--mode's stop criterion: the cell's, or 0.01 mm held 0.12 s",
+    )
+    parser.add_argument(
+        "--methods", action="store_true", help="the identification method × mode table (thesis 8.3)"
+    )
+    parser.add_argument(
+        "--schedule", action="store_true", help="the adaptive gain against fixed ones (async)"
+    )
     args = parser.parse_args()
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-bench-cell-"))
     try:
         print("training the simulated cell once …", flush=True)
         asyncio.run(run(Simulation(cycles=0, seed=args.seed, storage=storage), _quiet))
-        if args.mode:
-            modes = ["sync", "async"] if args.mode == "both" else [args.mode]
-            compare_modes(storage, args.cycles, args.seed, modes)
-        elif args.cycles:
+        modes = ["sync", "async"] if args.mode in (None, "both") else [args.mode]
+        if args.methods:
+            methods_table(args.seed, args.cycles, modes)
+        elif args.schedule:
+            schedule_compare(storage, args.cycles, args.seed)
+        elif args.mode and not args.sweep:
+            stop = {"control": dict(STOP)} if args.stop == "thesis" else {}
+            compare_modes(storage, args.cycles, args.seed, modes, stop)
+        elif args.cycles and not args.sweep:
             ours = cycles(storage, args.cycles, args.seed, {})
             # the baseline on the same parts: the same seed places them, the same count
             baseline = cycles(storage, args.cycles, args.seed, {"control": {"gain": 0.2}})
@@ -174,7 +255,7 @@ def main() -> None:
                 "KR C2 at a 12 ms RSI cycle; ours 4 ms)"
             )
         if args.sweep:
-            sweep(storage, args.sweep, args.seed)
+            sweep(storage, args.sweep, args.seed, modes if args.mode else (None,))
         for failure in failures:
             print(f"run lost: {failure}")
     finally:
