@@ -207,3 +207,43 @@ def test_a_robot_link_lost_mid_job_fails_it_in_either_mode(trained, tmp_path, mo
     result, states = asyncio.run(run(sim, _quiet, scenario))
     assert not result["ok"] and "link was lost" in result["reason"]
     assert FAULT in states
+
+
+# -- the report's figure of an async run (Fig. 7.4) ------------------------------------------
+
+
+def _async_run(executed=True) -> dict:
+    steps = []
+    for k in range(5):
+        step = {"t": 0.1 * k, "ds": [0.5 / (k + 1), None], "error": [0.4 / (k + 1)]}
+        step["total"] = [0.4 - 0.3 / (k + 1)]
+        if executed:
+            step["executed"] = [0.4 - 0.4 / (k + 1)]
+        steps.append(step)
+    return {"mode": "async", "dofs": ["X"], "signals": ["dx", "hole_x"], "steps": steps}
+
+
+def test_the_report_draws_an_async_run_with_its_actuation_and_target(tmp_path):
+    from vsd.report import figures
+    from vsd.report.inputs import ReportInputError, read_control_run
+
+    path = tmp_path / "control-async.json"
+    path.write_text(json.dumps(_async_run()))
+    run_record = read_control_run(path)
+    fig = figures.control_figure(run_record)
+    top = fig.axes[0]
+    labels = [line.get_label() for line in top.get_lines()]
+    assert {"Δr X", "executed X", "target X"} <= set(labels)
+    assert "(async)" in top.get_title()
+    executed = next(line for line in top.get_lines() if line.get_label() == "executed X")
+    np.testing.assert_allclose(
+        executed.get_ydata(), [s["executed"][0] for s in _async_run()["steps"]]
+    )
+    broken = _async_run()
+    broken["steps"][2]["executed"] = ["x"]
+    path.write_text(json.dumps(broken))
+    with pytest.raises(ReportInputError, match="step 3: 'executed'"):
+        read_control_run(path)
+    sync = dict(_async_run(executed=False), mode="sync")  # sync: the correction per step
+    fig = figures.control_figure(sync)
+    assert "correction X" in [line.get_label() for line in fig.axes[0].get_lines()]

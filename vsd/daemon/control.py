@@ -137,6 +137,8 @@ class Controller:
                 "error": step.error.tolist(),
                 "correction": step.correction.tolist(),
                 "total": step.total.tolist(),
+                # async: the correction executed when the data were taken (the actuation)
+                **({} if pose is None else {"executed": [float(v) for v in pose]}),
             }
         )
         return step
@@ -155,6 +157,7 @@ class Controller:
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
             "run": {
+                "mode": self.mode,
                 "dofs": list(self.model.controlled),
                 "signals": list(self.model.signals),
                 "steps": self.run_record,

@@ -217,16 +217,25 @@ def control_figure(run: dict):
     ds = np.array([[np.nan if v is None else v for v in s["ds"]] for s in steps])
     fig = Figure(figsize=(8, 5))
     top, bottom = fig.subplots(2, 1, sharex=True)
+    async_run = run.get("mode") == "async" and all("executed" in s for s in steps)
     for i, dof in enumerate(run["dofs"]):
         colour = COLOURS[i % len(COLOURS)]  # a DOF's error and correction in one colour
         top.plot(t, error[:, i], "o-", ms=3, color=colour, label=f"Δr {dof}")
-        top.plot(t, total[:, i], "--", lw=0.8, color=colour, label=f"correction {dof}")
+        if async_run:  # Fig. 7.4: the actuation while the robot moves, the target it chases
+            executed = np.array([s["executed"][i] for s in steps])
+            top.plot(t, executed, "-", lw=1.2, color=colour, label=f"executed {dof}")
+            top.step(
+                t, total[:, i], "--", where="post", lw=0.8, color=colour, label=f"target {dof}"
+            )
+        else:
+            top.plot(t, total[:, i], "--", lw=0.8, color=colour, label=f"correction {dof}")
     top.axhline(0, color="k", lw=0.5)
     units = sorted({dof_unit(d) for d in run["dofs"]} - {""})
     top.set_ylabel(" / ".join(units) or "DOF units")
     top.legend(fontsize=6, ncol=3)
     outcome = "converged" if run.get("converged") else run.get("reason", "")
-    top.set_title(f"correction job: {len(steps)} steps, {outcome}", fontsize=9)
+    mode = f" ({run['mode']})" if run.get("mode") in ("sync", "async") else ""
+    top.set_title(f"correction job{mode}: {len(steps)} steps, {outcome}", fontsize=9)
     for j, signal in enumerate(run["signals"]):
         bottom.plot(t, ds[:, j], ".-", ms=3, label=signal)
     bottom.axhline(0, color="k", lw=0.5)

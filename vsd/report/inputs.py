@@ -73,6 +73,13 @@ def read_control_run(path: Path) -> dict:
                 raise bad(f"step {k}: {key!r} must be {length} numbers")
             if not all(_finite(v) for v in values):
                 raise bad(f"step {k}: {key!r} must be finite numbers")
+        executed = step.get("executed")  # async runs only
+        if executed is not None and not (
+            isinstance(executed, list)
+            and len(executed) == len(names["dofs"])
+            and all(_finite(v) for v in executed)
+        ):
+            raise bad(f"step {k}: 'executed' must be {len(names['dofs'])} finite numbers")
         ds = step.get("ds")
         if not (isinstance(ds, list) and len(ds) == len(names["signals"])):
             raise bad(f"step {k}: 'ds' must be {len(names['signals'])} numbers or null")
