@@ -62,6 +62,7 @@ def _quiet(_text: str) -> None:
 CHUNK = 20  # cycles per simulated run: a run that breaks (a robot that stopped RSI on a
 # starved machine) costs these, not the whole benchmark
 failures: list[str] = []
+ATTEMPTS = 3  # starts of a simulated run (the RSI link process may not start on a starved machine)
 
 
 def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> list[dict]:
@@ -78,13 +79,20 @@ def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> 
             overrides=overrides,
             control_mode=mode,
         )
-        try:
-            result = asyncio.run(run(sim, _quiet))
+        for attempt in range(ATTEMPTS):
+            try:
+                result = asyncio.run(run(sim, _quiet))
+            except (RuntimeError, TimeoutError) as exc:
+                # a link that did not start on a starved machine: its run is tried again
+                lost = f"{n} cycles (seed {seed + k}, {overrides or 'shipped'}, {mode}): {exc}"
+                if attempt == ATTEMPTS - 1 or "did not start" not in str(exc):
+                    failures.append(lost)
+                    break
+                continue
             for cycle in result["cycles"]:
                 cycle["limit_s"] = physical_limit(cycle, result["control"])
             out += result["cycles"]
-        except (RuntimeError, TimeoutError) as exc:
-            failures.append(f"{n} cycles (seed {seed + k}, {overrides or 'shipped'}): {exc}")
+            break
     return out
 
 
@@ -163,23 +171,29 @@ def sweep(storage: Path, rounds: int, seed: int, modes=(None,)) -> None:
             summary(f"{mode or ''} Kp {gain:g}", runs, 0.01)
 
 
-def methods_table(seed: int, count: int, modes: list[str]) -> None:
-    """Thesis 8.3: identification method × controller mode, the same parts per cell: a
-    model trained (same seed: the same training) and identified with each method."""
+def methods_table(trained: Path, seed: int, count: int, modes: list[str]) -> None:
+    """Thesis 8.3: identification method × controller mode on the same parts: the one
+    training trace identified with each method, N cycles per method and mode."""
+    from vsd.config import load_config
+    from vsd.daemon.modelling import identify_trace, store_model
+    from vsd.model_store import ModelStore
+    from vsd.trace_csv import read_trace
+
+    trace_path = sorted((trained / "traces").glob("training-*.csv"))[-1]
+    trace = read_trace(trace_path)
     rows = []
     for method in METHODS:
         storage = Path(tempfile.mkdtemp(prefix=f"vsd-bench-{method}-"))
         try:
-            identification = {"identification": {"method": method}}
-            train = Simulation(cycles=0, seed=seed, storage=storage, overrides=identification)
-            try:
-                asyncio.run(run(train, _quiet))
-            except (RuntimeError, TimeoutError) as exc:
-                failures.append(f"training with {method}: {exc}")
-                continue
+            shutil.copytree(trained, storage, dirs_exist_ok=True)
+            config = load_config(storage / "cell.yaml")
+            settings = config.identification.model_copy(update={"method": method})
+            config = config.model_copy(update={"identification": settings})
+            result, _ = identify_trace(trace, config)
+            store_model(ModelStore(storage / "models"), result, trace, trace_path, config)
+            overrides = {"identification": {"method": method}, "control": dict(STOP)}
             for mode in modes:
-                runs = cycles(storage, count, seed, {"control": dict(STOP)}, mode)
-                rows.append((method, mode, runs))
+                rows.append((method, mode, cycles(storage, count, seed, overrides, mode)))
         finally:
             shutil.rmtree(storage, ignore_errors=True)
     print(
@@ -232,11 +246,14 @@ def main() -> None:
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-bench-cell-"))
     try:
-        print("training the simulated cell once …", flush=True)
-        asyncio.run(run(Simulation(cycles=0, seed=args.seed, storage=storage), _quiet))
+        if args.trained:
+            shutil.copytree(args.trained, storage, dirs_exist_ok=True)
+        else:
+            print("training the simulated cell once …", flush=True)
+            asyncio.run(run(Simulation(cycles=0, seed=args.seed, storage=storage), _quiet))
         modes = ["sync", "async"] if args.mode in (None, "both") else [args.mode]
         if args.methods:
-            methods_table(args.seed, args.cycles, modes)
+            methods_table(storage, args.seed, args.cycles, modes)
         elif args.schedule:
             schedule_compare(storage, args.cycles, args.seed)
         elif args.mode and not args.sweep:
