@@ -231,6 +231,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--mode", choices=("sync", "async", "both"))
     parser.add_argument(
+        "--trained",
+        type=Path,
+        help="a trained cell's storage to start from (its model and training trace)",
+    )
+    parser.add_argument(
         "--stop",
         choices=("shipped", "thesis"),
         default="shipped",
