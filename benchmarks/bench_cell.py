@@ -43,16 +43,15 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.simulated_cell import Simulation, run
-from vsd.config.models import IdentificationConfig
-from vsd.logs import configure as configure_logs
-
 THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2), at the KR C2's 12 ms RSI cycle
 # mm: the simulated cell's goal for the true error (its control.tolerance, 0.005 mm, is on
 # the estimate, so that the true error stays within this)
 GOAL = 0.01
 SWEEP_GAINS = (0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
-METHODS = IdentificationConfig.model_fields["method"].annotation.__args__  # type: ignore[union-attr]
+METHODS = ("feature", "weighted", "direct", "ridge", "lasso")  # identification.method's
+# Imports of the simulated cell are made inside the functions: the RSI link process is
+# spawned and imports this module again, which on a starved machine must stay light (its
+# start has 15 s).
 
 
 def _quiet(_text: str) -> None:
@@ -68,6 +67,8 @@ ATTEMPTS = 3  # starts of a simulated run (the RSI link process may not start on
 def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> list[dict]:
     """``count`` cycles in runs of ``CHUNK``, the k-th run's parts placed by ``seed + k``
     (the same seed and count place the same parts)."""
+    from simulators.simulated_cell import Simulation, run
+
     out = []
     for k, start in enumerate(range(0, count, CHUNK)):
         n = min(CHUNK, count - start)
@@ -181,6 +182,7 @@ def methods_table(trained: Path, seed: int, count: int, modes: list[str]) -> Non
 
     trace_path = sorted((trained / "traces").glob("training-*.csv"))[-1]
     trace = read_trace(trace_path)
+
     rows = []
     for method in METHODS:
         storage = Path(tempfile.mkdtemp(prefix=f"vsd-bench-{method}-"))
@@ -225,6 +227,9 @@ def schedule_compare(storage: Path, count: int, seed: int) -> None:
 
 
 def main() -> None:
+    from simulators.simulated_cell import Simulation, run
+    from vsd.logs import configure as configure_logs
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=200)
     parser.add_argument("--sweep", type=int, default=0, metavar="ROUNDS")
