@@ -11,10 +11,6 @@ count over the rate is its clock, and the read whose values were least late fixe
 offset. The least over a sliding window follows a drifting rate; a shift that lasts (values
 lost, the sensor silent for a while) starts the window afresh. Sans-IO: reads come in with
 their time (tests feed a manual clock).
-
-The count is a clock only at the configured rate (the driver sets it on the sensor when it
-connects): a sensor at another rate makes the stamps drift until the clock restarts, by at
-most the rate's error times GAP + HOLD (12 ms at 2 %).
 """
 
 from __future__ import annotations
