@@ -18,11 +18,11 @@ import os
 import threading
 import time
 
+import numpy as np
 import serial
 
 from drivers.optoncdt import protocol as p
 from drivers.sensor import Batch, DriverError, SensorDriver
-from drivers.stream_clock import RateClock
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
@@ -69,7 +69,7 @@ class OptoNcdtDriver(SensorDriver):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rearm: asyncio.TimerHandle | None = None
         self.info = ""
-        self._clock = RateClock(rate)  # stamps from the sample count, not the read time
+        self._last_stamp = 0.0
         # bytes a read waits for: READ_AHEAD seconds of values, at least one value
         self._read_size = max(1, int(rate * READ_AHEAD)) * (2 if model == "ild1402" else 3)
 
@@ -83,7 +83,6 @@ class OptoNcdtDriver(SensorDriver):
             ),
         )
         self._decoder = p.Ild1402Decoder() if self.model == "ild1402" else p.Ild1320Decoder()
-        self._clock = RateClock(self.rate)  # a new stream
         self._replies, self._closed = asyncio.Queue(), loop.create_future()
         self._fd = self._descriptor() if self.read_in_loop else None
         if self._fd is not None:  # a tty or pty: the loop itself waits for its bytes
@@ -197,7 +196,10 @@ class OptoNcdtDriver(SensorDriver):
     def _batch(self, received: float, values: list[int]) -> Batch:
         convert = p.ild1402_distances if self.model == "ild1402" else p.ild1320_distances
         distances, errors = convert(values, self.measuring_range)
-        stamps = self._clock.stamps(received, len(values))
+        # back-dated at the sensor's rate, but never before the previous sample
+        back = np.arange(len(values) - 1, -1, -1) / self.rate
+        stamps = np.maximum(received - back, self._last_stamp)
+        self._last_stamp = float(stamps[-1])
         return Batch(self.name, stamps, self.start_of_range + distances, errors)
 
     def _arrived_in_loop(self, batch: Batch | None, replies: list[bytes], framing: int) -> None:

@@ -14,12 +14,11 @@ and images one sample at a time.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from drivers.sensor import Batch, Sample
-from drivers.stream_clock import DeviceClock
 from vsd.config import SignalConfig
 from vsd.daemon.triggers import software_triggered
 from vsd.evaluation.distance import median_distances
@@ -99,7 +98,6 @@ class SignalHub:
         self.delays = {name: float((delays or {}).get(name, 0.0)) for name in self.names}
         self._by_sensor: dict[str, list] = {}
         self.triggered: list = []  # drivers with trigger: software
-        self._clocks: dict[str, DeviceClock] = {}  # sensor → its device clock on ours
         self._windows: dict[str, int] = {}  # distance signal → its median window
         self._recent: dict[str, np.ndarray] = {}  # distance sensor → its last raw values
         self._keep: dict[str, int] = {}  # distance sensor → how many of them to keep
@@ -153,9 +151,6 @@ class SignalHub:
             self._recent[batch.sensor] = np.concatenate([previous, raw])[-keep:]
 
     def on_sample(self, sample: Sample) -> None:
-        if sample.device_time is not None:  # its own time on our clock, not the read's
-            clock = self._clocks.setdefault(sample.sensor, DeviceClock())
-            sample = replace(sample, received=clock.stamp(sample.received, sample.device_time))
         if sample.sensor in self._recent:  # a distance sensor: one value is a batch of one
             error = sample.error
             try:
