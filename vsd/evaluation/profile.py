@@ -54,10 +54,7 @@ def _find_step(xs, zs, min_step, plateau, window):
     if len(changes) == 1:
         i = int(changes[0])
     else:  # the change with the clearest contrast of the medians either side (the first)
-        first = np.maximum(changes - window + 1, 0)
-        starts = np.concatenate((first, changes + 1))  # the windows before, then after
-        counts = np.concatenate((changes + 1 - first, np.minimum(window, len(zs) - changes - 1)))
-        before, after = np.split(_window_medians(zs, starts, counts, window), 2)
+        before, after = np.split(_window_medians(zs, changes, window), 2)
         i = int(changes[int(np.argmax(np.abs(before - after)))])
     corner = i if near[i] else i + 1
     close = np.abs(xs - xs[corner]) <= plateau
@@ -70,17 +67,38 @@ def _find_step(xs, zs, min_step, plateau, window):
     return StepEdge(float(xs[corner]), near_z, far_z), corner, close
 
 
-def _window_medians(zs: np.ndarray, first: np.ndarray, count: np.ndarray, width: int):
-    """The median of zs[first[i] : first[i] + count[i]] for every i (count ≤ width), as
-    :func:`_median` computes it, in one sort of the padded windows."""
-    place = np.arange(width)
-    inside = place < count[:, None]
-    windows = np.where(inside, zs[np.minimum(first[:, None] + place, len(zs) - 1)], np.nan)
-    windows.sort(axis=1)  # the padding (NaN) sorts last
-    rows, half = np.arange(len(first)), count // 2
+def _window_medians(zs: np.ndarray, changes: np.ndarray, width: int) -> np.ndarray:
+    """The medians (as :func:`_median` computes them) of the ``width`` points up to each
+    change, then of the ``width`` points after each, fewer where the profile ends: one
+    gather from the profile padded with NaN, one sort (NaN sorts last). A few changes
+    (the usual: a step and some spikes) are cheaper in plain Python: each numpy call on
+    arrays this small costs more than sorting ten floats."""
+    if len(changes) <= FEW_CHANGES:
+        ends = changes.tolist()
+        windows = [zs[max(c + 1 - width, 0) : c + 1] for c in ends]
+        windows += [zs[c + 1 : c + 1 + width] for c in ends]
+        return np.array([_list_median(sorted(w.tolist())) for w in windows])
+    padding = np.full(width, np.nan)
+    padded = np.concatenate((padding, zs, padding))
+    starts = np.concatenate((changes + 1, changes + 1 + width))  # in the padded profile
+    windows = padded[starts[:, None] + np.arange(width)]
+    windows.sort(axis=1)
+    count = np.concatenate(
+        (np.minimum(changes + 1, width), np.minimum(len(zs) - 1 - changes, width))
+    )
+    rows, half = np.arange(len(starts)), count // 2
     upper = windows[rows, half]
     lower = np.where(count % 2 == 1, upper, windows[rows, np.maximum(half - 1, 0)])
     return (lower + upper) / 2
+
+
+FEW_CHANGES = 16
+
+
+def _list_median(ordered: list[float]) -> float:
+    """The median of a sorted list, as :func:`_median` computes it."""
+    k = len(ordered) // 2
+    return ordered[k] if len(ordered) % 2 else (ordered[k - 1] + ordered[k]) / 2
 
 
 def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
@@ -193,24 +211,37 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     sheet, without tilting it), then Tukey bisquare re-weighting of all points with the
     scale of that start — a few passes over the points instead of a general M-estimator."""
     a, b = _repeated_median_line(x, z)
-    r = z - a - b * x
+    # the start's scale from every few points (a MAD of a few hundred residuals is as
+    # good a start as of all; the re-weighting below uses every point)
+    every = _every(len(x))
+    r = z[::every] - a - b * x[::every]
     scale = 1.4826 * _median(np.abs(r - _median(r)))
     scale = max(scale, 1e-9 * (1.0 + float(np.abs(z).max())))
     inverse = 1.0 / (TUKEY * scale)
-    rows = np.stack([np.ones_like(x), x, z])  # weighted sums of 1, x, z in one product
+    # the five weighted sums of a line fit (1, x, z, x², xz) in one matrix-vector
+    # product per pass; a few in-place element-wise passes for the weights: at this size
+    # numpy's cost is per call, not per point
+    terms = np.empty((5, len(x)))
+    terms[0], terms[1], terms[2] = 1.0, x, z
+    np.multiply(x, x, out=terms[3])
+    np.multiply(x, z, out=terms[4])
+    zi = z * inverse
+    w = np.empty_like(z)
     for _ in range(iterations):
-        w = np.array([-a * inverse, -b * inverse, inverse]) @ rows  # u = r / (c·scale)
+        np.multiply(x, -b * inverse, out=w)
+        w += zi
+        w -= a * inverse  # u = r / (c·scale)
         w *= w
         np.subtract(1.0, w, out=w)
         np.maximum(w, 0.0, out=w)
         w *= w  # the bisquare weight (1 − u²)², zero beyond |u| = 1
         if np.count_nonzero(w) < len(z) / 2:
             return None
-        sums = (rows * w) @ rows.T
-        a_new, b_new = _line_of_sums(sums[0, 0], sums[0, 1], sums[0, 2], sums[1, 1], sums[1, 2])
-        # settled when the angle moves by less than 1e-5 of itself (far below a
-        # profile's resolution) and the offset by less than a micrometre
-        done = abs(b_new - b) <= 1e-7 + 1e-5 * abs(b) and abs(a_new - a) <= 1e-3
+        sums = terms @ w
+        a_new, b_new = _line_of_sums(*sums.tolist())
+        # settled when the slope moves by less than 1e-6 (6e-5°) or 1e-5 of itself (far
+        # below a profile's resolution) and the offset by less than a micrometre
+        done = abs(b_new - b) <= 1e-6 + 1e-5 * abs(b) and abs(a_new - a) <= 1e-3
         a, b = a_new, b_new
         if done:
             break
@@ -228,7 +259,7 @@ def _repeated_median_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float]:
         return _line(x, z, None)
     xs, zs = x[pick], z[pick]
     dx = xs[None, :] - xs[:, None]
-    np.fill_diagonal(dx, np.nan)  # a point has no slope to itself: NaN sorts last
+    dx += _nan_diagonal(len(xs))  # a point has no slope to itself: NaN sorts last
     slopes = (zs[None, :] - zs[:, None]) / dx
     if not np.any(dx == 0):
         k = (len(xs) - 2) // 2  # each point has len − 1 slopes; one k-th per partition
@@ -244,7 +275,13 @@ def _repeated_median_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float]:
             warnings.simplefilter("ignore", RuntimeWarning)  # a point with no pair
             per_point = np.nanmedian(slopes, axis=1)
         b = float(np.nanmedian(per_point)) if np.any(np.isfinite(per_point)) else 0.0
-    return _median(z - b * x), b
+    every = _every(len(x))
+    return _median(z[::every] - b * x[::every]), b
+
+
+def _every(n: int) -> int:
+    """The step that leaves about 320 of n points (the start's medians need no more)."""
+    return max(1, n // 320)
 
 
 @functools.lru_cache(maxsize=16)
@@ -253,6 +290,15 @@ def _spread(n: int) -> np.ndarray:
     pick = np.unique(np.linspace(0, n - 1, min(n, _SUBSAMPLE)).astype(int))
     pick.flags.writeable = False  # shared by every call
     return pick
+
+
+@functools.lru_cache(maxsize=4)
+def _nan_diagonal(n: int) -> np.ndarray:
+    """NaN on the diagonal, zero elsewhere (one addition instead of ``fill_diagonal``)."""
+    out = np.zeros((n, n))
+    np.fill_diagonal(out, np.nan)
+    out.flags.writeable = False
+    return out
 
 
 def _line(x: np.ndarray, z: np.ndarray, w) -> tuple[float, float]:
