@@ -34,7 +34,7 @@ lint: $(STAMP)
 	@# the typed configuration and what the models depend on, strictly (pydantic's plugin)
 	$(BIN)/mypy --strict vsd/config vsd/daemon/modelling.py vsd/daemon/links vsd/daemon/status.py vsd/daemon/storage.py
 
-## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up)
+## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up, idle daemon)
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.table
 

@@ -13,7 +13,13 @@ import statistics
 import time
 from dataclasses import dataclass
 
-BENCHMARKS = ("bench_identification", "bench_hysteresis", "bench_profile", "bench_startup")
+BENCHMARKS = (
+    "bench_identification",
+    "bench_hysteresis",
+    "bench_profile",
+    "bench_startup",
+    "bench_idle",
+)
 
 
 @dataclass(frozen=True)

@@ -172,6 +172,11 @@ class SensorDriver:
         what ``publish_batch`` sends (and ``callback(Sample)`` for the rest)."""
         self._subscribers.append((callback, batches))
 
+    def pace(self, working: bool) -> None:
+        """The daemon's hint: ``working`` while a job runs (its data is wanted at once),
+        not while the cell waits (a driver may then read less often, costing less). Stale
+        detection does not change. This base class reads as it always does."""
+
     def publish(self, sample: Sample) -> None:
         self.counters.samples += 1
         if sample.error is not None:

@@ -313,3 +313,28 @@ def test_a_port_that_goes_away_is_a_failure_and_retried():
     assert alive and c.samples > 0 and c.reconnects >= 2
     assert c.failures["DriverError"] == 1 and c.failures["SerialException"] >= 1  # closed, gone
     assert driver.health == Health.FAILED and "could not open port" in driver.health_reason
+
+
+def test_an_idle_paced_driver_reads_less_often_and_streams_the_same():
+    """pace(False) (the cell waits for a job): a read waits for 20 ms of values, not 4 ms;
+    the values and their time stamps come as before, in fewer, larger batches."""
+    driver = OptoNcdtDriver("d1", "/dev/null", rate=750)
+    assert driver._read_size == 3 * 2  # 4 ms at 750 Hz: three 2-byte values
+    driver.pace(False)
+    assert driver._read_size == 15 * 2 and driver._read_ahead == pytest.approx(0.02)
+    driver.pace(True)
+    assert driver._read_size == 3 * 2 and driver._read_ahead == pytest.approx(0.004)
+
+    with OptoNcdtSimulator(_source) as sim:
+        driver = OptoNcdtDriver("d1", sim.port, rate=sim.rate, start_of_range=40.0)
+        driver.pace(False)
+        batches: list = []
+        driver.subscribe(batches.append, batches=True)
+        samples, health = asyncio.run(stream(driver, 0.8))
+    assert Health.STREAMING in health and len(samples) == driver.counters.samples
+    assert driver.counters.samples > 50 and driver.counters.failures == {}
+    assert driver.counters.framing_errors == 0
+    s = driver.last_sample
+    assert abs(s.value - _source(s.received - sim._start)) < 0.1
+    stamps = np.concatenate([b.received for b in batches])
+    assert np.all(np.diff(stamps) >= 0)  # back-dated in order across the larger reads

@@ -62,3 +62,24 @@ def test_a_change_of_the_sample_delays_alone_is_applied(tmp_path):
     outcome, delays, config = asyncio.run(go())
     assert outcome.startswith("applied") and delays["dz2"] == 0.03 and delays["dz1"] == 0.0
     assert config.signals["dz2"].delay == 0.03
+
+
+def test_the_drivers_are_paced_idle_while_no_job_runs_and_new_drivers_too(tmp_path):
+    """The daemon's loop tells the drivers whether a job runs (they read less often while
+    the cell waits); drivers a reload put in are told at the next look."""
+    first = tmp_path / "a.yaml"
+    first.write_text(cell_text(tmp_path))
+    daemon = CellDaemon(load_config(first), say=lambda _t: None, rsi_port=0)
+    told: list = []
+    for driver in daemon.drivers:
+        driver.pace = told.append  # what each driver is told
+    paced = daemon._pace(None)
+    assert told == [False] * len(daemon.drivers)
+    assert daemon._pace(paced) == paced and len(told) == len(daemon.drivers)  # no change
+    daemon.runner.states.state = "training"  # a job runs
+    paced = daemon._pace(paced)
+    assert told[len(daemon.drivers) :] == [True] * len(daemon.drivers)
+    daemon.drivers = list(daemon.drivers)  # a reload's new list
+    told.clear()
+    daemon._pace(paced)
+    assert told == [True] * len(daemon.drivers)

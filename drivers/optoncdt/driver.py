@@ -26,6 +26,7 @@ from drivers.sensor import Batch, DriverError, SensorDriver
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
+IDLE_READ_AHEAD = 0.02  # the same while the cell waits for a job (pace): 5× fewer wake-ups
 
 
 class OptoNcdtDriver(SensorDriver):
@@ -70,8 +71,15 @@ class OptoNcdtDriver(SensorDriver):
         self._rearm: asyncio.TimerHandle | None = None
         self.info = ""
         self._last_stamp = 0.0
-        # bytes a read waits for: READ_AHEAD seconds of values, at least one value
-        self._read_size = max(1, int(rate * READ_AHEAD)) * (2 if model == "ild1402" else 3)
+        self.pace(True)  # until the daemon says the cell waits
+
+    def pace(self, working: bool) -> None:
+        """Idle, a read waits for IDLE_READ_AHEAD of values instead of READ_AHEAD: the
+        values are time-stamped the same, only handed on later (stale_after is longer)."""
+        self._read_ahead = READ_AHEAD if working else IDLE_READ_AHEAD
+        # bytes a read waits for: that many seconds of values, at least one value
+        width = 2 if self.model == "ild1402" else 3
+        self._read_size = max(1, int(self.rate * self._read_ahead)) * width
 
     # connection -----------------------------------------------------------------------
     async def _connect(self) -> None:
@@ -157,7 +165,7 @@ class OptoNcdtDriver(SensorDriver):
         self._arrived_in_loop(*self._decode(time.monotonic(), data))
         if len(data) < self._read_size:
             self._loop.remove_reader(self._fd)
-            self._rearm = self._loop.call_later(READ_AHEAD, self._listen)
+            self._rearm = self._loop.call_later(self._read_ahead, self._listen)
 
     def _listen(self) -> None:
         self._rearm = None

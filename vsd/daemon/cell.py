@@ -38,6 +38,7 @@ log = structlog.get_logger("vsd")
 POLL = 0.01  # s between looks at the robot's job request
 FRESH = 0.5  # s: a signal with nothing newer is stale (fault recovery waits for all)
 PUBLISH = 0.25  # s between status snapshots for the counters (changes publish at once)
+HEALTH = 0.1  # s between looks at the parts' health for the log
 
 __all__ = ["CellDaemon", "JobResult"]
 
@@ -203,17 +204,31 @@ class CellDaemon:
 
     # the loop ----------------------------------------------------------------------------
     async def _serve(self) -> None:
+        looked, paced = 0.0, None
         while True:
             await asyncio.sleep(POLL)
             try:
                 self.link.poll(self.runner)  # what the robot asks for (RSI's job input)
                 self._recover()
-                self._log_health()
-                if time.monotonic() - self._published >= PUBLISH:
+                now = time.monotonic()
+                if now - looked >= HEALTH:  # log lines only: the jobs watch their own parts
+                    looked = now
+                    self._log_health()
+                paced = self._pace(paced)
+                if now - self._published >= PUBLISH:
                     self.publish()
             except Exception as exc:  # the loop must outlive any one look, and its log
                 with contextlib.suppress(Exception):
                     log.exception("job loop", error=str(exc))
+
+    def _pace(self, paced: tuple | None) -> tuple:
+        """Tell the drivers whether a job runs (they read less often while the cell waits);
+        again for drivers a reload put in."""
+        key = (self.runner.busy or self.runner.states.state in WORKING, id(self.drivers))
+        if key != paced:
+            for driver in self.drivers:
+                driver.pace(key[0])
+        return key
 
     def _log_health(self) -> None:
         """Info while a part is awaited, a warning when one that worked stops (HealthLog)."""
