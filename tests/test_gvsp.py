@@ -231,3 +231,39 @@ def test_a_resend_that_is_lost_too_is_asked_for_again_until_the_timeout():
     assert [(e.first, e.last) for e in again if isinstance(e, gvsp.Resend)] == [(2, 2)]
     assert [f.block_id for f in _frames(_feed(assembler, [packets[2]], 0.07))] == [3]
     assert (assembler.frames, assembler.lost, assembler.resent) == (1, 0, 2)
+
+
+def _summary(events: list) -> list:
+    """Events comparable across two assemblers (frames by their pixels)."""
+    return [
+        (type(e).__name__, e.block_id, e.image.tobytes()) if isinstance(e, gvsp.Frame) else e
+        for e in events
+    ]
+
+
+@given(
+    st.lists(st.integers(0, 200), max_size=300),
+    st.lists(st.binary(max_size=40), max_size=5),
+    st.integers(0, 2**32 - 1),
+)
+@settings(max_examples=100, deadline=None)
+def test_datagrams_from_a_reused_receive_buffer_assemble_as_fed_one_by_one(picks, junk, seed):
+    """feed_view (the receive thread's path: the datagram still in its receive buffer)
+    makes the same frames, events and counters as feed, whatever the order, repeats,
+    losses and garbage."""
+    rng = np.random.default_rng(seed)
+    frames = [rng.integers(0, 255, (12, 50), np.uint8) for _ in range(3)]
+    packets = [p for k, f in enumerate(frames) for p in gvsp.frame_packets(k + 1, f, 0, 200)]
+    stream = [packets[i % len(packets)] for i in picks] + junk + packets
+    by_bytes, by_view = (gvsp.FrameAssembler(200, max_payload=4096) for _ in range(2))
+    buffer = bytearray(65536)
+    view = memoryview(buffer)
+    for k, data in enumerate(stream):
+        buffer[: len(data)] = data
+        buffer[len(data) : len(data) + 8] = b"\xff" * 8  # what a longer datagram left there
+        now = k * 0.001
+        assert _summary(by_view.feed_view(view, len(data), now)) == _summary(
+            by_bytes.feed(data, now)
+        )
+    counters = ("frames", "malformed", "incomplete", "skipped", "leaderless", "late", "resent")
+    assert [getattr(by_view, c) for c in counters] == [getattr(by_bytes, c) for c in counters]

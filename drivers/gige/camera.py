@@ -449,7 +449,7 @@ class GigECamera(SensorDriver):
                         if sender != camera:
                             counts.foreign += 1
                             continue
-                        events += assembler.feed(bytes(view[:n]), time.monotonic())
+                        events += assembler.feed_view(view, n, time.monotonic())
                 now = time.monotonic()
                 if now - polled > POLL_PERIOD:  # time-outs and resends: not per packet
                     polled = now

@@ -212,6 +212,7 @@ class _Block:
         self.leader = lead
         self.size = size
         self.buffer = np.empty(self.size, np.uint8)
+        self.view = memoryview(self.buffer)  # payloads are copied in through it
         self.count = -(-self.size // chunk)  # payload packets
         self.seen = np.zeros(self.count + 1, bool)
         self.seen[0] = True
@@ -260,6 +261,20 @@ class FrameAssembler:
             events += self._release(now)
         return events
 
+    def feed_view(self, view: memoryview, size: int, now: float) -> list:
+        """``feed`` for a datagram in a receive buffer (``view[:size]``): a payload packet
+        of an open block (nearly every packet) is copied once, from the receive buffer
+        straight into its frame, with no packet object; anything else goes to ``feed``."""
+        if size >= HEADER.size:
+            _, block_id, word = HEADER.unpack_from(view)
+            block = self._blocks.get(block_id)
+            if block is not None and word >> 24 == PAYLOAD:  # not an extended id either
+                events = self._payload(block_id, block, word & 0xFFFFFF, view[8:size], now)
+                if self._settled:
+                    events += self._release(now)
+                return events
+        return self.feed(bytes(view[:size]), now)
+
     def _feed(self, data: bytes, now: float) -> list:
         try:
             packet = parse_packet(data)
@@ -269,7 +284,7 @@ class FrameAssembler:
         block_id = packet.block_id
         block = self._blocks.get(block_id)
         if block is not None and packet.kind == PAYLOAD:  # the common case, kept short
-            return self._payload(block_id, block, packet, now)
+            return self._payload(block_id, block, packet.packet_id, packet.data, now)
         out = self._track(block_id, packet.kind == LEADER, now)
         if packet.kind == LEADER:
             if block is None and block_id in self._awaited:
@@ -279,7 +294,7 @@ class FrameAssembler:
         if block is None:
             return out  # its leader is missing (or the frame is already out): cannot place it
         if packet.kind == PAYLOAD:
-            return out + self._payload(block_id, block, packet, now)
+            return out + self._payload(block_id, block, packet.packet_id, packet.data, now)
         if packet.kind == TRAILER:
             block.trailer = True
             return out + self._progress(block_id, block, now)
@@ -345,16 +360,17 @@ class FrameAssembler:
         self._finish(block_id)
         return [Dropped(block_id, self.last_refusal)]
 
-    def _payload(self, block_id: int, block: _Block, packet: Packet, now: float) -> list:
-        i = packet.packet_id
+    def _payload(
+        self, block_id: int, block: _Block, i: int, data: bytes | memoryview, now: float
+    ) -> list:
         if not 1 <= i <= block.count or block.seen[i]:
             return []
         start = (i - 1) * self.chunk
-        end = start + len(packet.data)
+        end = start + len(data)
         if end - start != min(self.chunk, block.size - start):
             self.malformed += 1
             return []
-        block.buffer[start:end] = np.frombuffer(packet.data, np.uint8)
+        block.view[start:end] = data
         block.seen[i] = True
         block.missing -= 1
         if block.asked_at is not None:
