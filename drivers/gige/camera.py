@@ -440,7 +440,9 @@ class GigECamera(SensorDriver):
             while running.is_set():
                 events = []
                 if poller.poll(WAKE_MS):
-                    # a burst: read what is there without a poll per datagram
+                    # a burst: read what is there without a poll per datagram (one
+                    # arrival time for the burst: its packets came within a millisecond)
+                    arrived = time.monotonic()
                     for _ in range(DRAIN):
                         try:
                             n, (sender, _) = sock.recvfrom_into(buffer)
@@ -449,7 +451,7 @@ class GigECamera(SensorDriver):
                         if sender != camera:
                             counts.foreign += 1
                             continue
-                        events += assembler.feed_view(view, n, time.monotonic())
+                        events += assembler.feed_view(view, n, arrived)
                 now = time.monotonic()
                 if now - polled > POLL_PERIOD:  # time-outs and resends: not per packet
                     polled = now
