@@ -32,7 +32,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	@# the typed configuration and what the models depend on, strictly (pydantic's plugin)
-	$(BIN)/mypy --strict vsd/config vsd/daemon/modelling.py vsd/daemon/links vsd/daemon/status.py vsd/daemon/storage.py
+	$(BIN)/mypy --strict vsd/config vsd/daemon/modelling.py vsd/daemon/links vsd/daemon/status.py vsd/daemon/storage.py drivers/sensor.py
 
 ## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up, idle daemon)
 bench: $(STAMP)

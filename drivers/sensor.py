@@ -63,7 +63,7 @@ class Batch:
     sensor: str
     received: np.ndarray  # monotonic seconds, one per value (as in ``Sample``)
     values: np.ndarray  # mm; NaN where missing
-    errors: dict = field(default_factory=dict)  # reason → indices of the values it made missing
+    errors: dict[str, np.ndarray] = field(default_factory=dict)  # reason → indices it made missing
 
     def __len__(self) -> int:
         return len(self.values)
@@ -86,6 +86,9 @@ class Batch:
         ]
 
 
+Subscriber = Callable[["Sample | Batch"], object]  # gets Samples, and Batches if it asked
+
+
 @dataclass
 class SensorCounters:
     samples: int = 0
@@ -94,8 +97,10 @@ class SensorCounters:
     reconnects: int = 0
     lost: int = 0  # frames the device counted but we never got
     last_error: str = ""
-    errors: dict = field(default_factory=dict)  # device error reason → count
-    failures: dict = field(default_factory=dict)  # exception kind that ended a connection → count
+    errors: dict[str, int] = field(default_factory=dict)  # device error reason → count
+    failures: dict[str, int] = field(
+        default_factory=dict
+    )  # exception kind that ended a connection → count
     subscriber_errors: int = 0  # a subscriber raised (its bug; the stream went on)
 
 
@@ -124,7 +129,7 @@ class SensorDriver:
         rate: float,
         *,
         stale_after_periods: float = 20.0,
-        backoff: tuple = (0.2, 5.0),
+        backoff: tuple[float, float] = (0.2, 5.0),
     ):
         if rate <= 0:
             raise ValueError(f"sensor {name!r}: the expected rate must be > 0 Hz")
@@ -137,7 +142,7 @@ class SensorDriver:
         self._reason = ""  # why health is not STREAMING ("" while it is)
         self.counters = SensorCounters()
         self.last_sample: Sample | None = None
-        self._subscribers: list[tuple[Callable, bool]] = []  # (callback, wants batches)
+        self._subscribers: list[tuple[Subscriber, bool]] = []  # (callback, wants batches)
         self._last_time = -float("inf")
         self._logged: set[str] = set()  # kinds of failure already logged once
 
@@ -167,7 +172,7 @@ class SensorDriver:
     def _silent(self) -> float:
         return time.monotonic() - self._last_time
 
-    def subscribe(self, callback: Callable, *, batches: bool = False) -> None:
+    def subscribe(self, callback: Subscriber, *, batches: bool = False) -> None:
         """``callback(Sample)`` for every value; with ``batches``, ``callback(Batch)`` for
         what ``publish_batch`` sends (and ``callback(Sample)`` for the rest)."""
         self._subscribers.append((callback, batches))
@@ -189,8 +194,8 @@ class SensorDriver:
         if not len(batch):
             return
         self.counters.samples += len(batch)
-        for reason, at in batch.errors.items():
-            self._count_error(reason, len(at))
+        for why, at in batch.errors.items():
+            self._count_error(why, len(at))
         last = len(batch) - 1
         reason = batch.reason_at(last)
         self._arrived(
@@ -214,7 +219,7 @@ class SensorDriver:
         self._last_time = time.monotonic()
         self._health, self._reason = Health.STREAMING, ""
 
-    def _deliver(self, callback: Callable, data) -> None:
+    def _deliver(self, callback: Subscriber, data: Sample | Batch) -> None:
         try:
             callback(data)
         except Exception as exc:
@@ -292,4 +297,5 @@ def driver_class(kind: str) -> type[SensorDriver]:
         raise KeyError(
             f"unknown sensor kind {kind!r}; known: {', '.join(sorted(REGISTRY))}"
         ) from None
-    return getattr(importlib.import_module(module), name)
+    found: type[SensorDriver] = getattr(importlib.import_module(module), name)
+    return found

@@ -5,13 +5,15 @@ values a second, and a window of 1 is the value itself, not a median)."""
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vsd.evaluation.profile import Evaluation
 
 
-def median_distance(values, window: int = 1) -> Evaluation:
+def median_distance(values: Sequence[float] | np.ndarray, window: int = 1) -> Evaluation:
     """The median of the valid values among the last ``window`` (1: the latest value)."""
     if window < 1:
         raise ValueError("the window needs at least one value")
@@ -27,7 +29,7 @@ def median_distance(values, window: int = 1) -> Evaluation:
     return Evaluation(float(np.median(valid)))
 
 
-def median_distances(previous, values, window: int = 1) -> np.ndarray:
+def median_distances(previous: ArrayLike, values: ArrayLike, window: int = 1) -> np.ndarray:
     """For each of ``values`` (oldest first), the median of the valid ones among it and the
     ``window`` − 1 before it, reaching back into ``previous`` (the values before the batch,
     oldest first); NaN where none is valid."""
