@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import os
 import signal
 import socket
@@ -104,7 +105,11 @@ async def _floor(cell: Path) -> None:
 
     def reader(fd: int):
         def read() -> None:
-            data = os.read(fd, 65536)
+            try:
+                data = os.read(fd, 65536)
+            except OSError:  # the simulator's end closed: nothing more to read
+                loop.remove_reader(fd)
+                return
             count[0] += len(data)
             total[0] += int(np.frombuffer(data, np.uint8)[::2].sum()) if data else 0
 
@@ -158,7 +163,8 @@ async def _floor(cell: Path) -> None:
     for port in ports:  # as the driver leaves them
         loop.remove_reader(port.fileno())
         os.set_blocking(port.fileno(), True)
-        port.write(p.ild1402_command("DAT_OUT_OFF"))
+        with contextlib.suppress(serial.SerialException, OSError):  # the simulator ended
+            port.write(p.ild1402_command("DAT_OUT_OFF"))
         port.close()
     print(
         f"  floor: {count[0] / (time.monotonic() - started) / 1e3:.1f} kB/s read",
@@ -190,7 +196,11 @@ def measure(seconds: float, rounds: int) -> dict[str, list[float]]:
                 raise RuntimeError("the simulated hardware did not start")
             idle = _idle_cell(cell)
             for _ in range(rounds):  # interleaved
-                daemon = _vsd("run", "--log-level", "warning", str(idle), stdout=subprocess.DEVNULL)
+                if hardware.poll() is not None:
+                    raise RuntimeError(f"the simulated hardware ended ({hardware.returncode})")
+                daemon = _vsd(  # its health warnings under load are not the figure
+                    "run", str(idle), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+                )
                 shares["daemon"].append(_measure(daemon, seconds))
                 floor = subprocess.Popen(
                     [sys.executable, "-m", "benchmarks.bench_idle", "--floor", str(idle)]

@@ -87,7 +87,11 @@ def main() -> None:
     rows: list[Row] = []
     for name in args.only or BENCHMARKS:
         module = importlib.import_module(f"benchmarks.{name}")
-        found = module.rows(max(3, args.repeats))
+        try:
+            found = module.rows(max(3, args.repeats))
+        except Exception as exc:  # one benchmark's trouble must not lose the others' rows
+            print(f"# {name}: failed ({type(exc).__name__}: {exc})", flush=True)
+            continue
         rows += found
         print(f"# {name}: done", flush=True)
     print(render(rows))
