@@ -108,10 +108,12 @@ async def _floor(cell: Path) -> None:
             try:
                 data = os.read(fd, 65536)
             except OSError:  # the simulator's end closed: nothing more to read
+                data = b""
+            if not data:
                 loop.remove_reader(fd)
                 return
             count[0] += len(data)
-            total[0] += int(np.frombuffer(data, np.uint8)[::2].sum()) if data else 0
+            total[0] += int(np.frombuffer(data, np.uint8)[::2].sum())
 
         return read
 
