@@ -241,3 +241,24 @@ def test_the_envelope_restarts_the_rsi_link_that_enforces_it_and_the_gain_does_n
     same, restarted, answered, daemon = asyncio.run(go())
     assert same and restarted and answered
     assert daemon.robot.config.endpoint.envelope[0] == 2.0  # what the link process enforces
+
+
+def test_the_drivers_are_paced_idle_while_no_job_runs_and_new_drivers_too(tmp_path):
+    """The daemon's loop tells the drivers whether a job runs (they read less often while
+    the cell waits); drivers a reload put in are told at the next look."""
+    first = tmp_path / "a.yaml"
+    first.write_text(cell_text(tmp_path))
+    daemon = CellDaemon(load_config(first), say=lambda _t: None, rsi_port=0)
+    told: list = []
+    for driver in daemon.drivers:
+        driver.pace = told.append  # what each driver is told
+    paced = daemon._pace(None)
+    assert told == [False] * len(daemon.drivers)
+    assert daemon._pace(paced) == paced and len(told) == len(daemon.drivers)  # no change
+    daemon.runner.states.state = "training"  # a job runs
+    paced = daemon._pace(paced)
+    assert told[len(daemon.drivers) :] == [True] * len(daemon.drivers)
+    daemon.drivers = list(daemon.drivers)  # a reload's new list
+    told.clear()
+    daemon._pace(paced)
+    assert told == [True] * len(daemon.drivers)
