@@ -204,8 +204,10 @@ class _Hardware:
             if deadline < time.monotonic() - 0.1:
                 deadline = time.monotonic()
 
-    def run_program(self) -> None:
-        """One run of the robot program (HELLO; TRAIN …; CORR …), in the background."""
+    def run_program(self, reteach: bool = False) -> None:
+        """One run of the robot program (HELLO; TRAIN …; CORR …), in the background;
+        ``reteach``: this run asks for a nominal re-teach first (NOMINAL …)."""
+        self.robot_link.reteach = reteach
         if self._krl_started:
             self.robot_link.restart()
         else:
@@ -259,6 +261,17 @@ class _Hardware:
         with self.cell.lock:
             self._sync()
             return pose_error(robot.true, self.cell.wanted_tool_pose(robot.home)).tolist()
+
+    def swap_sensor(self, name: str, mount_offset) -> None:
+        """A sensor replaced by a service engineer: the new one sits ``mount_offset`` (X Y Z
+        mm, A B C degrees, in the old sensor's own frame: Z along its beam) off where the
+        old one was, so its signals read another nominal (a turn also changes what it sees
+        per DOF: its sensitivity)."""
+        from simulators.physics.pose import Pose
+
+        sensor = self.cell.sensor(name)
+        with self.cell.lock:
+            sensor.mount = sensor.mount @ Pose.from_xyzabc(mount_offset)
 
     def silence(self, name: str, seconds: float) -> None:
         """A sensor stops sending (cable pulled) for ``seconds`` (inf: for good)."""

@@ -1,6 +1,7 @@
 """A robot program stand-in on the far end of a serial line (a pty pair): the KRL sequence
-of ``etc/krl/vsd_3964r.src`` — HELLO; TRAIN loop; CORR loop — against the cell physics
-robot, with its own 3964R engine (high priority, the KUKA default). It moves only on MOVE.
+of ``etc/krl/vsd_3964r.src`` — HELLO; NOMINAL loop when ``reteach`` is set (the re-teach
+after a sensor swap); TRAIN loop; CORR loop — against the cell physics robot, with its own
+3964R engine (high priority, the KUKA default). It moves only on MOVE.
 
 The line can be made bad on request: flipped bits, lost bytes, extra characters (both
 directions), characters slower than ZVZ, and stretches where the robot answers nothing.
@@ -94,6 +95,7 @@ class KrlRobotSimulator:
         self._thread: threading.Thread | None = None
         self._target = self.nominal.copy()
         self._outcome = None  # Sent / SendFailed of the block being delivered
+        self.reteach = False  # the next run asks for a nominal re-teach first (VSD_RETEACH)
 
     # lifecycle -------------------------------------------------------------------------
     def start(self) -> KrlRobotSimulator:
@@ -140,12 +142,13 @@ class KrlRobotSimulator:
             answer = self._exchange(tg.hello())
             if answer.verb != "READY":
                 return self._end(f"failed: {answer.verb} {answer.word or ''} {answer.text}")
-            for request in (tg.train, tg.corr):
+            loops = (tg.nominal, tg.train, tg.corr) if self.reteach else (tg.train, tg.corr)
+            for request in loops:
                 while True:
                     offset = self.robot.reported_pose() - self.nominal
                     answer = self._exchange(request(offset))
-                    if answer.verb == "MOVE":
-                        self._move(np.array(answer.pose), training=request is tg.train)
+                    if answer.verb == "MOVE":  # NOMINAL's moves are offsets, as TRAIN's
+                        self._move(np.array(answer.pose), training=request is not tg.corr)
                     elif answer.verb == "DONE":
                         break
                     else:

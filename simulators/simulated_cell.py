@@ -30,7 +30,11 @@ from vsd.ops.metrics import Metrics
 # shipped in the package (etc/cell-simulated.yaml links here), so an installed vsd has it
 CONFIG = Path(vsd.__file__).resolve().parent / "data" / "cell-simulated.yaml"
 # `vsd simulate --scenario NAME`: the same hardware, another cell file
-SCENARIOS = {"default": CONFIG, "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml")}
+SCENARIOS = {
+    "default": CONFIG,
+    "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml"),
+    "sensor-swap": CONFIG,  # the production differs: simulators.sensor_swap
+}
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 
 
@@ -63,6 +67,7 @@ class Simulation:
     config: Path = CONFIG
     hardware: HardwareSettings | None = None
     control_mode: str | None = None  # sync or async over the YAML's control.mode
+    scenario: str = "default"  # sensor-swap: its own production (simulators.sensor_swap)
 
 
 def cell_config(
@@ -135,6 +140,9 @@ class RsiProgram:
     async def correct(self) -> dict:
         return await self.run_job(2, self.daemon.config.control.timeout + 10)
 
+    async def reteach(self) -> dict:
+        return await self.run_job(3, 120)
+
     async def run_job(self, code: int, timeout: float) -> dict:
         done = len(self.daemon.results)
         await self.hw.acall("job", code)
@@ -190,9 +198,9 @@ class KrlProgram:
     async def start(self) -> None:
         pass
 
-    async def _run(self, timeout: float) -> dict:
+    async def _run(self, timeout: float, reteach: bool = False) -> dict:
         done = len(self.daemon.results)
-        await self.hw.acall("run_program")
+        await self.hw.acall("run_program", reteach)
         deadline = time.monotonic() + timeout
         while (program := await self.hw.acall("program"))["running"]:
             if time.monotonic() > deadline:
@@ -213,6 +221,14 @@ class KrlProgram:
         if results:
             return results[-1]
         return {"ok": False, "converged": False, "reason": f"robot program {program['outcome']}"}
+
+    async def reteach(self) -> dict:
+        """A run that asks NOMINAL first (VSD_RETEACH), then corrects the part it stands at."""
+        program, results = await self._run(120, reteach=True)
+        retaught = [r for r in results if r.get("job") == "nominal"]
+        if retaught:
+            return retaught[0]
+        return {"ok": False, "reason": f"robot program {program['outcome']}"}
 
     async def link_summary(self) -> dict:
         link = self.daemon.serial_link
@@ -266,28 +282,57 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
             training = {"samples": trained["samples"], "duration_s": time.monotonic() - started}
             if scenario is not None:
                 return await scenario(hardware, daemon, program)
-            columns = [DOFS.index(d) for d in config.dofs.controlled]
-            cycles = []
-            for _ in range(sim.cycles):
-                offset = np.zeros(6)
-                limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
-                offset[columns] = rng.uniform(-limit, limit)
-                await hardware.acall("place", offset.tolist(), {})
-                result = await program.correct()
-                truth = np.array(await hardware.acall("truth"))[columns]
-                cycles.append(_cycle(offset[columns], result, truth))
-                say(
-                    f"  cycle: {result['reason']} after {result.get('steps', 0)} steps, true "
-                    f"error {np.round(truth, 4).tolist()} mm"
-                )
+            production = Production(sim, hardware, program, config, rng, say)
+            if sim.scenario == "sensor-swap":
+                from simulators.sensor_swap import swap_and_reteach
+
+                extra = await swap_and_reteach(production)
+            else:
+                extra = {}
+                await production.cycles(sim.cycles)
             link = await program.link_summary()
+    jobs = [r["job"] for r in daemon.results if r.get("ok")]
     return {
         "control": control_summary(config),
         "training": training,
         "identification": {k: v for k, v in trained["identification"].items() if k != "notes"},
-        "cycles": cycles,
+        "cycles": production.done,
         "link": link,
+        "trainings": jobs.count("train"),
+        "reteaches": jobs.count("nominal"),
+        **extra,
     }
+
+
+@dataclass
+class Production:
+    """Production cycles: each part placed off nominal at random, corrected, judged by the
+    simulator's truth."""
+
+    sim: Simulation
+    hardware: SimulatedHardware
+    program: RsiProgram | KrlProgram
+    config: CellConfig
+    rng: np.random.Generator
+    say: object
+    done: list = field(default_factory=list)  # every cycle's figures
+
+    async def cycles(self, count: int) -> list:
+        sim, hardware, say = self.sim, self.hardware, self.say
+        columns = [DOFS.index(d) for d in self.config.dofs.controlled]
+        for _ in range(count):
+            offset = np.zeros(6)
+            limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
+            offset[columns] = self.rng.uniform(-limit, limit)
+            await hardware.acall("place", offset.tolist(), {})
+            result = await self.program.correct()
+            truth = np.array(await hardware.acall("truth"))[columns]
+            self.done.append(_cycle(offset[columns], result, truth))
+            say(  # type: ignore[operator]
+                f"  cycle: {result['reason']} after {result.get('steps', 0)} steps, true "
+                f"error {np.round(truth, 4).tolist()} mm"
+            )
+        return self.done[-count:] if count else []
 
 
 def _cycle(offset, result: dict, truth) -> dict:

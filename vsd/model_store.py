@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +44,9 @@ class StoredModel:
     quality: dict  # COD per DOF, condition, method …
     trace: str  # where the training trace is
     config_hash: str
+    # how a version not made by a training came about ({} for a training): reason, job,
+    # from_version (a nominal re-teach keeps J and F and records what changed)
+    provenance: dict = field(default_factory=dict)
 
 
 def _digest(body: dict) -> str:
@@ -70,7 +73,19 @@ class ModelStore:
         return sorted(int(m.group(1)) for m in found if m)
 
     def save(
-        self, *, dofs, signals, J, F, s0, r0, noise, quality: dict, trace: str, config_hash: str
+        self,
+        *,
+        dofs,
+        signals,
+        J,
+        F,
+        s0,
+        r0,
+        noise,
+        quality: dict,
+        trace: str,
+        config_hash: str,
+        provenance: dict | None = None,
     ) -> int:
         version = (self.versions() or [0])[-1] + 1
         body = {
@@ -85,6 +100,8 @@ class ModelStore:
                 for k, v in zip(ARRAYS, (J, F, s0, r0, noise), strict=True)
             },
         }
+        if provenance:  # absent for a training: older files and their checksums stay valid
+            body["provenance"] = provenance
         document = {"model": body, "sha256": _digest(body)}
         atomic_write_text(
             self.directory / f"model-{version:06d}.json",
@@ -164,6 +181,8 @@ def _model(document, version: int) -> StoredModel:
     for key, kind in (("quality", dict), ("trace", str), ("config_hash", str)):
         if not isinstance(body.get(key), kind):
             raise _MalformedError(f"{key} must be a {kind.__name__}")
+    if not isinstance(body.get("provenance", {}), dict):
+        raise _MalformedError("provenance must be a dict")
     arrays = {}
     shapes = _shapes(len(body["signals"]), len(body["dofs"]))
     for key in ARRAYS:
@@ -186,4 +205,5 @@ def _model(document, version: int) -> StoredModel:
         quality=body["quality"],
         trace=body["trace"],
         config_hash=body["config_hash"],
+        provenance=body.get("provenance", {}),
     )

@@ -20,7 +20,7 @@ _CODE = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
 _WORD = re.compile(r"[A-Za-z0-9_.\-]{1,32}")
 # what KRL's %f writes (float() alone would also take "1_0", "nan" and "infinity")
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,3})?")
-REQUESTS = ("HELLO", "TRAIN", "CORR", "ABORT")
+REQUESTS = ("HELLO", "TRAIN", "CORR", "NOMINAL", "ABORT")
 ANSWERS = ("READY", "MOVE", "DONE", "FAIL", "OK")
 
 
@@ -31,8 +31,8 @@ class TelegramFormatError(ValueError):
 @dataclass(frozen=True)
 class Telegram:
     verb: str
-    pose: tuple | None = None  # six numbers for TRAIN, CORR, MOVE, DONE
-    word: str | None = None  # HELLO version, READY state, ABORT/FAIL code
+    pose: tuple | None = None  # six numbers for TRAIN, CORR, NOMINAL, MOVE, DONE
+    word: str | None = None  # HELLO version, READY state, ABORT/FAIL code, NOMINAL position
     text: str = ""  # FAIL text
 
 
@@ -74,6 +74,14 @@ def decode_request(data: bytes) -> Telegram:
         return Telegram("HELLO", word=rest[0])
     if verb in ("TRAIN", "CORR"):
         return Telegram(verb, pose=_pose(rest, verb))
+    if verb == "NOMINAL":  # a pose, then optionally the position (name or number)
+        if len(rest) not in (6, 7):
+            raise TelegramFormatError(
+                f"NOMINAL needs 6 numbers X Y Z A B C and maybe a position, got {len(rest)} fields"
+            )
+        if len(rest) == 7 and not _WORD.fullmatch(rest[6]):
+            raise TelegramFormatError("NOMINAL's position is one word (a name or number)")
+        return Telegram("NOMINAL", pose=_pose(rest[:6], verb), word=rest[6] if rest[6:] else None)
     if verb == "ABORT":
         if len(rest) != 1 or not _CODE.fullmatch(rest[0]):
             raise TelegramFormatError("ABORT needs one upper-case code")
@@ -116,6 +124,12 @@ def train(pose) -> bytes:
 
 def corr(pose) -> bytes:
     return f"CORR {_numbers(pose)}".encode()
+
+
+def nominal(pose, position: str | None = None) -> bytes:
+    if position is not None and not _WORD.fullmatch(position):
+        raise ValueError(f"a NOMINAL position is one word, not {position!r}")
+    return f"NOMINAL {_numbers(pose)}{'' if position is None else ' ' + position}".encode()
 
 
 def abort(code: str) -> bytes:

@@ -3,6 +3,7 @@
 vsd ctl status                  what the cell is doing
 vsd ctl train [--no-follow]     a training job, with its progress
 vsd ctl correct [--no-follow]   a correction job (commissioning, RSI)
+vsd ctl nominal [POSITION] [--signal S]…  the nominal re-teach after a sensor swap (RSI)
 vsd ctl models                  stored models; accept N; rollback
 vsd ctl trace                   the latest training trace
 vsd ctl reload                  read the configuration file again
@@ -15,7 +16,7 @@ import socket
 import sys
 
 from vsd.cli.analysis import UsageError
-from vsd.ops.control_socket import VERSION
+from vsd.ops.control_socket import COMMANDS, VERSION
 
 DEFAULT_SOCKET = "/run/vsd/vsd.sock"
 
@@ -30,23 +31,34 @@ def register(subparsers) -> None:
     p.add_argument(
         "action",  # not "command": that is the subcommand's own name (vsd ctl)
         metavar="COMMAND",
-        choices=("status", "train", "correct", "models", "accept", "rollback", "trace", "reload"),
-        help="status, train, correct, models, accept N, rollback, trace or reload",
+        choices=COMMANDS,
+        help="status, train, correct, nominal [POSITION], models, accept N, rollback, trace or "
+        "reload",
     )
-    p.add_argument("version", nargs="?", type=int, help="accept: the model version N")
-    p.add_argument("--no-follow", action="store_true", help="train/correct: do not wait")
+    p.add_argument("version", nargs="?", help="accept: the model version N; nominal: the position")
+    p.add_argument(
+        "--signal",
+        action="append",
+        metavar="S",
+        help="nominal: re-teach only this control signal (repeatable; default every one)",
+    )
+    p.add_argument("--no-follow", action="store_true", help="train/correct/nominal: do not wait")
     p.set_defaults(run=run_ctl)
 
 
 def run_ctl(args) -> int:
     request = {"v": VERSION, "cmd": args.action}
     if args.action == "accept":
-        if args.version is None:
+        if args.version is None or not args.version.isdigit():
             raise UsageError("accept needs the model version: vsd ctl accept N")
-        request["version"] = args.version
+        request["version"] = int(args.version)
+    elif args.action == "nominal":
+        request.update(position=args.version, signals=args.signal)
     elif args.version is not None:
         raise UsageError(f"{args.action} takes no version (only accept N does)")
-    if args.action in ("train", "correct"):
+    if args.signal and args.action != "nominal":
+        raise UsageError("--signal goes with nominal")
+    if args.action in ("train", "correct", "nominal"):
         request["follow"] = not args.no_follow
     try:
         client = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -112,6 +124,8 @@ def _show(command: str, answer: dict) -> None:
             f"{result.get('job')}: {'ok' if result.get('ok') else 'failed'} — "
             f"{result.get('reason', '')}".rstrip(" —")
         )
+        if result.get("retrain"):
+            print(f"  needs a new training: {', '.join(result['retrain'])} (vsd ctl train)")
     elif command == "status":
         model = answer["model"]
         print(
@@ -128,6 +142,9 @@ def _show(command: str, answer: dict) -> None:
         print(f"model: {'version ' + str(model['version']) if model else 'none'}")
         if answer.get("model_problem"):
             print(f"  {answer['model_problem']}: train the cell (vsd ctl train)")
+        if answer.get("needs_training"):
+            changed = ", ".join(answer["needs_training"])
+            print(f"  {changed} changed sensitivity (nominal re-teach): train the cell")
         for name, health in answer["sensors"].items():
             print(f"  sensor {name}: {health}")
     elif command == "models":
@@ -143,6 +160,7 @@ def _show(command: str, answer: dict) -> None:
                 f"{mark} {m['version']:>4}  {quality.get('method', '?'):<9} "
                 f"COD {_numbers(quality.get('cod'), '.4f')}  "
                 f"κ {_numbers(quality.get('condition'), '.3g')}"
+                + (f"  {m['provenance'].get('reason', '')}" if m.get("provenance") else "")
             )
     elif command == "reload":
         outcome = answer.get("reload", "")

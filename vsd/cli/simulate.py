@@ -67,10 +67,11 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--scenario",
-        choices=("default", "six-dof"),
+        choices=("default", "six-dof", "sensor-swap"),
         default="default",
         help="default: X, Y, Z trained and controlled (cell-simulated.yaml); six-dof: X, Y, Z, A, "
-        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml)",
+        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml); sensor-swap: "
+        "two cycles, then dz1 is replaced (0.3 mm off), a nominal re-teach, then the cycles",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
@@ -136,6 +137,7 @@ def run_simulate(args) -> int:
         storage=args.storage,
         control_mode=args.control_mode,
         config=SCENARIOS[args.scenario],
+        scenario=args.scenario,
     )
     if args.hardware_only:
         return run_hardware_only(args, simulation)
@@ -155,6 +157,13 @@ def run_simulate(args) -> int:
         f"identification: {ident['method']}, COD {np.round(ident['cod'], 4).tolist()}, "
         f"κ {ident['condition']:.3g}"
     )
+    if "swap" in summary:
+        swap = summary["swap"]
+        print(
+            f"sensor swap after cycle {swap['cycles_before']}: {swap['sensor']} replaced; "
+            f"re-teach (model version {swap['version']}) re-taught {', '.join(swap['retaught'])}"
+        )
+    print(f"trainings {summary['trainings']}, nominal re-teaches {summary['reteaches']}")
     for k, c in enumerate(summary["cycles"], 1):
         worst = max(abs(e) for e in c["final_error"])
         print(

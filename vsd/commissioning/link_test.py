@@ -6,7 +6,7 @@ cycle time and jitter from the receive times, reply latency at the socket, late 
 (the robot's own Delay counter, and our replies slower than a cycle), bad telegrams,
 missed cycles, the IPOC step (latency and cycle figures over the newest 65,536 telegrams,
 the link's rings; the counters over the whole test).
-3964R: the serial link answers HELLO with READY and every TRAIN or CORR with FAIL, so the
+3964R: the serial link answers HELLO with READY and every TRAIN, CORR or NOMINAL with FAIL, so the
 robot program stops without moving; the figures are the 3964R engine's (blocks, repeats,
 NAKs, BCC errors, timeouts).
 """
@@ -269,7 +269,7 @@ async def run_3964r(config: CellConfig, duration: float, show) -> dict:
             show(f"robot sent {telegram.verb}")
             if telegram.verb == "HELLO":
                 await channel.answer(ready("LINKTEST"))
-            elif telegram.verb in ("TRAIN", "CORR"):
+            elif telegram.verb in ("TRAIN", "CORR", "NOMINAL"):
                 await channel.answer(fail("LINKTEST", "link test: no motion"))
 
     task = asyncio.create_task(answer_all())

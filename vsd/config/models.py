@@ -297,6 +297,29 @@ class ControlConfig(Section):
         return tuple(float(given.get(d, f)) for d, f in zip(DOFS, default, strict=True))  # type: ignore[call-overload]
 
 
+class ReteachConfig(Section):
+    """The nominal re-teach after a sensor swap (``vsd ctl nominal``, the robot's nominal
+    job): s0 measured again at the nominal pose, J kept."""
+
+    probe: bool = Field(
+        True,
+        description="move ± step in each trained DOF (inside the envelope, at the rate limit) "
+        "and compare the sensitivity with the training's",
+    )
+    step: Positive = Field(0.25, description="mm: the probe's half step of X, Y, Z")
+    step_rotation: Positive = Field(0.1, description="degrees: … of A, B, C")
+    speed: Positive = Field(2.0, description="mm/s or °/s of the probe's moves (RSI)")
+    shift_tolerance: Positive = Field(
+        0.01, description="the smallest change of a signal's s0 reported as changed"
+    )
+    sensitivity_tolerance: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.15, description="a sensitivity this much off the training's needs a new training"
+    )
+
+    def step_of(self, dof: str) -> float:
+        return self.step_rotation if dof in ROTATIONS else self.step
+
+
 class DofsConfig(Section):
     train: Dofs = Field(min_length=1, description="the DOFs trained")
     control: Dofs | None = Field(None, min_length=1, description="default: train")
@@ -329,7 +352,7 @@ class OperatorConfig(Section):
     group: str | None = Field("vsd", description="who may use the socket besides root")
 
 
-SECTIONS = ("training", "identification", "control", "storage", "metrics", "operator")
+SECTIONS = ("training", "identification", "control", "storage", "metrics", "operator", "reteach")
 
 
 class CellConfig(Section):
@@ -347,6 +370,7 @@ class CellConfig(Section):
     training: TrainingConfig = TrainingConfig()
     identification: IdentificationConfig = IdentificationConfig()
     control: ControlConfig = ControlConfig()
+    reteach: ReteachConfig = ReteachConfig()
     storage: StorageConfig = StorageConfig()
     metrics: MetricsConfig = MetricsConfig()
     operator: OperatorConfig = OperatorConfig()

@@ -138,8 +138,8 @@ class CellDaemon:
             listener({"text": text, "fraction": fraction})
 
     # what the operator asks (the socket, the CLI) ----------------------------------------
-    def request(self, job: str) -> asyncio.Task | None:
-        return self.runner.request(job)
+    def request(self, job: str, **options) -> asyncio.Task | None:
+        return self.runner.request(job, **options)
 
     def use_model(self, version: int) -> int:
         return self.runner.use_model(version)

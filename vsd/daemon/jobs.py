@@ -11,10 +11,12 @@ POLL = 0.004  # s between looks at the link and the signals while a job waits
 
 
 class JobFailedError(RuntimeError):
-    """A job ended without its result. ``event`` is the state machine's event for it."""
+    """A job ended without its result. ``event`` is the state machine's event for it;
+    ``job`` the job's name when the state does not tell it, ``figures`` what it found."""
 
-    def __init__(self, event: str, reason: str):
+    def __init__(self, event: str, reason: str, *, job: str | None = None, figures=None):
         self.event, self.reason = event, reason
+        self.job, self.figures = job, dict(figures or {})
         super().__init__(reason)
 
 

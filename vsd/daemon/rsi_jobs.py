@@ -3,7 +3,8 @@ measured, its job request, the correction target, and the status the robot sees.
 
 The job handshake (the KRL program in ``vsd export-robot-config`` speaks it):
   robot → daemon   the configured input element (default Tech.C11): 0 nothing,
-                   1 train, 2 correct; held until the daemon reports the end
+                   1 train, 2 correct, 3 nominal (the re-teach of s0 after a sensor
+                   swap, vsd.daemon.reteach); held until the daemon reports the end
   daemon → robot   DiO bits READY (a model exists), BUSY (a job runs), DONE, FAILED;
                    EStr "vsd: <state>" once per change
 The program sets the job, waits for DONE or FAILED, then sets 0; the daemon clears DONE
@@ -39,7 +40,7 @@ from vsd.daemon.supervise import Backoff, Watcher
 log = structlog.get_logger("vsd")
 
 READY, BUSY, DONE, FAILED = 1, 2, 4, 8
-JOBS = {1: "train", 2: "correct"}
+JOBS = {1: "train", 2: "correct", 3: "nominal"}
 MESSAGES = tuple(f"vsd: {state}" for state in STATES)
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 

@@ -15,6 +15,7 @@ import numpy as np
 import structlog
 
 from vsd.config import CellConfig
+from vsd.daemon import reteach
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
@@ -33,7 +34,7 @@ class JobResult(Mapping[str, Any]):
     identification; a correction: steps, estimated_error, total …). Read as a mapping it
     is the JSON the operator socket sends."""
 
-    job: str  # "train" | "correct"
+    job: str  # "train" | "correct" | "nominal"
     ok: bool
     converged: bool | None = None  # a correction's outcome (None: a training)
     reason: str = ""
@@ -95,6 +96,7 @@ class JobRunner:
         self.results: list[JobResult] = []  # every finished job's result, oldest first
         self.trace: Any = None
         self.job: asyncio.Task | None = None
+        self.retrain: tuple[str, ...] = ()  # signals a re-teach found changed: train first
 
     @property
     def busy(self) -> bool:
@@ -124,7 +126,7 @@ class JobRunner:
         if misfit:
             raise TransitionRefusedError(f"model version {version} does not fit: {misfit}")
         self.model = self.storage.models.activate(version)
-        self.model_problem = None
+        self.model_problem, self.retrain = None, ()
         if self.states.can("model_loaded"):
             self.states.handle("model_loaded", f"model version {version} by the operator")
         self.changed()
@@ -141,30 +143,38 @@ class JobRunner:
         self.changed()
 
     # jobs --------------------------------------------------------------------------------
-    def request(self, job: str) -> asyncio.Task | None:
-        """Start a job ("train" or "correct") now; refused (TransitionRefusedError) when
-        the cell's state has no such transition or another job runs. None: the link runs
-        it itself (a robot program that drives)."""
+    def request(self, job: str, **options: Any) -> asyncio.Task | None:
+        """Start a job ("train", "correct" or "nominal" with ``position`` and ``signals``)
+        now; refused (TransitionRefusedError) when the cell's state has no such transition
+        or another job runs. None: the link runs it itself (a robot program that drives)."""
         if self.busy:
             raise TransitionRefusedError(f"{job!r} is not possible: a job is running")
-        if job == "correct" and self.model is None:
-            raise TransitionRefusedError("'correct' is not possible: there is no model yet")
+        if job in ("correct", "nominal") and self.model is None:
+            raise TransitionRefusedError(f"{job!r} is not possible: there is no model yet")
+        if job == "correct" and (blocked := reteach.blocked_correction(self)):
+            raise TransitionRefusedError(f"'correct' is not possible: {blocked}")
+        wanted = (
+            reteach.NominalRequest.checked(self.config, **options) if job == "nominal" else None
+        )
         if self.link.request(job):
             return None
-        reason = "training requested" if job == "train" else "a production cycle"
-        self.states.handle(job, reason)  # refused here, with the possible events
-        self.job = asyncio.create_task(self._run(job), name=f"job {job}")
+        reason = {"train": "training requested", "nominal": "a nominal re-teach"}
+        self.states.handle(job, reason.get(job, "a production cycle"))  # refused with the reason
+        self.job = asyncio.create_task(self._run(job, wanted), name=f"job {job}")
         return self.job
 
-    async def _run(self, job: str) -> JobResult:
+    async def _run(self, job: str, wanted: Any = None) -> JobResult:
         bind_context(job=job)  # this task's log lines name the job
         started = time.monotonic()
         try:
-            figures = await (self._train() if job == "train" else self._correct())
+            if job == "nominal":
+                figures = await reteach.run_rsi(self, wanted)
+            else:
+                figures = await (self._train() if job == "train" else self._correct())
             ok = True
         except JobFailedError as exc:
             self.fail(exc)
-            figures, ok = {"converged": False, "reason": exc.reason}, False
+            figures, ok = {"converged": False, **exc.figures, "reason": exc.reason}, False
         except Exception as exc:
             log.exception("job crashed", job=job)
             reason = f"{job}: internal error {type(exc).__name__}: {exc}"
@@ -192,9 +202,9 @@ class JobRunner:
 
     def job_failed(self, exc: JobFailedError) -> None:
         """A job driven from elsewhere (3964R) failed: the state and the record."""
-        job = "correct" if self.states.state == CONTROLLING else "train"
+        job = exc.job or ("correct" if self.states.state == CONTROLLING else "train")
         self.fail(exc)
-        self.record(job, False, {"converged": False, "reason": exc.reason})
+        self.record(job, False, {"converged": False, **exc.figures, "reason": exc.reason})
 
     def control_done(self, figures: Mapping[str, Any]) -> None:
         self.states.handle("converged", f"{figures['steps']} steps")
@@ -204,6 +214,7 @@ class JobRunner:
         self.record("train", True, figures)
 
     def fail(self, exc: JobFailedError) -> None:
+        reteach.failed(self, exc)
         event = exc.event
         if event == "timeout":
             event = "control_failed" if self.states.state == CONTROLLING else "abort"
@@ -240,7 +251,7 @@ class JobRunner:
         self.model = await loop.run_in_executor(
             None, store_model, self.storage.models, result, trace, path, self.config
         )
-        self.model_problem = None
+        self.model_problem, self.retrain = None, ()
         self.states.handle(
             "identified",
             f"model version {self.model.version}: COD {np.round(result.cod, 4).tolist()}, "

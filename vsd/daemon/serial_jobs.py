@@ -7,6 +7,9 @@ then CORR <pose> until DONE, standing still whenever it asks. The daemon:
   training: nominal samples at the first stop, then MOVE to each training position, every
   TRAIN showing where the robot now stands; DONE after the last one, then identification.
   With a model and no request: DONE at once.
+- NOMINAL: the nominal re-teach after a sensor swap (``vsd.daemon.reteach``): s0 measured
+  at the first request, then MOVE to each probe point (``reteach.probe``), DONE once the
+  new model version is stored; FAIL RETRAIN <text> names signals whose sensitivity changed.
 - CORR: a control step per request: MOVE <increment> until converged, then DONE <total>;
   FAIL <code> <text> when the job cannot go on (no model, a DOF lost, form deviation,
   timeout) — the robot program stops on FAIL, so nothing moves.
@@ -39,6 +42,7 @@ from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Settings
 from drivers.serial3964.link import Link3964, PortSettings, SendError
 from vsd.config import SerialLinkConfig
+from vsd.daemon import reteach
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
 from vsd.daemon.states import TransitionRefusedError
@@ -173,6 +177,7 @@ class SerialJobs:
         self.daemon, self.points = daemon, points
         self.training: StopAndGoTraining | None = None
         self.control: Controller | None = None
+        self.reteach: reteach.SerialReteach | None = None
         self.control_started = 0.0
         self.steps = 0
         self.train_requested = False
@@ -206,14 +211,18 @@ class SerialJobs:
         except Exception as exc:
             log.exception("3964R request failed", verb=request.verb)
             failure = JobFailedError("abort", f"internal error {type(exc).__name__}: {exc}")
+        if request.verb == "NOMINAL" or self.reteach is not None:
+            failure.job = "nominal"
         self.daemon.job_failed(failure)
-        self.training = self.control = None
+        self.training = self.control = self.reteach = None
         return tg.fail(_code(failure.event), failure.reason[:150])
 
     def _abandon(self, failure: JobFailedError) -> None:
         """The running job (if any) ends without its result."""
-        if self.training is not None or self.control is not None:
-            self.training = self.control = None
+        if self.reteach is not None:
+            failure.job = "nominal"
+        if self.training is not None or self.control is not None or self.reteach is not None:
+            self.training = self.control = self.reteach = None
             self.daemon.job_failed(failure)
 
     async def answer(self, request) -> bytes:
@@ -222,12 +231,12 @@ class SerialJobs:
             self._abandon(JobFailedError("abort", "the robot program started over"))
             return tg.ready(states.state)
         if request.verb == "ABORT":
-            if self.training or self.control:
-                self.daemon.job_failed(JobFailedError("abort", f"robot aborted: {request.word}"))
-            self.training = self.control = None
+            self._abandon(JobFailedError("abort", f"robot aborted: {request.word}"))
             return tg.ok()
         if request.verb == "TRAIN":
             return await self._train(request.pose)
+        if request.verb == "NOMINAL":
+            return await self._nominal(request)
         return await self._correct(request.pose)
 
     # training ----------------------------------------------------------------------------
@@ -255,11 +264,28 @@ class SerialJobs:
         daemon.training_done(result)
         return tg.done(np.zeros(6))
 
+    # the nominal re-teach ------------------------------------------------------------------
+    async def _nominal(self, request) -> bytes:
+        daemon = self.daemon
+        if self.reteach is None:
+            if daemon.model is None:
+                raise JobFailedError("refused", "no model: train the cell first")
+            wanted = reteach.NominalRequest.checked(daemon.config, position=request.word)
+            daemon.states.handle("nominal", "over 3964R")
+            self.reteach = reteach.SerialReteach(daemon, wanted)
+        verb, goal = await self.reteach.step(request.pose)
+        if verb == "DONE":
+            self.reteach = None
+            return tg.done(goal)
+        return tg.move(checked_goal(goal, daemon.config.control.limits("envelope")))
+
     # control -------------------------------------------------------------------------------
     async def _correct(self, pose) -> bytes:
         daemon = self.daemon
         if daemon.model is None:
             raise JobFailedError("refused", "no model: train the cell first")
+        if blocked := reteach.blocked_correction(daemon):
+            raise JobFailedError("retrain", f"control: {blocked}")
         if self.control is None:
             daemon.states.handle("correct", "over 3964R, synchronous")
             controlled = daemon.config.dofs.control or daemon.model.dofs
@@ -310,4 +336,5 @@ def _code(event: str) -> str:
         "identification_failed": "MODEL",
         "refused": "STATE",
         "timeout": "TIMEOUT",
+        "retrain": "RETRAIN",
     }.get(event, "ABORT")

@@ -10,6 +10,8 @@
     identifying  identification_failed   idle         the model was refused (report)
     ready        train                   nominal      retraining
     ready        correct                 controlling  a production cycle
+    ready        nominal                 nominal      a nominal re-teach: s0 again, J kept
+    nominal      retaught                ready        the new s0 is stored, versioned
     controlling  converged               ready
     controlling  control_failed          ready        the job ends with its reason
     any working  link_lost               fault        safe state: no motion
@@ -40,6 +42,8 @@ TRANSITIONS: dict[tuple[str, str], str] = {
     (READY, "train"): NOMINAL,
     (READY, "correct"): CONTROLLING,
     (READY, "model_loaded"): READY,
+    (READY, "nominal"): NOMINAL,
+    (NOMINAL, "retaught"): READY,
     (CONTROLLING, "converged"): READY,
     (CONTROLLING, "control_failed"): READY,
     **{(state, "link_lost"): FAULT for state in WORKING},

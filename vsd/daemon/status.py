@@ -70,6 +70,7 @@ class CellStatus:
     jobs: Mapping[tuple[str, str], int]  # (job, "ok" | "failed") → count
     reloads: Mapping[str, int]  # "applied" | "refused" → count
     last_job: Mapping[str, Any] | None  # the last finished job's JobResult
+    needs_training: tuple[str, ...] = ()  # signals a nominal re-teach found changed
 
     def as_json(self) -> dict[str, Any]:
         """The operator socket's ``status`` answer."""
@@ -88,6 +89,7 @@ class CellStatus:
             "model_problem": self.model_problem,
             "sensors": {s.name: s.health for s in self.sensors},
             "last_job": dict(self.last_job) if self.last_job is not None else None,
+            "needs_training": list(self.needs_training),
         }
 
 
@@ -117,4 +119,5 @@ def snapshot(daemon_parts: Any) -> CellStatus:
         jobs=_frozen(runner.job_counts),
         reloads=_frozen(d.reloads),
         last_job=runner.results[-1] if runner.results else None,
+        needs_training=tuple(runner.retrain),
     )

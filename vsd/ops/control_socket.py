@@ -4,6 +4,8 @@ chrony). Every request names the protocol version and a command:
     {"v": 1, "cmd": "status"}
     {"v": 1, "cmd": "train", "follow": true}     progress lines until the job ends
     {"v": 1, "cmd": "correct"}                    a correction job (RSI; commissioning)
+    {"v": 1, "cmd": "nominal", "position": null, "signals": ["dz1"]}
+                                                  the nominal re-teach after a sensor swap
     {"v": 1, "cmd": "models"}                     stored versions with their quality
     {"v": 1, "cmd": "accept", "version": 3}       use that version from now on
     {"v": 1, "cmd": "rollback"}                   back to the version before the current one
@@ -48,8 +50,19 @@ MAX_REQUEST = 64 * 1024
 MAX_CLIENTS = 16  # operators, vsd ctl, a dashboard: a handful at most
 IDLE_TIMEOUT = 60.0  # seconds to send a whole request line
 log = structlog.get_logger("vsd.ops")
-COMMANDS = ("status", "train", "correct", "models", "accept", "rollback", "trace", "reload")
-MUTATING = ("train", "correct", "accept", "rollback", "reload")
+COMMANDS = (
+    "status",
+    "train",
+    "correct",
+    "nominal",
+    "models",
+    "accept",
+    "rollback",
+    "trace",
+    "reload",
+)
+MUTATING = ("train", "correct", "nominal", "accept", "rollback", "reload")
+JOBS = ("train", "correct", "nominal")
 
 
 def allowed_peers(group: str | None) -> set[int]:
@@ -209,8 +222,9 @@ class ControlServer:
             return
         command = request["cmd"]
         try:
-            if command in ("train", "correct"):
-                await self._job(command, bool(request.get("follow")), writer)
+            if command in JOBS:
+                options = nominal_options(request) if command == "nominal" else {}
+                await self._job(command, bool(request.get("follow")), writer, options)
                 return
             answer = getattr(self, f"_cmd_{command}")(request)
         except (TransitionRefusedError, ModelStoreError, ValueError, KeyError) as exc:
@@ -221,11 +235,11 @@ class ControlServer:
     def _cmd_status(self, _request) -> dict:
         return {"ok": True, **status(self.daemon.status)}
 
-    async def _job(self, job: str, follow: bool, writer) -> None:
+    async def _job(self, job: str, follow: bool, writer, options: dict | None = None) -> None:
         queue: asyncio.Queue = asyncio.Queue()
         self.daemon.progress.append(queue.put_nowait)
         try:
-            task = self.daemon.request(job)
+            task = self.daemon.request(job, **(options or {}))
         except TransitionRefusedError as exc:
             self.daemon.progress.remove(queue.put_nowait)
             await self._send(writer, _error(str(exc)))
@@ -258,7 +272,10 @@ class ControlServer:
         for version in store.versions():
             try:
                 model = store.load(version)
-                models.append({"version": version, "quality": model.quality, "trace": model.trace})
+                entry = {"version": version, "quality": model.quality, "trace": model.trace}
+                if model.provenance:  # a version a nominal re-teach made: why, from which
+                    entry["provenance"] = model.provenance
+                models.append(entry)
             except ModelStoreError as exc:
                 models.append({"version": version, "damaged": str(exc)})
         return {"ok": True, "current": current, "models": models}
@@ -319,6 +336,21 @@ def parse_request(line: bytes) -> tuple[str | None, dict]:
     if not isinstance(command, str) or command not in COMMANDS:
         return f"unknown command {str(command)[:40]!r}; known: {COMMANDS}", {}
     return None, request
+
+
+def nominal_options(request: dict) -> dict:
+    """The nominal job's ``position`` (a name or null) and ``signals`` (a list of names or
+    null: every signal), checked; ValueError names what is wrong."""
+    position, signals = request.get("position"), request.get("signals")
+    if position is not None and not (isinstance(position, str) and 0 < len(position) <= 64):
+        raise ValueError("nominal: position must be a name (a string) or null")
+    if signals is not None and not (
+        isinstance(signals, list)
+        and 0 < len(signals) <= 1000
+        and all(isinstance(n, str) and 0 < len(n) <= 64 for n in signals)
+    ):
+        raise ValueError("nominal: signals must be a list of signal names or null")
+    return {"position": position, "signals": signals}
 
 
 def status(cell: CellStatus) -> dict:
