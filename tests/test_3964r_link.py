@@ -189,7 +189,7 @@ KRL = Path(__file__).resolve().parents[1] / "etc" / "krl"
 def test_every_telegram_the_krl_program_can_send_is_understood():
     source = (KRL / "vsd_3964r.src").read_text()
     formats = re.findall(r'CWRITE\([^,]+,[^,]+,[^,]+,\s*"([^"]+)"', source)
-    assert {f.split()[0] for f in formats} == {"HELLO", "TRAIN", "CORR", "ABORT"}
+    assert {f.split()[0] for f in formats} == {"HELLO", "TRAIN", "CORR", "NOMINAL", "ABORT"}
     samples = {"%d": "1", "%f": "-12.345600", "%s": "TIMEOUT"}
     for fmt in formats:
         text = re.sub(r"%[dfs]", lambda m: samples[m.group(0)], fmt)

@@ -40,13 +40,6 @@ def test_named_signals_only_are_retaught_the_others_keep_their_s0():
     np.testing.assert_allclose(found.shift, [0, 0, 0, 0, 0, -0.2, 0.1], atol=1e-9)
 
 
-def test_a_signal_without_values_refuses_the_re_teach():
-    measured = S0.copy()
-    measured[3] = np.nan
-    with pytest.raises(ValueError, match="dx"):
-        new_nominal(F, DOFS, SIGNALS, S0, NOISE, measured)
-
-
 def test_a_changed_sensitivity_is_named_and_an_unchanged_one_is_not():
     h = 0.25
     changed = F.copy()
@@ -60,3 +53,14 @@ def test_a_changed_sensitivity_is_named_and_an_unchanged_one_is_not():
     assert check.relative[3] == pytest.approx(0.3, abs=0.01)
     unchanged = check_sensitivity(F, SIGNALS, NOISE, [0, 1, 2], [h] * 3, S0 + F * h, S0 - F * h)
     assert unchanged.changed == []
+
+
+def test_a_signal_without_values_keeps_its_s0_and_a_named_one_is_refused():
+    measured = S0 + F.T @ np.array([0.05, 0.0, -0.05])
+    measured[0] += 0.3
+    measured[5] = np.nan  # the camera lost its frames meanwhile
+    found = new_nominal(F, DOFS, SIGNALS, S0, NOISE, measured, groups=[["hole_x", "hole_y"]])
+    assert found.retaught == ["dz1"] and found.missing == ["hole_x"]
+    assert found.s0[5] == S0[5] and found.shift[0] == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="hole_x"):
+        new_nominal(F, DOFS, SIGNALS, S0, NOISE, measured, named=["hole_x"])

@@ -39,6 +39,7 @@ class NewNominal:
     pose_deviation: np.ndarray  # the robot's estimated deviation from the trained nominal
     reference: list[str]  # signals that gave the pose deviation (empty: none could)
     note: str  # how the pose deviation was found, for the log
+    missing: list[str]  # signals without values: not re-taught, their s0 kept
 
 
 def new_nominal(
@@ -60,21 +61,23 @@ def new_nominal(
     every signal, the changed ones found as the module says. ``groups``: signals that change
     together (one sensor's); a signal in none is a group of its own. ``tolerance``: the
     smallest shift (signal units) that counts as a changed nominal (also at least
-    ``SHIFT_SIGMAS`` of the signal's noise σ)."""
+    ``SHIFT_SIGMAS`` of the signal's noise σ). A signal without a value (NaN) keeps its s0
+    and serves as no reference; a named one without a value is refused (ValueError)."""
     F, s0, measured = (np.asarray(x, float) for x in (F, s0, measured))
     noise = np.asarray(noise, float)
     signals = list(signals)
     missing = [n for n, v in zip(signals, measured, strict=True) if not np.isfinite(v)]
-    if missing:
-        raise ValueError(f"no values from {', '.join(missing)}: the nominal cannot be measured")
     unknown = sorted(set(named or ()) - set(signals))
     if unknown:
         raise ValueError(f"unknown signals {', '.join(unknown)}; known: {', '.join(signals)}")
-    ds = measured - s0
+    blind = sorted(set(named or ()) & set(missing))
+    if blind:
+        raise ValueError(f"no values from {', '.join(blind)}: their nominal cannot be measured")
+    ds = np.where(np.isfinite(measured), measured - s0, 0.0)
     threshold = np.maximum(tolerance, SHIFT_SIGMAS * noise)
     group_of = _groups(signals, groups)
     if named is not None:
-        excluded = set(named)
+        excluded = set(named) | set(missing)
         found = rederive(F, list(dofs), signals, excluded, max_condition, weights=noise)
         if found.observable:
             pose, note = found.J.T @ ds, "the other signals give the robot's pose deviation"
@@ -83,19 +86,19 @@ def new_nominal(
             note = f"without the named signals {found.reason}: their s0 is taken as measured"
     else:
         excluded, pose, note = _robust_pose(
-            F, list(dofs), signals, ds, noise, threshold, group_of, max_condition
+            F, list(dofs), signals, ds, noise, threshold, group_of, max_condition, set(missing)
         )
-    new = measured - F.T @ pose
+    new = np.where(np.isfinite(measured), measured - F.T @ pose, s0)
     if named is not None:
-        new = np.where([n in excluded for n in signals], new, s0)
+        new = np.where([n in named for n in signals], new, s0)
     shift = new - s0
     retaught = [
         n
         for n, d, t in zip(signals, shift, threshold, strict=True)
-        if (named is not None and n in excluded) or (named is None and abs(d) > t)
+        if (named is not None and n in named) or (named is None and abs(d) > t)
     ]
     reference = [n for n in signals if n not in excluded] if np.any(pose != 0) else []
-    return NewNominal(new, shift, retaught, pose, reference, note)
+    return NewNominal(new, shift, retaught, pose, reference, note, missing)
 
 
 def _groups(signals: list[str], groups: Sequence[Sequence[str]]) -> dict[str, frozenset]:
@@ -107,10 +110,10 @@ def _groups(signals: list[str], groups: Sequence[Sequence[str]]) -> dict[str, fr
     return out
 
 
-def _robust_pose(F, dofs, signals, ds, noise, threshold, group_of, max_condition):
+def _robust_pose(F, dofs, signals, ds, noise, threshold, group_of, max_condition, missing):
     """(the signals left out, the pose deviation, a note): Δr from the signals whose
     residual it explains, the worst group left out one at a time while observable."""
-    excluded: set[str] = set()
+    excluded: set[str] = set(missing)
     best = None
     while True:
         found = rederive(F, dofs, signals, excluded, max_condition, weights=noise)
@@ -122,11 +125,13 @@ def _robust_pose(F, dofs, signals, ds, noise, threshold, group_of, max_condition
         best = (set(excluded), pose)
         worst = int(np.argmax(residual))
         if residual[worst] <= 1.0:
-            left = f" (without {', '.join(sorted(excluded))})" if excluded else ""
+            left = (
+                f" (without {', '.join(sorted(excluded - missing))})" if excluded - missing else ""
+            )
             return excluded, pose, f"the pose deviation from the signals that agree{left}"
         excluded |= group_of[signals[worst]]
     if best is None:
-        return set(), np.zeros(len(dofs)), "the signals cannot see every DOF: s0 as measured"
+        return set(missing), np.zeros(len(dofs)), "the signals cannot see every DOF: s0 as measured"
     excluded, pose = best
     return (
         excluded,
@@ -142,6 +147,7 @@ class SensitivityCheck:
     expected: np.ndarray  # the model's F rows of those DOFs
     relative: np.ndarray  # per signal: the largest difference over its largest |F|
     changed: list[str]  # signals that need a new training
+    unprobed: list[str]  # signals without values at a probe point: not judged
 
     def describe(self, signals: Sequence[str]) -> list[str]:
         return [
@@ -177,9 +183,13 @@ def check_sensitivity(
     sigma = np.asarray(noise, float)[None, :] * np.sqrt(2.0 / count) / (2 * h)
     scale = np.max(np.abs(F), axis=0)
     difference = np.abs(observed - expected)
-    bad = (difference > tolerance * scale) & (difference > SENSITIVITY_SIGMAS * sigma)
-    bad |= ~np.isfinite(observed)
+    with np.errstate(invalid="ignore"):
+        bad = (difference > tolerance * scale) & (difference > SENSITIVITY_SIGMAS * sigma)
+    seen = np.all(np.isfinite(observed), axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        relative = np.where(scale > 0, np.nanmax(difference, axis=0) / scale, np.inf)
-    changed = [n for n, b in zip(signals, bad.any(axis=0), strict=True) if b]
-    return SensitivityCheck(observed, expected, relative, changed)
+        worst = np.max(np.where(np.isfinite(difference), difference, 0.0), axis=0)
+        relative = np.where(scale > 0, worst / scale, np.inf)
+    relative = np.where(seen, relative, np.nan)
+    changed = [n for n, b, ok in zip(signals, bad.any(axis=0), seen, strict=True) if b and ok]
+    unprobed = [n for n, ok in zip(signals, seen, strict=True) if not ok]
+    return SensitivityCheck(observed, expected, relative, changed, unprobed)

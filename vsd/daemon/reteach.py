@@ -21,9 +21,11 @@ Over RSI the daemon drives the probe itself (``run_rsi``); over 3964R the robot 
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,6 +36,7 @@ from vsd.control.nominal import check_sensitivity, new_nominal
 from vsd.daemon.jobs import JobFailedError, Watch, control_signals, settle
 from vsd.daemon.states import TransitionRefusedError
 from vsd.model_store import ModelStore, StoredModel
+from vsd.trace_csv import atomic_write_text
 
 log = structlog.get_logger("vsd")
 DOFS = ("X", "Y", "Z", "A", "B", "C")
@@ -42,6 +45,7 @@ MIN_VALUES = 3  # values per signal a measurement needs, else the signal has fai
 DWELL = 0.3  # s the robot stands before a measurement
 APPROACH = 1.5  # the probe's approach point, in half steps below the DOF's nominal
 POSE_TOLERANCE = 1e-3  # mm, degrees: the robot stands at the nominal pose
+MARK = "needs-training.json"  # in the storage directory: a restart must not forget it
 
 
 class RetrainNeededError(JobFailedError):
@@ -85,6 +89,32 @@ def blocked_correction(jobs: Any) -> str | None:
             "train the cell (or accept a model) before correcting"
         )
     return None
+
+
+def set_retrain(jobs: Any, signals: Sequence[str]) -> None:
+    """The signals that need a new training (none: the mark goes), kept on disk too."""
+    jobs.retrain = tuple(signals)
+    path = Path(jobs.storage.directory) / MARK
+    if jobs.retrain:
+        atomic_write_text(path, json.dumps(list(jobs.retrain)) + "\n")
+    else:
+        path.unlink(missing_ok=True)
+
+
+def stored_retrain(storage: Any) -> tuple[str, ...]:
+    """What a re-teach before the last start found needing a training (fail closed: an
+    unreadable mark blocks corrections too)."""
+    path = Path(storage.directory) / MARK
+    try:
+        names = json.loads(path.read_text())
+    except FileNotFoundError:
+        return ()
+    except (OSError, ValueError) as exc:
+        log.warning("unreadable needs-training mark", path=str(path), error=str(exc))
+        return ("(an unreadable mark)",)
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        return ("(an unreadable mark)",)
+    return tuple(names)
 
 
 def sensor_groups(config: CellConfig) -> list[list[str]]:
@@ -188,6 +218,7 @@ def conclude(
         },
         "reference": found.reference,
         "note": found.note,
+        "not_measured": found.missing,
         "probed": bool(seen.plus),
         "retrain": [],
     }
@@ -205,8 +236,10 @@ def conclude(
             samples=np.array([seen.samples[d] for d in probed]),  # type: ignore[index]
         )
         figures["sensitivity_change"] = {
-            n: round(float(r), 4) for n, r in zip(signals, check.relative, strict=True)
+            n: round(float(r), 4) if np.isfinite(r) else None
+            for n, r in zip(signals, check.relative, strict=True)
         }
+        figures["not_probed"] = check.unprobed
         if check.changed:
             figures["retrain"] = check.changed
             raise RetrainNeededError(
@@ -255,7 +288,8 @@ def store_retaught(
 def finish(jobs: Any, s0: np.ndarray, figures: dict) -> dict:
     """Store the new version, use it, leave the nominal state; the job's figures."""
     model = store_retaught(jobs.storage.models, jobs.model, s0, figures)
-    jobs.model, jobs.retrain = model, ()
+    jobs.model = model
+    set_retrain(jobs, ())
     figures = {**figures, "version": model.version, "reason": model.provenance["reason"]}
     jobs.states.handle("retaught", f"model version {model.version}: {model.provenance['reason']}")
     log.info("nominal re-taught", version=model.version, retaught=figures["retaught"])
@@ -265,7 +299,7 @@ def finish(jobs: Any, s0: np.ndarray, figures: dict) -> dict:
 def failed(jobs: Any, exc: JobFailedError) -> None:
     """A re-teach that found changed sensitivities: corrections wait for a training."""
     if isinstance(exc, RetrainNeededError):
-        jobs.retrain = tuple(exc.figures.get("retrain", ()))
+        set_retrain(jobs, exc.figures.get("retrain", ()))
         log.warning("nominal re-teach: signals need a new training", signals=list(jobs.retrain))
 
 

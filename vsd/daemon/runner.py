@@ -104,6 +104,7 @@ class JobRunner:
 
     # the model ---------------------------------------------------------------------------
     def load_model(self) -> None:
+        self.retrain = reteach.stored_retrain(self.storage)
         try:
             model = self.storage.load_model(self.config)
         except ModelUnfitError as exc:  # the cell stays idle and says which part differs
@@ -126,7 +127,8 @@ class JobRunner:
         if misfit:
             raise TransitionRefusedError(f"model version {version} does not fit: {misfit}")
         self.model = self.storage.models.activate(version)
-        self.model_problem, self.retrain = None, ()
+        self.model_problem = None
+        reteach.set_retrain(self, ())
         if self.states.can("model_loaded"):
             self.states.handle("model_loaded", f"model version {version} by the operator")
         self.changed()
@@ -251,7 +253,8 @@ class JobRunner:
         self.model = await loop.run_in_executor(
             None, store_model, self.storage.models, result, trace, path, self.config
         )
-        self.model_problem, self.retrain = None, ()
+        self.model_problem = None
+        reteach.set_retrain(self, ())
         self.states.handle(
             "identified",
             f"model version {self.model.version}: COD {np.round(result.cod, 4).tolist()}, "
