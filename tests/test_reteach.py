@@ -57,17 +57,13 @@ def _check_swap(out: dict, storage) -> None:
     np.testing.assert_array_equal(model.J, trained.J)  # J kept, only s0 new
 
 
-def test_the_sensor_swap_over_rsi_is_retaught_and_converges_without_a_training(
-    trained, tmp_path
-):
+def test_the_sensor_swap_over_rsi_is_retaught_and_converges_without_a_training(trained, tmp_path):
     sim = _from(trained, tmp_path, cycles=1, scenario="sensor-swap")
     out = asyncio.run(run(sim, _quiet))
     _check_swap(out, sim.storage)
 
 
-def test_the_sensor_swap_over_3964r_is_retaught_and_converges_without_a_training(
-    trained, tmp_path
-):
+def test_the_sensor_swap_over_3964r_is_retaught_and_converges_without_a_training(trained, tmp_path):
     sim = _from(trained, tmp_path, cycles=1, scenario="sensor-swap", link="3964r")
     out = asyncio.run(run(sim, _quiet))
     _check_swap(out, sim.storage)
