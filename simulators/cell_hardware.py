@@ -28,6 +28,7 @@ from simulators.physics.pose import pose_error
 from simulators.physics.robot import RobotConfig
 
 LASERS = ("dz1", "dz2", "dz3", "dx", "dy")
+START_OF_RANGE = 40.0  # mm: the lasers' (their reading's zero is this far in front)
 STRIPE = dict(x_start=-20.0, x_step=0.05, width=800)
 
 
@@ -70,6 +71,7 @@ class _Hardware:
             robot=robot, seed=s.seed, noise=s.noise, delay=s.delay, camera_rate=1 / s.cycle
         )
         self.offset = np.zeros(6)
+        self.gains: dict[str, float] = {}  # a laser swapped for another type (swap_sensor)
         self.robot_link = None
         self._stopping = threading.Event()
         self._clock: threading.Thread | None = None
@@ -78,7 +80,9 @@ class _Hardware:
         from simulators.optoncdt import OptoNcdtSimulator
 
         for name in LASERS:
-            sim = OptoNcdtSimulator(lambda t: None, batch=self._laser(name), start_of_range=40.0)
+            sim = OptoNcdtSimulator(
+                lambda t: None, batch=self._laser(name), start_of_range=START_OF_RANGE
+            )
             self.lasers[name] = sim.__enter__()
         self.loop = asyncio.new_event_loop()
         self._loop_thread = threading.Thread(
@@ -115,6 +119,8 @@ class _Hardware:
                 if not len(ticks):  # nothing sampled yet (a sensor delay at start)
                     return np.full(count, np.nan)
                 values = self.cell.measure(name, ticks).distance
+            gain = self.gains.get(name, 1.0)  # another type: more or less per mm
+            values = START_OF_RANGE + gain * (values - START_OF_RANGE)
             return np.concatenate([np.full(count - len(values), values[0]), values])
 
         return newest
@@ -262,16 +268,19 @@ class _Hardware:
             self._sync()
             return pose_error(robot.true, self.cell.wanted_tool_pose(robot.home)).tolist()
 
-    def swap_sensor(self, name: str, mount_offset) -> None:
+    def swap_sensor(self, name: str, mount_offset, gain: float = 1.0) -> None:
         """A sensor replaced by a service engineer: the new one sits ``mount_offset`` (X Y Z
         mm, A B C degrees, in the old sensor's own frame: Z along its beam) off where the
         old one was, so its signals read another nominal (a turn also changes what it sees
-        per DOF: its sensitivity)."""
+        per DOF: its sensitivity); a laser of another type reads ``gain`` times as much per
+        mm beyond its start of range."""
         from simulators.physics.pose import Pose
 
         sensor = self.cell.sensor(name)
         with self.cell.lock:
             sensor.mount = sensor.mount @ Pose.from_xyzabc(mount_offset)
+            if name in self.lasers:
+                self.gains[name] = float(gain)
 
     def silence(self, name: str, seconds: float) -> None:
         """A sensor stops sending (cable pulled) for ``seconds`` (inf: for good)."""

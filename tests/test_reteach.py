@@ -79,8 +79,8 @@ def test_a_re_teach_after_a_turned_sensor_names_it_and_corrections_wait_for_a_tr
     async def scenario(hardware, daemon, program):
         server = await ControlServer(daemon, sock).start()
         try:
-            # the new dz1 looks at the sheet 35° off: it reads 1/cos 35° more per mm of Z
-            await hardware.acall("swap_sensor", SWAPPED, [0, 0, 0, 0, 0, 35.0])
+            # dz1 replaced by another type: 1.5 times the reading per mm, 0.3 mm further away
+            await hardware.acall("swap_sensor", SWAPPED, [0, 0, -0.3, 0, 0, 0], 1.5)
             await hardware.acall("place", [0.0] * 6, {})
             code, out, _ = await vsd_ctl(sock, "nominal")
             status = (await hardware.acall("robot_status"))["status"]

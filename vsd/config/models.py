@@ -306,14 +306,14 @@ class ReteachConfig(Section):
         description="move ± step in each trained DOF (inside the envelope, at the rate limit) "
         "and compare the sensitivity with the training's",
     )
-    step: Positive = Field(0.25, description="mm: the probe's half step of X, Y, Z")
-    step_rotation: Positive = Field(0.1, description="degrees: … of A, B, C")
+    step: Positive = Field(1.0, description="mm: the probe's half step of X, Y, Z")
+    step_rotation: Positive = Field(0.2, description="degrees: … of A, B, C")
     speed: Positive = Field(2.0, description="mm/s or °/s of the probe's moves (RSI)")
     shift_tolerance: Positive = Field(
         0.01, description="the smallest change of a signal's s0 reported as changed"
     )
     sensitivity_tolerance: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
-        0.15, description="a sensitivity this much off the training's needs a new training"
+        0.25, description="a sensitivity this much off the training's needs a new training"
     )
 
     def step_of(self, dof: str) -> float:

@@ -158,7 +158,7 @@ class SensitivityCheck:
 
 
 def check_sensitivity(
-    F: np.ndarray,
+    F: np.ndarray | Sequence[np.ndarray],
     signals: Sequence[str],
     noise: np.ndarray,
     rows: Sequence[int],
@@ -173,23 +173,29 @@ def check_sensitivity(
     ``steps`` its half step) ``plus``/``minus`` are the control signals at +step and −step.
     A signal has changed when, for some DOF, |observed − F| exceeds ``tolerance`` times the
     signal's largest |F| and also ``SENSITIVITY_SIGMAS`` of the estimate's own noise (σ of
-    the mean of ``samples`` values per point, one value when not given)."""
-    F = np.asarray(F, float)
+    the mean of ``samples`` values per point, one value when not given). ``F`` may be
+    several estimates of the trained sensitivity (the model's, the trace's slopes as
+    recorded): a signal has changed only when it differs from every one of them."""
+    references = [np.asarray(F, float)] if np.ndim(F) == 2 else [np.asarray(f, float) for f in F]
     plus, minus = np.atleast_2d(plus).astype(float), np.atleast_2d(minus).astype(float)
     h = np.asarray(steps, float)[:, None]
     observed = (plus - minus) / (2 * h)
-    expected = F[list(rows)]
     count = np.ones_like(observed) if samples is None else np.maximum(np.asarray(samples), 1)
     sigma = np.asarray(noise, float)[None, :] * np.sqrt(2.0 / count) / (2 * h)
-    scale = np.max(np.abs(F), axis=0)
-    difference = np.abs(observed - expected)
-    with np.errstate(invalid="ignore"):
-        bad = (difference > tolerance * scale) & (difference > SENSITIVITY_SIGMAS * sigma)
     seen = np.all(np.isfinite(observed), axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        worst = np.max(np.where(np.isfinite(difference), difference, 0.0), axis=0)
-        relative = np.where(scale > 0, worst / scale, np.inf)
+    bad_everywhere = np.ones(observed.shape[1], bool)
+    relative = np.full(observed.shape[1], np.inf)
+    for reference in references:
+        scale = np.max(np.abs(reference), axis=0)
+        difference = np.abs(observed - reference[list(rows)])
+        with np.errstate(invalid="ignore"):
+            bad = (difference > tolerance * scale) & (difference > SENSITIVITY_SIGMAS * sigma)
+        bad_everywhere &= bad.any(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            worst = np.max(np.where(np.isfinite(difference), difference, 0.0), axis=0)
+            relative = np.minimum(relative, np.where(scale > 0, worst / scale, np.inf))
+    expected = references[0][list(rows)]
     relative = np.where(seen, relative, np.nan)
-    changed = [n for n, b, ok in zip(signals, bad.any(axis=0), seen, strict=True) if b and ok]
+    changed = [n for n, b, ok in zip(signals, bad_everywhere, seen, strict=True) if b and ok]
     unprobed = [n for n, ok in zip(signals, seen, strict=True) if not ok]
     return SensitivityCheck(observed, expected, relative, changed, unprobed)

@@ -35,13 +35,16 @@ from vsd.config import CellConfig
 from vsd.control.nominal import check_sensitivity, new_nominal
 from vsd.daemon.jobs import JobFailedError, Watch, control_signals, settle
 from vsd.daemon.states import TransitionRefusedError
+from vsd.identification.methods import identify
+from vsd.identification.problem import IdentificationProblem
 from vsd.model_store import ModelStore, StoredModel
-from vsd.trace_csv import atomic_write_text
+from vsd.trace_csv import atomic_write_text, read_trace
 
 log = structlog.get_logger("vsd")
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 STANDSTILL = 0.5  # s of values per measurement (the camera's 10 Hz gives five)
 MIN_VALUES = 3  # values per signal a measurement needs, else the signal has failed
+PATIENCE = 4  # a measurement waits up to this many times its time for a stalled signal
 DWELL = 0.3  # s the robot stands before a measurement
 APPROACH = 1.5  # the probe's approach point, in half steps below the DOF's nominal
 POSE_TOLERANCE = 1e-3  # mm, degrees: the robot stands at the nominal pose
@@ -153,10 +156,16 @@ def probe_plan(config: CellConfig, dofs: Sequence[str], home: np.ndarray) -> lis
 
 async def standstill(hub, C, tick: Callable[[], Awaitable[None]], seconds: float = STANDSTILL):
     """(control signals, values per control signal): the mean of each signal's values over
-    ``seconds`` of a standing robot; NaN for one with fewer than ``MIN_VALUES``."""
+    ``seconds`` of a standing robot, longer (up to ``PATIENCE`` times) while a signal has
+    fewer than ``MIN_VALUES`` (a sensor that stalled a moment); NaN for one that still has."""
     start = time.monotonic()
-    while time.monotonic() - start < seconds:
+    while True:
         await tick()
+        elapsed = time.monotonic() - start
+        if elapsed >= seconds and (
+            hub.since(start).min() >= MIN_VALUES or elapsed > PATIENCE * seconds
+        ):
+            break
     counts = hub.since(start)
     mean = hub.mean_since(start)
     mean[counts < MIN_VALUES] = np.nan
@@ -186,12 +195,44 @@ class Measurements:
         self.samples[dof] = counts if old is None else np.minimum(old, counts)  # type: ignore[index]
 
 
+def trace_sensitivity(model: StoredModel) -> np.ndarray | None:
+    """The slopes of the model's training trace as recorded, over the whole trained range,
+    per DOF and signal (None when the trace cannot be read or solved). The model's own F
+    is one estimate of the trained sensitivity, these slopes another: the identification's
+    choices (a hysteresis compensation that kept few constant-speed samples) can tilt one
+    of them, and that must not pass for a swapped sensor."""
+    try:
+        trace = read_trace(model.trace)
+        result = identify(IdentificationProblem.from_trace(trace, range_check=False), "feature")
+        rows = [list(result.dofs).index(d) for d in model.dofs]
+        columns = [list(result.signals).index(n) for n in model.signals]
+        F = np.asarray(result.F, float)[np.ix_(rows, columns)]
+        if np.all(np.isfinite(F)):
+            return F
+    except Exception as exc:  # a trace gone, damaged or not solvable: the model's F alone
+        log.info("nominal: the training trace's sensitivity is not available", error=str(exc))
+    return None
+
+
 def conclude(
     config: CellConfig, model: StoredModel, request: NominalRequest, seen: Measurements
 ) -> tuple[np.ndarray, dict]:
     """(the new s0, the job's figures); RetrainNeededError when the probe found signals
-    whose sensitivity changed (the figures then go with the error)."""
+    whose sensitivity changed (the figures then go with the error). Runs in an executor
+    (it reads the training trace)."""
     signals, dofs = list(model.signals), list(model.dofs)
+    wanted = request.signals if request.signals is not None else signals
+    missing = [
+        n for n, v in zip(signals, seen.nominal, strict=True) if n in wanted and not np.isfinite(v)
+    ]
+    if missing:  # an incomplete re-teach must not pass for one
+        raise JobFailedError(
+            "sensor_failed",
+            f"nominal: no values from {', '.join(missing)} at the nominal pose; check the "
+            "sensors and re-teach again (the model stays as it was)",
+            job="nominal",
+        )
+    traced = trace_sensitivity(model)
     try:
         found = new_nominal(
             model.F,
@@ -220,12 +261,13 @@ def conclude(
         "note": found.note,
         "not_measured": found.missing,
         "probed": bool(seen.plus),
+        "sensitivity_from": "the model and its trace" if traced is not None else "the model",
         "retrain": [],
     }
     if seen.plus:
         probed = [d for d in dofs if d in seen.plus]
         check = check_sensitivity(
-            model.F,
+            [model.F] if traced is None else [model.F, traced],
             signals,
             model.noise,
             [dofs.index(d) for d in probed],
@@ -240,6 +282,13 @@ def conclude(
             for n, r in zip(signals, check.relative, strict=True)
         }
         figures["not_probed"] = check.unprobed
+        figures["sensitivity"] = {  # per probed DOF and signal: (seen, trained)
+            d: {
+                n: [_rounded(o), _rounded(e)]
+                for n, o, e in zip(signals, check.observed[k], check.expected[k], strict=True)
+            }
+            for k, d in enumerate(probed)
+        }
         if check.changed:
             figures["retrain"] = check.changed
             raise RetrainNeededError(
@@ -250,6 +299,10 @@ def conclude(
                 figures=figures,
             )
     return found.s0, figures
+
+
+def _rounded(value: float) -> float | None:
+    return round(float(value), 4) if np.isfinite(value) else None
 
 
 def store_retaught(
@@ -340,7 +393,8 @@ async def run_rsi(jobs: Any, request: NominalRequest) -> dict:
             if label is not None:
                 seen.add(dof, label, await standstill(jobs.hub, config.C, watch.tick))
                 jobs.say(f"nominal: probed {dof} {label}", 0.2 + 0.7 * (k + 1) / len(plan))
-    s0, figures = conclude(config, model, request, seen)
+    loop = asyncio.get_running_loop()
+    s0, figures = await loop.run_in_executor(None, conclude, config, model, request, seen)
     return finish(jobs, s0, figures)
 
 
@@ -383,6 +437,9 @@ class SerialReteach:
             target = self.plan[self.next][1]
             self.next += 1
             return "MOVE", target
-        s0, figures = conclude(config, jobs.model, self.request, self.seen)
+        loop = asyncio.get_running_loop()
+        s0, figures = await loop.run_in_executor(
+            None, conclude, config, jobs.model, self.request, self.seen
+        )
         jobs.record("nominal", True, finish(jobs, s0, figures))
         return "DONE", np.zeros(6)
