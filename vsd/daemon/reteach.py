@@ -233,37 +233,9 @@ def conclude(
             job="nominal",
         )
     traced = trace_sensitivity(model)
-    try:
-        found = new_nominal(
-            model.F,
-            dofs,
-            signals,
-            model.s0,
-            model.noise,
-            seen.nominal,
-            named=request.signals,
-            groups=sensor_groups(config),
-            tolerance=config.reteach.shift_tolerance,
-            max_condition=config.identification.max_condition,
-        )
-    except ValueError as exc:
-        raise JobFailedError("sensor_failed", f"nominal: {exc}") from None
-    figures: dict[str, Any] = {
-        "position": request.position,
-        "from_version": model.version,
-        "signals": signals,
-        "shift": [round(float(v), 6) for v in found.shift],
-        "retaught": found.retaught,
-        "pose_deviation": {
-            d: round(float(v), 6) for d, v in zip(dofs, found.pose_deviation, strict=True)
-        },
-        "reference": found.reference,
-        "note": found.note,
-        "not_measured": found.missing,
-        "probed": bool(seen.plus),
-        "sensitivity_from": "the model and its trace" if traced is not None else "the model",
-        "retrain": [],
-    }
+    F = np.asarray(model.F, float).copy()  # the sensitivity the new s0 is computed with
+    figures: dict[str, Any] = {"retrain": []}
+    check = None
     if seen.plus:
         probed = [d for d in dofs if d in seen.plus]
         check = check_sensitivity(
@@ -277,6 +249,9 @@ def conclude(
             tolerance=config.reteach.sensitivity_tolerance,
             samples=np.array([seen.samples[d] for d in probed]),  # type: ignore[index]
         )
+        # what the probe saw is the sensitivity at the nominal pose, as the robot stands
+        rows = [dofs.index(d) for d in probed]
+        F[rows] = np.where(np.isfinite(check.observed), check.observed, F[rows])
         figures["sensitivity_change"] = {
             n: round(float(r), 4) if np.isfinite(r) else None
             for n, r in zip(signals, check.relative, strict=True)
@@ -289,15 +264,46 @@ def conclude(
             }
             for k, d in enumerate(probed)
         }
-        if check.changed:
-            figures["retrain"] = check.changed
-            raise RetrainNeededError(
-                "retrain",
-                f"nominal: {'; '.join(check.describe(signals))}: s0 cannot fix that, train "
-                "the cell (the model stays as it was)",
-                job="nominal",
-                figures=figures,
-            )
+    try:
+        found = new_nominal(
+            F,
+            dofs,
+            signals,
+            model.s0,
+            model.noise,
+            seen.nominal,
+            named=request.signals,
+            groups=sensor_groups(config),
+            tolerance=config.reteach.shift_tolerance,
+            max_condition=config.identification.max_condition,
+        )
+    except ValueError as exc:
+        raise JobFailedError("sensor_failed", f"nominal: {exc}", job="nominal") from None
+    figures = {
+        "position": request.position,
+        "from_version": model.version,
+        "signals": signals,
+        "shift": [round(float(v), 6) for v in found.shift],
+        "retaught": found.retaught,
+        "pose_deviation": {
+            d: round(float(v), 6) for d, v in zip(dofs, found.pose_deviation, strict=True)
+        },
+        "reference": found.reference,
+        "note": found.note,
+        "not_measured": found.missing,
+        "probed": bool(seen.plus),
+        "sensitivity_from": "the model and its trace" if traced is not None else "the model",
+        **figures,
+    }
+    if check is not None and check.changed:
+        figures["retrain"] = check.changed
+        raise RetrainNeededError(
+            "retrain",
+            f"nominal: {'; '.join(check.describe(signals))}: s0 cannot fix that, train "
+            "the cell (the model stays as it was)",
+            job="nominal",
+            figures=figures,
+        )
     return found.s0, figures
 
 
