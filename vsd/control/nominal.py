@@ -33,8 +33,8 @@ SENSITIVITY_SIGMAS = 6.0  # … and a sensitivity difference beyond this many σ
 
 @dataclass(frozen=True)
 class NewNominal:
-    s0: np.ndarray  # the new nominal values (every signal; the unchanged ones as before)
-    shift: np.ndarray  # new − old s0
+    s0: np.ndarray  # the new nominal values (the re-taught signals'; the others as before)
+    shift: np.ndarray  # new − old s0 (zero for the signals that agree with the pose)
     retaught: list[str]  # signals whose s0 changed (beyond the tolerance) or were named
     pose_deviation: np.ndarray  # the robot's estimated deviation from the trained nominal
     reference: list[str]  # signals that gave the pose deviation (empty: none could)
@@ -89,14 +89,16 @@ def new_nominal(
             F, list(dofs), signals, ds, noise, threshold, group_of, max_condition, set(missing)
         )
     new = np.where(np.isfinite(measured), measured - F.T @ pose, s0)
-    if named is not None:
-        new = np.where([n in named for n in signals], new, s0)
-    shift = new - s0
+    seen_shift = new - s0
     retaught = [
         n
-        for n, d, t in zip(signals, shift, threshold, strict=True)
+        for n, d, t in zip(signals, seen_shift, threshold, strict=True)
         if (named is not None and n in named) or (named is None and abs(d) > t)
     ]
+    # a signal that agrees with the pose keeps its trained s0 (the training's mean of many
+    # samples is better than one re-measurement minus an estimated pose)
+    new = np.where([n in retaught for n in signals], new, s0)
+    shift = new - s0
     reference = [n for n in signals if n not in excluded] if np.any(pose != 0) else []
     return NewNominal(new, shift, retaught, pose, reference, note, missing)
 

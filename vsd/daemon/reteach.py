@@ -33,6 +33,8 @@ import structlog
 
 from vsd.config import CellConfig
 from vsd.control.nominal import check_sensitivity, new_nominal
+from vsd.daemon.control import RATE_SLACK
+from vsd.daemon.control import _rate as sample_rate
 from vsd.daemon.jobs import JobFailedError, Watch, control_signals, settle
 from vsd.daemon.states import TransitionRefusedError
 from vsd.identification.methods import identify
@@ -154,17 +156,28 @@ def probe_plan(config: CellConfig, dofs: Sequence[str], home: np.ndarray) -> lis
     return plan
 
 
-async def standstill(hub, C, tick: Callable[[], Awaitable[None]], seconds: float = STANDSTILL):
+async def standstill(
+    hub, C, tick: Callable[[], Awaitable[None]], rates=None, seconds: float = STANDSTILL
+):
     """(control signals, values per control signal): the mean of each signal's values over
     ``seconds`` of a standing robot, longer (up to ``PATIENCE`` times) while a signal has
-    fewer than ``MIN_VALUES`` (a sensor that stalled a moment); NaN for one that still has."""
-    start = time.monotonic()
+    fewer than ``MIN_VALUES`` (a sensor that stalled a moment); NaN for one that still has.
+    A signal that brought more values than its rate (``rates``, Hz per hub signal) allows
+    delivered a backlog — values from before, stamped as new — and the measurement starts
+    over (as the controller's)."""
+    begun = start = time.monotonic()
     while True:
         await tick()
-        elapsed = time.monotonic() - start
-        if elapsed >= seconds and (
-            hub.since(start).min() >= MIN_VALUES or elapsed > PATIENCE * seconds
-        ):
+        now = time.monotonic()
+        if now - start < seconds:
+            continue
+        counts = hub.since(start)
+        if rates is not None and now - begun <= PATIENCE * seconds:
+            allowed = RATE_SLACK[0] * np.asarray(rates) * (now - start) + RATE_SLACK[1]
+            if np.any(np.isfinite(allowed) & (counts > allowed)):
+                start = now  # a backlog: measure again from here
+                continue
+        if counts.min() >= MIN_VALUES or now - begun > PATIENCE * seconds:
             break
     counts = hub.since(start)
     mean = hub.mean_since(start)
@@ -174,6 +187,10 @@ async def standstill(hub, C, tick: Callable[[], Awaitable[None]], seconds: float
         [counts[used[:, j]].min() if used[:, j].any() else 0 for j in range(used.shape[1])]
     )
     return control_signals(mean, C), per_control
+
+
+def _rates(config: CellConfig, hub) -> np.ndarray:
+    return np.array([sample_rate(config, name) for name in hub.names])
 
 
 @dataclass
@@ -389,7 +406,7 @@ async def run_rsi(jobs: Any, request: NominalRequest) -> dict:
     robot.move_to(home, config.reteach.speed)
     await settle(robot, watch, DWELL)
     seen = Measurements()
-    seen.nominal, _ = await standstill(jobs.hub, config.C, watch.tick)
+    seen.nominal, _ = await standstill(jobs.hub, config.C, watch.tick, _rates(config, jobs.hub))
     jobs.say("nominal: s0 measured at the nominal pose", 0.2)
     if config.reteach.probe:
         plan = probe_plan(config, dofs, home)
@@ -397,7 +414,11 @@ async def run_rsi(jobs: Any, request: NominalRequest) -> dict:
             robot.move_to(target, config.reteach.speed)
             await settle(robot, watch, DWELL)
             if label is not None:
-                seen.add(dof, label, await standstill(jobs.hub, config.C, watch.tick))
+                seen.add(
+                    dof,
+                    label,
+                    await standstill(jobs.hub, config.C, watch.tick, _rates(config, jobs.hub)),
+                )
                 jobs.say(f"nominal: probed {dof} {label}", 0.2 + 0.7 * (k + 1) / len(plan))
     loop = asyncio.get_running_loop()
     s0, figures = await loop.run_in_executor(None, conclude, config, model, request, seen)
@@ -432,13 +453,19 @@ class SerialReteach:
                     "nominal pose (start the program there)",
                 )
             await asyncio.sleep(DWELL)
-            self.seen.nominal, _ = await standstill(jobs.hub, config.C, _pause)
+            self.seen.nominal, _ = await standstill(
+                jobs.hub, config.C, _pause, _rates(config, jobs.hub)
+            )
             jobs.say("nominal: s0 measured at the nominal pose", 0.2)
         else:
             dof, _, label = self.plan[self.next - 1]
             if label is not None:
                 await asyncio.sleep(DWELL)
-                self.seen.add(dof, label, await standstill(jobs.hub, config.C, _pause))
+                self.seen.add(
+                    dof,
+                    label,
+                    await standstill(jobs.hub, config.C, _pause, _rates(config, jobs.hub)),
+                )
         if self.next < len(self.plan):
             target = self.plan[self.next][1]
             self.next += 1
