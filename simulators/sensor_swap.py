@@ -37,5 +37,6 @@ async def swap_and_reteach(production) -> dict:
             "shift": shift,
             "pose_deviation": result["pose_deviation"],
             "version": result["version"],
+            "reteach_s": result.get("duration_s"),  # over RSI (3964R: the program's steps)
         }
     }
