@@ -31,8 +31,9 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	@# the typed configuration and what the models depend on, strictly (pydantic's plugin)
-	$(BIN)/mypy --strict vsd/config vsd/daemon/modelling.py vsd/daemon/links vsd/daemon/status.py vsd/daemon/storage.py
+	@# strictly (pydantic's plugin): the typed configuration, the daemon and the robot-link
+	@# drivers (drivers/gige, optoncdt, gocator and sensor.py are not in the list yet)
+	$(BIN)/mypy --strict vsd/config vsd/daemon drivers/__init__.py drivers/kuka_rsi drivers/serial3964
 
 ## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up)
 bench: $(STAMP)

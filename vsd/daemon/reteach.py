@@ -24,7 +24,7 @@ import asyncio
 import json
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +66,12 @@ class NominalRequest:
     signals: tuple[str, ...] | None = None
 
     @classmethod
-    def checked(cls, config: CellConfig, position=None, signals=None) -> NominalRequest:
+    def checked(
+        cls,
+        config: CellConfig,
+        position: str | None = None,
+        signals: Sequence[str] | None = None,
+    ) -> NominalRequest:
         """Refused (TransitionRefusedError) with the reason when it cannot be done."""
         names = list(config.control_signal_names)
         if position is not None:
@@ -133,12 +138,15 @@ def sensor_groups(config: CellConfig) -> list[list[str]]:
     return [sorted(group) for group in by_sensor.values()]
 
 
-def probe_plan(config: CellConfig, dofs: Sequence[str], home: np.ndarray) -> list:
+Stop = tuple[str | None, np.ndarray, str | None]  # (DOF, target, "minus" | "plus" | None)
+
+
+def probe_plan(config: CellConfig, dofs: Sequence[str], home: np.ndarray) -> list[Stop]:
     """(DOF, target, "minus" | "plus" | None) of each stop: per DOF an approach point below,
     then −step and +step (both approached from below), and the nominal again at the end.
     Every target lies inside the envelope, or the job is refused before anything moves."""
     envelope = np.asarray(config.control.limits("envelope"), float)
-    plan = []
+    plan: list[Stop] = []
     for dof in dofs:
         h = config.reteach.step_of(dof)
         column = DOFS.index(dof)
@@ -157,8 +165,12 @@ def probe_plan(config: CellConfig, dofs: Sequence[str], home: np.ndarray) -> lis
 
 
 async def standstill(
-    hub, C, tick: Callable[[], Awaitable[None]], rates=None, seconds: float = STANDSTILL
-):
+    hub: Any,
+    C: np.ndarray,
+    tick: Callable[[], Awaitable[None]],
+    rates: np.ndarray | None = None,
+    seconds: float = STANDSTILL,
+) -> tuple[np.ndarray, np.ndarray]:
     """(control signals, values per control signal): the mean of each signal's values over
     ``seconds`` of a standing robot, longer (up to ``PATIENCE`` times) while a signal has
     fewer than ``MIN_VALUES`` (a sensor that stalled a moment); NaN for one that still has.
@@ -189,7 +201,7 @@ async def standstill(
     return control_signals(mean, C), per_control
 
 
-def _rates(config: CellConfig, hub) -> np.ndarray:
+def _rates(config: CellConfig, hub: Any) -> np.ndarray:
     return np.array([sample_rate(config, name) for name in hub.names])
 
 
@@ -198,18 +210,15 @@ class Measurements:
     """What the job measured: the nominal, and the probe's points per DOF."""
 
     nominal: np.ndarray | None = None
-    plus: dict | None = None  # DOF → control signals at +step
-    minus: dict | None = None
-    samples: dict | None = None  # DOF → the fewest values per signal at its two points
+    plus: dict[str, np.ndarray] = field(default_factory=dict)  # DOF → signals at +step
+    minus: dict[str, np.ndarray] = field(default_factory=dict)
+    samples: dict[str, np.ndarray] = field(default_factory=dict)  # DOF → fewest values
 
     def add(self, dof: str, label: str, values: tuple[np.ndarray, np.ndarray]) -> None:
         s, counts = values
-        for name in ("plus", "minus", "samples"):
-            if getattr(self, name) is None:
-                setattr(self, name, {})
-        (self.plus if label == "plus" else self.minus)[dof] = s  # type: ignore[index]
-        old = self.samples.get(dof)  # type: ignore[union-attr]
-        self.samples[dof] = counts if old is None else np.minimum(old, counts)  # type: ignore[index]
+        (self.plus if label == "plus" else self.minus)[dof] = s
+        old = self.samples.get(dof)
+        self.samples[dof] = counts if old is None else np.minimum(old, counts)
 
 
 def trace_sensitivity(model: StoredModel) -> np.ndarray | None:
@@ -233,11 +242,12 @@ def trace_sensitivity(model: StoredModel) -> np.ndarray | None:
 
 def conclude(
     config: CellConfig, model: StoredModel, request: NominalRequest, seen: Measurements
-) -> tuple[np.ndarray, dict]:
+) -> tuple[np.ndarray, dict[str, Any]]:
     """(the new s0, the job's figures); RetrainNeededError when the probe found signals
     whose sensitivity changed (the figures then go with the error). Runs in an executor
     (it reads the training trace)."""
     signals, dofs = list(model.signals), list(model.dofs)
+    assert seen.nominal is not None  # measured first, always
     wanted = request.signals if request.signals is not None else signals
     missing = [
         n for n, v in zip(signals, seen.nominal, strict=True) if n in wanted and not np.isfinite(v)
@@ -262,9 +272,9 @@ def conclude(
             [dofs.index(d) for d in probed],
             [config.reteach.step_of(d) for d in probed],
             np.array([seen.plus[d] for d in probed]),
-            np.array([seen.minus[d] for d in probed]),  # type: ignore[index]
+            np.array([seen.minus[d] for d in probed]),
             tolerance=config.reteach.sensitivity_tolerance,
-            samples=np.array([seen.samples[d] for d in probed]),  # type: ignore[index]
+            samples=np.array([seen.samples[d] for d in probed]),
         )
         # what the probe saw is the sensitivity at the nominal pose, as the robot stands
         rows = [dofs.index(d) for d in probed]
@@ -329,7 +339,7 @@ def _rounded(value: float) -> float | None:
 
 
 def store_retaught(
-    store: ModelStore, model: StoredModel, s0: np.ndarray, figures: dict
+    store: ModelStore, model: StoredModel, s0: np.ndarray, figures: dict[str, Any]
 ) -> StoredModel:
     """The model with its new s0 as a new version; J, F, the quality and the trace kept."""
     changed = [
@@ -361,7 +371,7 @@ def store_retaught(
     return store.load(version)
 
 
-def finish(jobs: Any, s0: np.ndarray, figures: dict) -> dict:
+def finish(jobs: Any, s0: np.ndarray, figures: dict[str, Any]) -> dict[str, Any]:
     """Store the new version, use it, leave the nominal state; the job's figures."""
     model = store_retaught(jobs.storage.models, jobs.model, s0, figures)
     jobs.model = model
@@ -386,7 +396,7 @@ def _duration(config: CellConfig, dofs: Sequence[str]) -> float:
     return 15.0 + STANDSTILL + (probe if config.reteach.probe else 0.0)
 
 
-async def run_rsi(jobs: Any, request: NominalRequest) -> dict:
+async def run_rsi(jobs: Any, request: NominalRequest) -> dict[str, Any]:
     """The nominal job over RSI for a ``JobRunner`` (``jobs``); its figures."""
     robot, config, model = jobs.link.motion, jobs.config, jobs.model
     dofs = list(model.dofs)
@@ -413,7 +423,7 @@ async def run_rsi(jobs: Any, request: NominalRequest) -> dict:
         for k, (dof, target, label) in enumerate(plan):
             robot.move_to(target, config.reteach.speed)
             await settle(robot, watch, DWELL)
-            if label is not None:
+            if dof is not None and label is not None:
                 seen.add(
                     dof,
                     label,
@@ -442,7 +452,7 @@ class SerialReteach:
         self.seen = Measurements()
         self.next = 0
 
-    async def step(self, pose) -> tuple[str, np.ndarray]:
+    async def step(self, pose: Any) -> tuple[str, np.ndarray]:
         """("MOVE", offset from the nominal pose) or ("DONE", zeros) with the job done."""
         jobs, config = self.jobs, self.jobs.config
         if self.seen.nominal is None:
@@ -462,7 +472,7 @@ class SerialReteach:
             if label is not None:
                 await asyncio.sleep(DWELL)
                 self.seen.add(
-                    dof,
+                    str(dof),
                     label,
                     await standstill(jobs.hub, config.C, _pause, _rates(config, jobs.hub)),
                 )

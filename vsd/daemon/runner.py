@@ -62,7 +62,9 @@ class JobResult(Mapping[str, Any]):
         return len(self.as_dict())
 
     @classmethod
-    def of(cls, job: str, ok: bool, figures: Mapping[str, Any], duration_s=None) -> JobResult:
+    def of(
+        cls, job: str, ok: bool, figures: Mapping[str, Any], duration_s: float | None = None
+    ) -> JobResult:
         rest = dict(figures)
         converged = rest.pop("converged", None)
         reason = str(rest.pop("reason", ""))
@@ -81,8 +83,8 @@ class JobRunner:
         hub: Any,
         storage: CellStorage,
         say: Callable[..., None],
-        listeners: list[Callable[[Any], None]],
-        changed: Callable[[], None] = lambda: None,
+        listeners: list[Callable[[Any], object]],
+        changed: Callable[[], object] = lambda: None,
     ):
         self.config, self.hub, self.storage, self.say = config, hub, storage, say
         self.listeners, self.changed = listeners, changed
@@ -95,7 +97,7 @@ class JobRunner:
         self.model_problem: str | None = None  # why the stored model is not used
         self.results: list[JobResult] = []  # every finished job's result, oldest first
         self.trace: Any = None
-        self.job: asyncio.Task | None = None
+        self.job: asyncio.Task[JobResult] | None = None
         self.retrain: tuple[str, ...] = ()  # signals a re-teach found changed: train first
 
     @property
@@ -145,7 +147,7 @@ class JobRunner:
         self.changed()
 
     # jobs --------------------------------------------------------------------------------
-    def request(self, job: str, **options: Any) -> asyncio.Task | None:
+    def request(self, job: str, **options: Any) -> asyncio.Task[JobResult] | None:
         """Start a job ("train", "correct" or "nominal" with ``position`` and ``signals``)
         now; refused (TransitionRefusedError) when the cell's state has no such transition
         or another job runs. None: the link runs it itself (a robot program that drives)."""
