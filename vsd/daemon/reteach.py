@@ -47,7 +47,8 @@ DOFS = ("X", "Y", "Z", "A", "B", "C")
 STANDSTILL = 0.5  # s of values per measurement (the camera's 10 Hz gives five)
 MIN_VALUES = 3  # values per signal a measurement needs, else the signal has failed
 PATIENCE = 4  # a measurement waits up to this many times its time for a stalled signal
-DWELL = 0.3  # s the robot stands before a measurement
+DWELL = 0.3  # s the robot stands before a probe measurement
+NOMINAL_DWELL = 1.0  # s before the nominal one: the robot just came back (late frames)
 APPROACH = 1.5  # the probe's approach point, in half steps below the DOF's nominal
 POSE_TOLERANCE = 1e-3  # mm, degrees: the robot stands at the nominal pose
 MARK = "needs-training.json"  # in the storage directory: a restart must not forget it
@@ -414,7 +415,7 @@ async def run_rsi(jobs: Any, request: NominalRequest) -> dict[str, Any]:
             )
         jobs.say(f"nominal: back to the trained nominal pose ({np.round(back, 4).tolist()})")
     robot.move_to(home, config.reteach.speed)
-    await settle(robot, watch, DWELL)
+    await settle(robot, watch, NOMINAL_DWELL)
     seen = Measurements()
     seen.nominal, _ = await standstill(jobs.hub, config.C, watch.tick, _rates(config, jobs.hub))
     jobs.say("nominal: s0 measured at the nominal pose", 0.2)
@@ -462,7 +463,7 @@ class SerialReteach:
                     f"nominal: the robot stands at {np.round(pose, 4).tolist()}, not at the "
                     "nominal pose (start the program there)",
                 )
-            await asyncio.sleep(DWELL)
+            await asyncio.sleep(NOMINAL_DWELL)
             self.seen.nominal, _ = await standstill(
                 jobs.hub, config.C, _pause, _rates(config, jobs.hub)
             )
