@@ -146,10 +146,10 @@ class CellDaemon:
             listener({"text": text, "fraction": fraction})
 
     # what the operator asks (the socket, the CLI) ----------------------------------------
-    def request(self, job: str) -> asyncio.Task[JobResult] | None:
+    def request(self, job: str, **options: Any) -> asyncio.Task[JobResult] | None:
         if self._reloading:
             raise TransitionRefusedError(f"{job!r} is not possible: a reload is under way")
-        return self.runner.request(job)
+        return self.runner.request(job, **options)
 
     def use_model(self, version: int) -> int:
         return self.runner.use_model(version)

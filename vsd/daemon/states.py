@@ -11,6 +11,8 @@
     identifying  identification_failed   idle         the model was refused (report)
     ready        train                   nominal      retraining
     ready        correct                 controlling  a production cycle
+    ready        nominal                 nominal      a nominal re-teach: s0 again, J kept
+    nominal      retaught                ready        the new s0 is stored, versioned
     controlling  converged               ready
     controlling  control_failed          ready        the job ends with its reason
     any working  link_lost               fault        safe state: no motion
@@ -42,6 +44,8 @@ TRANSITIONS: dict[tuple[str, str], str] = {
     (READY, "train"): NOMINAL,
     (READY, "correct"): CONTROLLING,
     (READY, "model_loaded"): READY,
+    (READY, "nominal"): NOMINAL,
+    (NOMINAL, "retaught"): READY,
     **{(state, "model_dropped"): state for state in (IDLE, FAULT)},
     (READY, "model_dropped"): IDLE,
     (CONTROLLING, "converged"): READY,
