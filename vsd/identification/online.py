@@ -1,0 +1,352 @@
+"""A Jacobian that learns from production (thesis 4.5.3 and 8.3, beyond the thesis).
+
+Every converged correction job is a small identification experiment: the controller's
+approach from a displaced part moves the robot through a sequence of poses and measures the
+control signals at each. Within one job the part does not move, so the differences to the
+job's mean are clean (ΔR, ΔS) pairs — the part's offset, its form deviation and the
+robot's repeatability error all cancel. The direct solution (4.5.3) can
+identify from such data; one job moves along one direction only (the steps shrink along
+the first error), but parts placed at random make the jobs together excite every DOF, at no
+cost in production time.
+
+The update is regularised least squares toward the trained J, per learned DOF column i:
+
+    J[:, i] = (μ G₀ + Σ_jobs φ^age ΔSᵀΔS)⁻¹ (μ G₀ J₀[:, i] + Σ_jobs φ^age ΔSᵀ ΔR[:, i])
+
+G₀ = Fᵀ diag(τ) F + diag(σ²) is the Gram matrix one training sample is expected to carry
+(τ: the mean square training deviation per DOF), μ how many samples the trained model counts
+for. Production data are forgotten with φ per job; the prior is not (it keeps the solution
+well-conditioned in the form directions production never excites). This is recursive least
+squares in information form: the sums are updated once per job.
+
+A prior keeps what it knows, and it knows the wrong thing about a signal whose sensor was
+replaced or re-adjusted (the thesis saw its methods "favour the known sensors over the new
+sensors"). So each signal's Feature Jacobian column is also estimated from production
+alone (ΔS_j = ΔR f_j, least squares over the jobs), with its standard error: a signal whose
+estimate differs significantly from the trained F is *changed*, and a changed (or newly
+added) signal loses its prior — G₀ and J₀ are built without it — and its row of J is learnt
+from production data only, once its column is known to a relative standard error below
+``trust``. Until then its row stays zero (J re-derived without it, as for a failed sensor).
+
+Pure numerics: no I/O; the daemon's hook is ``vsd.daemon.learning``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vsd.identification.linalg import condition_number, pinv
+
+
+@dataclass(frozen=True)
+class LearnSettings:
+    forgetting: float = 0.9  # φ per job: older jobs count less (memory ~ 1/(1 − φ) jobs)
+    prior_samples: float = 200.0  # μ: how many training samples the trained J counts for
+    min_jobs: int = 3  # jobs accumulated before a candidate is made
+    trust: float = 0.05  # relative standard error below which a signal's column is known
+    change: float = 0.05  # relative change of a column (and 4 standard errors) = changed
+    # form sensitivity may exceed the trained model's by this share at most (a sensor that
+    # lost sensitivity truly needs larger weights; the bound is against the trained model,
+    # not the current one, so that accepted updates cannot creep upwards)
+    worsening: float = 0.25
+    max_condition: float = 100.0
+    min_cod: float = 0.95  # per DOF on the held-out job
+    cod_slack: float = 1e-4  # a held-out COD this much below the current one is as good
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.forgetting <= 1.0:
+            raise ValueError("forgetting must be in (0, 1]")
+        for name in ("prior_samples", "trust", "change", "worsening", "cod_slack"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if self.min_jobs < 2:
+            raise ValueError("min_jobs must be ≥ 2 (one job is held out)")
+
+
+@dataclass(frozen=True)
+class JobPairs:
+    """One job's (ΔR, ΔS): poses and signals relative to the job's means."""
+
+    dR: np.ndarray  # k×c (the controlled DOFs)
+    dS: np.ndarray  # k×n
+
+    def __len__(self) -> int:
+        return len(self.dR)
+
+
+def job_pairs(steps: Sequence[dict], n_signals: int) -> JobPairs:
+    """The pairs of one job's run record (``Controller.run_record``: each step's ``ds``,
+    ``correction`` and ``total``; the pose the signals were taken at is total − correction),
+    centred on the job's means: what stays constant within a job (the part's offset and
+    form, the robot's repeatability error) drops out, and no single measurement's noise
+    is shared by every pair. Steps with a missing or non-finite value are left out."""
+    poses, signals = [], []
+    for step in steps:
+        ds = np.array([np.nan if v is None else v for v in step["ds"]], float)
+        pose = np.asarray(step["total"], float) - np.asarray(step["correction"], float)
+        if ds.shape == (n_signals,) and np.all(np.isfinite(ds)) and np.all(np.isfinite(pose)):
+            poses.append(pose)
+            signals.append(ds)
+    if len(poses) < 2:
+        width = len(poses[0]) if poses else 0
+        return JobPairs(np.zeros((0, width)), np.zeros((0, n_signals)))
+    P, S = np.array(poses), np.array(signals)
+    return JobPairs(P - P.mean(axis=0), S - S.mean(axis=0))
+
+
+@dataclass(frozen=True)
+class SignalColumn:
+    """A signal's Feature Jacobian column as production shows it."""
+
+    f: np.ndarray  # c: ∂s/∂r over the controlled DOFs
+    stderr: np.ndarray  # c
+    relative_error: float  # ‖stderr‖ / ‖f‖: the confidence (small is good)
+    changed: bool  # differs significantly from the trained column
+
+
+@dataclass(frozen=True)
+class Candidate:
+    J: np.ndarray  # n×m
+    jobs: int  # jobs it was fitted on
+    untrusted: tuple[str, ...]  # changed or new signals not known well enough: rows zero
+    relearnt: tuple[str, ...]  # changed or new signals whose row comes from production
+    columns: dict[str, SignalColumn] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    accepted: bool
+    reasons: list[str]  # why refused (empty: accepted)
+    figures: dict  # candidate and current: held-out COD per DOF, κ, form sensitivity
+
+
+class OnlineJacobian:
+    """The production data of a model and the candidates they give.
+
+    ``J0`` (n×m), ``F0`` (m×n), ``noise`` (n): the trained model; ``learned``: the DOFs
+    whose columns are learnt (the controlled ones; the others keep their trained column);
+    ``tau``: mean square training deviation per DOF (m); ``new``: signals the model knows
+    nothing about (added after training: their F column and J row are ignored)."""
+
+    def __init__(
+        self,
+        J0: np.ndarray,
+        F0: np.ndarray,
+        noise: np.ndarray,
+        dofs: Sequence[str],
+        signals: Sequence[str],
+        learned: Sequence[str],
+        tau: np.ndarray,
+        settings: LearnSettings | None = None,
+        new: Sequence[str] = (),
+        base: str = "weighted",
+    ):
+        self.J0, self.F0 = np.asarray(J0, float), np.asarray(F0, float)
+        self.noise = np.asarray(noise, float)
+        self.dofs, self.signals = list(dofs), list(signals)
+        n, m = len(self.signals), len(self.dofs)
+        if self.J0.shape != (n, m) or self.F0.shape != (m, n) or self.noise.shape != (n,):
+            raise ValueError(f"J0, F0 and noise do not fit {n} signals × {m} DOFs")
+        unknown = (set(learned) - set(self.dofs)) | (set(new) - set(self.signals))
+        if unknown:
+            raise ValueError(f"unknown DOFs or signals: {', '.join(sorted(unknown))}")
+        if not (np.all(np.isfinite(self.J0)) and np.all(np.isfinite(self.F0))):
+            raise ValueError("the trained J and F must be finite")
+        self.learned = [self.dofs.index(d) for d in learned]
+        self.tau = np.asarray(tau, float)
+        if self.tau.shape != (m,) or not np.all(np.isfinite(self.tau) & (self.tau > 0)):
+            raise ValueError("tau needs one finite positive value per DOF")
+        self.settings = settings or LearnSettings()
+        self.new = set(new)
+        self.base = base
+        floor = 1e-6 * max(float(np.nanmax(self.noise, initial=0.0)), 1e-12)
+        self.sigma = np.where(np.isfinite(self.noise), np.maximum(self.noise, floor), floor)
+        self.jobs: list[JobPairs] = []
+
+    # data ---------------------------------------------------------------------------------
+    def add_job(self, pairs: JobPairs) -> bool:
+        """Keep a job's pairs (False: too few or not finite, nothing kept)."""
+        c, n = len(self.learned), len(self.signals)
+        if len(pairs) < 1 or pairs.dR.shape[1] != c or pairs.dS.shape[1] != n:
+            return False
+        if not (np.all(np.isfinite(pairs.dR)) and np.all(np.isfinite(pairs.dS))):
+            return False
+        self.jobs.append(pairs)
+        # jobs weighing less than 1e-6 no longer change anything
+        phi = self.settings.forgetting
+        if phi < 1.0:
+            keep = int(np.ceil(np.log(1e-6) / np.log(phi))) + 1
+            self.jobs = self.jobs[-keep:]
+        return True
+
+    def _sums(self, jobs: Sequence[JobPairs]):
+        """Σ φ^age of ΔSᵀΔS, ΔSᵀΔR, ΔRᵀΔR and ΔRᵀΔS over ``jobs`` (newest age 0)."""
+        n, c = len(self.signals), len(self.learned)
+        SS, SR = np.zeros((n, n)), np.zeros((n, c))
+        RR, RS = np.zeros((c, c)), np.zeros((c, n))
+        phi = self.settings.forgetting
+        for age, job in enumerate(reversed(jobs)):
+            w = phi**age
+            SS += w * job.dS.T @ job.dS
+            SR += w * job.dS.T @ job.dR
+            RR += w * job.dR.T @ job.dR
+            RS += w * job.dR.T @ job.dS
+        return SS, SR, RR, RS
+
+    # the per-signal view -------------------------------------------------------------------
+    def columns(self, jobs: Sequence[JobPairs] | None = None) -> dict[str, SignalColumn]:
+        """Each signal's F column over the learned DOFs from production, with its standard
+        error; empty while the jobs do not excite every learned DOF."""
+        jobs = self.jobs if jobs is None else jobs
+        _, _, RR, RS = self._sums(jobs)
+        count = sum(len(j) for j in jobs)
+        c = len(self.learned)
+        if count <= c or condition_number(RR) > 1e8:
+            return {}
+        inverse = np.linalg.inv(RR)
+        Fp = inverse @ RS  # c×n
+        out = {}
+        for j, name in enumerate(self.signals):
+            residual = np.concatenate([job.dS[:, j] - job.dR @ Fp[:, j] for job in jobs])
+            variance = max(float(residual @ residual) / (count - c), self.sigma[j] ** 2)
+            stderr = np.sqrt(variance * np.diag(inverse))
+            size = float(np.linalg.norm(Fp[:, j]))
+            relative = float(np.linalg.norm(stderr)) / size if size > 0 else float("inf")
+            trained = self.F0[self.learned, j]
+            gap = float(np.linalg.norm(Fp[:, j] - trained))
+            changed = name in self.new or (
+                gap > 4.0 * float(np.linalg.norm(stderr))
+                and gap > self.settings.change * max(float(np.linalg.norm(trained)), size)
+            )
+            out[name] = SignalColumn(Fp[:, j], stderr, relative, changed)
+        return out
+
+    # the candidate --------------------------------------------------------------------------
+    def candidate(self, holdout: int = 1) -> Candidate | None:
+        """J from every job but the newest ``holdout`` (kept to judge it); None while fewer
+        than ``min_jobs`` jobs are in."""
+        if len(self.jobs) < max(self.settings.min_jobs, holdout + 1):
+            return None
+        used = self.jobs[: len(self.jobs) - holdout] if holdout else self.jobs
+        columns = self.columns(used)
+        changed = [
+            j
+            for j, s in enumerate(self.signals)
+            if s in self.new or (s in columns and columns[s].changed)
+        ]
+        known = [
+            j
+            for j in changed
+            if self.signals[j] in columns
+            and columns[self.signals[j]].relative_error <= self.settings.trust
+        ]
+        untrusted = [j for j in changed if j not in known]
+        J = self._solve(used, known, untrusted)
+        return Candidate(
+            J,
+            len(used),
+            tuple(self.signals[j] for j in untrusted),
+            tuple(self.signals[j] for j in known),
+            columns,
+        )
+
+    def _solve(self, jobs, relearnt: list[int], untrusted: list[int]) -> np.ndarray:
+        """F from the trained F and the production data (RLS in information form, per
+        signal column over the learned DOFs); J = base(F) + (J₀ − base(F₀)): the configured
+        method's own part (a lasso's sparsity, the direct solution's shrinkage) is kept and
+        the inversion of F follows the update — exactly the configured method for the
+        feature and weighted methods. A relearnt signal's column has no prior (production
+        alone), an untrusted one is left out (row zero)."""
+        n = len(self.signals)
+        _, _, RR, RS = self._sums(jobs)
+        T = np.diag(self.tau[self.learned]) * self.settings.prior_samples
+        F = self.F0.copy()
+        prior = np.linalg.solve(T + RR, T @ self.F0[self.learned] + RS)
+        F[self.learned] = prior
+        for j in relearnt:
+            F[self.learned, j] = np.linalg.solve(RR, RS[:, j])
+        use = np.ones(n, bool)
+        use[untrusted] = False
+        own = self.J0 - self._base(self.F0, np.ones(n, bool))
+        own[~use] = 0.0
+        return self._base(F, use) + own
+
+    def _base(self, F: np.ndarray, use: np.ndarray) -> np.ndarray:
+        """F⁺ (feature) or W (F W)⁺ (every other method) over the used signals."""
+        sigma = np.ones(len(self.sigma)) if self.base == "feature" else self.sigma
+        return _weighted_without(F, sigma, use)
+
+    # acceptance ------------------------------------------------------------------------------
+    def judge(self, candidate: Candidate, current: np.ndarray, holdout: int = 1) -> Verdict:
+        """Accept only what is at least as good as ``current`` (n×m) on the newest
+        ``holdout`` jobs (not used by the candidate): COD per learned DOF not lower (and not
+        below ``min_cod`` where the job moved it); κ at most ``max_condition`` (the training's
+        bar); the form sensitivity (Σ|J| per DOF, 4.70) not more than ``worsening`` above
+        the trained model's."""
+        if not np.all(np.isfinite(candidate.J)):  # fail closed: nothing else to judge
+            return Verdict(False, ["the candidate J is not finite"], {})
+        held = self.jobs[len(self.jobs) - holdout :]
+        dR = np.concatenate([j.dR for j in held])
+        dS = np.concatenate([j.dS for j in held])
+        new = _cod(candidate.J[:, self.learned], dS, dR)
+        old = _cod(current[:, self.learned], dS, dR)
+        k_new, k_old = condition_number(candidate.J), condition_number(self.J0)
+        f_new = np.abs(candidate.J[:, self.learned]).sum(axis=0)
+        f_old = np.abs(self.J0[:, self.learned]).sum(axis=0)
+        s = self.settings
+        names = [self.dofs[i] for i in self.learned]
+        reasons = []
+        # a DOF the held-out job hardly moved has an uninformative COD: judged only
+        # against the current model's on the same data
+        rms = np.sqrt((dR**2).mean(axis=0))
+        moved = rms >= 0.1 * rms.max()
+        for dof, a, b, informative in zip(names, new, old, moved, strict=True):
+            if not a >= b - s.cod_slack:
+                reasons.append(
+                    f"held-out COD of {dof} {a:.5f} < {b:.5f} (current) − {s.cod_slack:g}"
+                )
+            if informative and not a >= s.min_cod:
+                reasons.append(f"held-out COD of {dof} {a:.5f} < {s.min_cod}")
+        if not k_new <= s.max_condition:
+            reasons.append(f"κ {k_new:.3g} > {s.max_condition:g}")
+        for dof, a, b in zip(names, f_new, f_old, strict=True):
+            if not a <= b * (1 + s.worsening):
+                reasons.append(
+                    f"form sensitivity of {dof} {a:.3g} > {b:.3g} (trained) + {s.worsening:.0%}"
+                )
+        figures = {
+            "dofs": names,
+            "cod": _floats(new),
+            "cod_current": _floats(old),
+            "condition": float(k_new),
+            "condition_trained": float(k_old),
+            "form_sensitivity": _floats(f_new),
+            "form_sensitivity_trained": _floats(f_old),
+            "held_out_pairs": len(dR),
+        }
+        return Verdict(not reasons, reasons, figures)
+
+
+def _weighted_without(F: np.ndarray, sigma: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """W (F W)⁺ over the known signals, zero rows for the others (4.43, as after a failure)."""
+    J = np.zeros(F.T.shape)
+    w = 1.0 / sigma[known]
+    J[known] = w[:, None] * pinv(F[:, known] * w)
+    return J
+
+
+def _cod(J: np.ndarray, dS: np.ndarray, dR: np.ndarray) -> np.ndarray:
+    """COD per DOF (4.49) of Δr = Jᵀ Δs on (ΔR, ΔS), centred per job (so the TSS is about
+    each job's mean)."""
+    rss = ((dS @ J - dR) ** 2).sum(axis=0)
+    tss = (dR**2).sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(tss > 0, 1.0 - rss / tss, np.nan)
+
+
+def _floats(values) -> list[float]:
+    return [float(v) for v in np.asarray(values, float)]
