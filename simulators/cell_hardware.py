@@ -70,6 +70,7 @@ class _Hardware:
             robot=robot, seed=s.seed, noise=s.noise, delay=s.delay, camera_rate=1 / s.cycle
         )
         self.offset = np.zeros(6)
+        self.gains: dict[str, tuple[float, float]] = {}  # laser: (factor, about), `rescale`
         self.robot_link = None
         self._stopping = threading.Event()
         self._clock: threading.Thread | None = None
@@ -115,6 +116,9 @@ class _Hardware:
                 if not len(ticks):  # nothing sampled yet (a sensor delay at start)
                     return np.full(count, np.nan)
                 values = self.cell.measure(name, ticks).distance
+            if name in self.gains:
+                factor, about = self.gains[name]
+                values = about + factor * (values - about)
             return np.concatenate([np.full(count - len(values), values[0]), values])
 
         return newest
@@ -251,6 +255,20 @@ class _Hardware:
                 self._sync()
             else:
                 self.cell.robot.reposition()
+
+    def rescale(self, name: str, factor: float) -> float:
+        """A laser re-adjusted (or replaced by another type): from now on it reports its
+        changes ``factor`` times as large, about what it reads now (the reference; call it
+        with the robot standing at the nominal pose over the nominal part). The reference."""
+        sensor = self.cell.sensor(name)
+        with self.cell.lock:
+            self._sync()
+            last = int(sensor.latest_tick(self.cell.robot.time))
+            about = float(
+                np.mean(self.cell.measure(name, np.arange(max(0, last - 63), last + 1)).distance)
+            )
+        self.gains[name] = (float(factor), about)
+        return about
 
     def truth(self) -> list:
         """The true pose error of the tool against where the placed part wants it, in the

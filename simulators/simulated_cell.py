@@ -31,6 +31,7 @@ from vsd.ops.metrics import Metrics
 CONFIG = Path(vsd.__file__).resolve().parent / "data" / "cell-simulated.yaml"
 # `vsd simulate --scenario NAME`: the same hardware, another cell file
 SCENARIOS = {"default": CONFIG, "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml")}
+SCENARIOS["new-sensor"] = CONFIG  # simulators/new_sensor.py: a laser changes, J learns it
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 
 

@@ -120,8 +120,8 @@ def test_a_changed_sensitivity_is_found_and_learnt(seed, signal, factor):
     if np.all(np.abs(fresh).sum(axis=0) <= 0.99 * bound):
         before = np.abs(online.J0 - fresh).max()
         assert np.abs(J - fresh).max() < 0.2 * before
-    else:  # the cell as it is now needs weights beyond the bound: refused, J kept
-        np.testing.assert_array_equal(J, online.J0)
+    else:  # the cell as it is now needs weights beyond the bound: never used
+        assert np.all(np.abs(J).sum(axis=0) <= bound)
 
 
 @settings(max_examples=10, deadline=None)
@@ -151,11 +151,11 @@ def test_a_worse_candidate_is_refused():
     online = learner(F)
     run_jobs(online, F, 4, 3)
     candidate = online.candidate()
-    bad = type(candidate)(candidate.J * 0.5, candidate.jobs, (), ())
+    bad = type(candidate)(candidate.J * 0.5, candidate.F, candidate.jobs, (), ())
     verdict = online.judge(bad, online.J0)
     assert not verdict.accepted
     assert any("held-out COD" in r for r in verdict.reasons)
-    blind = type(candidate)(np.full_like(candidate.J, np.nan), candidate.jobs, (), ())
+    blind = type(candidate)(np.full_like(candidate.J, np.nan), candidate.F, candidate.jobs, (), ())
     assert "the candidate J is not finite" in online.judge(blind, online.J0).reasons
 
 

@@ -67,10 +67,12 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--scenario",
-        choices=("default", "six-dof"),
+        choices=("default", "six-dof", "new-sensor"),
         default="default",
         help="default: X, Y, Z trained and controlled (cell-simulated.yaml); six-dof: X, Y, Z, A, "
-        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml)",
+        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml); new-sensor: after "
+        "training dz1 reports its changes 20 %% larger, the cycles run with identification.learn "
+        "on, a fresh training at the end is the reference (docs/learning.md)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
@@ -139,7 +141,14 @@ def run_simulate(args) -> int:
     )
     if args.hardware_only:
         return run_hardware_only(args, simulation)
-    signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
+    if args.scenario == "new-sensor":
+        from simulators.new_sensor import print_summary, run_new_sensor
+
+        signum, summary = run_cancelled_by_signal(run_new_sensor(simulation, say))
+        if signum is None:
+            return print_summary(summary, args.json)
+    else:
+        signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
     if signum is not None:
         say_stopped("vsd simulate", signum)
         return EXIT_SIGINT if signum == signal.SIGINT else EXIT_SIGTERM

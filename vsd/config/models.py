@@ -250,6 +250,33 @@ class TrainingConfig(Section):
         return float(self.range.get(dof, 1.0 if dof in ROTATIONS else 2.0))  # type: ignore[call-overload]
 
 
+class LearnConfig(Section):
+    """The Jacobian that learns from production (docs/learning.md): off by default."""
+
+    enabled: bool = Field(False, description="refine J after every converged correction job")
+    forgetting: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.9, description="weight of a job per later job (memory ~ 1/(1 − φ) jobs)"
+    )
+    prior_samples: Annotated[float, Field(gt=0.0)] = Field(
+        200.0, description="training samples the trained model counts for"
+    )
+    min_jobs: Annotated[int, Field(ge=2)] = Field(
+        3, description="jobs before a candidate (the newest is held out to judge it)"
+    )
+    trust: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.05, description="relative standard error of a changed signal's column to use it"
+    )
+    change: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.05, description="relative change of a signal's column that counts as changed"
+    )
+    worsening: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.25, description="form sensitivity allowed above the trained model's (share)"
+    )
+    cod_slack: Annotated[float, Field(gt=0.0, le=0.01)] = Field(
+        1e-4, description="held-out COD below the current model's that still counts as good"
+    )
+
+
 class IdentificationConfig(Section):
     method: Literal["feature", "weighted", "direct", "ridge", "lasso"] = "lasso"
     cod_drop: Annotated[float, Field(ge=0.0, le=0.9)] = 0.05
@@ -261,6 +288,7 @@ class IdentificationConfig(Section):
     disable_dofs: Dofs = Field((), description="trained DOFs whose column of J is zero")
     min_cod: Annotated[float, Field(ge=0.0, le=1.0)] = 0.95
     max_condition: Annotated[float, Field(ge=1.0)] = 100.0
+    learn: LearnConfig = LearnConfig()
 
     def pairs(self) -> list[tuple[str, str]]:
         return [(p.rpartition(":")[0], p.rpartition(":")[2]) for p in self.disable]

@@ -21,6 +21,7 @@ again, and the hold starts over, as it does after a re-derivation. Meanwhile:
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,9 +72,12 @@ class ControlModel:
     J: np.ndarray
     s0: np.ndarray
     noise: np.ndarray
+    # J without failed signals by the configured method (vsd.identification.resolve);
+    # None: W (F W)⁺ from F
+    resolve: Callable | None = None
 
     @classmethod
-    def of(cls, model, controlled: list) -> ControlModel:
+    def of(cls, model, controlled: list, resolve: Callable | None = None) -> ControlModel:
         return cls(
             list(model.dofs),
             list(controlled),
@@ -82,6 +86,7 @@ class ControlModel:
             model.J,
             model.s0,
             model.noise,
+            resolve,
         )
 
 
@@ -265,7 +270,11 @@ class Controller:
             self.failed, self.J_all = set(), m.J
             self.law.J = m.J[:, self.columns]
             return
-        found = rederive(m.F, m.dofs, m.signals, failed, self.max_condition, weights=m.noise)
+        found = (
+            m.resolve(failed)
+            if m.resolve is not None
+            else rederive(m.F, m.dofs, m.signals, failed, self.max_condition, weights=m.noise)
+        )
         lost = sorted(failed - self.failed)
         if not found.observable:
             raise JobFailedError(

@@ -17,7 +17,9 @@ import structlog
 from vsd.config import CellConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
+from vsd.daemon.learning import ProductionLearning
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
+from vsd.daemon.resolving import Resolvers
 from vsd.daemon.states import CONTROLLING, WORKING, CellStateMachine, TransitionRefusedError
 from vsd.daemon.storage import CellStorage, ModelUnfitError, new_stamp
 from vsd.daemon.training import train_rsi
@@ -95,6 +97,8 @@ class JobRunner:
         self.results: list[JobResult] = []  # every finished job's result, oldest first
         self.trace: Any = None
         self.job: asyncio.Task | None = None
+        self.learning = ProductionLearning(storage.models, say)  # identification.learn
+        self.resolvers = Resolvers()  # J without a failed signal, by the configured method
 
     @property
     def busy(self) -> bool:
@@ -112,6 +116,7 @@ class JobRunner:
             self.say(f"no model yet ({exc}); the cell needs training")
             return
         self.model = model
+        self.resolvers.prepare(model, self.config)
         self.states.handle("model_loaded", f"model version {model.version}")
 
     def use_model(self, version: int) -> int:
@@ -124,6 +129,7 @@ class JobRunner:
         if misfit:
             raise TransitionRefusedError(f"model version {version} does not fit: {misfit}")
         self.model = self.storage.models.activate(version)
+        self.resolvers.prepare(self.model, self.config)
         self.model_problem = None
         if self.states.can("model_loaded"):
             self.states.handle("model_loaded", f"model version {version} by the operator")
@@ -187,6 +193,8 @@ class JobRunner:
                 listener(result)
             if run is not None:
                 self.storage.store_run(run, bool(result.converged), result.reason)
+            if run is not None and result.converged:  # between jobs: the next one uses it
+                self.model = self.learning.after_job(self.config, self.model, run) or self.model
         self.changed()
         return result
 
@@ -241,6 +249,7 @@ class JobRunner:
             None, store_model, self.storage.models, result, trace, path, self.config
         )
         self.model_problem = None
+        self.resolvers.prepare(self.model, self.config, trace)
         self.states.handle(
             "identified",
             f"model version {self.model.version}: COD {np.round(result.cod, 4).tolist()}, "
@@ -265,7 +274,7 @@ class JobRunner:
         controller = Controller(
             self.link.motion,
             self.hub,
-            ControlModel.of(self.model, controlled),
+            ControlModel.of(self.model, controlled, self.resolvers.get(self.model, self.config)),
             self.config,
             self.say,
         )

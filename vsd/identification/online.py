@@ -111,6 +111,7 @@ class SignalColumn:
 @dataclass(frozen=True)
 class Candidate:
     J: np.ndarray  # n×m
+    F: np.ndarray  # m×n: the updated Feature Jacobian (the form check and re-derivation use it)
     jobs: int  # jobs it was fitted on
     untrusted: tuple[str, ...]  # changed or new signals not known well enough: rows zero
     relearnt: tuple[str, ...]  # changed or new signals whose row comes from production
@@ -245,16 +246,17 @@ class OnlineJacobian:
             and columns[self.signals[j]].relative_error <= self.settings.trust
         ]
         untrusted = [j for j in changed if j not in known]
-        J = self._solve(used, known, untrusted)
+        J, F = self._solve(used, known, untrusted)
         return Candidate(
             J,
+            F,
             len(used),
             tuple(self.signals[j] for j in untrusted),
             tuple(self.signals[j] for j in known),
             columns,
         )
 
-    def _solve(self, jobs, relearnt: list[int], untrusted: list[int]) -> np.ndarray:
+    def _solve(self, jobs, relearnt: list[int], untrusted: list[int]):
         """F from the trained F and the production data (RLS in information form, per
         signal column over the learned DOFs); J = base(F) + (J₀ − base(F₀)): the configured
         method's own part (a lasso's sparsity, the direct solution's shrinkage) is kept and
@@ -271,9 +273,10 @@ class OnlineJacobian:
             F[self.learned, j] = np.linalg.solve(RR, RS[:, j])
         use = np.ones(n, bool)
         use[untrusted] = False
+        F[:, ~use] = self.F0[:, ~use]  # nothing learnt about these yet
         own = self.J0 - self._base(self.F0, np.ones(n, bool))
         own[~use] = 0.0
-        return self._base(F, use) + own
+        return self._base(F, use) + own, F
 
     def _base(self, F: np.ndarray, use: np.ndarray) -> np.ndarray:
         """F⁺ (feature) or W (F W)⁺ (every other method) over the used signals."""
