@@ -31,18 +31,10 @@ MIN_MOVE = 0.01
 
 
 def learn_settings(config: CellConfig) -> LearnSettings:
-    c = config.identification.learn
-    return LearnSettings(
-        forgetting=c.forgetting,
-        prior_samples=c.prior_samples,
-        min_jobs=c.min_jobs,
-        trust=c.trust,
-        change=c.change,
-        worsening=c.worsening,
-        cod_slack=c.cod_slack,
-        min_cod=config.identification.min_cod,
-        max_condition=config.identification.max_condition,
-    )
+    """The config section's figures, with the training's quality bars."""
+    ident = config.identification
+    figures = ident.learn.model_dump(exclude={"enabled"})
+    return LearnSettings(**figures, min_cod=ident.min_cod, max_condition=ident.max_condition)
 
 
 class ProductionLearning:
@@ -131,17 +123,9 @@ class ProductionLearning:
                 "confidence": {name: col.relative_error for name, col in candidate.columns.items()},
             },
         }
+        kept = {k: getattr(model, k) for k in ("dofs", "signals", "s0", "r0", "noise", "trace")}
         version = self.store.save(
-            dofs=model.dofs,
-            signals=model.signals,
-            J=candidate.J,
-            F=candidate.F,
-            s0=model.s0,
-            r0=model.r0,
-            noise=model.noise,
-            quality=quality,
-            trace=model.trace,
-            config_hash=model.config_hash,
+            **kept, J=candidate.J, F=candidate.F, quality=quality, config_hash=model.config_hash
         )
         self.ours.add(version)
         self.last["version"] = version
