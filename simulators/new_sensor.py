@@ -28,13 +28,21 @@ def learning_on(sim: Simulation) -> Simulation:
     return replace(sim, overrides=overrides)
 
 
-def row_errors(J: np.ndarray, fresh: np.ndarray) -> list[float]:
-    return [float(v) for v in np.linalg.norm(np.asarray(J) - np.asarray(fresh), axis=1)]
+def row_errors(J: np.ndarray, fresh: np.ndarray, names: list[str]) -> dict[str, float]:
+    """Per signal: the norm of its row of J minus the fresh training's."""
+    errors = np.linalg.norm(np.asarray(J) - np.asarray(fresh), axis=1)
+    return {name: float(e) for name, e in zip(names, errors, strict=True)}
 
 
 async def run_new_sensor(
-    sim: Simulation, say=print, signal: str = SIGNAL, factor: float = FACTOR
+    sim: Simulation,
+    say=print,
+    signal: str = SIGNAL,
+    factor: float = FACTOR,
+    reference: bool = True,
 ) -> dict:
+    """The scenario's summary; ``reference=False`` skips the fresh training (and the weight
+    errors, which need it)."""
     rng = np.random.default_rng(sim.seed)
 
     async def scenario(hardware, daemon, program) -> dict:
@@ -67,25 +75,28 @@ async def run_new_sensor(
                 f"{result.get('steps', 0)} steps, true error {np.round(truth, 4).tolist()} mm"
             )
         learnt = daemon.model
-        say("  a fresh training, the reference")
-        fresh = await program.train()
-        if not fresh["ok"]:
-            raise RuntimeError(f"the fresh training failed: {fresh['reason']}")
-        J_fresh = np.array(daemon.model.J)
         names = list(trained.signals)
-        for cycle, J in zip(cycles, models, strict=True):
-            cycle["weight_error"] = dict(zip(names, row_errors(J, J_fresh), strict=True))
-        return {
+        summary = {
             "signal": signal,
             "factor": factor,
             "signals": names,
             "trained_version": trained.version,
             "learnt_version": learnt.version,
             "learned": learnt.quality.get("learned"),
-            "weight_error_trained": dict(zip(names, row_errors(trained.J, J_fresh), strict=True)),
-            "weight_error_learnt": dict(zip(names, row_errors(learnt.J, J_fresh), strict=True)),
             "cycles": cycles,
         }
+        if not reference:
+            return summary
+        say("  a fresh training, the reference")
+        fresh = await program.train()
+        if not fresh["ok"]:
+            raise RuntimeError(f"the fresh training failed: {fresh['reason']}")
+        J_fresh = np.array(daemon.model.J)
+        for cycle, J in zip(cycles, models, strict=True):
+            cycle["weight_error"] = row_errors(J, J_fresh, names)
+        summary["weight_error_trained"] = row_errors(trained.J, J_fresh, names)
+        summary["weight_error_learnt"] = row_errors(learnt.J, J_fresh, names)
+        return summary
 
     return await run(learning_on(sim), say, scenario)
 

@@ -93,6 +93,25 @@ def _numbers(value, fmt: str) -> str:
     return "?"
 
 
+def _model_lines(quality: dict) -> list[str]:
+    """What the model in use learnt from production and the delays its training measured."""
+    lines = []
+    learned = quality.get("learned")
+    if isinstance(learned, dict):
+        relearnt = ", ".join(learned.get("relearnt", [])) or "none"
+        lines.append(
+            f"learnt from {learned.get('jobs')} production jobs (from version "
+            f"{learned.get('from_version')}; signals relearnt: {relearnt})"
+        )
+    for name, d in (quality.get("measured_delay") or {}).items():
+        if isinstance(d, dict) and d.get("offered") is not None:
+            lines.append(
+                f"signal {name}: measured delay {d['offered']:g} s (configured "
+                f"{d.get('configured', 0):g} s)"
+            )
+    return lines
+
+
 def _show(command: str, answer: dict) -> None:
     if not answer.get("ok") and "error" in answer:
         print(f"vsd ctl {command}: refused: {answer['error']}", file=sys.stderr)
@@ -126,6 +145,8 @@ def _show(command: str, answer: dict) -> None:
                 f"foreign senders {answer.get('link_foreign', 0)}"
             )
         print(f"model: {'version ' + str(model['version']) if model else 'none'}")
+        for line in _model_lines((model or {}).get("quality", {})):
+            print(f"  {line}")
         if answer.get("model_problem"):
             print(f"  {answer['model_problem']}: train the cell (vsd ctl train)")
         for name, health in answer["sensors"].items():

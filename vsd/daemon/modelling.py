@@ -164,6 +164,7 @@ def store_model(
     trace: Trace,
     trace_path: object,
     config: CellConfig,
+    extra: dict | None = None,  # more for the quality record (the measured delays …)
 ) -> StoredModel:
     noise = effective_noise(trace)
     quality = {
@@ -171,6 +172,7 @@ def store_model(
         "cod": [float(c) for c in result.cod],
         "cod_total": float(result.cod_total),
         "condition": float(result.condition),
+        **(extra or {}),
     }
     version = store.save(
         dofs=result.dofs,

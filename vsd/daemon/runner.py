@@ -16,6 +16,7 @@ import structlog
 
 from vsd.config import CellConfig
 from vsd.daemon.control import Controller, ControlModel
+from vsd.daemon.delays import delay_lines, measured_delays
 from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.learning import ProductionLearning
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
@@ -245,8 +246,14 @@ class JobRunner:
             None, lambda: identify_trace(trace, self.config, stop_and_go=stop_and_go)
         )
         check_quality(result, self.config)
+        delays: dict[str, dict] = {}  # a stop-and-go trace has no timing hysteresis to measure
+        if not stop_and_go:
+            delays = await loop.run_in_executor(None, measured_delays, trace, self.config)
+        for line in delay_lines(delays):
+            self.say(f"  {line}")
+        extra = {"measured_delay": delays} if delays else None
         self.model = await loop.run_in_executor(
-            None, store_model, self.storage.models, result, trace, path, self.config
+            None, store_model, self.storage.models, result, trace, path, self.config, extra
         )
         self.model_problem = None
         self.resolvers.prepare(self.model, self.config, trace)
