@@ -1,11 +1,11 @@
 """``vsd simulate --scenario new-sensor``: a sensor changes after training and the Jacobian
 learns it from production (``identification.learn``, docs/learning.md).
 
-Train (the five lasers and the stripe sensor: the camera's signals are disabled); re-adjust
-one laser so that it reports its changes 20 % larger (or smaller) than at training; run the
-production cycles with learning on; then train afresh as the reference. For each cycle: the
-model it ran on, how far that model's J is from the fresh training's (per signal, the norm
-of its row's difference), the control time, steps and the true remaining error.
+Train; re-adjust one laser so that it reports its changes 20 % larger (or smaller) than
+at training; run the production cycles with learning on; then train afresh as the
+reference. For each cycle: the model it ran on, how far that model's J is from the fresh
+training's (per signal, the norm of its row's difference), the control time, steps and the
+true remaining error.
 """
 
 from __future__ import annotations
@@ -21,12 +21,10 @@ FACTOR = 1.2
 
 
 def learning_on(sim: Simulation) -> Simulation:
-    """Learning on; the camera's signals left out (its frames are what a loaded machine
-    drops first, and a training without them in one step fails)."""
+    """The scenario's configuration: the built-in cell with learning on."""
     overrides = dict(sim.overrides)
     identification = dict(overrides.get("identification", {}))
     identification["learn"] = {"enabled": True, **identification.get("learn", {})}
-    identification.setdefault("disable_signals", ["hole_x", "hole_y"])
     overrides["identification"] = identification
     return replace(sim, overrides=overrides)
 

@@ -16,7 +16,7 @@ from vsd.model_store import ModelStore
 
 
 def test_the_re_adjusted_laser_is_relearnt_from_production(tmp_path):
-    sim = Simulation(cycles=5, seed=2, link="3964r", storage=tmp_path)
+    sim = Simulation(cycles=5, seed=0, link="3964r", storage=tmp_path)
     out = asyncio.run(run_new_sensor(sim, lambda text: None, reference=False))
     cycles = out["cycles"]
     assert all(c["converged"] for c in cycles), [c["reason"] for c in cycles]
