@@ -164,7 +164,7 @@ def store_model(
     trace: Trace,
     trace_path: object,
     config: CellConfig,
-    extra: dict | None = None,  # more for the quality record (the measured delays …)
+    extra: dict[str, object] | None = None,  # more for the quality record (the measured delays …)
 ) -> StoredModel:
     noise = effective_noise(trace)
     quality = {
