@@ -21,10 +21,13 @@ FACTOR = 1.2
 
 
 def learning_on(sim: Simulation) -> Simulation:
-    """The scenario's configuration: the built-in cell with learning on."""
+    """The scenario's configuration: the built-in cell with learning on, and the training's
+    COD bar at 0.95 (a stop-and-go training on a loaded machine reaches 0.95 … 0.99; the
+    scenario is about what production data add, not about the training)."""
     overrides = dict(sim.overrides)
     identification = dict(overrides.get("identification", {}))
     identification["learn"] = {"enabled": True, **identification.get("learn", {})}
+    identification.setdefault("min_cod", 0.95)
     overrides["identification"] = identification
     return replace(sim, overrides=overrides)
 
