@@ -138,3 +138,75 @@ def print_summary(summary: dict, as_json: bool) -> int:
     )
     print("all cycles converged" if ok else "some cycles did not converge")
     return 0 if ok else 1
+
+
+def linear_replay(model, signal: str = SIGNAL, factor: float = FACTOR, jobs: int = 12, seed=0):
+    """The learning on a linear cell with a trained model's F and noise (no wire, no timing):
+    the sensor ``signal`` scaled by ``factor``, parts off by up to ±1 mm per DOF, the
+    proportional controller (gain 0.7, tolerance 0.005) of the cell file. Per job: the
+    model version it ran on, its steps, the weight error of ``signal``'s row and the worst
+    other row against W (F W)⁺ of the changed F (what a fresh weighted training gives)."""
+    from vsd.identification.online import (
+        LearnSettings,
+        OnlineJacobian,
+        _weighted_without,
+        job_pairs,
+    )
+
+    F, noise = np.asarray(model.F), np.asarray(model.noise)
+    names = list(model.signals)
+    j = names.index(signal)
+    F_true = F.copy()
+    F_true[:, j] *= factor
+    fresh = _weighted_without(F_true, noise, np.ones(len(names), bool))
+    tau = np.full(len(model.dofs), 1.5**2 / 3)
+    online = OnlineJacobian(model.J, F, noise, model.dofs, names, model.dofs, tau, LearnSettings())
+    rng = np.random.default_rng(seed)
+    J, version, rows = np.asarray(model.J), 1, []
+    for _ in range(jobs):
+        part = rng.uniform(-1, 1, len(model.dofs))
+        pose, steps = np.zeros(len(model.dofs)), []
+        for _ in range(60):
+            ds = F_true.T @ (pose - part) + rng.normal(size=len(names)) * noise
+            error = J.T @ ds
+            move = np.zeros_like(error) if np.abs(error).max() <= 0.005 else -0.7 * error
+            steps.append(
+                {"ds": ds.tolist(), "correction": move.tolist(), "total": (pose + move).tolist()}
+            )
+            pose = pose + move
+            if not move.any():
+                break
+        errors = row_errors(J, fresh, names)
+        rows.append(
+            {
+                "version": version,
+                "steps": len(steps) - 1,
+                "error": errors[signal],
+                "other": max(v for k, v in errors.items() if k != signal),
+                "true_error": float(np.abs(pose - part).max()),
+            }
+        )
+        online.add_job(job_pairs(steps, len(names)))
+        candidate = online.candidate()
+        accepted = candidate is not None and online.judge(candidate, J).accepted
+        if accepted and np.abs(candidate.J - J).max() > 0.01 * np.abs(J).max():
+            J, version = candidate.J, version + 1
+    return rows
+
+
+if __name__ == "__main__":  # python -m simulators.new_sensor MODEL.json: the linear replay
+    import sys
+
+    from vsd.model_store import ModelStore
+
+    path = sys.argv[1]
+    store = ModelStore(path.rsplit("/", 1)[0])
+    version = int(path.rsplit("-", 1)[1].split(".")[0])
+    print("job  model  steps  error dz1  worst other  true error/mm")
+    for k, r in enumerate(
+        linear_replay(store.load(version), seed=int(sys.argv[2]) if len(sys.argv) > 2 else 0), 1
+    ):
+        print(
+            f"{k:3d}  {r['version']:5d}  {r['steps']:5d}  {r['error']:9.4f}  {r['other']:11.4f}"
+            f"  {r['true_error']:.4f}"
+        )
