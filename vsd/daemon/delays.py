@@ -26,6 +26,9 @@ def measured_delays(trace: Trace, config: CellConfig) -> dict[str, dict]:
     except (IdentificationError, ValueError, np.linalg.LinAlgError) as exc:
         log.info("no sample delay measured", why=str(exc))
         return {}
+    except Exception:  # a measurement offered on the side never fails the training
+        log.exception("the sample delay analysis failed")
+        return {}
     configured = {name: s.delay for name, s in config.signals.items()}
     offers = delay_offers(result, configured)
     return {o.signal: o.as_dict() for o in offers if o.signal in configured}
