@@ -79,6 +79,7 @@ def test_a_changed_signal_gives_a_new_version_with_its_provenance(tmp_path):
     fresh = _weighted_without(F_true, model.noise, np.ones(len(model.signals), bool))
     assert np.abs(learnt.J - fresh).max() < 0.2 * np.abs(model.J - fresh).max()
     assert any("learnt from" in text and "used from the next job" in text for text in said)
+    assert len(store.versions()) < 5  # not a version per job once the change is learnt
 
 
 def test_an_unchanged_cell_adds_no_versions(tmp_path):

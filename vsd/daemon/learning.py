@@ -109,7 +109,8 @@ class ProductionLearning:
             log.info("learnt model refused", reasons=verdict.reasons, jobs=len(learner.jobs))
             return None
         moved = float(np.abs(candidate.J - model.J).max())
-        if moved <= MIN_MOVE * float(np.abs(model.J).max()) and not relearnt:
+        before = (model.quality.get("learned") or {}).get("relearnt", [])
+        if moved <= MIN_MOVE * float(np.abs(model.J).max()) and set(relearnt) == set(before):
             self.last["decision"] = "unchanged"  # not worth a version of its own
             return None
         quality = {
