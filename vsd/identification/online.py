@@ -9,24 +9,28 @@ identify from such data; one job moves along one direction only (the steps shrin
 the first error), but parts placed at random make the jobs together excite every DOF, at no
 cost in production time.
 
-The update is regularised least squares toward the trained J, per learned DOF column i:
+The update is recursive least squares with forgetting, in information form, on the Feature
+Jacobian (well posed: the jobs together excite every controlled DOF, while ΔS never
+excites the form directions a J-domain fit would have to guess), regularised toward the
+trained model; per signal j, over the learned DOFs:
 
-    J[:, i] = (μ G₀ + Σ_jobs φ^age ΔSᵀΔS)⁻¹ (μ G₀ J₀[:, i] + Σ_jobs φ^age ΔSᵀ ΔR[:, i])
+    f_j = (μ T + Σ_jobs φ^age ΔRᵀΔR)⁻¹ (μ T f_j,trained + Σ_jobs φ^age ΔRᵀ ΔS_j)
 
-G₀ = Fᵀ diag(τ) F + diag(σ²) is the Gram matrix one training sample is expected to carry
-(τ: the mean square training deviation per DOF), μ how many samples the trained model counts
-for. Production data are forgotten with φ per job; the prior is not (it keeps the solution
-well-conditioned in the form directions production never excites). This is recursive least
-squares in information form: the sums are updated once per job.
+T = diag(τ) is the information one training sample carries per DOF (τ: the mean square
+training deviation), μ how many samples the trained model counts for, φ the weight a job
+loses per later job (the prior is not forgotten). J follows from F by the configured
+method: J = base(F) + (J₀ − base(F₀)), base = F⁺ (feature) or W (F W)⁺ (every other): exact
+for the feature and weighted methods, and for the direct types the method's own part of
+the trained J (shrinkage, sparsity) is kept while the inversion follows F.
 
 A prior keeps what it knows, and it knows the wrong thing about a signal whose sensor was
 replaced or re-adjusted (the thesis saw its methods "favour the known sensors over the new
-sensors"). So each signal's Feature Jacobian column is also estimated from production
-alone (ΔS_j = ΔR f_j, least squares over the jobs), with its standard error: a signal whose
-estimate differs significantly from the trained F is *changed*, and a changed (or newly
-added) signal loses its prior — G₀ and J₀ are built without it — and its row of J is learnt
-from production data only, once its column is known to a relative standard error below
-``trust``. Until then its row stays zero (J re-derived without it, as for a failed sensor).
+sensors"). So each signal's column is also estimated from production alone (ΔS_j = ΔR f_j,
+least squares over the jobs), with its standard error: a signal whose estimate differs
+significantly from the trained F is *changed*, and a changed (or newly added) signal loses
+its prior — its column is production's alone, and J is re-derived from the whole F, so its
+weight is what a training would give it — once its column is known to a relative standard
+error below ``trust``. Until then its row stays zero (J without it, as for a failed sensor).
 
 Pure numerics: no I/O; the daemon's hook is ``vsd.daemon.learning``.
 """
