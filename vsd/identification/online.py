@@ -189,25 +189,22 @@ class OnlineJacobian:
         return True
 
     def _sums(self, jobs: Sequence[JobPairs]):
-        """Σ φ^age of ΔSᵀΔS, ΔSᵀΔR, ΔRᵀΔR and ΔRᵀΔS over ``jobs`` (newest age 0)."""
+        """Σ φ^age of ΔRᵀΔR and ΔRᵀΔS over ``jobs`` (newest age 0)."""
         n, c = len(self.signals), len(self.learned)
-        SS, SR = np.zeros((n, n)), np.zeros((n, c))
         RR, RS = np.zeros((c, c)), np.zeros((c, n))
         phi = self.settings.forgetting
         for age, job in enumerate(reversed(jobs)):
             w = phi**age
-            SS += w * job.dS.T @ job.dS
-            SR += w * job.dS.T @ job.dR
             RR += w * job.dR.T @ job.dR
             RS += w * job.dR.T @ job.dS
-        return SS, SR, RR, RS
+        return RR, RS
 
     # the per-signal view -------------------------------------------------------------------
     def columns(self, jobs: Sequence[JobPairs] | None = None) -> dict[str, SignalColumn]:
         """Each signal's F column over the learned DOFs from production, with its standard
         error; empty while the jobs do not excite every learned DOF."""
         jobs = self.jobs if jobs is None else jobs
-        _, _, RR, RS = self._sums(jobs)
+        RR, RS = self._sums(jobs)
         count = sum(len(j) for j in jobs)
         c = len(self.learned)
         if count <= c or condition_number(RR) > 1e8:
@@ -268,7 +265,7 @@ class OnlineJacobian:
         feature and weighted methods. A relearnt signal's column has no prior (production
         alone), an untrusted one is left out (row zero)."""
         n = len(self.signals)
-        _, _, RR, RS = self._sums(jobs)
+        RR, RS = self._sums(jobs)
         T = np.diag(self.tau[self.learned]) * self.settings.prior_samples
         F = self.F0.copy()
         prior = np.linalg.solve(T + RR, T @ self.F0[self.learned] + RS)
