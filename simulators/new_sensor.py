@@ -29,7 +29,9 @@ def learning_on(sim: Simulation) -> Simulation:
     identification["learn"] = {"enabled": True, **identification.get("learn", {})}
     identification.setdefault("min_cod", 0.95)
     overrides["identification"] = identification
-    return replace(sim, overrides=overrides)
+    # parts within ±0.5 mm: the changed laser misreads 20 % of its deviation, which past
+    # about 1 mm the form check (limit 0.3) takes for a different part and ends the job
+    return replace(sim, overrides=overrides, offset=min(sim.offset, 0.5))
 
 
 def row_errors(J: np.ndarray, fresh: np.ndarray, names: list[str]) -> dict[str, float]:
