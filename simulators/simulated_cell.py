@@ -34,6 +34,7 @@ SCENARIOS = {
     "default": CONFIG,
     "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml"),
     "sensor-swap": CONFIG,  # the production differs: simulators.sensor_swap
+    "new-sensor": CONFIG,  # simulators/new_sensor.py: a laser changes, J learns it
 }
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 

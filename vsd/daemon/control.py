@@ -74,9 +74,14 @@ class ControlModel:
     J: np.ndarray
     s0: np.ndarray
     noise: np.ndarray
+    # J without failed signals by the configured method (vsd.identification.resolve);
+    # None: W (F W)⁺ from F
+    resolve: Callable[..., Any] | None = None
 
     @classmethod
-    def of(cls, model: Any, controlled: Sequence[str]) -> ControlModel:
+    def of(
+        cls, model: Any, controlled: Sequence[str], resolve: Callable[..., Any] | None = None
+    ) -> ControlModel:
         return cls(
             list(model.dofs),
             list(controlled),
@@ -85,6 +90,7 @@ class ControlModel:
             model.J,
             model.s0,
             model.noise,
+            resolve,
         )
 
 
@@ -287,7 +293,11 @@ class Controller:
             self.failed, self.J_all = set(), m.J
             self.law.J = m.J[:, self.columns]
             return
-        found = rederive(m.F, m.dofs, m.signals, failed, self.max_condition, weights=m.noise)
+        found = (
+            m.resolve(failed)
+            if m.resolve is not None
+            else rederive(m.F, m.dofs, m.signals, failed, self.max_condition, weights=m.noise)
+        )
         lost = sorted(failed - self.failed)
         if not found.observable:
             raise JobFailedError(

@@ -120,6 +120,7 @@ def store_model(
     trace: Trace,
     trace_path: object,
     config: CellConfig,
+    extra: dict[str, object] | None = None,  # more for the quality record (the measured delays …)
 ) -> StoredModel:
     noise = effective_noise(trace)
     quality = {
@@ -130,6 +131,7 @@ def store_model(
         # how it was identified: vsd identify --cell and vsd report show the same
         "identified": result.identified,
         "linear_range": {d: [float(v) for v in r] for d, r in result.linear_range.items()},
+        **(extra or {}),
     }
     version = store.save(
         dofs=result.dofs,

@@ -17,8 +17,11 @@ import structlog
 from vsd.config import CellConfig
 from vsd.daemon import reteach
 from vsd.daemon.control import Controller, ControlModel
+from vsd.daemon.delays import delay_lines, measured_delays
 from vsd.daemon.jobs import JobFailedError
+from vsd.daemon.learning import ProductionLearning
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
+from vsd.daemon.resolving import Resolvers
 from vsd.daemon.states import CONTROLLING, WORKING, CellStateMachine, TransitionRefusedError
 from vsd.daemon.storage import CellStorage, ModelUnfitError, new_stamp
 from vsd.daemon.training import train_rsi
@@ -99,6 +102,8 @@ class JobRunner:
         self.trace: Any = None
         self.job: asyncio.Task[JobResult] | None = None
         self.retrain: tuple[str, ...] = ()  # signals a re-teach found changed: train first
+        self.learning = ProductionLearning(storage.models, say)  # identification.learn
+        self.resolvers = Resolvers()  # J without a failed signal, by the configured method
 
     @property
     def busy(self) -> bool:
@@ -117,6 +122,7 @@ class JobRunner:
             self.say(f"no model yet ({exc}); the cell needs training")
             return
         self.model = model
+        self.resolvers.prepare(model, self.config)
         self.states.handle("model_loaded", f"model version {model.version}")
 
     def use_model(self, version: int) -> int:
@@ -129,6 +135,7 @@ class JobRunner:
         if misfit:
             raise TransitionRefusedError(f"model version {version} does not fit: {misfit}")
         self.model = self.storage.models.activate(version)
+        self.resolvers.prepare(self.model, self.config)
         self.model_problem = None
         reteach.set_retrain(self, ())
         if self.states.can("model_loaded"):
@@ -201,6 +208,8 @@ class JobRunner:
                 listener(result)
             if run is not None:
                 self.storage.store_run(run, bool(result.converged), result.reason)
+            if run is not None and result.converged:  # between jobs: the next one uses it
+                self.model = self.learning.after_job(self.config, self.model, run) or self.model
         self.changed()
         return result
 
@@ -252,11 +261,20 @@ class JobRunner:
             None, lambda: identify_trace(trace, self.config, stop_and_go=stop_and_go)
         )
         check_quality(result, self.config)
+        delays: dict[
+            str, dict[str, Any]
+        ] = {}  # a stop-and-go trace has no timing hysteresis to measure
+        if not stop_and_go:
+            delays = await loop.run_in_executor(None, measured_delays, trace, self.config)
+        for line in delay_lines(delays):
+            self.say(f"  {line}")
+        extra: dict[str, object] | None = {"measured_delay": delays} if delays else None
         self.model = await loop.run_in_executor(
-            None, store_model, self.storage.models, result, trace, path, self.config
+            None, store_model, self.storage.models, result, trace, path, self.config, extra
         )
         self.model_problem = None
         reteach.set_retrain(self, ())
+        self.resolvers.prepare(self.model, self.config, trace)
         self.states.handle(
             "identified",
             f"model version {self.model.version}: COD {np.round(result.cod, 4).tolist()}, "
@@ -281,7 +299,7 @@ class JobRunner:
         controller = Controller(
             self.link.motion,
             self.hub,
-            ControlModel.of(self.model, controlled),
+            ControlModel.of(self.model, controlled, self.resolvers.get(self.model, self.config)),
             self.config,
             self.say,
         )

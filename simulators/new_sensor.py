@@ -1,0 +1,214 @@
+"""``vsd simulate --scenario new-sensor``: a sensor changes after training and the Jacobian
+learns it from production (``identification.learn``, docs/learning.md).
+
+Train; re-adjust one laser so that it reports its changes 20 % larger (or smaller) than
+at training; run the production cycles with learning on; then train afresh as the
+reference. For each cycle: the model it ran on, how far that model's J is from the fresh
+training's (per signal, the norm of its row's difference), the control time, steps and the
+true remaining error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from simulators.simulated_cell import DOFS, KrlProgram, Simulation, run
+
+SIGNAL = "dz1"
+FACTOR = 1.2
+
+
+def learning_on(sim: Simulation) -> Simulation:
+    """The scenario's configuration: the built-in cell with learning on, and the training's
+    COD bar at 0.95 (a stop-and-go training on a loaded machine reaches 0.95 … 0.99; the
+    scenario is about what production data add, not about the training)."""
+    overrides = dict(sim.overrides)
+    identification = dict(overrides.get("identification", {}))
+    identification["learn"] = {"enabled": True, **identification.get("learn", {})}
+    identification.setdefault("min_cod", 0.95)
+    overrides["identification"] = identification
+    # parts within ±0.5 mm: the changed laser misreads 20 % of its deviation, which past
+    # about 1 mm the form check (limit 0.3) takes for a different part and ends the job
+    return replace(sim, overrides=overrides, offset=min(sim.offset, 0.5))
+
+
+def row_errors(J: np.ndarray, fresh: np.ndarray, names: list[str]) -> dict[str, float]:
+    """Per signal: the norm of its row of J minus the fresh training's."""
+    errors = np.linalg.norm(np.asarray(J) - np.asarray(fresh), axis=1)
+    return {name: float(e) for name, e in zip(names, errors, strict=True)}
+
+
+async def run_new_sensor(
+    sim: Simulation,
+    say=print,
+    signal: str = SIGNAL,
+    factor: float = FACTOR,
+    reference: bool = True,
+) -> dict:
+    """The scenario's summary; ``reference=False`` skips the fresh training (and the weight
+    errors, which need it)."""
+    rng = np.random.default_rng(sim.seed)
+
+    async def scenario(hardware, daemon, program) -> dict:
+        trained = daemon.model
+        config = daemon.config
+        columns = [DOFS.index(d) for d in config.dofs.controlled]
+        await hardware.acall("rescale", signal, factor)  # the robot stands at nominal
+        say(f"  {signal} re-adjusted: it now reports its changes ×{factor:g}")
+        cycles, models = [], []
+        for _ in range(sim.cycles):
+            used = daemon.model
+            offset = np.zeros(6)
+            offset[columns] = rng.uniform(-sim.offset, sim.offset, len(columns))
+            await hardware.acall("place", offset.tolist(), {})
+            result = await program.correct()
+            truth = np.array(await hardware.acall("truth"))[columns]
+            models.append(np.array(used.J))
+            cycles.append(
+                {
+                    "model_version": used.version,
+                    "converged": bool(result.get("converged")),
+                    "steps": result.get("steps", 0),
+                    "control_time_s": result.get("control_time_s"),
+                    "final_error": truth.tolist(),
+                    "reason": result["reason"],
+                }
+            )
+            say(
+                f"  cycle on model {used.version}: {result['reason']} after "
+                f"{result.get('steps', 0)} steps, true error {np.round(truth, 4).tolist()} mm"
+            )
+        learnt = daemon.model
+        names = list(trained.signals)
+        summary = {
+            "signal": signal,
+            "factor": factor,
+            "signals": names,
+            "trained_version": trained.version,
+            "learnt_version": learnt.version,
+            "learned": learnt.quality.get("learned"),
+            "cycles": cycles,
+        }
+        if not reference:
+            return summary
+        say("  a fresh training, the reference")
+        if isinstance(program, KrlProgram):  # its program trains when the cell asks for it
+            daemon.request("train")
+        fresh = await program.train()
+        if not fresh["ok"]:
+            raise RuntimeError(f"the fresh training failed: {fresh['reason']}")
+        J_fresh = np.array(daemon.model.J)
+        for cycle, J in zip(cycles, models, strict=True):
+            cycle["weight_error"] = row_errors(J, J_fresh, names)
+        summary["weight_error_trained"] = row_errors(trained.J, J_fresh, names)
+        summary["weight_error_learnt"] = row_errors(learnt.J, J_fresh, names)
+        return summary
+
+    return await run(learning_on(sim), say, scenario)
+
+
+def print_summary(summary: dict, as_json: bool) -> int:
+    """What ``vsd simulate --scenario new-sensor`` prints; the exit code (0: every cycle
+    converged)."""
+    import json
+
+    ok = all(c["converged"] for c in summary["cycles"])
+    if as_json:
+        print(json.dumps(summary))
+        return 0 if ok else 1
+    signal = summary["signal"]
+    print(
+        f"{signal} ×{summary['factor']:g} after training; weight error = ‖row of J − row of "
+        "a fresh training's J‖"
+    )
+    print(f"cycle  model  steps  time/s  error {signal}  worst other  worst true error/mm")
+    for k, c in enumerate(summary["cycles"], 1):
+        errors = c["weight_error"]
+        other = max(v for name, v in errors.items() if name != signal)
+        worst = max(abs(e) for e in c["final_error"])
+        time_s = c["control_time_s"] or 0.0
+        print(
+            f"{k:5d}  {c['model_version']:5d}  {c['steps']:5d}  {time_s:6.2f}  "
+            f"{errors[signal]:9.4f}  {other:11.4f}  {worst:.4f}"
+        )
+    learned = summary["learned"] or {}
+    print(
+        f"learnt model version {summary['learnt_version']} (trained: "
+        f"{summary['trained_version']}); relearnt: {', '.join(learned.get('relearnt', [])) or '-'}"
+    )
+    print("all cycles converged" if ok else "some cycles did not converge")
+    return 0 if ok else 1
+
+
+def linear_replay(model, signal: str = SIGNAL, factor: float = FACTOR, jobs: int = 12, seed=0):
+    """The learning on a linear cell with a trained model's F and noise (no wire, no timing):
+    the sensor ``signal`` scaled by ``factor``, parts off by up to ±1 mm per DOF, the
+    proportional controller (gain 0.7, tolerance 0.005) of the cell file. Per job: the
+    model version it ran on, its steps, the weight error of ``signal``'s row and the worst
+    other row against W (F W)⁺ of the changed F (what a fresh weighted training gives)."""
+    from vsd.identification.online import (
+        LearnSettings,
+        OnlineJacobian,
+        _weighted_without,
+        job_pairs,
+    )
+
+    F, noise = np.asarray(model.F), np.asarray(model.noise)
+    names = list(model.signals)
+    j = names.index(signal)
+    F_true = F.copy()
+    F_true[:, j] *= factor
+    fresh = _weighted_without(F_true, noise, np.ones(len(names), bool))
+    tau = np.full(len(model.dofs), 1.5**2 / 3)
+    online = OnlineJacobian(model.J, F, noise, model.dofs, names, model.dofs, tau, LearnSettings())
+    rng = np.random.default_rng(seed)
+    J, version, rows = np.asarray(model.J), 1, []
+    for _ in range(jobs):
+        part = rng.uniform(-1, 1, len(model.dofs))
+        pose, steps = np.zeros(len(model.dofs)), []
+        for _ in range(60):
+            ds = F_true.T @ (pose - part) + rng.normal(size=len(names)) * noise
+            error = J.T @ ds
+            move = np.zeros_like(error) if np.abs(error).max() <= 0.005 else -0.7 * error
+            steps.append(
+                {"ds": ds.tolist(), "correction": move.tolist(), "total": (pose + move).tolist()}
+            )
+            pose = pose + move
+            if not move.any():
+                break
+        errors = row_errors(J, fresh, names)
+        rows.append(
+            {
+                "version": version,
+                "steps": len(steps) - 1,
+                "error": errors[signal],
+                "other": max(v for k, v in errors.items() if k != signal),
+                "true_error": float(np.abs(pose - part).max()),
+            }
+        )
+        online.add_job(job_pairs(steps, len(names)))
+        candidate = online.candidate()
+        accepted = candidate is not None and online.judge(candidate, J).accepted
+        if accepted and np.abs(candidate.J - J).max() > 0.01 * np.abs(J).max():
+            J, version = candidate.J, version + 1
+    return rows
+
+
+if __name__ == "__main__":  # python -m simulators.new_sensor MODEL.json: the linear replay
+    import sys
+
+    from vsd.model_store import ModelStore
+
+    path = sys.argv[1]
+    store = ModelStore(path.rsplit("/", 1)[0])
+    version = int(path.rsplit("-", 1)[1].split(".")[0])
+    print("job  model  steps  error dz1  worst other  true error/mm")
+    for k, r in enumerate(
+        linear_replay(store.load(version), seed=int(sys.argv[2]) if len(sys.argv) > 2 else 0), 1
+    ):
+        print(
+            f"{k:3d}  {r['version']:5d}  {r['steps']:5d}  {r['error']:9.4f}  {r['other']:11.4f}"
+            f"  {r['true_error']:.4f}"
+        )
