@@ -204,6 +204,11 @@ async def run_async(controller) -> dict:
             after = opened = time.monotonic()
             hiccups = looks.hiccups
             continue
+        if sample.still and c.law.inside(step.error):
+            # inside the tolerance: stand while the hold runs (a step would move the robot,
+            # the next sample would not be standing and the hold would never be met)
+            c.law.total = np.asarray(at, float).copy()
+            continue
         target = robot.target.copy()
         target[c.axes] = step.total
         robot.move_to(target)  # a step per decision, as in sync (the run record's steps)
