@@ -297,8 +297,9 @@ class Controller:
         machine): one over the limit is not decided on, and the standing robot's samples
         judge the part."""
         failed = {name for name, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)}
-        if failed != self.failed:
-            return True  # judged by decide() after the re-derivation
+        if failed != self.failed:  # the J of the working signals first (or the job fails)
+            self._rederive(failed)
+            self.law.restart_hold()
         _, value = self._form_residual(s - self.model.s0)
         return abs(value) <= self.form_limit
 
