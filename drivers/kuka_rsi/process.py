@@ -61,6 +61,7 @@ class LinkState:
     rsol: tuple
     total: tuple  # the correction offset the robot has been told so far
     job: float  # the robot's job request (the configured input element; NaN: none sent)
+    position: float = float("nan")  # the position the job is for (NaN: none sent)
 
 
 def _child(config: LinkConfig, area_name: str, conn) -> None:
@@ -186,7 +187,7 @@ class RsiLink:
         values = self._area["state"].read()
         n = len(STATE_FIELDS)
         fields = dict(zip(STATE_FIELDS, values[:n], strict=True))
-        flags = ("ipoc", "link", "last_telegram", "realtime", "job")
+        flags = ("ipoc", "link", "last_telegram", "realtime", "job", "position")
         counters = {k: int(v) for k, v in fields.items() if k not in flags}
         return LinkState(
             ipoc=int(fields["ipoc"]),
@@ -198,6 +199,7 @@ class RsiLink:
             rsol=tuple(values[n + 6 : n + 12]),
             total=tuple(values[n + 12 : n + 18]),
             job=float(fields["job"]),
+            position=float(fields["position"]),
         )
 
     def latencies(self) -> np.ndarray:

@@ -50,6 +50,7 @@ STATE_FIELDS = (
     "latency_max_us",
     "realtime",
     "job",  # the robot's job request: the configured input element (NaN when absent)
+    "position",  # the position the job is for: its input element (NaN when absent)
 )
 # command block: target ×6, stamp, stops, shutdown, status bits (−1: none), message index,
 # speed (0: the rate limit)
@@ -72,6 +73,7 @@ class LinkConfig:
     realtime_priority: int | None = 50  # SCHED_FIFO priority where permitted; None: never
     cpu: int | None = None  # pin the process to this CPU
     job_input: str | None = None  # e.g. "Tech.C11" or "DiL": carries the robot's job request
+    position_input: str | None = None  # e.g. "Tech.C12": the position the job is for
     messages: tuple = ()  # the EStr texts the daemon may choose by index (1-based; 0: none)
 
     def __post_init__(self):
@@ -172,6 +174,7 @@ class _Loop:
             self.latency_max,
             1.0 if self.realtime else 0.0,
             self.job(last),
+            self.element(last, self.config.position_input),
             *rist,
             *rsol,
             *e.guard.total,
@@ -179,7 +182,10 @@ class _Loop:
         self.area["state"].write(values)
 
     def job(self, last) -> float:
-        name = self.config.job_input
+        return self.element(last, self.config.job_input)
+
+    def element(self, last, name: str | None) -> float:
+        """An input element's value in the last telegram (NaN: none, or not sent)."""
         if last is None or name is None:
             return float("nan")
         value = last.tech.get(name, last.digital.get(name))

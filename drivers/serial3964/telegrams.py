@@ -17,6 +17,7 @@ PROTOCOL_VERSION = 1
 MAX_TELEGRAM = 200  # characters; a KRL string of CHAR[200]
 MAX_POSE = 1e5  # mm, degrees: an offset of 100 m is beyond every cell
 _CODE = re.compile(r"[A-Z][A-Z0-9_]{0,15}")
+_POSITION = re.compile(r"[1-9][0-9]{0,2}")
 _WORD = re.compile(r"[A-Za-z0-9_.\-]{1,32}")
 # what KRL's %f writes (float() alone would also take "1_0", "nan" and "infinity")
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,3})?")
@@ -34,6 +35,7 @@ class Telegram:
     pose: tuple | None = None  # six numbers for TRAIN, CORR, MOVE, DONE
     word: str | None = None  # HELLO version, READY state, ABORT/FAIL code
     text: str = ""  # FAIL text
+    position: int | None = None  # TRAIN, CORR: the position's number (None: not sent)
 
 
 def _pose(fields: list[str], verb: str) -> tuple:
@@ -73,7 +75,12 @@ def decode_request(data: bytes) -> Telegram:
             raise TelegramFormatError("HELLO needs the protocol version, a whole number")
         return Telegram("HELLO", word=rest[0])
     if verb in ("TRAIN", "CORR"):
-        return Telegram(verb, pose=_pose(rest, verb))
+        position = None
+        if len(rest) == 7:  # a seventh field: the position (older programs send none)
+            if not _POSITION.fullmatch(rest[6]):
+                raise TelegramFormatError(f"{verb} position {rest[6][:16]!r} is not 1-999")
+            position = int(rest.pop())
+        return Telegram(verb, pose=_pose(rest, verb), position=position)
     if verb == "ABORT":
         if len(rest) != 1 or not _CODE.fullmatch(rest[0]):
             raise TelegramFormatError("ABORT needs one upper-case code")
@@ -110,12 +117,20 @@ def hello(version: int = PROTOCOL_VERSION) -> bytes:
     return f"HELLO {int(version)}".encode()
 
 
-def train(pose) -> bytes:
-    return f"TRAIN {_numbers(pose)}".encode()
+def _position(position: int | None) -> str:
+    if position is None:
+        return ""
+    if not (isinstance(position, int) and 1 <= position <= 999):
+        raise ValueError(f"a position is a whole number 1-999, not {position!r}")
+    return f" {position}"
 
 
-def corr(pose) -> bytes:
-    return f"CORR {_numbers(pose)}".encode()
+def train(pose, position: int | None = None) -> bytes:
+    return f"TRAIN {_numbers(pose)}{_position(position)}".encode()
+
+
+def corr(pose, position: int | None = None) -> bytes:
+    return f"CORR {_numbers(pose)}{_position(position)}".encode()
 
 
 def abort(code: str) -> bytes:

@@ -28,7 +28,44 @@ def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) ->
         ({"robot", "dofs", "training", "control"}, _training_inside_envelope),
         ({"identification", "dofs", "signals", "control_signals", *names}, _deactivation),
     ]
-    return [p for needs, check in checks if not needs & unknown for p in check(config)]
+    out = [p for needs, check in checks if not needs & unknown for p in check(config)]
+    if config.positions and not {"positions", *names} & unknown:
+        out += _positions(config, [c for needs, c in checks if not needs & unknown])
+    return out
+
+
+def _positions(config: CellConfig, checks: list[Callable[[CellConfig], list[Problem]]]) -> list:
+    """Numbers given once, known control signals, and every check on each position's own
+    configuration: a problem in a section the position sets is named under ``positions``,
+    one the cell has already is reported once."""
+    out: list[Problem] = []
+    names = config.control_signal_names
+    own = {p for check in checks for p in check(config)}
+    seen: dict[int, str] = {}
+    for name, position in (config.positions or {}).items():
+        path = ("positions", name)
+        if position.number in seen:
+            out.append(((*path, "number"), f"{position.number} is {seen[position.number]}'s too"))
+        seen.setdefault(position.number, name)
+        unknown = [
+            (
+                (*path, "signals", i),
+                f"{s!r} is not a control signal; control signals: " + ", ".join(names),
+            )
+            for i, s in enumerate(position.signals or ())
+            if s not in names
+        ]
+        out += unknown
+        if unknown:
+            continue
+        for where, text in (p for check in checks for p in check(config.for_position(name))):
+            if (where, text) in own:
+                continue
+            if where and getattr(position, str(where[0]), None) is not None:
+                out.append(((*path, *where), text))
+            else:
+                out.append((where, f"{text} (position {name})"))
+    return out
 
 
 def warnings(config: CellConfig) -> list[Problem]:

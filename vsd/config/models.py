@@ -89,6 +89,9 @@ class RsiLinkConfig(Section):
     )
     cpu: Annotated[int, Field(ge=0)] | None = Field(None, description="the CPU to pin it to")
     job_input: str = Field("Tech.C11", description="the robot's job request, Tech.C<1-6><1-10>")
+    position_input: str = Field(
+        "Tech.C12", description="the position the job is for (cells with positions), Tech.C…"
+    )
     pc_address: str | None = Field(
         None, description="the PC's address the robot sends to (its IP_NUMBER); the link binds it"
     )
@@ -106,7 +109,7 @@ class RsiLinkConfig(Section):
             raise ValueError(f"{value!r} is not one of 0.004, 0.012 (IPO_FAST, IPO)")
         return value
 
-    @field_validator("job_input")
+    @field_validator("job_input", "position_input")
     @classmethod
     def _job_input(cls, value: str) -> str:
         if not JOB_INPUT.fullmatch(value):
@@ -330,6 +333,28 @@ class OperatorConfig(Section):
 
 
 SECTIONS = ("training", "identification", "control", "storage", "metrics", "operator")
+IMPLICIT_POSITION = "default"  # the one position of a cell without ``positions:``
+POSITION_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,31}")
+OVERRIDES = ("training", "identification", "control")  # a position's own settings
+
+
+class PositionConfig(Section):
+    """A correction point or part variant: the robot program names it by ``number`` with
+    every job; it has its own nominal pose (taught on the robot), training, model and
+    control runs. The sections given here replace those keys of the cell's sections."""
+
+    number: Annotated[int, Field(ge=1, le=999)] = Field(
+        description="what the robot program sends with each job for this position"
+    )
+    signals: Names | None = Field(
+        None, min_length=1, description="the control signals used here (default: all)"
+    )
+    dofs: DofsConfig | None = Field(None, description="default: the cell's dofs")
+    training: TrainingConfig | None = Field(None, description="keys over the cell's training")
+    identification: IdentificationConfig | None = Field(
+        None, description="keys over the cell's identification"
+    )
+    control: ControlConfig | None = Field(None, description="keys over the cell's control")
 
 
 class CellConfig(Section):
@@ -350,6 +375,11 @@ class CellConfig(Section):
     storage: StorageConfig = StorageConfig()
     metrics: MetricsConfig = MetricsConfig()
     operator: OperatorConfig = OperatorConfig()
+    positions: dict[str, PositionConfig] | None = Field(
+        None,
+        min_length=1,
+        description="correction points / part variants by name (none: one implicit position)",
+    )
     _warnings: tuple[str, ...] = PrivateAttr(())
 
     @model_validator(mode="before")
@@ -359,6 +389,52 @@ class CellConfig(Section):
         if isinstance(data, dict):
             return {k: ({} if v is None and k in SECTIONS else v) for k, v in data.items()}
         return data
+
+    @field_validator("positions")
+    @classmethod
+    def _position_names(cls, value: dict | None) -> dict | None:
+        for name in value or {}:
+            if not POSITION_NAME.fullmatch(name):
+                raise ValueError(
+                    f"{name!r} is not a position name (a letter, then letters, digits, _ -)"
+                )
+        return value
+
+    @property
+    def position_names(self) -> tuple[str, ...]:
+        """The positions in file order (one implicit one without ``positions:``)."""
+        return tuple(self.positions) if self.positions else (IMPLICIT_POSITION,)
+
+    def position_number(self, name: str) -> int:
+        return self.positions[name].number if self.positions else 1
+
+    def position_of(self, number: int | None) -> str | None:
+        """The position the robot names by ``number`` (None or 0: the first); None when no
+        position has that number."""
+        if number is None or number == 0:
+            return self.position_names[0]
+        if not self.positions:
+            return IMPLICIT_POSITION if number == 1 else None
+        return next((n for n, p in self.positions.items() if p.number == number), None)
+
+    def for_position(self, name: str) -> CellConfig:
+        """The configuration one position's jobs run with: the cell's, with the position's
+        sections over it and its control signals only (without ``positions:``: itself)."""
+        if not self.positions:
+            return self
+        position = self.positions[name]
+        update: dict[str, Any] = {"positions": None}
+        for key in OVERRIDES:
+            own = getattr(position, key)
+            if own is not None:
+                given = {k: getattr(own, k) for k in own.model_fields_set}
+                update[key] = getattr(self, key).model_copy(update=given)
+        if position.dofs is not None:
+            update["dofs"] = position.dofs
+        if position.signals is not None:
+            combos = self.control_signals or {n: n for n in self.signals}
+            update["control_signals"] = {n: combos.get(n, n) for n in position.signals}
+        return self.model_copy(update=update)
 
     @property
     def warnings(self) -> tuple[str, ...]:

@@ -3,7 +3,9 @@ measured, its job request, the correction target, and the status the robot sees.
 
 The job handshake (the KRL program in ``vsd export-robot-config`` speaks it):
   robot → daemon   the configured input element (default Tech.C11): 0 nothing,
-                   1 train, 2 correct; held until the daemon reports the end
+                   1 train, 2 correct; held until the daemon reports the end; with it
+                   ``position_input`` (default Tech.C12): the position's number (0 or
+                   none: the first; a number the cell has none for fails the job)
   daemon → robot   DiO bits READY (a model exists), BUSY (a job runs), DONE, FAILED;
                    EStr "vsd: <state>" once per change
 The program sets the job, waits for DONE or FAILED, then sets 0; the daemon clears DONE
@@ -104,6 +106,7 @@ def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = N
         realtime_priority=rsi.realtime_priority,
         cpu=rsi.cpu,
         job_input=rsi.job_input,
+        position_input=rsi.position_input,
         messages=MESSAGES,
     )
 
@@ -209,6 +212,11 @@ class RsiRobot:
         if not math.isfinite(value):
             return None
         return JOBS.get(round(value))
+
+    def position(self) -> int | None:
+        """The position number the robot sends with its job (None: none sent, or 0)."""
+        value = self.link.state().position
+        return round(value) if math.isfinite(value) and round(value) != 0 else None
 
     def job_cleared(self) -> bool:
         value = self.link.state().job

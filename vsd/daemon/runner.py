@@ -18,7 +18,13 @@ from vsd.config import CellConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
-from vsd.daemon.states import CONTROLLING, WORKING, CellStateMachine, TransitionRefusedError
+from vsd.daemon.states import (
+    CONTROLLING,
+    IDLE,
+    WORKING,
+    CellStateMachine,
+    TransitionRefusedError,
+)
 from vsd.daemon.storage import CellStorage, ModelUnfitError, new_stamp
 from vsd.daemon.training import train_rsi
 from vsd.logs import bind_context
@@ -70,6 +76,21 @@ class JobResult(Mapping[str, Any]):
         return cls(job, ok, converged, reason, duration_s, rest)
 
 
+class UnknownPositionError(TransitionRefusedError):
+    """The robot named a position the cell does not have: refused, nothing moves."""
+
+
+@dataclass
+class Position:
+    """One position's own model and storage (a cell without positions has one)."""
+
+    name: str
+    number: int
+    storage: CellStorage
+    model: Any = None
+    model_problem: str | None = None  # why its stored model is not used
+
+
 class JobRunner:
     """``say``: progress for people; ``changed()``: after every transition and job's end
     (the daemon publishes its status then)."""
@@ -83,15 +104,25 @@ class JobRunner:
         listeners: list[Callable[[Any], None]],
         changed: Callable[[], None] = lambda: None,
     ):
-        self.config, self.hub, self.storage, self.say = config, hub, storage, say
+        self.hub, self.say = hub, say
         self.listeners, self.changed = listeners, changed
+        self.config = config
+        self.positions = {
+            name: Position(
+                name,
+                config.position_number(name),
+                storage.position(name) if config.positions else storage,
+            )
+            for name in config.position_names
+        }
+        self.position = next(iter(self.positions.values()))
+        self.unknown_positions = 0  # jobs refused: the robot named no configured position
         self.link: Any = None  # the daemon's RobotLink, set once it exists
         self.finished: list[Callable[[JobResult], None]] = []  # metrics
         self.transitions: Counter[tuple[str, str, str]] = Counter()
         self.job_counts: Counter[tuple[str, str]] = Counter()
+        self.position_jobs: Counter[tuple[str, str, str]] = Counter()  # (position, job, result)
         self.states = CellStateMachine(listeners=[self._on_transition])
-        self.model: Any = None
-        self.model_problem: str | None = None  # why the stored model is not used
         self.results: list[JobResult] = []  # every finished job's result, oldest first
         self.trace: Any = None
         self.job: asyncio.Task | None = None
@@ -100,19 +131,77 @@ class JobRunner:
     def busy(self) -> bool:
         return self.job is not None and not self.job.done()
 
+    # the positions: ``config``, ``model`` and ``storage`` are the selected position's ------
+    @property
+    def config(self) -> CellConfig:
+        """The selected position's configuration (the cell's without ``positions:``)."""
+        key = (id(self.cell_config), self.position.name)
+        if self._derived[0] != key:
+            self._derived = (key, self.cell_config.for_position(self.position.name))
+        return self._derived[1]
+
+    @config.setter
+    def config(self, config: CellConfig) -> None:
+        self.cell_config = config  # a reload: every position's settings from it
+        self._derived: tuple[Any, CellConfig] = (None, config)
+
+    @property
+    def model(self) -> Any:
+        return self.position.model
+
+    @model.setter
+    def model(self, model: Any) -> None:
+        self.position.model = model
+
+    @property
+    def model_problem(self) -> str | None:
+        return self.position.model_problem
+
+    @model_problem.setter
+    def model_problem(self, text: str | None) -> None:
+        self.position.model_problem = text
+
+    @property
+    def storage(self) -> CellStorage:
+        return self.position.storage
+
+    def select(self, number: int | None = None, name: str | None = None) -> Position:
+        """The position the next job is for, by the robot's number (None, 0: the first) or
+        by name; UnknownPositionError (counted, logged) for one the cell does not have."""
+        if name is None:
+            name = self.cell_config.position_of(number)
+        if name not in self.positions:
+            self.unknown_positions += 1
+            given = name if number is None else number
+            log.error("job for an unknown position refused", position=given)
+            known = ", ".join(f"{p.name} ({p.number})" for p in self.positions.values())
+            raise UnknownPositionError(f"no position {given}; positions: {known}")
+        if name != self.position.name:
+            if self.states.state in WORKING:
+                raise TransitionRefusedError(f"position {name}: a job is running")
+            self.position = self.positions[name]
+        return self.position
+
     # the model ---------------------------------------------------------------------------
     def load_model(self) -> None:
-        try:
-            model = self.storage.load_model(self.config)
-        except ModelUnfitError as exc:  # the cell stays idle and says which part differs
-            self.model_problem = str(exc)
-            self.say(f"{exc}; the cell needs training")
-            return
-        except ModelStoreError as exc:
-            self.say(f"no model yet ({exc}); the cell needs training")
-            return
-        self.model = model
-        self.states.handle("model_loaded", f"model version {model.version}")
+        """Every position's last good model from disk."""
+        selected = self.position
+        loaded = []
+        for position in self.positions.values():
+            self.position = position
+            where = f" of position {position.name}" if self.cell_config.positions else ""
+            try:
+                self.model = self.storage.load_model(self.config)
+            except ModelUnfitError as exc:  # the cell stays idle and says which part differs
+                self.model_problem = str(exc)
+                self.say(f"{exc}{where}; the cell needs training")
+            except ModelStoreError as exc:
+                self.say(f"no model{where} yet ({exc}); the cell needs training")
+            else:
+                loaded.append(f"model version {self.model.version}{where}")
+        self.position = selected
+        if loaded:
+            self.states.handle("model_loaded", ", ".join(loaded))
 
     def use_model(self, version: int) -> int:
         """Accept or roll back: that stored version is used from the next job on."""
@@ -141,12 +230,15 @@ class JobRunner:
         self.changed()
 
     # jobs --------------------------------------------------------------------------------
-    def request(self, job: str) -> asyncio.Task | None:
-        """Start a job ("train" or "correct") now; refused (TransitionRefusedError) when
-        the cell's state has no such transition or another job runs. None: the link runs
-        it itself (a robot program that drives)."""
+    def request(self, job: str, position: int | None = None) -> asyncio.Task | None:
+        """Start a job ("train" or "correct") now, for the position the robot names by
+        number (None: the selected one); refused (TransitionRefusedError) when the cell's
+        state has no such transition, another job runs or there is no such position. None:
+        the link runs it itself (a robot program that drives)."""
         if self.busy:
             raise TransitionRefusedError(f"{job!r} is not possible: a job is running")
+        if position is not None:
+            self.select(position)
         if job == "correct" and self.model is None:
             raise TransitionRefusedError("'correct' is not possible: there is no model yet")
         if self.link.request(job):
@@ -178,10 +270,12 @@ class JobRunner:
         self, job: str, ok: bool, figures: Mapping[str, Any], duration_s: float | None = None
     ) -> JobResult:
         figures = dict(figures)
+        figures.setdefault("position", self.position.name)
         run = figures.pop("run", None)
         result = JobResult.of(job, ok, figures, duration_s)
         self.results.append(result)
         self.job_counts[(job, "ok" if ok else "failed")] += 1
+        self.position_jobs[(self.position.name, job, "ok" if ok else "failed")] += 1
         if job == "correct":
             for listener in self.finished:
                 listener(result)
@@ -211,6 +305,9 @@ class JobRunner:
             event = "abort"
         if self.states.can(event):  # a job refused before it began changes no state
             self.states.handle(event, exc.reason)
+        models = any(p.model for p in self.positions.values())
+        if self.cell_config.positions and self.states.state == IDLE and models:
+            self.states.handle("model_loaded", "another position's model")  # still ready
         self.say(f"job failed: {exc.reason}")
 
     async def _train(self) -> dict[str, Any]:

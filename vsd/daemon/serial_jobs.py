@@ -226,9 +226,21 @@ class SerialJobs:
                 self.daemon.job_failed(JobFailedError("abort", f"robot aborted: {request.word}"))
             self.training = self.control = None
             return tg.ok()
+        self._select(request.position)
         if request.verb == "TRAIN":
             return await self._train(request.pose)
         return await self._correct(request.pose)
+
+    def _select(self, number: int | None) -> None:
+        """The position a TRAIN or CORR names (none: the first): a new job selects it
+        (an unknown one is refused), a running job keeps its own."""
+        daemon = self.daemon
+        if self.training is None and self.control is None:
+            daemon.select(number)
+        elif daemon.cell_config.position_of(number) != daemon.position.name:
+            raise JobFailedError(
+                "abort", f"position {number} asked during a job for {daemon.position.name}"
+            )
 
     # training ----------------------------------------------------------------------------
     async def _train(self, pose) -> bytes:

@@ -58,6 +58,26 @@ class ModelStatus:
 
 
 @dataclass(frozen=True)
+class PositionStatus:
+    """One position (correction point, part variant): its model and its jobs."""
+
+    name: str
+    number: int
+    model: ModelStatus | None
+    model_problem: str | None
+    jobs: Mapping[tuple[str, str], int]  # (job, "ok" | "failed") → count
+
+    def as_json(self) -> dict[str, Any]:
+        model = self.model
+        return {
+            "number": self.number,
+            "model": {"version": model.version, "quality": dict(model.quality)} if model else None,
+            "model_problem": self.model_problem,
+            "jobs": {f"{job} {result}": n for (job, result), n in sorted(self.jobs.items())},
+        }
+
+
+@dataclass(frozen=True)
 class CellStatus:
     cell: str
     state: str
@@ -70,6 +90,9 @@ class CellStatus:
     jobs: Mapping[tuple[str, str], int]  # (job, "ok" | "failed") → count
     reloads: Mapping[str, int]  # "applied" | "refused" → count
     last_job: Mapping[str, Any] | None  # the last finished job's JobResult
+    positions: tuple[PositionStatus, ...] = ()  # every position (one without positions:)
+    position: str = ""  # the selected one: the running or last job's
+    unknown_positions: int = 0  # jobs refused: the robot named no configured position
 
     def as_json(self) -> dict[str, Any]:
         """The operator socket's ``status`` answer."""
@@ -88,6 +111,9 @@ class CellStatus:
             "model_problem": self.model_problem,
             "sensors": {s.name: s.health for s in self.sensors},
             "last_job": dict(self.last_job) if self.last_job is not None else None,
+            "position": self.position,
+            "positions": {p.name: p.as_json() for p in self.positions},
+            "unknown_positions": self.unknown_positions,
         }
 
 
@@ -99,9 +125,7 @@ def snapshot(daemon_parts: Any) -> CellStatus:
         cell=d.config.cell.name,
         state=runner.states.state,
         link=d.link.status(),
-        model=ModelStatus(model.version, tuple(model.dofs), _frozen(model.quality))
-        if model is not None
-        else None,
+        model=_model(model),
         model_problem=runner.model_problem,
         sensors=tuple(SensorStatus.of(driver) for driver in d.drivers),
         signals=tuple(
@@ -117,4 +141,22 @@ def snapshot(daemon_parts: Any) -> CellStatus:
         jobs=_frozen(runner.job_counts),
         reloads=_frozen(d.reloads),
         last_job=runner.results[-1] if runner.results else None,
+        positions=tuple(
+            PositionStatus(
+                p.name,
+                p.number,
+                _model(p.model),
+                p.model_problem,
+                _frozen({k[1:]: n for k, n in runner.position_jobs.items() if k[0] == p.name}),
+            )
+            for p in runner.positions.values()
+        ),
+        position=runner.position.name,
+        unknown_positions=runner.unknown_positions,
     )
+
+
+def _model(model: Any) -> ModelStatus | None:
+    if model is None:
+        return None
+    return ModelStatus(model.version, tuple(model.dofs), _frozen(model.quality))

@@ -19,6 +19,7 @@ from vsd.trace_csv import atomic_write_text, write_trace
 
 log = structlog.get_logger("vsd")
 RUNS_PER_TRACE = 10  # control runs kept per training trace kept
+POSITIONS = "positions"  # the folder of a cell's positions in its storage directory
 
 
 class ModelUnfitError(ModelStoreError):
@@ -26,10 +27,15 @@ class ModelUnfitError(ModelStoreError):
 
 
 class CellStorage:
-    def __init__(self, settings: StorageConfig):
+    def __init__(self, settings: StorageConfig, directory: Path | None = None):
         self.settings = settings
-        self.directory = Path(settings.directory)
+        self.directory = Path(settings.directory) if directory is None else directory
         self.models = ModelStore(self.directory / "models")
+
+    def position(self, name: str) -> CellStorage:
+        """One position's own traces, models and control runs (``positions/NAME/``), kept
+        and versioned as a cell's; a cell without ``positions:`` uses the top itself."""
+        return CellStorage(self.settings, self.directory / POSITIONS / name)
 
     def load_model(self, config: CellConfig) -> StoredModel:
         """The model to use; ModelStoreError when there is none, ModelUnfitError when the

@@ -63,6 +63,7 @@ class DaemonCollector:
         for (job, result), count in sorted(status.jobs.items()):
             jobs.add_metric([job, result], count)
         yield jobs
+        yield from position_families(status)
         yield from model_families(status)
         yield from sensor_families(status.sensors)
         yield from signal_families(status.signals)
@@ -71,6 +72,29 @@ class DaemonCollector:
         for result in ("applied", "refused"):
             reloads.add_metric([result], status.reloads.get(result, 0))
         yield reloads
+
+
+def position_families(status: CellStatus):
+    """Each position's jobs and model (a cell without positions: its one, ``default``)."""
+    jobs = _counter(
+        "vsd_position_jobs",
+        "finished jobs by position, kind and result",
+        ["position", "job", "result"],
+    )
+    version = _gauge(
+        "vsd_position_model_version", "each position's model version (0: none)", ["position"]
+    )
+    for position in status.positions:
+        for (job, result), count in sorted(position.jobs.items()):
+            jobs.add_metric([position.name, job, result], count)
+        version.add_metric([position.name], position.model.version if position.model else 0)
+    yield jobs
+    yield version
+    unknown = _counter(
+        "vsd_unknown_positions", "jobs refused: the robot named a position the cell does not have"
+    )
+    unknown.add_metric([], status.unknown_positions)
+    yield unknown
 
 
 def model_families(status: CellStatus):

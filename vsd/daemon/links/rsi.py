@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -45,7 +46,10 @@ class RsiRobotLink(RobotLink):
     def of(cls, config: Any, jobs: Any, **options: Any) -> RsiRobotLink:
         rsi = config.robot.rsi
         port = options.get("rsi_port")  # None: the cell file's (vsd simulate binds any: 0)
-        return cls(rsi_jobs.RsiRobot(rsi_jobs.link_config(rsi, config.control, port)))
+        settings = rsi_jobs.link_config(rsi, config.control, port)
+        if not config.positions:  # one position: whatever the robot sends there is not ours
+            settings = dataclasses.replace(settings, position_input=None)
+        return cls(rsi_jobs.RsiRobot(settings))
 
     async def start(self) -> str:
         start = asyncio.get_running_loop().run_in_executor(None, self.robot.start)
@@ -108,7 +112,7 @@ class RsiRobotLink(RobotLink):
         job = self.robot.job()
         if job and not busy and not self._latched:
             try:
-                runner.request(job)
+                runner.request(job, self.robot.position() or 0)
                 busy = True
             except TransitionRefusedError as exc:
                 runner.say(f"robot asked for {job}: refused ({exc})")
