@@ -24,7 +24,7 @@ import numpy as np
 
 from simulators.physics.example import HOME, example_cell
 from simulators.physics.play import JointPlay, typical_joint_map
-from simulators.physics.pose import pose_error
+from simulators.physics.pose import Pose, pose_error
 from simulators.physics.robot import RobotConfig
 
 LASERS = ("dz1", "dz2", "dz3", "dx", "dy")
@@ -147,7 +147,13 @@ class _Hardware:
 
     # commands from the parent ------------------------------------------------------------
     def start_rsi(
-        self, transport: str, port: int, mode: str, ethernet_config=None, job_attribute="C11"
+        self,
+        transport: str,
+        port: int,
+        mode: str,
+        ethernet_config=None,
+        job_attribute="C11",
+        position_attribute="C12",
     ) -> None:
         """The robot program reaches RSI_ON; with ``ethernet_config`` the controller is set
         up from that RSI Ethernet XML (address, port, elements, HOLDON), as a real one."""
@@ -155,7 +161,11 @@ class _Hardware:
 
         if ethernet_config is not None:
             config = RobotLinkConfig.from_ethernet_config(
-                ethernet_config, cycle=self.settings.cycle, mode=mode, job_attribute=job_attribute
+                ethernet_config,
+                cycle=self.settings.cycle,
+                mode=mode,
+                job_attribute=job_attribute,
+                position_attribute=position_attribute,
             )
         else:
             config = RobotLinkConfig(
@@ -219,6 +229,22 @@ class _Hardware:
 
     def job(self, value: float) -> None:
         self.robot_link.job = float(value)
+
+    def position(self, number: int) -> None:
+        """The robot program's position for its next jobs (RSI: Tech.C12; 3964R: TRAIN/CORR)."""
+        self.robot_link.position = int(number)
+
+    def point(self, where) -> None:
+        """The robot goes to another correction point of the part: the tool then stands
+        ``where`` (X Y Z in mm, in the part's frame) from the first one. Simulated by placing
+        the part's nominal the opposite way under the tool, which the sensors cannot tell
+        from the robot's move (the robot's own pose, its play included, stays the same)."""
+        with self.cell.lock:
+            first = self._first_part = getattr(self, "_first_part", self.cell.nominal_work_object)
+            shift = Pose.from_xyzabc([-float(v) for v in where[:3]] + [0.0, 0.0, 0.0])
+            moved = Pose(first.pose.position + shift.position, first.pose.rotation)
+            self.cell.nominal_work_object = first.placed(moved)
+            self.cell.place_work_object()
 
     def robot_status(self) -> dict:
         r = self.robot_link

@@ -94,6 +94,7 @@ class KrlRobotSimulator:
         self._thread: threading.Thread | None = None
         self._target = self.nominal.copy()
         self._outcome = None  # Sent / SendFailed of the block being delivered
+        self.position = 0  # the position TRAIN and CORR name (0: none, as older programs)
 
     # lifecycle -------------------------------------------------------------------------
     def start(self) -> KrlRobotSimulator:
@@ -143,7 +144,7 @@ class KrlRobotSimulator:
             for request in (tg.train, tg.corr):
                 while True:
                     offset = self.robot.reported_pose() - self.nominal
-                    answer = self._exchange(request(offset))
+                    answer = self._exchange(request(offset, self.position or None))
                     if answer.verb == "MOVE":
                         self._move(np.array(answer.pose), training=request is tg.train)
                     elif answer.verb == "DONE":

@@ -156,6 +156,14 @@ class RobotProcess:
     def job(self, value: float) -> None:
         self._ask({"job": float(value)})
 
+    @property
+    def position(self) -> float:
+        return self.status_now()["position"]
+
+    @position.setter
+    def position(self, value: float) -> None:
+        self._ask({"position": float(value)})
+
     def reposition(self) -> None:
         self._ask({"reposition": None})
 
@@ -211,6 +219,8 @@ def _main(raw: str) -> None:
             with lock:
                 if "job" in command:
                     stand_in.job = command["job"]
+                if "position" in command:
+                    stand_in.position = command["position"]
                 if "reposition" in command:
                     robot.reposition()
                 if "pause" in command:
@@ -220,6 +230,7 @@ def _main(raw: str) -> None:
             state = {name: getattr(stand_in, name) for name in STATUS}
             state["messages"] = list(state["messages"][-5:])
             state["job"] = stand_in.job
+            state["position"] = stand_in.position
             print(json.dumps(state), flush=True)
     finally:
         stand_in.stop()

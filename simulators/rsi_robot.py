@@ -69,6 +69,7 @@ class RobotLinkConfig:
     # what the robot's Ethernet configuration declares (defaults: a typical KR C4 one)
     send: tuple = ("RIst", "RSol", "AIPos", "Delay", "Tech.C1")
     job_attribute: str = "C11"  # where the program's job request goes in <Tech>
+    position_attribute: str = "C12"  # … and the position the job is for
     configured_by: str | None = None  # the Ethernet configuration file it was read from
     # SCHED_FIFO for the cycle thread where permitted (None: never), as a controller's
     # interpolation clock has it: otherwise a busy machine stalls the stand-in itself
@@ -138,6 +139,7 @@ class SimulatedRsiRobot:
         self._rx = b""
         self._rx_arrival = 0.0  # when the last TCP bytes reached this host (monotonic s)
         self.job = 0.0  # the program's job request, sent as Tech.C11 (0: none)
+        self.position = 0.0  # the position the job is for, sent as Tech.C12 (0: none)
         self.status: int | None = None  # the daemon's DiO from the last valid reply
         self.messages: list[str] = []  # every EStr the daemon sent
         self.movecorr_stops = 0  # replies carrying <Stop>1</Stop> (a job's end)
@@ -262,6 +264,8 @@ class SimulatedRsiRobot:
                 values = {f"C{n}{m}": 0.0 for m in range(1, 11)}
                 if self.config.job_attribute in values:
                     values[self.config.job_attribute] = self.job
+                if self.config.position_attribute in values:
+                    values[self.config.position_attribute] = self.position
                 parts.append("<Tech " + attrs(list(values), list(values.values())) + " />")
         parts.append(f"<IPOC>{self.ipoc}</IPOC></Rob>")
         return "".join(parts).encode()

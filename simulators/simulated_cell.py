@@ -30,8 +30,16 @@ from vsd.ops.metrics import Metrics
 # shipped in the package (etc/cell-simulated.yaml links here), so an installed vsd has it
 CONFIG = Path(vsd.__file__).resolve().parent / "data" / "cell-simulated.yaml"
 # `vsd simulate --scenario NAME`: the same hardware, another cell file
-SCENARIOS = {"default": CONFIG, "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml")}
+SCENARIOS = {
+    "default": CONFIG,
+    "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml"),
+    "positions": CONFIG.with_name("cell-simulated-positions.yaml"),
+}
 DOFS = ("X", "Y", "Z", "A", "B", "C")
+# the part's correction points by position number: where the tool stands from the first
+# one, in the part's frame (mm): at the second the lasers, the stripe sensor and the side
+# walls are seen 20 mm further along y, and the camera sees the hole off centre
+POINTS = {1: (0.0, 0.0, 0.0), 2: (0.0, -20.0, 0.0)}
 
 
 LINKS = ("rsi-udp", "rsi-tcp", "3964r")
@@ -112,7 +120,8 @@ def install_robot_files(config: CellConfig, storage: Path) -> list | None:
         return None
     ethernet = files / f"{program_name(config.cell.name)}.xml"
     job = rsi.job_input.removeprefix("Tech.")  # the <Tech> attribute the program writes
-    return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job]
+    position = rsi.position_input.removeprefix("Tech.")
+    return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job, position]
 
 
 class RsiProgram:
@@ -129,14 +138,15 @@ class RsiProgram:
         await self.hw.acall("start_rsi", *install_robot_files(config, self.daemon.storage))
         await wait_until(lambda: self.daemon.robot.linked, 10, "the robot did not link")
 
-    async def train(self) -> dict:
-        return await self.run_job(1, 300)
+    async def train(self, position: int = 0) -> dict:
+        return await self.run_job(1, 300, position)
 
-    async def correct(self) -> dict:
-        return await self.run_job(2, self.daemon.config.control.timeout + 10)
+    async def correct(self, position: int = 0) -> dict:
+        return await self.run_job(2, self.daemon.config.control.timeout + 10, position)
 
-    async def run_job(self, code: int, timeout: float) -> dict:
+    async def run_job(self, code: int, timeout: float, position: int = 0) -> dict:
         done = len(self.daemon.results)
+        await self.hw.acall("position", position)  # the program's second job parameter
         await self.hw.acall("job", code)
         deadline = time.monotonic() + timeout
         stops = (await self.hw.acall("robot_status"))["movecorr_stops"]
@@ -200,7 +210,8 @@ class KrlProgram:
             await asyncio.sleep(0.05)
         return program, self.daemon.results[done:]
 
-    async def train(self) -> dict:
+    async def train(self, position: int = 0) -> dict:
+        await self.hw.acall("position", position)  # named in every TRAIN and CORR
         program, results = await self._run(300)
         trained = [r for r in results if r.get("job") == "train"]
         if trained:
@@ -208,7 +219,8 @@ class KrlProgram:
         reason = results[0]["reason"] if results else program["outcome"]
         return {"ok": False, "converged": False, "reason": reason}
 
-    async def correct(self) -> dict:
+    async def correct(self, position: int = 0) -> dict:
+        await self.hw.acall("position", position)
         program, results = await self._run(self.daemon.config.control.timeout + 30)
         if results:
             return results[-1]
@@ -256,30 +268,42 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
             await wait_until(
                 lambda: not daemon.hub.latest(time.monotonic(), 0.2)[2], 10, "sensors silent"
             )
+            points = _points(config)
             started = time.monotonic()
-            if sim.retrain or daemon.model is None:
-                trained = await program.train()
-                if not trained["ok"]:
-                    raise RuntimeError(f"training failed: {trained['reason']}")
-            else:
-                trained = {"samples": 0, "identification": dict(daemon.model.quality)}
-            training = {"samples": trained["samples"], "duration_s": time.monotonic() - started}
+            trainings = []
+            for name, number in points:
+                daemon.runner.select(name=name)
+                if sim.retrain or daemon.model is None:
+                    await _go_to(hardware, config, number)
+                    trained = await program.train(number)
+                    if not trained["ok"]:
+                        raise RuntimeError(f"training {name} failed: {trained['reason']}")
+                else:
+                    trained = {"samples": 0, "identification": dict(daemon.model.quality)}
+                trainings.append(trained)
+            trained = trainings[0]
+            samples = sum(t["samples"] for t in trainings)
+            training = {"samples": samples, "duration_s": time.monotonic() - started}
             if scenario is not None:
                 return await scenario(hardware, daemon, program)
-            columns = [DOFS.index(d) for d in config.dofs.controlled]
             cycles = []
             for _ in range(sim.cycles):
-                offset = np.zeros(6)
-                limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
-                offset[columns] = rng.uniform(-limit, limit)
-                await hardware.acall("place", offset.tolist(), {})
-                result = await program.correct()
-                truth = np.array(await hardware.acall("truth"))[columns]
-                cycles.append(_cycle(offset[columns], result, truth))
-                say(
-                    f"  cycle: {result['reason']} after {result.get('steps', 0)} steps, true "
-                    f"error {np.round(truth, 4).tolist()} mm"
-                )
+                for name, number in points:  # every correction point of each part
+                    controlled = config.for_position(name).dofs.controlled
+                    columns = [DOFS.index(d) for d in controlled]
+                    offset = np.zeros(6)
+                    limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
+                    offset[columns] = rng.uniform(-limit, limit)
+                    await _go_to(hardware, config, number)
+                    await hardware.acall("place", offset.tolist(), {})
+                    result = await program.correct(number)
+                    truth = np.array(await hardware.acall("truth"))[columns]
+                    cycles.append({**_cycle(offset[columns], result, truth), "position": name})
+                    say(
+                        f"  cycle{' at ' + name if config.positions else ''}: {result['reason']} "
+                        f"after {result.get('steps', 0)} steps, true error "
+                        f"{np.round(truth, 4).tolist()} mm"
+                    )
             link = await program.link_summary()
     return {
         "control": control_summary(config),
@@ -287,7 +311,21 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
         "identification": {k: v for k, v in trained["identification"].items() if k != "notes"},
         "cycles": cycles,
         "link": link,
+        "positions": list(config.position_names),
     }
+
+
+def _points(config: CellConfig) -> list[tuple[str, int]]:
+    """(name, number the robot sends) of each position; 0: a cell without positions."""
+    if not config.positions:
+        return [(name, 0) for name in config.position_names]
+    return [(name, p.number) for name, p in config.positions.items()]
+
+
+async def _go_to(hardware: SimulatedHardware, config: CellConfig, number: int) -> None:
+    """The robot goes to that correction point of the part (cells with positions)."""
+    if config.positions:
+        await hardware.acall("point", POINTS.get(number, POINTS[1]))
 
 
 def _cycle(offset, result: dict, truth) -> dict:

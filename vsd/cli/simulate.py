@@ -67,10 +67,12 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--scenario",
-        choices=("default", "six-dof"),
+        choices=("default", "six-dof", "positions"),
         default="default",
         help="default: X, Y, Z trained and controlled (cell-simulated.yaml); six-dof: X, Y, Z, A, "
-        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml)",
+        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml); positions: a "
+        "part with two correction points, each trained and corrected in every cycle "
+        "(cell-simulated-positions.yaml)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument(
@@ -157,8 +159,9 @@ def run_simulate(args) -> int:
     )
     for k, c in enumerate(summary["cycles"], 1):
         worst = max(abs(e) for e in c["final_error"])
+        at = f" at {c['position']}" if len(summary["positions"]) > 1 else ""
         print(
-            f"cycle {k}: part offset {np.round(c['offset'], 3).tolist()} mm, {c['reason']} "
+            f"cycle {k}{at}: part offset {np.round(c['offset'], 3).tolist()} mm, {c['reason']} "
             f"in {c['control_time_s']:.2f} s ({c['steps']} steps), worst true error "
             f"{worst:.4f} mm"
         )

@@ -111,6 +111,9 @@ def export(config: CellConfig, source: str, out: Path, pc_address: str | None = 
         else:
             files[f"{program}.src"] = render("kr_c2.src", values)
             files[f"{program}.dat"] = render("kr_c2.dat", values)
+        if config.positions:
+            src, dat = f"{program}.src", f"{program}.dat"
+            files[src], files[dat] = with_positions(config, values, files[src], files[dat])
         written = []
         for name, text in files.items():
             path = out / name
@@ -121,6 +124,78 @@ def export(config: CellConfig, source: str, out: Path, pc_address: str | None = 
     return [*written, readme]
 
 
+E6POS_ZERO = (
+    "{X 0.0,Y 0.0,Z 0.0,A 0.0,B 0.0,C 0.0,S 0,T 0,E1 0.0,E2 0.0,E3 0.0,E4 0.0,E5 0.0,E6 0.0}"
+)
+
+
+def with_positions(config: CellConfig, values: dict, src: str, dat: str) -> tuple[str, str]:
+    """The RSI program of a cell with positions: one program taking the job and the
+    position's number; it goes to that position's taught point (VSD_P<number>) and sends
+    the number as the position input with the job. An unknown number stops it there."""
+    rsi, program = config.robot.rsi, values["program"]
+    generator, parameter = rsi_files.job_parameter(rsi.position_input)
+    positions = config.positions or {}
+    cases = "".join(
+        f"CASE {p.number}\r\n  PTP VSD_P{p.number}                   ; position {name}\r\n"
+        for name, p in positions.items()
+    )
+    approach = (
+        "SWITCH POSITION                 ; the position's taught point; vsd trained there\r\n"
+        f"{cases}DEFAULT\r\n  VSD_RESULT = 8\r\n"
+        "  HALT                          ; not a position of this cell\r\n"
+        "  RETURN\r\nENDSWITCH\r\n"
+    )
+    job = f"$TECHPAR_C[{values['generator']},{values['parameter']}] = JOB"
+    listed = ", ".join(f"{p.number} {name}" for name, p in positions.items())
+    replace = [
+        (
+            f"DEF {program}(JOB:IN)\r\n",
+            f"DEF {program}(JOB:IN, POSITION:IN)\r\n"
+            f"; positions (POSITION, taught as VSD_P<number>): {listed}; VSD_RESULT 8: not one\r\n",
+        ),
+        ("DECL INT JOB, ", "DECL INT JOB, POSITION, "),
+        (
+            f"  {job}\r\n",
+            f"  $TECHPAR_C[{generator},{parameter}] = POSITION   ; "
+            f"{rsi.position_input}\r\n  {job}\r\n",
+        ),
+    ]
+    for old, new in replace:
+        if old not in src:
+            raise ExportError(f"the KRL template has no {old.strip()!r} to extend for positions")
+        src = src.replace(old, new, 1)
+    src = re.sub(r"PTP VSD_NOMINAL[^\r]*\r\n", lambda _m: approach, src, count=1)
+    points = "".join(
+        f"DECL E6POS VSD_P{p.number}={E6POS_ZERO}   ; position {name}: teach it\r\n"
+        for name, p in positions.items()
+    )
+    dat = re.sub(r"DECL E6POS VSD_NOMINAL=[^\r]*\r\n", lambda _m: points, dat, count=1)
+    return src, dat
+
+
+def serial_with_positions(src: str) -> str:
+    """The 3964R program of a cell with positions: ``vsd_3964r(POSITION)``, started with
+    the robot at that position's taught point; TRAIN and CORR name the position."""
+    replace = [
+        ("DEF vsd_3964r( )", "DEF vsd_3964r(POSITION:IN)"),
+        ("DECL INT HANDLE,", "DECL INT POSITION, HANDLE,"),
+        (
+            '%f %f %f %f %f %f", X, Y, Z, A, B, C)',
+            '%f %f %f %f %f %f %d", X, Y, Z, A, B, C, POSITION)',
+        ),
+        (
+            "NOMINAL = $POS_ACT          ; the working point",
+            "NOMINAL = $POS_ACT          ; the position's taught point",
+        ),
+    ]
+    for old, new in replace:
+        if old not in src:
+            raise ExportError(f"vsd_3964r.src has no {old!r} to extend for positions")
+        src = src.replace(old, new, 2 if "%f" in old else 1)  # TRAIN and CORR: both
+    return src
+
+
 def _export_3964r(config: CellConfig, out: Path) -> list[Path]:
     """The shipped 3964R program (its telegrams do not depend on the cell) and the port
     settings of this cell's ``robot.serial``, with the robot's priority opposite vsd's."""
@@ -129,6 +204,9 @@ def _export_3964r(config: CellConfig, out: Path) -> list[Path]:
     for name in ("vsd_3964r.src", "vsd_3964r.dat"):
         shutil.copyfile(KRL_DIR / name, out / name)
         written.append(out / name)
+    if config.positions:
+        path = out / "vsd_3964r.src"
+        path.write_bytes(serial_with_positions(path.read_bytes().decode("ascii")).encode("ascii"))
     parity = {"N": 0, "O": 1, "E": 2}[serial.parity]
     robot_high = serial.priority == "low"
     ini = (

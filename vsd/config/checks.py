@@ -24,6 +24,7 @@ def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) ->
         ({"signals", "control_signals", "signals names"}, _control_signals),
         ({"dofs"}, _dofs),
         ({"robot"}, _rsi_cycle),
+        ({"robot", "positions"}, _position_input),
         ({"robot", "control"}, _control_mode),
         ({"robot", "dofs", "training", "control"}, _training_inside_envelope),
         ({"identification", "dofs", "signals", "control_signals", *names}, _deactivation),
@@ -124,6 +125,24 @@ def _rsi_cycle(config: CellConfig) -> list[Problem]:
             "only; 0.004 needs a KR C4/C5 (transport: udp)",
         )
     ]
+
+
+def _position_input(config: CellConfig) -> list[Problem]:
+    """The position goes with the job in the same <Tech> element (one SEND channel)."""
+    rsi = config.robot.rsi
+    if config.robot.link != "rsi" or rsi is None or not config.positions:
+        return []
+    job, position = rsi.job_input, rsi.position_input
+    if position == job:
+        return [(("robot", "rsi", "position_input"), f"{position} is the job_input too")]
+    if position[:7] != job[:7]:
+        return [
+            (
+                ("robot", "rsi", "position_input"),
+                f"{position} is not in {job[:7]} (job_input {job}): use {job[:7]}<1-10>",
+            )
+        ]
+    return []
 
 
 def _control_mode(config: CellConfig) -> list[Problem]:

@@ -41,6 +41,7 @@ from drivers.serial3964.link import Link3964, PortSettings, SendError
 from vsd.config import SerialLinkConfig
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
+from vsd.daemon.runner import UnknownPositionError
 from vsd.daemon.states import TransitionRefusedError
 from vsd.trace import NOMINAL, Trace
 
@@ -201,6 +202,8 @@ class SerialJobs:
             return await self.answer(request)
         except JobFailedError as exc:
             failure = exc
+        except UnknownPositionError as exc:  # no job began: counted and logged, not recorded
+            return tg.fail("STATE", str(exc)[:150])
         except TransitionRefusedError as exc:  # e.g. CORR while the cell is in fault
             failure = JobFailedError("refused", str(exc))
         except Exception as exc:

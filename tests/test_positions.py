@@ -1,0 +1,146 @@
+"""Positions (correction points, part variants): the cell YAML's ``positions:``, checked
+per position; the position a job is for in the 3964R telegrams; each position's own
+storage; and end to end over RSI and 3964R on the simulated part with two correction
+points, both trained and corrected, a position the cell does not have refused without
+motion."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+
+from drivers.serial3964 import telegrams as tg
+from simulators.simulated_cell import SCENARIOS, Simulation, _go_to, run
+from tests.test_config import GOOD
+from vsd.config import ConfigError, load_config
+from vsd.model_store import ModelStore
+
+POSITIONS = SCENARIOS["positions"]
+
+
+def _quiet(_text: str) -> None:
+    pass
+
+
+def _load(tmp_path, text: str):
+    path = tmp_path / "cell.yaml"
+    path.write_text(text)
+    return load_config(path)
+
+
+def _problems(tmp_path, text: str) -> list[str]:
+    with pytest.raises(ConfigError) as caught:
+        _load(tmp_path, text)
+    return caught.value.problems
+
+
+def test_a_cell_without_positions_is_one_implicit_position(tmp_path):
+    config = _load(tmp_path, GOOD)
+    assert config.position_names == ("default",)
+    assert config.for_position("default") is config
+    assert config.position_of(None) == config.position_of(0) == config.position_of(1)
+    assert config.position_of(2) is None
+
+
+def test_each_position_has_its_own_settings_over_the_cells(tmp_path):
+    config = _load(
+        tmp_path,
+        GOOD
+        + "control: {gain: 0.5, timeout: 4}\n"
+        + "positions:\n"
+        + "  left: {number: 3}\n"
+        + "  right: {number: 7, signals: [diff], control: {gain: 0.2}, dofs: {train: [X]}}\n",
+    )
+    assert config.position_names == ("left", "right")
+    assert config.position_of(7) == "right" and config.position_of(0) == "left"
+    assert config.position_of(5) is None
+    left, right = config.for_position("left"), config.for_position("right")
+    assert left.control == config.control and left.control_signal_names == ("sum", "diff")
+    # the keys the position gives replace the cell's, the others are the cell's
+    assert right.control.gain == 0.2 and right.control.timeout == 4
+    assert right.control_signal_names == ("diff",) and right.dofs.train == ("X",)
+    np.testing.assert_allclose(right.C, [[0.5], [-0.5]])
+
+
+def test_position_mistakes_name_file_line_and_key(tmp_path):
+    text = (
+        GOOD
+        + "positions:\n"
+        + "  left: {number: 3}\n"
+        + "  right: {number: 3, signals: [sum, nope]}\n"
+        + "  back: {number: 4, identification: {disable_signals: [diff, sum]}}\n"
+        + "  '9x': {number: 5}\n"
+    )
+    problems = "\n".join(_problems(tmp_path, text))
+    assert "positions: '9x' is not a position name" in problems
+    text = text.replace("  '9x': {number: 5}\n", "")
+    problems = _problems(tmp_path, text)
+    path = str(tmp_path / "cell.yaml")
+    assert f"{path}:17: positions.right.number: 3 is left's too" in problems
+    assert any(
+        p.startswith(f"{path}:17: positions.right.signals.1: 'nope' is not") for p in problems
+    )
+    assert any(
+        "positions.back.identification.disable_signals: every control signal is disabled" in p
+        for p in problems
+    )
+    assert _problems(tmp_path, GOOD + "positions: {left: {number: 0}}\n")
+
+
+def test_the_3964r_requests_carry_the_position_and_older_ones_still_read():
+    pose = (1, 2, 3, 0, 0, 0)
+    assert tg.decode_request(tg.train(pose)).position is None  # protocol 1 as before
+    assert tg.decode_request(tg.corr(pose, 12)).position == 12
+    assert tg.corr(pose, 12).endswith(b" 12")
+    for bad in (b"CORR 1 2 3 0 0 0 0", b"CORR 1 2 3 0 0 0 x", b"TRAIN 1 2 3 0 0 0 1000"):
+        with pytest.raises(tg.TelegramFormatError):
+            tg.decode_request(bad)
+    with pytest.raises(ValueError):
+        tg.train(pose, 0)
+    assert tg.decode_request(tg.hello()).word == "1"  # HELLO and READY unchanged
+
+
+# -- end to end on the simulated part with two correction points --------------------------
+
+
+async def _refused_elsewhere(hardware, daemon, program):
+    """Both positions corrected once more, then a job for position 9: refused."""
+    results = []
+    for name, number in (("hole", 1), ("side", 2)):
+        await _go_to(hardware, daemon.config, number)
+        await hardware.acall("place", [0.4, -0.3, 0.2, 0, 0, 0], {})
+        results.append((name, await program.correct(number)))
+        results[-1] += (np.array(await hardware.acall("truth"))[:3],)
+    before = np.array(await hardware.acall("truth"))
+    refused = await program.correct(9)
+    after = np.array(await hardware.acall("truth"))
+    return results, refused, before, after, daemon.publish()
+
+
+@pytest.mark.parametrize("link", ["rsi-udp", "3964r"])
+def test_both_correction_points_are_trained_and_corrected_and_an_unknown_one_refused(
+    tmp_path, link
+):
+    sim = Simulation(cycles=0, seed=2, link=link, storage=tmp_path, config=POSITIONS)
+    results, refused, before, after, status = asyncio.run(run(sim, _quiet, _refused_elsewhere))
+    for name, result, truth in results:
+        assert result["position"] == name and result["converged"], result
+        assert np.abs(truth).max() < 0.01
+    assert not refused["ok"]  # RSI: FAILED; 3964R: FAIL STATE no position 9 …
+    np.testing.assert_allclose(after, before, atol=2e-3)  # nothing moved
+    assert status.unknown_positions == 1
+    answer = status.as_json()
+    assert list(answer["positions"]) == ["hole", "side"]
+    assert answer["positions"]["side"]["number"] == 2
+    assert answer["positions"]["side"]["jobs"] == {"correct ok": 1, "train ok": 1}
+    # each position keeps its own traces, models and control runs
+    for name, signals in (("hole", 8), ("side", 6)):
+        folder = tmp_path / "positions" / name
+        assert len(ModelStore(folder / "models").load().signals) == signals
+        assert len(list((folder / "traces").glob("training-*.csv"))) == 1
+        runs = list((folder / "controls").glob("control-*.json"))
+        assert len(runs) == 1 and json.loads(runs[0].read_text())["converged"]
+    assert not (tmp_path / "models").exists()
