@@ -128,6 +128,7 @@ def _show(command: str, answer: dict) -> None:
         print(f"model: {'version ' + str(model['version']) if model else 'none'}")
         if answer.get("model_problem"):
             print(f"  {answer['model_problem']}: train the cell (vsd ctl train)")
+        _print_positions(answer)
         for name, health in answer["sensors"].items():
             print(f"  sensor {name}: {health}")
     elif command == "models":
@@ -154,3 +155,18 @@ def _show(command: str, answer: dict) -> None:
         print(f"{answer['rows']} rows ({steps}); signals {', '.join(answer['signals'])}")
     else:
         print(json.dumps({k: v for k, v in answer.items() if k not in ("v", "ok")}))
+
+
+def _print_positions(answer: dict) -> None:
+    """Each position's model and jobs, for a cell with more than its one implicit position."""
+    positions = answer.get("positions") or {}
+    if list(positions) in ([], ["default"]):
+        return
+    for name, p in positions.items():
+        model = p.get("model")
+        jobs = ", ".join(f"{k} {n}" for k, n in p.get("jobs", {}).items()) or "no jobs"
+        mark = " (selected)" if name == answer.get("position") else ""
+        version = f"model version {model['version']}" if model else "no model"
+        print(f"  position {name} ({p['number']}){mark}: {version}; {jobs}")
+    if answer.get("unknown_positions"):
+        print(f"  jobs refused for unknown positions: {answer['unknown_positions']}")

@@ -104,18 +104,10 @@ class JobRunner:
         listeners: list[Callable[[Any], None]],
         changed: Callable[[], None] = lambda: None,
     ):
-        self.hub, self.say = hub, say
+        self.hub, self.say, self.files = hub, say, storage
         self.listeners, self.changed = listeners, changed
+        self.positions: dict[str, Position] = {}
         self.config = config
-        self.positions = {
-            name: Position(
-                name,
-                config.position_number(name),
-                storage.position(name) if config.positions else storage,
-            )
-            for name in config.position_names
-        }
-        self.position = next(iter(self.positions.values()))
         self.unknown_positions = 0  # jobs refused: the robot named no configured position
         self.link: Any = None  # the daemon's RobotLink, set once it exists
         self.finished: list[Callable[[JobResult], None]] = []  # metrics
@@ -142,8 +134,26 @@ class JobRunner:
 
     @config.setter
     def config(self, config: CellConfig) -> None:
-        self.cell_config = config  # a reload: every position's settings from it
+        """The cell's configuration (at start, and a reload): every position's settings from
+        it; a position kept keeps its model, a new one has none yet."""
+        self.cell_config = config
         self._derived: tuple[Any, CellConfig] = (None, config)
+        old = self.positions
+        self.positions = {
+            name: Position(
+                name,
+                config.position_number(name),
+                self.files.position(name) if config.positions else self.files,
+            )
+            for name in config.position_names
+        }
+        for name, position in self.positions.items():
+            if name in old and old[name].storage.directory == position.storage.directory:
+                position.model, position.model_problem = old[name].model, old[name].model_problem
+        selected = getattr(self, "position", None)
+        self.position = self.positions.get(selected.name if selected else "") or next(
+            iter(self.positions.values())
+        )
 
     @property
     def model(self) -> Any:
@@ -280,6 +290,8 @@ class JobRunner:
             for listener in self.finished:
                 listener(result)
             if run is not None:
+                if self.cell_config.positions:  # `vsd report` names it
+                    run = {**run, "position": self.position.name}
                 self.storage.store_run(run, bool(result.converged), result.reason)
         self.changed()
         return result
@@ -326,6 +338,8 @@ class JobRunner:
     ) -> dict[str, Any]:
         """The trace is in: store it, identify (in an executor), check, keep the model."""
         keep = self.model.trace if self.model else None
+        if self.cell_config.positions:  # the trace file and `vsd report` name it
+            trace.metadata["position"] = self.position.name
         path = self.storage.store_trace(trace, stamp or new_stamp(), keep)
         self.trace = trace
         self.states.handle("training_done", f"trace stored: {path} ({len(trace)} rows)")

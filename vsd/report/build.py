@@ -62,7 +62,9 @@ def build(
             else "none given: identified from the trace (lasso, COD drop 5 %)",
         ),
     ]
-    report.facts += [(key, value) for key, value in trace.metadata.items() if key == "cell"]
+    report.facts += [
+        (key, value) for key, value in trace.metadata.items() if key in ("cell", "position")
+    ]
 
     progress("diagnostics")
     report.add("Trace diagnostics", [_findings(diagnose(trace))])
@@ -125,9 +127,10 @@ def build(
         )
     for k, (path, run) in enumerate(runs, 1):
         outcome = "converged" if run.get("converged") else str(run.get("reason", "not converged"))
+        at = f" at position {run['position']}" if isinstance(run.get("position"), str) else ""
         report.add(
             f"Control run {path.name}",
-            [Text(f"{len(run['steps'])} steps; {outcome}.")],
+            [Text(f"{len(run['steps'])} steps{at}; {outcome}.")],
             [(f"control-{k}", figures.control_figure(run))],
         )
     return report
