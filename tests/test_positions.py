@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 
 import numpy as np
 import pytest
 
 from drivers.serial3964 import telegrams as tg
 from simulators.simulated_cell import SCENARIOS, Simulation, _go_to, run
+from tests.krl_check import krl_problems
 from tests.test_config import GOOD
+from vsd.commissioning.export import export
 from vsd.config import ConfigError, load_config
 from vsd.model_store import ModelStore
 
@@ -101,6 +104,40 @@ def test_the_3964r_requests_carry_the_position_and_older_ones_still_read():
     with pytest.raises(ValueError):
         tg.train(pose, 0)
     assert tg.decode_request(tg.hello()).word == "1"  # HELLO and READY unchanged
+
+
+@pytest.mark.parametrize("link", ["udp", "tcp", "3964r"])
+def test_the_exported_robot_program_takes_the_positions_number(tmp_path, link):
+    text = POSITIONS.read_text().replace("transport: udp", f"transport: {link}")
+    if link == "tcp":
+        text = text.replace("cycle: 0.004", "cycle: 0.012")
+    if link == "3964r":
+        text = re.sub(
+            r"robot:\n(  .*\n|    .*\n)+",
+            "robot: {link: 3964r, serial: {port: /dev/ttyS0}}\n",
+            text,
+        )
+    config = _load(tmp_path, text)
+    written = {p.name: p.read_text() for p in export(config, "cell.yaml", tmp_path / "out")}
+    sources = {n: t for n, t in written.items() if n.endswith((".src", ".dat"))}
+    for name, source in sources.items():
+        assert krl_problems(source) == [], name
+    if link == "3964r":
+        source = sources["vsd_3964r.src"]
+        assert "DEF vsd_3964r(POSITION:IN)" in source
+        formats = re.findall(r'CWRITE\([^,]+,[^,]+,[^,]+,\s*"([^"]+)"', source)
+        samples = {"%d": "2", "%f": "-1.5", "%s": "TIMEOUT"}
+        for fmt in formats:  # what it sends is understood, TRAIN and CORR with the position
+            sent = tg.decode_request(re.sub(r"%[dfs]", lambda m: samples[m[0]], fmt).encode())
+            assert sent.position == (2 if sent.verb in ("TRAIN", "CORR") else None)
+        return
+    src = sources["vsd_simulated_positions.src"]
+    dat = sources["vsd_simulated_positions.dat"]
+    assert "DEF vsd_simulated_positions(JOB:IN, POSITION:IN)" in src
+    assert "$TECHPAR_C[1,2] = POSITION" in src  # Tech.C12, before the job itself
+    assert src.index("= POSITION") < src.index("$TECHPAR_C[1,1] = JOB")
+    assert "CASE 1\n  PTP VSD_P1" in src and "CASE 2\n  PTP VSD_P2" in src
+    assert "VSD_NOMINAL" not in dat and "DECL E6POS VSD_P2=" in dat
 
 
 # -- end to end on the simulated part with two correction points --------------------------

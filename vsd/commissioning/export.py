@@ -170,7 +170,15 @@ def with_positions(config: CellConfig, values: dict, src: str, dat: str) -> tupl
         f"DECL E6POS VSD_P{p.number}={E6POS_ZERO}   ; position {name}: teach it\r\n"
         for name, p in positions.items()
     )
-    dat = re.sub(r"DECL E6POS VSD_NOMINAL=[^\r]*\r\n", lambda _m: points, dat, count=1)
+    src = src.replace("VSD_NOMINAL", "VSD_P<POSITION>")  # what the comments say
+    taught = "; VSD_P<number>: teach each position's point here (the pose vsd trains there)\r\n"
+    dat = re.sub(
+        r"; VSD_NOMINAL:.*?DECL E6POS VSD_NOMINAL=[^\r]*\r\n",
+        lambda _m: taught + points,
+        dat,
+        count=1,
+        flags=re.S,
+    )
     return src, dat
 
 
