@@ -20,6 +20,7 @@ from tests.test_config import GOOD
 from vsd.commissioning.export import export
 from vsd.config import ConfigError, load_config
 from vsd.model_store import ModelStore
+from vsd.ops.metrics import DaemonCollector
 
 POSITIONS = SCENARIOS["positions"]
 
@@ -173,6 +174,10 @@ def test_both_correction_points_are_trained_and_corrected_and_an_unknown_one_ref
     assert list(answer["positions"]) == ["hole", "side"]
     assert answer["positions"]["side"]["number"] == 2
     assert answer["positions"]["side"]["jobs"] == {"correct ok": 1, "train ok": 1}
+    families = {f.name: f for f in DaemonCollector(lambda: status).collect()}
+    jobs = {tuple(s.labels.values()): s.value for s in families["vsd_position_jobs"].samples}
+    assert jobs[("side", "correct", "ok")] == 1 and jobs[("hole", "train", "ok")] == 1
+    assert families["vsd_unknown_positions"].samples[0].value == 1
     # each position keeps its own traces, models and control runs
     for name, signals in (("hole", 8), ("side", 6)):
         folder = tmp_path / "positions" / name

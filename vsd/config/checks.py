@@ -35,7 +35,9 @@ def cross_problems(config: CellConfig, unknown: frozenset[str] = frozenset()) ->
     return out
 
 
-def _positions(config: CellConfig, checks: list[Callable[[CellConfig], list[Problem]]]) -> list:
+def _positions(
+    config: CellConfig, checks: list[Callable[[CellConfig], list[Problem]]]
+) -> list[Problem]:
     """Numbers given once, known control signals, and every check on each position's own
     configuration: a problem in a section the position sets is named under ``positions``,
     one the cell has already is reported once."""

@@ -392,7 +392,9 @@ class CellConfig(Section):
 
     @field_validator("positions")
     @classmethod
-    def _position_names(cls, value: dict | None) -> dict | None:
+    def _position_names(
+        cls, value: dict[str, PositionConfig] | None
+    ) -> dict[str, PositionConfig] | None:
         for name in value or {}:
             if not POSITION_NAME.fullmatch(name):
                 raise ValueError(
