@@ -283,7 +283,8 @@ class CellDaemon:
 
     @property
     def store(self):
-        return self.files.models
+        """The selected position's models (the cell's without ``positions:``)."""
+        return self.runner.storage.models
 
     @property
     def storage(self) -> Path:
