@@ -234,17 +234,25 @@ class _Hardware:
         """The robot program's position for its next jobs (RSI: Tech.C12; 3964R: TRAIN/CORR)."""
         self.robot_link.position = int(number)
 
-    def point(self, where) -> None:
+    def point(self, where, teach: bool = False) -> None:
         """The robot goes to another correction point of the part: the tool then stands
         ``where`` (X Y Z in mm, in the part's frame) from the first one. Simulated by placing
         the part's nominal the opposite way under the tool, which the sensors cannot tell
-        from the robot's move (the robot's own pose, its play included, stays the same)."""
+        from the robot's move (the robot's own pose, its play included, stays the same).
+        ``teach``: the point is trained from here, so where the tool truly stands now is the
+        point's nominal tool pose (``truth`` measures against it)."""
         with self.cell.lock:
+            self._sync()
             first = self._first_part = getattr(self, "_first_part", self.cell.nominal_work_object)
             shift = Pose.from_xyzabc([-float(v) for v in where[:3]] + [0.0, 0.0, 0.0])
             moved = Pose(first.pose.position + shift.position, first.pose.rotation)
             self.cell.nominal_work_object = first.placed(moved)
             self.cell.place_work_object()
+            self._point = tuple(float(v) for v in where)
+            taught = getattr(self, "_taught", {})
+            if teach:
+                taught[self._point] = self.cell.robot.true.copy()
+            self._taught = taught
 
     def robot_status(self) -> dict:
         r = self.robot_link
@@ -284,7 +292,9 @@ class _Hardware:
         robot = self.cell.robot
         with self.cell.lock:
             self._sync()
-            return pose_error(robot.true, self.cell.wanted_tool_pose(robot.home)).tolist()
+            # where the tool stood when the point was taught (the first point: the home)
+            nominal = getattr(self, "_taught", {}).get(getattr(self, "_point", None), robot.home)
+            return pose_error(robot.true, self.cell.wanted_tool_pose(nominal)).tolist()
 
     def silence(self, name: str, seconds: float) -> None:
         """A sensor stops sending (cable pulled) for ``seconds`` (inf: for good)."""

@@ -274,7 +274,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
             for name, number in points:
                 daemon.runner.select(name=name)
                 if sim.retrain or daemon.model is None:
-                    await _go_to(hardware, config, number)
+                    await _go_to(hardware, config, number, teach=True)
                     trained = await program.train(number)
                     if not trained["ok"]:
                         raise RuntimeError(f"training {name} failed: {trained['reason']}")
@@ -322,10 +322,13 @@ def _points(config: CellConfig) -> list[tuple[str, int]]:
     return [(name, p.number) for name, p in config.positions.items()]
 
 
-async def _go_to(hardware: SimulatedHardware, config: CellConfig, number: int) -> None:
-    """The robot goes to that correction point of the part (cells with positions)."""
+async def _go_to(
+    hardware: SimulatedHardware, config: CellConfig, number: int, teach: bool = False
+) -> None:
+    """The robot goes to that correction point of the part (cells with positions);
+    ``teach``: it is trained from there."""
     if config.positions:
-        await hardware.acall("point", POINTS.get(number, POINTS[1]))
+        await hardware.acall("point", POINTS.get(number, POINTS[1]), teach)
 
 
 def _cycle(offset, result: dict, truth) -> dict:
