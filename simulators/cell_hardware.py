@@ -24,7 +24,7 @@ import numpy as np
 
 from simulators.physics.example import HOME, example_cell
 from simulators.physics.play import JointPlay, typical_joint_map
-from simulators.physics.pose import pose_error
+from simulators.physics.pose import Pose, pose_error
 from simulators.physics.robot import RobotConfig
 
 LASERS = ("dz1", "dz2", "dz3", "dx", "dy")
@@ -154,7 +154,13 @@ class _Hardware:
 
     # commands from the parent ------------------------------------------------------------
     def start_rsi(
-        self, transport: str, port: int, mode: str, ethernet_config=None, job_attribute="C11"
+        self,
+        transport: str,
+        port: int,
+        mode: str,
+        ethernet_config=None,
+        job_attribute="C11",
+        position_attribute="C12",
     ) -> None:
         """The robot program reaches RSI_ON; with ``ethernet_config`` the controller is set
         up from that RSI Ethernet XML (address, port, elements, HOLDON), as a real one."""
@@ -162,7 +168,11 @@ class _Hardware:
 
         if ethernet_config is not None:
             config = RobotLinkConfig.from_ethernet_config(
-                ethernet_config, cycle=self.settings.cycle, mode=mode, job_attribute=job_attribute
+                ethernet_config,
+                cycle=self.settings.cycle,
+                mode=mode,
+                job_attribute=job_attribute,
+                position_attribute=position_attribute,
             )
         else:
             config = RobotLinkConfig(
@@ -229,6 +239,30 @@ class _Hardware:
     def job(self, value: float) -> None:
         self.robot_link.job = float(value)
 
+    def position(self, number: int) -> None:
+        """The robot program's position for its next jobs (RSI: Tech.C12; 3964R: TRAIN/CORR)."""
+        self.robot_link.position = int(number)
+
+    def point(self, where, teach: bool = False) -> None:
+        """The robot goes to another correction point of the part: the tool then stands
+        ``where`` (X Y Z in mm, in the part's frame) from the first one. Simulated by placing
+        the part's nominal the opposite way under the tool, which the sensors cannot tell
+        from the robot's move (the robot's own pose, its play included, stays the same).
+        ``teach``: the point is trained from here, so where the tool truly stands now is the
+        point's nominal tool pose (``truth`` measures against it)."""
+        with self.cell.lock:
+            self._sync()
+            first = self._first_part = getattr(self, "_first_part", self.cell.nominal_work_object)
+            shift = Pose.from_xyzabc([-float(v) for v in where[:3]] + [0.0, 0.0, 0.0])
+            moved = Pose(first.pose.position + shift.position, first.pose.rotation)
+            self.cell.nominal_work_object = first.placed(moved)
+            self.cell.place_work_object()
+            self._point = tuple(float(v) for v in where)
+            taught = getattr(self, "_taught", {})
+            if teach:
+                taught[self._point] = self.cell.robot.true.copy()
+            self._taught = taught
+
     def robot_status(self) -> dict:
         r = self.robot_link
         if hasattr(r, "status_now"):  # the robot process: one question for all of it
@@ -281,7 +315,9 @@ class _Hardware:
         robot = self.cell.robot
         with self.cell.lock:
             self._sync()
-            return pose_error(robot.true, self.cell.wanted_tool_pose(robot.home)).tolist()
+            # where the tool stood when the point was taught (the first point: the home)
+            nominal = getattr(self, "_taught", {}).get(getattr(self, "_point", None), robot.home)
+            return pose_error(robot.true, self.cell.wanted_tool_pose(nominal)).tolist()
 
     def swap_sensor(self, name: str, mount_offset, gain: float = 1.0) -> None:
         """A sensor replaced by a service engineer: the new one sits ``mount_offset`` (X Y Z

@@ -96,6 +96,7 @@ class KrlRobotSimulator:
         self._target = self.nominal.copy()
         self._outcome = None  # Sent / SendFailed of the block being delivered
         self.reteach = False  # the next run asks for a nominal re-teach first (VSD_RETEACH)
+        self.position = 0  # the position TRAIN and CORR name (0: none, as older programs)
 
     # lifecycle -------------------------------------------------------------------------
     def start(self) -> KrlRobotSimulator:
@@ -146,7 +147,7 @@ class KrlRobotSimulator:
             for request in loops:
                 while True:
                     offset = self.robot.reported_pose() - self.nominal
-                    answer = self._exchange(request(offset))
+                    answer = self._exchange(request(offset, self.position or None))
                     if answer.verb == "MOVE":  # NOMINAL's moves are offsets, as TRAIN's
                         self._move(np.array(answer.pose), training=request is not tg.corr)
                     elif answer.verb == "DONE":

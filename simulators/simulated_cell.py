@@ -35,8 +35,13 @@ SCENARIOS = {
     "six-dof": CONFIG.with_name("cell-simulated-six-dof.yaml"),
     "sensor-swap": CONFIG,  # the production differs: simulators.sensor_swap
     "new-sensor": CONFIG,  # simulators/new_sensor.py: a laser changes, J learns it
+    "positions": CONFIG.with_name("cell-simulated-positions.yaml"),
 }
 DOFS = ("X", "Y", "Z", "A", "B", "C")
+# the part's correction points by position number: where the tool stands from the first
+# one, in the part's frame (mm): at the second the lasers, the stripe sensor and the side
+# walls are seen 20 mm further along y, and the camera sees the hole off centre
+POINTS = {1: (0.0, 0.0, 0.0), 2: (0.0, -20.0, 0.0)}
 
 
 LINKS = ("rsi-udp", "rsi-tcp", "3964r")
@@ -118,7 +123,8 @@ def install_robot_files(config: CellConfig, storage: Path) -> list | None:
         return None
     ethernet = files / f"{program_name(config.cell.name)}.xml"
     job = rsi.job_input.removeprefix("Tech.")  # the <Tech> attribute the program writes
-    return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job]
+    position = rsi.position_input.removeprefix("Tech.")
+    return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job, position]
 
 
 class RsiProgram:
@@ -135,17 +141,18 @@ class RsiProgram:
         await self.hw.acall("start_rsi", *install_robot_files(config, self.daemon.storage))
         await wait_until(lambda: self.daemon.robot.linked, 10, "the robot did not link")
 
-    async def train(self) -> dict:
-        return await self.run_job(1, 300)
+    async def train(self, position: int = 0) -> dict:
+        return await self.run_job(1, 300, position)
 
-    async def correct(self) -> dict:
-        return await self.run_job(2, self.daemon.config.control.timeout + 10)
+    async def correct(self, position: int = 0) -> dict:
+        return await self.run_job(2, self.daemon.config.control.timeout + 10, position)
 
-    async def reteach(self) -> dict:
-        return await self.run_job(3, 120)
+    async def reteach(self, position: int = 0) -> dict:
+        return await self.run_job(3, 120, position)
 
-    async def run_job(self, code: int, timeout: float) -> dict:
+    async def run_job(self, code: int, timeout: float, position: int = 0) -> dict:
         done = len(self.daemon.results)
+        await self.hw.acall("position", position)  # the program's second job parameter
         await self.hw.acall("job", code)
         deadline = time.monotonic() + timeout
         stops = (await self.hw.acall("robot_status"))["movecorr_stops"]
@@ -209,7 +216,8 @@ class KrlProgram:
             await asyncio.sleep(0.05)
         return program, self.daemon.results[done:]
 
-    async def train(self) -> dict:
+    async def train(self, position: int = 0) -> dict:
+        await self.hw.acall("position", position)  # named in every TRAIN and CORR
         program, results = await self._run(300)
         trained = [r for r in results if r.get("job") == "train"]
         if trained:
@@ -217,7 +225,8 @@ class KrlProgram:
         reason = results[0]["reason"] if results else program["outcome"]
         return {"ok": False, "converged": False, "reason": reason}
 
-    async def correct(self) -> dict:
+    async def correct(self, position: int = 0) -> dict:
+        await self.hw.acall("position", position)
         program, results = await self._run(self.daemon.config.control.timeout + 30)
         if results:
             return results[-1]
@@ -273,17 +282,25 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
             await wait_until(
                 lambda: not daemon.hub.latest(time.monotonic(), 0.2)[2], 10, "sensors silent"
             )
+            points = _points(config)
             started = time.monotonic()
-            if sim.retrain or daemon.model is None:
-                trained = await program.train()
-                if not trained["ok"]:
-                    raise RuntimeError(f"training failed: {trained['reason']}")
-            else:
-                trained = {"samples": 0, "identification": dict(daemon.model.quality)}
-            training = {"samples": trained["samples"], "duration_s": time.monotonic() - started}
+            trainings = []
+            for name, number in points:
+                daemon.runner.select(name=name)
+                if sim.retrain or daemon.model is None:
+                    await _go_to(hardware, config, number, teach=True)
+                    trained = await program.train(number)
+                    if not trained["ok"]:
+                        raise RuntimeError(f"training {name} failed: {trained['reason']}")
+                else:
+                    trained = {"samples": 0, "identification": dict(daemon.model.quality)}
+                trainings.append(trained)
+            trained = trainings[0]
+            samples = sum(t["samples"] for t in trainings)
+            training = {"samples": samples, "duration_s": time.monotonic() - started}
             if scenario is not None:
                 return await scenario(hardware, daemon, program)
-            production = Production(sim, hardware, program, config, rng, say)
+            production = Production(sim, hardware, program, config, rng, say, points)
             if sim.scenario == "sensor-swap":
                 from simulators.sensor_swap import swap_and_reteach
 
@@ -301,6 +318,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
         "link": link,
         "trainings": jobs.count("train"),
         "reteaches": jobs.count("nominal"),
+        "positions": list(config.position_names),
         **extra,
     }
 
@@ -316,24 +334,45 @@ class Production:
     config: CellConfig
     rng: np.random.Generator
     say: object
+    points: list[tuple[str, int]]  # (name, number the robot sends) of each correction point
     done: list = field(default_factory=list)  # every cycle's figures
 
     async def cycles(self, count: int) -> list:
-        sim, hardware, say = self.sim, self.hardware, self.say
-        columns = [DOFS.index(d) for d in self.config.dofs.controlled]
+        """``count`` parts, each corrected at every correction point (position)."""
+        sim, hardware, config, say = self.sim, self.hardware, self.config, self.say
         for _ in range(count):
-            offset = np.zeros(6)
-            limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
-            offset[columns] = self.rng.uniform(-limit, limit)
-            await hardware.acall("place", offset.tolist(), {})
-            result = await self.program.correct()
-            truth = np.array(await hardware.acall("truth"))[columns]
-            self.done.append(_cycle(offset[columns], result, truth))
-            say(  # type: ignore[operator]
-                f"  cycle: {result['reason']} after {result.get('steps', 0)} steps, true "
-                f"error {np.round(truth, 4).tolist()} mm"
-            )
-        return self.done[-count:] if count else []
+            for name, number in self.points:
+                columns = [DOFS.index(d) for d in config.for_position(name).dofs.controlled]
+                offset = np.zeros(6)
+                limit = np.where(np.arange(6) < 3, sim.offset, sim.rotation)[columns]
+                offset[columns] = self.rng.uniform(-limit, limit)
+                await _go_to(hardware, config, number)
+                await hardware.acall("place", offset.tolist(), {})
+                result = await self.program.correct(number)
+                truth = np.array(await hardware.acall("truth"))[columns]
+                self.done.append({**_cycle(offset[columns], result, truth), "position": name})
+                say(  # type: ignore[operator]
+                    f"  cycle{' at ' + name if config.positions else ''}: {result['reason']} "
+                    f"after {result.get('steps', 0)} steps, true error "
+                    f"{np.round(truth, 4).tolist()} mm"
+                )
+        return self.done[-count * len(self.points) :] if count else []
+
+
+def _points(config: CellConfig) -> list[tuple[str, int]]:
+    """(name, number the robot sends) of each position; 0: a cell without positions."""
+    if not config.positions:
+        return [(name, 0) for name in config.position_names]
+    return [(name, p.number) for name, p in config.positions.items()]
+
+
+async def _go_to(
+    hardware: SimulatedHardware, config: CellConfig, number: int, teach: bool = False
+) -> None:
+    """The robot goes to that correction point of the part (cells with positions);
+    ``teach``: it is trained from there."""
+    if config.positions:
+        await hardware.acall("point", POINTS.get(number, POINTS[1]), teach)
 
 
 def _cycle(offset, result: dict, truth) -> dict:

@@ -67,10 +67,12 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--scenario",
-        choices=("default", "six-dof", "sensor-swap", "new-sensor"),
+        choices=("default", "six-dof", "positions", "sensor-swap", "new-sensor"),
         default="default",
         help="default: X, Y, Z trained and controlled (cell-simulated.yaml); six-dof: X, Y, Z, A, "
-        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml); sensor-swap: "
+        "B, C, parts also turned by up to ±0.3° (cell-simulated-six-dof.yaml); positions: a "
+        "part with two correction points, each trained and corrected in every cycle "
+        "(cell-simulated-positions.yaml); sensor-swap: "
         "two cycles, then dz1 is replaced (0.3 mm off), a nominal re-teach, then the cycles; "
         "new-sensor: after training dz1 reports its changes 20 %% larger, the cycles run with "
         "identification.learn on, a fresh training at the end is the reference (docs/learning.md)",
@@ -175,8 +177,9 @@ def run_simulate(args) -> int:
     print(f"trainings {summary['trainings']}, nominal re-teaches {summary['reteaches']}")
     for k, c in enumerate(summary["cycles"], 1):
         worst = max(abs(e) for e in c["final_error"])
+        at = f" at {c['position']}" if len(summary["positions"]) > 1 else ""
         print(
-            f"cycle {k}: part offset {np.round(c['offset'], 3).tolist()} mm, {c['reason']} "
+            f"cycle {k}{at}: part offset {np.round(c['offset'], 3).tolist()} mm, {c['reason']} "
             f"in {c['control_time_s']:.2f} s ({c['steps']} steps), worst true error "
             f"{worst:.4f} mm"
         )

@@ -351,7 +351,9 @@ class CellDaemon:
 
     @property
     def store(self) -> ModelStore:
-        return self.files.models
+        """The selected position's models (the cell's without ``positions:``)."""
+        store: ModelStore = self.runner.storage.models
+        return store
 
     @property
     def storage(self) -> Path:

@@ -92,12 +92,14 @@ class Resolvers:
     data when its executor job is done."""
 
     def __init__(self) -> None:
-        self.ready: dict[int, MethodResolver] = {}
-        self.pending: set[int] = set()
+        # by model identity: positions number their versions apart, so a version alone
+        # could hand one position's re-solve to another's model
+        self.ready: dict[tuple[int, str], MethodResolver] = {}
+        self.pending: set[tuple[int, str]] = set()
 
     def prepare(self, model: Any, config: CellConfig, trace: Trace | None = None) -> None:
         """Start preparing ``model``'s (in an executor; nothing when no loop runs)."""
-        if model is None or model.version in self.ready or model.version in self.pending:
+        if model is None or _key(model) in self.ready or _key(model) in self.pending:
             return
         if config.identification.method not in DIRECT_TYPES:
             return
@@ -105,7 +107,7 @@ class Resolvers:
             loop = asyncio.get_running_loop()
         except RuntimeError:
             return
-        version = model.version
+        version = _key(model)
         self.pending.add(version)
         future = loop.run_in_executor(None, full_resolver, model, config, trace)
 
@@ -119,7 +121,11 @@ class Resolvers:
         future.add_done_callback(done)
 
     def get(self, model: Any, config: CellConfig) -> MethodResolver:
-        found = self.ready.get(model.version)
+        found = self.ready.get(_key(model))
         if found is not None and found.method == config.identification.method:
             return found
         return quick_resolver(model, config)
+
+
+def _key(model: Any) -> tuple[int, str]:
+    return int(model.version), str(getattr(model, "trace", ""))

@@ -75,10 +75,10 @@ class NominalRequest:
     ) -> NominalRequest:
         """Refused (TransitionRefusedError) with the reason when it cannot be done."""
         names = list(config.control_signal_names)
-        if position is not None:
+        positions = list(config.position_names)
+        if position is not None and position not in positions:
             raise TransitionRefusedError(
-                f"nominal: position {position!r} is unknown (this cell has one position: ask "
-                "without one)",
+                f"nominal: position {position!r} is unknown; positions: {', '.join(positions)}",
             )
         if signals is not None:
             signals = tuple(str(s) for s in signals)

@@ -47,6 +47,7 @@ from vsd.config import SerialLinkConfig
 from vsd.daemon import reteach
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
+from vsd.daemon.runner import UnknownPositionError
 from vsd.daemon.states import TransitionRefusedError
 from vsd.trace import NOMINAL, Trace
 
@@ -211,6 +212,8 @@ class SerialJobs:
             return await self.answer(request)
         except JobFailedError as exc:
             failure = exc
+        except UnknownPositionError as exc:  # no job began: counted and logged, not recorded
+            return tg.fail("STATE", str(exc)[:150])
         except TransitionRefusedError as exc:  # e.g. CORR while the cell is in fault
             failure = JobFailedError("refused", str(exc))
         except Exception as exc:
@@ -238,11 +241,23 @@ class SerialJobs:
         if request.verb == "ABORT":
             self._abandon(JobFailedError("abort", f"robot aborted: {request.word}"))
             return tg.ok()
+        self._select(request.position)
         if request.verb == "TRAIN":
             return await self._train(request.pose)
         if request.verb == "NOMINAL":
             return await self._nominal(request)
         return await self._correct(request.pose)
+
+    def _select(self, number: int | None) -> None:
+        """The position a TRAIN or CORR names (none: the first): a new job selects it
+        (an unknown one is refused), a running job keeps its own."""
+        daemon = self.daemon
+        if self.training is None and self.control is None:
+            daemon.select(number)
+        elif daemon.cell_config.position_of(number) != daemon.position.name:
+            raise JobFailedError(
+                "abort", f"position {number} asked during a job for {daemon.position.name}"
+            )
 
     # training ----------------------------------------------------------------------------
     async def _train(self, pose: Any) -> bytes:
@@ -275,7 +290,7 @@ class SerialJobs:
         if self.reteach is None:
             if daemon.model is None:
                 raise JobFailedError("refused", "no model: train the cell first")
-            wanted = reteach.NominalRequest.checked(daemon.config, position=request.word)
+            wanted = reteach.NominalRequest.checked(daemon.config)  # the position: _select
             daemon.states.handle("nominal", "over 3964R")
             self.reteach = reteach.SerialReteach(daemon, wanted)
         verb, goal = await self.reteach.step(request.pose)

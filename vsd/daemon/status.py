@@ -58,6 +58,26 @@ class ModelStatus:
 
 
 @dataclass(frozen=True)
+class PositionStatus:
+    """One position (correction point, part variant): its model and its jobs."""
+
+    name: str
+    number: int
+    model: ModelStatus | None
+    model_problem: str | None
+    jobs: Mapping[tuple[str, str], int]  # (job, "ok" | "failed") → count
+
+    def as_json(self) -> dict[str, Any]:
+        model = self.model
+        return {
+            "number": self.number,
+            "model": {"version": model.version, "quality": dict(model.quality)} if model else None,
+            "model_problem": self.model_problem,
+            "jobs": {f"{job} {result}": n for (job, result), n in sorted(self.jobs.items())},
+        }
+
+
+@dataclass(frozen=True)
 class CellStatus:
     cell: str
     state: str
@@ -71,6 +91,9 @@ class CellStatus:
     reloads: Mapping[str, int]  # "applied" | "refused" → count
     last_job: Mapping[str, Any] | None  # the last finished job's JobResult
     needs_training: tuple[str, ...] = ()  # signals a nominal re-teach found changed
+    positions: tuple[PositionStatus, ...] = ()  # every position (one without positions:)
+    position: str = ""  # the selected one: the running or last job's
+    unknown_positions: int = 0  # jobs refused: the robot named no configured position
 
     def as_json(self) -> dict[str, Any]:
         """The operator socket's ``status`` answer."""
@@ -90,6 +113,9 @@ class CellStatus:
             "sensors": {s.name: s.health for s in self.sensors},
             "last_job": dict(self.last_job) if self.last_job is not None else None,
             "needs_training": list(self.needs_training),
+            "position": self.position,
+            "positions": {p.name: p.as_json() for p in self.positions},
+            "unknown_positions": self.unknown_positions,
         }
 
 
@@ -101,9 +127,7 @@ def snapshot(daemon_parts: Any) -> CellStatus:
         cell=d.config.cell.name,
         state=runner.states.state,
         link=d.link.status(),
-        model=ModelStatus(model.version, tuple(model.dofs), _frozen(model.quality))
-        if model is not None
-        else None,
+        model=_model(model),
         model_problem=runner.model_problem,
         sensors=tuple(SensorStatus.of(driver) for driver in d.drivers),
         signals=tuple(
@@ -120,4 +144,22 @@ def snapshot(daemon_parts: Any) -> CellStatus:
         reloads=_frozen(d.reloads),
         last_job=runner.results[-1] if runner.results else None,
         needs_training=tuple(runner.retrain),
+        positions=tuple(
+            PositionStatus(
+                p.name,
+                p.number,
+                _model(p.model),
+                p.model_problem,
+                _frozen({k[1:]: n for k, n in runner.position_jobs.items() if k[0] == p.name}),
+            )
+            for p in runner.positions.values()
+        ),
+        position=runner.position.name,
+        unknown_positions=runner.unknown_positions,
     )
+
+
+def _model(model: Any) -> ModelStatus | None:
+    if model is None:
+        return None
+    return ModelStatus(model.version, tuple(model.dofs), _frozen(model.quality))
