@@ -128,9 +128,9 @@ def test_the_exported_robot_program_takes_the_positions_number(tmp_path, link):
         assert "DEF vsd_3964r(POSITION:IN)" in source
         formats = re.findall(r'CWRITE\([^,]+,[^,]+,[^,]+,\s*"([^"]+)"', source)
         samples = {"%d": "2", "%f": "-1.5", "%s": "TIMEOUT"}
-        for fmt in formats:  # what it sends is understood, TRAIN and CORR with the position
+        for fmt in formats:  # what it sends is understood, each job with the position
             sent = tg.decode_request(re.sub(r"%[dfs]", lambda m: samples[m[0]], fmt).encode())
-            assert sent.position == (2 if sent.verb in ("TRAIN", "CORR") else None)
+            assert sent.position == (2 if sent.verb in ("TRAIN", "CORR", "NOMINAL") else None)
         return
     src = sources["vsd_simulated_positions.src"]
     dat = sources["vsd_simulated_positions.dat"]

@@ -102,8 +102,8 @@ def test_a_re_teach_after_a_turned_sensor_names_it_and_corrections_wait_for_a_tr
 
 def test_the_nominal_telegram_carries_a_pose_and_maybe_a_position():
     request = tg.decode_request(tg.nominal([0.0] * 6))
-    assert request.verb == "NOMINAL" and request.pose == (0.0,) * 6 and request.word is None
-    assert tg.decode_request(tg.nominal([0, 1, 2, 3, 4, 5], "door_left")).word == "door_left"
-    for bad in (b"NOMINAL 1 2 3", b"NOMINAL 0 0 0 0 0 0 a b", b"NOMINAL 0 0 0 0 0 0 x!"):
+    assert request.verb == "NOMINAL" and request.pose == (0.0,) * 6 and request.position is None
+    assert tg.decode_request(tg.nominal([0, 1, 2, 3, 4, 5], 7)).position == 7  # as TRAIN/CORR
+    for bad in (b"NOMINAL 1 2 3", b"NOMINAL 0 0 0 0 0 0 a b", b"NOMINAL 0 0 0 0 0 0 left"):
         with pytest.raises(tg.TelegramFormatError, match="NOMINAL"):
             tg.decode_request(bad)

@@ -184,7 +184,7 @@ def with_positions(config: CellConfig, values: dict, src: str, dat: str) -> tupl
 
 def serial_with_positions(src: str) -> str:
     """The 3964R program of a cell with positions: ``vsd_3964r(POSITION)``, started with
-    the robot at that position's taught point; TRAIN and CORR name the position."""
+    the robot at that position's taught point; NOMINAL, TRAIN and CORR name the position."""
     replace = [
         ("DEF vsd_3964r( )", "DEF vsd_3964r(POSITION:IN)"),
         ("DECL INT HANDLE,", "DECL INT POSITION, HANDLE,"),
@@ -200,7 +200,7 @@ def serial_with_positions(src: str) -> str:
     for old, new in replace:
         if old not in src:
             raise ExportError(f"vsd_3964r.src has no {old!r} to extend for positions")
-        src = src.replace(old, new, 2 if "%f" in old else 1)  # TRAIN and CORR: both
+        src = src.replace(old, new, -1 if "%f" in old else 1)  # NOMINAL, TRAIN and CORR: all
     return src
 
 
