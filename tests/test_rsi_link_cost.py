@@ -88,7 +88,7 @@ def test_the_first_bad_value_is_named_as_before():
 @given(
     st.lists(st.floats(-1e4, 1e4), min_size=6, max_size=6),
     st.integers(0, 8),
-    st.integers(0, 2**64),
+    st.integers(0, 2**64 - 1),  # the IPOC is an unsigned 64-bit number
 )
 def test_the_reply_template_formats_as_before(values, decimals, ipoc):
     reply = build_reply(ipoc, values, decimals=decimals)
@@ -152,7 +152,7 @@ def _outcome(parse, data):
 )
 @settings(max_examples=400)
 def test_a_repeat_of_the_last_telegram_reads_as_a_full_parse_would(base, first, digits):
-    parse_robot_telegram(base.replace(b"{}", str(first).encode()))  # remembered, if good
+    _outcome(parse_robot_telegram, base.replace(b"{}", str(first).encode()))  # kept if good
     data = base.replace(b"{}", digits)
     assert _outcome(parse_robot_telegram, data) == _outcome(telegram._parse, data)
 
