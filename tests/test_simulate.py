@@ -20,7 +20,7 @@ import yaml
 
 from simulators.simulated_cell import CONFIG, Simulation, run
 from tests.cell_files import vsd_ctl
-from tests.realtime import FloorBeside
+from tests.realtime import FloorBeside, WakeFloor
 from vsd.cli.main import main
 from vsd.config import load_config
 from vsd.daemon import rsi_jobs
@@ -301,6 +301,7 @@ def test_vsd_ctl_runs_a_correction_job_through_the_operator_socket(trained, tmp_
     assert models[0] == 0 and "* " in models[1]  # the current model is marked
 
 
+@pytest.mark.realtime
 def test_the_sample_delay_is_measured_and_after_alignment_is_close_to_zero(tmp_path):
     """Every sensor sends data 40 ms old. Training pairs each pose with the signals at its
     instant minus the configured delay: with none configured, the hysteresis analysis of
@@ -313,7 +314,7 @@ def test_the_sample_delay_is_measured_and_after_alignment_is_close_to_zero(tmp_p
     from vsd.trace_csv import read_trace
 
     template = yaml.safe_load(CONFIG.read_text())
-    measured = []
+    measured, lateness = [], []
     for configured in (0.0, 0.04):
         signals = {
             name: {**spec, "delay": configured} for name, spec in template["signals"].items()
@@ -332,15 +333,24 @@ def test_the_sample_delay_is_measured_and_after_alignment_is_close_to_zero(tmp_p
             hardware=HardwareSettings(seed=2, delay=0.04),
             overrides=overrides,
         )
-        asyncio.run(run(sim, _quiet))
+        with WakeFloor() as wake:  # how late this process's reader threads wake meanwhile
+            asyncio.run(run(sim, _quiet))
+        lateness += wake.lateness
         (trace_file,) = (storage / "traces").glob("training-*.csv")
         analysis = determine([read_trace(trace_file)])
         assert analysis.sample_delay is not None, analysis.notes
         measured.append(analysis.sample_delay)
     before, after = measured
+    # Samples are stamped when the daemon reads them, so a busy machine adds the readers'
+    # wake-up lateness to the lag the analysis sees: the bar is 12 ms on top of what this
+    # process's threads were typically late by during the runs (a floor measured beside).
+    late = float(np.quantile(lateness, 0.9))
+    bar = 0.012 + 2 * late
+    # both runs carry that lateness: the alignment itself moves the lag by the 40 ms
+    assert after - before == pytest.approx(0.04, abs=0.012 + late), (before, after, late)
     # (the analysis reports a signal that lags the robot with a negative Δt)
-    assert before == pytest.approx(-0.04, abs=0.012)
-    assert abs(after) < 0.012
+    assert before == pytest.approx(-0.04, abs=bar), (before, bar)
+    assert abs(after) < bar, (after, bar)
 
 
 # -- six DOFs: rotated and shifted parts ----------------------------------------------------
