@@ -1,7 +1,7 @@
 """Asynchronous control over RSI (issue 20): the pose history a sample is paired with, the
 samples taken while the robot moves or stands, the mode's configuration, the simulated cell
 converging in async mode over RSI TCP, and a lost link failing the job in either mode
-(async is the default over RSI: the other end-to-end tests in test_simulate run in it)."""
+(sync is the default; async is chosen in the YAML or with vsd simulate --control-mode)."""
 
 from __future__ import annotations
 
@@ -135,13 +135,13 @@ def test_a_burst_gap_shorter_than_the_signal_wait_is_waited_out_not_failed():
 # -- configuration ----------------------------------------------------------------------
 
 
-def test_the_mode_defaults_to_async_over_rsi_and_sync_over_3964r_and_is_chosen_in_the_yaml(
+def test_the_mode_defaults_to_sync_over_both_links_and_async_is_chosen_in_the_yaml(
     tmp_path,
 ):
     config = load_config(_config_file(tmp_path))
-    assert config.control.mode is None and control_mode(config) == "async"
-    chosen = config.control.model_copy(update={"mode": "sync"})
-    assert control_mode(config.model_copy(update={"control": chosen})) == "sync"
+    assert config.control.mode is None and control_mode(config) == "sync"
+    chosen = config.control.model_copy(update={"mode": "async"})
+    assert control_mode(config.model_copy(update={"control": chosen})) == "async"
     serial = config.robot.model_copy(update={"link": "3964r"})
     assert control_mode(config.model_copy(update={"robot": serial})) == "sync"
 

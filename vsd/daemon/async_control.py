@@ -38,16 +38,13 @@ SIGNAL_WAIT = 1.0
 
 
 def control_mode(config: CellConfig) -> str:
-    """The configured ``control.mode``; by default async over RSI (a real-time link streams
-    the target every cycle) and sync over 3964R (stop and go, its only mode: the config
-    check refuses async there)."""
+    """The configured ``control.mode``; sync when none is given, over RSI too (async is
+    chosen with ``mode: async``, RSI only: the config check refuses it over 3964R, which is
+    stop and go)."""
     mode: str | None = getattr(config.control, "mode", None)
-    if mode is not None:
-        return mode
-    from vsd.daemon.links import link_class  # the links import the control jobs
-
-    link = getattr(getattr(config, "robot", None), "link", None)
-    return "async" if link is not None and link_class(link).asynchronous else "sync"
+    # sync unless chosen: async is opt-in over RSI until it meets the thesis' stop criterion
+    # as fast as sync does (benchmarks.bench_cell --mode both --stop thesis: see docs/control.md)
+    return mode if mode is not None else "sync"
 
 
 class PoseHistory:

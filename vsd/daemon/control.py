@@ -1,6 +1,6 @@
 """A production cycle's control job (thesis 7.2) and what it watches.
 
-Two modes (``control.mode``): async (the default over RSI, ``async_control``:
+Two modes (``control.mode``): sync (the default) and async (RSI only, ``async_control``:
 measure while the robot moves, same checks). In sync, each step: wait until the robot stands
 still at its target, take fresh control signals (the mean of each signal's values after the
 robot stopped), Δs = s − s0, Δr = Jᵀ Δs, move by Kp·Δr (the controller). Converged when
