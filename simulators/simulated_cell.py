@@ -387,4 +387,5 @@ def _cycle(offset, result: dict, truth) -> dict:
         # across a stall, or with a backlog of sensor data) were taken again
         "verified": bool(result.get("verified", False)),
         "remeasured": int(result.get("remeasured", 0)),
+        "verify_failed": int(result.get("verify_failed", 0)),
     }

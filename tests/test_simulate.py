@@ -83,7 +83,11 @@ def test_vsd_simulate_over_rsi_udp_converges_and_reports_per_contract(tmp_path, 
     runs = sorted((tmp_path / "controls").glob("control-*.json"))
     assert len(runs) == 2
     run = json.loads(runs[0].read_text())
-    assert run["dofs"] == ["X", "Y", "Z"] and len(run["steps"]) == out["cycles"][0]["steps"] + 1
+    # one record per decision: each move, the converged one, and each converged decision the
+    # confirming measurement did not confirm (control went on without a move)
+    first = out["cycles"][0]
+    assert run["dofs"] == ["X", "Y", "Z"]
+    assert len(run["steps"]) == first["steps"] + 1 + first["verify_failed"]
     (trace,) = (tmp_path / "traces").glob("training-*.csv")
     report = ["report", str(trace), "--control", str(runs[0]), "--out", str(tmp_path / "r")]
     assert main(report) == 0
