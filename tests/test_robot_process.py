@@ -3,6 +3,8 @@ sensors' process through shared memory, whole and consistent; commands reach it.
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import numpy as np
@@ -83,3 +85,21 @@ def test_a_stopped_robot_process_still_tells_where_it_left_the_robot():
     assert mirror.time >= 20 * 0.004  # the stand-in's clock ran, and its last state stays
     again = RobotProcess(settings, RobotLinkConfig(port=link.port), mirror)
     again.stop()
+
+
+def test_the_link_process_outlives_stop_signals_until_the_daemon_ends_it():
+    """systemd's stop sends SIGTERM to every process of the service and a terminal's Ctrl-C
+    reaches the whole group: the link process stays (answering the robot) until the daemon,
+    which got the same signal, ends it — a stop never looks like a link process death."""
+    config = LinkConfig(port=0, host="127.0.0.1", endpoint=EndpointConfig(cycle=0.004))
+    link = RsiLink(config).start()
+    try:
+        process = link._process
+        assert process is not None
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            os.kill(process.pid, signum)
+        time.sleep(0.3)
+        assert link.alive and process.exitcode is None
+    finally:
+        link.close()
+    assert process.exitcode == 0  # it ended on the daemon's shutdown command, not by a kill

@@ -68,12 +68,18 @@ class LinkState:
     position: float = float("nan")  # the position the job is for (NaN: none sent)
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _child(config: LinkConfig, area_name: str, conn: Connection) -> None:
     from drivers.kuka_rsi.server import open_socket, serve, take_priority
 
-    # Ctrl-C reaches the whole process group; the daemon ends this process itself
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by start()
+    # Ctrl-C and systemd's stop (SIGTERM to the whole cgroup) reach this process too; the
+    # daemon ends it itself, after its stop, so a stop is never mistaken for a death (a
+    # daemon that is gone is noticed by the parent pid changing)
+    for signum in _STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # blocked by start()
 
     area = SharedArea(LAYOUT, area_name)
     try:
@@ -118,8 +124,9 @@ class RsiLink:
         self._process = context.Process(
             target=_child, args=(self.config, self._area.name, child), name="vsd-rsi", daemon=True
         )
-        # SIGINT stays blocked in the child until it ignores it (a Ctrl-C while it starts)
-        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        # the stop signals stay blocked in the child until it ignores them (a Ctrl-C or a
+        # systemd stop while it starts)
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
         try:
             with _child_environment(BLAS_THREADS):
                 self._process.start()
@@ -234,7 +241,7 @@ class RsiLink:
                 self._command(self._last_target, 0.0, shutdown=1.0)
             self._process.join(timeout)
             if self._process.is_alive():
-                self._process.terminate()
+                self._process.kill()  # it ignores SIGTERM
                 self._process.join(timeout)
             self._process = None
         if self._area is not None:
