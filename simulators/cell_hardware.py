@@ -440,6 +440,9 @@ class HardwareError(RuntimeError):
     pass
 
 
+CALL_TIMEOUT = 60.0  # far above any command's time on a busy machine, below a test's limit
+
+
 class SimulatedHardware:
     """The parent's handle. ``call`` blocks; ``acall`` runs it in an executor."""
 
@@ -449,6 +452,7 @@ class SimulatedHardware:
         self._process = None
         self._conn = None
         self._lock = threading.Lock()
+        self._broken = ""  # why calls fail for good ("" while it answers)
 
     def start(self, timeout: float = 30.0) -> SimulatedHardware:
         context = multiprocessing.get_context("spawn")
@@ -476,9 +480,22 @@ class SimulatedHardware:
         self.close()
 
     def call(self, name: str, *args):
+        """One command, answered within ``CALL_TIMEOUT`` s: a stalled or dead hardware
+        process fails the caller with a reason instead of hanging it (the pipe is out of
+        step afterwards, so the handle is broken from then on)."""
         with self._lock:
-            self._conn.send((name, args))
-            status, value = self._conn.recv()
+            if self._broken:
+                raise HardwareError(f"{name}: {self._broken}")
+            try:
+                self._conn.send((name, args))
+                if not self._conn.poll(CALL_TIMEOUT):
+                    self._broken = f"the simulated hardware did not answer {name!r} in time"
+                    raise HardwareError(f"{self._broken} ({CALL_TIMEOUT:g} s)")
+                status, value = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                code = None if self._process is None else self._process.exitcode
+                self._broken = f"the simulated hardware process is gone (exit code {code})"
+                raise HardwareError(f"{name}: {self._broken}") from exc
         if status != "ok":
             raise HardwareError(value)
         return value

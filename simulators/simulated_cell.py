@@ -127,6 +127,11 @@ def install_robot_files(config: CellConfig, storage: Path) -> list | None:
     return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job, position]
 
 
+# a training's moves take well under a minute; a job stuck longer fails with a reason,
+# before a test's 300 s limit would end it without one
+TRAINING_WAIT = 200.0
+
+
 class RsiProgram:
     """The KRL side of the RSI job handshake, played through the robot stand-in."""
 
@@ -142,7 +147,7 @@ class RsiProgram:
         await wait_until(lambda: self.daemon.robot.linked, 10, "the robot did not link")
 
     async def train(self, position: int = 0) -> dict:
-        return await self.run_job(1, 300, position)
+        return await self.run_job(1, TRAINING_WAIT, position)
 
     async def correct(self, position: int = 0) -> dict:
         return await self.run_job(2, self.daemon.config.control.timeout + 10, position)
@@ -218,7 +223,7 @@ class KrlProgram:
 
     async def train(self, position: int = 0) -> dict:
         await self.hw.acall("position", position)  # named in every TRAIN and CORR
-        program, results = await self._run(300)
+        program, results = await self._run(TRAINING_WAIT)
         trained = [r for r in results if r.get("job") == "train"]
         if trained:
             return trained[0]
