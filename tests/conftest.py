@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import multiprocessing
 import threading
 import time
@@ -27,6 +28,17 @@ def no_leaks():
     children = [c for c in multiprocessing.active_children() if c not in children_before]
     assert not leaked_threads, f"test left threads running: {leaked_threads}"
     assert not children, f"test left child processes: {children}"
+
+
+@pytest.fixture(scope="session")
+def trained(tmp_path_factory):
+    """The built-in simulated cell (RSI over UDP) trained once for the whole run: tests copy
+    its storage and correct from it (a training takes half a minute)."""
+    from simulators.simulated_cell import Simulation, run
+
+    storage = tmp_path_factory.mktemp("trained-rsi")
+    asyncio.run(run(Simulation(cycles=0, seed=1, storage=storage), lambda _text: None))
+    return storage
 
 
 @pytest.fixture

@@ -3,7 +3,7 @@ cell or of the serial line mid-job ends that job safely, the daemon recovers ove
 over RSI, and the next job converges. Moves never leave the envelope.
 
 The fault scenarios run on the simulated cell (the KRL program stand-in on a pty) from a
-model trained once over 3964R."""
+model trained_3964r once over 3964R."""
 
 from __future__ import annotations
 
@@ -113,15 +113,15 @@ def test_a_robot_inside_the_envelope_moves_at_most_to_its_edge():
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    storage = tmp_path_factory.mktemp("trained-3964r")
+def trained_3964r(tmp_path_factory):
+    storage = tmp_path_factory.mktemp("trained_3964r-3964r")
     asyncio.run(run(Simulation(cycles=0, seed=1, link="3964r", storage=storage), _quiet))
     return storage
 
 
-def _from(trained, tmp_path) -> Simulation:
+def _from(trained_3964r, tmp_path) -> Simulation:
     storage = tmp_path / "cell"
-    shutil.copytree(trained, storage)
+    shutil.copytree(trained_3964r, storage)
     return Simulation(cycles=0, seed=1, link="3964r", storage=storage, retrain=False)
 
 
@@ -153,7 +153,7 @@ async def _fault_then_converge(hardware, daemon, program, fault, heal):
 
 
 def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converges(
-    trained, tmp_path
+    trained_3964r, tmp_path
 ):
     async def scenario(hardware, daemon, program):
         async def fault():  # the only sensors that see Y (the side laser, the camera), 1 s
@@ -166,7 +166,7 @@ def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converg
         return await _fault_then_converge(hardware, daemon, program, fault, heal)
 
     failed, states, again, truth, alive = asyncio.run(
-        run(_from(trained, tmp_path), _quiet, scenario)
+        run(_from(trained_3964r, tmp_path), _quiet, scenario)
     )
     assert not failed["ok"] and "dy" in failed["reason"]
     assert FAULT in states and alive
@@ -174,7 +174,9 @@ def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converg
     assert np.abs(truth).max() < 0.01
 
 
-def test_a_serial_line_fault_mid_job_is_recovered_and_the_next_job_converges(trained, tmp_path):
+def test_a_serial_line_fault_mid_job_is_recovered_and_the_next_job_converges(
+    trained_3964r, tmp_path
+):
     async def scenario(hardware, daemon, program):
         async def fault():  # the robot's side of the line goes dead; its program gives up
             await hardware.acall("line_faults", {"mute": 1.0}, 1.0)
@@ -185,7 +187,7 @@ def test_a_serial_line_fault_mid_job_is_recovered_and_the_next_job_converges(tra
         return await _fault_then_converge(hardware, daemon, program, fault, heal)
 
     failed, states, again, truth, alive = asyncio.run(
-        run(_from(trained, tmp_path), _quiet, scenario)
+        run(_from(trained_3964r, tmp_path), _quiet, scenario)
     )
     assert not failed["ok"] and "3964R" in failed["reason"], failed
     assert FAULT in states and alive

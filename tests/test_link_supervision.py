@@ -150,13 +150,6 @@ def _quiet(_text: str) -> None:
     pass
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    storage = tmp_path_factory.mktemp("trained-rsi")
-    asyncio.run(run(Simulation(cycles=0, seed=1, storage=storage), _quiet))
-    return storage
-
-
 async def _auntil(check, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not check():

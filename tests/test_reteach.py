@@ -28,13 +28,6 @@ def _quiet(_text: str) -> None:
     pass
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    storage = tmp_path_factory.mktemp("trained")
-    asyncio.run(run(Simulation(cycles=0, seed=1, storage=storage), _quiet))
-    return storage
-
-
 def _from(trained, tmp_path, **options) -> Simulation:
     storage = tmp_path / "cell"
     shutil.copytree(trained, storage)

@@ -115,13 +115,6 @@ def test_vsd_simulate_over_3964r_trains_stop_and_go_and_converges(tmp_path, caps
 # -- faults, from a model trained once ------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    storage = tmp_path_factory.mktemp("trained")
-    asyncio.run(run(Simulation(cycles=0, seed=1, storage=storage), _quiet))
-    return storage
-
-
 def _from(trained, tmp_path):
     storage = tmp_path / "cell"
     shutil.copytree(trained, storage)
