@@ -24,7 +24,9 @@ async def swap_and_reteach(production) -> dict:
     await hardware.acall("place", [0.0] * 6, {})  # the master part at the nominal pose
     result = await program.reteach()
     if not result.get("ok"):
-        raise RuntimeError(f"the nominal re-teach failed: {result.get('reason')}")
+        from simulators.simulated_cell import SimulationError  # it imports this module
+
+        raise SimulationError(f"the nominal re-teach failed: {result.get('reason')}")
     say(f"  nominal re-teach: {result['reason']}")
     await production.cycles(production.sim.cycles)
     shift = dict(zip(result["signals"], result["shift"], strict=True))

@@ -127,6 +127,10 @@ def install_robot_files(config: CellConfig, storage: Path) -> list | None:
     return [rsi.transport, rsi.port, rsi.mode, str(ethernet), job, position]
 
 
+class SimulationError(RuntimeError):
+    """The simulated run cannot go on (a training refused, the robot gave up): one line."""
+
+
 # a training's moves take well under a minute; a job stuck longer fails with a reason,
 # before a test's 300 s limit would end it without one
 TRAINING_WAIT = 200.0
@@ -165,7 +169,7 @@ class RsiProgram:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"job {code}: no DONE or FAILED within {timeout:g} s")
             if (await self.hw.acall("robot_status"))["broke_off"]:
-                raise RuntimeError(f"job {code}: the robot stopped RSI (its Timeout ran out)")
+                raise SimulationError(f"job {code}: the robot stopped RSI (its Timeout ran out)")
             await asyncio.sleep(0.02)
         # like the exported KRL program: RSI_MOVECORR ends on the daemon's Stop (KR C4)
         ended = (await self.hw.acall("robot_status"))["movecorr_stops"] > stops
@@ -296,7 +300,7 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
                     await _go_to(hardware, config, number, teach=True)
                     trained = await program.train(number)
                     if not trained["ok"]:
-                        raise RuntimeError(f"training {name} failed: {trained['reason']}")
+                        raise SimulationError(f"training {name} failed: {trained['reason']}")
                 else:
                     trained = {"samples": 0, "identification": dict(daemon.model.quality)}
                 trainings.append(trained)

@@ -107,3 +107,21 @@ def test_save_frames_without_a_camera_says_so(tmp_path):
     )
     assert "Traceback" not in done.stdout + done.stderr
     assert "--save-frames: no camera (kind gige) among dz1: no frames will be saved" in done.stderr
+
+
+def test_a_simulated_run_that_cannot_go_on_is_one_line(monkeypatch, capsys):
+    """A refused training (on a busy machine, say) ends `vsd simulate` with one line naming
+    the reason, exit status 1 — never a traceback."""
+    import simulators.simulated_cell as simulated_cell
+    from vsd.cli.main import main
+
+    async def refused(sim, say, *rest):
+        say("training default …")
+        raise simulated_cell.SimulationError(
+            "training default failed: model refused: COD of X is 0.9191 < 0.98"
+        )
+
+    monkeypatch.setattr(simulated_cell, "run", refused)
+    assert main(["simulate", "--cycles", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("vsd simulate: failed: training default failed")

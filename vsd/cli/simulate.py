@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import sys
 from pathlib import Path
@@ -102,8 +103,18 @@ def run_hardware_only(args, simulation) -> int:
     return EXIT_SIGINT if signum == signal.SIGINT else 0
 
 
+def _busy_note() -> str:
+    """A busy machine is the usual reason a simulated training is refused: say how busy."""
+    load = os.getloadavg()[0]
+    cores = os.cpu_count() or 1
+    if load <= cores:
+        return ""
+    return f" (the machine is busy: load average {load:.1f} on {cores} cores)"
+
+
 def run_simulate(args) -> int:
-    from simulators.simulated_cell import SCENARIOS, Simulation
+    from simulators.cell_hardware import HardwareError
+    from simulators.simulated_cell import SCENARIOS, Simulation, SimulationError
     from simulators.simulated_cell import run as run_simulation
     from vsd.cli.analysis import UsageError
     from vsd.logs import configure as configure_logs
@@ -145,14 +156,18 @@ def run_simulate(args) -> int:
     )
     if args.hardware_only:
         return run_hardware_only(args, simulation)
-    if args.scenario == "new-sensor":
-        from simulators.new_sensor import print_summary, run_new_sensor
+    try:
+        if args.scenario == "new-sensor":
+            from simulators.new_sensor import print_summary, run_new_sensor
 
-        signum, summary = run_cancelled_by_signal(run_new_sensor(simulation, say))
-        if signum is None:
-            return print_summary(summary, args.json)
-    else:
-        signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
+            signum, summary = run_cancelled_by_signal(run_new_sensor(simulation, say))
+            if signum is None:
+                return print_summary(summary, args.json)
+        else:
+            signum, summary = run_cancelled_by_signal(run_simulation(simulation, say))
+    except (SimulationError, HardwareError) as exc:
+        print(f"vsd simulate: failed: {exc}{_busy_note()}", file=sys.stderr)
+        return 1
     if signum is not None:
         say_stopped("vsd simulate", signum)
         return EXIT_SIGINT if signum == signal.SIGINT else EXIT_SIGTERM
