@@ -73,9 +73,39 @@ def test_malformed_genicam_xml_is_one_error(xml, message):
         GenICam(xml).register("Width")
 
 
+def test_a_nameless_enum_entry_is_not_offered_as_a_choice():
+    # an EnumEntry without a Name was listed under None, and the resolver's "has no
+    # entry … (has A, B)" message then failed with a TypeError joining the names
+    mono8 = '<EnumEntry Name="Mono8"'
+    xml = XML.decode().replace(mono8, "<EnumEntry><Value>7</Value></EnumEntry>" + mono8, 1)
+    assert xml != XML.decode()
+    entries = GenICam(xml).enum_entries("PixelFormat")
+    assert None not in entries
+    assert entries["Mono8"] == gvsp.MONO8
+    assert ", ".join(entries)
+
+
 def test_protocol_errors_are_driver_errors_so_the_driver_reconnects():
     assert issubclass(GenICamError, DriverError)
     assert issubclass(gvcp.GvcpStatusError, DriverError)
+
+
+def test_a_camera_used_before_it_connects_says_so():
+    # it was an AttributeError on None (logged as a bug), not the driver's own error
+    camera = GigECamera("cam", "127.0.0.1")
+    with pytest.raises(DriverError, match="not connected"):
+        asyncio.run(camera.read_register(gvcp.CCP))
+    with pytest.raises(DriverError, match="not connected"):
+        asyncio.run(camera.get_feature("Width"))
+
+
+def test_the_hand_written_resolver_refuses_a_fraction_for_its_integer_registers():
+    # GenApi converts a Float feature; our resolver has only integer registers, and a
+    # float reached struct.pack (struct.error) instead of one clear error
+    camera = GigECamera("cam", "127.0.0.1")
+    camera.features = GenICam(XML.decode())
+    with pytest.raises(GenICamError, match=r"Width: the vsd resolver writes integers, not 3\.5"):
+        asyncio.run(camera.set_feature("Width", 3.5))
     assert issubclass(gvcp.GvcpFormatError, DriverError)
 
 

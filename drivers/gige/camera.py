@@ -25,7 +25,9 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
+from typing import Any, TypedDict, TypeVar, TypeVarTuple, Unpack, cast
 
 from drivers.gige import genapi, gvcp, gvsp, pixels
 from drivers.gige.discovery import Discovered, discover
@@ -34,19 +36,29 @@ from drivers.sensor import DriverError, Sample, SensorDriver
 
 __all__ = ["Discovered", "GigECamera", "StreamCounts", "discover"]  # discovery re-exported
 
+T = TypeVar("T")
+Ts = TypeVarTuple("Ts")
+
+
+class _DriverOptions(TypedDict, total=False):
+    """The keyword arguments ``SensorDriver.__init__`` takes, passed on as they are."""
+
+    stale_after_periods: float
+    backoff: tuple[float, float]
+
 
 class _Control(asyncio.DatagramProtocol):
     """Request/ack with request ids, retries, timeouts and PENDING_ACK."""
 
-    def __init__(self):
-        self.transport = None
-        self._waiting: dict[int, asyncio.Future] = {}
+    def __init__(self) -> None:
+        self.transport: asyncio.DatagramTransport | None = None
+        self._waiting: dict[int, asyncio.Future[gvcp.Ack]] = {}
         self._req_id = 0
 
-    def connection_made(self, transport):
-        self.transport = transport
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)  # a datagram endpoint's
 
-    def datagram_received(self, data, addr):
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         try:
             ack = gvcp.decode_ack(data)
         except gvcp.GvcpFormatError:
@@ -63,12 +75,14 @@ class _Control(asyncio.DatagramProtocol):
         retries: int = 3,
         what: str = "",
     ) -> gvcp.Ack:
+        if self.transport is None:
+            raise DriverError(f"{what or hex(command)}: the GVCP socket is not open")
         self._req_id = self._req_id % 0xFFFF + 1
         req_id = self._req_id
         packet = gvcp.encode_command(command, req_id, payload)
         loop = asyncio.get_running_loop()
         for _ in range(retries):
-            future = loop.create_future()
+            future: asyncio.Future[gvcp.Ack] = loop.create_future()
             self._waiting[req_id] = future
             self.transport.sendto(packet)
             wait = timeout
@@ -154,8 +168,8 @@ class GigECamera(SensorDriver):
         trigger: str = "free",
         frame_timeout: float = 0.2,
         local_address: str | None = None,
-        **kw,
-    ):
+        **kw: Unpack[_DriverOptions],
+    ) -> None:
         super().__init__(name, rate, **kw)
         if pixel_format is not None and pixel_format not in pixels.BY_NAME:
             raise ValueError(
@@ -169,7 +183,7 @@ class GigECamera(SensorDriver):
             raise ValueError(f"camera {name!r}: trigger {trigger!r} is not one of {TRIGGERS}")
         self.trigger_mode = trigger
         self._trigger_lock = asyncio.Lock()
-        self._awaited_frame: asyncio.Future | None = None
+        self._awaited_frame: asyncio.Future[Sample] | None = None
         self.local_address = local_address  # None: the address the camera is reached from
         self.model = ""
         self.features: GenICam | None = None  # the hand-written resolver (fallback)
@@ -185,7 +199,7 @@ class GigECamera(SensorDriver):
         self._address = ""  # the camera's IP: stream packets from elsewhere are dropped
         self._stream_address = ""  # ours, where the camera sends the stream
         self._control: _Control | None = None
-        self._heartbeat: asyncio.Task | None = None
+        self._heartbeat: asyncio.Task[None] | None = None
         self._stream_socket: socket.socket | None = None
         self._receiver: threading.Thread | None = None
         self._running = threading.Event()
@@ -205,8 +219,13 @@ class GigECamera(SensorDriver):
         return counts
 
     # control ---------------------------------------------------------------------------
+    def _link(self) -> _Control:
+        if self._control is None:
+            raise DriverError(f"camera {self.name}: not connected")
+        return self._control
+
     async def read_register(self, address: int) -> int:
-        ack = await self._control.request(
+        ack = await self._link().request(
             gvcp.READREG, gvcp.readreg([address]), what=f"READREG {address:#x}"
         )
         values = gvcp.words(ack.payload)
@@ -215,7 +234,7 @@ class GigECamera(SensorDriver):
         return values[0]
 
     async def write_register(self, address: int, value: int) -> None:
-        await self._control.request(
+        await self._link().request(
             gvcp.WRITEREG, gvcp.writereg([(address, value)]), what=f"WRITEREG {address:#x}"
         )
 
@@ -224,7 +243,7 @@ class GigECamera(SensorDriver):
         while len(out) < size:
             count = min(gvcp.MAX_MEMORY_READ, -(-(size - len(out)) // 4) * 4)
             at = address + len(out)
-            ack = await self._control.request(
+            ack = await self._link().request(
                 gvcp.READMEM, gvcp.readmem(at, count), what=f"READMEM {at:#x}"
             )
             out += gvcp.memory(ack.payload, at, count)
@@ -233,19 +252,24 @@ class GigECamera(SensorDriver):
     async def write_memory(self, address: int, data: bytes) -> None:
         for offset in range(0, len(data), gvcp.MAX_MEMORY_READ):
             chunk = data[offset : offset + gvcp.MAX_MEMORY_READ]
-            await self._control.request(
+            await self._link().request(
                 gvcp.WRITEMEM,
                 gvcp.writemem(address + offset, chunk),
                 what=f"WRITEMEM {address + offset:#x}",
             )
 
     # features: GenApi where it loads the camera's XML, else the hand-written resolver ----
-    async def get_feature(self, name: str):
+    def _resolver(self) -> GenICam:
+        if self.features is None:
+            raise DriverError(f"camera {self.name}: not connected, no GenICam features")
+        return self.features
+
+    async def get_feature(self, name: str) -> int:
         """A feature's value (an enumeration's integer value: PixelFormat gives its
         PFNC code)."""
         if self.genapi is not None:
             return await self._in_genapi(self.genapi.get_int, name)
-        register = self.features.register(name)
+        register = self._resolver().register(name)
         return await self.read_register(register.address)
 
     async def set_feature(self, name: str, value: int | float | str) -> None:
@@ -254,33 +278,38 @@ class GigECamera(SensorDriver):
         if self.genapi is not None:
             await self._in_genapi(self.genapi.set, name, value)
             return
+        features = self._resolver()
         if isinstance(value, str):
-            entries = self.features.enum_entries(name)
+            entries = features.enum_entries(name)
             if value not in entries:
                 raise GenICamError(f"{name} has no entry {value!r} (has {', '.join(entries)})")
             value = entries[value]
-        register = self.features.register(name)
+        if isinstance(value, float):  # a register of ours holds an integer
+            raise GenICamError(f"{name}: the vsd resolver writes integers, not {value!r}")
+        register = features.register(name)
         await self.write_register(register.address, value)
 
     async def command(self, name: str) -> None:
         if self.genapi is not None:
             await self._in_genapi(self.genapi.execute, name)
             return
-        register, value = self.features.command(name)
+        register, value = self._resolver().command(name)
         await self.write_register(register.address, value)
 
-    async def _in_genapi(self, function, *args):
+    async def _in_genapi(self, function: Callable[[*Ts], T], *args: *Ts) -> T:
         """GenApi blocks on its port: run it in a worker thread, one call at a time, while
         the loop answers the port's GVCP requests."""
         async with self._genapi_lock:
             return await asyncio.get_running_loop().run_in_executor(None, function, *args)
 
-    def _blocking(self, coroutine, timeout: float = 10.0):
+    def _blocking(self, coroutine: Coroutine[Any, Any, T], timeout: float = 10.0) -> T:
         """Run a GVCP coroutine on the driver's loop from GenApi's worker thread."""
-        if threading.get_ident() == self._loop_thread:
+        loop = self._loop
+        if loop is None or threading.get_ident() == self._loop_thread:
             coroutine.close()
-            raise DriverError("GenApi port used from the event loop thread")
-        return asyncio.run_coroutine_threadsafe(coroutine, self._loop).result(timeout)
+            where = "while not connected" if loop is None else "from the event loop thread"
+            raise DriverError(f"camera {self.name}: GenApi port used {where}")
+        return asyncio.run_coroutine_threadsafe(coroutine, loop).result(timeout)
 
     def _load_features(self, xml: str) -> None:
         """The hand-written resolver always (it is the fallback); GenApi on top where the
@@ -304,7 +333,7 @@ class GigECamera(SensorDriver):
     async def _connect(self) -> None:
         loop = asyncio.get_running_loop()
         infos = await loop.getaddrinfo(self.host, self.port, family=socket.AF_INET)
-        self._address = infos[0][4][0]
+        self._address = str(infos[0][4][0])  # AF_INET: (host, port)
         transport, self._control = await loop.create_datagram_endpoint(
             _Control, remote_addr=(self._address, self.port)
         )
@@ -335,13 +364,13 @@ class GigECamera(SensorDriver):
         low = await self.read_register(gvcp.TICK_LOW)
         self.tick_frequency = float((high << 32) | low) or 1.0
         capability = await self.read_register(gvcp.GVCP_CAPABILITY)
-        self._open_stream()
+        stream_socket = self._open_stream()
         await self.write_register(gvcp.SCPS0, self.packet_size)
-        await self.write_register(gvcp.SCP0, self._stream_socket.getsockname()[1])
+        await self.write_register(gvcp.SCP0, stream_socket.getsockname()[1])
         ip = struct.unpack(">I", socket.inet_aton(self._stream_address))[0]
         await self.write_register(gvcp.SCDA0, ip)
         await self._configure()
-        self._start_receiver(loop, resend=bool(capability & gvcp.CAPABILITY_RESEND))
+        self._start_receiver(loop, stream_socket, resend=bool(capability & gvcp.CAPABILITY_RESEND))
         await self.command("AcquisitionStart")
 
     async def _configure(self) -> None:
@@ -383,23 +412,27 @@ class GigECamera(SensorDriver):
             f"{RECEIVE_BUFFER // 1024} KiB: raise net.core.rmem_max (etc/sysctl.d/60-vsd.conf)"
         )
 
-    def _open_stream(self) -> None:
+    def _open_stream(self) -> socket.socket:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         # the kernel caps it at net.core.rmem_max (and reports double what it granted):
         # a small buffer loses packets at line rate, so say so where an engineer looks
         self.receive_buffer = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // 2
-        if self.buffer_warning():
-            self.counters.last_error = self.buffer_warning()
+        warning = self.buffer_warning()
+        if warning:
+            self.counters.last_error = warning
         sock.bind((self._stream_address, 0))
         sock.setblocking(False)  # the receive thread polls, then drains a burst
         self._stream_socket = sock
+        return sock
 
     def _assembler(self, resend: bool) -> gvsp.FrameAssembler:
         """Room for every block that can be open within the frame timeout at the
         configured rate (an older one evicted early would be lost while its resend is
         still on the way), within a memory budget."""
         e = self.expect
+        if e.pixel_format is None or e.width is None or e.height is None:
+            raise DriverError(f"camera {self.name}: format and size not read from the camera")
         payload = pixels.pixel_format(e.pixel_format).payload_size(e.width, e.height)
         in_flight = math.ceil(self.rate * self.frame_timeout) + 2
         return gvsp.FrameAssembler(
@@ -411,7 +444,9 @@ class GigECamera(SensorDriver):
             expect=e,
         )
 
-    def _start_receiver(self, loop, resend: bool) -> None:
+    def _start_receiver(
+        self, loop: asyncio.AbstractEventLoop, sock: socket.socket, resend: bool
+    ) -> None:
         assembler = self._assembler(resend)
         # an event per connection: a thread of the last one that outlived its join (a busy
         # machine) must not be kept going by this one's
@@ -419,13 +454,19 @@ class GigECamera(SensorDriver):
         running.set()
         self._receiver = threading.Thread(
             target=self._receive,
-            args=(loop, assembler, running),
+            args=(loop, sock, assembler, running),
             name=f"gvsp-{self.name}",
             daemon=True,
         )
         self._receiver.start()
 
-    def _receive(self, loop, assembler: gvsp.FrameAssembler, running: threading.Event) -> None:
+    def _receive(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        sock: socket.socket,
+        assembler: gvsp.FrameAssembler,
+        running: threading.Event,
+    ) -> None:
         """The receive thread: packets into frames; complete frames go to the loop."""
         resend = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         buffer = bytearray(65536)
@@ -434,11 +475,11 @@ class GigECamera(SensorDriver):
         base = {name: getattr(counts, name) for name in _ASSEMBLER_COUNTS}
         malformed = counts.malformed
         polled = 0.0
-        sock, poller = self._stream_socket, select.poll()
+        poller = select.poll()
         poller.register(sock, select.POLLIN)
         try:
             while running.is_set():
-                events = []
+                events: list[gvsp.Event] = []
                 if poller.poll(WAKE_MS):
                     # a burst: read what is there without a poll per datagram (one
                     # arrival time for the burst: its packets came within a millisecond)
@@ -470,7 +511,9 @@ class GigECamera(SensorDriver):
                 setattr(counts, name, base[name] + getattr(assembler, name))
             resend.close()
 
-    def _events(self, loop, events: list, resend: socket.socket) -> bool:
+    def _events(
+        self, loop: asyncio.AbstractEventLoop, events: list[gvsp.Event], resend: socket.socket
+    ) -> bool:
         """Act on the assembler's events; True when the loop has closed (the driver
         stopped while this thread was still on its way out)."""
         for event in events:
@@ -544,6 +587,8 @@ class GigECamera(SensorDriver):
 
     async def _stream(self) -> None:
         # both end only with an error: the camera stopped answering (or, triggered, sending)
+        if self._heartbeat is None:
+            raise DriverError(f"camera {self.name}: not connected, no heartbeat")
         tasks = [self._heartbeat]
         if self.trigger_mode == "software":
             tasks.append(asyncio.create_task(self._keep_triggering()))

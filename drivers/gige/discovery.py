@@ -36,7 +36,7 @@ async def discover(
     answers: list[Discovered] = []
 
     class _Listener(asyncio.DatagramProtocol):
-        def datagram_received(self, data, addr):
+        def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
             with contextlib.suppress(gvcp.GvcpFormatError, ValueError):
                 ack = gvcp.decode_ack(data)
                 if ack.status == 0 and ack.answer == gvcp.DISCOVERY + 1:
@@ -59,7 +59,7 @@ def _discovered(address: str, payload: bytes) -> Discovered:
     if len(payload) < 0xF8:
         raise ValueError("short DISCOVERY answer")
 
-    def text(offset, size):
+    def text(offset: int, size: int) -> str:
         return payload[offset : offset + size].split(b"\0")[0].decode("latin-1")
 
     return Discovered(

@@ -24,6 +24,7 @@ import math
 import re
 import struct
 from collections.abc import Callable
+from typing import Any, TypeAlias, TypeVar
 
 from drivers.gige.genapi_check import check
 from drivers.gige.genapi_probe import probe
@@ -36,23 +37,28 @@ except ImportError:  # pragma: no cover - the package is a dependency; a broken 
 
 ReadFn = Callable[[int, int], bytes]  # (address, length) → exactly length bytes
 WriteFn = Callable[[int, bytes], None]
+# genicam ships no type information: its node objects (INode, IInteger …) are Any to mypy.
+# What we rely on is checked (get_int); get() gives object; limits() states GenApi's types.
+Node: TypeAlias = Any
+T = TypeVar("T")
 
 
 def available() -> bool:
     return genapi is not None
 
 
-class _Port(genapi.AbstractPort if genapi is not None else object):
+# GenApi's port base class, or object without the package: not a static type for mypy
+class _Port(genapi.AbstractPort if genapi is not None else object):  # type: ignore[misc]
     """GenApi's view of the device: bytes by address, read and written through GVCP.
     A failure underneath is kept (GenApi turns it into its own exception on the way
     up) so that the caller gets the transport's own message."""
 
-    def __init__(self, read: ReadFn, write: WriteFn):
+    def __init__(self, read: ReadFn, write: WriteFn) -> None:
         super().__init__()
         self._read, self._write = read, write
         self.failure: Exception | None = None
 
-    def get_access_mode(self):
+    def get_access_mode(self) -> object:  # an EAccessMode
         return genapi.EAccessMode.RW
 
     def read(self, address: int, length: int) -> bytes:
@@ -66,7 +72,7 @@ class _Port(genapi.AbstractPort if genapi is not None else object):
             raise self.failure
         return data
 
-    def write(self, address: int, value) -> None:
+    def write(self, address: int, value: bytes) -> None:
         try:
             self._write(address, bytes(value))
         except Exception as exc:
@@ -77,7 +83,7 @@ class _Port(genapi.AbstractPort if genapi is not None else object):
 class Features:
     """Features by name, evaluated by GenApi over a port."""
 
-    def __init__(self, xml: str, read: ReadFn, write: WriteFn, port_name: str = "Device"):
+    def __init__(self, xml: str, read: ReadFn, write: WriteFn, port_name: str = "Device") -> None:
         if genapi is None:
             raise GenICamError("the genicam package (EMVA GenApi) is not installed")
         check(xml)  # what GenApi is known to crash on, with a clear message
@@ -93,13 +99,13 @@ class Features:
         except genapi.GenericException as exc:
             raise GenICamError(f"the XML has no port {port_name!r}: {_short(exc)}") from None
 
-    def _node(self, name: str):
+    def _node(self, name: str) -> Node:
         try:
             return self._map.get_node(name)
         except genapi.GenericException:
             raise GenICamError(f"the camera's XML has no feature {name!r}") from None
 
-    def _call(self, name: str, what: str, action: Callable[[], object]):
+    def _call(self, name: str, what: str, action: Callable[[], T]) -> T:
         self._port.failure = None
         try:
             return action()
@@ -120,7 +126,7 @@ class Features:
         """The feature's interface: Integer, Float, Enumeration, Boolean, Command, String …"""
         return type(self._node(name)).__name__.removeprefix("I")
 
-    def get(self, name: str):
+    def get(self, name: str) -> object:
         """The value: int, float, bool, str (an enumeration's symbolic name)."""
         node = self._node(name)
         if isinstance(node, genapi.ICommand | genapi.ICategory):
@@ -131,13 +137,13 @@ class Features:
         """An integer, or an enumeration's integer value (a PixelFormat code, say)."""
         node = self._node(name)
         if isinstance(node, genapi.IEnumeration):
-            return self._call(name, "read", lambda: node.get_int_value())
+            return int(self._call(name, "read", lambda: node.get_int_value()))
         value = self.get(name)
         if isinstance(value, bool) or not isinstance(value, int):
             raise GenICamError(f"{name} is a {self.kind(name)}, not an integer")
         return value
 
-    def set(self, name: str, value) -> None:
+    def set(self, name: str, value: int | float | str) -> None:
         """Set a value; GenApi refuses one outside the limits or off the increment."""
         node = self._node(name)
         if isinstance(node, genapi.ICommand | genapi.ICategory):
@@ -148,7 +154,7 @@ class Features:
         if isinstance(value, float) and not math.isfinite(value):
             raise GenICamError(f"{name}: {value} is not a finite number")
 
-        def assign():
+        def assign() -> None:
             node.value = value
 
         self._call(name, f"set to {value!r}", assign)
@@ -159,7 +165,9 @@ class Features:
             raise GenICamError(f"{name} is a {self.kind(name)}, not a command")
         self._call(name, "execute", node.execute)
 
-    def limits(self, name: str) -> tuple:
+    def limits(
+        self, name: str
+    ) -> tuple[str, ...] | tuple[int, int, int | None] | tuple[float, float, None]:
         """(min, max, inc) of an Integer (inc None where it has none), (min, max, None) of
         a Float, the symbolic names of an Enumeration's available entries."""
         node = self._node(name)
@@ -183,7 +191,12 @@ def _short(exc: Exception) -> str:
     )
 
 
-def register_io(read_register, write_register, read_memory, write_memory):
+def register_io(
+    read_register: Callable[[int], int],
+    write_register: Callable[[int, int], None],
+    read_memory: Callable[[int, int], bytes],
+    write_memory: Callable[[int, bytes], None],
+) -> tuple[ReadFn, WriteFn]:
     """A (read, write) pair for ``Features`` over four blocking GVCP calls: whole aligned
     words with READREG/WRITEREG (every camera has them), other spans with READMEM and a
     read-modify-write of the words they touch."""

@@ -63,14 +63,15 @@ def _child() -> None:
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT, MEMORY_LIMIT))
     from genicam import genapi
 
-    class Zeros(genapi.AbstractPort):
-        def get_access_mode(self):
+    # genicam ships no type information: its port base class is Any to mypy
+    class Zeros(genapi.AbstractPort):  # type: ignore[misc]
+        def get_access_mode(self) -> object:  # an EAccessMode
             return genapi.EAccessMode.RO
 
-        def read(self, address, length):
+        def read(self, address: int, length: int) -> bytes:
             return bytes(length)
 
-        def write(self, address, value):
+        def write(self, address: int, value: bytes) -> None:
             pass
 
     xml = sys.stdin.buffer.read().decode("utf-8", "surrogatepass")

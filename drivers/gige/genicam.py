@@ -20,7 +20,8 @@ import re
 import zipfile
 import zlib
 from dataclasses import dataclass
-from xml.etree.ElementTree import ParseError
+from typing import cast
+from xml.etree.ElementTree import Element, ParseError
 
 from defusedxml import DefusedXmlException
 from defusedxml.ElementTree import fromstring
@@ -93,36 +94,37 @@ def number(text: str | None, where: str, default: int | None = None) -> int:
         raise GenICamError(f"{where}: {text[:40]!r} is not an integer") from None
 
 
-def parse_xml(xml: str | bytes):
+def parse_xml(xml: str | bytes) -> Element:
     """The root element of a GenICam file, parsed without DTDs or entities."""
     try:
-        return fromstring(xml.encode() if isinstance(xml, str) else xml, forbid_dtd=True)
+        root = fromstring(xml.encode() if isinstance(xml, str) else xml, forbid_dtd=True)
     except (ParseError, DefusedXmlException, ValueError, LookupError) as exc:
         raise GenICamError(f"the camera's GenICam XML does not parse: {exc}") from None
+    return cast(Element, root)  # defusedxml is untyped; its elements are the stdlib's
 
 
 class GenICam:
     def __init__(self, xml: str):
         root = parse_xml(xml)
-        self._nodes = {}
+        self._nodes: dict[str, Element] = {}
         for element in root.iter():
             name = element.get("Name")
             # enum entries share names with features (TriggerSelector's AcquisitionStart)
             if name is not None and self._kind(element) != "EnumEntry":
                 self._nodes.setdefault(name, element)
 
-    def _node(self, name: str):
+    def _node(self, name: str) -> Element:
         try:
             return self._nodes[name]
         except KeyError:
             raise GenICamError(f"the camera's XML has no feature {name!r}") from None
 
     @staticmethod
-    def _kind(element) -> str:
+    def _kind(element: Element) -> str:
         return element.tag.rsplit("}", 1)[-1]
 
     @staticmethod
-    def _child(element, tag: str):
+    def _child(element: Element, tag: str) -> str | None:
         for child in element:
             if child.tag.rsplit("}", 1)[-1] == tag:
                 return (child.text or "").strip()
@@ -130,7 +132,7 @@ class GenICam:
 
     def register(self, name: str) -> Register:
         """The register behind a feature, following pValue links."""
-        element, seen = self._node(name), set()
+        element, seen = self._node(name), set[str]()
         while self._kind(element) not in ("IntReg", "MaskedIntReg", "StringReg"):
             pointer = self._child(element, "pValue")
             if pointer is None or pointer in seen:
@@ -164,9 +166,11 @@ class GenICam:
 
     def enum_entries(self, name: str) -> dict[str, int]:
         element = self._node(name)
-        entries = {}
+        entries: dict[str, int] = {}
         for child in element:
             if self._kind(child) == "EnumEntry":
                 entry = child.get("Name")
-                entries[entry] = number(self._child(child, "Value"), f"{name} entry {entry}")
+                value = number(self._child(child, "Value"), f"{name} entry {entry}")
+                if entry is not None:  # a nameless entry cannot be chosen by name
+                    entries[entry] = value
         return entries

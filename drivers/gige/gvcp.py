@@ -9,6 +9,7 @@ encoder."""
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from drivers.sensor import DriverError
@@ -120,11 +121,11 @@ def decode_ack(data: bytes) -> Ack:
 
 
 # payloads -----------------------------------------------------------------------------------
-def readreg(addresses) -> bytes:
+def readreg(addresses: Iterable[int]) -> bytes:
     return b"".join(struct.pack(">I", a) for a in addresses)
 
 
-def writereg(pairs) -> bytes:
+def writereg(pairs: Iterable[tuple[int, int]]) -> bytes:
     return b"".join(struct.pack(">II", a, v) for a, v in pairs)
 
 

@@ -31,8 +31,10 @@ from __future__ import annotations
 import struct
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 import numpy as np
+import numpy.typing as npt
 
 from drivers.gige import pixels
 from drivers.gige.pixels import MONO8, MONO16, PixelFormatError
@@ -141,7 +143,7 @@ def bytes_per_pixel(pixel_format: int) -> int:
 
 def frame_packets(
     block_id: int,
-    image: np.ndarray,
+    image: npt.NDArray[np.integer[Any]],
     timestamp: int,
     packet_size: int,
     pixel_format: int | None = None,
@@ -162,7 +164,7 @@ def frame_packets(
 @dataclass(frozen=True)
 class Frame:
     block_id: int
-    image: np.ndarray
+    image: pixels.Image
     timestamp: int  # camera ticks
     received: float
     resent_packets: int
@@ -200,6 +202,9 @@ class Expect:
     height: int | None = None
 
 
+Event: TypeAlias = Frame | Incomplete | Dropped | Resend  # what the assembler reports
+
+
 def ahead(newer: int, older: int) -> int:
     """How many blocks ``newer`` is after ``older`` on the 1…65535 ring; negative when it
     is before (within half a lap)."""
@@ -212,7 +217,7 @@ class _Block:
         self.leader = lead
         self.size = size
         self.buffer = np.empty(self.size, np.uint8)
-        self.view = memoryview(self.buffer)  # payloads are copied in through it
+        self.view = self.buffer.data  # payloads are copied in through this memoryview
         self.count = -(-self.size // chunk)  # payload packets
         self.seen = np.zeros(self.count + 1, bool)
         self.seen[0] = True
@@ -255,13 +260,13 @@ class FrameAssembler:
         """Frames that did not come out complete, for whatever reason."""
         return self.skipped + self.leaderless + self.incomplete + self.refused + self.late
 
-    def feed(self, data: bytes, now: float) -> list:
+    def feed(self, data: bytes, now: float) -> list[Event]:
         events = self._feed(data, now)
         if self._settled:  # a block left the open ones: held frames may go now
             events += self._release(now)
         return events
 
-    def feed_view(self, view: memoryview, size: int, now: float) -> list:
+    def feed_view(self, view: memoryview, size: int, now: float) -> list[Event]:
         """``feed`` for a datagram in a receive buffer (``view[:size]``): a payload packet
         of an open block (nearly every packet) is copied once, from the receive buffer
         straight into its frame, with no packet object; anything else goes to ``feed``."""
@@ -275,7 +280,7 @@ class FrameAssembler:
                 return events
         return self.feed(bytes(view[:size]), now)
 
-    def _feed(self, data: bytes, now: float) -> list:
+    def _feed(self, data: bytes, now: float) -> list[Event]:
         try:
             packet = parse_packet(data)
         except GvspFormatError:
@@ -300,7 +305,7 @@ class FrameAssembler:
             return out + self._progress(block_id, block, now)
         return out
 
-    def _track(self, block_id: int, is_leader: bool, now: float) -> list:
+    def _track(self, block_id: int, is_leader: bool, now: float) -> list[Event]:
         """Note a block id: a new one opens a wait for its leader, and every id skipped
         on the way is awaited too (a reordered leader may still come)."""
         step = 1 if self._newest is None else ahead(block_id, self._newest)
@@ -310,7 +315,7 @@ class FrameAssembler:
             if block_id in self._awaited and not is_leader:
                 self._awaited[block_id] = (self._awaited[block_id][0], True)
             return []
-        out = []
+        out: list[Event] = []
         self.blocks += step
         if step > TRACKED:  # a jump: the far ids are gone for good, count them now
             self.skipped += step - TRACKED
@@ -328,7 +333,7 @@ class FrameAssembler:
             out += self._expire_awaited(*self._awaited.popitem(last=False))
         return out
 
-    def _open(self, block_id: int, packet: Packet, now: float) -> list:
+    def _open(self, block_id: int, packet: Packet, now: float) -> list[Event]:
         try:
             lead = parse_leader(packet)
             size = pixels.pixel_format(lead.pixel_format).payload_size(lead.width, lead.height)
@@ -354,7 +359,7 @@ class FrameAssembler:
         self._blocks[block_id] = _Block(lead, size, self.chunk, now)
         return self._evict()
 
-    def _refuse(self, block_id: int, reason: str) -> list:
+    def _refuse(self, block_id: int, reason: str) -> list[Event]:
         self.refused += 1
         self.last_refusal = f"frame {block_id} refused: {reason}"
         self._finish(block_id)
@@ -362,7 +367,7 @@ class FrameAssembler:
 
     def _payload(
         self, block_id: int, block: _Block, i: int, data: bytes | memoryview, now: float
-    ) -> list:
+    ) -> list[Event]:
         if not 1 <= i <= block.count or block.seen[i]:
             return []
         start = (i - 1) * self.chunk
@@ -378,7 +383,7 @@ class FrameAssembler:
             self.resent += 1
         return self._progress(block_id, block, now)
 
-    def _progress(self, block_id: int, block: _Block, now: float) -> list:
+    def _progress(self, block_id: int, block: _Block, now: float) -> list[Event]:
         if block.missing == 0:
             del self._blocks[block_id]
             self._settled = True
@@ -392,16 +397,17 @@ class FrameAssembler:
             return self._ask(block_id, block, now)
         return []
 
-    def _ask(self, block_id: int, block: _Block, now: float) -> list:
+    def _ask(self, block_id: int, block: _Block, now: float) -> list[Event]:
         block.asked_at = now
         return [Resend(block_id, first, last) for first, last in _ranges(~block.seen)]
 
-    def _release(self, now: float) -> list:
+    def _release(self, now: float) -> list[Event]:
         """Complete frames in block order: one waits while an older block is still open
         (its resend may yet come), at most until that block's timeout."""
-        out = []
+        out: list[Event] = []
         self._settled = False
         newest = self._newest
+        assert newest is not None  # blocks settled, so a block id was seen
         while self._ready:
             oldest = max(self._ready, key=lambda b: ahead(newest, b))
             age = ahead(newest, oldest)
@@ -420,21 +426,21 @@ class FrameAssembler:
         while len(self._done) > TRACKED:
             self._done.popitem(last=False)
 
-    def _give_up(self, block_id: int, block: _Block) -> list:
+    def _give_up(self, block_id: int, block: _Block) -> list[Event]:
         self.incomplete += 1
         self._settled = True
         self._finish(block_id)
         return [Incomplete(block_id, int((~block.seen).sum()))]
 
-    def _expire_awaited(self, block_id: int, state: tuple[float, bool]) -> list:
+    def _expire_awaited(self, block_id: int, state: tuple[float, bool]) -> list[Event]:
         if state[1]:
             self.leaderless += 1
             return [Dropped(block_id, "its leader never arrived")]
         self.skipped += 1
         return [Dropped(block_id, "no packet of it arrived")]
 
-    def poll(self, now: float) -> list:
-        out = []
+    def poll(self, now: float) -> list[Event]:
+        out: list[Event] = []
         for block_id, block in list(self._blocks.items()):
             if now - block.started > self.timeout:
                 del self._blocks[block_id]
@@ -466,8 +472,8 @@ class FrameAssembler:
         self.cut += cut
         return cut
 
-    def _evict(self) -> list:
-        out = []
+    def _evict(self) -> list[Event]:
+        out: list[Event] = []
         while len(self._blocks) > self.max_blocks:
             oldest = min(self._blocks, key=lambda b: self._blocks[b].started)
             out += self._give_up(oldest, self._blocks.pop(oldest))
@@ -479,7 +485,7 @@ def _name(code: int) -> str:
     return fmt.name if fmt else f"{code:#010x}"
 
 
-def _ranges(missing: np.ndarray) -> list[tuple[int, int]]:
+def _ranges(missing: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
     ids = np.flatnonzero(missing)
     if not len(ids):
         return []

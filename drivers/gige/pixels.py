@@ -11,11 +11,17 @@ image (4 pixels in 5 bytes, 2 pixels in 3 bytes). Images come out as ``uint8`` (
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
+import numpy.typing as npt
 
 MONO8, MONO10, MONO12, MONO16 = 0x01080001, 0x01100003, 0x01100005, 0x01100007
 MONO10P, MONO12P = 0x010A0046, 0x010C0047
+
+
+# a decoded image, height × width: uint8 for Mono8, uint16 for every other format
+Image: TypeAlias = npt.NDArray[np.uint8] | npt.NDArray[np.uint16]
 
 
 class PixelFormatError(ValueError):
@@ -58,7 +64,7 @@ def pixel_format(code: int) -> PixelFormat:
         raise PixelFormatError(f"pixel format {code:#010x} is not one of {names}") from None
 
 
-def decode(data: np.ndarray, code: int, width: int, height: int) -> np.ndarray:
+def decode(data: npt.NDArray[np.uint8], code: int, width: int, height: int) -> Image:
     """The image in ``data`` (uint8, exactly the payload size) as a height × width array."""
     fmt = pixel_format(code)
     if len(data) != fmt.payload_size(width, height):
@@ -92,21 +98,21 @@ def decode(data: np.ndarray, code: int, width: int, height: int) -> np.ndarray:
     return pixels.reshape(-1)[:n].reshape(height, width)
 
 
-def encode(image: np.ndarray, code: int) -> bytes:
+def encode(image: npt.ArrayLike, code: int) -> bytes:
     """The wire bytes of ``image`` in the format ``code`` (the simulator sends these)."""
     fmt = pixel_format(code)
     values = np.asarray(image)
     if fmt.bits == 8:
         return values.astype(np.uint8).tobytes()
-    values = values.astype(np.uint16) & ((1 << fmt.bits) - 1)
+    masked = values.astype(np.uint16) & ((1 << fmt.bits) - 1)
     if not fmt.packed:
-        return values.astype("<u2").tobytes()
-    flat = values.reshape(-1)
+        return masked.astype("<u2").tobytes()
+    flat = masked.reshape(-1)
     group_pixels = 4 if fmt.bits == 10 else 2
     groups = -(-len(flat) // group_pixels)
-    p = np.zeros(groups * group_pixels, np.uint16)
-    p[: len(flat)] = flat
-    p = p.reshape(groups, group_pixels)
+    padded = np.zeros(groups * group_pixels, np.uint16)
+    padded[: len(flat)] = flat
+    p = padded.reshape(groups, group_pixels)
     if fmt.bits == 12:
         raw = np.stack([p[:, 0] & 0xFF, p[:, 0] >> 8 | (p[:, 1] & 0x0F) << 4, p[:, 1] >> 4], 1)
     else:
