@@ -34,12 +34,27 @@ def feature_matrix(seed: int) -> np.ndarray:
             return F
 
 
-def control_job(F_true, J_used, rng, noise=1e-3, gain=0.7, tolerance=0.005) -> list[dict]:
-    """One job's run record: a part off by up to ±1 per DOF, control until converged."""
-    part = rng.uniform(-1, 1, M)
+# joint-like axes of the robot's play (the simulated cell's shoulder and elbow share X and Z)
+JOINTS = np.array([[0.0, 1.0, 0.0], [0.8, 0.0, 0.6], [-0.6, 0.0, 0.8]])
+
+
+def control_job(
+    F_true, J_used, rng, noise=1e-3, gain=0.7, tolerance=0.005, play=0.0, offset=1.0
+) -> list[dict]:
+    """One job's run record: a part off by up to ±``offset`` per DOF, control until
+    converged. ``play``: half width of a dead zone per joint-like axis (``JOINTS``): the
+    arm follows the commanded pose only once the slack is taken up, and after a reversal
+    stands still while the motor crosses the band — the pose in the record is the
+    commanded one, as the robot reports it."""
+    part = rng.uniform(-offset, offset, M)
     pose, steps = np.zeros(M), []
+    # the approach left the play anywhere in its band
+    arm = JOINTS @ rng.uniform(-1, 1, M) * play if play else np.zeros(M)
     for _ in range(40):
-        ds = F_true.T @ (pose - part) + rng.normal(size=N) * noise
+        motor = JOINTS @ pose
+        arm = np.clip(arm, motor - play, motor + play)
+        true = np.linalg.solve(JOINTS, arm) if play else pose
+        ds = F_true.T @ (true - part) + rng.normal(size=N) * noise
         error = J_used.T @ ds
         move = np.zeros(M) if np.abs(error).max() <= tolerance else -gain * error
         steps.append(
@@ -55,13 +70,13 @@ def learner(F0, **kwargs) -> OnlineJacobian:
     return OnlineJacobian(weighted(F0), F0, SIGMA, DOFS, SIGNALS, DOFS, np.full(M, 0.75), **kwargs)
 
 
-def run_jobs(online, F_true, jobs: int, seed: int, noise=1e-3):
+def run_jobs(online, F_true, jobs: int, seed: int, noise=1e-3, **job):
     """Jobs controlled with the accepted model; the last candidate and verdict."""
     rng = np.random.default_rng(seed)
     J = online.J0.copy()
     candidate = verdict = None
     for _ in range(jobs):
-        online.add_job(job_pairs(control_job(F_true, J, rng, noise), N))
+        online.add_job(job_pairs(control_job(F_true, J, rng, noise, **job), N))
         candidate = online.candidate()
         if candidate is not None:
             verdict = online.judge(candidate, J)
@@ -122,6 +137,25 @@ def test_a_changed_sensitivity_is_found_and_learnt(seed, signal, factor):
         assert np.abs(J - fresh).max() < 0.2 * before
     else:  # the cell as it is now needs weights beyond the bound: never used
         assert np.all(np.abs(J).sum(axis=0) <= bound)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000), signal=st.integers(0, N - 1))
+def test_the_robots_play_is_not_taken_for_a_changed_sensor(seed, signal):
+    """The simulated cell's robot: play 0.05 per joint, parts within ±0.5. The commanded
+    poses of a job are off the true ones by up to the play, and after a reversal the arm
+    stands still while the commanded pose moves: a fit on the commanded poses takes
+    unchanged signals for changed. The signals the model knows see the true motion."""
+    F = feature_matrix(seed)
+    F_true = F.copy()
+    F_true[:, signal] *= 1.2
+    online = learner(F)
+    J, candidate, _ = run_jobs(online, F_true, 10, seed, play=0.05, offset=0.5)
+    assert candidate.relearnt == (SIGNALS[signal],), candidate.relearnt
+    fresh = weighted(F_true)
+    bound = np.abs(online.J0).sum(axis=0) * (1 + online.settings.worsening)
+    if np.all(np.abs(fresh).sum(axis=0) <= 0.99 * bound):
+        assert np.abs(J - fresh).max() < 0.2 * np.abs(online.J0 - fresh).max()
 
 
 @settings(max_examples=10, deadline=None)

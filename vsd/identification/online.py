@@ -120,6 +120,8 @@ class Candidate:
     untrusted: tuple[str, ...]  # changed or new signals not known well enough: rows zero
     relearnt: tuple[str, ...]  # changed or new signals whose row comes from production
     columns: dict[str, SignalColumn] = field(default_factory=dict)
+    # signals the displacement was not measured with (changed or new; judged without them)
+    excluded: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -199,55 +201,121 @@ class OnlineJacobian:
             RS += w * job.dR.T @ job.dS
         return RR, RS
 
+    # the pose the known signals see ------------------------------------------------------
+    def _reference(self, excluded: set[int]) -> np.ndarray | None:
+        """n×c: Δr̂ = ΔS · this gives the learned DOFs' displacement as the trained model's
+        signals outside ``excluded`` (and the new ones) see it — W (F₀ W)⁺ over them; None
+        when they no longer see every learned DOF."""
+        use = np.array(
+            [j not in excluded and s not in self.new for j, s in enumerate(self.signals)]
+        )
+        F = self.F0[:, use]
+        if not use.any() or condition_number(F[self.learned]) > 1e6:
+            return None
+        return _weighted_without(self.F0, self.sigma, use)[:, self.learned]
+
+    def _sums(self, jobs: Sequence[JobPairs], reference: np.ndarray):
+        """Σ φ^age of ΔR̂ᵀΔR̂ and ΔR̂ᵀΔS over ``jobs`` (newest age 0), ΔR̂ = ΔS · reference:
+        the displacement the known signals saw, not the commanded one — a robot's play
+        leaves the arm behind the commanded pose by up to its band, and after a reversal
+        the arm stands still while the commanded pose moves (the simulated cell's commanded
+        Z moved 0.1 mm in five steps while its lasers saw nothing)."""
+        n, c = len(self.signals), len(self.learned)
+        RR, RS = np.zeros((c, c)), np.zeros((c, n))
+        phi = self.settings.forgetting
+        for age, job in enumerate(reversed(jobs)):
+            w = phi**age
+            dR = job.dS @ reference
+            RR += w * dR.T @ dR
+            RS += w * dR.T @ job.dS
+        return RR, RS
+
     # the per-signal view -------------------------------------------------------------------
     def columns(self, jobs: Sequence[JobPairs] | None = None) -> dict[str, SignalColumn]:
         """Each signal's F column over the learned DOFs from production, with its standard
-        error; empty while the jobs do not excite every learned DOF."""
-        jobs = self.jobs if jobs is None else jobs
-        RR, RS = self._sums(jobs)
+        error; empty while the jobs do not excite every learned DOF. A signal is tested
+        against the displacement the *other* known signals saw; the most significantly
+        changed one is left out of that reference and the others tested again, until none
+        is changed (so one changed sensor does not make the others look changed)."""
+        return self._flagged(self.jobs if jobs is None else jobs)[0]
+
+    def _flagged(self, jobs: Sequence[JobPairs]) -> tuple[dict[str, SignalColumn], set[int]]:
+        """The columns and the signals left out of the reference: of the signals found
+        changed, the one whose leaving out explains the others best (fewest still changed,
+        then the least significant gaps) is left out, and so on while any is changed and
+        the rest still see every learned DOF."""
+        excluded = {j for j, s in enumerate(self.signals) if s in self.new}
+        out = self._columns(jobs, excluded)
+        while True:
+            flagged = [j for j, c in enumerate(out.values()) if c.changed and j not in excluded]
+            best: tuple[tuple[int, float], int, dict[str, SignalColumn]] | None = None
+            for j in flagged:
+                trial = self._columns(jobs, excluded | {j})
+                if not trial:
+                    continue
+                left = [
+                    self._significance(c, k)
+                    for k, c in enumerate(trial.values())
+                    if c.changed and k not in excluded | {j}
+                ]
+                score = (len(left), sum(left))
+                if best is None or score < best[0]:
+                    best = (score, j, trial)
+            if best is None:  # nothing changed, or the rest would no longer see
+                return out, excluded
+            excluded.add(best[1])
+            out = best[2]
+
+    def _significance(self, column: SignalColumn, j: int) -> float:
+        gap = float(np.linalg.norm(column.f - self.F0[self.learned, j]))
+        return gap / max(float(np.linalg.norm(column.stderr)), 1e-300)
+
+    def _columns(self, jobs: Sequence[JobPairs], excluded: set[int]) -> dict[str, SignalColumn]:
         count = sum(len(j) for j in jobs)
         c = len(self.learned)
-        if count <= c or condition_number(RR) > 1e8:
+        if count <= c:
             return {}
-        inverse = np.linalg.inv(RR)
-        Fp = inverse @ RS  # c×n
         out = {}
         for j, name in enumerate(self.signals):
-            residual = np.concatenate([job.dS[:, j] - job.dR @ Fp[:, j] for job in jobs])
+            reference = self._reference(excluded | {j})
+            if reference is None:
+                return {}
+            RR, RS = self._sums(jobs, reference)
+            if condition_number(RR) > 1e8:
+                return {}
+            inverse = np.linalg.inv(RR)
+            f = inverse @ RS[:, j]
+            residual = np.concatenate([job.dS[:, j] - job.dS @ reference @ f for job in jobs])
             variance = max(float(residual @ residual) / (count - c), self.sigma[j] ** 2)
             stderr = np.sqrt(variance * np.diag(inverse))
-            size = float(np.linalg.norm(Fp[:, j]))
+            size = float(np.linalg.norm(f))
             relative = float(np.linalg.norm(stderr)) / size if size > 0 else float("inf")
             trained = self.F0[self.learned, j]
-            gap = float(np.linalg.norm(Fp[:, j] - trained))
+            gap = float(np.linalg.norm(f - trained))
             changed = name in self.new or (
                 gap > 4.0 * float(np.linalg.norm(stderr))
                 and gap > self.settings.change * max(float(np.linalg.norm(trained)), size)
             )
-            out[name] = SignalColumn(Fp[:, j], stderr, relative, changed)
+            out[name] = SignalColumn(f, stderr, relative, changed)
         return out
 
     # the candidate --------------------------------------------------------------------------
     def candidate(self, holdout: int = 1) -> Candidate | None:
         """J from every job but the newest ``holdout`` (kept to judge it); None while fewer
-        than ``min_jobs`` jobs are in."""
+        than ``min_jobs`` jobs are in or they do not excite every learned DOF."""
         if len(self.jobs) < max(self.settings.min_jobs, holdout + 1):
             return None
         used = self.jobs[: len(self.jobs) - holdout] if holdout else self.jobs
-        columns = self.columns(used)
-        changed = [
-            j
-            for j, s in enumerate(self.signals)
-            if s in self.new or (s in columns and columns[s].changed)
-        ]
+        columns, excluded = self._flagged(used)
+        reference = self._reference(excluded)
+        if not columns or reference is None:
+            return None
+        changed = sorted(excluded)
         known = [
-            j
-            for j in changed
-            if self.signals[j] in columns
-            and columns[self.signals[j]].relative_error <= self.settings.trust
+            j for j in changed if columns[self.signals[j]].relative_error <= self.settings.trust
         ]
         untrusted = [j for j in changed if j not in known]
-        J, F = self._solve(used, known, untrusted)
+        J, F = self._solve(used, reference, columns, known, untrusted)
         return Candidate(
             J,
             F,
@@ -255,23 +323,24 @@ class OnlineJacobian:
             tuple(self.signals[j] for j in untrusted),
             tuple(self.signals[j] for j in known),
             columns,
+            tuple(self.signals[j] for j in changed),
         )
 
-    def _solve(self, jobs, relearnt: list[int], untrusted: list[int]):
+    def _solve(self, jobs, reference, columns, relearnt: list[int], untrusted: list[int]):
         """F from the trained F and the production data (RLS in information form, per
-        signal column over the learned DOFs); J = base(F) + (J₀ − base(F₀)): the configured
-        method's own part (a lasso's sparsity, the direct solution's shrinkage) is kept and
-        the inversion of F follows the update — exactly the configured method for the
-        feature and weighted methods. A relearnt signal's column has no prior (production
-        alone), an untrusted one is left out (row zero)."""
+        signal column over the learned DOFs, on the displacement the unchanged signals saw);
+        J = base(F) + (J₀ − base(F₀)): the configured method's own part (a lasso's
+        sparsity, the direct solution's shrinkage) is kept and the inversion of F follows
+        the update — exactly the configured method for the feature and weighted methods. A
+        relearnt signal's column has no prior (production alone: its column as tested), an
+        untrusted one is left out (row zero)."""
         n = len(self.signals)
-        RR, RS = self._sums(jobs)
+        RR, RS = self._sums(jobs, reference)
         T = np.diag(self.tau[self.learned]) * self.settings.prior_samples
         F = self.F0.copy()
-        prior = np.linalg.solve(T + RR, T @ self.F0[self.learned] + RS)
-        F[self.learned] = prior
+        F[self.learned] = np.linalg.solve(T + RR, T @ self.F0[self.learned] + RS)
         for j in relearnt:
-            F[self.learned, j] = np.linalg.solve(RR, RS[:, j])
+            F[self.learned, j] = columns[self.signals[j]].f
         use = np.ones(n, bool)
         use[untrusted] = False
         F[:, ~use] = self.F0[:, ~use]  # nothing learnt about these yet
@@ -290,12 +359,20 @@ class OnlineJacobian:
         ``holdout`` jobs (not used by the candidate): COD per learned DOF not lower (and not
         below ``min_cod`` where the job moved it); κ at most ``max_condition`` (the training's
         bar); the form sensitivity (Σ|J| per DOF, 4.70) not more than ``worsening`` above
-        the trained model's."""
+        the trained model's. The held-out displacement is the one the signals the candidate
+        did not relearn saw (W (F₀ W)⁺ over them, as the candidate was fitted): whether the
+        estimate Jᵀ Δs follows the pose the rest of the cell sees, on a job not fitted."""
         if not np.all(np.isfinite(candidate.J)):  # fail closed: nothing else to judge
             return Verdict(False, ["the candidate J is not finite"], {})
+        excluded = {self.signals.index(name) for name in candidate.excluded}
+        reference = self._reference(
+            excluded | {j for j, s in enumerate(self.signals) if s in self.new}
+        )
+        if reference is None:
+            return Verdict(False, ["the other signals do not see every learned DOF"], {})
         held = self.jobs[len(self.jobs) - holdout :]
-        dR = np.concatenate([j.dR for j in held])
         dS = np.concatenate([j.dS for j in held])
+        dR = dS @ reference
         new = _cod(candidate.J[:, self.learned], dS, dR)
         old = _cod(current[:, self.learned], dS, dR)
         k_new, k_old = condition_number(candidate.J), condition_number(self.J0)
@@ -331,6 +408,7 @@ class OnlineJacobian:
             "form_sensitivity": _floats(f_new),
             "form_sensitivity_trained": _floats(f_old),
             "held_out_pairs": len(dR),
+            "measured_without": list(candidate.excluded),
         }
         return Verdict(not reasons, reasons, figures)
 
