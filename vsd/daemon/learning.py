@@ -21,7 +21,7 @@ import numpy as np
 import structlog
 
 from vsd.config import CellConfig
-from vsd.identification.online import LearnSettings, OnlineJacobian, job_pairs
+from vsd.identification.online import LearnSettings, OnlineJacobian
 from vsd.model_store import ModelStore, StoredModel
 
 log = structlog.get_logger("vsd")
@@ -89,7 +89,7 @@ class ProductionLearning:
         if signals != list(model.signals):
             return None
         learner = self._learner_for(config, model, dofs)
-        if learner is None or not learner.add_job(job_pairs(run.get("steps", []), len(signals))):
+        if learner is None or not learner.add_job(learner.pairs(run.get("steps", []))):
             return None
         candidate = learner.candidate()
         if candidate is None:

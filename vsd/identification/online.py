@@ -30,19 +30,25 @@ least squares over the jobs), with its standard error: a signal whose estimate d
 significantly from the trained F is *changed*, and a changed (or newly added) signal loses
 its prior — its column is production's alone, and J is re-derived from the whole F, so its
 weight is what a training would give it — once its column is known to a relative standard
-error below ``trust``. Until then its row stays zero (J without it, as for a failed sensor).
+error below ``trust``. Until then a new signal's row stays zero (J without it, as for a
+failed sensor) and a changed one keeps its trained column.
 
 Pure numerics: no I/O; the daemon's hook is ``vsd.daemon.learning``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from vsd.identification.linalg import condition_number, pinv
+
+# a measurement is one rigid displacement when each known signal is within this many σ plus
+# this share of its explained change (``OnlineJacobian.consistent``)
+CONSISTENT_SIGMAS = 8.0
+CONSISTENT_SHARE = 0.1
 
 
 @dataclass(frozen=True)
@@ -77,17 +83,23 @@ class JobPairs:
 
     dR: np.ndarray  # k×c (the controlled DOFs)
     dS: np.ndarray  # k×n
+    dropped: int = 0  # steps left out (a missing value, or not one rigid displacement)
 
     def __len__(self) -> int:
         return len(self.dR)
 
 
-def job_pairs(steps: Sequence[dict], n_signals: int) -> JobPairs:
+def job_pairs(
+    steps: Sequence[dict],
+    n_signals: int,
+    keep: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> JobPairs:
     """The pairs of one job's run record (``Controller.run_record``: each step's ``ds``,
     ``correction`` and ``total``; the pose the signals were taken at is total − correction),
     centred on the job's means: what stays constant within a job (the part's offset and
     form, the robot's repeatability error) drops out, and no single measurement's noise
-    is shared by every pair. Steps with a missing or non-finite value are left out."""
+    is shared by every pair. Steps with a missing or non-finite value are left out, and
+    those ``keep`` (the steps' signals, k×n → k booleans) refuses."""
     poses, signals = [], []
     for step in steps:
         ds = np.array([np.nan if v is None else v for v in step["ds"]], float)
@@ -95,11 +107,17 @@ def job_pairs(steps: Sequence[dict], n_signals: int) -> JobPairs:
         if ds.shape == (n_signals,) and np.all(np.isfinite(ds)) and np.all(np.isfinite(pose)):
             poses.append(pose)
             signals.append(ds)
+    dropped = len(steps) - len(poses)
+    if len(poses) >= 2 and keep is not None:
+        mask = np.asarray(keep(np.array(signals)), bool)
+        dropped += int((~mask).sum())
+        poses = [p for p, k in zip(poses, mask, strict=True) if k]
+        signals = [s for s, k in zip(signals, mask, strict=True) if k]
     if len(poses) < 2:
         width = len(poses[0]) if poses else 0
-        return JobPairs(np.zeros((0, width)), np.zeros((0, n_signals)))
+        return JobPairs(np.zeros((0, width)), np.zeros((0, n_signals)), dropped)
     P, S = np.array(poses), np.array(signals)
-    return JobPairs(P - P.mean(axis=0), S - S.mean(axis=0))
+    return JobPairs(P - P.mean(axis=0), S - S.mean(axis=0), dropped)
 
 
 @dataclass(frozen=True)
@@ -175,6 +193,32 @@ class OnlineJacobian:
         self.jobs: list[JobPairs] = []
 
     # data ---------------------------------------------------------------------------------
+    def consistent(self, S: np.ndarray) -> np.ndarray:
+        """Which of a job's measurements (k×n signals) show one rigid displacement: each
+        known signal's residual against the displacement all of them saw (W (F₀ W)⁺),
+        about the job's median residual (the part's form and offset are the same at every
+        step), within 8 σ plus 10 % of the change the displacement explains. A measurement
+        where two or more signals are off is left out: its signals were not taken at one
+        pose (on the loaded simulated cell, the camera's frame of the approach's last pose
+        beside the lasers' of the standing robot). One signal off is what a changed sensor
+        looks like, and is kept."""
+        S = np.asarray(S, float)
+        reference = self._reference(set())
+        known = np.array([s not in self.new for s in self.signals])
+        if reference is None or len(S) < 3:
+            return np.ones(len(S), bool)
+        explained = (S @ reference) @ self.F0[self.learned]
+        residual = S - explained
+        residual -= np.median(residual, axis=0)
+        change = np.abs(explained - np.median(explained, axis=0))
+        tolerance = CONSISTENT_SIGMAS * self.sigma + CONSISTENT_SHARE * change
+        off = (np.abs(residual) > tolerance) & known
+        return off.sum(axis=1) < 2
+
+    def pairs(self, steps: Sequence[dict]) -> JobPairs:
+        """A job's run record as pairs, its inconsistent measurements left out."""
+        return job_pairs(steps, len(self.signals), keep=self.consistent)
+
     def add_job(self, pairs: JobPairs) -> bool:
         """Keep a job's pairs (False: too few or not finite, nothing kept)."""
         c, n = len(self.learned), len(self.signals)
@@ -302,17 +346,20 @@ class OnlineJacobian:
     # the candidate --------------------------------------------------------------------------
     def candidate(self, holdout: int = 1) -> Candidate | None:
         """J from every job but the newest ``holdout`` (kept to judge it); None while fewer
-        than ``min_jobs`` jobs are in or they do not excite every learned DOF."""
+        than ``min_jobs`` jobs are in."""
         if len(self.jobs) < max(self.settings.min_jobs, holdout + 1):
             return None
         used = self.jobs[: len(self.jobs) - holdout] if holdout else self.jobs
-        columns, excluded = self._flagged(used)
+        columns, excluded = self._flagged(used)  # no columns yet: the new signals unknown
         reference = self._reference(excluded)
-        if not columns or reference is None:
+        if reference is None:
             return None
         changed = sorted(excluded)
         known = [
-            j for j in changed if columns[self.signals[j]].relative_error <= self.settings.trust
+            j
+            for j in changed
+            if self.signals[j] in columns
+            and columns[self.signals[j]].relative_error <= self.settings.trust
         ]
         untrusted = [j for j in changed if j not in known]
         J, F = self._solve(used, reference, columns, known, untrusted)
@@ -341,9 +388,11 @@ class OnlineJacobian:
         F[self.learned] = np.linalg.solve(T + RR, T @ self.F0[self.learned] + RS)
         for j in relearnt:
             F[self.learned, j] = columns[self.signals[j]].f
-        use = np.ones(n, bool)
-        use[untrusted] = False
-        F[:, ~use] = self.F0[:, ~use]  # nothing learnt about these yet
+        F[:, untrusted] = self.F0[:, untrusted]  # not known well enough to move anything
+        # a new signal the model knows nothing of is left out until it is known (row zero);
+        # a changed one not yet known keeps its trained column (a suspicion alone does not
+        # take a sensor out: the control's form check guards against a broken one)
+        use = np.array([not (j in untrusted and s in self.new) for j, s in enumerate(self.signals)])
         own = self.J0 - self._base(self.F0, np.ones(n, bool))
         own[~use] = 0.0
         return self._base(F, use) + own, F
