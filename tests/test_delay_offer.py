@@ -10,7 +10,7 @@ import pytest
 
 from tests.test_hysteresis import DELAY, _trace
 from vsd.hysteresis import determine
-from vsd.hysteresis.delay_offer import _offer, delay_offers
+from vsd.hysteresis.delay_offer import _offer, delay_offers, realigned
 
 
 @pytest.fixture(scope="module")
@@ -51,3 +51,19 @@ def test_one_speed_offers_nothing(dual_speed):
     offers = delay_offers(one_speed, {"dx": 0.01})
     assert all(o.offered is None and o.reason == "one speed per DOF" for o in offers)
     assert {o.signal: o.configured for o in offers}["dx"] == 0.01
+
+
+def test_the_realigned_trace_has_no_delay_left_to_measure(dual_speed):
+    """A training with the sensors' 78 ms delay unconfigured: each signal realigned by the
+    age measured, the analysis of the realigned trace measures no age worth offering."""
+    trace, _ = _trace(dual=(0.5, 2.0), seed=5)
+    offered = {o.signal: o.age for o in delay_offers(dual_speed, {}) if o.offered is not None}
+    assert offered
+    again = {o.signal: o for o in delay_offers(determine([realigned(trace, offered)]), {})}
+    for name, age in offered.items():
+        left = again[name].age
+        assert left is not None and abs(left) < 0.1 * abs(age), (name, age, left)
+        assert again[name].offered is None
+    assert "realigned" in realigned(trace, offered).metadata
+    with pytest.raises(ValueError, match="finite"):
+        realigned(trace, {next(iter(offered)): float("nan")})

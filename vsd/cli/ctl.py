@@ -115,11 +115,13 @@ def _model_lines(quality: dict) -> list[str]:
             f"learnt from {learned.get('jobs')} production jobs (from version "
             f"{learned.get('from_version')}; signals relearnt: {relearnt})"
         )
+    applied = quality.get("aligned_delay") or {}
     for name, d in (quality.get("measured_delay") or {}).items():
         if isinstance(d, dict) and d.get("offered") is not None:
+            used = " — this version pairs with it" if name in applied else ""
             lines.append(
                 f"signal {name}: measured delay {d['offered']:g} s (configured "
-                f"{d.get('configured', 0):g} s)"
+                f"{d.get('configured', 0):g} s){used}"
             )
     return lines
 

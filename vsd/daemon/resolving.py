@@ -22,6 +22,7 @@ import structlog
 
 from vsd.config import CellConfig
 from vsd.hysteresis import compensate
+from vsd.hysteresis.delay_offer import realigned
 from vsd.identification.methods import identify
 from vsd.identification.problem import Deactivation, IdentificationError, IdentificationProblem
 from vsd.identification.resolve import DIRECT_TYPES, MethodResolver
@@ -51,7 +52,9 @@ def full_resolver(model: Any, config: CellConfig, trace: Trace | None = None) ->
     if settings.method not in DIRECT_TYPES:
         return quick
     try:
-        trace = trace if trace is not None else read_trace(Path(model.trace))
+        if trace is None:  # as stored: a version aligned with measured delays re-pairs it
+            ages = (getattr(model, "quality", None) or {}).get("aligned_age") or {}
+            trace = realigned(read_trace(Path(model.trace)), ages)
     except (OSError, ValueError) as exc:
         log.warning("re-solve falls back to W(FW)+: trace unreadable", error=str(exc))
         return quick

@@ -17,7 +17,7 @@ import structlog
 from vsd.config import CellConfig
 from vsd.daemon import reteach
 from vsd.daemon.control import Controller, ControlModel
-from vsd.daemon.delays import delay_lines, measured_delays
+from vsd.daemon.delays import delay_lines, measured_delays, store_aligned, use_delays
 from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.learning import ProductionLearning
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
@@ -359,6 +359,7 @@ class JobRunner:
 
     async def _train(self) -> dict[str, Any]:
         when = new_stamp()
+        use_delays(self.hub, None, self.config)  # a training pairs with the configured ones
         trace = await train_rsi(
             self.link.motion,
             self.hub,
@@ -394,6 +395,13 @@ class JobRunner:
         self.model = await loop.run_in_executor(
             None, store_model, self.storage.models, result, trace, path, self.config, extra
         )
+        if delays:  # the next version paired with the measured delays (vsd.daemon.delays)
+            args = (self.storage.models, trace, path, self.config, delays, result, self.model)
+            found = await loop.run_in_executor(None, store_aligned, *args)
+            for line in found[3]:
+                self.say(f"  {line}")
+            if found[0] is not None:
+                self.model, result, trace = found[0], found[1], found[2]
         self.model_problem = None
         reteach.set_retrain(self, ())
         self.resolvers.prepare(self.model, self.config, trace)
@@ -417,6 +425,7 @@ class JobRunner:
         }
 
     async def _correct(self) -> dict[str, Any]:
+        use_delays(self.hub, self.model, self.config)  # an aligned model's measured delays
         controlled = self.config.dofs.control or self.model.dofs
         controller = Controller(
             self.link.motion,

@@ -16,11 +16,12 @@ estimate from every signal at once); and the delay offered lies in the configura
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from vsd.hysteresis.determination import HysteresisResult
+from vsd.trace import Trace
 
 
 @dataclass(frozen=True)
@@ -104,3 +105,24 @@ def _offer(name, base, ages, errors, whole, sigmas, agree, resolution) -> DelayO
     if not 0.0 <= offered <= 1.0:
         return offer(None, f"delay {offered * 1e3:+.1f} ms is outside 0 … 1 s")
     return offer(round(offered, 4), f"measured: set delay {offered:.4f} s")
+
+
+def realigned(trace: Trace, ages: dict[str, float]) -> Trace:
+    """The trace with each named signal paired with the pose it belongs to: its data are
+    ``ages[name]`` s older than the trace's pairing assumed, so the value that belongs to
+    the pose of the row at t is the one stamped t + age — interpolated on the signal's
+    values within the row's step (a step's ends are the robot dwelling: held there).
+    Missing values stay missing; the others are copied."""
+    s = trace.s.copy()
+    for name, age in ages.items():
+        if not np.isfinite(age):
+            raise ValueError(f"signal {name}: the age must be finite, got {age!r}")
+        j = trace.signals.index(name)
+        for step in trace.steps:
+            t, values = trace.t[step.rows], trace.s[step.rows, j]
+            have = np.isfinite(values)
+            if have.sum() >= 2:
+                shifted = np.interp(t + age, t[have], values[have])
+                s[step.rows, j] = np.where(have, shifted, np.nan)
+    metadata = {**trace.metadata, "realigned": ", ".join(f"{n}:{a:+.4f}" for n, a in ages.items())}
+    return replace(trace, s=s, metadata=metadata)
