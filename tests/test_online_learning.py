@@ -207,3 +207,22 @@ def test_forgetting_bounds_the_memory():
 def test_settings_are_checked(kwargs):
     with pytest.raises(ValueError):
         LearnSettings(**kwargs)
+
+
+def test_a_relearnt_signal_is_not_judged_by_its_old_column():
+    """Once a version relearnt a changed signal, a candidate with its trained column back
+    is judged against the pose the other signals see, not one its old column helps make:
+    refused. (Judged by its own view of which signals are sound, it passed, and the
+    simulated cell's learning flipped dz1 back after one noisy job.)"""
+    F = feature_matrix(7)
+    F_true = F.copy()
+    F_true[:, 2] *= 1.2
+    online = learner(F)
+    J, candidate, verdict = run_jobs(online, F_true, 8, 7)
+    assert verdict.accepted and candidate.relearnt == (SIGNALS[2],)
+    online.changed |= set(candidate.relearnt)  # as the daemon does once it stored it
+    run_jobs(online, F_true, 1, 8)
+    trained = type(candidate)(online.J0, online.F0, candidate.jobs, (), ())
+    verdict = online.judge(trained, J)
+    assert not verdict.accepted and any("held-out COD" in r for r in verdict.reasons)
+    assert online.candidate().relearnt == (SIGNALS[2],)  # it stays relearnt

@@ -129,6 +129,7 @@ class ProductionLearning:
             **kept, J=candidate.J, F=candidate.F, quality=quality, config_hash=model.config_hash
         )
         self.ours.add(version)
+        learner.changed |= set(relearnt)  # relearnt from now on
         self.last["version"] = version
         changed = f"; {', '.join(relearnt)} relearnt from production" if relearnt else ""
         self.say(

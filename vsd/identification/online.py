@@ -187,6 +187,9 @@ class OnlineJacobian:
             raise ValueError("tau needs one finite positive value per DOF")
         self.settings = settings or LearnSettings()
         self.new = set(new)
+        # signals a stored model relearnt: kept out of the reference and relearnt from then
+        # on (so that one job's noise cannot flip a changed sensor back to its old column)
+        self.changed: set[str] = set()
         self.base = base
         floor = 1e-6 * max(float(np.nanmax(self.noise, initial=0.0)), 1e-12)
         self.sigma = np.where(np.isfinite(self.noise), np.maximum(self.noise, floor), floor)
@@ -288,7 +291,7 @@ class OnlineJacobian:
         changed, the one whose leaving out explains the others best (fewest still changed,
         then the least significant gaps) is left out, and so on while any is changed and
         the rest still see every learned DOF."""
-        excluded = {j for j, s in enumerate(self.signals) if s in self.new}
+        excluded = {j for j, s in enumerate(self.signals) if s in self.new | self.changed}
         out = self._columns(jobs, excluded)
         while True:
             flagged = [j for j, c in enumerate(out.values()) if c.changed and j not in excluded]
@@ -408,15 +411,15 @@ class OnlineJacobian:
         ``holdout`` jobs (not used by the candidate): COD per learned DOF not lower (and not
         below ``min_cod`` where the job moved it); κ at most ``max_condition`` (the training's
         bar); the form sensitivity (Σ|J| per DOF, 4.70) not more than ``worsening`` above
-        the trained model's. The held-out displacement is the one the signals the candidate
-        did not relearn saw (W (F₀ W)⁺ over them, as the candidate was fitted): whether the
-        estimate Jᵀ Δs follows the pose the rest of the cell sees, on a job not fitted."""
+        the trained model's. The held-out displacement is the one the signals neither the
+        candidate nor an accepted version relearnt saw (W (F₀ W)⁺ over them): whether the
+        estimate Jᵀ Δs follows the pose the rest of the cell sees, on a job not fitted —
+        the same reference for both, so a candidate cannot pass by trusting what the model
+        in use found changed."""
         if not np.all(np.isfinite(candidate.J)):  # fail closed: nothing else to judge
             return Verdict(False, ["the candidate J is not finite"], {})
-        excluded = {self.signals.index(name) for name in candidate.excluded}
-        reference = self._reference(
-            excluded | {j for j, s in enumerate(self.signals) if s in self.new}
-        )
+        known = self.new | self.changed | set(candidate.excluded)
+        reference = self._reference({j for j, s in enumerate(self.signals) if s in known})
         if reference is None:
             return Verdict(False, ["the other signals do not see every learned DOF"], {})
         held = self.jobs[len(self.jobs) - holdout :]
