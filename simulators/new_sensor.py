@@ -40,6 +40,46 @@ def row_errors(J: np.ndarray, fresh: np.ndarray, names: list[str]) -> dict[str, 
     return {name: float(e) for name, e in zip(names, errors, strict=True)}
 
 
+def column_errors(F: np.ndarray, fresh: np.ndarray, names: list[str]) -> dict[str, float]:
+    """Per signal: the norm of its column of F minus the fresh training's."""
+    errors = np.linalg.norm(np.asarray(F) - np.asarray(fresh), axis=0)
+    return {name: float(e) for name, e in zip(names, errors, strict=True)}
+
+
+def fresh_weights(fresh, noise: np.ndarray, method: str) -> np.ndarray:
+    """The J a fresh training gives, with the weights of the model it is compared with:
+    the weighted method's J depends on each signal's σ at standstill, which two trainings
+    on a loaded machine measure very differently (0.0006 and 0.046 for the same laser), so
+    its rows are compared at the same σ — W (F_fresh W)⁺ (the fresh J itself otherwise)."""
+    from vsd.identification.online import _weighted_without
+
+    if method != "weighted":
+        return np.asarray(fresh.J)
+    return _weighted_without(np.asarray(fresh.F), np.asarray(noise), np.ones(len(noise), bool))
+
+
+def before_after(cycles: list[dict], trained_version: int) -> dict:
+    """Control time and accuracy of the cycles on the trained model and on learnt ones."""
+
+    def figures(group: list[dict]) -> dict:
+        done = [c for c in group if c["converged"]]
+        times = [c["control_time_s"] for c in done if c["control_time_s"] is not None]
+        return {
+            "cycles": len(group),
+            "converged": len(done),
+            "median_control_time_s": float(np.median(times)) if times else None,
+            "median_steps": float(np.median([c["steps"] for c in done])) if done else None,
+            "worst_true_error_mm": (
+                float(max(np.abs(c["final_error"]).max() for c in done)) if done else None
+            ),
+        }
+
+    return {
+        "trained": figures([c for c in cycles if c["model_version"] == trained_version]),
+        "learnt": figures([c for c in cycles if c["model_version"] != trained_version]),
+    }
+
+
 async def run_new_sensor(
     sim: Simulation,
     say=print,
@@ -65,7 +105,7 @@ async def run_new_sensor(
             await hardware.acall("place", offset.tolist(), {})
             result = await program.correct()
             truth = np.array(await hardware.acall("truth"))[columns]
-            models.append(np.array(used.J))
+            models.append((np.array(used.J), np.array(used.F)))
             cycles.append(
                 {
                     "model_version": used.version,
@@ -90,6 +130,7 @@ async def run_new_sensor(
             "learnt_version": learnt.version,
             "learned": learnt.quality.get("learned"),
             "cycles": cycles,
+            "before_after": before_after(cycles, trained.version),
         }
         if not reference:
             return summary
@@ -99,11 +140,16 @@ async def run_new_sensor(
         fresh = await program.train()
         if not fresh["ok"]:
             raise RuntimeError(f"the fresh training failed: {fresh['reason']}")
-        J_fresh = np.array(daemon.model.J)
-        for cycle, J in zip(cycles, models, strict=True):
+        J_fresh = fresh_weights(daemon.model, trained.noise, config.identification.method)
+        F_fresh = np.array(daemon.model.F)
+        for cycle, (J, F) in zip(cycles, models, strict=True):
             cycle["weight_error"] = row_errors(J, J_fresh, names)
+            cycle["column_error"] = column_errors(F, F_fresh, names)
+        summary["fresh_version"] = daemon.model.version
         summary["weight_error_trained"] = row_errors(trained.J, J_fresh, names)
         summary["weight_error_learnt"] = row_errors(learnt.J, J_fresh, names)
+        summary["column_error_trained"] = column_errors(trained.F, F_fresh, names)
+        summary["column_error_learnt"] = column_errors(learnt.F, F_fresh, names)
         return summary
 
     return await run(learning_on(sim), say, scenario)
@@ -120,18 +166,29 @@ def print_summary(summary: dict, as_json: bool) -> int:
         return 0 if ok else 1
     signal = summary["signal"]
     print(
-        f"{signal} ×{summary['factor']:g} after training; weight error = ‖row of J − row of "
-        "a fresh training's J‖"
+        f"{signal} ×{summary['factor']:g} after training; F error = ‖column of F − the fresh "
+        "training's‖, J error = ‖row of J − the fresh training's (at the model's σ)‖"
     )
-    print(f"cycle  model  steps  time/s  error {signal}  worst other  worst true error/mm")
+    print(
+        f"cycle  model  steps  time/s  F error {signal}  J error {signal}  worst other J  "
+        "true error/mm"
+    )
     for k, c in enumerate(summary["cycles"], 1):
-        errors = c["weight_error"]
-        other = max(v for name, v in errors.items() if name != signal)
+        errors = c.get("weight_error") or {}
+        other = max((v for name, v in errors.items() if name != signal), default=float("nan"))
+        column = (c.get("column_error") or {}).get(signal, float("nan"))
         worst = max(abs(e) for e in c["final_error"])
         time_s = c["control_time_s"] or 0.0
         print(
             f"{k:5d}  {c['model_version']:5d}  {c['steps']:5d}  {time_s:6.2f}  "
-            f"{errors[signal]:9.4f}  {other:11.4f}  {worst:.4f}"
+            f"{column:9.4f}  {errors.get(signal, float('nan')):9.4f}  {other:13.4f}  "
+            f"{worst:.4f}{'' if c['converged'] else '  ' + c['reason']}"
+        )
+    for name, f in summary["before_after"].items():
+        print(
+            f"on the {name} model: {f['converged']} of {f['cycles']} converged, median "
+            f"{_or(f['median_control_time_s'], '.2f')} s / {_or(f['median_steps'], 'g')} steps, "
+            f"worst true error {_or(f['worst_true_error_mm'], '.4f')} mm"
         )
     learned = summary["learned"] or {}
     print(
@@ -140,6 +197,10 @@ def print_summary(summary: dict, as_json: bool) -> int:
     )
     print("all cycles converged" if ok else "some cycles did not converge")
     return 0 if ok else 1
+
+
+def _or(value, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
 
 
 def linear_replay(model, signal: str = SIGNAL, factor: float = FACTOR, jobs: int = 12, seed=0):
