@@ -159,8 +159,11 @@ def test_the_robots_play_is_not_taken_for_a_changed_sensor(seed, signal):
 
 
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 10_000))
-def test_a_new_signal_is_untrusted_until_its_column_is_known(seed):
+@given(seed=st.integers(0, 10_000), play=st.sampled_from([0.0, 0.05]))
+def test_a_new_signal_is_untrusted_until_its_column_is_known(seed, play):
+    """A signal added after training (its sensor installed later): left out until its
+    column is known from production, then in J as a fresh training would put it — with
+    the robot's play too (the commanded poses are not what the new sensor saw)."""
     F_true = feature_matrix(seed)
     F0 = F_true.copy()
     F0[:, -1] = 0.0  # the model knows nothing of the signal added after training
@@ -174,7 +177,7 @@ def test_a_new_signal_is_untrusted_until_its_column_is_known(seed):
     first = online.candidate(holdout=2)
     assert first.untrusted == (SIGNALS[-1],)
     assert np.all(first.J[-1] == 0.0)
-    J, candidate, _ = run_jobs(online, F_true, 8, seed + 1)
+    J, candidate, _ = run_jobs(online, F_true, 8, seed + 1, play=play)
     assert candidate.relearnt == (SIGNALS[-1],)
     assert candidate.columns[SIGNALS[-1]].relative_error <= online.settings.trust
     np.testing.assert_allclose(J, weighted(F_true), atol=0.02 * np.abs(J0).max())
