@@ -128,7 +128,7 @@ def test_a_changed_sensitivity_is_found_and_learnt(seed, signal, factor):
     F_true = F.copy()
     F_true[:, signal] *= factor
     online = learner(F)
-    J, candidate, _ = run_jobs(online, F_true, 8, seed)
+    J, candidate, _ = run_jobs(online, F_true, 12, seed)
     assert candidate.relearnt == (SIGNALS[signal],)
     fresh = weighted(F_true)  # what a new training with the weighted method would give
     bound = np.abs(online.J0).sum(axis=0) * (1 + online.settings.worsening)
@@ -177,7 +177,7 @@ def test_a_new_signal_is_untrusted_until_its_column_is_known(seed, play):
     first = online.candidate(holdout=2)
     assert first.untrusted == (SIGNALS[-1],)
     assert np.all(first.J[-1] == 0.0)
-    J, candidate, _ = run_jobs(online, F_true, 8, seed + 1, play=play)
+    J, candidate, _ = run_jobs(online, F_true, 12, seed + 1, play=play)
     assert candidate.relearnt == (SIGNALS[-1],)
     assert candidate.columns[SIGNALS[-1]].relative_error <= online.settings.trust
     np.testing.assert_allclose(J, weighted(F_true), atol=0.02 * np.abs(J0).max())

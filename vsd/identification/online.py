@@ -358,11 +358,13 @@ class OnlineJacobian:
         if reference is None:
             return None
         changed = sorted(excluded)
+        halves = [self._columns(used[start::2], excluded) for start in (0, 1)]
         known = [
             j
             for j in changed
             if self.signals[j] in columns
             and columns[self.signals[j]].relative_error <= self.settings.trust
+            and self._halves_agree(self.signals[j], halves)
         ]
         untrusted = [j for j in changed if j not in known]
         J, F = self._solve(used, reference, columns, known, untrusted)
@@ -375,6 +377,18 @@ class OnlineJacobian:
             columns,
             tuple(self.signals[j] for j in changed),
         )
+
+    def _halves_agree(self, name: str, halves: list[dict[str, SignalColumn]]) -> bool:
+        """The column from every other job and from the jobs between agree within twice
+        ``trust`` of its size: the standard error assumes the residuals are noise, and
+        errors that are not (a tilt the robot's play adds, a job's approach that moved two
+        DOFs together) do not shrink with it — on the simulated cell's jobs a column with 2 %
+        relative standard error was off by 13 % in one DOF after five jobs."""
+        if any(name not in half for half in halves):
+            return False  # half of the jobs do not see every DOF yet
+        a, b = (half[name].f for half in halves)
+        size = max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
+        return size > 0 and float(np.linalg.norm(a - b)) <= 2 * self.settings.trust * size
 
     def _solve(self, jobs, reference, columns, relearnt: list[int], untrusted: list[int]):
         """F from the trained F and the production data (RLS in information form, per
