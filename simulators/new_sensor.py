@@ -209,12 +209,7 @@ def linear_replay(model, signal: str = SIGNAL, factor: float = FACTOR, jobs: int
     proportional controller (gain 0.7, tolerance 0.005) of the cell file. Per job: the
     model version it ran on, its steps, the weight error of ``signal``'s row and the worst
     other row against W (F W)⁺ of the changed F (what a fresh weighted training gives)."""
-    from vsd.identification.online import (
-        LearnSettings,
-        OnlineJacobian,
-        _weighted_without,
-        job_pairs,
-    )
+    from vsd.identification.online import LearnSettings, OnlineJacobian, _weighted_without
 
     F, noise = np.asarray(model.F), np.asarray(model.noise)
     names = list(model.signals)
@@ -249,11 +244,12 @@ def linear_replay(model, signal: str = SIGNAL, factor: float = FACTOR, jobs: int
                 "true_error": float(np.abs(pose - part).max()),
             }
         )
-        online.add_job(job_pairs(steps, len(names)))
+        online.add_job(online.pairs(steps))
         candidate = online.candidate()
         accepted = candidate is not None and online.judge(candidate, J).accepted
         if accepted and np.abs(candidate.J - J).max() > 0.01 * np.abs(J).max():
             J, version = candidate.J, version + 1
+            online.changed |= set(candidate.relearnt)  # as the daemon does
     return rows
 
 
