@@ -81,7 +81,8 @@ class LearnSettings:
 class JobPairs:
     """One job's (ΔR, ΔS): poses and signals relative to the job's means."""
 
-    dR: np.ndarray  # k×c (the controlled DOFs)
+    dR: np.ndarray  # k×c: the commanded displacement (the controlled DOFs), for the record:
+    # the fit uses the displacement the known signals saw (``OnlineJacobian._sums``)
     dS: np.ndarray  # k×n
     dropped: int = 0  # steps left out (a missing value, or not one rigid displacement)
 
@@ -236,17 +237,6 @@ class OnlineJacobian:
             keep = int(np.ceil(np.log(1e-6) / np.log(phi))) + 1
             self.jobs = self.jobs[-keep:]
         return True
-
-    def _sums(self, jobs: Sequence[JobPairs]):
-        """Σ φ^age of ΔRᵀΔR and ΔRᵀΔS over ``jobs`` (newest age 0)."""
-        n, c = len(self.signals), len(self.learned)
-        RR, RS = np.zeros((c, c)), np.zeros((c, n))
-        phi = self.settings.forgetting
-        for age, job in enumerate(reversed(jobs)):
-            w = phi**age
-            RR += w * job.dR.T @ job.dR
-            RS += w * job.dR.T @ job.dS
-        return RR, RS
 
     # the pose the known signals see ------------------------------------------------------
     def _reference(self, excluded: set[int]) -> np.ndarray | None:
