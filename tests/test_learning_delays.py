@@ -75,3 +75,13 @@ def test_status_says_what_was_measured_and_whether_this_version_pairs_with_it():
     assert "measured delay 0.078 s (configured 0 s)" in line and "pairs" not in line
     (line,) = _model_lines({"measured_delay": measured, "aligned_delay": {"dz1": 0.078}})
     assert line.endswith("this version pairs with it")
+
+
+def test_an_alignment_that_fails_leaves_the_trainings_model(tmp_path, training):
+    trace, config, delays, first = training
+    store = ModelStore(tmp_path)
+    model = store_model(store, first, trace, "t.csv", config, {"measured_delay": delays})
+    broken = {"no such signal": {"offered": 0.05, "measured_age": 0.05}}
+    found = store_aligned(store, trace, "t.csv", config, broken, first, model)
+    assert found[0] is None and "not applied" in found[3][0]
+    assert store.versions() == [model.version]

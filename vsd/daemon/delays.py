@@ -104,8 +104,12 @@ def store_aligned(
 ):
     """After a training whose trace measured delays (``model``: its model, stored): the
     aligned model stored as the next version — (model, result, trace, lines to say) — or
-    (None, None, None, why not)."""
-    result, moved, applied = aligned(trace, config, delays, first)
+    (None, None, None, why not). Never raises: the training's model stands without it."""
+    try:
+        result, moved, applied = aligned(trace, config, delays, first)
+    except Exception as exc:  # an alignment offered on the side never fails the training
+        log.exception("pairing the trace with the measured delays failed")
+        result, moved, applied = None, None, f"{type(exc).__name__}: {exc}"
     if result is None or moved is None or not isinstance(applied, dict):
         offered = [n for n, d in delays.items() if d.get("offered") is not None]
         if not offered:
