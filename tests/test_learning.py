@@ -99,7 +99,7 @@ def test_a_refused_candidate_is_not_stored(tmp_path):
     F_true = model.F.copy()
     F_true[:, 1] *= 0.6  # a sensor that lost sensitivity needs larger weights
     learning = ProductionLearning(store, lambda text: None)
-    _, versions = production(learning, config, model, F_true, 12)
+    _, versions = production(learning, config, model, F_true, 20)
     assert set(versions) == {model.version} and store.versions() == [model.version]
     assert learning.last["decision"] == "refused"
     assert any("form sensitivity" in r for r in learning.last["reasons"])

@@ -49,6 +49,9 @@ from vsd.identification.linalg import condition_number, pinv
 # this share of its explained change (``OnlineJacobian.consistent``)
 CONSISTENT_SIGMAS = 8.0
 CONSISTENT_SHARE = 0.1
+# the jobs must move each learned direction with at least this many times the variance of the
+# displacement's own noise before a column is estimated (``OnlineJacobian._excited``)
+EXCITATION = 25.0
 
 
 @dataclass(frozen=True)
@@ -303,6 +306,24 @@ class OnlineJacobian:
             excluded.add(best[1])
             out = best[2]
 
+    def _excited(self, jobs: Sequence[JobPairs], reference: np.ndarray, RR: np.ndarray) -> bool:
+        """Whether the jobs moved every learned DOF direction well above the noise of the
+        displacement the reference signals see (generalised eigenvalues of ΔR̂ᵀΔR̂ against
+        the weighted count of samples times that noise's covariance at least
+        ``EXCITATION``): in a direction hardly moved, the noise of the displacement itself
+        biases the fit, which its standard error does not show (one job's approach moves
+        along one line; its other directions were fitted to noise and looked changed)."""
+        phi = self.settings.forgetting
+        count = sum(phi**age * len(job) for age, job in enumerate(reversed(jobs)))
+        noise = reference.T @ (reference * self.sigma[:, None] ** 2) * count
+        noise += np.eye(len(noise)) * 1e-12 * max(float(np.trace(noise)), 1e-300)
+        try:
+            L = np.linalg.cholesky(noise)
+        except np.linalg.LinAlgError:
+            return False
+        inner = np.linalg.solve(L, np.linalg.solve(L, RR).T)
+        return bool(condition_number(RR) <= 1e8 and np.linalg.eigvalsh(inner).min() >= EXCITATION)
+
     def _significance(self, column: SignalColumn, j: int) -> float:
         gap = float(np.linalg.norm(column.f - self.F0[self.learned, j]))
         return gap / max(float(np.linalg.norm(column.stderr)), 1e-300)
@@ -318,7 +339,7 @@ class OnlineJacobian:
             if reference is None:
                 return {}
             RR, RS = self._sums(jobs, reference)
-            if condition_number(RR) > 1e8:
+            if not self._excited(jobs, reference, RR):
                 return {}
             inverse = np.linalg.inv(RR)
             f = inverse @ RS[:, j]
