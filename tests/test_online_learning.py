@@ -34,12 +34,27 @@ def feature_matrix(seed: int) -> np.ndarray:
             return F
 
 
-def control_job(F_true, J_used, rng, noise=1e-3, gain=0.7, tolerance=0.005) -> list[dict]:
-    """One job's run record: a part off by up to ±1 per DOF, control until converged."""
-    part = rng.uniform(-1, 1, M)
+# joint-like axes of the robot's play (the simulated cell's shoulder and elbow share X and Z)
+JOINTS = np.array([[0.0, 1.0, 0.0], [0.8, 0.0, 0.6], [-0.6, 0.0, 0.8]])
+
+
+def control_job(
+    F_true, J_used, rng, noise=1e-3, gain=0.7, tolerance=0.005, play=0.0, offset=1.0
+) -> list[dict]:
+    """One job's run record: a part off by up to ±``offset`` per DOF, control until
+    converged. ``play``: half width of a dead zone per joint-like axis (``JOINTS``): the
+    arm follows the commanded pose only once the slack is taken up, and after a reversal
+    stands still while the motor crosses the band — the pose in the record is the
+    commanded one, as the robot reports it."""
+    part = rng.uniform(-offset, offset, M)
     pose, steps = np.zeros(M), []
+    # the approach left the play anywhere in its band
+    arm = JOINTS @ rng.uniform(-1, 1, M) * play if play else np.zeros(M)
     for _ in range(40):
-        ds = F_true.T @ (pose - part) + rng.normal(size=N) * noise
+        motor = JOINTS @ pose
+        arm = np.clip(arm, motor - play, motor + play)
+        true = np.linalg.solve(JOINTS, arm) if play else pose
+        ds = F_true.T @ (true - part) + rng.normal(size=N) * noise
         error = J_used.T @ ds
         move = np.zeros(M) if np.abs(error).max() <= tolerance else -gain * error
         steps.append(
@@ -55,13 +70,13 @@ def learner(F0, **kwargs) -> OnlineJacobian:
     return OnlineJacobian(weighted(F0), F0, SIGMA, DOFS, SIGNALS, DOFS, np.full(M, 0.75), **kwargs)
 
 
-def run_jobs(online, F_true, jobs: int, seed: int, noise=1e-3):
+def run_jobs(online, F_true, jobs: int, seed: int, noise=1e-3, **job):
     """Jobs controlled with the accepted model; the last candidate and verdict."""
     rng = np.random.default_rng(seed)
     J = online.J0.copy()
     candidate = verdict = None
     for _ in range(jobs):
-        online.add_job(job_pairs(control_job(F_true, J, rng, noise), N))
+        online.add_job(job_pairs(control_job(F_true, J, rng, noise, **job), N))
         candidate = online.candidate()
         if candidate is not None:
             verdict = online.judge(candidate, J)
@@ -113,7 +128,7 @@ def test_a_changed_sensitivity_is_found_and_learnt(seed, signal, factor):
     F_true = F.copy()
     F_true[:, signal] *= factor
     online = learner(F)
-    J, candidate, _ = run_jobs(online, F_true, 8, seed)
+    J, candidate, _ = run_jobs(online, F_true, 12, seed)
     assert candidate.relearnt == (SIGNALS[signal],)
     fresh = weighted(F_true)  # what a new training with the weighted method would give
     bound = np.abs(online.J0).sum(axis=0) * (1 + online.settings.worsening)
@@ -125,8 +140,30 @@ def test_a_changed_sensitivity_is_found_and_learnt(seed, signal, factor):
 
 
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 10_000))
-def test_a_new_signal_is_untrusted_until_its_column_is_known(seed):
+@given(seed=st.integers(0, 10_000), signal=st.integers(0, N - 1))
+def test_the_robots_play_is_not_taken_for_a_changed_sensor(seed, signal):
+    """The simulated cell's robot: play 0.05 per joint, parts within ±0.5. The commanded
+    poses of a job are off the true ones by up to the play, and after a reversal the arm
+    stands still while the commanded pose moves: a fit on the commanded poses takes
+    unchanged signals for changed. The signals the model knows see the true motion."""
+    F = feature_matrix(seed)
+    F_true = F.copy()
+    F_true[:, signal] *= 1.2
+    online = learner(F)
+    J, candidate, _ = run_jobs(online, F_true, 10, seed, play=0.05, offset=0.5)
+    assert candidate.relearnt == (SIGNALS[signal],), candidate.relearnt
+    fresh = weighted(F_true)
+    bound = np.abs(online.J0).sum(axis=0) * (1 + online.settings.worsening)
+    if np.all(np.abs(fresh).sum(axis=0) <= 0.99 * bound):
+        assert np.abs(J - fresh).max() < 0.2 * np.abs(online.J0 - fresh).max()
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 10_000), play=st.sampled_from([0.0, 0.05]))
+def test_a_new_signal_is_untrusted_until_its_column_is_known(seed, play):
+    """A signal added after training (its sensor installed later): left out until its
+    column is known from production, then in J as a fresh training would put it — with
+    the robot's play too (the commanded poses are not what the new sensor saw)."""
     F_true = feature_matrix(seed)
     F0 = F_true.copy()
     F0[:, -1] = 0.0  # the model knows nothing of the signal added after training
@@ -140,7 +177,7 @@ def test_a_new_signal_is_untrusted_until_its_column_is_known(seed):
     first = online.candidate(holdout=2)
     assert first.untrusted == (SIGNALS[-1],)
     assert np.all(first.J[-1] == 0.0)
-    J, candidate, _ = run_jobs(online, F_true, 8, seed + 1)
+    J, candidate, _ = run_jobs(online, F_true, 12, seed + 1, play=play)
     assert candidate.relearnt == (SIGNALS[-1],)
     assert candidate.columns[SIGNALS[-1]].relative_error <= online.settings.trust
     np.testing.assert_allclose(J, weighted(F_true), atol=0.02 * np.abs(J0).max())
@@ -173,3 +210,22 @@ def test_forgetting_bounds_the_memory():
 def test_settings_are_checked(kwargs):
     with pytest.raises(ValueError):
         LearnSettings(**kwargs)
+
+
+def test_a_relearnt_signal_is_not_judged_by_its_old_column():
+    """Once a version relearnt a changed signal, a candidate with its trained column back
+    is judged against the pose the other signals see, not one its old column helps make:
+    refused. (Judged by its own view of which signals are sound, it passed, and the
+    simulated cell's learning flipped dz1 back after one noisy job.)"""
+    F = feature_matrix(7)
+    F_true = F.copy()
+    F_true[:, 2] *= 1.2
+    online = learner(F)
+    J, candidate, verdict = run_jobs(online, F_true, 8, 7)
+    assert verdict.accepted and candidate.relearnt == (SIGNALS[2],)
+    online.changed |= set(candidate.relearnt)  # as the daemon does once it stored it
+    run_jobs(online, F_true, 1, 8)
+    trained = type(candidate)(online.J0, online.F0, candidate.jobs, (), ())
+    verdict = online.judge(trained, J)
+    assert not verdict.accepted and any("held-out COD" in r for r in verdict.reasons)
+    assert online.candidate().relearnt == (SIGNALS[2],)  # it stays relearnt
