@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from simulators.simulated_cell import DOFS, KrlProgram, Simulation, run
+from simulators.simulated_cell import DOFS, KrlProgram, Simulation, SimulationError, run
 
 SIGNAL = "dz1"
 FACTOR = 1.2
@@ -139,7 +139,7 @@ async def run_new_sensor(
             daemon.request("train")
         fresh = await program.train()
         if not fresh["ok"]:
-            raise RuntimeError(f"the fresh training failed: {fresh['reason']}")
+            raise SimulationError(f"the fresh training failed: {fresh['reason']}")
         J_fresh = fresh_weights(daemon.model, trained.noise, config.identification.method)
         F_fresh = np.array(daemon.model.F)
         for cycle, (J, F) in zip(cycles, models, strict=True):
