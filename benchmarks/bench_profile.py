@@ -1,7 +1,13 @@
 """Stripe profile evaluation (``python -m benchmarks.bench_profile``): edge position and
-base-line angle of one 1,280-point profile (a lap joint, noise, a few spikes), p50 over many
-profiles. Goal p50 ≤ 0.15 ms. Baseline: numpy's least-squares line (``np.polyfit``, one
-pass, not robust) on the same points, the floor any line fit pays.
+base-line angle of one 1,280-point profile (a lap joint, noise, a few spikes), p50 of the
+CPU time per profile over many profiles. Goal p50 ≤ 0.15 ms. Two baselines, interleaved:
+
+- the same two figures as a competent numpy user writes them: the same algorithm with
+  numpy's own tools (``np.percentile``, ``np.median``, masks over the whole profile, the
+  repeated-median start as one slope matrix with ``np.nanmedian``, the Tukey passes by
+  explicit weighted sums) — the strongest baseline that does the same job;
+- numpy's least-squares line (``np.polyfit``, one pass, not robust, no edge): the floor of
+  numpy's own line fit.
 """
 
 from __future__ import annotations
@@ -33,6 +39,56 @@ def profiles(count: int, seed: int = 5) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def plain_numpy(x, z) -> tuple[float, float]:
+    """Edge and angle as a numpy user writes the same algorithm (the baseline)."""
+    keep = np.isfinite(x) & np.isfinite(z)
+    x, z = x[keep], z[keep]
+    low, high = np.percentile(z, [2, 98])
+    near = z < (low + high) / 2
+    changes = np.flatnonzero(np.diff(near))
+    contrast = [
+        abs(np.median(z[max(c - 9, 0) : c + 1]) - np.median(z[c + 1 : c + 11])) for c in changes
+    ]
+    i = changes[np.argmax(contrast)]
+    corner = i if near[i] else i + 1
+    close = np.abs(x - x[corner]) <= 5.0
+    near_z, far_z = np.median(z[close & near]), np.median(z[close & ~near])
+    margin = 0.2 * (far_z - near_z)
+    wall = close & (z > near_z + margin) & (z < far_z - margin)
+    if np.count_nonzero(wall) >= 2:
+        edge = np.median(x[wall])
+    else:  # half a near-plateau spacing beyond the corner, towards the far side
+        beyond = [k for k in (corner - 1, corner + 1) if abs(z[k] - far_z) < margin]
+        steps = np.diff(x[close & (np.abs(z - near_z) < margin)])
+        spacing = np.median(steps[steps > 0])
+        side = np.sign(x[beyond[0]] - x[corner]) if beyond else np.nan  # nan: none beyond
+        edge = x[corner] + side * spacing / 2
+    # the angle: repeated-median start on 32 points, then Tukey's bisquare
+    xc = x - x.mean()
+    pick = np.linspace(0, len(xc) - 1, 32).astype(int)
+    dx = xc[pick][None, :] - xc[pick][:, None]
+    np.fill_diagonal(dx, np.nan)
+    b = np.median(np.nanmedian((z[pick][None, :] - z[pick][:, None]) / dx, axis=1))
+    a = np.median(z[::4] - b * xc[::4])
+    r = z[::4] - a - b * xc[::4]
+    scale = 1.4826 * np.median(np.abs(r - np.median(r)))
+    for _ in range(8):
+        u = (z - a - b * xc) / (4.685 * scale)
+        a_new, b_new = _weighted_line(np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0), xc, z)
+        if abs(b_new - b) <= 1e-6 + 1e-5 * abs(b) and abs(a_new - a) <= 1e-3:
+            a, b = a_new, b_new
+            break
+        a, b = a_new, b_new
+    return float(edge), float(np.degrees(np.arctan(b)))
+
+
+def _weighted_line(w, x, z) -> tuple[float, float]:
+    """Weighted least-squares line (offset, slope) by the closed form of its sums."""
+    sw, sx, sz, sxx, sxz = w.sum(), w @ x, w @ z, w @ (x * x), w @ (x * z)
+    slope = (sw * sxz - sx * sz) / (sw * sxx - sx * sx)
+    return (sz - slope * sx) / sw, slope
+
+
 def percentile_50(fn, items, repeats: int) -> list[float]:
     """p50 of the per-profile CPU time (a shared machine's waits are not ours), once per
     repeat."""
@@ -54,23 +110,28 @@ def rows(repeats: int = 3) -> list[Row]:
         edge_position(x, z)
         base_line_angle(x, z)
 
-    def base(x, z):
+    def polyfit(x, z):
         np.polyfit(x, z, 1)
 
-    ours_p50, base_p50 = [], []
+    p50: dict[str, list[float]] = {"ours": [], "plain": [], "polyfit": []}
     for _ in range(repeats):  # interleaved
-        ours_p50 += percentile_50(ours, items, 1)
-        base_p50 += percentile_50(base, items, 1)
+        p50["ours"] += percentile_50(ours, items, 1)
+        p50["plain"] += percentile_50(plain_numpy, items, 1)
+        p50["polyfit"] += percentile_50(polyfit, items, 1)
+    ms = {name: (min(v) * 1e3, statistics.median(v) * 1e3) for name, v in p50.items()}
+    figure = "stripe profile edge + angle p50 (CPU), 1,280 points (baseline: {})"
+    baselines = {"plain": "the same in plain numpy", "polyfit": "np.polyfit, not robust"}
     return [
         Row(
-            "stripe profile edge + angle p50 (CPU), 1,280 points (baseline np.polyfit)",
+            figure.format(text),
             "≤ 0.15 ms",
-            min(ours_p50) * 1e3,
-            min(base_p50) * 1e3,
+            ms["ours"][0],
+            ms[name][0],
             "ms",
-            statistics.median(ours_p50) * 1e3,
-            statistics.median(base_p50) * 1e3,
+            ms["ours"][1],
+            ms[name][1],
         )
+        for name, text in baselines.items()
     ]
 
 

@@ -39,45 +39,83 @@ def step_edge(x, z, min_step: float = 1.0, plateau: float = 5.0, window: int = 1
 
 
 def _find_step(xs, zs, min_step, plateau, window):
-    """(StepEdge, index of the corner spot, mask of the points within ``plateau`` of it)
-    on sorted valid points, or None."""
+    """(StepEdge, index of the corner spot, (start, stop) of the points within ``plateau``
+    of it: a slice, since the points are sorted by x) on sorted valid points, or None."""
     if len(xs) < 4:
         return None
     low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
     if high - low < min_step:
         return None
     near = zs < (low + high) / 2
-    changes = np.flatnonzero(near[1:] != near[:-1])
+    changes = (near[1:] != near[:-1]).nonzero()[0]
     if not len(changes):
         return None
 
     if len(changes) == 1:
         i = int(changes[0])
     else:  # the change with the clearest contrast of the medians either side (the first)
-        before, after = np.split(_window_medians(zs, changes, window), 2)
-        i = int(changes[int(np.argmax(np.abs(before - after)))])
+        i = int(changes[_clearest_change(zs, changes, window)])
     corner = i if near[i] else i + 1
-    close = np.abs(xs - xs[corner]) <= plateau
-    near_close, far_close = zs[close & near], zs[close & ~near]
+    start, stop = _within(xs, corner, plateau)
+    zone, near_zone = zs[start:stop], near[start:stop]
+    near_close, far_close = zone[near_zone], zone[~near_zone]
     if not len(near_close) or not len(far_close):
         return None
     near_z, far_z = _median(near_close), _median(far_close)
     if far_z - near_z < min_step:
         return None
-    return StepEdge(float(xs[corner]), near_z, far_z), corner, close
+    return StepEdge(float(xs[corner]), near_z, far_z), corner, (start, stop)
+
+
+def _within(xs: np.ndarray, k: int, distance: float) -> tuple[int, int]:
+    """(start, stop): the points with ``abs(xs − xs[k]) <= distance``, as that comparison
+    decides it, rounding and all. On sorted points they are one run around ``k``
+    (``xs − xs[k]`` grows with ``xs``): found by bisection, corrected by a step or two
+    where the bisection's ``xs[k] ± distance`` rounds the other way."""
+    centre = float(xs[k])
+
+    def close(j: int) -> bool:
+        return abs(float(xs[j]) - centre) <= distance
+
+    start = min(int(xs.searchsorted(centre - distance, "left")), k)
+    while start > 0 and close(start - 1):
+        start -= 1
+    while start < k and not close(start):
+        start += 1
+    stop = max(int(xs.searchsorted(centre + distance, "right")), k + 1)
+    while stop < len(xs) and close(stop):
+        stop += 1
+    while stop > k + 1 and not close(stop - 1):
+        stop -= 1
+    return start, stop
+
+
+def _clearest_change(zs: np.ndarray, changes: np.ndarray, width: int) -> int:
+    """Which of the changes has the clearest contrast between the medians of the ``width``
+    points up to it and the ``width`` after it (fewer where the profile ends); the first
+    of equals, as np.argmax. A few changes (the usual: a step and some spikes) are cheaper
+    in plain Python: each numpy call on arrays this small costs more than sorting ten
+    floats."""
+    if len(changes) > FEW_CHANGES:
+        medians = _window_medians(zs, changes, width)
+        half = len(changes)
+        return int(np.argmax(np.abs(medians[:half] - medians[half:])))
+    best, clearest = 0, -1.0
+    for j, c in enumerate(changes.tolist()):
+        before = _list_median(sorted(zs[max(c + 1 - width, 0) : c + 1].tolist()))
+        after = _list_median(sorted(zs[c + 1 : c + 1 + width].tolist()))
+        contrast = abs(before - after)
+        if contrast != contrast:  # NaN (medians beyond float's range): argmax's first NaN
+            return j
+        if contrast > clearest:
+            best, clearest = j, contrast
+    return best
 
 
 def _window_medians(zs: np.ndarray, changes: np.ndarray, width: int) -> np.ndarray:
-    """The medians (as :func:`_median` computes them) of the ``width`` points up to each
-    change, then of the ``width`` points after each, fewer where the profile ends: one
-    gather from the profile padded with NaN, one sort (NaN sorts last). A few changes
-    (the usual: a step and some spikes) are cheaper in plain Python: each numpy call on
-    arrays this small costs more than sorting ten floats."""
-    if len(changes) <= FEW_CHANGES:
-        ends = changes.tolist()
-        windows = [zs[max(c + 1 - width, 0) : c + 1] for c in ends]
-        windows += [zs[c + 1 : c + 1 + width] for c in ends]
-        return np.array([_list_median(sorted(w.tolist())) for w in windows])
+    """The medians (as :func:`_list_median` computes them) of the ``width`` points up to
+    each change, then of the ``width`` points after each, fewer where the profile ends:
+    one gather from the profile padded with NaN, one sort (NaN sorts last)."""
     padding = np.full(width, np.nan)
     padded = np.concatenate((padding, zs, padding))
     starts = np.concatenate((changes + 1, changes + 1 + width))  # in the padded profile
@@ -107,7 +145,8 @@ def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
     n = len(values)
     virtual = [n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0 for q in quantiles]
     below = [min(max(math.floor(v), 0), n - 1) for v in virtual]
-    part = np.sort(values)
+    part = np.array(values, float)
+    part.sort()
     out = []
     for v, b in zip(virtual, below, strict=True):
         lo, hi = float(part[b]), float(part[min(b + 1, n - 1)])
@@ -118,10 +157,20 @@ def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
 
 
 def _median(values: np.ndarray) -> float:
-    """Median by one partition (np.median's overhead matters at 1,000 profiles a second)."""
-    k = len(values) // 2
-    part = np.partition(values, k)
-    return float(part[k]) if len(values) % 2 else float((part[:k].max() + part[k]) / 2)
+    """The median as np.median computes it, by one partition of a copy at the middle
+    (np.median's overhead matters at 1,000 profiles a second)."""
+    return _median_in_place(np.array(values, float))
+
+
+def _median_in_place(values: np.ndarray) -> float:
+    """:func:`_median` of an array the caller no longer needs (it is reordered)."""
+    n = len(values)
+    k = n // 2
+    if n % 2:
+        values.partition(k)
+        return float(values[k])
+    values.partition((k - 1, k))  # both middle values in place
+    return float((values[k - 1] + values[k]) / 2)
 
 
 @dataclass(frozen=True)
@@ -143,12 +192,17 @@ class Evaluation:
 def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
     """The points with both coordinates, in order of x (profiles usually come sorted)."""
     x, z = np.asarray(x, float), np.asarray(z, float)
-    keep = np.isfinite(x) & np.isfinite(z)
-    xs, zs = (x, z) if keep.all() else (x[keep], z[keep])
-    if len(xs) > 1 and np.any(xs[1:] < xs[:-1]):
-        order = np.argsort(xs, kind="stable")
-        xs, zs = xs[order], zs[order]
-    return xs, zs
+    # x·z is finite only when every x and z is (a NaN or an infinity makes its product
+    # NaN or infinite, and so the sum): the usual profile, seen in one dot product
+    # instead of a mask; otherwise (a missing point, or products beyond float's range)
+    # each point is looked at
+    if x.ndim != 1 or x.shape != z.shape or not math.isfinite(float(x @ z)):
+        keep = np.isfinite(x) & np.isfinite(z)
+        x, z = (x, z) if keep.all() else (x[keep], z[keep])
+    if len(x) > 1 and (x[1:] < x[:-1]).any():
+        order = np.argsort(x, kind="stable")
+        x, z = x[order], z[order]
+    return x, z
 
 
 def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluation:
@@ -160,20 +214,23 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     found = _find_step(xs, zs, min_step, plateau, 10)
     if found is None:
         return Evaluation.missing(f"no step of at least {min_step} mm in the profile")
-    edge, i, zone = found  # zone: the points within ``plateau`` of the corner
+    edge, i, (start, stop) = found  # the points within ``plateau`` of the corner
     low, high = edge.near_z, edge.far_z
     margin = 0.2 * (high - low)
-    wall = zone & (zs > low + margin) & (zs < high - margin)
+    x_zone, z_zone = xs[start:stop], zs[start:stop]
+    wall = (z_zone > low + margin) & (z_zone < high - margin)
     if np.count_nonzero(wall) >= 2:
-        return Evaluation(_median(xs[wall]))
+        return Evaluation(_median(x_zone[wall]))
     beyond = [k for k in (i - 1, i + 1) if 0 <= k < len(xs) and abs(zs[k] - high) < margin]
     if not beyond:
         return Evaluation.missing("no spot beyond the corner: the step lies at the profile's end")
     # The corner lies between this spot and where the next laser ray would have met the
     # near plateau: half a near-plateau spacing further. (The first spot beyond is no
     # guide: from a fan of rays it lands farther out, past the step's shadow.)
-    side = np.sign(xs[beyond[0]] - xs[i])
-    steps = np.diff(xs[zone & (np.abs(zs - low) < margin)])
+    away = float(xs[beyond[0]] - xs[i])
+    side = 1.0 if away > 0 else -1.0 if away < 0 else 0.0
+    on_near = x_zone[np.abs(z_zone - low) < margin]
+    steps = on_near[1:] - on_near[:-1]
     steps = steps[steps > 0]
     spacing = _median(steps) if len(steps) else 0.0
     return Evaluation(float(xs[i] + side * spacing / 2))
@@ -194,7 +251,7 @@ def base_line_angle(x, z, min_points: int = 20) -> Evaluation:
         return Evaluation.missing(f"{len(xs)} valid points, fewer than {min_points}")
     if not xs[-1] > xs[0]:  # sorted by _valid: the span is last − first
         return Evaluation.missing("all points at one x")
-    fit = robust_line(xs - xs.mean(), zs)
+    fit = robust_line(xs - float(xs.sum()) / len(xs), zs)  # as xs.mean(), without its cost
     if fit is None:
         return Evaluation.missing("less than half of the points lie on one line")
     return Evaluation(math.degrees(math.atan(fit[1])))
@@ -210,13 +267,22 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     a subsample (Siegel: half the points may lie off the line, e.g. a lap joint's upper
     sheet, without tilting it), then Tukey bisquare re-weighting of all points with the
     scale of that start — a few passes over the points instead of a general M-estimator."""
-    a, b = _repeated_median_line(x, z)
-    # the start's scale from every few points (a MAD of a few hundred residuals is as
-    # good a start as of all; the re-weighting below uses every point)
+    # the start's offset and scale from every few points (a median of a few hundred
+    # residuals is as good a start as of all; the re-weighting below uses every point)
     every = _every(len(x))
-    r = z[::every] - a - b * x[::every]
-    scale = 1.4826 * _median(np.abs(r - _median(r)))
-    scale = max(scale, 1e-9 * (1.0 + float(np.abs(z).max())))
+    x_few, z_few = x[::every], z[::every]
+    b = _repeated_median_slope(x, z)
+    if b is None:  # too few points for one
+        a, b = _line(x, z, None)
+        bx = b * x_few
+    else:
+        bx = b * x_few
+        a = _median_in_place(z_few - bx)
+    r = z_few - a - bx
+    r -= _median(r)
+    scale = 1.4826 * _median_in_place(np.abs(r, out=r))
+    w = np.empty_like(z)
+    scale = max(scale, 1e-9 * (1.0 + float(np.abs(z, out=w).max())))
     inverse = 1.0 / (TUKEY * scale)
     # the five weighted sums of a line fit (1, x, z, x², xz) in one matrix-vector
     # product per pass; a few in-place element-wise passes for the weights: at this size
@@ -226,7 +292,7 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     np.multiply(x, x, out=terms[3])
     np.multiply(x, z, out=terms[4])
     zi = z * inverse
-    w = np.empty_like(z)
+    half = len(z) / 2
     for _ in range(iterations):
         np.multiply(x, -b * inverse, out=w)
         w += zi
@@ -235,9 +301,11 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
         np.subtract(1.0, w, out=w)
         np.maximum(w, 0.0, out=w)
         w *= w  # the bisquare weight (1 − u²)², zero beyond |u| = 1
-        if np.count_nonzero(w) < len(z) / 2:
-            return None
         sums = terms @ w
+        # no line when fewer than half the points have a weight; weights are at most 1,
+        # so a sum of half the points' count has enough of them without counting
+        if sums[0] < half and np.count_nonzero(w) < half:
+            return None
         a_new, b_new = _line_of_sums(*sums.tolist())
         # settled when the slope moves by less than 1e-6 (6e-5°) or 1e-5 of itself (far
         # below a profile's resolution) and the offset by less than a micrometre
@@ -251,32 +319,34 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
 _SUBSAMPLE = 32  # points of the repeated-median start: 32 × 31 slopes, enough for a start
 
 
-def _repeated_median_line(x: np.ndarray, z: np.ndarray) -> tuple[float, float]:
-    """Siegel's repeated median on evenly spread points: each point's median slope to the
-    others, their median; the offset is the median of z − b·x over all points."""
+def _repeated_median_slope(x: np.ndarray, z: np.ndarray) -> float | None:
+    """Siegel's repeated median slope on evenly spread points: each point's median slope
+    to the others, their median (None for fewer than three points)."""
     pick = _spread(len(x))
     if len(pick) < 3:
-        return _line(x, z, None)
+        return None
     xs, zs = x[pick], z[pick]
     dx = xs[None, :] - xs[:, None]
     dx += _nan_diagonal(len(xs))  # a point has no slope to itself: NaN sorts last
-    slopes = (zs[None, :] - zs[:, None]) / dx
-    if not np.any(dx == 0):
+    slopes = zs[None, :] - zs[:, None]
+    slopes /= dx
+    # x rising from pick to pick (the usual: sorted points) has no zero difference
+    # (distinct floats never have one): no need to look at every pair
+    if (xs[1:] > xs[:-1]).all() or not (dx == 0).any():
         k = (len(xs) - 2) // 2  # each point has len − 1 slopes; one k-th per partition
         if len(xs) % 2 == 0:
-            per_point = np.partition(slopes, k, axis=1)[:, k]
+            slopes.partition(k, axis=1)
+            per_point = slopes[:, k]
         else:
-            part = np.partition(slopes, k + 1, axis=1)
-            per_point = 0.5 * (part[:, : k + 1].max(axis=1) + part[:, k + 1])
-        b = _median(per_point)
-    else:  # repeated x values: their pairs have no slope
-        slopes[dx == 0] = np.nan
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # a point with no pair
-            per_point = np.nanmedian(slopes, axis=1)
-        b = float(np.nanmedian(per_point)) if np.any(np.isfinite(per_point)) else 0.0
-    every = _every(len(x))
-    return _median(z[::every] - b * x[::every]), b
+            slopes.partition(k + 1, axis=1)
+            per_point = 0.5 * (slopes[:, : k + 1].max(axis=1) + slopes[:, k + 1])
+        return _median(per_point)
+    # repeated x values: their pairs have no slope
+    slopes[dx == 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a point with no pair
+        per_point = np.nanmedian(slopes, axis=1)
+    return float(np.nanmedian(per_point)) if np.any(np.isfinite(per_point)) else 0.0
 
 
 def _every(n: int) -> int:
