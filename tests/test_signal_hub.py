@@ -133,3 +133,26 @@ def test_a_ring_extended_in_pieces_holds_what_adding_one_by_one_holds(sizes, cap
         assert one.count == many.count and one.counters.values == many.counters.values
         np.testing.assert_array_equal(one.ordered()[0], many.ordered()[0])
         np.testing.assert_array_equal(one.ordered()[1], many.ordered()[1])
+
+
+def test_an_idle_hub_evaluates_a_profile_per_period_and_every_one_while_working():
+    from vsd.daemon.signals import IDLE_PERIOD
+
+    hub = SignalHub(SIGNALS)
+    x = np.linspace(-10, 10, 401)
+    profile = (x, np.where(x < 1.0, 20.0, 0.0))
+    step = IDLE_PERIOD / 5  # five profiles per idle period
+    times = np.arange(40) * step
+    hub.pace(False)  # the cell waits for a job
+    for t in times[:20]:
+        hub.on_sample(Sample("stripe", t, profile))
+    hub.on_data(Batch("laser", times[:20].copy(), np.ones(20)))
+    evaluated, _ = hub.rings["edge"].ordered()
+    np.testing.assert_allclose(np.diff(evaluated), IDLE_PERIOD)  # one per period
+    assert hub.rings["d"].counters.values == 20  # distances in full, idle or not
+    hub.pace(True)  # a job: every profile
+    for t in times[20:]:
+        hub.on_sample(Sample("stripe", t, profile))
+    evaluated, values = hub.rings["edge"].ordered()
+    np.testing.assert_array_equal(evaluated[-20:], times[20:])
+    assert values[-1] == pytest.approx(1.0, abs=0.06)

@@ -281,6 +281,7 @@ class CellDaemon:
         if key != paced:
             for driver in self.drivers:
                 driver.pace(key[0])
+            self.hub.pace(key[0])
         return key
 
     def _log_health(self) -> None:

@@ -8,11 +8,15 @@ sample delay of the signal (what the hysteresis analysis measures, thesis 6.3.3)
 
 Distance sensors publish batches (``drivers.sensor.Batch``, hundreds of values a second):
 their signals are evaluated and stored a batch at a time with array operations; profiles
-and images one sample at a time.
+and images one sample at a time. While the cell waits for a job (``pace(False)``) a
+profile or image sensor's samples are evaluated at most every ``IDLE_PERIOD`` seconds:
+an edge search costs a tenth of a millisecond, a stripe sensor sends a hundred profiles a
+second, and nothing but the status and the health look at the signals then.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +32,7 @@ from vsd.evaluation.profile import Evaluation
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
 
 CAPACITY = 1 << 15  # samples kept per signal: 20 s at 1.5 kHz
+IDLE_PERIOD = 0.05  # s between a profile or image sensor's evaluated samples while idle
 
 
 @dataclass
@@ -104,6 +109,8 @@ class SignalHub:
         self._windows: dict[str, int] = {}  # distance signal → its median window
         self._recent: dict[str, np.ndarray] = {}  # distance sensor → its last raw values
         self._keep: dict[str, int] = {}  # distance sensor → how many of them to keep
+        self._period = 0.0  # s between evaluated profiles and images (0: every one)
+        self._evaluated: dict[str, float] = {}  # such a sensor → its last evaluated sample
         for name, spec in signals.items():
             evaluate = evaluator(spec.evaluation, **spec.params)
             is_distance = spec.evaluation in DISTANCE_EVALUATIONS
@@ -118,6 +125,12 @@ class SignalHub:
         driver.subscribe(self.on_data, batches=True)
         if software_triggered(driver):  # measurements trigger its frames (vsd.daemon.triggers)
             self.triggered = [d for d in self.triggered if d.name != driver.name] + [driver]
+
+    def pace(self, working: bool) -> None:
+        """Every profile and image evaluated while a job runs (``working``, the default);
+        one per ``IDLE_PERIOD`` while the cell waits (distance batches always in full:
+        vectorised, they cost little)."""
+        self._period = 0.0 if working else IDLE_PERIOD
 
     def on_data(self, data: Sample | Batch) -> None:
         if isinstance(data, Batch):
@@ -134,21 +147,28 @@ class SignalHub:
         raw = np.asarray(batch.values, float)
         received = np.asarray(batch.received, float)
         previous = self._recent.get(batch.sensor, np.empty(0))
+        # the usual batch has no missing value: raw·raw is finite only then (a NaN or an
+        # infinity makes it NaN or infinite; so do values beyond 1e154, looked at singly)
+        complete = raw.ndim == 1 and math.isfinite(float(raw @ raw))
         for name, evaluate, is_distance in signals:
             if not is_distance:
                 for sample in batch.samples():
                     self._evaluate(name, evaluate, sample)
                 continue
             window = self._windows[name]
-            values = median_distances(previous, raw, window)
-            missing = int(np.count_nonzero(~np.isfinite(values)))
+            if window == 1 and complete:  # each value is its own median
+                values, missing = raw, 0
+            else:
+                values = median_distances(previous, raw, window)
+                missing = int(np.count_nonzero(~np.isfinite(values)))
             ring = self.rings[name]
             if missing:
                 ring.counters.missing += missing
                 ring.counters.last_problem = (
                     batch.last_reason() or f"no valid value among the last {window}"
                 )
-            ring.extend(received - self.delays[name], values)
+            delay = self.delays[name]
+            ring.extend(received - delay if delay else received, values)
         keep = self._keep.get(batch.sensor, 0)
         if keep:
             self._recent[batch.sensor] = np.concatenate([previous, raw])[-keep:]
@@ -164,6 +184,11 @@ class SignalHub:
             times, values = np.array([sample.received]), np.array([value])
             self.on_batch(Batch(sample.sensor, times, values, errors))
             return
+        if self._period:  # idle: one sample per period is evaluated
+            last = self._evaluated.get(sample.sensor, -math.inf)
+            if 0.0 <= sample.received - last < self._period * (1 - 1e-9):  # rounding: due
+                return
+            self._evaluated[sample.sensor] = sample.received
         for name, evaluate, _ in self._by_sensor.get(sample.sensor, ()):
             self._evaluate(name, evaluate, sample)
 
