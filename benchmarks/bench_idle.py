@@ -12,6 +12,12 @@ Measured: the CPU time of the daemon's own process (all its threads; the link pr
 apart) and of the floor process over ``S`` seconds after a warm-up, as a share of one
 core; ``R`` rounds, interleaved. Target (issue 23): the idle daemon ≤ 3 % of a core.
 
+The simulated hardware shares the machine: on a busy one it sends fewer values and
+profiles than configured, and the daemon then has less to do. Each round therefore says
+what the daemon received (its ``vsd_sensor_samples_total`` over the window, from its
+metrics endpoint), so that a low figure from a starved simulator is not mistaken for a
+cheap daemon.
+
 Figures are printed, not asserted: this machine is shared and timing is noisy.
 """
 
@@ -28,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.request
 from pathlib import Path
 
 import yaml
@@ -38,8 +45,8 @@ from benchmarks.table import Row, render
 WARM_UP = 8.0  # s after start before measuring (imports, connections, the link process)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -59,24 +66,44 @@ def _idle_cell(cell: Path) -> Path:
     config["signals"] = {n: s for n, s in config["signals"].items() if n not in dropped}
     if "control_signals" in config:
         config["control_signals"] = [n for n in config["control_signals"] if n not in dropped]
+    # a port of its own for the metrics (the received samples are read there)
+    config["metrics"] = {"address": f"127.0.0.1:{_free_port(socket.SOCK_STREAM)}"}
     out = cell.with_name("idle.yaml")
     out.write_text(yaml.safe_dump(config, sort_keys=False))
     return out
 
 
-def _cpu_share(pid: int, seconds: float) -> float:
-    cpu, wall = process_cpu(pid), time.monotonic()
-    time.sleep(seconds)
-    return (process_cpu(pid) - cpu) / (time.monotonic() - wall)
+def _received(metrics: str | None) -> dict[str, float]:
+    """Samples received so far per sensor, from the daemon's metrics ({} without them)."""
+    if metrics is None:
+        return {}
+    try:
+        with urllib.request.urlopen(f"http://{metrics}/metrics", timeout=5) as reply:
+            text = reply.read().decode()
+    except OSError:
+        return {}
+    counts = {}
+    for line in text.splitlines():
+        if line.startswith('vsd_sensor_samples_total{sensor="'):
+            name = line.split('"')[1]
+            counts[name] = float(line.rsplit(" ", 1)[1])
+    return counts
 
 
-def _measure(process: subprocess.Popen, seconds: float) -> float:
+def _measure(
+    process: subprocess.Popen, seconds: float, metrics: str | None = None
+) -> tuple[float, dict[str, float]]:
+    """(share of a core, samples received per second per sensor) over ``seconds``."""
     time.sleep(WARM_UP)
     if process.poll() is not None:
         raise RuntimeError(f"the measured process ended early ({process.returncode})")
-    share = _cpu_share(process.pid, seconds)
+    before, cpu, wall = _received(metrics), process_cpu(process.pid), time.monotonic()
+    time.sleep(seconds)
+    share = (process_cpu(process.pid) - cpu) / (time.monotonic() - wall)
+    after, elapsed = _received(metrics), time.monotonic() - wall
     _end(process, signal.SIGTERM)
-    return share
+    rates = {k: (after[k] - before.get(k, 0.0)) / elapsed for k in after}
+    return share, rates
 
 
 def _end(process: subprocess.Popen, signum: int, patience: float = 20.0) -> None:
@@ -176,7 +203,9 @@ async def _floor(cell: Path) -> None:
 
 # the benchmark -----------------------------------------------------------------------------
 def measure(seconds: float, rounds: int) -> dict[str, list[float]]:
-    shares: dict[str, list[float]] = {"daemon": [], "floor": []}
+    """Shares of a core per round (``daemon``, ``floor``) and what the daemon received
+    (``values``: optoNCDT values a second, ``profiles``: Gocator profiles a second)."""
+    shares: dict[str, list[float]] = {"daemon": [], "floor": [], "values": [], "profiles": []}
     with tempfile.TemporaryDirectory(prefix="vsd-idle-") as tmp:
         hardware = _vsd(
             "simulate",
@@ -197,19 +226,27 @@ def measure(seconds: float, rounds: int) -> dict[str, list[float]]:
             if cell is None:
                 raise RuntimeError("the simulated hardware did not start")
             idle = _idle_cell(cell)
+            config = yaml.safe_load(idle.read_text())
+            metrics = config["metrics"]["address"]
+            kinds = {name: spec["kind"] for name, spec in config["sensors"].items()}
             for _ in range(rounds):  # interleaved
                 if hardware.poll() is not None:
                     raise RuntimeError(f"the simulated hardware ended ({hardware.returncode})")
                 daemon = _vsd(  # its health warnings under load are not the figure
                     "run", str(idle), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
                 )
-                shares["daemon"].append(_measure(daemon, seconds))
+                share, rates = _measure(daemon, seconds, metrics)
+                shares["daemon"].append(share)
+                for key, kind in (("values", "optoncdt"), ("profiles", "gocator")):
+                    shares[key].append(sum(r for n, r in rates.items() if kinds[n] == kind))
                 floor = subprocess.Popen(
                     [sys.executable, "-m", "benchmarks.bench_idle", "--floor", str(idle)]
                 )
-                shares["floor"].append(_measure(floor, seconds))
+                shares["floor"].append(_measure(floor, seconds)[0])
                 print(
-                    f"  round: daemon {shares['daemon'][-1]:.2%}, floor "
+                    f"  round: daemon {shares['daemon'][-1]:.2%} (received "
+                    f"{shares['values'][-1]:.0f} optoNCDT values/s, "
+                    f"{shares['profiles'][-1]:.0f} profiles/s), floor "
                     f"{shares['floor'][-1]:.2%} of a core, load {os.getloadavg()[0]:.1f}",
                     flush=True,
                 )
@@ -221,9 +258,11 @@ def measure(seconds: float, rounds: int) -> dict[str, list[float]]:
 def rows(repeats: int = 3, seconds: float = 15.0) -> list[Row]:
     shares = measure(seconds, repeats)
     ours, floor = shares["daemon"], shares["floor"]
+    values, profiles = statistics.median(shares["values"]), statistics.median(shares["profiles"])
     return [
         Row(
-            "idle daemon CPU, 5 optoNCDT 750 Hz + Gocator 100 Hz (baseline: bare stream reader)",
+            "idle daemon CPU, 5 optoNCDT 750 Hz + Gocator 100 Hz; received (median) "
+            f"{values:.0f} values/s + {profiles:.0f} profiles/s (baseline: bare stream reader)",
             "≤ 3 %",
             min(ours) * 100,
             min(floor) * 100,
