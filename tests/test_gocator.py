@@ -134,7 +134,7 @@ def _edge_source(t: float):
     return x, np.where(x < 2.0 * np.sin(2 * np.pi * t), 85.0, 65.0)
 
 
-async def _run(simulator: GocatorSimulator, seconds: float, **kw):
+async def _run(simulator: GocatorSimulator, seconds: float, pace: bool = True, **kw):
     await simulator.start()
     driver = GocatorDriver(
         "g",
@@ -144,6 +144,7 @@ async def _run(simulator: GocatorSimulator, seconds: float, **kw):
         rate=simulator.rate,
         **kw,
     )
+    driver.pace(pace)
     samples, health = await stream(driver, seconds)
     await simulator.close()
     return driver, samples, health
@@ -208,3 +209,20 @@ def test_resample_and_registry():
     z = resample([0.0, 0.1, 0.2, 1.0], [1, 2, 3, 4], 0.0, 0.1, 12)
     assert list(z[:3]) == [1, 2, 3] and np.isnan(z[5]) and z[10] == 4
     assert driver_class("gocator") is GocatorDriver
+
+
+def test_an_idle_driver_reads_every_pause_and_publishes_each_reads_newest_profile():
+    from drivers.gocator.driver import IDLE_PAUSE
+
+    sim = GocatorSimulator(_edge_source, rate=500, width=1280)
+    # idle from the start: the reads come every IDLE_PAUSE, so fewer samples than frames
+    driver, samples, _ = asyncio.run(_run(sim, 1.0, ping_interval=0.2, pace=False))
+    first, last = samples[0].counter, samples[-1].counter
+    assert driver.counters.lost == 0  # the frames in between were read, not lost
+    assert len(samples) < (last - first + 1) / 3
+    # a read's sample is its newest profile: the one the simulator sent last before it
+    gaps = np.diff([s.received for s in samples])
+    assert np.median(gaps) >= IDLE_PAUSE
+    assert edge_position(*samples[-1].value).value == pytest.approx(
+        2.0 * np.sin(2 * np.pi * samples[-1].device_time), abs=0.06
+    )

@@ -7,6 +7,12 @@ the control channel keeps it alive (the sensor drops a silent client). Garbage o
 channel is skipped up to the next message and counted; any other error (a bad control
 reply, a channel that closes) ends the connection, and the base class reconnects with
 backoff.
+
+While the cell waits for a job (``pace(False)``) the data channel is read every
+``IDLE_PAUSE`` seconds instead of as each profile arrives: the transport stops reading in
+between (the profiles wait in the socket, the loop is not woken for each), and of each such
+read only the newest profile is published — the older ones waited, so the read's time is
+not theirs. Their frames still count (none is lost). A job reads at once again.
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ import struct
 
 from drivers.gocator import protocol as g
 from drivers.sensor import DriverError, Sample, SensorDriver
+
+IDLE_PAUSE = 0.05  # s between data-channel reads while the cell waits for a job
 
 
 class GocatorDriver(SensorDriver):
@@ -41,6 +49,10 @@ class GocatorDriver(SensorDriver):
         self._control = self._data = None
         self._replies = g.ControlParser()
         self._last_frame: int | None = None
+        self._pause = 0.0  # s between data reads (0: read as profiles arrive)
+
+    def pace(self, working: bool) -> None:
+        self._pause = 0.0 if working else IDLE_PAUSE
 
     async def _connect(self) -> None:
         self._control = await asyncio.wait_for(
@@ -94,10 +106,11 @@ class GocatorDriver(SensorDriver):
             await self._command("ping", struct.pack("<Q", timeout_us))
 
     async def _receive(self) -> None:
-        reader, _ = self._data
+        reader, writer = self._data
         parser = g.DataParser()
         stamp: g.Stamp | None = None
         loop = asyncio.get_running_loop()
+        waited = False  # the last read came after a pause: its older profiles waited
         while True:
             data = await reader.read(1 << 20)
             if not data:
@@ -108,21 +121,31 @@ class GocatorDriver(SensorDriver):
             if parser.errors > errors:  # skipped up to the next message: counted, streaming on
                 self.counters.framing_errors += parser.errors - errors
                 self.counters.last_error = f"data channel: {parser.last_error}"
+            profiles = []
             for message in messages:
                 if isinstance(message, g.Stamp):
                     stamp = message
                 elif isinstance(message, g.Profile) and stamp is not None:
                     self._count_gap(stamp.frame)
-                    self.publish(
-                        Sample(
-                            self.name,
-                            received,
-                            (message.x, message.z),
-                            device_time=stamp.timestamp_us / 1e6,
-                            counter=stamp.frame,
-                        )
-                    )
+                    profiles.append((stamp, message))
                     stamp = None
+            for frame, profile in profiles[-1:] if waited else profiles:
+                self.publish(
+                    Sample(
+                        self.name,
+                        received,
+                        (profile.x, profile.z),
+                        device_time=frame.timestamp_us / 1e6,
+                        counter=frame.frame,
+                    )
+                )
+            waited = self._pause > 0 and not reader.at_eof()
+            if waited:  # idle: let the profiles wait in the socket, unread
+                writer.transport.pause_reading()
+                try:
+                    await asyncio.sleep(self._pause)
+                finally:
+                    writer.transport.resume_reading()
 
     def _count_gap(self, frame: int) -> None:
         if self._last_frame is not None and frame > self._last_frame + 1:
