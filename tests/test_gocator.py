@@ -219,10 +219,10 @@ def test_an_idle_driver_reads_every_pause_and_publishes_each_reads_newest_profil
     driver, samples, _ = asyncio.run(_run(sim, 1.0, ping_interval=0.2, pace=False))
     first, last = samples[0].counter, samples[-1].counter
     assert driver.counters.lost == 0  # the frames in between were read, not lost
-    assert len(samples) < (last - first + 1) / 3
+    assert len(samples) < (last - first + 1) / 3  # reads 25 ms apart at 500 frames/s
     # a read's sample is its newest profile: the one the simulator sent last before it
     gaps = np.diff([s.received for s in samples])
-    assert np.median(gaps) >= IDLE_PAUSE
+    assert np.median(gaps) >= min(IDLE_PAUSE, driver.stale_after / 4)  # 25 ms at 500 Hz
     assert edge_position(*samples[-1].value).value == pytest.approx(
         2.0 * np.sin(2 * np.pi * samples[-1].device_time), abs=0.06
     )

@@ -24,7 +24,7 @@ import struct
 from drivers.gocator import protocol as g
 from drivers.sensor import DriverError, Sample, SensorDriver
 
-IDLE_PAUSE = 0.05  # s between data-channel reads while the cell waits for a job
+IDLE_PAUSE = 0.05  # s between data-channel reads while the cell waits (at most stale_after / 4)
 
 
 class GocatorDriver(SensorDriver):
@@ -52,7 +52,8 @@ class GocatorDriver(SensorDriver):
         self._pause = 0.0  # s between data reads (0: read as profiles arrive)
 
     def pace(self, working: bool) -> None:
-        self._pause = 0.0 if working else IDLE_PAUSE
+        # a quarter of the stale time at most: a late loop must not make it look stale
+        self._pause = 0.0 if working else min(IDLE_PAUSE, self.stale_after / 4)
 
     async def _connect(self) -> None:
         self._control = await asyncio.wait_for(
