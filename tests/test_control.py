@@ -34,6 +34,21 @@ def test_a_step_is_kp_of_the_way_and_converges_after_the_hold_time():
     assert controller.step(np.full(3, 0.005), 1.25).converged
 
 
+def test_a_step_that_leaves_the_hold_to_its_caller_always_moves():
+    # async judges the stop criterion on standing samples itself (vsd.control.hold)
+    controller = ProportionalController(np.eye(1), ["X"], ControllerSettings(gain=0.5, hold=0.0))
+    step = controller.step(np.array([0.004]), 0.0, judge_hold=False)
+    assert not step.converged
+    np.testing.assert_allclose(step.correction, [-0.002])
+    assert controller.step(np.array([0.004]), 0.0).converged  # the law's own hold: at once
+
+
+@pytest.mark.parametrize("hold", [-0.1, float("nan")])
+def test_a_negative_or_nan_hold_time_is_refused(hold):
+    with pytest.raises(ValueError, match="hold"):
+        ControllerSettings(hold=hold)
+
+
 def test_rotations_follow_the_great_circle_and_the_envelope_holds():
     dofs = ["X", "A", "B", "C"]
     settings = ControllerSettings(gain=0.5, envelope={"X": 1.0, "C": 30.0})

@@ -35,6 +35,8 @@ class ControllerSettings:
             near, far, width = self.schedule
             if not (0 < near <= 1 and 0 < far <= 1 and width > 0):
                 raise ValueError("the gain schedule needs near, far in (0, 1] and width > 0")
+        if not self.hold >= 0:  # NaN too
+            raise ValueError("the hold time must be >= 0 s")
 
     def gain_at(self, error: np.ndarray) -> float:
         """Kp for this estimated error (the fixed gain without a schedule)."""
@@ -45,8 +47,6 @@ class ControllerSettings:
         if not np.isfinite(x):
             return near  # fail closed: the smallest step
         return far + (near - far) * float(np.exp(-x / width))
-        if self.hold < 0:
-            raise ValueError("the hold time must be >= 0 s")
 
     def tolerance_of(self, dof: str) -> float:
         return float(self.tolerance.get(dof, 0.01))
@@ -90,14 +90,20 @@ class ProportionalController:
         deactivated in J before: see ``observability``)."""
         return self.J.T @ np.nan_to_num(np.asarray(ds, float))
 
-    def step(self, ds: np.ndarray, now: float) -> Step:
+    def step(self, ds: np.ndarray, now: float, judge_hold: bool = True) -> Step:
+        """The next step; ``judge_hold`` False: the caller judges the stop criterion
+        (async: on standing samples, ``vsd.control.hold``), this one always moves."""
         error = self.error(ds)
         inside = self.inside(error)
-        if inside:
+        if inside and judge_hold:
             self._inside_since = now if self._inside_since is None else self._inside_since
         else:
             self._inside_since = None
-        converged = inside and now - self._inside_since >= self.settings.hold
+        converged = (
+            judge_hold
+            and self._inside_since is not None
+            and now - self._inside_since >= self.settings.hold
+        )
         move = np.zeros_like(error) if converged else self._move(-error)
         wanted = self.total + move
         total = np.clip(wanted, -self.envelope, self.envelope)

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Collection, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from vsd.config import CellConfig
+from vsd.control.hold import StandingHold, moves
 from vsd.daemon.jobs import control_signals, settle
 
 if TYPE_CHECKING:  # control.py imports this module
@@ -167,7 +168,11 @@ def _window_means(hub: Any, begin: float, end: float) -> np.ndarray:
 
 
 async def run_async(controller: Controller) -> dict[str, Any]:
-    """``Controller.run`` in async mode: the same decisions, checks and result."""
+    """``Controller.run`` in async mode: the same decisions, checks and result. The stop
+    criterion is judged on contiguous standing samples (``vsd.control.hold``); near the
+    target a sample moves the robot only outside the stand band, so the robot comes to
+    rest and the hold can run; a "converged" decision is confirmed by the sync path's
+    settled measurement, whose signals decide the next step when it does not confirm."""
     from vsd.daemon.control import STILL, Looks
     from vsd.daemon.jobs import Watch
 
@@ -178,9 +183,12 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     await settle(robot, looks, STILL)  # the reference: a standing robot at a known total
     t0, pose0, _ = robot.pose()
     history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
+    hold = StandingHold(c.law.settings.hold)
     after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
     steps = 0
+
+    c.hold_restarts = hold.restarts  # reported with the result: why holds restarted
     while True:
         await looks.tick()
         if looks.hiccups != stalls:  # the loop stalled: what the drivers queued is not missing
@@ -195,30 +203,37 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if looks.hiccups != hiccups or c._backlog(sample.begin):
             hiccups = looks.hiccups  # a stall: this window's data are not to be trusted
             c.remeasured += 1
-            c.law.restart_hold()
+            hold.restart("stall")
             continue
         at = history.at(sample.t)
         if at is None:
             continue
-        if not sample.still:
-            c.law.restart_hold()  # the stop criterion is judged on standing samples only
-            if not c.form_fits(sample.s):  # a timing error of a moving robot's sample
-                c.remeasured += 1
-                continue
-        step = c.decide(sample.s, at)
-        if step.converged and sample.still:
-            error = await c.verify(looks)
-            if error is not None:
-                return c.result(step, steps, started, verified=error)
+        failed_before = set(c.failed)
+        if not sample.still and not c.form_fits(sample.s):
+            c.remeasured += 1  # a timing error of a moving robot's sample: not decided on
+            hold.restart("moving")
+            continue
+        step = c.decide(sample.s, at, judge_hold=False)
+        if c.failed != failed_before:
+            hold.restart("re-derived")  # the samples before saw other signals
+        inside = c.law.inside(step.error)
+        if hold.feed(sample.begin, sample.t, sample.still, inside):
+            c.stand_here(step)  # the converged decision: the robot stays where it stands
+            confirmed, s = await c.confirm(looks)
+            if confirmed is not None:
+                done = replace(step, converged=True, total=c.law.total.copy())
+                return c.result(done, steps, started, confirmed)
+            hold.restart("not confirmed")
             t, pose, _ = robot.pose()  # the robot stands: its pose bridges the verification
             history.add(t, pose[c.axes])
             after = opened = time.monotonic()
             hiccups = looks.hiccups
-            continue
-        if sample.still and c.law.inside(step.error):
-            # inside the tolerance: stand while the hold runs (a step would move the robot,
-            # the next sample would not be standing and the hold would never be met)
-            c.law.total = np.asarray(at, float).copy()
+            here = history.at(t)
+            if s is None or here is None:
+                continue  # not clean: measured again by the next samples
+            step = c.decide(s, here, judge_hold=False)
+        if not moves(step.error, c.law.tolerance):
+            c.stand_here(step, record=False)  # inside the stand band: the robot stands
             continue
         target = robot.target.copy()
         target[c.axes] = step.total

@@ -129,14 +129,18 @@ class Controller:
         self.rates = np.array([_rate(config, name) for name in getattr(hub, "names", [])])
         self.remeasured = 0  # measurements taken again (unclean)
         self.verify_failed = 0  # "converged" decisions the verification did not confirm
+        self.hold_restarts: dict[str, int] = {}  # async: holds restarted, by why
         self.mode = control_mode(config)
 
     # one decision, whatever the link -------------------------------------------------------
-    def decide(self, s: np.ndarray, pose: np.ndarray | None = None) -> Step:
+    def decide(
+        self, s: np.ndarray, pose: np.ndarray | None = None, judge_hold: bool = True
+    ) -> Step:
         """The next step from fresh control signals (NaN: failed): re-derive J when the
         failed set changed, check the form deviation, then the control law. ``pose``: the
         correction the robot had executed when the signals were taken (async: the step
-        starts from there, not from the last target)."""
+        starts from there, not from the last target); ``judge_hold`` False: the caller
+        judges the stop criterion (async)."""
         failed = {name for name, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)}
         if failed != self.failed:
             self._rederive(failed)
@@ -145,7 +149,7 @@ class Controller:
         self._check_form(ds)
         if pose is not None:
             self.law.total = np.asarray(pose, float).copy()
-        step = self.law.step(ds, time.monotonic())
+        step = self.law.step(ds, time.monotonic(), judge_hold)
         self.run_record.append(
             {
                 "t": time.monotonic() - self.started,
@@ -159,6 +163,19 @@ class Controller:
         )
         return step
 
+    def stand_here(self, step: Step, record: bool = True) -> None:
+        """The last decision does not move the robot (async: it stands, or ends the step
+        it has): the law's total is the robot's target again; that decision stays in the
+        run record only when ``record`` (the converged one), with the target it kept."""
+        self.law.total = np.asarray(self.robot.target[self.axes], float).copy()
+        if not self.run_record:
+            return
+        if record:
+            self.run_record[-1]["total"] = self.law.total.tolist()
+            self.run_record[-1]["correction"] = [0.0] * len(self.law.total)
+        else:
+            self.run_record.pop()
+
     def result(
         self, step: Step, steps: int, started: float, verified: np.ndarray | None = None
     ) -> dict[str, Any]:
@@ -171,6 +188,7 @@ class Controller:
             "verified": verified is not None,
             "remeasured": self.remeasured,
             "verify_failed": self.verify_failed,
+            "hold_restarts": dict(self.hold_restarts),
             "mode": self.mode,
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
@@ -227,9 +245,14 @@ class Controller:
     async def verify(self, looks: Looks) -> np.ndarray | None:
         """The "converged" decision confirmed by one more clean measurement with the same
         signals: its estimated error (None: not confirmed; control goes on)."""
+        return (await self.confirm(looks))[0]
+
+    async def confirm(self, looks: Looks) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``verify`` with the confirming measurement's signals (None: it was not clean),
+        which decide the next step when it did not confirm (async)."""
         failed = set(self.failed)
         s = await self.measure(looks)
-        return None if s is None else self._confirmed(s, failed)
+        return (None, None) if s is None else (self._confirmed(s, failed), s)
 
     async def measure_standing(self, tick: Callable[[], Awaitable[None]]) -> np.ndarray:
         """Control signals of a robot that stands (stop and go asks only then), taken again
