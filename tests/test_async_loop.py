@@ -1,0 +1,125 @@
+"""The async loop (issue 20) on a manual clock: a rate-limited robot, sensors with the
+noise the simulated cell's samples have (σ 0.5 µm of estimated error against a 10 µm
+tolerance), one slow signal that sets the pace (10 Hz) and the thesis' stop criterion
+(0.01 mm held 0.12 s). Before the stand band, every decision — inside the tolerance too —
+moved the robot by a step of a few tenths of a µm, so the next sample was never standing
+and the hold restarted until the job timed out."""
+
+from __future__ import annotations
+
+import asyncio
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import vsd.daemon.async_control as async_control
+import vsd.daemon.control as control
+import vsd.daemon.jobs as jobs
+from drivers.sensor import Sample
+from tests.test_control_verified import NAMES, S0, Clock, F
+from vsd.config import SignalConfig
+from vsd.daemon.control import Controller, ControlModel
+from vsd.daemon.signals import SignalHub
+
+RATES = {"d1": 100.0, "d2": 100.0, "d3": 10.0, "d4": 100.0}  # d3 sets the pace
+SPEED = 5.0  # mm/s: the rate limit (0.02 mm per 4 ms cycle)
+TOLERANCE = 0.01
+
+
+class Cell:
+    def __init__(self, clock: Clock, part: np.ndarray, noise: float, seed: int = 1):
+        self.clock, self.part, self.noise = clock, np.asarray(part, float), noise
+        self.tool = np.zeros(3)
+        self.rng = np.random.default_rng(seed)
+        self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in NAMES})
+        self.next = dict.fromkeys(NAMES, clock.t)
+
+    def advance(self, target: np.ndarray) -> None:
+        """One look of the loop: 4 ms pass, the robot moves toward its target at the rate
+        limit, the sensors sample what they see."""
+        self.clock.t += jobs.POLL
+        step = np.clip(target - self.tool, -SPEED * jobs.POLL, SPEED * jobs.POLL)
+        self.tool = self.tool + step
+        seen = S0 + F.T @ (self.tool - self.part)
+        for k, name in enumerate(NAMES):
+            while self.next[name] <= self.clock.t:
+                value = seen[k] + self.noise * self.rng.standard_normal()
+                self.hub.on_sample(Sample(name, self.next[name], value))
+                self.next[name] += 1 / RATES[name]
+
+
+class Robot:
+    def __init__(self, cell: Cell):
+        self.cell = cell
+        self.target = np.zeros(6)
+
+    def move_to(self, target) -> None:
+        self.target = np.asarray(target, float).copy()
+
+    def pose(self):
+        return self.cell.clock.t, np.r_[self.cell.tool, np.zeros(3)], 0
+
+    def told_all(self) -> bool:
+        return True
+
+    def silent_for(self) -> float:
+        return 0.0
+
+    def hold(self) -> None:
+        self.cell.advance(self.target[:3])
+
+
+def _config(timeout: float) -> SimpleNamespace:
+    return SimpleNamespace(
+        C=np.eye(len(NAMES)),
+        control=SimpleNamespace(
+            mode="async",
+            gain=0.7,
+            tolerance=dict.fromkeys("XYZ", TOLERANCE),
+            hold=0.12,
+            envelope=dict.fromkeys("XYZ", 3.0),
+            form_deviation_limit=1.0,
+            timeout=timeout,
+            link_timeout=1.0,
+        ),
+        identification=SimpleNamespace(max_condition=100.0),
+        signals={n: SimpleNamespace(sensor=n) for n in NAMES},
+        sensors={n: SimpleNamespace(rate=RATES[n]) for n in NAMES},
+    )
+
+
+def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
+    clock = Clock(1.0)
+    cell = Cell(clock, part, noise)
+    for module in (jobs, control, async_control):
+        monkeypatch.setattr(module, "time", clock)
+    real_sleep = asyncio.sleep
+
+    async def no_wait(_seconds):  # the manual clock moves in Robot.hold
+        await real_sleep(0)
+
+    monkeypatch.setattr(jobs, "asyncio", SimpleNamespace(sleep=no_wait))
+    for _ in range(50):  # the sensors have a history before the job
+        cell.advance(np.zeros(3))
+    J, weights = np.linalg.pinv(F), np.ones(len(NAMES))
+    model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], NAMES, F, J, S0, weights)
+    controller = Controller(Robot(cell), cell.hub, model, _config(timeout), lambda *_: None)
+    result = asyncio.run(controller.run())
+    return result, cell.tool - cell.part
+
+
+@pytest.mark.parametrize("part", [[0.3, -0.2, 0.1], [-0.8, 0.05, 0.6], [0.004, 0.0, -0.003]])
+def test_async_concludes_the_thesis_stop_criterion_on_noisy_samples(monkeypatch, part):
+    result, error = _correct(monkeypatch, part, noise=0.0005)
+    assert result["mode"] == "async" and result["converged"] and result["verified"]
+    assert np.abs(error).max() <= TOLERANCE  # converged only when true
+    # it stood: a sample inside the stand band did not move the robot
+    assert result["hold_restarts"].get("moving", 0) <= 2
+
+
+def test_every_step_in_the_run_record_moved_the_robot(monkeypatch):
+    result, _ = _correct(monkeypatch, [0.3, -0.2, 0.1], noise=0.0005)
+    record = result["run"]["steps"]
+    assert len(record) == result["steps"] + 1 + result["verify_failed"]
+    assert record[-1]["correction"] == [0.0, 0.0, 0.0]  # the converged decision stands
