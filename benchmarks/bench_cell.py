@@ -17,6 +17,8 @@ parts and model: control time, true final error, false "converged", and the rati
 cycle's control time to its physical limit (its largest |offset| over that DOF's rate
 limit, plus the hold time).
 
+The modes take turns, one run of ``CHUNK`` cycles each, so that both see the same load.
+
 ``--stop thesis`` with ``--mode``: the thesis' stop criterion (0.01 mm held 0.12 s) instead
 of the shipped one.
 
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -108,9 +111,19 @@ def physical_limit(cycle: dict, control: dict) -> float:
 
 
 def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=None) -> None:
+    # the modes take turns run by run (the k-th run of each places the same parts): on a
+    # shared machine both then see the same load, not one the quiet hour and one the busy
+    by_mode: dict[str, list[dict]] = {mode: [] for mode in modes}
+    loads = [os.getloadavg()[0]]
+    for k, start in enumerate(range(0, count, CHUNK)):
+        for mode in modes:
+            n = min(CHUNK, count - start)
+            by_mode[mode] += cycles(storage, n, seed + k, stop or {}, mode)
+            loads.append(os.getloadavg()[0])
+    print(f"\nload average (1 min) after each run: {min(loads):.1f} … {max(loads):.1f}")
     medians = {}
     for mode in modes:
-        runs = cycles(storage, count, seed, stop or {}, mode)
+        runs = by_mode[mode]
         print()
         medians[mode] = summary(f"{mode} ({'thesis stop' if stop else 'shipped'})", runs, GOAL)
         ratio = [

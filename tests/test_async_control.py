@@ -146,6 +146,13 @@ def test_the_mode_defaults_to_sync_over_both_links_and_async_is_chosen_in_the_ya
     assert control_mode(config.model_copy(update={"robot": serial})) == "sync"
 
 
+def test_vsd_simulate_help_names_the_default_mode_the_daemon_uses(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "when it has none: sync" in text and "async over RSI" not in text
+
+
 def test_async_over_3964r_is_refused_at_configuration_time(tmp_path):
     path = _config_file(tmp_path)
     text = path.read_text()

@@ -36,6 +36,14 @@ HISTORY = 4096  # poses kept: 16 s at one look per 4 ms, far more than any senso
 # its backlog in bursts (0.4 s apart seen at load 15 on 2 cores), and while a sample waits the
 # loop decides nothing (the robot ends the step decided on fresh data and stands).
 SIGNAL_WAIT = 1.0
+# × the tolerance: a moving sample whose estimate is within this is not decided on. Pairing
+# a moving sample with the reported (motor-side) pose is exact only while the arm follows
+# it; joint play lets the arm stay behind by up to the play when the motion reverses, and
+# near the target — errors of the order of the play — a decision on such a sample sends the
+# robot back and forth through the play. Measured on the simulated cell (play 0.05 mm) at a
+# load of 11-13: the commanded pose crept 80 µm over 1.7 s, 8 µm a sample, while the
+# estimated error stayed at 12 µm.
+NEAR = 5.0
 
 
 def control_mode(config: CellConfig) -> str:
@@ -43,8 +51,9 @@ def control_mode(config: CellConfig) -> str:
     chosen with ``mode: async``, RSI only: the config check refuses it over 3964R, which is
     stop and go)."""
     mode: str | None = getattr(config.control, "mode", None)
-    # sync unless chosen: async is opt-in over RSI until it meets the thesis' stop criterion
-    # as fast as sync does (benchmarks.bench_cell --mode both --stop thesis: see docs/control.md)
+    # sync unless chosen: async is opt-in over RSI until it is faster than sync and as
+    # reliable on a loaded machine too (benchmarks.bench_cell --mode both --stop thesis:
+    # docs/control.md, "Why sync is the default")
     return mode if mode is not None else "sync"
 
 
@@ -214,6 +223,12 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             hold.restart("moving")
             continue
         step = c.decide(sample.s, at, judge_hold=False)
+        if not sample.still and not moves(step.error, c.law.tolerance, NEAR):
+            # near the target a moving sample is not decided on: the robot ends its step
+            # and the standing samples decide (see NEAR)
+            c.stand_here(step, record=False)
+            hold.restart("moving")
+            continue
         if c.failed != failed_before:
             hold.restart("re-derived")  # the samples before saw other signals
         inside = c.law.inside(step.error)
