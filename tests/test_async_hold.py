@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsd.control.hold import StandingHold, moves
+from vsd.control.hold import STAND_SHARE, StandingHold, moves
 
 
 def _hold(hold: float = 0.12) -> StandingHold:
@@ -62,7 +62,10 @@ def test_non_finite_times_never_hold(bad):
 
 def test_a_sample_moves_the_robot_only_outside_the_stand_band():
     tolerance = np.array([0.01, 0.01])
-    assert not moves(np.array([0.004, -0.005]), tolerance)  # within half the tolerance
-    assert moves(np.array([0.004, -0.006]), tolerance)  # inside, but near its edge: a step
+    band = STAND_SHARE * tolerance[0]
+    assert 0 < STAND_SHARE < 1  # narrower than the tolerance: the robot rests with a margin
+    assert not moves(np.array([0.9 * band, -band]), tolerance)
+    assert moves(np.array([0.9 * band, -1.1 * band]), tolerance)  # inside, near the edge
     assert moves(np.array([0.02, 0.0]), tolerance)
+    assert not moves(np.array([0.004, -0.005]), tolerance, share=0.5)  # a band of one's own
     assert not moves(np.array([np.nan, 0.0]), tolerance)  # fail closed: hold still

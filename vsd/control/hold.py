@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-STAND_SHARE = 0.5  # of each DOF's tolerance: an estimate within it does not move the robot
+STAND_SHARE = 0.25  # of each DOF's tolerance: an estimate within it does not move the robot
 GAP = 1e-6  # s: windows farther apart than this are not contiguous
 
 
