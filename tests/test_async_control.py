@@ -13,14 +13,12 @@ import pytest
 
 from drivers.sensor import Sample
 from simulators.simulated_cell import Simulation, run
-from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet, trained
+from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet
 from vsd.cli.main import main
 from vsd.config import ConfigError, SignalConfig, load_config
 from vsd.daemon.async_control import SIGNAL_WAIT, PoseHistory, control_mode, next_sample
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.states import FAULT
-
-__all__ = ["trained"]  # the fixture, shared with the sync end-to-end tests
 
 
 # -- the pose at a sample's instant ----------------------------------------------------------
