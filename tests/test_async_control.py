@@ -20,7 +20,6 @@ from vsd.daemon.async_control import SIGNAL_WAIT, PoseHistory, control_mode, nex
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.states import FAULT
 
-
 # -- the pose at a sample's instant ----------------------------------------------------------
 
 
