@@ -9,6 +9,13 @@ publishes them as one ``Batch`` (``publish_batch``): a subscriber that asks for 
 (``subscribe(callback, batches=True)``, the signal hub) handles them with array operations;
 any other subscriber still gets one ``Sample`` per value.
 
+Time stamps (``SampleClock``): a sample's ``received`` is the best estimate of when the
+device had it ready, not when our read returned. A device's samples lie on a time axis of
+its own — its timestamp (Gocator, GigE) or its cadence (the n-th value of a serial stream
+at a known rate comes n/rate after the first) — and reach us after a delay that load,
+buffering and bursts can only lengthen. The least delayed arrivals of the last seconds tie
+that axis to ours; every sample is stamped on it.
+
 Supervision: whatever a driver raises (a ``DriverError``, a parser's error, a bug's
 ``KeyError``) ends the connection, never ``run``. It is counted by kind
 (``counters.failures``), logged the first time that kind occurs (with the traceback when
@@ -23,7 +30,9 @@ from __future__ import annotations
 import asyncio
 import importlib
 import logging
+import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -86,6 +95,82 @@ class Batch:
         ]
 
 
+class SampleClock:
+    """When a device had each sample ready, on our monotonic clock.
+
+    ``stamp(device_times, arrival)``: the device times (s, on the device's own axis, oldest
+    first) of the samples of one read, and when that read returned. Each arrival is the
+    newest sample's device time plus a delay: a fixed least part (the wire, the device's
+    output) and whatever a busy machine, a buffering adapter or a sensor that sends in
+    bursts adds — never less than the least part. So the lowest ``arrival − device time``
+    of the last ``window`` seconds (the lower envelope) is the offset from the device's
+    axis to ours, and a sample's stamp is its device time plus that offset: the time it
+    would have arrived with the least delay seen. A stamp is never later than the arrival
+    that brought it, and stamps never go backwards.
+
+    The clocks drift apart by a few ppm: the window bounds what that costs (drift ×
+    window). The axis starts afresh (``reset``) when the device time goes backwards (the
+    device restarted) or stands still (a device that does not fill it in: each sample is
+    then stamped at its arrival) and, with ``gap``, when the time between two arrivals exceeds the
+    device time between their newest samples by more than ``gap`` seconds: samples that
+    the axis counts were lost (a serial stream's cadence cannot tell otherwise, a sensor
+    that fell silent), and the old envelope would stamp the rest too early by the loss.
+    A shorter loss costs at most its duration, for at most one window.
+    """
+
+    def __init__(self, window: float = 1.0, gap: float | None = None):
+        if not (window > 0 and math.isfinite(window)):
+            raise ValueError(f"the clock window must be a positive number of seconds, not {window}")
+        if gap is not None and not gap > 0:
+            raise ValueError(f"the gap must be > 0 s, not {gap}")
+        self.window, self.gap = float(window), gap
+        self.resets = 0  # times the axis started afresh (a gap, a device time backwards)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the envelope: the next arrival starts a new axis."""
+        # (arrival, offset) with offsets rising from the front: the front is the minimum
+        self._envelope: deque[tuple[float, float]] = deque()
+        self._last: tuple[float, float] | None = None  # (arrival, newest device time)
+        self._last_stamp = -math.inf
+
+    def offset(self) -> float | None:
+        """Our time minus the device's, as the envelope has it (None before any arrival)."""
+        return self._envelope[0][1] if self._envelope else None
+
+    def stamp(self, device_times: np.ndarray, arrival: float) -> np.ndarray:
+        times = np.asarray(device_times, dtype=float)
+        if not len(times):
+            return times.copy()
+        newest = float(times[-1])
+        if not (math.isfinite(newest) and math.isfinite(arrival)):
+            raise ValueError("a sample clock needs finite device and arrival times")
+        if self._last is not None and self._broken(self._last, newest, arrival):
+            self.resets += 1
+            last_stamp = self._last_stamp
+            self.reset()
+            self._last_stamp = last_stamp  # stamps still never go backwards
+        self._last = (arrival, newest)
+        offset = arrival - newest
+        envelope = self._envelope
+        while envelope and envelope[-1][1] >= offset:
+            envelope.pop()
+        envelope.append((arrival, offset))
+        while envelope[0][0] < arrival - self.window:
+            envelope.popleft()
+        stamps = np.minimum(times + envelope[0][1], arrival)
+        stamps = np.maximum.accumulate(np.maximum(stamps, self._last_stamp))
+        self._last_stamp = float(stamps[-1])
+        return stamps
+
+    def _broken(self, last: tuple[float, float], newest: float, arrival: float) -> bool:
+        last_arrival, last_newest = last
+        if newest <= last_newest:
+            return True  # the device's time went backwards (it restarted) or stands still
+        lost = (arrival - last_arrival) - (newest - last_newest)
+        return self.gap is not None and lost > self.gap
+
+
 Subscriber = Callable[["Sample | Batch"], object]  # gets Samples, and Batches if it asked
 
 
@@ -145,6 +230,9 @@ class SensorDriver:
         self._subscribers: list[tuple[Subscriber, bool]] = []  # (callback, wants batches)
         self._last_time = -float("inf")
         self._logged: set[str] = set()  # kinds of failure already logged once
+        # a device's time axis on ours (drivers with a device timestamp or a cadence): the
+        # envelope holds a second, or 50 samples of a slow device
+        self.clock = SampleClock(window=max(1.0, 50 / rate))
 
     @property
     def health(self) -> Health:
@@ -234,6 +322,7 @@ class SensorDriver:
             if self._health != Health.FAILED:  # FAILED stays until a sample arrives
                 self._health = Health.CONNECTING
             samples = self.counters.samples
+            self.clock.reset()  # a reconnected device may have restarted its time
             try:
                 await self._connect()
                 await self._stream()

@@ -111,11 +111,15 @@ class _Hardware:
     def _laser(self, name: str):
         sensor = self.cell.sensor(name)
 
-        def newest(count: int):
+        def newest(count: int, rate: float):
+            """The newest ``count`` distances 1/rate apart (the streamed rate, not the
+            physics sensor's: each value measured when the sensor would have)."""
             with self.cell.lock:
                 self._sync()
                 last = int(sensor.latest_tick(self.cell.robot.time))
-                ticks = np.arange(max(0, last - count + 1), last + 1)
+                back = np.rint(np.arange(count - 1, -1, -1) * sensor.rate / rate).astype(int)
+                ticks = last - back
+                ticks = ticks[ticks >= 0]
                 if not len(ticks):  # nothing sampled yet (a sensor delay at start)
                     return np.full(count, np.nan)
                 values = self.cell.measure(name, ticks).distance

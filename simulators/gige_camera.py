@@ -386,8 +386,10 @@ class GigECameraSimulator:
     def _frame(self) -> None:
         r = self.registers
         self._block = self._block % 0xFFFF + 1
-        image = np.ascontiguousarray(self.source(time.monotonic() - self._start))
-        stamp = int((time.monotonic() - self._start) * 1e9)
+        # the timestamp is the exposure's, as a camera's: taken before the (slow) rendering
+        exposure = time.monotonic() - self._start
+        image = np.ascontiguousarray(self.source(exposure))
+        stamp = int(exposure * 1e9)
         code = r[REG["PixelFormat"]]
         packets = gvsp.frame_packets(
             self._block, _in_format(image, code), stamp, r[gvcp.SCPS0] & 0xFFFF, code

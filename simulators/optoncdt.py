@@ -45,8 +45,9 @@ class OptoNcdtSimulator:
         faults: Faults | None = None,
         batch: Callable[[int], list] | None = None,
     ):
-        # ``batch(count)``: the newest ``count`` distances at once, oldest first (one call
-        # per batch instead of one per value: a physics model answers that far quicker)
+        # ``batch(count, rate)``: the newest ``count`` distances at once, oldest first, 1/rate
+        # apart (one call per batch instead of one per value: a physics model answers that
+        # far quicker)
         self.source, self.model, self.batch = source, model, batch
         self.measuring_range, self.start_of_range = measuring_range, start_of_range
         self.faults = faults or Faults()
@@ -108,7 +109,7 @@ class OptoNcdtSimulator:
         out = bytearray()
         if self.batch is not None and count:
             try:
-                distances = list(self.batch(count))
+                distances = list(self.batch(count, self.rate))
             except Exception:
                 self.source_errors += 1
                 distances = [None] * count  # sent as "no object"

@@ -27,6 +27,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from drivers.gige import genapi, gvcp, gvsp, pixels
 from drivers.gige.discovery import Discovered, discover
 from drivers.gige.genicam import GenICam, GenICamError, parse_url, unpack
@@ -496,11 +498,16 @@ class GigECamera(SensorDriver):
         return False
 
     def _frame(self, frame: gvsp.Frame) -> None:
+        device_time = frame.timestamp / self.tick_frequency
+        received = frame.received
+        if self.tick_frequency > 1.0:  # the camera told its tick rate: its timestamps count
+            # the exposure on our clock (drivers/sensor.py), not when the last packet came
+            received = float(self.clock.stamp(np.array([device_time]), received)[0])
         sample = Sample(
             self.name,
-            frame.received,
+            received,
             frame.image,
-            device_time=frame.timestamp / self.tick_frequency,
+            device_time=device_time,
             counter=frame.block_id,
         )
         self.publish(sample)

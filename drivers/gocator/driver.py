@@ -15,6 +15,8 @@ import asyncio
 import contextlib
 import struct
 
+import numpy as np
+
 from drivers.gocator import protocol as g
 from drivers.sensor import DriverError, Sample, SensorDriver
 
@@ -113,12 +115,15 @@ class GocatorDriver(SensorDriver):
                     stamp = message
                 elif isinstance(message, g.Profile) and stamp is not None:
                     self._count_gap(stamp.frame)
+                    device_time = stamp.timestamp_us / 1e6
+                    # when the sensor measured it, on our clock (drivers/sensor.py)
+                    (measured,) = self.clock.stamp(np.array([device_time]), received)
                     self.publish(
                         Sample(
                             self.name,
-                            received,
+                            float(measured),
                             (message.x, message.z),
-                            device_time=stamp.timestamp_us / 1e6,
+                            device_time=device_time,
                             counter=stamp.frame,
                         )
                     )

@@ -6,8 +6,15 @@ or ``ild1320`` (3-byte values, ASCII commands; also ILD1420). The port is opened
 (``add_reader``), a URL port without a descriptor by a thread; either way at most every
 ``READ_AHEAD`` seconds while values trickle in, each read decoded (the decoder is sans-IO)
 and published as one batch: the loop wakes a few hundred times a second for all sensors,
-not once per value. Values of one read are time-stamped back from its arrival at the
-sensor's rate, so that timestamps are spaced as the sensor measured them.
+not once per value.
+
+Time stamps: the stream carries no timestamp, but the sensor measures at its rate, so the
+n-th value of a connection is n/rate after the first on the sensor's axis; a
+``SampleClock`` ties that axis to ours by the least delayed reads (see drivers/sensor.py).
+A read that a busy machine, a buffering USB adapter or a sensor that sends in bursts
+delays does not make its values look younger than they are. A pause of more than ``GAP``
+between reads beyond what the values account for (values lost, a silent sensor) starts
+the axis afresh.
 """
 
 from __future__ import annotations
@@ -22,11 +29,12 @@ import numpy as np
 import serial
 
 from drivers.optoncdt import protocol as p
-from drivers.sensor import Batch, DriverError, SensorDriver
+from drivers.sensor import Batch, DriverError, SampleClock, SensorDriver
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
 IDLE_READ_AHEAD = 0.02  # the same while the cell waits for a job (pace): 5× fewer wake-ups
+GAP = 0.1  # s between two reads that their values do not account for: the axis restarts
 
 
 class OptoNcdtDriver(SensorDriver):
@@ -70,7 +78,8 @@ class OptoNcdtDriver(SensorDriver):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rearm: asyncio.TimerHandle | None = None
         self.info = ""
-        self._last_stamp = 0.0
+        self.clock = SampleClock(window=1.0, gap=GAP)
+        self._count = 0  # values of this connection so far: the sensor's own time axis
         self.pace(True)  # until the daemon says the cell waits
 
     def pace(self, working: bool) -> None:
@@ -91,6 +100,7 @@ class OptoNcdtDriver(SensorDriver):
             ),
         )
         self._decoder = p.Ild1402Decoder() if self.model == "ild1402" else p.Ild1320Decoder()
+        self._count = 0
         self._replies, self._closed = asyncio.Queue(), loop.create_future()
         self._fd = self._descriptor() if self.read_in_loop else None
         if self._fd is not None:  # a tty or pty: the loop itself waits for its bytes
@@ -204,10 +214,10 @@ class OptoNcdtDriver(SensorDriver):
     def _batch(self, received: float, values: list[int]) -> Batch:
         convert = p.ild1402_distances if self.model == "ild1402" else p.ild1320_distances
         distances, errors = convert(values, self.measuring_range)
-        # back-dated at the sensor's rate, but never before the previous sample
-        back = np.arange(len(values) - 1, -1, -1) / self.rate
-        stamps = np.maximum(received - back, self._last_stamp)
-        self._last_stamp = float(stamps[-1])
+        # on the sensor's axis (its cadence), tied to ours by the least delayed reads
+        counts = self._count + np.arange(1, len(values) + 1)
+        self._count += len(values)
+        stamps = self.clock.stamp(counts / self.rate, received)
         return Batch(self.name, stamps, self.start_of_range + distances, errors)
 
     def _arrived_in_loop(self, batch: Batch | None, replies: list[bytes], framing: int) -> None:
