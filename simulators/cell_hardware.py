@@ -17,11 +17,13 @@ import contextlib
 import multiprocessing
 import signal
 import threading
+import time
 from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
 
+from drivers.sensor import SampleClock
 from simulators.physics.example import HOME, example_cell
 from simulators.physics.play import JointPlay, typical_joint_map
 from simulators.physics.pose import Pose, pose_error
@@ -29,6 +31,7 @@ from simulators.physics.robot import RobotConfig
 
 LASERS = ("dz1", "dz2", "dz3", "dx", "dy")
 START_OF_RANGE = 40.0  # mm: the lasers' (their reading's zero is this far in front)
+ROBOT_STANDS = 0.1  # s without a new robot cycle: its time stands still
 STRIPE = dict(x_start=-20.0, x_step=0.05, width=800)
 
 
@@ -77,6 +80,9 @@ class _Hardware:
         self._clock: threading.Thread | None = None
         self._keeper: threading.Thread | None = None
         self.lasers = {}
+        self._robot_clock = SampleClock(window=1.0)  # the robot's clock on ours
+        self._robot_seen, self._robot_seen_at = -1.0, 0.0
+        self._robot_asked = 0.0  # monotonic time of the last _robot_now
         from simulators.optoncdt import OptoNcdtSimulator
 
         for name in LASERS:
@@ -111,12 +117,16 @@ class _Hardware:
     def _laser(self, name: str):
         sensor = self.cell.sensor(name)
 
-        def newest(count: int, rate: float):
-            """The newest ``count`` distances 1/rate apart (the streamed rate, not the
-            physics sensor's: each value measured when the sensor would have)."""
+        def newest(due, rate: float):
+            """The newest ``due()`` distances 1/rate apart (the streamed rate, not the
+            physics sensor's: each value measured when the sensor would have), counted
+            once the physics is ours."""
             with self.cell.lock:
                 self._sync()
-                last = int(sensor.latest_tick(self.cell.robot.time))
+                count = due()
+                if not count:
+                    return np.empty(0)
+                last = int(sensor.latest_tick(self._robot_now()))
                 back = np.rint(np.arange(count - 1, -1, -1) * sensor.rate / rate).astype(int)
                 ticks = last - back
                 ticks = ticks[ticks >= 0]
@@ -131,23 +141,30 @@ class _Hardware:
         return newest
 
     def _profile(self, _t: float):
+        """The newest profile, and the monotonic time it was ready (its device timestamp:
+        the call may wait long for the lock on a busy machine)."""
         sensor = self.cell.sensor("stripe")
         with self.cell.lock:
             self._sync()
-            tick = int(sensor.latest_tick(self.cell.robot.time))
-            profile = self.cell.measure("stripe", [max(0, tick)])
-        return profile.x[0], profile.z[0]
+            now = self._robot_now()
+            tick = max(0, int(sensor.latest_tick(now)))
+            ready = self._on_our_clock(float(sensor.timestamp(tick)), now)
+            profile = self.cell.measure("stripe", [tick])
+        return profile.x[0], profile.z[0], ready
 
-    def _image(self, _t: float) -> np.ndarray:
-        """What the physics camera sees now: its newest exposure of the part."""
+    def _image(self, _t: float) -> tuple[np.ndarray, float]:
+        """What the physics camera sees now: its newest exposure of the part, and the
+        monotonic time it was ready (its device timestamp)."""
         sensor = self.cell.sensor("camera")
         with self.cell.lock:  # only the pose under the lock: the lasers' threads need it
             self._sync()
-            tick = max(0, int(sensor.latest_tick(self.cell.robot.time)))
+            now = self._robot_now()
+            tick = max(0, int(sensor.latest_tick(now)))
+            ready = self._on_our_clock(float(sensor.timestamp(tick)), now)
             poses = self.cell.robot.true_tool_poses_at(sensor.physical_time([tick]))
             part = self.cell.work_object
         # rendering (~5 ms) outside it; only this thread uses the camera's noise generator
-        return sensor.measure(lambda _times: poses, part, [tick]).image[0]
+        return sensor.measure(lambda _times: poses, part, [tick]).image[0], ready
 
     def ports(self) -> dict:
         return {
@@ -196,6 +213,27 @@ class _Hardware:
         sync = getattr(self.robot_link, "sync_into", None)
         if sync is not None:
             sync(self.cell.robot)
+
+    def _robot_now(self) -> float:
+        """The robot's time now (under the cell lock, after ``_sync``), which the sensors
+        sample at. The published time lags by however late the robot process published
+        last (up to 15 ms on a busy machine): a sensor measuring "the newest published
+        pose" would send data older than its delay says. The least lag of the last second
+        ties the robot's clock to ours; a robot whose time stands (not started, stopped)
+        is where it stands (a moment past its newest pose sees that pose)."""
+        t, now = self.cell.robot.time, time.monotonic()
+        self._robot_asked = now
+        if t != self._robot_seen:
+            self._robot_seen, self._robot_seen_at = t, now
+            self._robot_clock.stamp(np.array([t]), now)
+        offset = self._robot_clock.offset()
+        if offset is None or now - self._robot_seen_at > ROBOT_STANDS:
+            return t
+        return max(t, now - offset)
+
+    def _on_our_clock(self, robot_time: float, now: float) -> float:
+        """A moment of the robot's clock on our monotonic one (``now``: ``_robot_now()``)."""
+        return self._robot_asked - (now - robot_time)
 
     def open_krl(self, settings: dict) -> str:
         """The KRL program's serial line (a pty); ``run_program`` starts the program."""

@@ -386,10 +386,15 @@ class GigECameraSimulator:
     def _frame(self) -> None:
         r = self.registers
         self._block = self._block % 0xFFFF + 1
-        # the timestamp is the exposure's, as a camera's: taken before the (slow) rendering
+        # the timestamp is the exposure's, as a camera's: taken before the (slow) rendering,
+        # or the moment the source says its image was exposed (monotonic)
         exposure = time.monotonic() - self._start
-        image = np.ascontiguousarray(self.source(exposure))
-        stamp = int(exposure * 1e9)
+        image = self.source(exposure)
+        if isinstance(image, tuple):
+            image, exposed = image
+            exposure = exposed - self._start
+        image = np.ascontiguousarray(image)
+        stamp = int(max(0.0, exposure) * 1e9)
         code = r[REG["PixelFormat"]]
         packets = gvsp.frame_packets(
             self._block, _in_format(image, code), stamp, r[gvcp.SCPS0] & 0xFFFF, code

@@ -168,7 +168,9 @@ class GocatorSimulator:
                 continue
             # one moment for the profile and its stamp (rendering takes a while under load)
             moment = time.monotonic() - self._start
-            x, z = self.source(moment)
+            # a source may tell when its profile was ready (monotonic): it may have waited
+            x, z, *ready = self.source(moment)
+            moment = ready[0] - self._start if ready else moment
             row = resample(x, z, self.x_start, self.x_step, self.width)
             profile = g.profile_message(self.x_start, self.x_step, row)
             if f.bad_size_every and self.frame % f.bad_size_every == 0:

@@ -45,9 +45,9 @@ class OptoNcdtSimulator:
         faults: Faults | None = None,
         batch: Callable[[int], list] | None = None,
     ):
-        # ``batch(count, rate)``: the newest ``count`` distances at once, oldest first, 1/rate
-        # apart (one call per batch instead of one per value: a physics model answers that
-        # far quicker)
+        # ``batch(due, rate)``: the newest ``due()`` distances at once, oldest first, 1/rate
+        # apart, ``due`` called when the physics is ready to measure (one call per batch
+        # instead of one per value: a physics model answers that far quicker)
         self.source, self.model, self.batch = source, model, batch
         self.measuring_range, self.start_of_range = measuring_range, start_of_range
         self.faults = faults or Faults()
@@ -64,6 +64,8 @@ class OptoNcdtSimulator:
         self._thread: threading.Thread | None = None
         self._rx = bytearray()
         self._start = 0.0
+        self._sent_until = 0.0  # monotonic time up to which values were counted
+        self._counted: int | None = None  # the count of the batch being taken
 
     def __enter__(self):
         self._start = time.monotonic()
@@ -82,7 +84,7 @@ class OptoNcdtSimulator:
     # the device ------------------------------------------------------------------------
     def _run(self) -> None:
         next_batch = time.monotonic()
-        sent_until = next_batch
+        self._sent_until = next_batch
         while not self._stop.is_set():
             readable, _, _ = select.select(
                 [self._master], [], [], max(0.0, next_batch - time.monotonic())
@@ -94,26 +96,40 @@ class OptoNcdtSimulator:
             now = time.monotonic()
             if now >= next_batch:
                 if self.streaming:
-                    count = int((now - sent_until) * self.rate)
-                    sent_until += count / self.rate
-                    self._send_values(count, now)
+                    self._send_values(now)
                 else:
-                    sent_until = now
+                    self._sent_until = now
                 next_batch = now + BATCH
 
-    def _send_values(self, count: int, now: float) -> None:
+    def _due(self) -> int:
+        """How many values the sensor has measured since the last batch, counted now: at the
+        moment the batch's values are taken, so that the n-th value sent is the one
+        measured n/rate after the first (counted when this thread woke, but taken after
+        it waited for the physics, the values would be up to that wait younger than their
+        count says — 40 to 140 ms on a busy machine)."""
+        count = int((time.monotonic() - self._sent_until) * self.rate)
+        self._sent_until += count / self.rate
+        self._counted = count
+        return count
+
+    def _send_values(self, now: float) -> None:
         f = self.faults
         t = now - self._start
         if f.silent_from is not None and f.silent_from <= t < f.silent_from + f.silent_for:
+            self._due()  # measured, never sent
             return
         out = bytearray()
-        if self.batch is not None and count:
+        if self.batch is not None:
+            self._counted = None
             try:
-                distances = list(self.batch(count, self.rate))
+                distances = list(self.batch(self._due, self.rate))
             except Exception:
                 self.source_errors += 1
+                count = self._counted if self._counted is not None else self._due()
                 distances = [None] * count  # sent as "no object"
         else:
+            count = self._due()
+            t = time.monotonic() - self._start
             distances = [self.source(t - (count - 1 - k) / self.rate) for k in range(count)]
         for distance in distances:
             out += self._encode(self._value(distance))

@@ -35,6 +35,9 @@ MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
 IDLE_READ_AHEAD = 0.02  # the same while the cell waits for a job (pace): 5× fewer wake-ups
 GAP = 0.1  # s between two reads that their values do not account for: the axis restarts
+# s of reads whose least delayed one ties the axis to ours: long enough that a busy second
+# still holds a prompt read (a sensor's crystal drifts 0.3 ms in it at 100 ppm)
+WINDOW = 3.0
 
 
 class OptoNcdtDriver(SensorDriver):
@@ -78,7 +81,7 @@ class OptoNcdtDriver(SensorDriver):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._rearm: asyncio.TimerHandle | None = None
         self.info = ""
-        self.clock = SampleClock(window=1.0, gap=GAP)
+        self.clock = SampleClock(window=WINDOW, gap=GAP)
         self._count = 0  # values of this connection so far: the sensor's own time axis
         self.pace(True)  # until the daemon says the cell waits
 
