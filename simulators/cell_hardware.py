@@ -232,8 +232,11 @@ class _Hardware:
         return max(t, now - offset)
 
     def _on_our_clock(self, robot_time: float, now: float) -> float:
-        """A moment of the robot's clock on our monotonic one (``now``: ``_robot_now()``)."""
-        return self._robot_asked - (now - robot_time)
+        """A moment of the robot's clock on our monotonic one (``now``: ``_robot_now()``),
+        never later than now (before the robot has run a sensor's delay, its first sample
+        is "ready" in the future: a timestamp ahead of the send would stamp the device's
+        axis early for a whole window)."""
+        return self._robot_asked - max(0.0, now - robot_time)
 
     def open_krl(self, settings: dict) -> str:
         """The KRL program's serial line (a pty); ``run_program`` starts the program."""
