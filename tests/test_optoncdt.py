@@ -338,3 +338,32 @@ def test_an_idle_paced_driver_reads_less_often_and_streams_the_same():
     assert abs(s.value - _source(s.received - sim._start)) < 0.1
     stamps = np.concatenate([b.received for b in batches])
     assert np.all(np.diff(stamps) >= 0)  # back-dated in order across the larger reads
+
+
+def test_the_stand_in_counts_a_batch_when_it_takes_its_values(monkeypatch):
+    """The n-th value the stand-in sends is the one measured n/rate after the first, however
+    long the physics keeps a batch waiting (counted when its thread woke, the values of a
+    batch taken 40–140 ms later on a busy machine were younger than their count said)."""
+    clock = [100.0]
+    monkeypatch.setattr("simulators.optoncdt.time.monotonic", lambda: clock[0])
+    taken: list[tuple[float, int]] = []
+
+    def batch(due, rate):
+        clock[0] += 0.05  # the physics' lock, taken by another sensor
+        count = due()
+        taken.append((clock[0], count))
+        return [45.0] * count
+
+    sim = OptoNcdtSimulator(lambda t: 45.0, batch=batch)
+    try:
+        sim.streaming, sim.rate, sim._sent_until = True, 750.0, clock[0]
+        for _ in range(20):
+            clock[0] += 0.02
+            sim._send_values(clock[0])
+        counted = np.cumsum([count for _, count in taken])
+        moments = np.array([when for when, _ in taken])
+        # each batch holds every value measured up to the moment it was taken
+        assert np.all(np.abs(counted / 750.0 - (moments - 100.0)) <= 1 / 750.0), counted
+        assert sim.values_sent == counted[-1]
+    finally:
+        sim.__exit__(None, None, None)
