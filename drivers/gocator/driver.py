@@ -21,6 +21,8 @@ import asyncio
 import contextlib
 import struct
 
+import numpy as np
+
 from drivers.gocator import protocol as g
 from drivers.sensor import DriverError, Sample, SensorDriver
 
@@ -130,13 +132,19 @@ class GocatorDriver(SensorDriver):
                     self._count_gap(stamp.frame)
                     profiles.append((stamp, message))
                     stamp = None
-            for frame, profile in profiles[-1:] if waited else profiles:
+            # when the sensor measured each, on our clock (drivers/sensor.py): every profile
+            # of the read tells the clock, even those an idle read does not publish
+            device_times = np.array([frame.timestamp_us / 1e6 for frame, _ in profiles])
+            measured = self.clock.stamp(device_times, received)
+            chosen = range(len(profiles))[-1:] if waited else range(len(profiles))
+            for k in chosen:
+                frame, profile = profiles[k]
                 self.publish(
                     Sample(
                         self.name,
-                        received,
+                        float(measured[k]),
                         (profile.x, profile.z),
-                        device_time=frame.timestamp_us / 1e6,
+                        device_time=float(device_times[k]),
                         counter=frame.frame,
                     )
                 )
