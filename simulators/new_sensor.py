@@ -14,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from simulators.simulated_cell import DOFS, KrlProgram, Simulation, SimulationError, run
+from simulators.simulated_cell import DOFS, Simulation, SimulationError, run
 
 SIGNAL = "dz1"
 FACTOR = 1.2
@@ -135,9 +135,7 @@ async def run_new_sensor(
         if not reference:
             return summary
         say("  a fresh training, the reference")
-        if isinstance(program, KrlProgram):  # its program trains when the cell asks for it
-            daemon.request("train")
-        fresh = await program.train()
+        fresh = await program.train()  # over 3964R it asks as an operator would
         if not fresh["ok"]:
             raise SimulationError(f"the fresh training failed: {fresh['reason']}")
         J_fresh = fresh_weights(daemon.model, trained.noise, config.identification.method)

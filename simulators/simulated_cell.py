@@ -227,6 +227,8 @@ class KrlProgram:
 
     async def train(self, position: int = 0) -> dict:
         await self.hw.acall("position", position)  # named in every TRAIN and CORR
+        if self.daemon.model is not None:  # the program trains then only when asked
+            self.daemon.request("train")  # as `vsd ctl train` does
         program, results = await self._run(TRAINING_WAIT)
         trained = [r for r in results if r.get("job") == "train"]
         if trained:

@@ -27,6 +27,7 @@ from vsd.daemon.serial_jobs import (
     stop_and_go_plan,
 )
 from vsd.daemon.states import FAULT, READY
+from vsd.model_store import ModelStore
 
 
 def _quiet(_text: str) -> None:
@@ -193,3 +194,15 @@ def test_a_serial_line_fault_mid_job_is_recovered_and_the_next_job_converges(
     assert FAULT in states and alive
     assert again["ok"] and again["converged"], again
     assert np.abs(truth).max() < 0.01
+
+
+def test_a_simulated_3964r_cell_that_has_a_model_trains_again_when_asked(trained_3964r, tmp_path):
+    """`vsd simulate --link 3964r` a second time on the same storage: the robot program
+    trains only when the daemon has no model or the operator asked, so the simulation asks
+    as an operator would (it failed with "training default failed: converged")."""
+    storage = tmp_path / "cell"
+    shutil.copytree(trained_3964r, storage)
+    sim = Simulation(cycles=0, seed=1, link="3964r", storage=storage)  # retrain: the default
+    out = asyncio.run(run(sim, _quiet))
+    assert out["trainings"] == 1
+    assert ModelStore(storage / "models").load().version == 2
