@@ -105,7 +105,7 @@ finite = st.floats(-1e5, 1e5, allow_nan=False)
 
 @given(
     st.lists(finite, min_size=6, max_size=6),
-    st.integers(0, 2**64),
+    st.integers(0, 2**64 - 1),  # the IPOC is unsigned 64-bit (2**64 is refused)
     st.booleans(),
     st.sampled_from(["", " ", "\n", "\r\n  "]),
 )
