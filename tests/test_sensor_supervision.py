@@ -177,3 +177,47 @@ def test_a_subscriber_that_raises_does_not_stop_the_stream(caplog):
     assert alive and connections == 1 and driver.counters.samples == 20
     assert driver.counters.subscriber_errors == 20
     assert len(_warnings(caplog, "a bug in a subscriber")) == 1
+
+
+class _SwallowingDriver(SensorDriver):
+    """A connect that turns a cancellation into an error, as Python 3.11's asyncio.wait_for
+    can when the awaited operation ends at the same moment (the cancel is then lost)."""
+
+    kind = "test-swallow"
+
+    def __init__(self, name):
+        super().__init__(name, 100.0, backoff=(5.0, 5.0))
+        self.connecting = asyncio.Event()
+
+    async def _connect(self):
+        self.connecting.set()
+        try:
+            await asyncio.sleep(10)
+        except asyncio.CancelledError:
+            raise OSError("connection refused") from None
+
+    async def _stream(self):
+        await asyncio.sleep(10)
+
+    async def _disconnect(self):
+        pass
+
+
+def test_a_driver_ends_on_cancel_even_when_its_connect_swallowed_the_cancellation():
+    """The daemon's stop cancels every driver; a driver that went on reconnecting (its 5 s
+    back-off) would hang the stop for good."""
+
+    async def go():
+        driver = _SwallowingDriver("swallow")
+        task = asyncio.create_task(driver.run())
+        await driver.connecting.wait()
+        task.cancel()
+        done, _ = await asyncio.wait({task}, timeout=2.0)
+        if not done:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        return bool(done), task.cancelled()
+
+    ended, cancelled = asyncio.run(go())
+    assert ended and cancelled
