@@ -120,6 +120,7 @@ def test_an_unchanged_cell_keeps_its_jacobian(seed):
 @settings(max_examples=15, deadline=None)
 @example(seed=29, signal=7, factor=0.8)  # J only 0.29× as far off: the column is right
 @example(seed=1147, signal=0, factor=0.7)  # learnt at job 9, untrusted again at 11
+@example(seed=359, signal=7, factor=0.7)  # never learnt; the RLS refinement moved J by 2.4e-4
 @given(
     seed=st.integers(0, 10_000),
     signal=st.integers(0, N - 1),
@@ -138,18 +139,20 @@ def test_a_changed_sensitivity_is_found_and_learnt(seed, signal, factor):
         if candidate is not None and online.judge(candidate, J).accepted:
             J = candidate.J
             accepted.append(candidate)
-    # never another signal; rarely twelve noisy jobs leave the changed one not yet trusted
-    # (1 of ~2,600 cases seen): then nothing moved
+    # never another signal; sometimes twelve noisy jobs leave the changed one not yet
+    # trusted, or its learnt version fails the form check: then its trained column is kept
+    # and only the prior-weighted refinement of every column moved J — a small part of the
+    # way a fresh training would (≤ 0.3 % seen in 600 cases; 1e-4 absolute was too tight)
     assert all(set(c.relearnt) <= {SIGNALS[signal]} for c in accepted)
     learnt = [c for c in accepted if c.relearnt]
+    fresh = weighted(F_true)  # what a new training with the weighted method would give
     if not learnt:
-        np.testing.assert_allclose(J, online.J0, atol=1e-4)  # the untrusted column kept
+        assert np.abs(J - online.J0).max() <= 0.02 * np.abs(online.J0 - fresh).max()
         return
     # its column as the trust rule promises (relative standard error 0.05; ≤ 1.9 % seen)
     column = learnt[-1].F[:, signal]
     error = np.linalg.norm(column - F_true[:, signal]) / np.linalg.norm(F_true[:, signal])
     assert error < 3 * online.settings.trust, error
-    fresh = weighted(F_true)  # what a new training with the weighted method would give
     bound = np.abs(online.J0).sum(axis=0) * (1 + online.settings.worsening)
     if np.all(np.abs(fresh).sum(axis=0) <= 0.99 * bound):
         # J much closer to a fresh training's (after/before ≤ 0.29 in ~2,600 cases)

@@ -40,6 +40,9 @@ POLL = 0.01  # s between looks at the robot's job request
 FRESH = 0.5  # s: a signal with nothing newer is stale (fault recovery waits for all)
 PUBLISH = 0.25  # s between status snapshots for the counters (changes publish at once)
 HEALTH = 0.1  # s between looks at the parts' health for the log
+# s a stop waits for its tasks to end once cancelled: a task stuck in a call that swallowed
+# the cancellation is named and left behind, so the link is still closed and the stop ends
+STOP_WAIT = 10.0
 
 __all__ = ["CellDaemon", "JobResult"]
 
@@ -132,9 +135,17 @@ class CellDaemon:
         tasks = [*self._tasks, *([job] if job else [])]
         for task in tasks:
             task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        if tasks:
+            _, pending = await asyncio.wait(tasks, timeout=STOP_WAIT)
+            for task in tasks:
+                if task in pending:
+                    log.error("a task did not end when cancelled", task=task.get_name())
+                elif not task.cancelled() and task.exception() is not None:
+                    log.error(
+                        "a task ended with an error",
+                        task=task.get_name(),
+                        error=repr(task.exception()),
+                    )
         await self.link.close()
         self.metrics.close()
 
