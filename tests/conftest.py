@@ -4,13 +4,22 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import threading
 import time
 
 import numpy as np
 import pytest
+from hypothesis import settings as hypothesis_settings
 
 from vsd.synthetic import LinearCell
+
+# The suite gates every commit: its property tests draw the same examples on every run, so a
+# failure belongs to the change that caused it and is reproduced from the commit alone.
+# `HYPOTHESIS_PROFILE=explore make test` draws new examples each run, to look for more.
+hypothesis_settings.register_profile("gate", derandomize=True)
+hypothesis_settings.register_profile("explore", derandomize=False)
+hypothesis_settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "gate"))
 
 
 @pytest.fixture(autouse=True)
