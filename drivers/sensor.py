@@ -14,7 +14,10 @@ device had it ready, not when our read returned. A device's samples lie on a tim
 its own — its timestamp (Gocator, GigE) or its cadence (the n-th value of a serial stream
 at a known rate comes n/rate after the first) — and reach us after a delay that load,
 buffering and bursts can only lengthen. The least delayed arrivals of the last seconds tie
-that axis to ours; every sample is stamped on it.
+that axis to ours; every sample is stamped on it. A device that can tell its time when
+asked (a GigE camera's timestamp latch) bounds that tie directly: a round trip that read the
+device's time puts the offset between the two clocks inside an interval as wide as the
+round trip, whatever the samples' own delays (``SampleClock.observe``).
 
 Supervision: whatever a driver raises (a ``DriverError``, a parser's error, a bug's
 ``KeyError``) ends the connection, never ``run``. It is counted by kind
@@ -95,6 +98,9 @@ class Batch:
         ]
 
 
+DRIFT = 200e-6  # the most a device's clock and ours drift apart: ±100 ppm crystals, NTP slews
+
+
 class SampleClock:
     """When a device had each sample ready, on our monotonic clock.
 
@@ -108,6 +114,20 @@ class SampleClock:
     would have arrived with the least delay seen. A stamp is never later than the arrival
     that brought it, and stamps never go backwards.
 
+    The envelope only sees the offset if some arrival of the window came with the least
+    delay. A device that answers "what is your time now" does better (``observe``): a
+    round trip sent at ``sent`` and answered at ``received`` (our clock) that read the
+    device time ``d`` puts the offset in ``[sent − d, received − d]``, whatever the
+    samples' delays. Round trips no longer than ``max_round_trip`` of the last
+    ``bound_window`` seconds, each widened by ``drift`` × its age, are intersected (the
+    bound, ``bound()``); one that does not narrow it is not kept. While there is a bound,
+    the offset is the middle of what the bound and the envelope (an upper limit: no
+    sample arrives before it was ready) leave open. An observation outside the bound, or
+    a bound the arrivals contradict (a sample that would have been ready after it
+    arrived), means the device's time jumped: the axis starts afresh. Without
+    observations (a device without the feature, a bound that expired) the envelope alone
+    ties the axes, as before.
+
     The clocks drift apart by a few ppm: the window bounds what that costs (drift ×
     window). The axis starts afresh (``reset``) when the device time goes backwards (the
     device restarted) or stands still (a device that does not fill it in: each sample is
@@ -118,25 +138,105 @@ class SampleClock:
     A shorter loss costs at most its duration, for at most one window.
     """
 
-    def __init__(self, window: float = 1.0, gap: float | None = None):
+    def __init__(
+        self,
+        window: float = 1.0,
+        gap: float | None = None,
+        *,
+        bound_window: float = 30.0,
+        drift: float = DRIFT,
+        max_round_trip: float = 0.02,
+    ):
         if not (window > 0 and math.isfinite(window)):
             raise ValueError(f"the clock window must be a positive number of seconds, not {window}")
         if gap is not None and not gap > 0:
             raise ValueError(f"the gap must be > 0 s, not {gap}")
+        if not (bound_window > 0 and math.isfinite(bound_window)):
+            raise ValueError(
+                f"the bound window must be a positive number of seconds, not {bound_window}"
+            )
+        if not (0 <= drift < 0.01):
+            raise ValueError(f"the drift is a rate (0 ≤ drift < 0.01), not {drift}")
+        if not (max_round_trip > 0 and math.isfinite(max_round_trip)):
+            raise ValueError(f"the longest round trip must be > 0 s, not {max_round_trip}")
+        self.max_round_trip = float(max_round_trip)
         self.window, self.gap = float(window), gap
+        self.bound_window, self.drift = float(bound_window), float(drift)
         self.resets = 0  # times the axis started afresh (a gap, a device time backwards)
+        self.observed = 0  # round trips given to ``observe``
+        self.kept = 0  # … that narrowed the bound
+        self.jumps = 0  # … or the arrivals that contradicted it (the device's time jumped)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the envelope: the next arrival starts a new axis."""
+        """Forget the envelope and the bound: the next arrival starts a new axis."""
         # (arrival, offset) with offsets rising from the front: the front is the minimum
         self._envelope: deque[tuple[float, float]] = deque()
         self._last: tuple[float, float] | None = None  # (arrival, newest device time)
         self._last_stamp = -math.inf
+        # round trips that read the device's time: (sent, received, low, high) offsets
+        self._observations: deque[tuple[float, float, float, float]] = deque(maxlen=64)
 
     def offset(self) -> float | None:
         """Our time minus the device's, as the envelope has it (None before any arrival)."""
         return self._envelope[0][1] if self._envelope else None
+
+    def observe(self, sent: float, received: float, device_time: float) -> bool:
+        """A round trip that read the device's time: asked at ``sent``, answered at
+        ``received`` (our clock), the device's time ``device_time`` (s, on the axis of
+        its samples) at some moment between. True when it narrowed the bound (kept)."""
+        if not all(math.isfinite(t) for t in (sent, received, device_time)):
+            raise ValueError("a round trip needs finite times")
+        if received < sent:
+            raise ValueError(f"a round trip answered ({received}) before it was sent ({sent})")
+        self.observed += 1
+        if received - sent > self.max_round_trip:
+            return False  # too long to say much: a busy machine or network
+        low, high = sent - device_time, received - device_time
+        self._expire(received)
+        bound = self.bound(received)
+        upper = self._upper()
+        if (bound is not None and (high < bound[0] or low > bound[1])) or low > upper:
+            self._jumped()  # the device's time is not where the bound or arrivals say
+            bound = None
+        if bound is not None and low <= bound[0] and high >= bound[1]:
+            return False  # it does not narrow what is known
+        self._observations.append((sent, received, low, high))
+        self.kept += 1
+        return True
+
+    def bound(self, at: float) -> tuple[float, float] | None:
+        """The interval the offset (our time − the device's) lies in at ``at``, by the
+        round trips of the last ``bound_window`` seconds (None without one)."""
+        low, high = -math.inf, math.inf
+        for sent, received, lo, hi in self._observations:
+            if received < at - self.bound_window:
+                continue
+            widen = self.drift * max(abs(at - sent), abs(at - received))
+            low, high = max(low, lo - widen), min(high, hi + widen)
+        if low > high:  # drift beyond ``drift``: the newest alone
+            sent, received, lo, hi = self._observations[-1]
+            widen = self.drift * max(abs(at - sent), abs(at - received))
+            low, high = lo - widen, hi + widen
+        return None if low == -math.inf else (low, high)
+
+    def _upper(self) -> float:
+        """The most the offset can be by the arrivals of the window (none arrives before
+        it was ready), allowing for the drift over the window."""
+        if not self._envelope:
+            return math.inf
+        return self._envelope[0][1] + self.drift * self.window
+
+    def _expire(self, now: float) -> None:
+        while self._observations and self._observations[0][1] < now - self.bound_window:
+            self._observations.popleft()
+
+    def _jumped(self) -> None:
+        self.jumps += 1
+        self.resets += 1
+        last_stamp = self._last_stamp
+        self.reset()
+        self._last_stamp = last_stamp  # stamps still never go backwards
 
     def stamp(self, device_times: np.ndarray, arrival: float) -> np.ndarray:
         times = np.asarray(device_times, dtype=float)
@@ -158,7 +258,18 @@ class SampleClock:
         envelope.append((arrival, offset))
         while envelope[0][0] < arrival - self.window:
             envelope.popleft()
-        stamps = np.minimum(times + envelope[0][1], arrival)
+        self._expire(arrival)
+        bound = self.bound(arrival) if self._observations else None
+        if bound is not None and bound[0] > self._upper():
+            # samples ready after they arrived, by the bound: the device's time jumped
+            self._jumped()
+            self._last = (arrival, newest)
+            self._envelope.append((arrival, offset))
+            bound = None
+        tie = envelope_tie = self._envelope[0][1]
+        if bound is not None:  # the middle of what the bound and the arrivals leave open
+            tie = (bound[0] + max(bound[0], min(bound[1], envelope_tie))) / 2
+        stamps = np.minimum(times + tie, arrival)
         stamps = np.maximum.accumulate(np.maximum(stamps, self._last_stamp))
         self._last_stamp = float(stamps[-1])
         return stamps
