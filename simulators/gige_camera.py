@@ -5,8 +5,10 @@ broadcast; a GenICam XML with the SFNC features in its own memory
 checked against the XML's limits and increments, GVSP streaming of images from a source
 (the cell physics camera, say) at the configured rate in the configured pixel format
 (encoded as a camera does), continuous, single-frame or one frame per TriggerSoftware,
-packet resend and test packets, and faults on request (packet loss, reordering, stalls).
-Aravis' arv-tool and arv-camera-test find, read and stream from it.
+packet resend and test packets, and faults on request (packet loss, reordering, stalls,
+frames sent late). Its timestamp counter (ns since it started, or since a timestamp reset)
+stamps the frames and is what the timestamp latch reads (``latch=False``: a camera without
+one). Aravis' arv-tool and arv-camera-test find, read and stream from it.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from simulators.gige_genicam import (
     WIDTH_INC,
     XML,
     XML_ADDRESS,
+    XML_WITHOUT_LATCH,
 )
 
 __all__ = ["REG", "XML", "XML_ADDRESS", "Faults", "GigECameraSimulator"]
@@ -60,6 +63,7 @@ class Faults:
     stall_every: int = 0  # every n-th frame pauses the stream …
     stall: float = 0.0  # … this long
     silent_until: float = 0.0  # time.monotonic() until which no frame is sent (cable pulled)
+    lag: tuple[float, float] = (0.0, 0.0)  # s: each frame sent this long after its exposure
     seed: int = 0
 
 
@@ -106,13 +110,16 @@ class GigECameraSimulator:
         faults: Faults | None = None,
         heartbeat_ms: int = 3000,
         serial: str = "VSD-SIM-0001",
+        latch: bool = True,
     ):
         self.source = source or self._test_pattern
+        self.latch = latch
         self.rate, self.faults = rate, faults or Faults()
         self.rng = random.Random(self.faults.seed)
         self.registers: dict[int, int] = {}
         self.memory = bytearray(0x800)
-        self.xml = XML
+        self.xml = XML if latch else XML_WITHOUT_LATCH
+        self.latches = 0  # timestamp latches executed
         self.owner: tuple | None = None
         self.last_contact = 0.0
         self.frames_sent = self.packets_resent = self.triggers = 0
@@ -126,7 +133,8 @@ class GigECameraSimulator:
         self._discovery = None
         self._trigger: asyncio.Event | None = None
         self._block = 0
-        self._start = time.monotonic()
+        self._start = time.monotonic()  # the timestamp counter's zero, on the monotonic clock
+        self._sending_at = 0.0  # when the last frame (delayed by ``lag``) goes out
         self._setup(width, height, heartbeat_ms, serial)
 
     def _setup(self, width, height, heartbeat_ms, serial) -> None:
@@ -166,6 +174,8 @@ class GigECameraSimulator:
                 REG["TLParamsLocked"]: 0,
             }
         )
+        if self.latch:
+            r.update({gvcp.TIMESTAMP_CONTROL: 0, gvcp.TIMESTAMP_HIGH: 0, gvcp.TIMESTAMP_LOW: 0})
         # a MAC address from the locally administered range, unique per serial number
         mac = 0x02_00_00_00_00_00 | zlib.crc32(serial.encode())
         r[gvcp.MAC_HIGH], r[gvcp.MAC_LOW] = mac >> 32, mac & 0xFFFFFFFF
@@ -298,7 +308,7 @@ class GigECameraSimulator:
             return 0
         if not controller:
             return gvcp.ACCESS_DENIED
-        if address in (REG[name] for name in READ_ONLY):
+        if address in (REG[name] for name in READ_ONLY) or address in _READ_ONLY:
             return 0x8004  # write protect
         if address not in self.registers:
             return 0x8003
@@ -309,6 +319,9 @@ class GigECameraSimulator:
             self._test_packet(value & 0xFFFF)
             value &= ~TEST_PACKET
         self.registers[address] = value
+        if address == gvcp.TIMESTAMP_CONTROL:
+            self._timestamp_control(value)
+            return 0
         if address == REG["TriggerSoftware"] and value:
             self.triggers += 1
             self._trigger.set()
@@ -344,6 +357,23 @@ class GigECameraSimulator:
             self.owner = None  # heartbeat lost: release control and stop streaming
             self.registers[gvcp.CCP] = 0
             self.registers[REG["Acquisition"]] = 0
+
+    def ticks(self, moment: float) -> int:
+        """The timestamp counter (ns) at ``moment`` on the monotonic clock: what a frame
+        exposed then carries and what a latch then reads."""
+        return int(max(0.0, moment - self._start) * 1e9)
+
+    def _timestamp_control(self, value: int) -> None:
+        """A write of the timestamp control register: reset the counter to 0, and/or latch
+        its value now into the latched-value registers (both: reset first)."""
+        now = time.monotonic()
+        if value & gvcp.TIMESTAMP_RESET:
+            self._start = now
+        if value & gvcp.TIMESTAMP_LATCH:
+            latched = self.ticks(now)
+            self.registers[gvcp.TIMESTAMP_HIGH] = latched >> 32
+            self.registers[gvcp.TIMESTAMP_LOW] = latched & 0xFFFFFFFF
+            self.latches += 1
 
     # GVSP ------------------------------------------------------------------------------
     def _test_pattern(self, t: float) -> np.ndarray:
@@ -388,13 +418,12 @@ class GigECameraSimulator:
         self._block = self._block % 0xFFFF + 1
         # the timestamp is the exposure's, as a camera's: taken before the (slow) rendering,
         # or the moment the source says its image was exposed (monotonic)
-        exposure = time.monotonic() - self._start
-        image = self.source(exposure)
+        exposed = time.monotonic()
+        image = self.source(exposed - self._start)
         if isinstance(image, tuple):
             image, exposed = image
-            exposure = exposed - self._start
         image = np.ascontiguousarray(image)
-        stamp = int(max(0.0, exposure) * 1e9)
+        stamp = self.ticks(exposed)
         code = r[REG["PixelFormat"]]
         packets = gvsp.frame_packets(
             self._block, _in_format(image, code), stamp, r[gvcp.SCPS0] & 0xFFFF, code
@@ -402,7 +431,13 @@ class GigECameraSimulator:
         self._history[self._block] = packets
         while len(self._history) > 16:
             self._history.popitem(last=False)
-        self._send(packets)
+        low, high = self.faults.lag
+        if high > 0:  # a busy camera: sent late (in order), the loop answers GVCP meanwhile
+            self._sending_at = max(self._sending_at, exposed + self.rng.uniform(low, high))
+            wait = max(0.0, self._sending_at - time.monotonic())
+            asyncio.get_running_loop().call_later(wait, self._send, packets)
+        else:
+            self._send(packets)
         self.frames_sent += 1
         if self.sending_since is None:
             self.sending_since = time.monotonic()
@@ -447,6 +482,9 @@ class GigECameraSimulator:
             with contextlib.suppress(OSError):
                 self._stream.sendto(packets[i], self._destination())
             self.packets_resent += 1
+
+
+_READ_ONLY = (gvcp.TIMESTAMP_HIGH, gvcp.TIMESTAMP_LOW)
 
 
 def _float_bits(value: float) -> int:

@@ -6,7 +6,9 @@ WidthMax/HeightMax, PixelFormat), acquisition (AcquisitionMode, AcquisitionStart
 TriggerSelector/Mode/Source, TriggerSoftware, ExposureTime as a FloatReg, Gain through a
 Converter of GainRaw), transport (PayloadSize as an IntSwissKnife, GevSCPSPacketSize as a
 masked bootstrap register, GevSCPD, GevSCPHostPort, GevSCDA, GevHeartbeatTimeout,
-GevTimestampTickFrequency, TLParamsLocked) and the device strings.
+GevTimestampTickFrequency, TLParamsLocked), the timestamp latch (GevTimestampControlLatch /
+Reset and GevTimestampValue, SFNC's TimestampLatch / Reset and TimestampLatchValue; left out
+for a camera without it) and the device strings.
 """
 
 from __future__ import annotations
@@ -139,13 +141,50 @@ ROOT = {
         "TLParamsLocked",
     ],
 }
+# the timestamp latch: the GigE Vision bootstrap names (GevTimestampControlLatch/Reset,
+# GevTimestampValue as its two words) and SFNC's (TimestampLatch, TimestampLatchValue as
+# one 8-byte register), on the same bootstrap registers
+LATCH_FEATURES = [
+    "GevTimestampControlLatch",
+    "GevTimestampControlReset",
+    "GevTimestampValue",
+    "TimestampLatch",
+    "TimestampReset",
+    "TimestampLatchValue",
+]
 
 
-def camera_xml() -> bytes:
+def _latch() -> list[str]:
+    return [
+        _command("GevTimestampControlLatch", "GevTimestampControlReg", gvcp.TIMESTAMP_LATCH),
+        _command("GevTimestampControlReset", "GevTimestampControlReg", gvcp.TIMESTAMP_RESET),
+        _command("TimestampLatch", "GevTimestampControlReg", gvcp.TIMESTAMP_LATCH),
+        _command("TimestampReset", "GevTimestampControlReg", gvcp.TIMESTAMP_RESET),
+        _bootstrap("GevTimestampControlReg", gvcp.TIMESTAMP_CONTROL, "WO"),
+        '<Integer Name="GevTimestampValue" NameSpace="Standard"><pValue>GevTimestampValueCalc'
+        "</pValue></Integer>"
+        '<IntSwissKnife Name="GevTimestampValueCalc" NameSpace="Custom"><pVariable Name="H">'
+        'GevTimestampValueHigh</pVariable><pVariable Name="L">GevTimestampValueLow</pVariable>'
+        "<Formula>(H &lt;&lt; 32) | L</Formula></IntSwissKnife>",
+        _bootstrap("GevTimestampValueHigh", gvcp.TIMESTAMP_HIGH, "RO"),
+        _bootstrap("GevTimestampValueLow", gvcp.TIMESTAMP_LOW, "RO"),
+        '<Integer Name="TimestampLatchValue" NameSpace="Standard"><pValue>TimestampLatchValueReg'
+        "</pValue></Integer>"
+        '<IntReg Name="TimestampLatchValueReg" NameSpace="Custom"><Address>'
+        f"{gvcp.TIMESTAMP_HIGH:#x}</Address><Length>8</Length><AccessMode>RO</AccessMode>"
+        "<pPort>Device</pPort><Sign>Unsigned</Sign><Endianess>BigEndian</Endianess></IntReg>",
+    ]
+
+
+def camera_xml(latch: bool = True) -> bytes:
+    """The camera's XML; without ``latch``, one of a camera without the timestamp latch."""
     formats = {f.name: f.code for f in pixels.FORMATS.values()}
+    root = dict(ROOT)
+    if latch:
+        root["TransportLayerControl"] = ROOT["TransportLayerControl"] + LATCH_FEATURES
     parts = [
-        _category("Root", list(ROOT)),
-        *(_category(name, features) for name, features in ROOT.items()),
+        _category("Root", list(root)),
+        *(_category(name, features) for name, features in root.items()),
         _string("DeviceVendorName", gvcp.MANUFACTURER, 32),
         _string("DeviceModelName", gvcp.MODEL, 32),
         _string("DeviceVersion", gvcp.DEVICE_VERSION, 32),
@@ -209,6 +248,7 @@ def camera_xml() -> bytes:
         f"{gvcp.TICK_HIGH:#x}</Address><Length>8</Length><AccessMode>RO</AccessMode>"
         "<pPort>Device</pPort><Sign>Unsigned</Sign><Endianess>BigEndian</Endianess></IntReg>",
         _integer("TLParamsLocked", limits="<Min>0</Min><Max>1</Max>"),
+        *(_latch() if latch else []),
         '<Port Name="Device" NameSpace="Standard"/>',
     ]
     return (
@@ -225,3 +265,4 @@ def camera_xml() -> bytes:
 
 
 XML = camera_xml()
+XML_WITHOUT_LATCH = camera_xml(latch=False)

@@ -63,6 +63,17 @@ async def main() -> dict:
                 "PixelFormat",
                 "GevSCPSPacketSize",
             ),
+            # the timestamp latch by both of its names, through Aravis' own GenICam
+            "arv_latch": await _tool(
+                "arv-tool-0.8",
+                "-a",
+                "127.0.0.1",
+                "control",
+                "GevTimestampControlLatch",
+                "GevTimestampValue",
+                "TimestampLatchValue",
+            ),
+            "latches": sim.latches,
             "camera_test": await _tool("arv-camera-test-0.8", "--duration=2"),
             "frames_sent": sim.frames_sent,
         }

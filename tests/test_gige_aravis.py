@@ -61,6 +61,9 @@ def test_frames_from_aravis_fake_camera_equal_its_pattern(pixel_format, size):
     assert mean > (30000 if pixel_format == "Mono16" else 100)  # not byte-swapped
     # (a frame the kernel dropped packets of on a busy machine is lost, and counted)
     assert camera.counters.lost == camera.stream.lost
+    # its XML has no timestamp latch: nothing is latched, its frames stamped by arrival
+    assert camera.latch is None and "no timestamp latch" in camera.latch_note
+    assert camera.clock.observed == 0
 
 
 @needs_fake
@@ -131,6 +134,12 @@ def test_aravis_discovers_reads_and_streams_from_our_simulator_in_a_loopback_nam
     control = seen["arv_control"]
     assert "Width = 160" in control and "PayloadSize = 38400" in control  # 160×240 Mono8
     assert "PixelFormat = Mono8" in control and "GevSCPSPacketSize = " in control
+    # Aravis executes our timestamp latch and reads the value by both names: one value
+    # (the bootstrap's two words by a formula, SFNC's one 8-byte register), latched once
+    latch = seen["arv_latch"]
+    assert "GevTimestampControlLatch executed" in latch and seen["latches"] == 1, latch
+    values = re.findall(r"(?:GevTimestampValue|TimestampLatchValue) = (\d+)", latch)
+    assert len(values) == 2 and values[0] == values[1] and int(values[0]) > 0, latch
     test = seen["camera_test"]
     completed = int(re.search(r"n_completed_buffers\s*=\s*(\d+)", test)[1])
     assert completed >= 10, test

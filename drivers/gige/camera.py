@@ -13,6 +13,14 @@ are ``DriverError`` subclasses, so ``SensorDriver.run`` reconnects with back-off
 Control is taken by writing CCP and kept with a heartbeat (READREG of CCP at half the
 camera's heartbeat timeout); it is released on disconnect. Missing packets are asked for
 again with PACKETRESEND when the camera says it can resend.
+
+Time: a frame's timestamp (ticks over the camera's tick frequency) is its exposure on the
+camera's clock; ``drivers.sensor.SampleClock`` puts it on ours. Where the camera's XML has a
+timestamp latch (``drivers.gige.timestamp``), the driver latches every ``LATCH_PERIOD``
+seconds, taking our time right before the write and when its acknowledgement came, and
+gives the clock that round trip and the value latched: the offset between the clocks lies
+between the two, however late the frames themselves arrive. A camera without a latch, or
+one that refuses it, is stamped by its frames' arrivals alone.
 """
 
 from __future__ import annotations
@@ -31,7 +39,7 @@ from typing import Any, TypedDict, TypeVar, TypeVarTuple, Unpack, cast
 
 import numpy as np
 
-from drivers.gige import genapi, gvcp, gvsp, pixels
+from drivers.gige import genapi, gvcp, gvsp, pixels, timestamp
 from drivers.gige.discovery import Discovered, discover
 from drivers.gige.genicam import GenICam, GenICamError, parse_url, unpack
 from drivers.sensor import DriverError, Sample, SensorDriver
@@ -55,6 +63,7 @@ class _Control(asyncio.DatagramProtocol):
     def __init__(self) -> None:
         self.transport: asyncio.DatagramTransport | None = None
         self._waiting: dict[int, asyncio.Future[gvcp.Ack]] = {}
+        self._answered: dict[int, float] = {}  # request id → when its answer came (monotonic)
         self._req_id = 0
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -67,6 +76,7 @@ class _Control(asyncio.DatagramProtocol):
             return
         future = self._waiting.get(ack.ack_id)
         if future is not None and not future.done():
+            self._answered[ack.ack_id] = time.monotonic()
             future.set_result(ack)
 
     async def request(
@@ -76,7 +86,10 @@ class _Control(asyncio.DatagramProtocol):
         timeout: float = 0.5,
         retries: int = 3,
         what: str = "",
+        answered: list[float] | None = None,
     ) -> gvcp.Ack:
+        """Send ``command`` and wait for its acknowledgement; with ``answered``, the
+        monotonic time the acknowledgement came (not when this task resumed) is appended."""
         if self.transport is None:
             raise DriverError(f"{what or hex(command)}: the GVCP socket is not open")
         self._req_id = self._req_id % 0xFFFF + 1
@@ -103,8 +116,12 @@ class _Control(asyncio.DatagramProtocol):
                     self._waiting[req_id] = future
                     continue
                 self._waiting.pop(req_id, None)
+                at = self._answered.pop(req_id, None)
+                if answered is not None:
+                    answered.append(time.monotonic() if at is None else at)
                 return ack.check(what or f"command {command:#06x}")
         self._waiting.pop(req_id, None)
+        self._answered.pop(req_id, None)
         raise DriverError(f"no answer to {what or hex(command)} after {retries} tries")
 
 
@@ -115,6 +132,8 @@ RECEIVE_BUFFER = 16 * 1024 * 1024  # bytes: about 0.13 s of a 1 Gbit/s stream
 TRIGGERS = ("free", "software")  # free run at the camera's rate, or a frame per trigger
 MAX_XML = 16 * 1024 * 1024  # bytes: the largest GenICam download we fetch over GVCP
 MIN_OPEN = 8  # blocks the assembler keeps open at least
+LATCH_PERIOD = 1.0  # s between timestamp latches (drift of 100 ppm moves the clocks 0.1 ms)
+LATCH_FIRST = 3  # latches while connecting: the first frames are stamped by the best
 OPEN_BUDGET = 256 * 1024 * 1024  # bytes: open blocks' buffers at most
 
 
@@ -195,6 +214,9 @@ class GigECamera(SensorDriver):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread = 0
         self.tick_frequency = 1.0
+        self.latch: timestamp.Latch | None = None  # this connection's timestamp latch
+        self.latch_note = ""  # why the camera's frames are not tied by a latch ("" if they are)
+        self.latch_counts = {"latched": 0, "unanswered": 0}  # over all connections
         self.stream = StreamCounts()  # over all connections
         self.expect = gvsp.Expect()
         self.receive_buffer = 0  # bytes the kernel granted the stream socket
@@ -365,6 +387,9 @@ class GigECamera(SensorDriver):
         high = await self.read_register(gvcp.TICK_HIGH)
         low = await self.read_register(gvcp.TICK_LOW)
         self.tick_frequency = float((high << 32) | low) or 1.0
+        self._find_latch()
+        for _ in range(LATCH_FIRST):
+            await self._latch_once()
         capability = await self.read_register(gvcp.GVCP_CAPABILITY)
         stream_socket = self._open_stream()
         await self.write_register(gvcp.SCPS0, self.packet_size)
@@ -398,6 +423,67 @@ class GigECamera(SensorDriver):
         self.expect = gvsp.Expect(
             code, await self.get_feature("Width"), await self.get_feature("Height")
         )
+
+    # the timestamp latch ----------------------------------------------------------------
+    def _find_latch(self) -> None:
+        self.latch, self.latch_note = None, ""
+        if self.tick_frequency <= 1.0:
+            self.latch_note = "the camera reports no timestamp tick frequency"
+            return
+        self.latch = timestamp.find(self._resolver())
+        if self.latch is None:
+            self.latch_note = "the camera's XML has no timestamp latch"
+
+    async def latch_timestamp(self) -> tuple[float, float, int]:
+        """Latch the camera's timestamp counter and read it: (our time right before the
+        latch was sent, our time its acknowledgement came, the ticks latched)."""
+        latch = self.latch
+        if latch is None:
+            raise DriverError(f"camera {self.name}: no timestamp latch ({self.latch_note})")
+        link, answered = self._link(), list[float]()
+        sent = time.monotonic()
+        await link.request(
+            gvcp.WRITEREG,
+            gvcp.writereg([(latch.register, latch.value)]),
+            what=f"{latch.feature} (WRITEREG {latch.register:#x})",
+            answered=answered,
+        )
+        if latch.words:
+            addresses = range(latch.address, latch.address + latch.length, 4)
+            ack = await link.request(
+                gvcp.READREG, gvcp.readreg(addresses), what=f"READREG {latch.address:#x}"
+            )
+            payload = ack.payload
+        else:
+            payload = await self.read_memory(latch.address, latch.length)
+        return sent, answered[0], gvcp.ticks(payload, latch.length, latch.big_endian)
+
+    async def _latch_once(self) -> None:
+        """One latch for the sample clock. A camera that refuses it (a status, an answer
+        that is not a timestamp) is not latched again on this connection; one that does not
+        answer is asked again next time (the heartbeat watches the link)."""
+        if self.latch is None:
+            return
+        try:
+            sent, received, ticks = await self.latch_timestamp()
+        except (gvcp.GvcpStatusError, gvcp.GvcpFormatError) as exc:
+            self.latch, self.latch_note = None, f"the camera refused the timestamp latch: {exc}"
+            self.counters.last_error = self.latch_note
+            self._log_once(
+                "latch refused", exc, "timestamp latch refused, frames stamped by arrival"
+            )
+            return
+        except DriverError:
+            self.latch_counts["unanswered"] += 1
+            return
+        self.latch_counts["latched"] += 1
+        self.clock.observe(sent, received, ticks / self.tick_frequency)
+
+    async def _keep_latching(self) -> None:
+        while self.latch is not None:
+            await asyncio.sleep(LATCH_PERIOD)
+            await self._latch_once()
+        await asyncio.Event().wait()  # no latch: nothing to do until the stream ends
 
     async def _beat(self, period: float) -> None:
         while True:
@@ -596,7 +682,7 @@ class GigECamera(SensorDriver):
         # both end only with an error: the camera stopped answering (or, triggered, sending)
         if self._heartbeat is None:
             raise DriverError(f"camera {self.name}: not connected, no heartbeat")
-        tasks = [self._heartbeat]
+        tasks = [self._heartbeat, asyncio.create_task(self._keep_latching())]
         if self.trigger_mode == "software":
             tasks.append(asyncio.create_task(self._keep_triggering()))
         try:

@@ -49,6 +49,10 @@ FIRST_URL, SECOND_URL = 0x0200, 0x0400
 STREAM_CHANNELS = 0x0904
 GVCP_CAPABILITY, HEARTBEAT_TIMEOUT = 0x0934, 0x0938
 TICK_HIGH, TICK_LOW = 0x093C, 0x0940
+# timestamp control (write LATCH: the counter into the latched value, RESET: the counter to
+# 0) and the latched value, high and low word (GigE Vision bootstrap, optional)
+TIMESTAMP_CONTROL, TIMESTAMP_HIGH, TIMESTAMP_LOW = 0x0944, 0x0948, 0x094C
+TIMESTAMP_RESET, TIMESTAMP_LATCH = 0x1, 0x2
 CCP = 0x0A00
 SCP0, SCPS0, SCPD0, SCDA0, SCSP0 = 0x0D00, 0x0D04, 0x0D08, 0x0D18, 0x0D1C
 CAPABILITY_RESEND, CAPABILITY_WRITEMEM = 0x4, 0x2
@@ -160,3 +164,11 @@ def words(payload: bytes) -> list[int]:
     if len(payload) % 4:
         raise GvcpFormatError("register payload is not a whole number of words")
     return list(struct.unpack(f">{len(payload) // 4}I", payload))
+
+
+def ticks(payload: bytes, length: int = 8, big_endian: bool = True) -> int:
+    """A timestamp counter read back (the latched value): ``length`` bytes (4 or 8) of a
+    READREG ack's words or a READMEM's data, in the register's byte order."""
+    if length not in (4, 8) or len(payload) != length:
+        raise GvcpFormatError(f"a timestamp of {len(payload)} bytes, expected {length}")
+    return int.from_bytes(payload, "big" if big_endian else "little")

@@ -33,6 +33,10 @@ def gvcp_packets(data: bytes) -> None:
         ack.check("fuzz")
     with contextlib.suppress(gvcp.GvcpFormatError):
         gvcp.words(ack.payload)
+    for length in (4, 8):  # a latched timestamp read back (READREG words, READMEM data)
+        for big_endian in (True, False):
+            with contextlib.suppress(gvcp.GvcpFormatError):
+                assert 0 <= gvcp.ticks(ack.payload, length, big_endian) < 2 ** (8 * length)
 
 
 PACKET_SIZE = 576
