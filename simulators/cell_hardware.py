@@ -47,6 +47,9 @@ class HardwareSettings:
     # the camera: a 160×120 Mono8 image rendered per frame (~5 ms CPU each), so a modest
     # rate keeps it affordable beside the robot loop on a shared 2-core machine
     camera_rate: float = 10.0  # Hz
+    # the camera's timestamp latch (GigE Vision): off, a camera without one (stamped by the
+    # arrivals of its frames alone)
+    camera_latch: bool = True
     # the RSI stand-in in a process of its own (its cycle shares no GIL with the sensors)
     robot_process: bool = True
 
@@ -110,7 +113,11 @@ class _Hardware:
         self._camera_thread.start()
         camera = self.cell.sensor("camera")
         self.camera = GigECameraSimulator(
-            self._image, width=camera.width, height=camera.height, rate=s.camera_rate
+            self._image,
+            width=camera.width,
+            height=camera.height,
+            rate=s.camera_rate,
+            latch=s.camera_latch,
         )
         asyncio.run_coroutine_threadsafe(self.camera.start(), self.camera_loop).result(10)
 
