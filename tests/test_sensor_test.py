@@ -139,6 +139,10 @@ def test_a_camera_frame_is_saved_and_its_hole_evaluated(tmp_path):
     # a stream buffer capped by net.core.rmem_max works here but not at line rate: a warning
     capped = int(Path("/proc/sys/net/core/rmem_max").read_text()) < RECEIVE_BUFFER
     assert bool(result["warnings"]) == capped
+    # its frames are tied to our clock by its timestamp latch, the bound its round trips give
+    stamps = result["sensors"]["cam"]["timestamps"]
+    assert stamps["latch"] == "TimestampLatch" and stamps["note"] == "" and stamps["latched"] >= 3
+    assert stamps["bound_s"] is not None and 0 <= stamps["bound_s"] <= 0.02 + 0.001
     assert all("net.core.rmem_max" in w for w in result["warnings"])
     assert result["sensors"]["cam"]["rate_hz"] == pytest.approx(kept if slowed else 20, rel=0.15)
     # the hole's centre from the image centre, 0.1 mm per pixel

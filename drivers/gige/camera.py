@@ -425,6 +425,25 @@ class GigECamera(SensorDriver):
         )
 
     # the timestamp latch ----------------------------------------------------------------
+    def timestamp_report(self) -> dict[str, object]:
+        """How this camera's frames are put on our clock, for reports: the latch feature
+        used (None: by their arrivals alone, ``note`` says why), the width of the bound the
+        kept round trips give now (s; None without one) and the latch counts."""
+        bound = self.clock.bound(time.monotonic())
+        return {
+            "latch": None if self.latch is None else self.latch.feature,
+            "note": self.latch_note,
+            "bound_s": None if bound is None else bound[1] - bound[0],
+            **self.latch_counts,
+            "kept": self.clock.kept,
+        }
+
+    def latch_warning(self) -> str | None:
+        """What to look at when the camera announces a timestamp latch but refused it."""
+        if "refused" not in self.latch_note:
+            return None
+        return f"{self.latch_note}: its frames are stamped by their arrivals alone"
+
     def _find_latch(self) -> None:
         self.latch, self.latch_note = None, ""
         if self.tick_frequency <= 1.0:

@@ -112,9 +112,10 @@ def sensor_report(
             )
     # what works now but will not at full load (the engineer fixes it on the PC)
     warnings = []
-    buffer = getattr(driver, "buffer_warning", lambda: None)()
-    if buffer:
-        warnings.append(f"{name}: {buffer}")
+    for warning in ("buffer_warning", "latch_warning"):  # a camera's
+        text = getattr(driver, warning, lambda: None)()
+        if text:
+            warnings.append(f"{name}: {text}")
     last = driver.last_sample
     return {
         "kind": spec.kind,
@@ -128,6 +129,7 @@ def sensor_report(
         "framing_errors": counters.framing_errors,
         "lost": counters.lost,
         "stream": getattr(driver, "stream_counts", dict)(),  # a camera's frame accounting
+        "timestamps": getattr(driver, "timestamp_report", dict)(),  # a camera's clock tie
         "reconnects": counters.reconnects,
         "last_error": counters.last_error,
         "last_value": _describe(last.value) if last is not None and last.error is None else None,
