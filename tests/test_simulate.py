@@ -344,10 +344,11 @@ def test_the_sample_delay_is_measured_and_after_alignment_is_close_to_zero(tmp_p
     late = float(np.quantile(lateness, 0.9))
     assert after - before == pytest.approx(0.04, abs=0.012 + late), (before, after, late)
     # Samples are stamped when the device had them ready (docs/sample-time.md): the least
-    # delayed reads tie the device's axis to ours, so a busy machine can still only add lag
-    # (when no read of a window was prompt: the simulated camera, rendering 60-150 ms after
-    # its exposure at load 10-16, -0.1 to -0.23 s on its own), never remove it — so the
-    # measured lag is at least the true one, and after the alignment at most what load adds.
+    # delayed reads tie the lasers' and the Gocator's axes to ours, so a busy machine can
+    # still only add lag (when no read of a window was prompt), never remove it; the camera,
+    # whose frames leave 60-150 ms after their exposure at load 10-16, is tied by its
+    # timestamp latch instead (within half a GVCP round trip, either way) — so the measured
+    # lag is about the true one or more, and after the alignment at most what load adds.
     assert before < -0.04 + 0.012, before
     assert after < 0.012, (before, after)
 
