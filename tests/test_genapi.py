@@ -179,6 +179,13 @@ def test_our_simulator_through_genapi_over_gvcp():
                 await cam.command("AcquisitionStart")
                 assert r[REG["Acquisition"]] == 1
                 assert await cam.get_feature("PixelFormat") == pixels.MONO16
+                # the timestamp latch through GenApi: executed, one value by both names
+                # (two words by a formula, one 8-byte register)
+                latches = sim.latches
+                await cam.command("GevTimestampControlLatch")
+                assert sim.latches == latches + 1
+                value = await cam.get_feature("GevTimestampValue")
+                assert value > 0 and await cam.get_feature("TimestampLatchValue") == value
         finally:
             await sim.close()
 
