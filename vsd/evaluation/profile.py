@@ -40,7 +40,8 @@ def step_edge(x, z, min_step: float = 1.0, plateau: float = 5.0, window: int = 1
 
 def _find_step(xs, zs, min_step, plateau, window):
     """(StepEdge, index of the corner spot, (start, stop) of the points within ``plateau``
-    of it: a slice, since the points are sorted by x) on sorted valid points, or None."""
+    of it: a slice, since the points are sorted by x, and their z in order) on sorted
+    valid points, or None."""
     if len(xs) < 4:
         return None
     low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
@@ -57,14 +58,24 @@ def _find_step(xs, zs, min_step, plateau, window):
         i = int(changes[_clearest_change(zs, changes, window)])
     corner = i if near[i] else i + 1
     start, stop = _within(xs, corner, plateau)
-    zone, near_zone = zs[start:stop], near[start:stop]
-    near_close, far_close = zone[near_zone], zone[~near_zone]
-    if not len(near_close) or not len(far_close):
+    # the zone's z in order: its near points (z < the half height) are the first ones, the
+    # far points the rest, so both medians are read off one sort of the zone
+    ordered = np.sort(zs[start:stop])
+    count = int(ordered.searchsorted((low + high) / 2))  # as near: z < the half height
+    if not 0 < count < len(ordered):
         return None
-    near_z, far_z = _median(near_close), _median(far_close)
+    near_z, far_z = _sorted_median(ordered, 0, count), _sorted_median(ordered, count, len(ordered))
     if far_z - near_z < min_step:
         return None
-    return StepEdge(float(xs[corner]), near_z, far_z), corner, (start, stop)
+    return StepEdge(float(xs[corner]), near_z, far_z), corner, (start, stop), ordered
+
+
+def _sorted_median(ordered: np.ndarray, start: int, stop: int) -> float:
+    """The median (as :func:`_median` computes it) of ``ordered[start:stop]``, sorted."""
+    k = (start + stop) // 2
+    if (stop - start) % 2:
+        return float(ordered[k])
+    return float((ordered[k - 1] + ordered[k]) / 2)
 
 
 def _within(xs: np.ndarray, k: int, distance: float) -> tuple[int, int]:
@@ -102,8 +113,10 @@ def _clearest_change(zs: np.ndarray, changes: np.ndarray, width: int) -> int:
         return int(np.argmax(np.abs(medians[:half] - medians[half:])))
     best, clearest = 0, -1.0
     for j, c in enumerate(changes.tolist()):
-        before = _list_median(sorted(zs[max(c + 1 - width, 0) : c + 1].tolist()))
-        after = _list_median(sorted(zs[c + 1 : c + 1 + width].tolist()))
+        first = max(c + 1 - width, 0)
+        around = zs[first : c + 1 + width].tolist()  # both windows in one conversion
+        before = _list_median(sorted(around[: c + 1 - first]))
+        after = _list_median(sorted(around[c + 1 - first :]))
         contrast = abs(before - after)
         if contrast != contrast:  # NaN (medians beyond float's range): argmax's first NaN
             return j
@@ -214,12 +227,14 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     found = _find_step(xs, zs, min_step, plateau, 10)
     if found is None:
         return Evaluation.missing(f"no step of at least {min_step} mm in the profile")
-    edge, i, (start, stop) = found  # the points within ``plateau`` of the corner
+    edge, i, (start, stop), ordered = found  # the points within ``plateau`` of the corner
     low, high = edge.near_z, edge.far_z
     margin = 0.2 * (high - low)
     x_zone, z_zone = xs[start:stop], zs[start:stop]
-    wall = (z_zone > low + margin) & (z_zone < high - margin)
-    if np.count_nonzero(wall) >= 2:
+    # spots on the wall: low + margin < z < high − margin, counted in the zone's sorted z
+    on_wall = ordered.searchsorted(high - margin) - ordered.searchsorted(low + margin, "right")
+    if on_wall >= 2:
+        wall = (z_zone > low + margin) & (z_zone < high - margin)
         return Evaluation(_median(x_zone[wall]))
     beyond = [k for k in (i - 1, i + 1) if 0 <= k < len(xs) and abs(zs[k] - high) < margin]
     if not beyond:
@@ -267,53 +282,74 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     a subsample (Siegel: half the points may lie off the line, e.g. a lap joint's upper
     sheet, without tilting it), then Tukey bisquare re-weighting of all points with the
     scale of that start — a few passes over the points instead of a general M-estimator."""
+    # The passes need, per point, 1 − u² (u the residual in units of c·scale) and the
+    # weighted sums of a line (1, x, r, x², x·r), r the residual from the start's line:
+    # 1 − u² is a quadratic in (1, x, r), so both are products with one matrix of six
+    # terms — two matrix-vector products and two element-wise passes, since at this size
+    # numpy's cost is per call, not per point. r and the line's moves from the start are
+    # small where weights are not zero, so the quadratic loses nothing to cancellation.
+    terms = np.empty((6, len(x)))
+    terms[0], terms[1] = 1.0, x
+    r = terms[2]
+    a, b = None, _repeated_median_slope(x, z)
     # the start's offset and scale from every few points (a median of a few hundred
     # residuals is as good a start as of all; the re-weighting below uses every point)
     every = _every(len(x))
-    x_few, z_few = x[::every], z[::every]
-    b = _repeated_median_slope(x, z)
     if b is None:  # too few points for one
         a, b = _line(x, z, None)
-        bx = b * x_few
+    np.multiply(x, -b, out=r)
+    r += z
+    if a is None:
+        a = _median(r[::every])
+        r -= a  # the residuals from the start's line: their median is zero
+        few = r[::every]
     else:
-        bx = b * x_few
-        a = _median_in_place(z_few - bx)
-    r = z_few - a - bx
-    r -= _median(r)
-    scale = 1.4826 * _median_in_place(np.abs(r, out=r))
-    w = np.empty_like(z)
-    scale = max(scale, 1e-9 * (1.0 + float(np.abs(z, out=w).max())))
+        r -= a
+        few = r[::every]
+        few = few - _median(few)
+    scale = 1.4826 * _median_in_place(np.abs(few))
+    # the floor: a billionth of the largest |z| (‖z‖₂ bounds it: looked at only when the
+    # scale is below a billionth of that bound)
+    if scale < 1e-9 * (1.0 + math.sqrt(float(z @ z))):
+        scale = max(scale, 1e-9 * (1.0 + float(np.abs(z).max())))
     inverse = 1.0 / (TUKEY * scale)
-    # the five weighted sums of a line fit (1, x, z, x², xz) in one matrix-vector
-    # product per pass; a few in-place element-wise passes for the weights: at this size
-    # numpy's cost is per call, not per point
-    terms = np.empty((5, len(x)))
-    terms[0], terms[1], terms[2] = 1.0, x, z
-    np.multiply(x, x, out=terms[3])
-    np.multiply(x, z, out=terms[4])
-    zi = z * inverse
+    np.multiply(x, terms[1:3], out=terms[3:5])  # x², x·r
+    np.multiply(r, r, out=terms[5])
+    sums_of, a0, b0 = terms[:5], a, b
+    da = db = 0.0  # the line's offset and slope from the start's: r ≈ da + db·x
+    k2 = inverse * inverse
     half = len(z) / 2
     for _ in range(iterations):
-        np.multiply(x, -b * inverse, out=w)
-        w += zi
-        w -= a * inverse  # u = r / (c·scale)
-        w *= w
-        np.subtract(1.0, w, out=w)
+        # 1 − u² = 1 − k²(r − da − db·x)², expanded in the six terms
+        quadratic = [
+            1.0 - k2 * da * da,
+            -2.0 * k2 * da * db,
+            2.0 * k2 * da,
+            -k2 * db * db,
+            2.0 * k2 * db,
+            -k2,
+        ]
+        w = np.asarray(quadratic) @ terms
         np.maximum(w, 0.0, out=w)
         w *= w  # the bisquare weight (1 − u²)², zero beyond |u| = 1
-        sums = terms @ w
+        sums = sums_of @ w
         # no line when fewer than half the points have a weight; weights are at most 1,
         # so a sum of half the points' count has enough of them without counting
         if sums[0] < half and np.count_nonzero(w) < half:
             return None
-        a_new, b_new = _line_of_sums(*sums.tolist())
+        sw, sx, sr, sxx, sxr = sums.tolist()
+        if sw * sxx - sx * sx > 0:
+            da_new, db_new = _line_of_sums(sw, sx, sr, sxx, sxr)
+        else:  # the weighted points at one x: level (slope 0) through their mean
+            da_new, db_new = _line_of_sums(sw, sx, sr + a0 * sw + b0 * sx, sxx, 0.0)
+            da_new, db_new = da_new - a0, -b0
         # settled when the slope moves by less than 1e-6 (6e-5°) or 1e-5 of itself (far
         # below a profile's resolution) and the offset by less than a micrometre
-        done = abs(b_new - b) <= 1e-6 + 1e-5 * abs(b) and abs(a_new - a) <= 1e-3
-        a, b = a_new, b_new
+        done = abs(db_new - db) <= 1e-6 + 1e-5 * abs(b0 + db) and abs(da_new - da) <= 1e-3
+        da, db = da_new, db_new
         if done:
             break
-    return a, b
+    return a0 + da, b0 + db
 
 
 _SUBSAMPLE = 32  # points of the repeated-median start: 32 × 31 slopes, enough for a start
