@@ -15,7 +15,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from drivers.optoncdt import protocol as p
-from drivers.optoncdt.driver import OptoNcdtDriver
+from drivers.optoncdt.driver import IDLE_READ_AHEAD, OptoNcdtDriver, next_tick
 from drivers.sensor import Health, driver_class
 from simulators.optoncdt import Faults, OptoNcdtSimulator
 from tests.driver_runs import stream
@@ -316,14 +316,19 @@ def test_a_port_that_goes_away_is_a_failure_and_retried():
 
 
 def test_an_idle_paced_driver_reads_less_often_and_streams_the_same():
-    """pace(False) (the cell waits for a job): a read waits for 20 ms of values, not 4 ms;
-    the values and their time stamps come as before, in fewer, larger batches."""
+    """pace(False) (the cell waits for a job): a read waits for a quarter of the stale time
+    (25 ms at 750 Hz), at most IDLE_READ_AHEAD, not 4 ms; the values and their time stamps
+    come as before, in fewer, larger batches."""
     driver = OptoNcdtDriver("d1", "/dev/null", rate=750)
     assert driver._read_size == 3 * 2  # 4 ms at 750 Hz: three 2-byte values
     driver.pace(False)
-    assert driver._read_size == 15 * 2 and driver._read_ahead == pytest.approx(0.02)
+    assert driver.stale_after == pytest.approx(0.1)
+    assert driver._read_size == 18 * 2 and driver._read_ahead == pytest.approx(0.025)
     driver.pace(True)
     assert driver._read_size == 3 * 2 and driver._read_ahead == pytest.approx(0.004)
+    slow = OptoNcdtDriver("d2", "/dev/null", rate=50, stale_after_periods=20)  # stale: 0.4 s
+    slow.pace(False)
+    assert slow._read_ahead == pytest.approx(IDLE_READ_AHEAD)
 
     with OptoNcdtSimulator(_source) as sim:
         driver = OptoNcdtDriver("d1", sim.port, rate=sim.rate, start_of_range=40.0)
@@ -367,3 +372,89 @@ def test_the_stand_in_counts_a_batch_when_it_takes_its_values(monkeypatch):
         assert sim.values_sent == counted[-1]
     finally:
         sim.__exit__(None, None, None)
+
+
+class _ManualLoop:
+    """The loop calls the driver makes, on a manual clock: readers and timers recorded."""
+
+    def __init__(self, now: float):
+        self.now, self.readers, self.timers = now, {}, []
+
+    def time(self) -> float:
+        return self.now
+
+    def add_reader(self, fd, callback) -> None:
+        self.readers[fd] = callback
+
+    def remove_reader(self, fd) -> bool:
+        return self.readers.pop(fd, None) is not None
+
+    def call_at(self, when, callback):
+        handle = asyncio.TimerHandle(when, callback, (), self)
+        self.timers.append(handle)
+        return handle
+
+    def call_soon(self, callback):
+        return self.call_at(self.now, callback)
+
+    def _timer_handle_cancelled(self, handle) -> None:
+        pass
+
+    def get_debug(self) -> bool:
+        return False
+
+
+def test_the_next_tick_is_the_first_multiple_of_the_period_after_now():
+    assert next_tick(10.0, 0.025) == pytest.approx(10.025)
+    assert next_tick(10.01, 0.025) == pytest.approx(10.025)
+    assert next_tick(10.024, 0.025) == pytest.approx(10.025)
+    assert next_tick(500.025, 0.025) == pytest.approx(500.05)  # at a tick: the one after
+    for now in np.linspace(1000.0, 1001.0, 997):
+        tick = next_tick(now, 0.004)
+        assert now + 0.004e-6 <= tick <= now + 0.004 + 1e-9
+        assert abs(tick / 0.004 - round(tick / 0.004)) < 1e-6  # on the grid
+
+
+def test_reads_wait_for_the_next_tick_and_then_read_at_once_on_a_manual_clock():
+    """After a read the reader is off until the next tick of the read-ahead (drivers at one
+    rate share the ticks: one wake-up); the tick reads what came meanwhile itself, and only
+    listens when nothing came (a silent sensor costs no timers)."""
+    import os
+
+    read_end, write_end = os.pipe()
+    os.set_blocking(read_end, False)
+    try:
+        loop = _ManualLoop(now=500.001)
+        drivers = [OptoNcdtDriver(f"d{i}", "/dev/null", rate=750) for i in range(2)]
+        batches: list = []
+        for driver in drivers:
+            driver.pace(False)  # 25 ms
+            driver._decoder, driver._loop, driver._fd = p.Ild1402Decoder(), loop, read_end
+            driver._closed = None
+            driver.subscribe(batches.append, batches=True)
+        first, second = drivers
+        os.write(write_end, b"".join(p.ild1402_encode(v) for v in (100, 200, 300)))
+        loop.add_reader(read_end, first._readable)
+        first._readable()
+        assert read_end not in loop.readers and len(batches) == 1
+        assert [t.when() for t in loop.timers] == [pytest.approx(500.025)]
+        loop.now = 500.013  # the other sensor reads at another instant: the same tick
+        os.write(write_end, p.ild1402_encode(400))
+        second._readable()
+        assert [t.when() for t in loop.timers] == [pytest.approx(500.025)] * 2
+        # the tick: values came meanwhile, read at once, the next tick is waited for
+        loop.now = 500.025
+        os.write(write_end, p.ild1402_encode(500))
+        loop.timers.pop(0)._run()
+        assert len(batches) == 3 and read_end not in loop.readers
+        assert loop.timers[-1].when() == pytest.approx(500.05)
+        # the second's tick: nothing came, so it listens (no timer until bytes come)
+        loop.timers.pop(0)._run()
+        assert loop.readers[read_end] == second._readable and len(loop.timers) == 1
+        assert len(batches) == 3
+        # back to work: a read that waits for its tick is done now
+        first.pace(True)
+        assert loop.timers[-1].when() == loop.now and loop.timers[0].cancelled()
+    finally:
+        os.close(read_end)
+        os.close(write_end)

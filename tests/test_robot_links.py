@@ -164,3 +164,53 @@ def test_a_3964r_port_that_cannot_open_is_one_clear_refusal(tmp_path):
 
     daemon = asyncio.run(scenario())
     assert not daemon.link.linked and all(t.done() for t in daemon._tasks)
+
+
+class _JobInputs:
+    """An RSI link process's shared state as the job loop sees it: the robot's job and
+    position inputs, with a count of the reads (issue 23: the loop looks 100 times a
+    second, and a whole LinkState is dear)."""
+
+    def __init__(self, job: float, position: float):
+        self.inputs, self.reads, self.status = (job, position), 0, None
+
+    def job_request(self) -> tuple[float, float]:
+        self.reads += 1
+        return self.inputs
+
+    def state(self):
+        raise AssertionError("the job loop's look reads the whole state")
+
+    def set_status(self, bits, message) -> None:
+        self.status = (bits, message)
+
+
+def test_the_rsi_job_loop_reads_the_robots_job_inputs_once_per_look():
+    from types import SimpleNamespace
+
+    from vsd.daemon import rsi_jobs
+
+    robot = object.__new__(rsi_jobs.RsiRobot)
+    robot._status = None
+    robot.link = _JobInputs(job=2.0, position=3.0)  # "correct" at position 3
+    link = RsiRobotLink.__new__(RsiRobotLink)
+    link.robot, link._latched = robot, 0
+    asked: list = []
+    runner = SimpleNamespace(
+        busy=False,
+        states=SimpleNamespace(has_model=True, state="ready"),
+        request=lambda job, position: asked.append((job, position)),
+        say=print,
+    )
+    link.poll(runner)
+    assert asked == [("correct", 3)] and robot.link.reads == 1
+    assert robot.link.status[0] == rsi_jobs.READY | rsi_jobs.BUSY
+    # a finished job stays latched until the robot clears its job input: one read a look
+    link.finished(True)
+    runner.busy = False
+    link.poll(runner)
+    assert asked == [("correct", 3)] and robot.link.reads == 2  # latched: not taken again
+    assert robot.link.status[0] == rsi_jobs.READY | rsi_jobs.DONE
+    robot.link.inputs = (0.0, float("nan"))
+    link.poll(runner)
+    assert robot.link.reads == 3 and robot.link.status[0] == rsi_jobs.READY

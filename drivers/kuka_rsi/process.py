@@ -30,6 +30,7 @@ from drivers.kuka_rsi.server import LATENCY_RING, LAYOUT, STATE_FIELDS, LinkConf
 from drivers.kuka_rsi.shared import SharedArea
 
 LINK_NAMES = {0: "idle", 1: "linked", 2: "lost"}
+_JOB_AT, _POSITION_AT = STATE_FIELDS.index("job"), STATE_FIELDS.index("position")
 # the environment the link process starts with: no BLAS worker threads (see above)
 BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -218,6 +219,12 @@ class RsiLink:
             job=float(fields["job"]),
             position=float(fields["position"]),
         )
+
+    def job_request(self) -> tuple[float, float]:
+        """(job, position) as the robot sends them (NaN: none), without the rest of the
+        state: the daemon's loop looks at them 100 times a second."""
+        values = self._shared["state"].read()
+        return float(values[_JOB_AT]), float(values[_POSITION_AT])
 
     def latencies(self) -> np.ndarray:
         """Reply latencies (s) of up to the last 65,536 telegrams, oldest first."""

@@ -4,9 +4,10 @@
 or ``ild1320`` (3-byte values, ASCII commands; also ILD1420). The port is opened with
 ``serial.serial_for_url`` in an executor. A tty or pty is then read by the event loop
 (``add_reader``), a URL port without a descriptor by a thread; either way at most every
-``READ_AHEAD`` seconds while values trickle in, each read decoded (the decoder is sans-IO)
-and published as one batch: the loop wakes a few hundred times a second for all sensors,
-not once per value.
+``READ_AHEAD`` seconds, each read decoded (the decoder is sans-IO) and published as one
+batch. The loop's reads come at the ticks of the read-ahead on the loop's clock: after a
+read the next one waits for the next tick and then reads what came meanwhile, so five
+sensors wake the loop once per tick together, not once per value or per sensor.
 
 Time stamps: the stream carries no timestamp, but the sensor measures at its rate, so the
 n-th value of a connection is n/rate after the first on the sensor's axis; a
@@ -21,7 +22,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
+import math
 import os
+import struct
+import termios
 import threading
 import time
 
@@ -33,7 +38,10 @@ from drivers.sensor import Batch, DriverError, SampleClock, SensorDriver
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
-IDLE_READ_AHEAD = 0.02  # the same while the cell waits for a job (pace): 5× fewer wake-ups
+# the same while the cell waits for a job (pace), but at most a quarter of the sensor's
+# stale time (25 ms at 750 Hz, where stale_after is 0.1 s): a read that a busy loop runs
+# late must not make a streaming sensor look stale
+IDLE_READ_AHEAD = 0.05
 GAP = 0.1  # s between two reads that their values do not account for: the axis restarts
 # s of reads whose least delayed one ties the axis to ours: long enough that a busy second
 # still holds a prompt read (a sensor's crystal drifts 0.3 ms in it at 100 ppm)
@@ -86,12 +94,18 @@ class OptoNcdtDriver(SensorDriver):
         self.pace(True)  # until the daemon says the cell waits
 
     def pace(self, working: bool) -> None:
-        """Idle, a read waits for IDLE_READ_AHEAD of values instead of READ_AHEAD: the
-        values are time-stamped the same, only handed on later (stale_after is longer)."""
-        self._read_ahead = READ_AHEAD if working else IDLE_READ_AHEAD
+        """Idle, a read waits for IDLE_READ_AHEAD of values (at most a quarter of
+        ``stale_after``) instead of READ_AHEAD: the values are time-stamped the same, only
+        handed on later. Back to work, a read that waits is done at once."""
+        self._read_ahead = (
+            READ_AHEAD if working else max(READ_AHEAD, min(IDLE_READ_AHEAD, self.stale_after / 4))
+        )
         # bytes a read waits for: that many seconds of values, at least one value
         width = 2 if self.model == "ild1402" else 3
         self._read_size = max(1, int(self.rate * self._read_ahead)) * width
+        if working and self._rearm is not None:  # a job wants its values now
+            self._rearm.cancel()
+            self._rearm = self._loop.call_soon(self._listen)
 
     # connection -----------------------------------------------------------------------
     async def _connect(self) -> None:
@@ -162,27 +176,44 @@ class OptoNcdtDriver(SensorDriver):
             return None
 
     def _readable(self) -> None:
-        """The loop's reader: whatever arrived, decoded and published. After a trickle (less
-        than ``READ_AHEAD`` of values) it waits that long before listening again, so that a
-        continuously streaming sensor wakes the loop once per READ_AHEAD, not per byte."""
+        """The loop's reader: whatever arrived, decoded and published; then the next read
+        waits for the next tick of ``_read_ahead`` on the loop's clock (``next_tick``), so
+        that a streaming sensor wakes the loop once per read-ahead, not per byte, and the
+        sensors read at one tick wake it once together."""
+        if self._read():
+            self._loop.remove_reader(self._fd)
+            self._wait()
+
+    def _read(self) -> bool:
+        """One read of what arrived: True when there was some (False: nothing yet, or the
+        device went away)."""
         try:
             data = os.read(self._fd, 65536)
         except BlockingIOError:
-            return
+            return False
         except OSError:
             data = b""
         if not data:  # the device went away
             self._stop_listening()
             self._port_closed()
-            return
+            return False
         self._arrived_in_loop(*self._decode(time.monotonic(), data))
-        if len(data) < self._read_size:
-            self._loop.remove_reader(self._fd)
-            self._rearm = self._loop.call_later(self._read_ahead, self._listen)
+        return True
+
+    def _wait(self) -> None:
+        now = self._loop.time()
+        self._rearm = self._loop.call_at(next_tick(now, self._read_ahead), self._listen)
 
     def _listen(self) -> None:
+        """The tick: read what came meanwhile at once (no loop iteration to learn that it
+        is there), or listen until something comes. (Only the reader's call tells a device
+        gone from one silent: a tty read without a wait returns nothing either way.)"""
         self._rearm = None
-        if self._fd is not None:
+        if self._fd is None:
+            return
+        if _waiting(self._fd) and self._read():
+            self._wait()
+        elif self._fd is not None:
             self._loop.add_reader(self._fd, self._readable)
 
     def _stop_listening(self) -> None:
@@ -237,3 +268,19 @@ class OptoNcdtDriver(SensorDriver):
     async def _stream(self) -> None:
         await self._closed  # set when the port goes away
         raise DriverError(f"sensor {self.name}: the serial port closed")
+
+
+def next_tick(now: float, period: float) -> float:
+    """The first multiple of ``period`` after ``now`` (on the loop's clock): the drivers
+    reading at one period read at the same instants, in one wake-up of the loop. At a
+    tick (to rounding: a millionth of the period) it is the one after."""
+    tick = (math.floor(now / period) + 1.0) * period
+    return tick + period if tick - now < 1e-6 * period else tick
+
+
+def _waiting(fd: int) -> int:
+    """Bytes waiting to be read (0 when the descriptor cannot say)."""
+    try:
+        return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0

@@ -115,6 +115,30 @@ def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = N
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class JobRequest:
+    """The robot's job and position inputs as sent (NaN: none)."""
+
+    value: float
+    position_value: float
+
+    @property
+    def job(self) -> str | None:
+        if not math.isfinite(self.value):
+            return None
+        return JOBS.get(round(self.value))
+
+    @property
+    def position(self) -> int | None:
+        """The position number sent with the job (None: none sent, or 0)."""
+        value = self.position_value
+        return round(value) if math.isfinite(value) and round(value) != 0 else None
+
+    @property
+    def cleared(self) -> bool:
+        return not math.isfinite(self.value) or round(self.value) == 0
+
+
 class RsiRobot:
     def __init__(self, config: LinkConfig):
         self.config = config
@@ -213,20 +237,19 @@ class RsiRobot:
         state = self.link.state()
         return state.last_telegram, np.array(state.rist), state.ipoc
 
+    def request(self) -> JobRequest:
+        """What the robot's job inputs say now, from one read of the link's state."""
+        return JobRequest(*self.link.job_request())
+
     def job(self) -> str | None:
-        value = self.link.state().job
-        if not math.isfinite(value):
-            return None
-        return JOBS.get(round(value))
+        return self.request().job
 
     def position(self) -> int | None:
         """The position number the robot sends with its job (None: none sent, or 0)."""
-        value = self.link.state().position
-        return round(value) if math.isfinite(value) and round(value) != 0 else None
+        return self.request().position
 
     def job_cleared(self) -> bool:
-        value = self.link.state().job
-        return not math.isfinite(value) or round(value) == 0
+        return self.request().cleared
 
     # what we tell the robot --------------------------------------------------------------
     def move_to(self, target: npt.ArrayLike, speed: float | None = None) -> None:

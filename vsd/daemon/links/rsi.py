@@ -112,12 +112,13 @@ class RsiRobotLink(RobotLink):
 
     def poll(self, runner: Any) -> None:
         busy = runner.busy
-        if self._latched and self.robot.job_cleared():
+        asked = self.robot.request()  # one read of the link's state per look
+        if self._latched and asked.cleared:
             self._latched = 0
-        job = self.robot.job()
+        job = asked.job
         if job and not busy and not self._latched:
             try:
-                runner.request(job, self.robot.position() or 0)
+                runner.request(job, asked.position or 0)
                 busy = True
             except TransitionRefusedError as exc:
                 runner.say(f"robot asked for {job}: refused ({exc})")
