@@ -316,19 +316,14 @@ def test_a_port_that_goes_away_is_a_failure_and_retried():
 
 
 def test_an_idle_paced_driver_reads_less_often_and_streams_the_same():
-    """pace(False) (the cell waits for a job): a read waits for a quarter of the stale time
-    (25 ms at 750 Hz), at most IDLE_READ_AHEAD, not 4 ms; the values and their time stamps
-    come as before, in fewer, larger batches."""
+    """pace(False) (the cell waits for a job): a read waits for 100 ms of values, not 4 ms;
+    the values and their time stamps come as before, in fewer, larger batches."""
     driver = OptoNcdtDriver("d1", "/dev/null", rate=750)
     assert driver._read_size == 3 * 2  # 4 ms at 750 Hz: three 2-byte values
     driver.pace(False)
-    assert driver.stale_after == pytest.approx(0.1)
-    assert driver._read_size == 18 * 2 and driver._read_ahead == pytest.approx(0.025)
+    assert driver._read_size == 75 * 2 and driver._read_ahead == pytest.approx(IDLE_READ_AHEAD)
     driver.pace(True)
     assert driver._read_size == 3 * 2 and driver._read_ahead == pytest.approx(0.004)
-    slow = OptoNcdtDriver("d2", "/dev/null", rate=50, stale_after_periods=20)  # stale: 0.4 s
-    slow.pace(False)
-    assert slow._read_ahead == pytest.approx(IDLE_READ_AHEAD)
 
     with OptoNcdtSimulator(_source) as sim:
         driver = OptoNcdtDriver("d1", sim.port, rate=sim.rate, start_of_range=40.0)
@@ -428,7 +423,7 @@ def test_reads_wait_for_the_next_tick_and_then_read_at_once_on_a_manual_clock():
         drivers = [OptoNcdtDriver(f"d{i}", "/dev/null", rate=750) for i in range(2)]
         batches: list = []
         for driver in drivers:
-            driver.pace(False)  # 25 ms
+            driver.pace(False)  # 100 ms
             driver._decoder, driver._loop, driver._fd = p.Ild1402Decoder(), loop, read_end
             driver._closed = None
             driver.subscribe(batches.append, batches=True)
@@ -437,17 +432,17 @@ def test_reads_wait_for_the_next_tick_and_then_read_at_once_on_a_manual_clock():
         loop.add_reader(read_end, first._readable)
         first._readable()
         assert read_end not in loop.readers and len(batches) == 1
-        assert [t.when() for t in loop.timers] == [pytest.approx(500.025)]
-        loop.now = 500.013  # the other sensor reads at another instant: the same tick
+        assert [t.when() for t in loop.timers] == [pytest.approx(500.1)]
+        loop.now = 500.043  # the other sensor reads at another instant: the same tick
         os.write(write_end, p.ild1402_encode(400))
         second._readable()
-        assert [t.when() for t in loop.timers] == [pytest.approx(500.025)] * 2
+        assert [t.when() for t in loop.timers] == [pytest.approx(500.1)] * 2
         # the tick: values came meanwhile, read at once, the next tick is waited for
-        loop.now = 500.025
+        loop.now = 500.1
         os.write(write_end, p.ild1402_encode(500))
         loop.timers.pop(0)._run()
         assert len(batches) == 3 and read_end not in loop.readers
-        assert loop.timers[-1].when() == pytest.approx(500.05)
+        assert loop.timers[-1].when() == pytest.approx(500.2)
         # the second's tick: nothing came, so it listens (no timer until bytes come)
         loop.timers.pop(0)._run()
         assert loop.readers[read_end] == second._readable and len(loop.timers) == 1
@@ -455,6 +450,57 @@ def test_reads_wait_for_the_next_tick_and_then_read_at_once_on_a_manual_clock():
         # back to work: a read that waits for its tick is done now
         first.pace(True)
         assert loop.timers[-1].when() == loop.now and loop.timers[0].cancelled()
+    finally:
+        os.close(read_end)
+        os.close(write_end)
+
+
+def test_values_waiting_for_the_tick_count_as_heard_and_a_stopped_sensor_goes_stale(
+    monkeypatch,
+):
+    """Idle reads come every 100 ms, the stale time at 750 Hz is 0.1 s: between two reads
+    the values waiting in the port were measured after the last one read, one per period,
+    so a streaming sensor never looks stale, and one that stopped is stale 0.1 s after its
+    last value, read or waiting (manual clock; the port a pipe)."""
+    import os
+
+    import drivers.sensor
+
+    clock = [1000.0]
+    monkeypatch.setattr(drivers.sensor.time, "monotonic", lambda: clock[0])
+    read_end, write_end = os.pipe()
+    os.set_blocking(read_end, False)
+    try:
+        loop = _ManualLoop(now=clock[0])
+        driver = OptoNcdtDriver("d1", "/dev/null", rate=750)
+        driver.pace(False)
+        driver._decoder, driver._loop, driver._fd, driver._closed = (
+            p.Ild1402Decoder(),
+            loop,
+            read_end,
+            None,
+        )
+
+        def send(count: int) -> None:
+            os.write(write_end, b"".join(p.ild1402_encode(1000) for _ in range(count)))
+
+        send(75)
+        driver._listen()  # the tick's read: the values are heard now, the next tick waits
+        assert driver.health == Health.STREAMING and driver._rearm is not None
+        clock[0] += 0.15  # 150 ms: the loop is late for the tick
+        assert driver.health == Health.STALE  # nothing came meanwhile: silent for 0.15 s
+        send(90)  # 120 ms of values came meanwhile: the newest 30 ms old
+        assert driver.health == Health.STREAMING
+        assert driver._silent() == pytest.approx(0.15 - 90 / 750)
+        driver._rearm.cancel()
+        driver._listen()  # the late tick reads them
+        assert driver.health == Health.STREAMING and driver._silent() == 0.0
+        send(30)  # the sensor stops 40 ms after the read
+        clock[0] += 0.139
+        assert driver.health == Health.STREAMING  # its last value 99 ms ago
+        clock[0] += 0.002
+        assert driver.health == Health.STALE  # 101 ms: stale within its 0.1 s
+        assert driver.health_reason.startswith("no sample for 0.10 s")
     finally:
         os.close(read_end)
         os.close(write_end)

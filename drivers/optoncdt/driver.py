@@ -38,10 +38,10 @@ from drivers.sensor import Batch, DriverError, SampleClock, SensorDriver
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
-# the same while the cell waits for a job (pace), but at most a quarter of the sensor's
-# stale time (25 ms at 750 Hz, where stale_after is 0.1 s): a read that a busy loop runs
-# late must not make a streaming sensor look stale
-IDLE_READ_AHEAD = 0.05
+# the same while the cell waits for a job (pace): 25× fewer wake-ups. A read-ahead longer
+# than the stale time does not make a streaming sensor look stale: between two reads the
+# values waiting in the port count as heard (``_silent``)
+IDLE_READ_AHEAD = 0.1
 GAP = 0.1  # s between two reads that their values do not account for: the axis restarts
 # s of reads whose least delayed one ties the axis to ours: long enough that a busy second
 # still holds a prompt read (a sensor's crystal drifts 0.3 ms in it at 100 ppm)
@@ -87,22 +87,20 @@ class OptoNcdtDriver(SensorDriver):
         self._closed: asyncio.Future | None = None  # set when the port goes away
         self._fd: int | None = None  # the port's descriptor while the loop reads it
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._rearm: asyncio.TimerHandle | None = None
+        self._rearm: asyncio.Handle | None = None  # the next tick's read
         self.info = ""
         self.clock = SampleClock(window=WINDOW, gap=GAP)
         self._count = 0  # values of this connection so far: the sensor's own time axis
         self.pace(True)  # until the daemon says the cell waits
 
     def pace(self, working: bool) -> None:
-        """Idle, a read waits for IDLE_READ_AHEAD of values (at most a quarter of
-        ``stale_after``) instead of READ_AHEAD: the values are time-stamped the same, only
-        handed on later. Back to work, a read that waits is done at once."""
-        self._read_ahead = (
-            READ_AHEAD if working else max(READ_AHEAD, min(IDLE_READ_AHEAD, self.stale_after / 4))
-        )
+        """Idle, a read waits for IDLE_READ_AHEAD of values instead of READ_AHEAD: the
+        values are time-stamped the same, only handed on later. Back to work, a read that
+        waits for its tick is done at once."""
+        self._read_ahead = READ_AHEAD if working else IDLE_READ_AHEAD
         # bytes a read waits for: that many seconds of values, at least one value
-        width = 2 if self.model == "ild1402" else 3
-        self._read_size = max(1, int(self.rate * self._read_ahead)) * width
+        self._width = 2 if self.model == "ild1402" else 3  # bytes a value
+        self._read_size = max(1, int(self.rate * self._read_ahead)) * self._width
         if working and self._rearm is not None:  # a job wants its values now
             self._rearm.cancel()
             self._rearm = self._loop.call_soon(self._listen)
@@ -167,6 +165,16 @@ class OptoNcdtDriver(SensorDriver):
             with contextlib.suppress(OSError, serial.SerialException):
                 await asyncio.get_running_loop().run_in_executor(None, self._serial.close)
             self._serial = None
+
+    def _silent(self) -> float:
+        """Seconds without a value. While a read waits for its tick, the values waiting in
+        the port were measured after the last one read, one per period: a streaming sensor
+        is not silent however long the read-ahead, and one that stopped is silent since its
+        last value, read or waiting (as a read at once would tell)."""
+        silent = super()._silent()
+        if silent > self.stale_after and self._rearm is not None and self._fd is not None:
+            silent = max(0.0, silent - _waiting(self._fd) // self._width / self.rate)
+        return silent
 
     # streaming ------------------------------------------------------------------------
     def _descriptor(self) -> int | None:
