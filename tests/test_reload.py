@@ -262,3 +262,38 @@ def test_the_drivers_are_paced_idle_while_no_job_runs_and_new_drivers_too(tmp_pa
     told.clear()
     daemon._pace(paced)
     assert told == [True] * len(daemon.drivers)
+
+
+def test_the_job_loop_looks_less_often_while_the_cell_waits_and_a_job_is_paced_at_once(
+    tmp_path, monkeypatch
+):
+    """While the cell waits the loop looks at the robot's job request every IDLE_POLL
+    (50 ms), while a job runs every POLL (10 ms); a job that starts tells the drivers at
+    its transition, not at the loop's next look (the loop's pauses recorded, no real time)."""
+    from vsd.daemon import cell
+
+    path = tmp_path / "a.yaml"
+    path.write_text(cell_text(tmp_path))
+    daemon = CellDaemon(load_config(path), say=lambda _t: None, rsi_port=0)
+    told: list = []
+    for driver in daemon.drivers:
+        driver.pace = told.append
+    looks: list = []
+    daemon.link.poll = lambda runner: looks.append(runner.states.state)
+    pauses: list = []
+
+    async def sleep(seconds: float) -> None:
+        pauses.append(seconds)
+        if len(pauses) == 3:  # a job starts meanwhile: its transition says so
+            daemon.runner.states.state = "training"
+            daemon.runner.changed()
+            assert told[-len(daemon.drivers) :] == [True] * len(daemon.drivers)
+        if len(pauses) == 5:
+            raise asyncio.CancelledError
+
+    monkeypatch.setattr(cell.asyncio, "sleep", sleep)
+    with pytest.raises(asyncio.CancelledError):
+        asyncio.run(daemon._serve())
+    assert pauses == [cell.POLL, cell.IDLE_POLL, cell.IDLE_POLL, cell.POLL, cell.POLL]
+    assert told[: len(daemon.drivers)] == [False] * len(daemon.drivers)
+    assert len(looks) == 4 and looks[2:] == ["training"] * 2 and "training" not in looks[:2]

@@ -36,7 +36,10 @@ from vsd.daemon.storage import CellStorage
 from vsd.model_store import ModelStore
 
 log = structlog.get_logger("vsd")
-POLL = 0.01  # s between looks at the robot's job request
+POLL = 0.01  # s between looks at the robot's job request while a job runs
+# the same while the cell waits for a job: a job request is taken within 50 ms (and a job
+# that starts paces the drivers at once, not at the next look)
+IDLE_POLL = 0.05
 FRESH = 0.5  # s: a signal with nothing newer is stale (fault recovery waits for all)
 PUBLISH = 0.25  # s between status snapshots for the counters (changes publish at once)
 HEALTH = 0.1  # s between looks at the parts' health for the log
@@ -96,7 +99,8 @@ class CellDaemon:
         self.link: RobotLink = open_link(config, self.runner, **self._link_options)
         self.runner.link = self.link
         self.status: CellStatus = snapshot(self)
-        self.runner.changed = self.publish
+        self._paced: tuple[bool, int] | None = None  # what the drivers were last told
+        self.runner.changed = self._changed
         # ``metrics(snapshot)``: e.g. vsd.ops.metrics.Metrics; scrapes run in their own thread
         self.metrics = metrics(lambda: self.status) if metrics else _Unobserved()
         self.runner.finished.append(lambda r: self.metrics.control_finished(r, self.controlled))
@@ -104,6 +108,13 @@ class CellDaemon:
         self._published = 0.0
         self._health = HealthLog()
         self._growth = Growth()
+
+    def _changed(self) -> None:
+        """After every transition and job's end: the drivers told at once whether a job
+        runs (a job wants its values now, not at the loop's next look), the status
+        published."""
+        self._paced = self._pace(self._paced)
+        self.publish()
 
     def publish(self) -> CellStatus:
         """A new status snapshot, for everyone who reads it (and returned)."""
@@ -266,9 +277,10 @@ class CellDaemon:
 
     # the loop ----------------------------------------------------------------------------
     async def _serve(self) -> None:
-        looked, paced = 0.0, None
+        looked = 0.0
         while True:
-            await asyncio.sleep(POLL)
+            working = self._paced is None or self._paced[0]
+            await asyncio.sleep(POLL if working else IDLE_POLL)
             if self._reloading:  # the link may be half swapped: no job request is taken
                 continue
             try:
@@ -278,7 +290,7 @@ class CellDaemon:
                 if now - looked >= HEALTH:  # log lines only: the jobs watch their own parts
                     looked = now
                     self._log_health()
-                paced = self._pace(paced)
+                self._paced = self._pace(self._paced)
                 if now - self._published >= PUBLISH:
                     self.publish()
             except Exception as exc:  # the loop must outlive any one look, and its log
