@@ -226,3 +226,23 @@ def test_an_idle_driver_reads_every_pause_and_publishes_each_reads_newest_profil
     assert edge_position(*samples[-1].value).value == pytest.approx(
         2.0 * np.sin(2 * np.pi * samples[-1].device_time), abs=0.06
     )
+
+
+def test_a_profile_is_checked_when_parsed_and_converted_when_first_asked_for():
+    """An idle read publishes its newest profile only: the others are counted (their stamps
+    tell the clock), never converted to millimetres (issue 23); a converted profile is the
+    same as ever, and a bad message is still refused at once."""
+    x = np.linspace(-3.0, 3.0, 50)
+    z = np.where(np.arange(50) % 7 == 0, np.nan, 80.0 + x / 10)
+    for message in (
+        g.profile_message(-3.0, 6.0 / 49, z),
+        g.profile_message(-3.0, 0.0, z, uniform=False, x=x),
+    ):
+        profile = g.parse_message(message)
+        assert "points" not in profile.__dict__  # checked, not yet converted
+        assert profile.x == pytest.approx(x, abs=1e-3)  # to the message's resolution
+        assert np.array_equal(np.isnan(profile.z), np.isnan(z))
+        assert profile.z[~np.isnan(z)] == pytest.approx(z[~np.isnan(z)], abs=0.002)
+        assert profile.points[0] is profile.x  # converted once
+        with pytest.raises(g.GocatorProtocolError):
+            g.parse_message(message[:-2])  # a row shorter than its header says

@@ -18,9 +18,10 @@ fault); building a command that does not exist raises ``KeyError`` (local misuse
 
 from __future__ import annotations
 
+import functools
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -244,13 +245,37 @@ class Stamp:
 
 @dataclass(frozen=True)
 class Profile:
-    """Points in mm (NaN where the sensor saw nothing), one row of a profile message."""
+    """Points in mm (NaN where the sensor saw nothing), one row of a profile message. The
+    message is checked when parsed; its values become ``x`` and ``z`` when first asked for
+    (an idle driver publishes a read's newest profile only: the others are counted, never
+    converted)."""
 
-    x: np.ndarray
-    z: np.ndarray
     uniform: bool
     exposure_ns: int
     last_in_group: bool
+    values: np.ndarray = field(repr=False)  # the row's int16 values, as sent
+    resolution: tuple[int, int, int, int] = field(repr=False)  # x, z scale (nm); offset (µm)
+
+    @functools.cached_property
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, z) in mm."""
+        xs, zs, xo, zo = self.resolution
+        if self.uniform:
+            raw_z = self.values.astype(float)
+            x = xo / 1000 + np.arange(len(self.values)) * xs / 1e6
+        else:
+            raw_x, raw_z = self.values[0::2].astype(float), self.values[1::2].astype(float)
+            x = np.where(raw_x == NULL16, np.nan, xo / 1000 + raw_x * xs / 1e6)
+        z = np.where(raw_z == NULL16, np.nan, zo / 1000 + raw_z * zs / 1e6)
+        return x, z
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.points[0]
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.points[1]
 
 
 @dataclass(frozen=True)
@@ -288,14 +313,7 @@ def _profile(frame: bytes, kind: int, last: bool) -> Profile:
     if len(frame) < start + count * width * per_point:
         raise GocatorProtocolError(f"profile of {count}×{width} does not fit {len(frame)} bytes")
     values = np.frombuffer(frame, "<i2", count=width * (per_point // 2), offset=start)
-    if kind == UNIFORM_PROFILE:
-        raw_z = values.astype(float)
-        x = xo / 1000 + np.arange(width) * xs / 1e6
-    else:
-        raw_x, raw_z = values[0::2].astype(float), values[1::2].astype(float)
-        x = np.where(raw_x == NULL16, np.nan, xo / 1000 + raw_x * xs / 1e6)
-    z = np.where(raw_z == NULL16, np.nan, zo / 1000 + raw_z * zs / 1e6)
-    return Profile(x, z, kind == UNIFORM_PROFILE, exposure, last)
+    return Profile(kind == UNIFORM_PROFILE, exposure, last, values, (xs, zs, xo, zo))
 
 
 class DataParser(FrameParser):
