@@ -80,6 +80,17 @@ def before_after(cycles: list[dict], trained_version: int) -> dict:
     }
 
 
+async def fresh_training(hardware, program) -> dict:
+    """The reference: a training on the nominal part, as the first one was (the last
+    cycle's part lies off nominal, and a training there takes its offset for the nominal
+    signals s0: its model then "converges" the next part 0.39 mm off)."""
+    await hardware.acall("place", [0.0] * 6, {})
+    fresh = await program.train()  # over 3964R it asks as an operator would
+    if not fresh["ok"]:
+        raise SimulationError(f"the fresh training failed: {fresh['reason']}")
+    return fresh
+
+
 async def run_new_sensor(
     sim: Simulation,
     say=print,
@@ -135,9 +146,7 @@ async def run_new_sensor(
         if not reference:
             return summary
         say("  a fresh training, the reference")
-        fresh = await program.train()  # over 3964R it asks as an operator would
-        if not fresh["ok"]:
-            raise SimulationError(f"the fresh training failed: {fresh['reason']}")
+        await fresh_training(hardware, program)
         J_fresh = fresh_weights(daemon.model, trained.noise, config.identification.method)
         F_fresh = np.array(daemon.model.F)
         for cycle, (J, F) in zip(cycles, models, strict=True):
