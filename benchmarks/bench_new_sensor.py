@@ -7,6 +7,13 @@ trained one, the learnt one, the fresh training's — the same part offset for e
 rotated from part to part, so that all three see the same load. Printed per model: cycles
 converged, median control time and steps, the worst true error, and why the others failed.
 
+``--models DIR --versions 1,2,3``: instead, in-process and without timing, the same three
+models control a linear cell whose truth is the trained F with ``dz1``'s column ×1.2, with
+the simulated robot's joint play (0.05 mm per joint, its joint map), repeatability and the
+stop-and-go law (Kp 0.7, tolerance 0.005, a confirming measurement): steps per part over
+400 parts, and Jᵀ F_trueᵀ (1 on the diagonal: the estimate is right; above: it steers more
+than Kp says).
+
 Figures are printed, not asserted: this machine is shared and timing is noisy.
 """
 
@@ -19,6 +26,8 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+
+NAMES = ("trained", "learnt", "fresh")
 
 
 async def compare(sim, parts: int, learn_cycles: int, say) -> dict:
@@ -80,6 +89,60 @@ async def compare(sim, parts: int, learn_cycles: int, say) -> dict:
     return await run(learning_on(sim), say, scenario)
 
 
+def in_process(directory: Path, versions: list[int], parts: int = 400) -> None:
+    """The ``--models`` comparison (see the module's doc)."""
+    from collections import Counter
+
+    from simulators.new_sensor import FACTOR, SIGNAL
+    from simulators.physics.play import JointPlay, typical_joint_map
+    from vsd.model_store import ModelStore
+
+    store = ModelStore(directory)
+    models = {name: store.load(v) for name, v in zip(NAMES, versions, strict=True)}
+    trained = models["trained"]
+    truth = np.array(trained.F)
+    truth[:, list(trained.signals).index(SIGNAL)] *= FACTOR
+    noise = np.array([0.01 if name == "edge_x" else 0.0003 for name in trained.signals])
+
+    def control(J: np.ndarray, seed: int) -> tuple[int | None, float]:
+        rng = np.random.default_rng(seed)
+        part = np.zeros(6)
+        part[:3] = rng.uniform(-0.5, 0.5, 3)
+        repeat = np.zeros(6)
+        repeat[:3] = rng.normal(0.0, 0.15, 3)
+        play = JointPlay([0.05] * 6, typical_joint_map())
+        play.reset(rng.uniform(-0.05, 0.05, 6))  # the play as the approach left it
+        command = np.zeros(6)
+        pose = play.follow(command) + repeat
+        measuring = np.random.default_rng(seed + 1000)
+
+        def error() -> np.ndarray:
+            ds = truth.T @ (pose[:3] - part[:3]) + measuring.normal(size=len(noise)) * noise
+            return J.T @ ds
+
+        for step in range(40):
+            e = error()
+            if np.all(np.abs(e) <= 0.005):
+                e = error()  # the confirming measurement
+                if np.all(np.abs(e) <= 0.005):
+                    return step, float(np.abs(pose[:3] - part[:3]).max())
+            command[:3] -= 0.7 * e
+            pose = play.follow(command) + repeat
+        return None, float(np.abs(pose[:3] - part[:3]).max())
+
+    for name, model in models.items():
+        J = np.asarray(model.J)
+        runs = [control(J, seed) for seed in range(parts)]
+        steps = [s for s, _ in runs if s is not None]
+        print(
+            f"{name:8s} version {model.version}: Jᵀ F_trueᵀ diagonal "
+            f"{np.round(np.diag(J.T @ truth.T), 4).tolist()}; {len(steps)} of {parts} "
+            f"converged, mean {np.mean(steps):.2f} steps, "
+            f"{sorted(Counter(steps).items())[:4]} …; worst true error "
+            f"{max(e for _, e in runs):.4f} mm"
+        )
+
+
 def report(summary: dict) -> None:
     print(f"models {summary['models']}")
     for name, cycles in summary["cycles"].items():
@@ -105,7 +168,12 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=2)
     parser.add_argument("--link", default="3964r", choices=("rsi-udp", "rsi-tcp", "3964r"))
     parser.add_argument("--storage", type=Path)
+    parser.add_argument("--models", type=Path, help="in-process on these stored models")
+    parser.add_argument("--versions", default="1,2,3", help="trained, learnt, fresh")
     args = parser.parse_args(argv)
+    if args.models is not None:
+        in_process(args.models, [int(v) for v in args.versions.split(",")])
+        return 0
     storage = args.storage or Path(tempfile.mkdtemp(prefix="vsd-bench-new-sensor-"))
     sim = Simulation(cycles=0, seed=args.seed, link=args.link, storage=storage)
     print(f"load before {os.getloadavg()}; storage {storage}")
