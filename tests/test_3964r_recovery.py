@@ -8,6 +8,7 @@ model trained_3964r once over 3964R."""
 from __future__ import annotations
 
 import asyncio
+import json
 import shutil
 import time
 from types import SimpleNamespace
@@ -171,6 +172,11 @@ def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converg
     )
     assert not failed["ok"] and "dy" in failed["reason"]
     assert FAULT in states and alive
+    # the failed job's steps are stored as a converged one's are (why it failed, where)
+    runs = [json.loads(p.read_text()) for p in (tmp_path / "cell" / "controls").glob("*.json")]
+    failed_runs = [r for r in runs if not r["converged"]]
+    assert len(failed_runs) == 1 and "dy" in failed_runs[0]["reason"], runs
+    assert failed_runs[0]["steps"] and failed_runs[0]["signals"][4] == "dy"
     assert again["ok"] and again["converged"], again
     assert np.abs(truth).max() < 0.01
 

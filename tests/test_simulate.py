@@ -196,6 +196,12 @@ def test_a_sensor_killed_mid_control_fails_the_job_safely_when_a_dof_goes_blind(
     assert "no working signal sees Y" in result["reason"] or "Y is barely seen" in result["reason"]
     assert state == FAULT  # and it stays there: dy is gone for good
     np.testing.assert_allclose(later, held)  # the robot is told nothing new: no motion
+    # the failed job's steps are stored as a converged one's are (why it failed, where)
+    runs = [json.loads(p.read_text()) for p in (tmp_path / "cell" / "controls").glob("*.json")]
+    failed = [r for r in runs if not r["converged"]]
+    assert len(failed) == 1 and "dy, hole_x, hole_y failed" in failed[0]["reason"], runs
+    # (its decisions so far: none when the signals were gone at the first measurement)
+    assert failed[0]["dofs"] == ["X", "Y", "Z"] and isinstance(failed[0]["steps"], list)
 
 
 def test_a_robot_link_lost_mid_job_fails_it_holds_still_and_recovers(trained, tmp_path):

@@ -192,12 +192,17 @@ class Controller:
             "mode": self.mode,
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
-            "run": {
-                "mode": self.mode,
-                "dofs": list(self.model.controlled),
-                "signals": list(self.model.signals),
-                "steps": self.run_record,
-            },
+            "run": self.run_so_far(),
+        }
+
+    def run_so_far(self) -> dict[str, Any]:
+        """The job's run record (``vsd report --control``, the learning): every decision so
+        far — also of a job that failed, whose steps show why."""
+        return {
+            "mode": self.mode,
+            "dofs": list(self.model.controlled),
+            "signals": list(self.model.signals),
+            "steps": self.run_record,
         }
 
     # over RSI: the robot stands at each measurement (sync) or moves meanwhile (async) -------

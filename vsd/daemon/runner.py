@@ -434,6 +434,10 @@ class JobRunner:
             self.config,
             self.say,
         )
-        figures: dict[str, Any] = await controller.run()
+        try:
+            figures: dict[str, Any] = await controller.run()
+        except JobFailedError as exc:  # its steps are stored as a converged job's are
+            exc.figures.setdefault("run", controller.run_so_far())
+            raise
         self.states.handle("converged", f"{figures['steps']} steps")
         return figures

@@ -221,6 +221,8 @@ class SerialJobs:
             failure = JobFailedError("abort", f"internal error {type(exc).__name__}: {exc}")
         if request.verb == "NOMINAL" or self.reteach is not None:
             failure.job = "nominal"
+        elif self.control is not None:  # a failed correction's steps are stored too
+            failure.figures.setdefault("run", self.control.run_so_far())
         self.daemon.job_failed(failure)
         self.training = self.control = self.reteach = None
         return tg.fail(_code(failure.event), failure.reason[:150])
@@ -229,6 +231,8 @@ class SerialJobs:
         """The running job (if any) ends without its result."""
         if self.reteach is not None:
             failure.job = "nominal"
+        elif self.control is not None:
+            failure.figures.setdefault("run", self.control.run_so_far())
         if self.training is not None or self.control is not None or self.reteach is not None:
             self.training = self.control = self.reteach = None
             self.daemon.job_failed(failure)
