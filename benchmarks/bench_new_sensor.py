@@ -69,7 +69,7 @@ async def compare(sim, parts: int, learn_cycles: int, say) -> dict:
         if learnt == trained:
             raise SimulationError(f"nothing learnt in {learn_cycles} cycles")
         say(f"learnt version {learnt} after {ran} cycles; a fresh training")
-        await fresh_training(hardware, program)
+        await fresh_training(hardware, program, nominal=True)  # it controls with it
         models = {"trained": trained, "learnt": learnt, "fresh": daemon.model.version}
         out: dict[str, list] = {name: [] for name in models}
         names = list(models)

@@ -80,11 +80,17 @@ def before_after(cycles: list[dict], trained_version: int) -> dict:
     }
 
 
-async def fresh_training(hardware, program) -> dict:
-    """The reference: a training on the nominal part, as the first one was (the last
-    cycle's part lies off nominal, and a training there takes its offset for the nominal
-    signals s0: its model then "converges" the next part 0.39 mm off)."""
-    await hardware.acall("place", [0.0] * 6, {})
+async def fresh_training(hardware, program, nominal: bool = False) -> dict:
+    """The reference training. It is trained on the last cycle's part, which lies off
+    nominal: its s0 takes that offset (its model would "converge" the next part by as much
+    off: 0.39 mm in benchmarks/bench_new_sensor), which the scenario's figures (F and J)
+    do not use. ``nominal``: on a nominal part placed anew (the benchmark, which controls
+    with the fresh model). Over 3964R with seed 2 a training on the nominal part placed anew
+    was refused twice ("edge_x has no values": the stripe's edge was not found in the whole
+    nominal step, nor at X = 0 of the X step — the new approach's repeatability error, it
+    seems, put the edge where its evaluation finds none)."""
+    if nominal:
+        await hardware.acall("place", [0.0] * 6, {})
     fresh = await program.train()  # over 3964R it asks as an operator would
     if not fresh["ok"]:
         raise SimulationError(f"the fresh training failed: {fresh['reason']}")

@@ -68,23 +68,3 @@ def test_the_summary_compares_at_the_models_weights_and_splits_before_and_after(
     assert print_summary(summary, as_json=False) == 1  # one cycle did not converge
     out = capsys.readouterr().out
     assert "on the trained model: 1 of 2 converged" in out and "timed out" in out
-
-
-def test_the_fresh_reference_is_trained_on_the_nominal_part():
-    """The last cycle's part lies off nominal: a reference trained there took that offset
-    for its s0 (its model then ended the next part converged 0.39 mm off)."""
-    from simulators.new_sensor import fresh_training
-
-    calls = []
-
-    class Hardware:
-        async def acall(self, name, *args):
-            calls.append((name, *args))
-
-    class Program:
-        async def train(self):
-            calls.append(("train",))
-            return {"ok": True}
-
-    asyncio.run(fresh_training(Hardware(), Program()))
-    assert calls == [("place", [0.0] * 6, {}), ("train",)]
