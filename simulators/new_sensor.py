@@ -80,6 +80,23 @@ def before_after(cycles: list[dict], trained_version: int) -> dict:
     }
 
 
+async def fresh_training(hardware, program, nominal: bool = False) -> dict:
+    """The reference training. It is trained on the last cycle's part, which lies off
+    nominal: its s0 takes that offset (its model would "converge" the next part by as much
+    off: 0.39 mm in benchmarks/bench_new_sensor), which the scenario's figures (F and J)
+    do not use. ``nominal``: on a nominal part placed anew (the benchmark, which controls
+    with the fresh model). Over 3964R with seed 2 a training on the nominal part placed anew
+    was refused twice ("edge_x has no values": the stripe's edge was not found in the whole
+    nominal step, nor at X = 0 of the X step — the new approach's repeatability error, it
+    seems, put the edge where its evaluation finds none)."""
+    if nominal:
+        await hardware.acall("place", [0.0] * 6, {})
+    fresh = await program.train()  # over 3964R it asks as an operator would
+    if not fresh["ok"]:
+        raise SimulationError(f"the fresh training failed: {fresh['reason']}")
+    return fresh
+
+
 async def run_new_sensor(
     sim: Simulation,
     say=print,
@@ -135,9 +152,7 @@ async def run_new_sensor(
         if not reference:
             return summary
         say("  a fresh training, the reference")
-        fresh = await program.train()  # over 3964R it asks as an operator would
-        if not fresh["ok"]:
-            raise SimulationError(f"the fresh training failed: {fresh['reason']}")
+        await fresh_training(hardware, program)
         J_fresh = fresh_weights(daemon.model, trained.noise, config.identification.method)
         F_fresh = np.array(daemon.model.F)
         for cycle, (J, F) in zip(cycles, models, strict=True):
