@@ -349,14 +349,22 @@ class _Hardware:
 
     def rescale(self, name: str, factor: float) -> float:
         """A laser re-adjusted (or replaced by another type): from now on it reports its
-        changes ``factor`` times as large, about what it reads now (the reference; call it
-        with the robot standing at the nominal pose over the nominal part). The reference."""
+        changes ``factor`` times as large about what it reads with the tool where the point
+        was taught over the nominal part — a change of sensitivity only, its nominal reading
+        the same (scaled about what it read wherever the robot stood, it would also read an
+        offset at nominal). The reference, returned."""
+        from simulators.physics.pose import Pose
+
         sensor = self.cell.sensor(name)
         with self.cell.lock:
             self._sync()
-            last = int(sensor.latest_tick(self.cell.robot.time))
+            robot = self.cell.robot
+            nominal = getattr(self, "_taught", {}).get(getattr(self, "_point", None), robot.home)
+            last = int(sensor.latest_tick(robot.time))
+            ticks = np.arange(max(0, last - 255), last + 1)
+            at_nominal = lambda times: Pose.from_xyzabc_rows(np.tile(nominal, (len(times), 1)))  # noqa: E731
             about = float(
-                np.mean(self.cell.measure(name, np.arange(max(0, last - 63), last + 1)).distance)
+                np.mean(sensor.measure(at_nominal, self.cell.nominal_work_object, ticks).distance)
             )
         self.gains[name] = (float(factor), about)
         return about

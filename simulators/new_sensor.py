@@ -112,7 +112,7 @@ async def run_new_sensor(
         trained = daemon.model
         config = daemon.config
         columns = [DOFS.index(d) for d in config.dofs.controlled]
-        await hardware.acall("rescale", signal, factor)  # the robot stands at nominal
+        await hardware.acall("rescale", signal, factor)  # about its nominal reading
         say(f"  {signal} re-adjusted: it now reports its changes ×{factor:g}")
         cycles, models = [], []
         for _ in range(sim.cycles):
