@@ -239,8 +239,18 @@ def schedule_compare(storage: Path, count: int, seed: int) -> None:
         summary(name, runs, 0.01)
 
 
-def main() -> None:
+def train(storage: Path, trained: Path | None, seed: int) -> None:
+    """A trained cell in ``storage``: a copy of ``trained``'s, or trained once here."""
     from simulators.simulated_cell import Simulation, run
+
+    if trained:
+        shutil.copytree(trained, storage, dirs_exist_ok=True)
+    else:
+        print("training the simulated cell once …", flush=True)
+        asyncio.run(run(Simulation(cycles=0, seed=seed, storage=storage), _quiet))
+
+
+def main() -> None:
     from vsd.logs import configure as configure_logs
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -269,11 +279,7 @@ def main() -> None:
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-bench-cell-"))
     try:
-        if args.trained:
-            shutil.copytree(args.trained, storage, dirs_exist_ok=True)
-        else:
-            print("training the simulated cell once …", flush=True)
-            asyncio.run(run(Simulation(cycles=0, seed=args.seed, storage=storage), _quiet))
+        train(storage, args.trained, args.seed)
         modes = ["sync", "async"] if args.mode in (None, "both") else [args.mode]
         if args.methods:
             methods_table(storage, args.seed, args.cycles, modes)

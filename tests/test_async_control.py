@@ -16,7 +16,14 @@ from simulators.simulated_cell import Simulation, run
 from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet
 from vsd.cli.main import main
 from vsd.config import ConfigError, SignalConfig, load_config
-from vsd.daemon.async_control import SIGNAL_WAIT, PoseHistory, control_mode, next_sample
+from vsd.daemon.async_control import (
+    SETTLE,
+    SIGNAL_WAIT,
+    PoseHistory,
+    control_mode,
+    hold_signals,
+    next_sample,
+)
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.states import FAULT
 
@@ -127,6 +134,53 @@ def test_a_burst_gap_shorter_than_the_signal_wait_is_waited_out_not_failed():
     late = 0.6 + SIGNAL_WAIT + 0.01
     sample = next_sample(hub, np.eye(2), history, after=0.6, now=late, opened=0.6)
     assert sample is not None and np.isnan(sample.s[1])  # silent for the whole wait: failed
+
+
+def test_a_sample_whose_window_holds_the_stop_is_standing_from_the_stop_on():
+    # the robot stopped at 1.0 (the pose stream's first unchanged pose); the sample at 1.08
+    # covers (0.98, 1.08]: its data from the stop plus SETTLE on saw a standing robot, so it
+    # is a standing sample over that part of its window (the hold need not wait for the
+    # next one), its means over that part only
+    hub = _hub()
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    for k in range(1, 26):  # 4 ms telegrams: moving until 1.0, then standing
+        t = 0.9 + 0.004 * k
+        history.add(t, np.array([min(t, 1.0)]))
+    history.add(1.1, np.array([1.0]))
+    for k in range(21):  # a at 200 Hz sees the pose
+        t = 0.98 + 0.005 * k
+        hub.on_sample(Sample("a", t, 10.0 + min(t, 1.0)))
+    hub.on_sample(Sample("b", 0.98, 2.0))
+    hub.on_sample(Sample("b", 1.08, 2.0))
+    sample = next_sample(hub, np.eye(2), history, after=0.98, now=1.09, opened=0.98)
+    assert sample is not None and sample.t == pytest.approx(1.08)
+    assert sample.still and sample.begin == pytest.approx(1.0 + SETTLE)
+    np.testing.assert_allclose(sample.s, [11.0, 2.0])  # a's mean after the stop only
+    # a window that ends less than SETTLE after the stop is a moving one
+    early_hub = _hub()
+    for k in range(8):
+        early_hub.on_sample(Sample("a", 0.98 + 0.005 * k, 11.0))
+    early_hub.on_sample(Sample("b", 0.98, 2.0))
+    early_hub.on_sample(Sample("b", 1.0 + SETTLE / 2, 2.0))
+    early = next_sample(early_hub, np.eye(2), history, after=0.98, now=1.09, opened=0.98)
+    assert early is not None and early.t == pytest.approx(1.0 + SETTLE / 2)
+    assert not early.still
+
+
+def test_the_hold_s_own_data_confirm_only_with_enough_values_of_every_signal():
+    # the confirming measurement of a met hold is every signal's mean over the hold's
+    # span, as sync's settled measurement is: at least two values of each (MIN_VALUES)
+    hub = _hub()
+    for k in range(30):
+        hub.on_sample(Sample("a", 1.0 + 0.01 * k, 4.0 + (-1) ** k * 0.1))
+    hub.on_sample(Sample("b", 1.05, 3.0))
+    hub.on_sample(Sample("b", 1.15, 3.2))
+    s = hold_signals(hub, np.eye(2), begin=1.0, end=1.2)
+    assert s is not None
+    np.testing.assert_allclose(s, [4.0, 3.1], atol=0.01)
+    assert hold_signals(hub, np.eye(2), begin=1.06, end=1.2) is None  # one b value only
+    failed = hold_signals(hub, np.eye(2), begin=1.06, end=1.2, failed={"b"})
+    assert failed is not None and np.isnan(failed[1])  # a failed signal is not waited for
 
 
 # -- configuration ----------------------------------------------------------------------

@@ -34,6 +34,7 @@ class Cell:
         self.rng = np.random.default_rng(seed)
         self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in NAMES})
         self.next = dict.fromkeys(NAMES, clock.t)
+        self.moved_at = clock.t  # the last look at which the robot moved
 
     def advance(self, target: np.ndarray) -> None:
         """One look of the loop: 4 ms pass, the robot moves toward its target at the rate
@@ -41,6 +42,8 @@ class Cell:
         self.clock.t += jobs.POLL
         step = np.clip(target - self.tool, -SPEED * jobs.POLL, SPEED * jobs.POLL)
         self.tool = self.tool + step
+        if np.any(step != 0):
+            self.moved_at = self.clock.t
         seen = S0 + F.T @ (self.tool - self.part)
         for k, name in enumerate(NAMES):
             while self.next[name] <= self.clock.t:
@@ -106,6 +109,7 @@ def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], NAMES, F, J, S0, weights)
     controller = Controller(Robot(cell), cell.hub, model, _config(timeout), lambda *_: None)
     result = asyncio.run(controller.run())
+    _correct.after_stop = clock.t - cell.moved_at  # type: ignore[attr-defined]
     return result, cell.tool - cell.part
 
 
@@ -123,3 +127,19 @@ def test_every_step_in_the_run_record_moved_the_robot(monkeypatch):
     record = result["run"]["steps"]
     assert len(record) == result["steps"] + 1 + result["verify_failed"]
     assert record[-1]["correction"] == [0.0, 0.0, 0.0]  # the converged decision stands
+
+
+@pytest.mark.parametrize("part", [[0.3, -0.2, 0.1], [-0.8, 0.05, 0.6]])
+def test_done_follows_the_stop_by_the_hold_and_one_sample_not_a_second_measurement(
+    monkeypatch, part
+):
+    # after the robot's last motion the job needs the hold's data (0.12 s from the stop
+    # plus SETTLE) and the sample that ends it (the pace: 0.1 s), on the manual clock;
+    # before, it waited for a window without the stop in it, a second standing sample and
+    # then a confirming measurement of its own (SETTLE, then two samples of every signal):
+    # about 0.5 s
+    result, error = _correct(monkeypatch, part, noise=0.0005)
+    assert result["converged"] and result["verified"]
+    assert np.abs(error).max() <= TOLERANCE  # converged only when true
+    pace = 1 / min(RATES.values())
+    assert _correct.after_stop <= 0.12 + async_control.SETTLE + pace + 2 * jobs.POLL

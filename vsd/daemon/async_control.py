@@ -23,7 +23,7 @@ import numpy as np
 
 from vsd.config import CellConfig
 from vsd.control.hold import StandingHold, moves
-from vsd.daemon.jobs import control_signals, settle
+from vsd.daemon.jobs import MIN_VALUES, control_signals, settle
 
 if TYPE_CHECKING:  # control.py imports this module
     from vsd.daemon.control import Controller
@@ -44,6 +44,9 @@ SIGNAL_WAIT = 1.0
 # load of 11-13: the commanded pose crept 80 µm over 1.7 s, 8 µm a sample, while the
 # estimated error stayed at 12 µm.
 NEAR = 5.0
+# s the robot has stood (per the RSI pose stream) before its data count as a standing
+# robot's: sync's STILL, the wait before its settled measurement
+SETTLE = 0.02
 
 
 def control_mode(config: CellConfig) -> str:
@@ -99,6 +102,27 @@ class PoseHistory:
         f = (t - times[k - 1]) / (times[k] - times[k - 1])
         return np.asarray(poses[k - 1] + f * (poses[k] - poses[k - 1]))
 
+    def stood_since(self) -> float:
+        """The instant since which the pose has not changed (by more than ``STILL_POSE``)."""
+        times, poses = self._ordered()
+        moved = np.flatnonzero(np.abs(poses - poses[-1]).max(axis=1) > STILL_POSE)
+        return float(times[moved[-1] + 1]) if len(moved) else float(times[0])
+
+    def still_since(self, t: float) -> float:
+        """The first telegram's instant from which the pose stayed, up to ``t``, within
+        ``STILL_POSE`` of the pose at ``t`` (the robot has stood since: the end of its last
+        motion); −inf when that is not all kept, ``t`` when it moved right up to it."""
+        here = self.at(t)
+        if here is None:
+            return -np.inf
+        times, poses = self._ordered()
+        upto = times <= t
+        times, poses = times[upto], poses[upto]
+        moved = np.flatnonzero(np.abs(poses - here).max(axis=1) > STILL_POSE)
+        if not len(moved):
+            return -np.inf  # stood over all that is kept
+        return float(times[moved[-1] + 1]) if moved[-1] + 1 < len(times) else t
+
     def spread(self, begin: float, end: float) -> float:
         """Largest pose change over [begin, end] (inf when that is not all kept)."""
         first, last = self.at(begin), self.at(end)
@@ -146,11 +170,38 @@ def next_sample(
     t = float(times[live].min())
     begin = after if np.isfinite(after) else t
     still = history.spread(begin, t) <= STILL_POSE
+    if not still:
+        # the robot stopped inside the window: its data from the stop plus SETTLE on saw a
+        # standing robot; the sample is a standing one over that part of its window, so the
+        # hold starts with it instead of the next sample
+        rest = history.still_since(t) + SETTLE
+        if begin < rest < t and history.spread(rest, t) <= STILL_POSE:
+            begin, still = rest, True
     at_t = _valid_at(hub, t)
     sensor = _window_means(hub, begin, t) if still and t > begin else at_t
     sensor = np.where(np.isfinite(sensor), sensor, at_t)
     sensor = np.where(live, sensor, np.nan)
     return AsyncSample(t, begin, control_signals(sensor, C), still)
+
+
+def hold_signals(
+    hub: Any, C: np.ndarray, begin: float, end: float, failed: Collection[str] = ()
+) -> np.ndarray | None:
+    """The confirming measurement of a met hold: control signals from each signal's mean
+    over the hold's data (begin, end] — a robot that stood over all of it, in windows each
+    found clean — as sync's settled measurement takes them: at least ``MIN_VALUES`` valid
+    values of every signal not failed already (``failed``: hub names, NaN); None while one
+    has fewer (the hold goes on until it has)."""
+    sensor = np.full(len(hub.names), np.nan)
+    for k, name in enumerate(hub.names):
+        if name in failed:
+            continue
+        times, values = hub.rings[name].ordered()
+        chosen = values[(times > begin) & (times <= end) & np.isfinite(values)]
+        if len(chosen) < MIN_VALUES:
+            return None
+        sensor[k] = float(np.mean(chosen))
+    return control_signals(sensor, C)
 
 
 def _valid_at(hub: Any, t: float) -> np.ndarray:
@@ -196,6 +247,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
     steps = 0
+    c.mark("reference", data=round(t0 - c.started, 4))
 
     c.hold_restarts = hold.restarts  # reported with the result: why holds restarted
     while True:
@@ -209,6 +261,12 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if sample is None:
             continue
         after, opened = sample.t, time.monotonic()
+        c.mark(
+            "sample",
+            data=round(sample.t - c.started, 4),
+            begin=round(sample.begin - c.started, 4),
+            still=sample.still,
+        )
         if looks.hiccups != hiccups or c._backlog(sample.begin):
             hiccups = looks.hiccups  # a stall: this window's data are not to be trusted
             c.remeasured += 1
@@ -232,27 +290,41 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if c.failed != failed_before:
             hold.restart("re-derived")  # the samples before saw other signals
         inside = c.law.inside(step.error)
-        if hold.feed(sample.begin, sample.t, sample.still, inside):
+        c.mark(
+            "judged",
+            inside=inside,
+            moves=moves(step.error, c.law.tolerance),
+            error=float(np.max(np.abs(step.error))),
+        )
+        met = hold.feed(sample.begin, sample.t, sample.still, inside)
+        # the confirming measurement: the hold's own data (the robot stood over all of it,
+        # every window clean), with enough values of every signal; the hold goes on until
+        s = (
+            None
+            if not met or hold.since is None
+            else (hold_signals(c.hub, c.C, hold.since, sample.t, failed))
+        )
+        if s is not None:
             c.stand_here(step)  # the converged decision: the robot stays where it stands
-            confirmed, s = await c.confirm(looks)
+            c.mark(
+                "hold met",
+                since=round(float(hold.since or 0) - c.started, 4),
+                stood=round(history.stood_since() - c.started, 4),
+            )
+            confirmed = c._confirmed(s, set(c.failed))
+            c.mark("confirmed" if confirmed is not None else "not confirmed")
             if confirmed is not None:
                 done = replace(step, converged=True, total=c.law.total.copy())
                 return c.result(done, steps, started, confirmed)
             hold.restart("not confirmed")
-            t, pose, _ = robot.pose()  # the robot stands: its pose bridges the verification
-            history.add(t, pose[c.axes])
-            after = opened = time.monotonic()
-            hiccups = looks.hiccups
-            here = history.at(t)
-            if s is None or here is None:
-                continue  # not clean: measured again by the next samples
-            step = c.decide(s, here, judge_hold=False)
+            step = c.decide(s, at, judge_hold=False)  # the robot stood at ``at`` meanwhile
         if not moves(step.error, c.law.tolerance):
             c.stand_here(step, record=False)  # inside the stand band: the robot stands
             continue
         target = robot.target.copy()
         target[c.axes] = step.total
         robot.move_to(target)  # a step per decision, as in sync (the run record's steps)
+        c.mark("step", size=float(np.max(np.abs(step.total - at))))
         steps += 1
 
 

@@ -131,6 +131,15 @@ class Controller:
         self.verify_failed = 0  # "converged" decisions the verification did not confirm
         self.hold_restarts: dict[str, int] = {}  # async: holds restarted, by why
         self.mode = control_mode(config)
+        # async: what happened when (s since the job began; data times too), in the run
+        # record: where a cycle's time goes (benchmarks/timeline_async.py)
+        self.timeline: list[dict[str, Any]] = []
+
+    def mark(self, event: str, **figures: Any) -> None:
+        """An event of this job's timeline (receive time ``at``, s since the job began)."""
+        self.timeline.append(
+            {"at": round(time.monotonic() - self.started, 4), "event": event, **figures}
+        )
 
     # one decision, whatever the link -------------------------------------------------------
     def decide(
@@ -197,6 +206,7 @@ class Controller:
                 "dofs": list(self.model.controlled),
                 "signals": list(self.model.signals),
                 "steps": self.run_record,
+                **({"timeline": self.timeline} if self.timeline else {}),
             },
         }
 
@@ -232,6 +242,8 @@ class Controller:
         hiccups = looks.hiccups  # from before the settling: a silent link looks still
         await settle(self.robot, looks, STILL)
         start = time.monotonic()
+        if self.mode == "async":
+            self.mark("settled")
         s = await with_frames(self.hub, fresh_control_signals(self.hub, self.C, looks.tick))
         backlog = self._backlog(start)
         if looks.hiccups == hiccups and not backlog:
