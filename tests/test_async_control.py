@@ -186,13 +186,13 @@ def test_the_hold_s_own_data_confirm_only_with_enough_values_of_every_signal():
 # -- configuration ----------------------------------------------------------------------
 
 
-def test_the_mode_defaults_to_sync_over_both_links_and_async_is_chosen_in_the_yaml(
+def test_the_mode_defaults_to_async_over_rsi_and_sync_over_3964r_and_sync_is_chosen_in_the_yaml(
     tmp_path,
 ):
     config = load_config(_config_file(tmp_path))
-    assert config.control.mode is None and control_mode(config) == "sync"
-    chosen = config.control.model_copy(update={"mode": "async"})
-    assert control_mode(config.model_copy(update={"control": chosen})) == "async"
+    assert config.control.mode is None and control_mode(config) == "async"
+    chosen = config.control.model_copy(update={"mode": "sync"})
+    assert control_mode(config.model_copy(update={"control": chosen})) == "sync"
     serial = config.robot.model_copy(update={"link": "3964r"})
     assert control_mode(config.model_copy(update={"robot": serial})) == "sync"
 
@@ -201,7 +201,7 @@ def test_vsd_simulate_help_names_the_default_mode_the_daemon_uses(capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert "when it has none: sync" in text and "async over RSI" not in text
+    assert "when it has none: async over RSI, sync over 3964R" in text
 
 
 def test_async_over_3964r_is_refused_at_configuration_time(tmp_path):

@@ -44,8 +44,8 @@ def register(subparsers) -> None:
         "--control-mode",
         choices=("sync", "async"),
         help="measure with the robot standing (sync) or while it moves (async, RSI only); "
-        "default the cell's control.mode (when it has none: sync; async is opt-in over RSI, "
-        "see docs/control.md)",
+        "default the cell's control.mode (when it has none: async over RSI, sync over "
+        "3964R, see docs/control.md)",
     )
     p.add_argument(
         "--log-level",

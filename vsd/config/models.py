@@ -317,7 +317,7 @@ class ControlConfig(Section):
     mode: Literal["sync", "async"] | None = Field(
         None,
         description="sync: measure with the robot standing; async: while it moves (RSI "
-        "only); default sync (async is opt-in, RSI only)",
+        "only); default async over RSI, sync over 3964R (stop and go)",
     )
     gain: Annotated[float, Field(ge=0.01, le=1.0)] = 0.5
     gain_schedule: GainSchedule | None = Field(

@@ -50,14 +50,15 @@ SETTLE = 0.02
 
 
 def control_mode(config: CellConfig) -> str:
-    """The configured ``control.mode``; sync when none is given, over RSI too (async is
-    chosen with ``mode: async``, RSI only: the config check refuses it over 3964R, which is
-    stop and go)."""
+    """The configured ``control.mode``; when none is given, async over RSI and sync over
+    3964R (stop and go: the config check refuses async there). Async is the default over
+    RSI since it takes 0.57× sync's time on the same parts with the thesis' stop criterion
+    (benchmarks.bench_cell --mode both --stop thesis: docs/control.md)."""
     mode: str | None = getattr(config.control, "mode", None)
-    # sync unless chosen: async is opt-in over RSI until it is faster than sync and as
-    # reliable on a loaded machine too (benchmarks.bench_cell --mode both --stop thesis:
-    # docs/control.md, "Why sync is the default")
-    return mode if mode is not None else "sync"
+    if mode is not None:
+        return mode
+    link = getattr(getattr(config, "robot", None), "link", None)
+    return "async" if link == "rsi" else "sync"
 
 
 class PoseHistory:
