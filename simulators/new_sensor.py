@@ -21,17 +21,20 @@ FACTOR = 1.2
 
 
 def learning_on(sim: Simulation) -> Simulation:
-    """The scenario's configuration: the built-in cell with learning on, and the training's
-    COD bar at 0.95 (a stop-and-go training on a loaded machine reaches 0.95 … 0.99; the
-    scenario is about what production data add, not about the training)."""
+    """The scenario's configuration: the built-in cell with learning on, sync control, and
+    the training's COD bar at 0.95 (a stop-and-go training on a loaded machine reaches
+    0.95 … 0.99; the scenario is about what production data add, not about the training)."""
     overrides = dict(sim.overrides)
     identification = dict(overrides.get("identification", {}))
     identification["learn"] = {"enabled": True, **identification.get("learn", {})}
     identification.setdefault("min_cod", 0.95)
     overrides["identification"] = identification
     # parts within ±0.5 mm: the changed laser misreads 20 % of its deviation, which past
-    # about 1 mm the form check (limit 0.3) takes for a different part and ends the job
-    return replace(sim, overrides=overrides, offset=min(sim.offset, 0.5))
+    # about 1 mm the form check (limit 0.3) takes for a different part and ends the job;
+    # sync control unless asked otherwise: the learning skips async jobs (their samples are
+    # taken while the robot moves)
+    mode = sim.control_mode or "sync"
+    return replace(sim, overrides=overrides, offset=min(sim.offset, 0.5), control_mode=mode)
 
 
 def row_errors(J: np.ndarray, fresh: np.ndarray, names: list[str]) -> dict[str, float]:

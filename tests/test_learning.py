@@ -103,3 +103,23 @@ def test_a_refused_candidate_is_not_stored(tmp_path):
     assert set(versions) == {model.version} and store.versions() == [model.version]
     assert learning.last["decision"] == "refused"
     assert any("form sensitivity" in r for r in learning.last["reasons"])
+
+
+def test_async_jobs_are_not_learnt_from(tmp_path):
+    """An async job's samples are taken while the robot moves, each signal at its own
+    instant: a signal sampled at another moment than the others looks changed (the camera's
+    column was 'relearnt' on the new-sensor scenario and moved J away from a fresh
+    training's). Such a job is skipped, and says why."""
+    config = cell(True)
+    store = ModelStore(tmp_path)
+    model = trained(store, config)
+    F_true = model.F.copy()
+    F_true[:, 0] *= 1.2
+    learning = ProductionLearning(store, lambda text: None)
+    rng = np.random.default_rng(1)
+    for _ in range(8):
+        run = {**run_of(control_job(F_true, model.J, rng), list(model.signals)), "mode": "async"}
+        assert learning.after_job(config, model, run) is None
+    assert store.versions() == [model.version]
+    assert learning.last["decision"] == "skipped"
+    assert "async" in learning.last["reasons"][0]

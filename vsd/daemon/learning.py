@@ -88,6 +88,14 @@ class ProductionLearning:
         dofs, signals = list(run.get("dofs", [])), list(run.get("signals", []))
         if signals != list(model.signals):
             return None
+        if run.get("mode") == "async":
+            # its samples were taken while the robot moved, each signal at its own instant:
+            # the learner would take the timing for a changed sensitivity
+            why = "an async job: its samples were taken while the robot moved"
+            if self.last.get("decision") != "skipped":
+                log.info("production learning skips async jobs", why=why)
+            self.last = {"decision": "skipped", "reasons": [why]}
+            return None
         learner = self._learner_for(config, model, dofs)
         if learner is None or not learner.add_job(learner.pairs(run.get("steps", []))):
             return None
