@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.cell_files import cell_text
 from vsd.cli.main import main
 from vsd.config import ConfigError, load_config, parse_combination
 
@@ -298,3 +299,17 @@ def test_check_config_of_a_missing_file_says_so_in_one_line(tmp_path, capsys):
     assert main(["check-config", str(missing)]) == 1
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 1 and str(missing) in lines[0] and "cannot be read" in lines[0]
+
+
+def test_learning_with_async_control_is_warned_of(tmp_path):
+    """The learning skips async jobs: learning on over RSI without control.mode: sync learns
+    nothing, which the check says at load time, naming the key."""
+    path = tmp_path / "cell.yaml"
+    text = cell_text(tmp_path).replace(
+        "identification:\n", "identification:\n  learn: {enabled: true}\n"
+    )
+    path.write_text(text)
+    (warning,) = [w for w in load_config(path).warnings if "learn" in w]
+    assert "identification.learn.enabled" in warning and "control.mode: sync" in warning
+    path.write_text(text.replace("control:\n", "control:\n  mode: sync\n"))
+    assert not [w for w in load_config(path).warnings if "learn" in w]

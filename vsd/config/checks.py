@@ -75,11 +75,22 @@ def _positions(
 
 def warnings(config: CellConfig) -> list[Problem]:
     used = {signal.sensor for signal in config.signals.values()}
-    return [
+    out: list[Problem] = [
         (("sensors", name), "no signal uses this sensor (its driver runs for nothing)")
         for name in config.sensors
         if name not in used
     ]
+    # the learning skips async jobs (their samples are taken while the robot moves)
+    mode = config.control.mode or ("async" if config.robot.link == "rsi" else "sync")
+    if config.identification.learn.enabled and mode == "async":
+        out.append(
+            (
+                ("identification", "learn", "enabled"),
+                "production learning uses sync jobs only and control is async (the default "
+                "over RSI): it will learn nothing; set control.mode: sync to learn",
+            )
+        )
+    return out
 
 
 def _signals(config: CellConfig) -> list[Problem]:
