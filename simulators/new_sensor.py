@@ -155,7 +155,12 @@ async def run_new_sensor(
         if not reference:
             return summary
         say("  a fresh training, the reference")
-        await fresh_training(hardware, program)
+        try:
+            await fresh_training(hardware, program)
+        except SimulationError as exc:  # the figures without the reference, and why
+            say(f"  no reference: {exc}")
+            summary["reference_failed"] = str(exc)
+            return summary
         J_fresh = fresh_weights(daemon.model, trained.noise, config.identification.method)
         F_fresh = np.array(daemon.model.F)
         for cycle, (J, F) in zip(cycles, models, strict=True):
@@ -211,6 +216,8 @@ def print_summary(summary: dict, as_json: bool) -> int:
         f"learnt model version {summary['learnt_version']} (trained: "
         f"{summary['trained_version']}); relearnt: {', '.join(learned.get('relearnt', [])) or '-'}"
     )
+    if "reference_failed" in summary:
+        print(f"no weight errors: {summary['reference_failed']}")
     print("all cycles converged" if ok else "some cycles did not converge")
     return 0 if ok else 1
 
