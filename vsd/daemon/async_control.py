@@ -24,6 +24,7 @@ import numpy as np
 from vsd.config import CellConfig
 from vsd.control.hold import StandingHold, moves
 from vsd.daemon.jobs import MIN_VALUES, control_signals, settle
+from vsd.daemon.links import link_class
 
 if TYPE_CHECKING:  # control.py imports this module
     from vsd.daemon.control import Controller
@@ -57,8 +58,9 @@ def control_mode(config: CellConfig) -> str:
     mode: str | None = getattr(config.control, "mode", None)
     if mode is not None:
         return mode
-    link = getattr(getattr(config, "robot", None), "link", None)
-    return "async" if link == "rsi" else "sync"
+    kind = getattr(getattr(config, "robot", None), "link", None)
+    # the link says whether it streams targets (only the registry knows the kinds)
+    return "async" if kind is not None and link_class(kind).asynchronous else "sync"
 
 
 class PoseHistory:
