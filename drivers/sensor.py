@@ -316,7 +316,7 @@ def describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _cancel_if_asked() -> None:
+def cancel_if_asked() -> None:
     """End the task if it was cancelled although no CancelledError reached us: Python
     3.11's ``asyncio.wait_for`` can turn a cancel into the operation's own result or error
     when both happen at once, and a driver that went on reconnecting would hang a stop."""
@@ -451,7 +451,7 @@ class SensorDriver:
                 self._failed(exc)
             finally:
                 await self._disconnect_quietly()
-            _cancel_if_asked()
+            cancel_if_asked()
             if self.counters.samples > samples:  # it streamed: retry soon
                 pause = self.backoff[0]
             self.counters.reconnects += 1

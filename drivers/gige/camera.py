@@ -42,7 +42,7 @@ import numpy as np
 from drivers.gige import genapi, gvcp, gvsp, pixels, timestamp
 from drivers.gige.discovery import Discovered, discover
 from drivers.gige.genicam import GenICam, GenICamError, parse_url, unpack
-from drivers.sensor import DriverError, Sample, SensorDriver
+from drivers.sensor import DriverError, Sample, SensorDriver, cancel_if_asked
 
 __all__ = ["Discovered", "GigECamera", "StreamCounts", "discover"]  # discovery re-exported
 
@@ -105,7 +105,11 @@ class _Control(asyncio.DatagramProtocol):
                 try:
                     ack = await asyncio.wait_for(future, wait)
                 except TimeoutError:
+                    cancel_if_asked()
                     break
+                # an answer that came as the task was cancelled: 3.11's wait_for returns it
+                # and drops the cancel; the heartbeat would then ask forever
+                cancel_if_asked()
                 if ack.answer == gvcp.PENDING_ACK:  # the camera asks for more time
                     wait = (
                         struct.unpack_from(">HH", ack.payload)[1] / 1000
@@ -674,7 +678,9 @@ class GigECamera(SensorDriver):
             self._awaited_frame = asyncio.get_running_loop().create_future()
             try:
                 await self.command("TriggerSoftware")
-                return await asyncio.wait_for(self._awaited_frame, timeout)
+                frame = await asyncio.wait_for(self._awaited_frame, timeout)
+                cancel_if_asked()  # a frame as the task was cancelled: the cancel stands
+                return frame
             except TimeoutError:
                 raise DriverError(
                     f"camera {self.name}: no complete frame {timeout:g} s after TriggerSoftware"

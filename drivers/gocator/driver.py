@@ -24,7 +24,7 @@ import struct
 import numpy as np
 
 from drivers.gocator import protocol as g
-from drivers.sensor import DriverError, Sample, SensorDriver
+from drivers.sensor import DriverError, Sample, SensorDriver, cancel_if_asked
 
 IDLE_PAUSE = 0.05  # s between data-channel reads while the cell waits (at most stale_after / 4)
 
@@ -77,6 +77,7 @@ class GocatorDriver(SensorDriver):
         await writer.drain()
         while True:
             data = await asyncio.wait_for(reader.read(65536), self.reply_timeout)
+            cancel_if_asked()  # a reply as the task was cancelled: 3.11's wait_for drops the cancel
             if not data:
                 raise DriverError(f"sensor {self.name}: the control channel closed")
             skipped = self._replies.skipped
