@@ -199,8 +199,7 @@ def hold_signals(
     for k, name in enumerate(hub.names):
         if name in failed:
             continue
-        times, values = hub.rings[name].ordered()
-        chosen = values[(times > begin) & (times <= end) & np.isfinite(values)]
+        chosen = _window_values(hub, name, begin, end)
         if len(chosen) < MIN_VALUES:
             return None
         sensor[k] = float(np.mean(chosen))
@@ -220,11 +219,16 @@ def _valid_at(hub: Any, t: float) -> np.ndarray:
     return out
 
 
+def _window_values(hub: Any, name: str, begin: float, end: float) -> np.ndarray:
+    """A signal's valid values of (begin, end]."""
+    times, values = hub.rings[name].ordered()
+    return np.asarray(values[(times > begin) & (times <= end) & np.isfinite(values)])
+
+
 def _window_means(hub: Any, begin: float, end: float) -> np.ndarray:
     out = np.full(len(hub.names), np.nan)
     for k, name in enumerate(hub.names):
-        times, values = hub.rings[name].ordered()
-        chosen = values[(times > begin) & (times <= end) & np.isfinite(values)]
+        chosen = _window_values(hub, name, begin, end)
         if len(chosen):
             out[k] = float(np.mean(chosen))
     return out
@@ -234,8 +238,8 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     """``Controller.run`` in async mode: the same decisions, checks and result. The stop
     criterion is judged on contiguous standing samples (``vsd.control.hold``); near the
     target a sample moves the robot only outside the stand band, so the robot comes to
-    rest and the hold can run; a "converged" decision is confirmed by the sync path's
-    settled measurement, whose signals decide the next step when it does not confirm."""
+    rest and the hold can run; a met hold is confirmed by its own data (the robot stood
+    over all of it), whose signals decide the next step when they do not confirm."""
     from vsd.daemon.control import STILL, Looks
     from vsd.daemon.jobs import Watch
 
