@@ -91,6 +91,7 @@ class OptoNcdtDriver(SensorDriver):
         self.info = ""
         self.clock = SampleClock(window=WINDOW, gap=GAP)
         self._count = 0  # values of this connection so far: the sensor's own time axis
+        self._width = 2 if self.model == "ild1402" else 3  # bytes a value
         self.pace(True)  # until the daemon says the cell waits
 
     def pace(self, working: bool) -> None:
@@ -99,7 +100,6 @@ class OptoNcdtDriver(SensorDriver):
         waits for its tick is done at once."""
         self._read_ahead = READ_AHEAD if working else IDLE_READ_AHEAD
         # bytes a read waits for: that many seconds of values, at least one value
-        self._width = 2 if self.model == "ild1402" else 3  # bytes a value
         self._read_size = max(1, int(self.rate * self._read_ahead)) * self._width
         if working and self._rearm is not None:  # a job wants its values now
             self._rearm.cancel()
