@@ -219,20 +219,22 @@ class SerialJobs:
         except Exception as exc:
             log.exception("3964R request failed", verb=request.verb)
             failure = JobFailedError("abort", f"internal error {type(exc).__name__}: {exc}")
-        if request.verb == "NOMINAL" or self.reteach is not None:
-            failure.job = "nominal"
-        elif self.control is not None:  # a failed correction's steps are stored too
-            failure.figures.setdefault("run", self.control.run_so_far())
+        self._attribute(failure, nominal=request.verb == "NOMINAL")
         self.daemon.job_failed(failure)
         self.training = self.control = self.reteach = None
         return tg.fail(_code(failure.event), failure.reason[:150])
 
-    def _abandon(self, failure: JobFailedError) -> None:
-        """The running job (if any) ends without its result."""
-        if self.reteach is not None:
+    def _attribute(self, failure: JobFailedError, nominal: bool = False) -> None:
+        """The failure told which job it ended: a re-teach's is the nominal job's; a
+        correction's keeps its steps (a failed correction's run is stored too)."""
+        if nominal or self.reteach is not None:
             failure.job = "nominal"
         elif self.control is not None:
             failure.figures.setdefault("run", self.control.run_so_far())
+
+    def _abandon(self, failure: JobFailedError) -> None:
+        """The running job (if any) ends without its result."""
+        self._attribute(failure)
         if self.training is not None or self.control is not None or self.reteach is not None:
             self.training = self.control = self.reteach = None
             self.daemon.job_failed(failure)
