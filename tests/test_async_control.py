@@ -232,7 +232,7 @@ def test_vsd_simulate_json_reports_the_controller_and_each_cycles_offset(tmp_pat
     assert control["rate_per_s"]["X"] == pytest.approx(0.02 / 0.004)  # the YAML's, per second
     for cycle in out["cycles"]:
         assert len(cycle["offset"]) == 3 and max(abs(o) for o in cycle["offset"]) > 0
-        assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01
+        assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01, cycle
 
 
 def test_vsd_simulate_async_over_rsi_tcp_converges(tmp_path):
@@ -240,7 +240,7 @@ def test_vsd_simulate_async_over_rsi_tcp_converges(tmp_path):
     out = asyncio.run(run(sim, _quiet))
     assert out["control"]["mode"] == "async" and out["link"]["kind"] == "rsi-tcp"
     cycle = out["cycles"][0]
-    assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01
+    assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01, cycle
 
 
 def test_vsd_simulate_refuses_async_over_3964r(tmp_path, capsys):

@@ -99,7 +99,7 @@ def test_vsd_simulate_over_rsi_tcp_converges(tmp_path):
     assert out["link"]["kind"] == "rsi-tcp" and out["link"]["telegrams"] > 1000
     assert out["link"]["jobs_ended_by_stop"] == 0  # a KR C2 has no RSI_MOVECORR to end
     cycle = out["cycles"][0]
-    assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01
+    assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01, cycle
 
 
 def test_vsd_simulate_over_3964r_trains_stop_and_go_and_converges(tmp_path, capsys):
@@ -109,7 +109,7 @@ def test_vsd_simulate_over_3964r_trains_stop_and_go_and_converges(tmp_path, caps
     assert out["link"]["kind"] == "3964r" and out["link"]["telegrams"] > 40
     assert out["training"]["samples"] == 30 + 3 * 9  # nominal, then 9 stops per DOF
     for cycle in out["cycles"]:
-        assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01
+        assert cycle["converged"] and max(abs(e) for e in cycle["final_error"]) < 0.01, cycle
 
 
 # -- faults, from a model trained once ------------------------------------------------------

@@ -64,7 +64,8 @@ control:
   envelope: {X: 5, Y: 5, Z: 5, A: 0.5, B: 0.5, C: 0.5}
   rate: {X: 0.02, Y: 0.02, Z: 0.02, A: 0.002, B: 0.002, C: 0.002}
   form_deviation_limit: 0.3
-  timeout: 10
+  timeout: 20               # near the target a step back through the joint play (up to 0.1 mm
+                            # at Kp × error per sample) takes seconds, more on a busy machine
   link_timeout: 0.3        # the simulated robot shares a loaded 2-core machine with everything else
   target_timeout: 0.3      # … and so does the daemon that refreshes the targets
 
