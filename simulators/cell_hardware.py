@@ -211,7 +211,12 @@ class _Hardware:
 
             with self.cell.lock:
                 self._sync()  # a restarted one continues where the last one left the robot
-                self.robot_link = RobotProcess(self.settings, config, self.cell.robot)
+            # the interpreter's start takes a second or more: the sensors, which take the
+            # lock to sample the robot, go on sending meanwhile (only the robot's state
+            # handed to the child is taken under it)
+            self.robot_link = RobotProcess(
+                self.settings, config, self.cell.robot, lock=self.cell.lock
+            )
             return
         self.robot_link = SimulatedRsiRobot(config, self.cell.robot, lock=self.cell.lock).start()
 

@@ -12,6 +12,7 @@ JSON lines, answers come back on its stdout.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import signal
@@ -111,8 +112,14 @@ class RobotProcess:
     """The parent's handle on the stand-in's process, with the attributes the simulated
     hardware reads of an in-process ``SimulatedRsiRobot``."""
 
-    def __init__(self, settings, link_config, robot: SimulatedRobot):
-        self.area = SharedArea(layout(robot))
+    def __init__(
+        self, settings, link_config, robot: SimulatedRobot, lock: threading.Lock | None = None
+    ):
+        """``lock``: the one that guards ``robot`` (held only while its state is copied
+        for the child, not while the child starts)."""
+        with lock or contextlib.nullcontext():
+            self.area = SharedArea(layout(robot))
+            _Publisher(self.area, robot).publish()  # the child starts where this robot stands
         self._final: tuple | None = None  # the published state when stopped
         self.config = link_config
         self._lock = threading.Lock()
@@ -121,7 +128,6 @@ class RobotProcess:
             "link": {k: v for k, v in dataclasses.asdict(link_config).items() if k != "faults"},
             "area": self.area.name,
         }
-        _Publisher(self.area, robot).publish()  # the child starts where this robot stands
         self._child = subprocess.Popen(
             [sys.executable, "-m", "simulators.robot_process", json.dumps(args)],
             cwd=REPO,

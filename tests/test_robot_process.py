@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 
 import numpy as np
+import pytest
+import serial
 
 from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from drivers.kuka_rsi.shared import SharedArea
-from simulators.cell_hardware import HardwareSettings, robot_config
+from drivers.optoncdt.protocol import ild1402_command
+from simulators.cell_hardware import HardwareSettings, SimulatedHardware, robot_config
 from simulators.physics.robot import SimulatedRobot
 from simulators.robot_process import PublishingRobot, RobotProcess, _Publisher, layout, sync_into
 from simulators.rsi_robot import RobotLinkConfig
@@ -103,3 +107,42 @@ def test_the_link_process_outlives_stop_signals_until_the_daemon_ends_it():
     finally:
         link.close()
     assert process.exitcode == 0  # it ended on the daemon's shutdown command, not by a kill
+
+
+@pytest.mark.realtime
+def test_the_sensors_keep_sending_while_the_robot_process_starts():
+    """Starting the robot's process (an interpreter: half a second or more) held the cell's
+    lock, which every simulated sensor takes to sample the robot: all of them fell silent at
+    once, and each ``vsd simulate`` began with six "sensor not streaming" warnings. Judged
+    against the start's own duration, measured in the same test: a laser's longest silence
+    meanwhile stays well below it."""
+    with SimulatedHardware(HardwareSettings(seed=3)) as hardware:
+        laser = serial.serial_for_url(hardware.ports["lasers"]["dx"], timeout=0.01)
+        arrivals: list[float] = []
+        stop = threading.Event()
+
+        def listen() -> None:
+            while not stop.is_set():
+                if laser.read(4096):
+                    arrivals.append(time.monotonic())
+
+        reader = threading.Thread(target=listen)
+        try:
+            laser.write(ild1402_command("SET_OUTPUT_CHANNEL", 1))  # RS422: values stream
+            reader.start()
+            deadline = time.monotonic() + 30
+            while len(arrivals) < 20:  # a condition, not a duration
+                assert time.monotonic() < deadline, "the laser does not stream"
+                time.sleep(0.01)
+            began = time.monotonic()
+            hardware.call("start_rsi", "udp", 9, "relative")  # nobody listens: no matter
+            ended = time.monotonic()
+            time.sleep(0.1)  # the values of the start's last moments arrive
+        finally:
+            stop.set()
+            if reader.is_alive():
+                reader.join(5)
+            laser.close()
+    during = np.array([t for t in arrivals if began <= t])
+    gaps = np.diff(np.r_[began, during[during <= ended + 0.1]])
+    assert gaps.max() < 0.5 * (ended - began), (gaps.max(), ended - began)
