@@ -153,16 +153,32 @@ def _list_median(ordered: list[float]) -> float:
 
 
 def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
-    """np.percentile's default (linear) quantiles, from one sort (a partition at several
-    places costs numpy more than sorting a profile)."""
+    """np.percentile's default (linear) quantiles: the order statistics either side of each
+    quantile's virtual index, from one sort (a partition at several places costs numpy
+    more than sorting a profile) or, for a low and a high quantile of a profile, from two
+    single partitions and the largest and smallest values beside them."""
     n = len(values)
     virtual = [n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0 for q in quantiles]
     below = [min(max(math.floor(v), 0), n - 1) for v in virtual]
     part = np.array(values, float)
-    part.sort()
+    if len(below) == 2 and below[0] + 1 < below[1] < n - 1 and n >= 64:
+        low, high = below  # order statistics low, low + 1, high, high + 1
+        part.partition(high)  # part[high] in place, the larger ones after it
+        lower = part[:high]
+        lower.partition(low + 1)
+        # the small ends beside the partitions, in plain Python (no NaN: valid points)
+        stats = {
+            low: max(lower[: low + 1].tolist()),
+            low + 1: float(lower[low + 1]),
+            high: float(part[high]),
+            high + 1: min(part[high + 1 :].tolist()),
+        }
+    else:
+        part.sort()
+        stats = {k: float(part[min(k, n - 1)]) for b in below for k in (b, b + 1)}
     out = []
     for v, b in zip(virtual, below, strict=True):
-        lo, hi = float(part[b]), float(part[min(b + 1, n - 1)])
+        lo, hi = stats[b], stats[b + 1]
         t = v - math.floor(v)
         diff = hi - lo
         out.append(hi - diff * (1.0 - t) if t >= 0.5 else lo + diff * t)
@@ -212,7 +228,7 @@ def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
     if x.ndim != 1 or x.shape != z.shape or not math.isfinite(float(x @ z)):
         keep = np.isfinite(x) & np.isfinite(z)
         x, z = (x, z) if keep.all() else (x[keep], z[keep])
-    if len(x) > 1 and (x[1:] < x[:-1]).any():
+    if len(x) > 1 and np.count_nonzero(x[1:] < x[:-1]):  # cheaper than .any()
         order = np.argsort(x, kind="stable")
         x, z = x[order], z[order]
     return x, z
@@ -246,8 +262,11 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     side = 1.0 if away > 0 else -1.0 if away < 0 else 0.0
     on_near = x_zone[np.abs(z_zone - low) < margin]
     steps = on_near[1:] - on_near[:-1]
-    steps = steps[steps > 0]
-    spacing = _median(steps) if len(steps) else 0.0
+    # the median of the positive steps (the points are sorted: none is negative), read
+    # off one sort in place instead of a mask and a partition
+    steps.sort()
+    first = int(steps.searchsorted(0.0, "right"))
+    spacing = _sorted_median(steps, first, len(steps)) if first < len(steps) else 0.0
     return Evaluation(float(xs[i] + side * spacing / 2))
 
 
@@ -273,6 +292,8 @@ def base_line_angle(x, z, min_points: int = 20) -> Evaluation:
 
 
 TUKEY = 4.685
+_ZERO = np.zeros(())  # np.maximum takes a 0-d array faster than a float
+_ZERO.flags.writeable = False
 
 
 def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
@@ -319,27 +340,34 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     da = db = 0.0  # the line's offset and slope from the start's: r ≈ da + db·x
     k2 = inverse * inverse
     half = len(z) / 2
-    for _ in range(iterations):
-        # 1 − u² = 1 − k²(r − da − db·x)², expanded in the six terms
-        quadratic = [
-            1.0 - k2 * da * da,
-            -2.0 * k2 * da * db,
-            2.0 * k2 * da,
-            -k2 * db * db,
-            2.0 * k2 * db,
-            -k2,
-        ]
-        w = np.asarray(quadratic) @ terms
-        np.maximum(w, 0.0, out=w)
+    quadratic, w = np.empty(6), np.empty(len(z))  # ndarray.dot, not @: less overhead
+    for step in range(iterations):
+        # 1 − u² = 1 − k²(r − da − db·x)², expanded in the six terms; at the start's line
+        # (the first pass) it is 1 − k²r²
+        if step:
+            quadratic[:] = (
+                1.0 - k2 * da * da,
+                -2.0 * k2 * da * db,
+                2.0 * k2 * da,
+                -k2 * db * db,
+                2.0 * k2 * db,
+                -k2,
+            )
+            quadratic.dot(terms, out=w)
+        else:
+            np.multiply(terms[5], -k2, out=w)
+            w += 1.0
+        np.maximum(w, _ZERO, out=w)
         w *= w  # the bisquare weight (1 − u²)², zero beyond |u| = 1
-        sums = sums_of @ w
+        sw, sx, sr, sxx, sxr = sums_of.dot(w).tolist()
         # no line when fewer than half the points have a weight; weights are at most 1,
         # so a sum of half the points' count has enough of them without counting
-        if sums[0] < half and np.count_nonzero(w) < half:
+        if sw < half and np.count_nonzero(w) < half:
             return None
-        sw, sx, sr, sxx, sxr = sums.tolist()
-        if sw * sxx - sx * sx > 0:
-            da_new, db_new = _line_of_sums(sw, sx, sr, sxx, sxr)
+        det = sw * sxx - sx * sx
+        if det > 0:  # the line of the sums, as _line_of_sums (inline: a call costs)
+            db_new = (sw * sxr - sx * sr) / det
+            da_new = (sr - db_new * sx) / sw
         else:  # the weighted points at one x: level (slope 0) through their mean
             da_new, db_new = _line_of_sums(sw, sx, sr + a0 * sw + b0 * sx, sxx, 0.0)
             da_new, db_new = da_new - a0, -b0
@@ -357,31 +385,32 @@ _SUBSAMPLE = 32  # points of the repeated-median start: 32 × 31 slopes, enough 
 
 def _repeated_median_slope(x: np.ndarray, z: np.ndarray) -> float | None:
     """Siegel's repeated median slope on evenly spread points: each point's median slope
-    to the others, their median (None for fewer than three points)."""
-    pick = _spread(len(x))
-    if len(pick) < 3:
+    to the others, their median (None for fewer than three points). The pairs are
+    gathered straight from the profile by cached indices, each point's row without
+    itself (no NaN diagonal to add, no outer differences to broadcast)."""
+    first, second = _pairs(len(x))
+    m = len(_spread(len(x)))
+    if m < 3:
         return None
-    xs, zs = x[pick], z[pick]
-    dx = xs[None, :] - xs[:, None]
-    dx += _nan_diagonal(len(xs))  # a point has no slope to itself: NaN sorts last
-    slopes = zs[None, :] - zs[:, None]
+    dx = x[second]
+    dx -= x[first]
+    slopes = z[second]
+    slopes -= z[first]
     slopes /= dx
     # x rising from pick to pick (the usual: sorted points) has no zero difference
-    # (distinct floats never have one): no need to look at every pair
-    if (xs[1:] > xs[:-1]).all() or not (dx == 0).any():
-        k = (len(xs) - 2) // 2  # each point has len − 1 slopes; one k-th per partition
-        if len(xs) % 2 == 0:
-            slopes.partition(k, axis=1)
-            per_point = slopes[:, k]
-        else:
-            slopes.partition(k + 1, axis=1)
-            per_point = 0.5 * (slopes[:, : k + 1].max(axis=1) + slopes[:, k + 1])
+    # (distinct floats never have one): no need to look at every pair; row i's i-th
+    # entry (every m-th) is the difference of pick i + 1 and pick i
+    if dx[::m].min() > 0 or not (dx == 0).any():
+        slopes = slopes.reshape(m, m - 1)
+        slopes.sort(axis=1)  # rows of 31 floats: a sort costs numpy no more than a partition
+        k = (m - 1) // 2  # the median of each row's m − 1 slopes
+        per_point = slopes[:, k] if m % 2 == 0 else 0.5 * (slopes[:, k - 1] + slopes[:, k])
         return _median(per_point)
     # repeated x values: their pairs have no slope
     slopes[dx == 0] = np.nan
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a point with no pair
-        per_point = np.nanmedian(slopes, axis=1)
+        per_point = np.nanmedian(slopes.reshape(m, m - 1), axis=1)
     return float(np.nanmedian(per_point)) if np.any(np.isfinite(per_point)) else 0.0
 
 
@@ -398,13 +427,18 @@ def _spread(n: int) -> np.ndarray:
     return pick
 
 
-@functools.lru_cache(maxsize=4)
-def _nan_diagonal(n: int) -> np.ndarray:
-    """NaN on the diagonal, zero elsewhere (one addition instead of ``fill_diagonal``)."""
-    out = np.zeros((n, n))
-    np.fill_diagonal(out, np.nan)
-    out.flags.writeable = False
-    return out
+@functools.lru_cache(maxsize=16)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(first, second): the profile indices of every ordered pair of distinct points of
+    _spread(n), row by row (the first point's m − 1 pairs, the second in order)."""
+    pick = _spread(n)
+    m = len(pick)
+    rows = np.repeat(np.arange(m), m - 1)
+    others = np.arange(m * (m - 1)) % max(m - 1, 1)  # 0 … m − 2 in every row
+    others += others >= rows  # skip the row's own point
+    first, second = pick[rows], pick[others]
+    first.flags.writeable = second.flags.writeable = False  # shared by every call
+    return first, second
 
 
 def _line(x: np.ndarray, z: np.ndarray, w) -> tuple[float, float]:
