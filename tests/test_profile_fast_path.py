@@ -166,3 +166,29 @@ def test_the_fast_profile_evaluations_give_what_plain_numpy_gives(seed):
 def test_a_profile_of_unequal_lengths_is_refused_as_before():
     with pytest.raises((ValueError, IndexError)):
         edge_position(np.arange(10.0), np.arange(5.0))
+
+
+def test_a_repeated_x_grid_gives_what_a_fresh_grid_gives():
+    """What is kept of the last x grid (sortedness, centring, the start's differences)
+    gives the same values as working it out again, and an x changed in place between
+    profiles is not mistaken for the kept one."""
+    from vsd.evaluation import profile
+
+    rng = np.random.default_rng(23)
+    x = np.linspace(-32.0, 32.0, 1280)
+    for k in range(40):
+        z = np.where(x < rng.uniform(-20.0, 20.0), 100.0 + 0.05 * x, 80.0)
+        z = z + 0.01 * rng.standard_normal(len(x))
+        z[rng.choice(len(x), 5, replace=False)] += 20.0
+        if k % 3 == 0:
+            z[rng.choice(len(x), 30, replace=False)] = np.nan
+        if k % 5 == 0:
+            x[rng.integers(len(x))] += 1e-3  # the same array, another grid
+        kept = edge_position(x, z).value, base_line_angle(x, z).value
+        profile._grid = (b"", {})
+        fresh = edge_position(x, z).value
+        profile._grid = (b"", {})
+        fresh = fresh, base_line_angle(x, z).value
+        assert all(_same(a, b) for a, b in zip(kept, fresh, strict=True)), (kept, fresh)
+        assert _same(kept[0], _edge(x, z))
+        assert kept[1] == pytest.approx(_angle(x, z), abs=1e-9)

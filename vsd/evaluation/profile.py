@@ -35,13 +35,13 @@ def step_edge(x, z, min_step: float = 1.0, plateau: float = 5.0, window: int = 1
     are the medians within ``plateau`` mm of it. NO_EDGE (NaN) when there is no such step."""
     xs, zs = _valid(x, z)
     found = _find_step(xs, zs, min_step, plateau, window)
-    return NO_EDGE if found is None else found[0]
+    return NO_EDGE if found is None else StepEdge(*found[0])
 
 
 def _find_step(xs, zs, min_step, plateau, window):
-    """(StepEdge, index of the corner spot, (start, stop) of the points within ``plateau``
-    of it: a slice, since the points are sorted by x, and their z in order) on sorted
-    valid points, or None."""
+    """((x, near z, far z) of the StepEdge, index of the corner spot, (start, stop) of the
+    points within ``plateau`` of it: a slice, since the points are sorted by x, and their
+    z in order) on sorted valid points, or None."""
     if len(xs) < 4:
         return None
     low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
@@ -67,7 +67,7 @@ def _find_step(xs, zs, min_step, plateau, window):
     near_z, far_z = _sorted_median(ordered, 0, count), _sorted_median(ordered, count, len(ordered))
     if far_z - near_z < min_step:
         return None
-    return StepEdge(float(xs[corner]), near_z, far_z), corner, (start, stop), ordered
+    return (float(xs[corner]), near_z, far_z), corner, (start, stop), ordered
 
 
 def _sorted_median(ordered: np.ndarray, start: int, stop: int) -> float:
@@ -113,10 +113,13 @@ def _clearest_change(zs: np.ndarray, changes: np.ndarray, width: int) -> int:
         return int(np.argmax(np.abs(medians[:half] - medians[half:])))
     best, clearest = 0, -1.0
     for j, c in enumerate(changes.tolist()):
-        first = max(c + 1 - width, 0)
+        first = c + 1 - width if c + 1 > width else 0
         around = zs[first : c + 1 + width].tolist()  # both windows in one conversion
-        before = _list_median(sorted(around[: c + 1 - first]))
-        after = _list_median(sorted(around[c + 1 - first :]))
+        cut = c + 1 - first
+        before, after = sorted(around[:cut]), sorted(around[cut:])
+        k, h = cut // 2, (len(around) - cut) // 2  # _list_median's, inline (calls cost)
+        before = before[k] if cut % 2 else (before[k - 1] + before[k]) / 2
+        after = after[h] if (len(around) - cut) % 2 else (after[h - 1] + after[h]) / 2
         contrast = abs(before - after)
         if contrast != contrast:  # NaN (medians beyond float's range): argmax's first NaN
             return j
@@ -220,6 +223,21 @@ class Evaluation:
 
 def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
     """The points with both coordinates, in order of x (profiles usually come sorted)."""
+    return _valid_on_grid(x, z)[:2]
+
+
+# The last sorted valid x seen (its bytes) and what was derived from that x alone: a
+# sensor's x grid repeats from profile to profile (a Gocator's uniform mode, the points
+# of a steady view), so its sortedness check, its centring and the repeated-median start's
+# differences are worked out once per grid. Read and replaced whole (one tuple): threads
+# can at worst work one out again.
+_grid: tuple[bytes, dict] = (b"", {})
+
+
+def _valid_on_grid(x, z) -> tuple[np.ndarray, np.ndarray, dict | None]:
+    """:func:`_valid`'s points and the dict of what depends on their x alone (None for a
+    profile that had to be sorted: its grid is not kept)."""
+    global _grid
     x, z = np.asarray(x, float), np.asarray(z, float)
     # x·z is finite only when every x and z is (a NaN or an infinity makes its product
     # NaN or infinite, and so the sum): the usual profile, seen in one dot product
@@ -228,10 +246,17 @@ def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
     if x.ndim != 1 or x.shape != z.shape or not math.isfinite(float(x @ z)):
         keep = np.isfinite(x) & np.isfinite(z)
         x, z = (x, z) if keep.all() else (x[keep], z[keep])
-    if len(x) > 1 and np.count_nonzero(x[1:] < x[:-1]):  # cheaper than .any()
+    n = len(x)
+    key = x.tobytes()  # the same bytes: the same valid x (only sorted x are kept)
+    known, derived = _grid
+    if key == known:
+        return x, z, derived
+    if n > 1 and np.count_nonzero(x[1:] < x[:-1]):  # cheaper than .any()
         order = np.argsort(x, kind="stable")
-        x, z = x[order], z[order]
-    return x, z
+        return x[order], z[order], None
+    derived = {}
+    _grid = (key, derived)
+    return x, z, derived
 
 
 def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluation:
@@ -243,8 +268,7 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     found = _find_step(xs, zs, min_step, plateau, 10)
     if found is None:
         return Evaluation.missing(f"no step of at least {min_step} mm in the profile")
-    edge, i, (start, stop), ordered = found  # the points within ``plateau`` of the corner
-    low, high = edge.near_z, edge.far_z
+    (_, low, high), i, (start, stop), ordered = found  # the points near the corner
     margin = 0.2 * (high - low)
     x_zone, z_zone = xs[start:stop], zs[start:stop]
     # spots on the wall: low + margin < z < high − margin, counted in the zone's sorted z
@@ -280,12 +304,18 @@ def step_height(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluation
 def base_line_angle(x, z, min_points: int = 20) -> Evaluation:
     """The angle (degrees) of a straight line through the profile by a robust fit: steps,
     shadows and spikes do not tilt it as long as most points lie on the line."""
-    xs, zs = _valid(x, z)
+    xs, zs, grid = _valid_on_grid(x, z)
     if len(xs) < min_points:
         return Evaluation.missing(f"{len(xs)} valid points, fewer than {min_points}")
     if not xs[-1] > xs[0]:  # sorted by _valid: the span is last − first
         return Evaluation.missing("all points at one x")
-    fit = robust_line(xs - float(xs.sum()) / len(xs), zs)  # as xs.mean(), without its cost
+    centred = None if grid is None else grid.get("centred")
+    if centred is None:
+        centred = xs - float(xs.sum()) / len(xs)  # as xs - xs.mean(), without its cost
+        if grid is not None:
+            centred.flags.writeable = False  # shared by the profiles of this grid
+            grid["centred"] = centred
+    fit = _robust_line(centred, zs, 8, grid)
     if fit is None:
         return Evaluation.missing("less than half of the points lie on one line")
     return Evaluation(math.degrees(math.atan(fit[1])))
@@ -303,6 +333,11 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     a subsample (Siegel: half the points may lie off the line, e.g. a lap joint's upper
     sheet, without tilting it), then Tukey bisquare re-weighting of all points with the
     scale of that start — a few passes over the points instead of a general M-estimator."""
+    return _robust_line(x, z, iterations, None)
+
+
+def _robust_line(x: np.ndarray, z: np.ndarray, iterations: int, grid: dict | None):
+    """:func:`robust_line`, with what depends on x alone kept in ``grid`` (or None)."""
     # The passes need, per point, 1 − u² (u the residual in units of c·scale) and the
     # weighted sums of a line (1, x, r, x², x·r), r the residual from the start's line:
     # 1 − u² is a quadratic in (1, x, r), so both are products with one matrix of six
@@ -312,7 +347,7 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     terms = np.empty((6, len(x)))
     terms[0], terms[1] = 1.0, x
     r = terms[2]
-    a, b = None, _repeated_median_slope(x, z)
+    a, b = None, _repeated_median_slope(x, z, grid)
     # the start's offset and scale from every few points (a median of a few hundred
     # residuals is as good a start as of all; the re-weighting below uses every point)
     every = _every(len(x))
@@ -383,7 +418,7 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
 _SUBSAMPLE = 32  # points of the repeated-median start: 32 × 31 slopes, enough for a start
 
 
-def _repeated_median_slope(x: np.ndarray, z: np.ndarray) -> float | None:
+def _repeated_median_slope(x: np.ndarray, z: np.ndarray, grid: dict | None) -> float | None:
     """Siegel's repeated median slope on evenly spread points: each point's median slope
     to the others, their median (None for fewer than three points). The pairs are
     gathered straight from the profile by cached indices, each point's row without
@@ -392,20 +427,33 @@ def _repeated_median_slope(x: np.ndarray, z: np.ndarray) -> float | None:
     m = len(_spread(len(x)))
     if m < 3:
         return None
-    dx = x[second]
-    dx -= x[first]
-    slopes = z[second]
-    slopes -= z[first]
+    known = None if grid is None else grid.get("pairs")
+    if known is not None and known[0] is x:
+        _, dx, distinct = known
+    else:
+        dx = x[second]
+        dx -= x[first]
+        # x rising from pick to pick (the usual: sorted points) has no zero difference
+        # (distinct floats never have one): no need to look at every pair; row i's i-th
+        # entry (every m-th) is the difference of pick i + 1 and pick i
+        distinct = bool(dx[::m].min() > 0 or not (dx == 0).any())
+        if grid is not None:
+            dx.flags.writeable = False
+            grid["pairs"] = (x, dx, distinct)
+    both = z[_both(len(x))]  # z of every pair's second point, then of its first
+    slopes = both[: len(dx)]
+    slopes -= both[len(dx) :]
     slopes /= dx
-    # x rising from pick to pick (the usual: sorted points) has no zero difference
-    # (distinct floats never have one): no need to look at every pair; row i's i-th
-    # entry (every m-th) is the difference of pick i + 1 and pick i
-    if dx[::m].min() > 0 or not (dx == 0).any():
+    if distinct:
         slopes = slopes.reshape(m, m - 1)
         slopes.sort(axis=1)  # rows of 31 floats: a sort costs numpy no more than a partition
         k = (m - 1) // 2  # the median of each row's m − 1 slopes
         per_point = slopes[:, k] if m % 2 == 0 else 0.5 * (slopes[:, k - 1] + slopes[:, k])
-        return _median(per_point)
+        # their median in plain Python (cheaper for 32), unless a NaN (from slopes beyond
+        # float's range) would upset the sort: the sum shows one
+        values = sorted(per_point.tolist())
+        total = sum(values)
+        return _list_median(values) if total == total else _median(per_point)
     # repeated x values: their pairs have no slope
     slopes[dx == 0] = np.nan
     with warnings.catch_warnings():
@@ -425,6 +473,15 @@ def _spread(n: int) -> np.ndarray:
     pick = np.unique(np.linspace(0, n - 1, min(n, _SUBSAMPLE)).astype(int))
     pick.flags.writeable = False  # shared by every call
     return pick
+
+
+@functools.lru_cache(maxsize=16)
+def _both(n: int) -> np.ndarray:
+    """_pairs(n)'s second indices, then its first: one gather for both."""
+    first, second = _pairs(n)
+    out = np.concatenate((second, first))
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=16)
