@@ -198,10 +198,16 @@ def _median_in_place(values: np.ndarray) -> float:
     """:func:`_median` of an array the caller no longer needs (it is reordered)."""
     n = len(values)
     k = n // 2
-    if n % 2:
+    # numpy sorts a few hundred floats faster than it partitions them at both middle
+    # indices, and a hundred or so faster than at one (the same middle values either way)
+    if n <= (400 if n % 2 == 0 else 150):
+        values.sort()
+    elif n % 2:
         values.partition(k)
+    else:
+        values.partition((k - 1, k))  # both middle values in place
+    if n % 2:
         return float(values[k])
-    values.partition((k - 1, k))  # both middle values in place
     return float((values[k - 1] + values[k]) / 2)
 
 
