@@ -104,13 +104,21 @@ def _within(xs: np.ndarray, k: int, distance: float) -> tuple[int, int]:
 def _clearest_change(zs: np.ndarray, changes: np.ndarray, width: int) -> int:
     """Which of the changes has the clearest contrast between the medians of the ``width``
     points up to it and the ``width`` after it (fewer where the profile ends); the first
-    of equals, as np.argmax. A few changes (the usual: a step and some spikes) are cheaper
-    in plain Python: each numpy call on arrays this small costs more than sorting ten
-    floats."""
-    if len(changes) > FEW_CHANGES:
+    of equals, as np.argmax. Two or three changes (a step and a spike) are cheaper in
+    plain Python: each numpy call on arrays this small costs more than sorting ten floats;
+    more, away from the profile's ends, by one gather and one sort of all windows."""
+    count = len(changes)
+    if count > 3 and changes[0] + 1 >= width and changes[-1] + width < len(zs):
+        windows = zs[changes[:, None] + _offsets(width)].reshape(count, 2, width)
+        windows.sort(axis=2)  # each change's window before it, then after it
+        k = width // 2
+        medians = windows[:, :, k] if width % 2 else windows[:, :, k - 1] + windows[:, :, k]
+        if not width % 2:
+            medians /= 2
+        return int(np.abs(medians[:, 0] - medians[:, 1]).argmax())  # NaN: the first
+    if count > FEW_CHANGES:
         medians = _window_medians(zs, changes, width)
-        half = len(changes)
-        return int(np.argmax(np.abs(medians[:half] - medians[half:])))
+        return int(np.argmax(np.abs(medians[:count] - medians[count:])))
     best, clearest = 0, -1.0
     for j, c in enumerate(changes.tolist()):
         first = c + 1 - width if c + 1 > width else 0
@@ -149,43 +157,55 @@ def _window_medians(zs: np.ndarray, changes: np.ndarray, width: int) -> np.ndarr
 FEW_CHANGES = 16
 
 
+@functools.lru_cache(maxsize=4)
+def _offsets(width: int) -> np.ndarray:
+    """A change's ``width`` points up to it and ``width`` after it, as offsets."""
+    out = np.arange(1 - width, width + 1)
+    out.flags.writeable = False
+    return out
+
+
 def _list_median(ordered: list[float]) -> float:
     """The median of a sorted list, as :func:`_median` computes it."""
     k = len(ordered) // 2
     return ordered[k] if len(ordered) % 2 else (ordered[k - 1] + ordered[k]) / 2
 
 
-def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
-    """np.percentile's default (linear) quantiles: the order statistics either side of each
-    quantile's virtual index, from one sort (a partition at several places costs numpy
-    more than sorting a profile) or, for a low and a high quantile of a profile, from two
-    single partitions and the largest and smallest values beside them."""
+def _percentiles(values: np.ndarray, low_q: float, high_q: float) -> tuple[float, float]:
+    """np.percentile's default (linear) quantiles ``low_q`` < ``high_q`` (fractions): the
+    order statistics either side of each quantile's virtual index, for a profile from two
+    single partitions and the largest and smallest values beside them (a partition at
+    several places costs numpy more than sorting), for a few points from one sort."""
     n = len(values)
-    virtual = [n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0 for q in quantiles]
-    below = [min(max(math.floor(v), 0), n - 1) for v in virtual]
+    (low, t_low), (high, t_high) = _places(n, low_q, high_q)
     part = np.array(values, float)
-    if len(below) == 2 and below[0] + 1 < below[1] < n - 1 and n >= 64:
-        low, high = below  # order statistics low, low + 1, high, high + 1
+    if low + 1 < high < n - 1 and n >= 64:
         part.partition(high)  # part[high] in place, the larger ones after it
         lower = part[:high]
         lower.partition(low + 1)
         # the small ends beside the partitions, in plain Python (no NaN: valid points)
-        stats = {
-            low: max(lower[: low + 1].tolist()),
-            low + 1: float(lower[low + 1]),
-            high: float(part[high]),
-            high + 1: min(part[high + 1 :].tolist()),
-        }
+        below, above = max(lower[: low + 1].tolist()), float(lower[low + 1])
+        at, over = float(part[high]), min(part[high + 1 :].tolist())
     else:
         part.sort()
-        stats = {k: float(part[min(k, n - 1)]) for b in below for k in (b, b + 1)}
+        below, above = float(part[low]), float(part[min(low + 1, n - 1)])
+        at, over = float(part[high]), float(part[min(high + 1, n - 1)])
+    # np.percentile's interpolation (from the nearer end)
+    diff = above - below
+    first = above - diff * (1.0 - t_low) if t_low >= 0.5 else below + diff * t_low
+    diff = over - at
+    return first, over - diff * (1.0 - t_high) if t_high >= 0.5 else at + diff * t_high
+
+
+@functools.lru_cache(maxsize=16)
+def _places(n: int, *quantiles: float) -> tuple[tuple[int, float], ...]:
+    """Per quantile: the index of the order statistic below its virtual index (within the
+    n points) and the fraction of the way to the next, as np.percentile's linear method."""
     out = []
-    for v, b in zip(virtual, below, strict=True):
-        lo, hi = stats[b], stats[b + 1]
-        t = v - math.floor(v)
-        diff = hi - lo
-        out.append(hi - diff * (1.0 - t) if t >= 0.5 else lo + diff * t)
-    return out
+    for q in quantiles:
+        virtual = n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0
+        out.append((min(max(math.floor(virtual), 0), n - 1), virtual - math.floor(virtual)))
+    return tuple(out)
 
 
 def _median(values: np.ndarray) -> float:
