@@ -33,15 +33,15 @@ def step_edge(x, z, min_step: float = 1.0, plateau: float = 5.0, window: int = 1
     height (laser spots on the step's wall fall on either side); the edge is where the split
     changes with the clearest contrast over ``window`` points either side, and the plateaus
     are the medians within ``plateau`` mm of it. NO_EDGE (NaN) when there is no such step."""
-    xs, zs = _valid(x, z)
-    found = _find_step(xs, zs, min_step, plateau, window)
+    xs, zs, grid = _valid_on_grid(x, z)
+    found = _find_step(xs, zs, min_step, plateau, window, grid)
     return NO_EDGE if found is None else StepEdge(*found[0])
 
 
-def _find_step(xs, zs, min_step, plateau, window):
+def _find_step(xs, zs, min_step, plateau, window, grid=None):
     """((x, near z, far z) of the StepEdge, index of the corner spot, (start, stop) of the
     points within ``plateau`` of it: a slice, since the points are sorted by x, and their
-    z in order) on sorted valid points, or None."""
+    z in order) on sorted valid points, or None. ``grid``: what is kept of their x."""
     if len(xs) < 4:
         return None
     low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
@@ -57,7 +57,13 @@ def _find_step(xs, zs, min_step, plateau, window):
     else:  # the change with the clearest contrast of the medians either side (the first)
         i = int(changes[_clearest_change(zs, changes, window)])
     corner = i if near[i] else i + 1
-    start, stop = _within(xs, corner, plateau)
+    # the zone depends on x alone: kept for the grid (up to a bound on the kept entries)
+    zone = None if grid is None else grid.get(("zone", corner, plateau))
+    if zone is None:
+        zone = _within(xs, corner, plateau)
+        if grid is not None and len(grid) < _GRID_ENTRIES:
+            grid["zone", corner, plateau] = zone
+    start, stop = zone
     # the zone's z in order: its near points (z < the half height) are the first ones, the
     # far points the rest, so both medians are read off one sort of the zone
     ordered = np.sort(zs[start:stop])
@@ -258,6 +264,7 @@ def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
 # differences are worked out once per grid. Read and replaced whole (one tuple): threads
 # can at worst work one out again.
 _grid: tuple[bytes, dict] = (b"", {})
+_GRID_ENTRIES = 4096  # at most this many kept per grid (a step's zone per corner point)
 
 
 def _valid_on_grid(x, z) -> tuple[np.ndarray, np.ndarray, dict | None]:
@@ -290,8 +297,8 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     (z between the plateaus) fix it directly; without them it is half a point spacing
     beyond the last spot on the near plateau (unbiased when the corner falls anywhere
     between two spots)."""
-    xs, zs = _valid(x, z)
-    found = _find_step(xs, zs, min_step, plateau, 10)
+    xs, zs, grid = _valid_on_grid(x, z)
+    found = _find_step(xs, zs, min_step, plateau, 10, grid)
     if found is None:
         return Evaluation.missing(f"no step of at least {min_step} mm in the profile")
     (_, low, high), i, (start, stop), ordered = found  # the points near the corner
