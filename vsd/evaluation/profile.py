@@ -276,7 +276,7 @@ def _valid_on_grid(x, z) -> tuple[np.ndarray, np.ndarray, dict | None]:
     # NaN or infinite, and so the sum): the usual profile, seen in one dot product
     # instead of a mask; otherwise (a missing point, or products beyond float's range)
     # each point is looked at
-    if x.ndim != 1 or x.shape != z.shape or not math.isfinite(float(x @ z)):
+    if x.ndim != 1 or x.shape != z.shape or not math.isfinite(x.dot(z)):
         keep = np.isfinite(x) & np.isfinite(z)
         x, z = (x, z) if keep.all() else (x[keep], z[keep])
     n = len(x)
@@ -378,7 +378,12 @@ def _robust_line(x: np.ndarray, z: np.ndarray, iterations: int, grid: dict | Non
     # numpy's cost is per call, not per point. r and the line's moves from the start are
     # small where weights are not zero, so the quadratic loses nothing to cancellation.
     terms = np.empty((6, len(x)))
-    terms[0], terms[1] = 1.0, x
+    if grid is not None and grid.get("ones, x", (None,))[0] is x:
+        terms[:2] = grid["ones, x"][1]  # one copy instead of two assignments
+    else:
+        terms[0], terms[1] = 1.0, x
+        if grid is not None:
+            grid["ones, x"] = (x, terms[:2].copy())
     r = terms[2]
     a, b = None, _repeated_median_slope(x, z, grid)
     # the start's offset and scale from every few points (a median of a few hundred
@@ -399,10 +404,11 @@ def _robust_line(x: np.ndarray, z: np.ndarray, iterations: int, grid: dict | Non
     scale = 1.4826 * _median_in_place(np.abs(few))
     # the floor: a billionth of the largest |z| (‖z‖₂ bounds it: looked at only when the
     # scale is below a billionth of that bound)
-    if scale < 1e-9 * (1.0 + math.sqrt(float(z @ z))):
+    if scale < 1e-9 * (1.0 + math.sqrt(z.dot(z))):
         scale = max(scale, 1e-9 * (1.0 + float(np.abs(z).max())))
     inverse = 1.0 / (TUKEY * scale)
-    np.multiply(x, terms[1:3], out=terms[3:5])  # x², x·r
+    np.multiply(x, x, out=terms[3])  # two products cost numpy less than one broadcast
+    np.multiply(x, r, out=terms[4])
     np.multiply(r, r, out=terms[5])
     sums_of, a0, b0 = terms[:5], a, b
     da = db = 0.0  # the line's offset and slope from the start's: r ≈ da + db·x
@@ -482,11 +488,7 @@ def _repeated_median_slope(x: np.ndarray, z: np.ndarray, grid: dict | None) -> f
         slopes.sort(axis=1)  # rows of 31 floats: a sort costs numpy no more than a partition
         k = (m - 1) // 2  # the median of each row's m − 1 slopes
         per_point = slopes[:, k] if m % 2 == 0 else 0.5 * (slopes[:, k - 1] + slopes[:, k])
-        # their median in plain Python (cheaper for 32), unless a NaN (from slopes beyond
-        # float's range) would upset the sort: the sum shows one
-        values = sorted(per_point.tolist())
-        total = sum(values)
-        return _list_median(values) if total == total else _median(per_point)
+        return _median(per_point)
     # repeated x values: their pairs have no slope
     slopes[dx == 0] = np.nan
     with warnings.catch_warnings():
