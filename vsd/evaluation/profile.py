@@ -33,15 +33,15 @@ def step_edge(x, z, min_step: float = 1.0, plateau: float = 5.0, window: int = 1
     height (laser spots on the step's wall fall on either side); the edge is where the split
     changes with the clearest contrast over ``window`` points either side, and the plateaus
     are the medians within ``plateau`` mm of it. NO_EDGE (NaN) when there is no such step."""
-    xs, zs = _valid(x, z)
-    found = _find_step(xs, zs, min_step, plateau, window)
-    return NO_EDGE if found is None else found[0]
+    xs, zs, grid = _valid_on_grid(x, z)
+    found = _find_step(xs, zs, min_step, plateau, window, grid)
+    return NO_EDGE if found is None else StepEdge(*found[0])
 
 
-def _find_step(xs, zs, min_step, plateau, window):
-    """(StepEdge, index of the corner spot, (start, stop) of the points within ``plateau``
-    of it: a slice, since the points are sorted by x, and their z in order) on sorted
-    valid points, or None."""
+def _find_step(xs, zs, min_step, plateau, window, grid=None):
+    """((x, near z, far z) of the StepEdge, index of the corner spot, (start, stop) of the
+    points within ``plateau`` of it: a slice, since the points are sorted by x, and their
+    z in order) on sorted valid points, or None. ``grid``: what is kept of their x."""
     if len(xs) < 4:
         return None
     low, high = _percentiles(zs, 0.02, 0.98)  # a plateau may be a small part of the view
@@ -57,7 +57,13 @@ def _find_step(xs, zs, min_step, plateau, window):
     else:  # the change with the clearest contrast of the medians either side (the first)
         i = int(changes[_clearest_change(zs, changes, window)])
     corner = i if near[i] else i + 1
-    start, stop = _within(xs, corner, plateau)
+    # the zone depends on x alone: kept for the grid (up to a bound on the kept entries)
+    zone = None if grid is None else grid.get(("zone", corner, plateau))
+    if zone is None:
+        zone = _within(xs, corner, plateau)
+        if grid is not None and len(grid) < _GRID_ENTRIES:
+            grid["zone", corner, plateau] = zone
+    start, stop = zone
     # the zone's z in order: its near points (z < the half height) are the first ones, the
     # far points the rest, so both medians are read off one sort of the zone
     ordered = np.sort(zs[start:stop])
@@ -67,7 +73,7 @@ def _find_step(xs, zs, min_step, plateau, window):
     near_z, far_z = _sorted_median(ordered, 0, count), _sorted_median(ordered, count, len(ordered))
     if far_z - near_z < min_step:
         return None
-    return StepEdge(float(xs[corner]), near_z, far_z), corner, (start, stop), ordered
+    return (float(xs[corner]), near_z, far_z), corner, (start, stop), ordered
 
 
 def _sorted_median(ordered: np.ndarray, start: int, stop: int) -> float:
@@ -104,19 +110,30 @@ def _within(xs: np.ndarray, k: int, distance: float) -> tuple[int, int]:
 def _clearest_change(zs: np.ndarray, changes: np.ndarray, width: int) -> int:
     """Which of the changes has the clearest contrast between the medians of the ``width``
     points up to it and the ``width`` after it (fewer where the profile ends); the first
-    of equals, as np.argmax. A few changes (the usual: a step and some spikes) are cheaper
-    in plain Python: each numpy call on arrays this small costs more than sorting ten
-    floats."""
-    if len(changes) > FEW_CHANGES:
+    of equals, as np.argmax. Two or three changes (a step and a spike) are cheaper in
+    plain Python: each numpy call on arrays this small costs more than sorting ten floats;
+    more, away from the profile's ends, by one gather and one sort of all windows."""
+    count = len(changes)
+    if count > 3 and changes[0] + 1 >= width and changes[-1] + width < len(zs):
+        windows = zs[changes[:, None] + _offsets(width)].reshape(count, 2, width)
+        windows.sort(axis=2)  # each change's window before it, then after it
+        k = width // 2
+        medians = windows[:, :, k] if width % 2 else windows[:, :, k - 1] + windows[:, :, k]
+        if not width % 2:
+            medians /= 2
+        return int(np.abs(medians[:, 0] - medians[:, 1]).argmax())  # NaN: the first
+    if count > FEW_CHANGES:
         medians = _window_medians(zs, changes, width)
-        half = len(changes)
-        return int(np.argmax(np.abs(medians[:half] - medians[half:])))
+        return int(np.argmax(np.abs(medians[:count] - medians[count:])))
     best, clearest = 0, -1.0
     for j, c in enumerate(changes.tolist()):
-        first = max(c + 1 - width, 0)
+        first = c + 1 - width if c + 1 > width else 0
         around = zs[first : c + 1 + width].tolist()  # both windows in one conversion
-        before = _list_median(sorted(around[: c + 1 - first]))
-        after = _list_median(sorted(around[c + 1 - first :]))
+        cut = c + 1 - first
+        before, after = sorted(around[:cut]), sorted(around[cut:])
+        k, h = cut // 2, (len(around) - cut) // 2  # _list_median's, inline (calls cost)
+        before = before[k] if cut % 2 else (before[k - 1] + before[k]) / 2
+        after = after[h] if (len(around) - cut) % 2 else (after[h - 1] + after[h]) / 2
         contrast = abs(before - after)
         if contrast != contrast:  # NaN (medians beyond float's range): argmax's first NaN
             return j
@@ -146,27 +163,55 @@ def _window_medians(zs: np.ndarray, changes: np.ndarray, width: int) -> np.ndarr
 FEW_CHANGES = 16
 
 
+@functools.lru_cache(maxsize=4)
+def _offsets(width: int) -> np.ndarray:
+    """A change's ``width`` points up to it and ``width`` after it, as offsets."""
+    out = np.arange(1 - width, width + 1)
+    out.flags.writeable = False
+    return out
+
+
 def _list_median(ordered: list[float]) -> float:
     """The median of a sorted list, as :func:`_median` computes it."""
     k = len(ordered) // 2
     return ordered[k] if len(ordered) % 2 else (ordered[k - 1] + ordered[k]) / 2
 
 
-def _percentiles(values: np.ndarray, *quantiles: float) -> list[float]:
-    """np.percentile's default (linear) quantiles, from one sort (a partition at several
-    places costs numpy more than sorting a profile)."""
+def _percentiles(values: np.ndarray, low_q: float, high_q: float) -> tuple[float, float]:
+    """np.percentile's default (linear) quantiles ``low_q`` < ``high_q`` (fractions): the
+    order statistics either side of each quantile's virtual index, for a profile from two
+    single partitions and the largest and smallest values beside them (a partition at
+    several places costs numpy more than sorting), for a few points from one sort."""
     n = len(values)
-    virtual = [n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0 for q in quantiles]
-    below = [min(max(math.floor(v), 0), n - 1) for v in virtual]
+    (low, t_low), (high, t_high) = _places(n, low_q, high_q)
     part = np.array(values, float)
-    part.sort()
+    if low + 1 < high < n - 1 and n >= 64:
+        part.partition(high)  # part[high] in place, the larger ones after it
+        lower = part[:high]
+        lower.partition(low + 1)
+        # the small ends beside the partitions, in plain Python (no NaN: valid points)
+        below, above = max(lower[: low + 1].tolist()), float(lower[low + 1])
+        at, over = float(part[high]), min(part[high + 1 :].tolist())
+    else:
+        part.sort()
+        below, above = float(part[low]), float(part[min(low + 1, n - 1)])
+        at, over = float(part[high]), float(part[min(high + 1, n - 1)])
+    # np.percentile's interpolation (from the nearer end)
+    diff = above - below
+    first = above - diff * (1.0 - t_low) if t_low >= 0.5 else below + diff * t_low
+    diff = over - at
+    return first, over - diff * (1.0 - t_high) if t_high >= 0.5 else at + diff * t_high
+
+
+@functools.lru_cache(maxsize=16)
+def _places(n: int, *quantiles: float) -> tuple[tuple[int, float], ...]:
+    """Per quantile: the index of the order statistic below its virtual index (within the
+    n points) and the fraction of the way to the next, as np.percentile's linear method."""
     out = []
-    for v, b in zip(virtual, below, strict=True):
-        lo, hi = float(part[b]), float(part[min(b + 1, n - 1)])
-        t = v - math.floor(v)
-        diff = hi - lo
-        out.append(hi - diff * (1.0 - t) if t >= 0.5 else lo + diff * t)
-    return out
+    for q in quantiles:
+        virtual = n * q + (1.0 + q * (1.0 - 1.0 - 1.0)) - 1.0
+        out.append((min(max(math.floor(virtual), 0), n - 1), virtual - math.floor(virtual)))
+    return tuple(out)
 
 
 def _median(values: np.ndarray) -> float:
@@ -179,10 +224,16 @@ def _median_in_place(values: np.ndarray) -> float:
     """:func:`_median` of an array the caller no longer needs (it is reordered)."""
     n = len(values)
     k = n // 2
-    if n % 2:
+    # numpy sorts a few hundred floats faster than it partitions them at both middle
+    # indices, and a hundred or so faster than at one (the same middle values either way)
+    if n <= (400 if n % 2 == 0 else 150):
+        values.sort()
+    elif n % 2:
         values.partition(k)
+    else:
+        values.partition((k - 1, k))  # both middle values in place
+    if n % 2:
         return float(values[k])
-    values.partition((k - 1, k))  # both middle values in place
     return float((values[k - 1] + values[k]) / 2)
 
 
@@ -204,18 +255,41 @@ class Evaluation:
 
 def _valid(x, z) -> tuple[np.ndarray, np.ndarray]:
     """The points with both coordinates, in order of x (profiles usually come sorted)."""
+    return _valid_on_grid(x, z)[:2]
+
+
+# The last sorted valid x seen (its bytes) and what was derived from that x alone: a
+# sensor's x grid repeats from profile to profile (a Gocator's uniform mode, the points
+# of a steady view), so its sortedness check, its centring and the repeated-median start's
+# differences are worked out once per grid. Read and replaced whole (one tuple): threads
+# can at worst work one out again.
+_grid: tuple[bytes, dict] = (b"", {})
+_GRID_ENTRIES = 4096  # at most this many kept per grid (a step's zone per corner point)
+
+
+def _valid_on_grid(x, z) -> tuple[np.ndarray, np.ndarray, dict | None]:
+    """:func:`_valid`'s points and the dict of what depends on their x alone (None for a
+    profile that had to be sorted: its grid is not kept)."""
+    global _grid
     x, z = np.asarray(x, float), np.asarray(z, float)
     # x·z is finite only when every x and z is (a NaN or an infinity makes its product
     # NaN or infinite, and so the sum): the usual profile, seen in one dot product
     # instead of a mask; otherwise (a missing point, or products beyond float's range)
     # each point is looked at
-    if x.ndim != 1 or x.shape != z.shape or not math.isfinite(float(x @ z)):
+    if x.ndim != 1 or x.shape != z.shape or not math.isfinite(x.dot(z)):
         keep = np.isfinite(x) & np.isfinite(z)
         x, z = (x, z) if keep.all() else (x[keep], z[keep])
-    if len(x) > 1 and (x[1:] < x[:-1]).any():
+    n = len(x)
+    key = x.tobytes()  # the same bytes: the same valid x (only sorted x are kept)
+    known, derived = _grid
+    if key == known:
+        return x, z, derived
+    if n > 1 and np.count_nonzero(x[1:] < x[:-1]):  # cheaper than .any()
         order = np.argsort(x, kind="stable")
-        x, z = x[order], z[order]
-    return x, z
+        return x[order], z[order], None
+    derived = {}
+    _grid = (key, derived)
+    return x, z, derived
 
 
 def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluation:
@@ -223,12 +297,11 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     (z between the plateaus) fix it directly; without them it is half a point spacing
     beyond the last spot on the near plateau (unbiased when the corner falls anywhere
     between two spots)."""
-    xs, zs = _valid(x, z)
-    found = _find_step(xs, zs, min_step, plateau, 10)
+    xs, zs, grid = _valid_on_grid(x, z)
+    found = _find_step(xs, zs, min_step, plateau, 10, grid)
     if found is None:
         return Evaluation.missing(f"no step of at least {min_step} mm in the profile")
-    edge, i, (start, stop), ordered = found  # the points within ``plateau`` of the corner
-    low, high = edge.near_z, edge.far_z
+    (_, low, high), i, (start, stop), ordered = found  # the points near the corner
     margin = 0.2 * (high - low)
     x_zone, z_zone = xs[start:stop], zs[start:stop]
     # spots on the wall: low + margin < z < high − margin, counted in the zone's sorted z
@@ -246,8 +319,11 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     side = 1.0 if away > 0 else -1.0 if away < 0 else 0.0
     on_near = x_zone[np.abs(z_zone - low) < margin]
     steps = on_near[1:] - on_near[:-1]
-    steps = steps[steps > 0]
-    spacing = _median(steps) if len(steps) else 0.0
+    # the median of the positive steps (the points are sorted: none is negative), read
+    # off one sort in place instead of a mask and a partition
+    steps.sort()
+    first = int(steps.searchsorted(0.0, "right"))
+    spacing = _sorted_median(steps, first, len(steps)) if first < len(steps) else 0.0
     return Evaluation(float(xs[i] + side * spacing / 2))
 
 
@@ -261,18 +337,26 @@ def step_height(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluation
 def base_line_angle(x, z, min_points: int = 20) -> Evaluation:
     """The angle (degrees) of a straight line through the profile by a robust fit: steps,
     shadows and spikes do not tilt it as long as most points lie on the line."""
-    xs, zs = _valid(x, z)
+    xs, zs, grid = _valid_on_grid(x, z)
     if len(xs) < min_points:
         return Evaluation.missing(f"{len(xs)} valid points, fewer than {min_points}")
     if not xs[-1] > xs[0]:  # sorted by _valid: the span is last − first
         return Evaluation.missing("all points at one x")
-    fit = robust_line(xs - float(xs.sum()) / len(xs), zs)  # as xs.mean(), without its cost
+    centred = None if grid is None else grid.get("centred")
+    if centred is None:
+        centred = xs - float(xs.sum()) / len(xs)  # as xs - xs.mean(), without its cost
+        if grid is not None:
+            centred.flags.writeable = False  # shared by the profiles of this grid
+            grid["centred"] = centred
+    fit = _robust_line(centred, zs, 8, grid)
     if fit is None:
         return Evaluation.missing("less than half of the points lie on one line")
     return Evaluation(math.degrees(math.atan(fit[1])))
 
 
 TUKEY = 4.685
+_ZERO = np.zeros(())  # np.maximum takes a 0-d array faster than a float
+_ZERO.flags.writeable = False
 
 
 def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
@@ -282,6 +366,11 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     a subsample (Siegel: half the points may lie off the line, e.g. a lap joint's upper
     sheet, without tilting it), then Tukey bisquare re-weighting of all points with the
     scale of that start — a few passes over the points instead of a general M-estimator."""
+    return _robust_line(x, z, iterations, None)
+
+
+def _robust_line(x: np.ndarray, z: np.ndarray, iterations: int, grid: dict | None):
+    """:func:`robust_line`, with what depends on x alone kept in ``grid`` (or None)."""
     # The passes need, per point, 1 − u² (u the residual in units of c·scale) and the
     # weighted sums of a line (1, x, r, x², x·r), r the residual from the start's line:
     # 1 − u² is a quadratic in (1, x, r), so both are products with one matrix of six
@@ -289,9 +378,14 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     # numpy's cost is per call, not per point. r and the line's moves from the start are
     # small where weights are not zero, so the quadratic loses nothing to cancellation.
     terms = np.empty((6, len(x)))
-    terms[0], terms[1] = 1.0, x
+    if grid is not None and grid.get("ones, x", (None,))[0] is x:
+        terms[:2] = grid["ones, x"][1]  # one copy instead of two assignments
+    else:
+        terms[0], terms[1] = 1.0, x
+        if grid is not None:
+            grid["ones, x"] = (x, terms[:2].copy())
     r = terms[2]
-    a, b = None, _repeated_median_slope(x, z)
+    a, b = None, _repeated_median_slope(x, z, grid)
     # the start's offset and scale from every few points (a median of a few hundred
     # residuals is as good a start as of all; the re-weighting below uses every point)
     every = _every(len(x))
@@ -310,36 +404,44 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
     scale = 1.4826 * _median_in_place(np.abs(few))
     # the floor: a billionth of the largest |z| (‖z‖₂ bounds it: looked at only when the
     # scale is below a billionth of that bound)
-    if scale < 1e-9 * (1.0 + math.sqrt(float(z @ z))):
+    if scale < 1e-9 * (1.0 + math.sqrt(z.dot(z))):
         scale = max(scale, 1e-9 * (1.0 + float(np.abs(z).max())))
     inverse = 1.0 / (TUKEY * scale)
-    np.multiply(x, terms[1:3], out=terms[3:5])  # x², x·r
+    np.multiply(x, x, out=terms[3])  # two products cost numpy less than one broadcast
+    np.multiply(x, r, out=terms[4])
     np.multiply(r, r, out=terms[5])
     sums_of, a0, b0 = terms[:5], a, b
     da = db = 0.0  # the line's offset and slope from the start's: r ≈ da + db·x
     k2 = inverse * inverse
     half = len(z) / 2
-    for _ in range(iterations):
-        # 1 − u² = 1 − k²(r − da − db·x)², expanded in the six terms
-        quadratic = [
-            1.0 - k2 * da * da,
-            -2.0 * k2 * da * db,
-            2.0 * k2 * da,
-            -k2 * db * db,
-            2.0 * k2 * db,
-            -k2,
-        ]
-        w = np.asarray(quadratic) @ terms
-        np.maximum(w, 0.0, out=w)
+    quadratic, w = np.empty(6), np.empty(len(z))  # ndarray.dot, not @: less overhead
+    for step in range(iterations):
+        # 1 − u² = 1 − k²(r − da − db·x)², expanded in the six terms; at the start's line
+        # (the first pass) it is 1 − k²r²
+        if step:
+            quadratic[:] = (
+                1.0 - k2 * da * da,
+                -2.0 * k2 * da * db,
+                2.0 * k2 * da,
+                -k2 * db * db,
+                2.0 * k2 * db,
+                -k2,
+            )
+            quadratic.dot(terms, out=w)
+        else:
+            np.multiply(terms[5], -k2, out=w)
+            w += 1.0
+        np.maximum(w, _ZERO, out=w)
         w *= w  # the bisquare weight (1 − u²)², zero beyond |u| = 1
-        sums = sums_of @ w
+        sw, sx, sr, sxx, sxr = sums_of.dot(w).tolist()
         # no line when fewer than half the points have a weight; weights are at most 1,
         # so a sum of half the points' count has enough of them without counting
-        if sums[0] < half and np.count_nonzero(w) < half:
+        if sw < half and np.count_nonzero(w) < half:
             return None
-        sw, sx, sr, sxx, sxr = sums.tolist()
-        if sw * sxx - sx * sx > 0:
-            da_new, db_new = _line_of_sums(sw, sx, sr, sxx, sxr)
+        det = sw * sxx - sx * sx
+        if det > 0:  # the line of the sums, as _line_of_sums (inline: a call costs)
+            db_new = (sw * sxr - sx * sr) / det
+            da_new = (sr - db_new * sx) / sw
         else:  # the weighted points at one x: level (slope 0) through their mean
             da_new, db_new = _line_of_sums(sw, sx, sr + a0 * sw + b0 * sx, sxx, 0.0)
             da_new, db_new = da_new - a0, -b0
@@ -355,33 +457,43 @@ def robust_line(x: np.ndarray, z: np.ndarray, iterations: int = 8):
 _SUBSAMPLE = 32  # points of the repeated-median start: 32 × 31 slopes, enough for a start
 
 
-def _repeated_median_slope(x: np.ndarray, z: np.ndarray) -> float | None:
+def _repeated_median_slope(x: np.ndarray, z: np.ndarray, grid: dict | None) -> float | None:
     """Siegel's repeated median slope on evenly spread points: each point's median slope
-    to the others, their median (None for fewer than three points)."""
-    pick = _spread(len(x))
-    if len(pick) < 3:
+    to the others, their median (None for fewer than three points). The pairs are
+    gathered straight from the profile by cached indices, each point's row without
+    itself (no NaN diagonal to add, no outer differences to broadcast)."""
+    first, second = _pairs(len(x))
+    m = len(_spread(len(x)))
+    if m < 3:
         return None
-    xs, zs = x[pick], z[pick]
-    dx = xs[None, :] - xs[:, None]
-    dx += _nan_diagonal(len(xs))  # a point has no slope to itself: NaN sorts last
-    slopes = zs[None, :] - zs[:, None]
+    known = None if grid is None else grid.get("pairs")
+    if known is not None and known[0] is x:
+        _, dx, distinct = known
+    else:
+        dx = x[second]
+        dx -= x[first]
+        # x rising from pick to pick (the usual: sorted points) has no zero difference
+        # (distinct floats never have one): no need to look at every pair; row i's i-th
+        # entry (every m-th) is the difference of pick i + 1 and pick i
+        distinct = bool(dx[::m].min() > 0 or not (dx == 0).any())
+        if grid is not None:
+            dx.flags.writeable = False
+            grid["pairs"] = (x, dx, distinct)
+    both = z[_both(len(x))]  # z of every pair's second point, then of its first
+    slopes = both[: len(dx)]
+    slopes -= both[len(dx) :]
     slopes /= dx
-    # x rising from pick to pick (the usual: sorted points) has no zero difference
-    # (distinct floats never have one): no need to look at every pair
-    if (xs[1:] > xs[:-1]).all() or not (dx == 0).any():
-        k = (len(xs) - 2) // 2  # each point has len − 1 slopes; one k-th per partition
-        if len(xs) % 2 == 0:
-            slopes.partition(k, axis=1)
-            per_point = slopes[:, k]
-        else:
-            slopes.partition(k + 1, axis=1)
-            per_point = 0.5 * (slopes[:, : k + 1].max(axis=1) + slopes[:, k + 1])
+    if distinct:
+        slopes = slopes.reshape(m, m - 1)
+        slopes.sort(axis=1)  # rows of 31 floats: a sort costs numpy no more than a partition
+        k = (m - 1) // 2  # the median of each row's m − 1 slopes
+        per_point = slopes[:, k] if m % 2 == 0 else 0.5 * (slopes[:, k - 1] + slopes[:, k])
         return _median(per_point)
     # repeated x values: their pairs have no slope
     slopes[dx == 0] = np.nan
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a point with no pair
-        per_point = np.nanmedian(slopes, axis=1)
+        per_point = np.nanmedian(slopes.reshape(m, m - 1), axis=1)
     return float(np.nanmedian(per_point)) if np.any(np.isfinite(per_point)) else 0.0
 
 
@@ -398,13 +510,27 @@ def _spread(n: int) -> np.ndarray:
     return pick
 
 
-@functools.lru_cache(maxsize=4)
-def _nan_diagonal(n: int) -> np.ndarray:
-    """NaN on the diagonal, zero elsewhere (one addition instead of ``fill_diagonal``)."""
-    out = np.zeros((n, n))
-    np.fill_diagonal(out, np.nan)
+@functools.lru_cache(maxsize=16)
+def _both(n: int) -> np.ndarray:
+    """_pairs(n)'s second indices, then its first: one gather for both."""
+    first, second = _pairs(n)
+    out = np.concatenate((second, first))
     out.flags.writeable = False
     return out
+
+
+@functools.lru_cache(maxsize=16)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(first, second): the profile indices of every ordered pair of distinct points of
+    _spread(n), row by row (the first point's m − 1 pairs, the second in order)."""
+    pick = _spread(n)
+    m = len(pick)
+    rows = np.repeat(np.arange(m), m - 1)
+    others = np.arange(m * (m - 1)) % max(m - 1, 1)  # 0 … m − 2 in every row
+    others += others >= rows  # skip the row's own point
+    first, second = pick[rows], pick[others]
+    first.flags.writeable = second.flags.writeable = False  # shared by every call
+    return first, second
 
 
 def _line(x: np.ndarray, z: np.ndarray, w) -> tuple[float, float]:
