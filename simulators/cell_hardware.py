@@ -358,13 +358,11 @@ class _Hardware:
         was taught over the nominal part — a change of sensitivity only, its nominal reading
         the same (scaled about what it read wherever the robot stood, it would also read an
         offset at nominal). The reference, returned."""
-        from simulators.physics.pose import Pose
-
         sensor = self.cell.sensor(name)
         with self.cell.lock:
             self._sync()
             robot = self.cell.robot
-            nominal = getattr(self, "_taught", {}).get(getattr(self, "_point", None), robot.home)
+            nominal = self._taught_tool_pose()
             last = int(sensor.latest_tick(robot.time))
             ticks = np.arange(max(0, last - 255), last + 1)
             at_nominal = lambda times: Pose.from_xyzabc_rows(np.tile(nominal, (len(times), 1)))  # noqa: E731
@@ -374,14 +372,18 @@ class _Hardware:
         self.gains[name] = (float(factor), about)
         return about
 
+    def _taught_tool_pose(self) -> np.ndarray:
+        """Where the tool truly stood when the current point was taught (the first point,
+        never taught from elsewhere: the home). Under the cell lock."""
+        return getattr(self, "_taught", {}).get(getattr(self, "_point", None), self.cell.robot.home)
+
     def truth(self) -> list:
         """The true pose error of the tool against where the placed part wants it, in the
         part's frame as the tool should stand on it (mm along its axes; A B C in degrees)."""
         robot = self.cell.robot
         with self.cell.lock:
             self._sync()
-            # where the tool stood when the point was taught (the first point: the home)
-            nominal = getattr(self, "_taught", {}).get(getattr(self, "_point", None), robot.home)
+            nominal = self._taught_tool_pose()
             return pose_error(robot.true, self.cell.wanted_tool_pose(nominal)).tolist()
 
     def swap_sensor(self, name: str, mount_offset, gain: float = 1.0) -> None:
