@@ -247,8 +247,6 @@ class Controller:
         hiccups = looks.hiccups  # from before the settling: a silent link looks still
         await settle(self.robot, looks, STILL)
         start = time.monotonic()
-        if self.mode == "async":
-            self.mark("settled")
         s = await with_frames(self.hub, fresh_control_signals(self.hub, self.C, looks.tick))
         backlog = self._backlog(start)
         if looks.hiccups == hiccups and not backlog:
@@ -261,15 +259,10 @@ class Controller:
 
     async def verify(self, looks: Looks) -> np.ndarray | None:
         """The "converged" decision confirmed by one more clean measurement with the same
-        signals: its estimated error (None: not confirmed; control goes on)."""
-        return (await self.confirm(looks))[0]
-
-    async def confirm(self, looks: Looks) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """``verify`` with the confirming measurement's signals (None: it was not clean),
-        which decide the next step when it did not confirm (async)."""
+        signals: its estimated error (None: not confirmed, or not clean; control goes on)."""
         failed = set(self.failed)
         s = await self.measure(looks)
-        return (None, None) if s is None else (self._confirmed(s, failed), s)
+        return None if s is None else self._confirmed(s, failed)
 
     async def measure_standing(self, tick: Callable[[], Awaitable[None]]) -> np.ndarray:
         """Control signals of a robot that stands (stop and go asks only then), taken again
