@@ -106,10 +106,10 @@ class PoseHistory:
         return np.asarray(poses[k - 1] + f * (poses[k] - poses[k - 1]))
 
     def stood_since(self) -> float:
-        """The instant since which the pose has not changed (by more than ``STILL_POSE``)."""
-        times, poses = self._ordered()
-        moved = np.flatnonzero(np.abs(poses - poses[-1]).max(axis=1) > STILL_POSE)
-        return float(times[moved[-1] + 1]) if len(moved) else float(times[0])
+        """The instant since which the pose has not changed (by more than ``STILL_POSE``):
+        ``still_since`` the newest telegram, the oldest one kept when it never moved."""
+        times, _ = self._ordered()
+        return max(self.still_since(float(times[-1])), float(times[0]))
 
     def still_since(self, t: float) -> float:
         """The first telegram's instant from which the pose stayed, up to ``t``, within
