@@ -295,3 +295,25 @@ def test_help_imports_neither_numpy_nor_scipy_nor_pydantic():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
     )
     assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_help_imports_only_argparse_and_the_cli_itself():
+    """``vsd --help`` loads what argparse needs to print a help and vsd.cli's own modules,
+    nothing more: any other import is start-up time (issue 23: ≤ 0.15 s). ``typing`` and
+    ``shutil`` (with bz2 and lzma, for argparse's terminal width) were a third of the time
+    above the interpreter's own start."""
+    modules = "print(' '.join(sorted(sys.modules)))"
+    floor = f"import sys, argparse, gettext, locale, textwrap; {modules}"
+    help_ = (
+        "import sys; from vsd.cli.main import main\n"
+        f"try: main(['--help'])\nexcept SystemExit: pass\n{modules}"
+    )
+
+    def loaded(code: str) -> set[str]:
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+        )
+        return set(done.stdout.strip().splitlines()[-1].split())
+
+    extra = loaded(help_) - loaded(floor)
+    assert extra <= {"vsd", "vsd.cli", "vsd.cli.main"}, sorted(extra)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING
 
+TYPE_CHECKING = False  # typing's own, without importing typing (5 ms of every vsd command)
 if TYPE_CHECKING:  # vsd.config brings pydantic: imported when a command loads a cell
     from vsd.config import CellConfig
 

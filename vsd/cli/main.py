@@ -40,9 +40,38 @@ EXIT_USAGE = 2  # argparse's own code for a malformed command line
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shells' convention
 
 
+def terminal_columns() -> int:
+    """The terminal's width as ``shutil.get_terminal_size`` tells it (``COLUMNS``, else the
+    terminal on stdout, else 80), without importing shutil: argparse's own formatter does,
+    and shutil brings bz2 and lzma, a tenth of ``vsd --help``'s time."""
+    try:
+        columns = int(os.environ["COLUMNS"])
+    except (KeyError, ValueError):
+        columns = 0
+    if columns <= 0:
+        try:
+            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns
+        except (AttributeError, ValueError, OSError):
+            columns = 0
+    return columns or 80
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, as wide as the terminal (argparse's own width less 2)."""
+
+    def __init__(self, prog: str, indent_increment=2, max_help_position=24, width=None):
+        width = terminal_columns() - 2 if width is None else width
+        super().__init__(prog, indent_increment, max_help_position, width)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a malformed command line is one line that says where the help is
-    (the subcommands' parsers are of this class too)."""
+    (the subcommands' parsers are of this class too), and help is formatted by
+    ``HelpFormatter`` unless a parser asks for another."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(EXIT_USAGE, f"{self.prog}: usage error: {message} (see {self.prog} --help)\n")
