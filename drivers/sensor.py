@@ -31,9 +31,12 @@ raises is counted and logged the same way; the stream goes on.
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import importlib
 import logging
 import math
+import struct
+import termios
 import time
 from collections import deque
 from collections.abc import Callable
@@ -497,6 +500,23 @@ class SensorDriver:
 
     async def _disconnect(self) -> None:
         pass
+
+
+def bytes_waiting(fd: int) -> int:
+    """Bytes waiting to be read on a tty, pipe or socket (0 when the descriptor cannot say):
+    a driver whose read waits for its tick counts what came meanwhile as heard."""
+    try:
+        return int(struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0])
+    except OSError:
+        return 0
+
+
+def next_tick(now: float, period: float) -> float:
+    """The first multiple of ``period`` after ``now`` (on the loop's clock): what reads or
+    looks at one period do at the same instants, in one wake-up of the loop. At a tick (to
+    rounding: a millionth of the period) it is the one after."""
+    tick = (math.floor(now / period) + 1.0) * period
+    return tick + period if tick - now < 1e-6 * period else tick
 
 
 def driver_class(kind: str) -> type[SensorDriver]:

@@ -7,6 +7,7 @@ RSI link on loopback UDP, the 3964R link on a pty."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 
 import pytest
@@ -267,11 +268,10 @@ def test_the_drivers_are_paced_idle_while_no_job_runs_and_new_drivers_too(tmp_pa
 def test_the_job_loop_looks_less_often_while_the_cell_waits_and_a_job_is_paced_at_once(
     tmp_path, monkeypatch
 ):
-    """While the cell waits the loop looks at the robot's job request every IDLE_POLL
-    (50 ms), while a job runs every POLL (10 ms); a job that starts tells the drivers at
-    its transition, not at the loop's next look (the loop's pauses recorded, no real time)."""
-    from vsd.daemon import cell
-
+    """While the cell waits the loop pauses idly between looks (until the next IDLE_LOOK
+    tick or the link's word), while a job runs every POLL (10 ms); a job that starts tells
+    the drivers at its transition, not at the loop's next look (the loop's pauses recorded,
+    no real time)."""
     path = tmp_path / "a.yaml"
     path.write_text(cell_text(tmp_path))
     daemon = CellDaemon(load_config(path), say=lambda _t: None, rsi_port=0)
@@ -282,8 +282,8 @@ def test_the_job_loop_looks_less_often_while_the_cell_waits_and_a_job_is_paced_a
     daemon.link.poll = lambda runner: looks.append(runner.states.state)
     pauses: list = []
 
-    async def sleep(seconds: float) -> None:
-        pauses.append(seconds)
+    async def pause(working: bool) -> None:
+        pauses.append(working)
         if len(pauses) == 3:  # a job starts meanwhile: its transition says so
             daemon.runner.states.state = "training"
             daemon.runner.changed()
@@ -291,9 +291,57 @@ def test_the_job_loop_looks_less_often_while_the_cell_waits_and_a_job_is_paced_a
         if len(pauses) == 5:
             raise asyncio.CancelledError
 
-    monkeypatch.setattr(cell.asyncio, "sleep", sleep)
+    monkeypatch.setattr(daemon, "_pause", pause)
     with pytest.raises(asyncio.CancelledError):
         asyncio.run(daemon._serve())
-    assert pauses == [cell.POLL, cell.IDLE_POLL, cell.IDLE_POLL, cell.POLL, cell.POLL]
+    assert pauses == [True, False, False, True, True]  # working until first told otherwise
     assert told[: len(daemon.drivers)] == [False] * len(daemon.drivers)
     assert len(looks) == 4 and looks[2:] == ["training"] * 2 and "training" not in looks[:2]
+
+
+def test_the_idle_loop_looks_as_soon_as_the_link_says_the_robot_asked(tmp_path, monkeypatch):
+    """While the cell waits, the loop's look comes when the link says the robot's request
+    changed (RSI: the link process's wake-up), not at the next tick; a word that comes
+    while the loop is looking makes it look once more at once (issue 23: a job's start
+    was seen up to 50 ms late). The ticks are put an hour apart: every look here is the
+    link's doing."""
+    from vsd.daemon import cell
+
+    monkeypatch.setattr(cell, "IDLE_LOOK", 3600.0)
+    path = tmp_path / "a.yaml"
+    path.write_text(cell_text(tmp_path))
+    daemon = CellDaemon(load_config(path), say=lambda _t: None, rsi_port=0)
+    for driver in daemon.drivers:
+        driver.pace = lambda working: None
+    looks: list = []
+
+    def poll(runner) -> None:
+        looks.append(asyncio.get_running_loop().time())
+        if len(looks) == 1:  # the robot asks again while this look runs
+            daemon._robot_asked()
+
+    daemon.link.poll = poll
+
+    async def scenario() -> None:
+        daemon._paced = (False, id(daemon.drivers))  # the cell waits
+        loop = asyncio.create_task(daemon._serve())
+        try:
+            for _ in range(100):  # the loop now pauses until the tick, an hour away
+                await asyncio.sleep(0)
+            assert looks == []
+            daemon._robot_asked()  # the link process's wake-up came
+            await asyncio.wait_for(_until_looks(looks, 2), 10.0)  # guard, not a timing
+            for _ in range(100):
+                await asyncio.sleep(0)
+            assert len(looks) == 2  # woken once, once more for the word during a look
+        finally:
+            loop.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await loop
+
+    asyncio.run(scenario())
+
+
+async def _until_looks(looks: list, count: int) -> None:
+    while len(looks) < count:
+        await asyncio.sleep(0)

@@ -252,3 +252,46 @@ def test_the_rsipi_robot_emulator_runs_against_our_endpoint(tmp_path):
     # than against a minimal echo under the same conditions
     floor = _emulator_against_echo(tmp_path, took)
     assert faulty <= 3 * (floor + 1), (output, floor)
+
+
+@pytest.mark.parametrize("transport", ["udp", "tcp"])
+def test_the_link_process_wakes_the_daemon_when_the_job_input_changes(transport):
+    """A byte on the wake-up pipe each time the robot's job or position input changes, none
+    while they stay: the daemon takes a job request as it comes instead of polling for it
+    (issue 23); the published request is already the new one when the byte comes."""
+    import multiprocessing
+    import os
+    import select
+
+    woken, wake = multiprocessing.Pipe(duplex=False)
+    os.set_blocking(woken.fileno(), False)
+
+    def wakeups(wait: float) -> int:
+        """The bytes that came within ``wait`` seconds of the first (0: none came)."""
+        if not select.select([woken.fileno()], [], [], wait)[0]:
+            return 0
+        time.sleep(0.05)  # a second byte would have come by now
+        return len(os.read(woken.fileno(), 4096))
+
+    endpoint = EndpointConfig(cycle=0.004, mode="relative", envelope=ENVELOPE, rate=RATE)
+    config = LinkConfig(
+        transport=transport,
+        port=0,
+        endpoint=endpoint,
+        job_input="Tech.C11",
+        position_input="Tech.C12",
+    )
+    try:
+        with RsiLink(config, wake).start() as link, _robot(link, transport) as robot:
+            _until(lambda: link.state().link == "linked")
+            wakeups(1.0)  # the first telegram's 0 (none sent before it)
+            assert wakeups(0.2) == 0  # the same input in every telegram: no wake-up
+            robot.position, robot.job = 3.0, 2.0  # correct, at position 3
+            assert wakeups(5.0) >= 1
+            assert link.job_request() == (2.0, 3.0)
+            assert wakeups(0.2) == 0
+            robot.job = 0.0
+            assert wakeups(5.0) == 1 and link.job_request() == (0.0, 3.0)
+    finally:
+        woken.close()
+        wake.close()

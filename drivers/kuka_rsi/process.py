@@ -31,6 +31,7 @@ from drivers.kuka_rsi.shared import SharedArea
 
 LINK_NAMES = {0: "idle", 1: "linked", 2: "lost"}
 _JOB_AT, _POSITION_AT = STATE_FIELDS.index("job"), STATE_FIELDS.index("position")
+_LINK_AT = STATE_FIELDS.index("link")
 # the environment the link process starts with: no BLAS worker threads (see above)
 BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -72,7 +73,9 @@ class LinkState:
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
-def _child(config: LinkConfig, area_name: str, conn: Connection) -> None:
+def _child(
+    config: LinkConfig, area_name: str, conn: Connection, wake: Connection | None = None
+) -> None:
     from drivers.kuka_rsi.server import open_socket, serve, take_priority
 
     # Ctrl-C and systemd's stop (SIGTERM to the whole cgroup) reach this process too; the
@@ -99,7 +102,7 @@ def _child(config: LinkConfig, area_name: str, conn: Connection) -> None:
         conn.send(("ready", sock.getsockname()[1], notes))
         conn.close()
         try:
-            serve(config, area, sock, realtime)
+            serve(config, area, sock, realtime, None if wake is None else wake.fileno())
         finally:
             sock.close()
     finally:
@@ -107,8 +110,13 @@ def _child(config: LinkConfig, area_name: str, conn: Connection) -> None:
 
 
 class RsiLink:
-    def __init__(self, config: LinkConfig):
+    """``wake``: the write end of a pipe (``multiprocessing.Pipe(duplex=False)[1]``) the
+    link process writes a byte to whenever the robot's job or position input changes; the
+    caller keeps both ends and reads the other (``job_request`` says what changed)."""
+
+    def __init__(self, config: LinkConfig, wake: Connection | None = None):
         self.config = config
+        self.wake = wake
         self.port: int | None = None
         self.notes = ""
         self._area: SharedArea | None = None
@@ -123,7 +131,10 @@ class RsiLink:
         self._area = SharedArea(LAYOUT)
         parent, child = context.Pipe(duplex=False)
         self._process = context.Process(
-            target=_child, args=(self.config, self._area.name, child), name="vsd-rsi", daemon=True
+            target=_child,
+            args=(self.config, self._area.name, child, self.wake),
+            name="vsd-rsi",
+            daemon=True,
         )
         # the stop signals stay blocked in the child until it ignores them (a Ctrl-C or a
         # systemd stop while it starts)
@@ -225,6 +236,11 @@ class RsiLink:
         state: the daemon's loop looks at them 100 times a second."""
         values = self._shared["state"].read()
         return float(values[_JOB_AT]), float(values[_POSITION_AT])
+
+    def link_state(self) -> str:
+        """``LinkState.link`` ("idle", "linked", "lost") without the rest of the state:
+        the daemon's health log asks ten times a second."""
+        return LINK_NAMES[int(self._shared["state"].read()[_LINK_AT])]
 
     def latencies(self) -> np.ndarray:
         """Reply latencies (s) of up to the last 65,536 telegrams, oldest first."""

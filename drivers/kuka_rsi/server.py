@@ -6,7 +6,10 @@ everything and is the one ``take_priority`` gives SCHED_FIFO (``process`` explai
 there are no others, and what happens to one that exists anyway). The loop reads the
 daemon's latest target from shared memory without waiting, lets the sans-IO endpoint
 answer, sends, and publishes the robot state, the counters and the reply latency (receive
-to send, at the socket).
+to send, at the socket). When the robot's job or position input changes, it also writes a
+byte to the daemon's wake-up pipe (if it was given one): the daemon's loop then looks at the
+request at once instead of polling for it; the pipe never blocks the loop (a full one
+already holds a wake-up).
 """
 
 from __future__ import annotations
@@ -86,11 +89,20 @@ class LinkConfig:
         socket.inet_aton(self.robot_address)  # raises OSError for a malformed address
 
 
+def _same(a: float, b: float) -> bool:
+    """Equal, NaN (an input not sent) included."""
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
 class _Loop:
     """Shared by the UDP and the TCP loop: commands in, endpoint, state out."""
 
-    def __init__(self, config: LinkConfig, area: SharedArea, realtime: bool):
+    def __init__(
+        self, config: LinkConfig, area: SharedArea, realtime: bool, wake: int | None = None
+    ):
         self.config, self.area, self.realtime = config, area, realtime
+        self.wake = wake  # the daemon's wake-up pipe (non-blocking write end), if any
+        self._asked = (math.nan, math.nan)  # the job and position inputs last published
         self.endpoint = RsiEndpoint(config.endpoint)
         # memoryviews: a Python float stored per telegram, not a numpy scalar
         self.latency: Any = area.raw("latency").data
@@ -155,6 +167,7 @@ class _Loop:
         last = e.last
         rist = (last.pose("RIst") if last else None) or (0.0,) * 6
         rsol = (last.pose("RSol") if last else None) or (0.0,) * 6
+        job, position = self.job(last), self.element(last, self.config.position_input)
         values = [
             last.ipoc if last else 0,
             LINK_CODES[e.state],
@@ -175,13 +188,24 @@ class _Loop:
             self.latency_count,
             self.latency_max,
             1.0 if self.realtime else 0.0,
-            self.job(last),
-            self.element(last, self.config.position_input),
+            job,
+            position,
             *rist,
             *rsol,
             *e.guard.total,
         ]
         self.area["state"].write(values)
+        if not (_same(job, self._asked[0]) and _same(position, self._asked[1])):
+            self._asked = (job, position)
+            self.wake_daemon()
+
+    def wake_daemon(self) -> None:
+        """A byte to the daemon's wake-up pipe: the robot's request changed (published
+        before, so the daemon reads the new one). A full pipe holds a wake-up already; a
+        daemon that closed its end learns nothing more from us."""
+        if self.wake is not None:
+            with contextlib.suppress(OSError):  # BlockingIOError, BrokenPipeError
+                os.write(self.wake, b"\x01")
 
     def job(self, last: RobotTelegram | None) -> float:
         return self.element(last, self.config.job_input)
@@ -248,8 +272,18 @@ def open_socket(config: LinkConfig) -> socket.socket:
     return sock
 
 
-def serve(config: LinkConfig, area: SharedArea, sock: socket.socket, realtime: bool) -> None:
-    loop = _Loop(config, area, realtime)
+def serve(
+    config: LinkConfig,
+    area: SharedArea,
+    sock: socket.socket,
+    realtime: bool,
+    wake: int | None = None,
+) -> None:
+    """Answer the robot until the daemon says stop; ``wake``: the write end of the daemon's
+    wake-up pipe (set non-blocking here), written when the robot's request changes."""
+    if wake is not None:
+        os.set_blocking(wake, False)
+    loop = _Loop(config, area, realtime, wake)
     loop.publish()
     gc.disable()  # a collection pause would make a cycle late; the loop allocates little
     try:

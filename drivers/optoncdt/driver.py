@@ -22,11 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import fcntl
-import math
 import os
-import struct
-import termios
 import threading
 import time
 
@@ -34,7 +30,14 @@ import numpy as np
 import serial
 
 from drivers.optoncdt import protocol as p
-from drivers.sensor import Batch, DriverError, SampleClock, SensorDriver
+from drivers.sensor import (
+    Batch,
+    DriverError,
+    SampleClock,
+    SensorDriver,
+    bytes_waiting,
+    next_tick,
+)
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
@@ -173,7 +176,7 @@ class OptoNcdtDriver(SensorDriver):
         last value, read or waiting (as a read at once would tell)."""
         silent = super()._silent()
         if silent > self.stale_after and self._rearm is not None and self._fd is not None:
-            silent = max(0.0, silent - _waiting(self._fd) // self._width / self.rate)
+            silent = max(0.0, silent - bytes_waiting(self._fd) // self._width / self.rate)
         return silent
 
     # streaming ------------------------------------------------------------------------
@@ -219,7 +222,7 @@ class OptoNcdtDriver(SensorDriver):
         self._rearm = None
         if self._fd is None:
             return
-        if _waiting(self._fd) and self._read():
+        if bytes_waiting(self._fd) and self._read():
             self._wait()
         elif self._fd is not None:
             self._loop.add_reader(self._fd, self._readable)
@@ -276,19 +279,3 @@ class OptoNcdtDriver(SensorDriver):
     async def _stream(self) -> None:
         await self._closed  # set when the port goes away
         raise DriverError(f"sensor {self.name}: the serial port closed")
-
-
-def next_tick(now: float, period: float) -> float:
-    """The first multiple of ``period`` after ``now`` (on the loop's clock): the drivers
-    reading at one period read at the same instants, in one wake-up of the loop. At a
-    tick (to rounding: a millionth of the period) it is the one after."""
-    tick = (math.floor(now / period) + 1.0) * period
-    return tick + period if tick - now < 1e-6 * period else tick
-
-
-def _waiting(fd: int) -> int:
-    """Bytes waiting to be read (0 when the descriptor cannot say)."""
-    try:
-        return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
-    except OSError:
-        return 0

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import structlog
 
-from drivers.sensor import driver_class
+from drivers.sensor import driver_class, next_tick
 from vsd.config import CellConfig
 from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
 from vsd.daemon.links import LinkStartError, RobotLink, open_link
@@ -37,9 +37,10 @@ from vsd.model_store import ModelStore
 
 log = structlog.get_logger("vsd")
 POLL = 0.01  # s between looks at the robot's job request while a job runs
-# the same while the cell waits for a job: a job request is taken within 50 ms (and a job
-# that starts paces the drivers at once, not at the next look)
-IDLE_POLL = 0.05
+# the same while the cell waits for a job, at the ticks of the sensors' idle reads (one
+# wake-up for all); a job request is taken as soon as the link says it came (RSI: the link
+# process tells), and a job that starts paces the drivers at once, not at the next look
+IDLE_LOOK = 0.1
 FRESH = 0.5  # s: a signal with nothing newer is stale (fault recovery waits for all)
 PUBLISH = 0.25  # s between status snapshots for the counters (changes publish at once)
 HEALTH = 0.1  # s between looks at the parts' health for the log
@@ -60,6 +61,11 @@ class CellObserver(Protocol):
     async def sample_latencies(self, link: RobotLink) -> None: ...
 
     def close(self) -> None: ...
+
+
+def _resolve(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
 
 
 class _Unobserved:
@@ -97,7 +103,10 @@ class CellDaemon:
         self.runner = JobRunner(config, self.hub, self.files, self.say, self.listeners)
         self._link_options = {"rsi_port": rsi_port}
         self.link: RobotLink = open_link(config, self.runner, **self._link_options)
+        self.link.listen(self._robot_asked)
         self.runner.link = self.link
+        self._asked = False  # the link said the robot's request changed since the last look
+        self._waiting: asyncio.Future[None] | None = None  # the idle loop's pause
         self.status: CellStatus = snapshot(self)
         self._paced: tuple[bool, int] | None = None  # what the drivers were last told
         self.runner.changed = self._changed
@@ -249,6 +258,7 @@ class CellDaemon:
 
     async def _open_link(self, config: CellConfig) -> str:
         link = open_link(config, self.runner, **self._link_options)
+        link.listen(self._robot_asked)
         self.link = self.runner.link = link
         try:
             line = await link.start()
@@ -279,15 +289,17 @@ class CellDaemon:
     async def _serve(self) -> None:
         looked = 0.0
         while True:
-            working = self._paced is None or self._paced[0]
-            await asyncio.sleep(POLL if working else IDLE_POLL)
+            await self._pause(self._paced is None or self._paced[0])
+            self._asked = False  # this look takes what the robot asks for now
             if self._reloading:  # the link may be half swapped: no job request is taken
                 continue
             try:
                 self.link.poll(self.runner)  # what the robot asks for (RSI's job input)
                 self._recover()
                 now = time.monotonic()
-                if now - looked >= HEALTH:  # log lines only: the jobs watch their own parts
+                # log lines only: the jobs watch their own parts (a tenth of slack: an idle
+                # look at a tick may wake a little earlier after the tick than the last one)
+                if now - looked >= 0.9 * HEALTH:
                     looked = now
                     self._log_health()
                 self._paced = self._pace(self._paced)
@@ -296,6 +308,30 @@ class CellDaemon:
             except Exception as exc:  # the loop must outlive any one look, and its log
                 with contextlib.suppress(Exception):
                     log.exception("job loop", error=str(exc))
+
+    async def _pause(self, working: bool) -> None:
+        """Until the loop's next look: POLL while a job runs; while the cell waits, until the
+        next tick of IDLE_LOOK, or until the link says the robot asked (``_robot_asked``)."""
+        if working:
+            await asyncio.sleep(POLL)
+            return
+        if self._asked:  # it came while the loop was looking
+            return
+        loop = asyncio.get_running_loop()
+        self._waiting = waiting = loop.create_future()
+        tick = loop.call_at(next_tick(loop.time(), IDLE_LOOK), _resolve, waiting)
+        try:
+            await waiting
+        finally:
+            tick.cancel()
+            self._waiting = None
+
+    def _robot_asked(self) -> None:
+        """The link: the robot's job request may have changed. A waiting loop looks now, a
+        looking one once more."""
+        self._asked = True
+        if self._waiting is not None:
+            _resolve(self._waiting)
 
     def _pace(self, paced: tuple[bool, int] | None) -> tuple[bool, int]:
         """Tell the drivers whether a job runs (they read less often while the cell waits);

@@ -24,10 +24,14 @@ link counts as silent (``silent_for`` is infinite) so a running job fails with
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import multiprocessing
+import os
 import socket
 import time
+from multiprocessing.connection import Connection
 
 import numpy as np
 import numpy.typing as npt
@@ -150,6 +154,9 @@ class RsiRobot:
         self._restarting = ""  # the supervisor's note while it restarts the process
         self._started = False
         self._retired: list[RsiLink] = []  # dead links, closed one restart later
+        # the link processes' wake-up pipe (read end, write end), one for all restarts:
+        # a byte comes whenever the robot's job or position input changes
+        self._wakeups: tuple[Connection, Connection] | None = None
         gap = config.endpoint.session_gap_cycles * config.endpoint.cycle
         self.watcher = Watcher(
             "vsd-rsi-supervisor",
@@ -175,6 +182,9 @@ class RsiRobot:
         return self.watcher.restarts
 
     def start(self) -> RsiRobot:
+        self._wakeups = multiprocessing.Pipe(duplex=False)
+        os.set_blocking(self._wakeups[0].fileno(), False)
+        self.link.wake = self._wakeups[1]
         self.link.start()
         self._started = True
         self.watcher.start()
@@ -187,6 +197,23 @@ class RsiRobot:
         for old in self._retired:
             old.close()
         self._retired.clear()
+        if self._wakeups is not None:
+            for end in self._wakeups:
+                end.close()
+            self._wakeups = None
+
+    @property
+    def wakeups(self) -> int | None:
+        """The descriptor that turns readable when the robot's job request changed (None
+        before ``start``); ``woken`` empties it."""
+        return None if self._wakeups is None else self._wakeups[0].fileno()
+
+    def woken(self) -> None:
+        """Take the wake-ups that came (the request itself is in the link's state)."""
+        if self._wakeups is not None:
+            with contextlib.suppress(BlockingIOError):
+                while os.read(self._wakeups[0].fileno(), 4096):
+                    pass
 
     def _died(self, delay: float) -> None:
         code = self.link.exitcode
@@ -200,8 +227,9 @@ class RsiRobot:
     def _restart(self) -> None:
         """A new link process on the port the robot sends to; the dead one's shared memory
         stays open until the next restart (a reader may still hold it)."""
+        wake = None if self._wakeups is None else self._wakeups[1]
         fresh = RsiLink(
-            dataclasses.replace(self.config, port=self.port or self.config.port)
+            dataclasses.replace(self.config, port=self.port or self.config.port), wake
         ).start()
         for old in self._retired:
             old.close()
@@ -222,7 +250,7 @@ class RsiRobot:
 
     @property
     def linked(self) -> bool:
-        return self.link.alive and self.link.state().link == "linked"
+        return self.link.alive and self.link.link_state() == "linked"
 
     def silent_for(self) -> float:
         """Seconds since the last telegram (inf: none yet, or the link process is gone —

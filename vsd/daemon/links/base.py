@@ -12,7 +12,7 @@ a finished job's result goes back through it (``finished`` — RSI: the DONE/FAI
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -101,6 +101,13 @@ class RobotLink(ABC):
         """Every look of the daemon's loop: take the robot's job request to ``runner``
         (``runner.request``) and tell the robot how things stand."""
         return  # this kind of link has nothing to do here
+
+    def listen(self, asked: Callable[[], None]) -> None:
+        """Call ``asked`` (in the daemon's loop) whenever the robot's job request may have
+        changed, so that the daemon looks at once instead of waiting for its next look (RSI:
+        the link process says so when the job input changes). A link whose robot's requests
+        reach its own task (3964R) has nothing to say here."""
+        return
 
     def request(self, job: str) -> bool:
         """The operator asked for ``job``: True when the link takes it itself (the robot

@@ -1,12 +1,15 @@
 """The RSI link: the supervised link process (``vsd.daemon.rsi_jobs.RsiRobot``) as a
 ``RobotLink``. The robot asks for jobs with its job input in every telegram; the daemon
-answers with the READY/BUSY/DONE/FAILED bits (the handshake in ``vsd.daemon.rsi_jobs``)."""
+answers with the READY/BUSY/DONE/FAILED bits (the handshake in ``vsd.daemon.rsi_jobs``).
+The link process tells when the job input changes (a byte on a pipe the loop watches), so
+the daemon takes a request as it comes, not at its next look."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -41,6 +44,8 @@ class RsiRobotLink(RobotLink):
         self.kind = robot.kind
         self._latched = 0  # DONE or FAILED until the robot takes its job request back
         self._latency_seen = 0
+        self._asked: Callable[[], None] = lambda: None  # the daemon's (``listen``)
+        self._watched: int | None = None  # the wake-up descriptor the loop watches
 
     @classmethod
     def of(cls, config: Any, jobs: Any, **options: Any) -> RsiRobotLink:
@@ -67,14 +72,29 @@ class RsiRobotLink(RobotLink):
             with contextlib.suppress(Exception):
                 await start
             raise
+        self._watched = self.robot.wakeups
+        if self._watched is not None:
+            asyncio.get_running_loop().add_reader(self._watched, self._woken)
         return f"robot link {self.kind} on port {self.robot.port}"
 
     async def close(self) -> None:
-        await asyncio.get_running_loop().run_in_executor(None, self.robot.close)
+        loop = asyncio.get_running_loop()
+        if self._watched is not None:
+            loop.remove_reader(self._watched)
+            self._watched = None
+        await loop.run_in_executor(None, self.robot.close)
+
+    def listen(self, asked: Callable[[], None]) -> None:
+        self._asked = asked
+
+    def _woken(self) -> None:
+        """The link process says the robot's job request changed."""
+        self.robot.woken()
+        self._asked()
 
     @property
     def linked(self) -> bool:
-        return self.robot.link.alive and self.robot.linked
+        return self.robot.linked  # the process alive and the robot linked
 
     @property
     def restarts(self) -> int:
