@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from drivers.gocator import protocol as g
 from drivers.gocator.driver import GocatorDriver
-from drivers.sensor import Health, driver_class
+from drivers.sensor import Health, Sample, driver_class
 from simulators.gocator import Faults, GocatorSimulator, resample
 from simulators.physics.example import example_cell
 from tests.driver_runs import stream
@@ -219,10 +219,10 @@ def test_an_idle_driver_reads_every_pause_and_publishes_each_reads_newest_profil
     driver, samples, _ = asyncio.run(_run(sim, 1.0, ping_interval=0.2, pace=False))
     first, last = samples[0].counter, samples[-1].counter
     assert driver.counters.lost == 0  # the frames in between were read, not lost
-    assert len(samples) < (last - first + 1) / 3  # reads 25 ms apart at 500 frames/s
+    assert len(samples) < (last - first + 1) / 3  # reads 100 ms apart at 500 frames/s
     # a read's sample is its newest profile: the one the simulator sent last before it
     gaps = np.diff([s.received for s in samples])
-    assert np.median(gaps) >= min(IDLE_PAUSE, driver.stale_after / 4)  # 25 ms at 500 Hz
+    assert np.median(gaps) >= IDLE_PAUSE / 2  # the ticks' (the first read comes at once)
     assert edge_position(*samples[-1].value).value == pytest.approx(
         2.0 * np.sin(2 * np.pi * samples[-1].device_time), abs=0.06
     )
@@ -246,3 +246,47 @@ def test_a_profile_is_checked_when_parsed_and_converted_when_first_asked_for():
         assert profile.points[0] is profile.x  # converted once
         with pytest.raises(g.GocatorProtocolError):
             g.parse_message(message[:-2])  # a row shorter than its header says
+
+
+def test_profiles_waiting_for_the_tick_count_as_heard_and_a_stopped_sensor_goes_stale(
+    monkeypatch,
+):
+    """Idle reads come at ticks 100 ms apart, the stale time at 500 Hz is 0.1 s: while a read
+    waits for its tick, the profiles waiting in the data socket were measured after the
+    last one read, one a period, so a streaming sensor never looks stale however late the
+    tick, and one that stopped is stale 0.1 s after its last profile, read or waiting
+    (issue 23; manual clock, the data channel a socket pair)."""
+    import socket
+
+    import drivers.sensor
+
+    clock = [1000.0]
+    monkeypatch.setattr(drivers.sensor.time, "monotonic", lambda: clock[0])
+    ours, sensor = socket.socketpair()
+    group = g.stamp_message(1, 1000) + g.profile_message(-3.0, 0.01, np.full(600, 80.0))
+    try:
+        driver = GocatorDriver("g", "127.0.0.1", rate=500)
+        driver.pace(False)
+        driver._data_fd, driver._group = ours.fileno(), len(group)
+        driver.publish(Sample("g", clock[0], None))  # the read before the pause
+        driver._resting = asyncio.Future(loop=asyncio.new_event_loop())  # waits for its tick
+        assert driver.health == Health.STREAMING
+        clock[0] += 0.15  # 150 ms: the loop is late for the tick
+        assert driver.health == Health.STALE  # nothing came meanwhile: silent for 0.15 s
+        sensor.sendall(group * 60 + group[:100])  # 120 ms of profiles and a part of one
+        assert driver.health == Health.STREAMING
+        assert driver._silent() == pytest.approx(0.15 - 60 / 500)
+        ours.recv(1 << 20)  # the late tick reads them
+        driver.publish(Sample("g", clock[0], None))
+        assert driver.health == Health.STREAMING and driver._silent() == 0.0
+        sensor.sendall(group * 20)  # the sensor stops 40 ms after the read
+        clock[0] += 0.139
+        assert driver.health == Health.STREAMING  # its last profile 99 ms ago
+        clock[0] += 0.002
+        assert driver.health == Health.STALE  # 101 ms: stale within its 0.1 s
+        driver._resting.get_loop().close()
+        driver._resting = None  # reading as profiles come (a job): waiting bytes tell nothing
+        assert driver.health == Health.STALE and driver._silent() == pytest.approx(0.141)
+    finally:
+        ours.close()
+        sensor.close()

@@ -8,11 +8,16 @@ channel is skipped up to the next message and counted; any other error (a bad co
 reply, a channel that closes) ends the connection, and the base class reconnects with
 backoff.
 
-While the cell waits for a job (``pace(False)``) the data channel is read every
-``IDLE_PAUSE`` seconds instead of as each profile arrives: the transport stops reading in
-between (the profiles wait in the socket, the loop is not woken for each), and of each such
-read only the newest profile is published — the older ones waited, so the read's time is
-not theirs. Their frames still count (none is lost). A job reads at once again.
+While the cell waits for a job (``pace(False)``) the data channel is read at the ticks of
+``IDLE_PAUSE`` on the loop's clock (the optoNCDT's idle reads and the job loop's idle looks
+come at the same ticks: one wake-up for all) instead of as each profile arrives: the
+transport stops reading in between (the profiles wait in the socket, the loop is not woken
+for each), and of each such read only the newest profile is published — the older ones
+waited, so the read's time is not theirs. Their frames still count (none is lost). While a
+read waits for its tick, the profiles waiting in the socket count as heard (``_silent``), so
+a pause as long as the stale time does not make a streaming sensor look stale however late
+the loop runs the tick, and one that stopped is stale its stale time after its last
+profile, read or waiting. A job reads at once again.
 """
 
 from __future__ import annotations
@@ -24,9 +29,16 @@ import struct
 import numpy as np
 
 from drivers.gocator import protocol as g
-from drivers.sensor import DriverError, Sample, SensorDriver, cancel_if_asked
+from drivers.sensor import (
+    DriverError,
+    Sample,
+    SensorDriver,
+    bytes_waiting,
+    cancel_if_asked,
+    next_tick,
+)
 
-IDLE_PAUSE = 0.05  # s between data-channel reads while the cell waits (at most stale_after / 4)
+IDLE_PAUSE = 0.1  # s between data-channel reads while the cell waits (their ticks' period)
 
 
 class GocatorDriver(SensorDriver):
@@ -52,10 +64,27 @@ class GocatorDriver(SensorDriver):
         self._replies = g.ControlParser()
         self._last_frame: int | None = None
         self._pause = 0.0  # s between data reads (0: read as profiles arrive)
+        self._resting: asyncio.Future | None = None  # an idle read waiting for its tick
+        self._data_fd: int | None = None  # the data socket, while connected
+        self._group = 0  # bytes a profile takes on the data channel, its stamp included
 
     def pace(self, working: bool) -> None:
-        # a quarter of the stale time at most: a late loop must not make it look stale
-        self._pause = 0.0 if working else min(IDLE_PAUSE, self.stale_after / 4)
+        self._pause = 0.0 if working else IDLE_PAUSE
+        if working and self._resting is not None and not self._resting.done():
+            self._resting.set_result(None)  # a job wants its profiles now
+
+    def _silent(self) -> float:
+        """Seconds without a profile. While an idle read waits for its tick, the profiles
+        waiting in the data socket (as many as their bytes make whole profiles of the last
+        read's size) were measured after the last one read, one a period: a streaming
+        sensor is not silent however late the tick, one that stopped is silent since its
+        last profile, read or waiting (as a read at once would tell)."""
+        silent = super()._silent()
+        resting = self._resting is not None and self._data_fd is not None and self._group
+        if silent > self.stale_after and resting:
+            waiting = bytes_waiting(self._data_fd) // self._group
+            silent = max(0.0, silent - waiting / self.rate)
+        return silent
 
     async def _connect(self) -> None:
         self._control = await asyncio.wait_for(
@@ -64,7 +93,8 @@ class GocatorDriver(SensorDriver):
         self._data = await asyncio.wait_for(
             asyncio.open_connection(self.host, self.data_port), self.reply_timeout
         )
-        self._replies, self._last_frame = g.ControlParser(), None
+        self._data_fd = self._data[1].get_extra_info("socket").fileno()
+        self._replies, self._last_frame, self._group = g.ControlParser(), None, 0
         version = await self._command("protocol_version")
         if len(version.data) < 2:
             raise DriverError(f"sensor {self.name}: no protocol version in the reply")
@@ -125,7 +155,7 @@ class GocatorDriver(SensorDriver):
             if parser.errors > errors:  # skipped up to the next message: counted, streaming on
                 self.counters.framing_errors += parser.errors - errors
                 self.counters.last_error = f"data channel: {parser.last_error}"
-            profiles = []
+            profiles: list[tuple[g.Stamp, g.Profile]] = []
             for message in messages:
                 if isinstance(message, g.Stamp):
                     stamp = message
@@ -149,13 +179,25 @@ class GocatorDriver(SensorDriver):
                         counter=frame.frame,
                     )
                 )
+            if profiles:  # a profile's bytes, its stamp's included (a part of one's, too)
+                self._group = len(data) // len(profiles)
             waited = self._pause > 0 and not reader.at_eof()
             if waited:  # idle: let the profiles wait in the socket, unread
                 writer.transport.pause_reading()
                 try:
-                    await asyncio.sleep(self._pause)
+                    await self._rest(loop)
                 finally:
                     writer.transport.resume_reading()
+
+    async def _rest(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Until the next tick of the idle pause (or a job's ``pace(True)``)."""
+        self._resting = resting = loop.create_future()
+        tick = loop.call_at(next_tick(loop.time(), self._pause), _resolve, resting)
+        try:
+            await resting
+        finally:
+            tick.cancel()
+            self._resting = None
 
     def _count_gap(self, frame: int) -> None:
         if self._last_frame is not None and frame > self._last_frame + 1:
@@ -171,4 +213,9 @@ class GocatorDriver(SensorDriver):
                 channel[1].close()
                 with contextlib.suppress(OSError, ConnectionError):
                     await channel[1].wait_closed()
-        self._control = self._data = None
+        self._control = self._data = self._data_fd = None
+
+
+def _resolve(future: asyncio.Future) -> None:
+    if not future.done():
+        future.set_result(None)
