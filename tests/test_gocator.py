@@ -219,10 +219,11 @@ def test_an_idle_driver_reads_every_pause_and_publishes_each_reads_newest_profil
     driver, samples, _ = asyncio.run(_run(sim, 1.0, ping_interval=0.2, pace=False))
     first, last = samples[0].counter, samples[-1].counter
     assert driver.counters.lost == 0  # the frames in between were read, not lost
-    assert len(samples) < (last - first + 1) / 3  # reads 100 ms apart at 500 frames/s
+    assert len(samples) < (last - first + 1) / 3  # reads ≥ 6 ms apart at 500 frames/s
     # a read's sample is its newest profile: the one the simulator sent last before it
     gaps = np.diff([s.received for s in samples])
-    assert np.median(gaps) >= IDLE_PAUSE / 2  # the ticks' (the first read comes at once)
+    # the ticks' (the first read comes at once), IDLE_PAUSE or less for the socket's room
+    assert np.median(gaps) >= driver.idle_pause() / 2 and driver.idle_pause() <= IDLE_PAUSE
     assert edge_position(*samples[-1].value).value == pytest.approx(
         2.0 * np.sin(2 * np.pi * samples[-1].device_time), abs=0.06
     )
@@ -290,3 +291,19 @@ def test_profiles_waiting_for_the_tick_count_as_heard_and_a_stopped_sensor_goes_
     finally:
         ours.close()
         sensor.close()
+
+
+def test_an_idle_pause_never_fills_half_the_data_sockets_buffer():
+    """A fast sensor's idle reads come sooner than IDLE_PAUSE: the profiles that wait for a
+    read must fit half the socket's receive buffer, or the sensor's sends would stall and
+    frames be lost (a 1,280-point profile at 5 kHz is 13 MB/s)."""
+    from drivers.gocator.driver import IDLE_PAUSE
+
+    slow, fast = GocatorDriver("g", "127.0.0.1", rate=100), GocatorDriver("g", "::1", rate=5000)
+    for driver in (slow, fast):
+        driver.pace(False)
+        driver._group, driver._room = 2_700, 256 * 1024
+    assert slow.idle_pause() == IDLE_PAUSE  # 27 KB a pause
+    assert fast.idle_pause() == pytest.approx(128 * 1024 / (2_700 * 5000))  # 9.7 ms
+    fast._room = 0  # the buffer unknown: the pause as paced
+    assert fast.idle_pause() == IDLE_PAUSE

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import struct
 
 import numpy as np
@@ -67,6 +68,7 @@ class GocatorDriver(SensorDriver):
         self._resting: asyncio.Future | None = None  # an idle read waiting for its tick
         self._data_fd: int | None = None  # the data socket, while connected
         self._group = 0  # bytes a profile takes on the data channel, its stamp included
+        self._room = 0  # bytes the data socket's receive buffer holds (0: unknown)
 
     def pace(self, working: bool) -> None:
         self._pause = 0.0 if working else IDLE_PAUSE
@@ -93,7 +95,9 @@ class GocatorDriver(SensorDriver):
         self._data = await asyncio.wait_for(
             asyncio.open_connection(self.host, self.data_port), self.reply_timeout
         )
-        self._data_fd = self._data[1].get_extra_info("socket").fileno()
+        data_socket = self._data[1].get_extra_info("socket")
+        self._data_fd = data_socket.fileno()
+        self._room = data_socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self._replies, self._last_frame, self._group = g.ControlParser(), None, 0
         version = await self._command("protocol_version")
         if len(version.data) < 2:
@@ -189,10 +193,18 @@ class GocatorDriver(SensorDriver):
                 finally:
                     writer.transport.resume_reading()
 
+    def idle_pause(self) -> float:
+        """The idle reads' period: ``IDLE_PAUSE``, but never so long that the profiles
+        waiting would fill half the data socket's receive buffer (a fast sensor's data
+        would stall on the wire and frames be lost)."""
+        if not (self._group and self._room):
+            return self._pause
+        return min(self._pause, self._room / 2 / (self._group * self.rate))
+
     async def _rest(self, loop: asyncio.AbstractEventLoop) -> None:
         """Until the next tick of the idle pause (or a job's ``pace(True)``)."""
         self._resting = resting = loop.create_future()
-        tick = loop.call_at(next_tick(loop.time(), self._pause), _resolve, resting)
+        tick = loop.call_at(next_tick(loop.time(), self.idle_pause()), _resolve, resting)
         try:
             await resting
         finally:
