@@ -186,3 +186,57 @@ def test_a_link_process_killed_mid_job_fails_the_job_holds_the_cell_and_comes_ba
     assert state == FAULT  # the safe state: no motion until the link and signals are back
     assert again["ok"] and again["converged"], again
     assert np.abs(truth).max() < 0.01
+
+
+def _job_telegram(ipoc: int, job: int) -> bytes:
+    return _telegram(ipoc).replace(b'C11="0"', f'C11="{job}"'.encode())
+
+
+def test_a_job_request_wakes_the_daemons_loop_and_still_does_after_a_restart():
+    """The link process's word that the robot's job input changed reaches the daemon's
+    loop through RsiRobotLink (RobotLink.listen), and a restarted link process writes to
+    the same wake-up pipe (issue 23: a job request taken as it comes, not polled for)."""
+    endpoint = EndpointConfig(cycle=0.004, session_gap_cycles=25)
+    config = LinkConfig(
+        port=0, host="127.0.0.1", endpoint=endpoint, realtime_priority=None, job_input="Tech.C11"
+    )
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    async def scenario() -> None:
+        link = RsiRobotLink(RsiRobot(config))
+        woken = asyncio.Event()
+        link.listen(woken.set)
+        await link.start()
+        loop = asyncio.get_running_loop()
+        try:
+            port = link.robot.port
+
+            def send(ipoc: int, job: int) -> bool:
+                """One telegram with the job input: does its reply come?"""
+                peer.settimeout(1.0)
+                peer.sendto(_job_telegram(ipoc, job), ("127.0.0.1", port))
+                return f"<IPOC>{ipoc}</IPOC>".encode() in peer.recv(65536)
+
+            async def ask(ipoc: int, job: int) -> None:
+                woken.clear()
+                assert await loop.run_in_executor(None, send, ipoc, job)
+                await asyncio.wait_for(woken.wait(), 10.0)  # a guard, not a timing
+
+            await ask(10, 1)
+            assert link.robot.request().job == "train"
+            await ask(11, 0)
+            assert link.robot.request().cleared
+            os.kill(link.robot.link._process.pid, signal.SIGKILL)
+            deadline = time.monotonic() + 30
+            while link.restarts == 0:  # the supervisor starts a new process, same port
+                assert time.monotonic() < deadline, "the link process was not restarted"
+                await asyncio.sleep(0.05)
+            await ask(12, 2)
+            assert link.robot.request().job == "correct"
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        peer.close()
