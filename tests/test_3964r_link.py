@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import re
 import termios
 from pathlib import Path
 
 import numpy as np
 import pytest
+import serial
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -326,3 +328,20 @@ def test_a_write_that_fails_with_any_error_is_counted_and_the_writer_goes_on():
             await peer.close()
 
     asyncio.run(go())
+
+
+def test_a_second_link_on_a_port_in_use_is_refused():
+    """Two readers of one serial line split its bytes (a stale link reopening the path of a
+    pty whose number the system gave to another program): the line is opened for one only."""
+    master, slave = os.openpty()
+
+    async def run():
+        async with Link3964(PortSettings(os.ttyname(slave))):
+            with pytest.raises(serial.SerialException, match="exclusively"):
+                await Link3964(PortSettings(os.ttyname(slave))).open()
+
+    try:
+        asyncio.run(run())
+    finally:
+        os.close(master)
+        os.close(slave)

@@ -315,6 +315,36 @@ def test_a_port_that_goes_away_is_a_failure_and_retried():
     assert driver.health == Health.FAILED and "could not open port" in driver.health_reason
 
 
+def test_a_second_driver_on_a_port_in_use_is_refused_and_the_first_loses_nothing():
+    """A pty's number is reused once its pair is closed: a driver still reconnecting to a
+    path of its own (its laser went away) can open the pty another laser's driver streams
+    from, and the two readers split its bytes — values lost, garbled, the first one's time
+    axis counting fewer values than were measured. The port is opened for one reader only:
+    the second open is refused with a reason, the first keeps the stream whole."""
+
+    async def run(sim):
+        first = OptoNcdtDriver("d1", sim.port, rate=sim.rate)
+        second = OptoNcdtDriver("d2", sim.port, rate=sim.rate, backoff=(0.05, 0.1))
+        tasks = [asyncio.create_task(first.run())]
+        while first.counters.samples == 0:
+            await asyncio.sleep(0.01)
+        tasks.append(asyncio.create_task(second.run()))
+        await asyncio.sleep(0.6)
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        return first, second
+
+    with OptoNcdtSimulator(_source) as sim:
+        first, second = asyncio.run(run(sim))
+    assert second.counters.samples == 0 and second.counters.reconnects >= 2
+    assert "in use" in second.counters.last_error, second.counters.last_error
+    c = first.counters
+    assert c.reconnects == 0 and c.failures == {} and c.framing_errors == 0
+
+
 def test_an_idle_paced_driver_reads_less_often_and_streams_the_same():
     """pace(False) (the cell waits for a job): a read waits for 100 ms of values, not 4 ms;
     the values and their time stamps come as before, in fewer, larger batches."""

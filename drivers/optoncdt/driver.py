@@ -2,7 +2,8 @@
 
 ``model`` picks the family: ``ild1402`` (2-byte values, binary commands; also ILD1401 mode)
 or ``ild1320`` (3-byte values, ASCII commands; also ILD1420). The port is opened with
-``serial.serial_for_url`` in an executor. A tty or pty is then read by the event loop
+``serial.serial_for_url`` in an executor, for this driver alone (an exclusive lock: a
+second reader would split the bytes). A tty or pty is then read by the event loop
 (``add_reader``), a URL port without a descriptor by a thread; either way at most every
 ``READ_AHEAD`` seconds, each read decoded (the decoder is sans-IO) and published as one
 batch. The loop's reads come at the ticks of the read-ahead on the loop's clock: after a
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import fcntl
 import math
 import os
@@ -108,12 +110,7 @@ class OptoNcdtDriver(SensorDriver):
     # connection -----------------------------------------------------------------------
     async def _connect(self) -> None:
         loop = asyncio.get_running_loop()
-        self._serial = await loop.run_in_executor(
-            None,
-            lambda: serial.serial_for_url(
-                self.url, baudrate=self.baudrate, timeout=0.02, write_timeout=1.0
-            ),
-        )
+        self._serial = await loop.run_in_executor(None, self._open)
         self._decoder = p.Ild1402Decoder() if self.model == "ild1402" else p.Ild1320Decoder()
         self._count = 0
         self._replies, self._closed = asyncio.Queue(), loop.create_future()
@@ -137,6 +134,23 @@ class OptoNcdtDriver(SensorDriver):
             self.info = (await self._command(p.ild1320_command("GETINFO"))).decode("latin-1")
             await self._command(p.ild1320_command(f"MEASRATE {self.rate / 1000:g}"))
             await self._command(p.ild1320_command("OUTPUT RS422"))
+
+    def _open(self) -> serial.SerialBase:
+        """The port, for this driver alone: a second reader of a serial line splits its bytes
+        between the two and reconfigures the line under the first. (A pty's number is given
+        again once its pair is closed: a driver reconnecting to the path of a laser that went
+        away would otherwise read another laser's stream.)"""
+        try:
+            port: serial.SerialBase = serial.serial_for_url(
+                self.url, baudrate=self.baudrate, timeout=0.02, write_timeout=1.0, exclusive=True
+            )
+        except serial.SerialException as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                raise DriverError(
+                    f"sensor {self.name}: {self.url} is in use by another reader"
+                ) from None
+            raise
+        return port
 
     async def _command(self, packet: bytes) -> bytes:
         if self.model == "ild1320":

@@ -73,6 +73,8 @@ class Link3964:
         self._stopping = threading.Event()  # wakes a reader waiting to reopen
 
     def _open_port(self) -> Any:
+        """The port, for this link alone (an exclusive lock): a second reader of the line
+        would split its bytes, and a pty's number is given again once its pair is closed."""
         p = self.port_settings
         return serial.serial_for_url(
             p.url,
@@ -82,6 +84,7 @@ class Link3964:
             bytesize=p.bytesize,
             timeout=0.02,
             write_timeout=2.0,
+            exclusive=True,
         )
 
     async def open(self) -> Link3964:
