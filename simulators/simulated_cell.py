@@ -263,6 +263,23 @@ class KrlProgram:
         }
 
 
+def stream_report(sent: dict, drivers) -> str:
+    """What each sensor sent against what the daemon got, with its connection's troubles:
+    a refused training says whether values were lost on the way (a second reader on a
+    laser's line takes its share) or a connection flapped, or whether the trace had them all."""
+    parts = []
+    for driver in drivers:
+        c = driver.counters
+        part = f"{driver.name} {c.samples}/{sent.get(driver.name, '?')}"
+        troubles = [f"{v} {k}" for k, v in c.failures.items()]
+        if c.framing_errors:
+            troubles.append(f"{c.framing_errors} framing errors")
+        if c.last_error:
+            troubles.append(f"last: {c.last_error}")
+        parts.append(part + (f" ({', '.join(troubles)})" if troubles else ""))
+    return "sensors got/sent: " + ", ".join(parts)
+
+
 async def wait_until(check, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not check():
@@ -302,7 +319,10 @@ async def run(sim: Simulation, say=print, scenario=None) -> dict:
                     await _go_to(hardware, config, number, teach=True)
                     trained = await program.train(number)
                     if not trained["ok"]:
-                        raise SimulationError(f"training {name} failed: {trained['reason']}")
+                        streams = stream_report(await hardware.acall("streams"), daemon.drivers)
+                        raise SimulationError(
+                            f"training {name} failed: {trained['reason']}; {streams}"
+                        )
                 else:
                     trained = {"samples": 0, "identification": dict(daemon.model.quality)}
                 trainings.append(trained)

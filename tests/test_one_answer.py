@@ -17,7 +17,8 @@ import pytest
 
 from vsd.cli.main import main
 from vsd.config import load_config
-from vsd.daemon.modelling import identify_trace, store_model
+from vsd.daemon.jobs import JobFailedError
+from vsd.daemon.modelling import check_quality, identify_trace, store_model
 from vsd.identification.configured import WHOLE
 from vsd.model_store import ModelStore
 from vsd.report.build import _identification
@@ -77,3 +78,18 @@ def test_the_report_shows_the_daemons_answer_from_the_cell_and_from_the_model(da
 def test_cell_and_method_options_together_are_refused(capsys):
     assert main(["identify", "--cell", str(CELL), str(TRACE), "--method", "lasso"]) == 2
     assert "--cell takes the settings from the cell file: drop --method" in capsys.readouterr().err
+
+
+def test_a_refused_model_names_the_best_attempt_and_why_the_others_were_not_taken():
+    """A refusal said only "COD of X is 0.9699 < 0.98": not whether the hysteresis could be
+    compensated, nor which attempt the figure came from."""
+    config = load_config(CELL)
+    strict = config.identification.model_copy(update={"min_cod": 0.999})
+    config = config.model_copy(update={"identification": strict})
+    result, notes = identify_trace(read_trace(TRACE), config)
+    with pytest.raises(JobFailedError) as refused:
+        check_quality(result, config, notes)
+    reason = str(refused.value)
+    assert reason.startswith("model refused: COD of ") and "previous model stays" in reason
+    assert f"the best attempt: {result.identified}" in reason
+    assert len(notes) > 1 and all(note in reason for note in notes[:-1])

@@ -192,3 +192,21 @@ def test_both_correction_points_are_trained_and_corrected_and_an_unknown_one_ref
         runs = [json.loads(p.read_text()) for p in (folder / "controls").glob("control-*.json")]
         assert runs and all(r["position"] == name for r in runs)
     assert not (tmp_path / "models").exists()
+
+
+def test_a_refused_training_says_what_each_sensor_sent_and_the_daemon_got():
+    """The end-to-end tests' refused trainings said only the COD: not whether a laser's
+    values were lost on the way (a second reader on its line) or its connection flapped."""
+    from types import SimpleNamespace
+
+    from drivers.sensor import SensorCounters
+    from simulators.simulated_cell import stream_report
+
+    lost = SensorCounters(samples=9869, framing_errors=3, failures={"DriverError": 35})
+    lost.last_error = "sensor dx: no answer to b'+++'"
+    drivers = [SimpleNamespace(name="dx", counters=lost)]
+    drivers.append(SimpleNamespace(name="dy", counters=SensorCounters(samples=29006)))
+    assert stream_report({"dx": 30092, "dy": 29124}, drivers) == (
+        "sensors got/sent: dx 9869/30092 (35 DriverError, 3 framing errors, "
+        "last: sensor dx: no answer to b'+++'), dy 29006/29124"
+    )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -90,13 +91,20 @@ def quality_problems(result: IdentificationResult, config: CellConfig) -> list[s
     return configured_quality(result, config.identification)
 
 
-def check_quality(result: IdentificationResult, config: CellConfig) -> None:
-    """Refuse a model below the configured thresholds, saying which DOF fails and why."""
+def check_quality(
+    result: IdentificationResult, config: CellConfig, notes: Sequence[str] = ()
+) -> None:
+    """Refuse a model below the configured thresholds, saying which DOF fails and why;
+    ``notes`` (``identify_trace``'s) add which attempt was the best and why the others were
+    not taken (a trace whose hysteresis could not be compensated shows here)."""
     problems = quality_problems(result, config)
     if problems:
+        tried = f"; the best attempt: {notes[-1]}" if notes else ""
+        if len(notes) > 1:
+            tried += "; " + "; ".join(notes[:-1])
         raise JobFailedError(
             "identification_failed",
-            "model refused: " + "; ".join(problems) + " (the previous model stays in use)",
+            "model refused: " + "; ".join(problems) + " (the previous model stays in use)" + tried,
         )
 
 

@@ -383,7 +383,7 @@ class JobRunner:
         result, notes = await loop.run_in_executor(
             None, lambda: identify_trace(trace, self.config, stop_and_go=stop_and_go)
         )
-        check_quality(result, self.config)
+        check_quality(result, self.config, notes)
         delays: dict[
             str, dict[str, Any]
         ] = {}  # a stop-and-go trace has no timing hysteresis to measure
