@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -11,9 +12,11 @@ import pytest
 
 from tests.conftest import three_dof_cell
 from vsd.identification import IdentificationProblem, identify
+from vsd.identification.configured import COMPENSATED, problem_of
 from vsd.identification.linalg import pinv
-from vsd.identification.linear_range import linear_range
+from vsd.identification.linear_range import _valid_x_medians, linear_range
 from vsd.synthetic import Irregularity
+from vsd.trace_csv import read_trace
 
 X = np.linspace(-6.0, 6.0, 1201)
 BIN = 12.0 / 60  # the bin width the detector uses for this many samples
@@ -201,3 +204,37 @@ def test_daemon_identify_compare_and_report_agree_on_one_trace(capsys, tmp_path)
     np.testing.assert_allclose(cli["cod"], daemon.cod, rtol=1e-12)
     np.testing.assert_allclose(lasso["cod"], daemon.cod, rtol=1e-12)
     np.testing.assert_allclose(report.cod, daemon.cod, rtol=1e-12)
+
+
+def test_a_bin_median_pairs_with_where_its_valid_values_lie():
+    """The X step of a `side` training of the simulated positions cell (data/side-x-step.csv;
+    refused inside the suite, "COD of X is 0.9699 < 0.98" and like). edge_x is missing in
+    part of the bins near the working point (the stripe's edge is lost there): a bin's
+    median value came from its valid samples, its position from all of them, so the bin
+    looked off the line by slope × the distance between the two. On the compensated trace
+    (only the constant-speed samples: few per bin) that ended the range at the seed bins:
+    0.09 mm of the ±1 mm trained, COD 0.74, the training refused or taken uncompensated."""
+    trace = read_trace(Path(__file__).parent / "data" / "side-x-step.csv")
+    problem = problem_of(trace, COMPENSATED)
+    result = identify(problem, "weighted")
+    low, high = result.linear_range["X"]
+    trained_low, trained_high = problem.trained_range("X")
+    assert high - low > 0.9 * (trained_high - trained_low), (low, high)
+    assert result.cod[0] > 0.999
+
+
+def test_the_positions_of_the_valid_samples_of_each_bin_have_their_median():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        k, n = int(rng.integers(1, 60)), int(rng.integers(1, 4))
+        xs = np.sort(rng.normal(size=k))
+        valid = rng.random((n, k)) < rng.random()
+        bounds = np.unique(np.concatenate([[0, k], rng.integers(0, k + 1, 4)]))
+        n_valid = np.add.reduceat(valid, bounds[:-1], axis=1) if k else valid
+        n_valid[:, bounds[:-1] == bounds[1:]] = 0
+        found = _valid_x_medians(xs, valid, bounds, n_valid)
+        for j in range(n):
+            for b in range(len(bounds) - 1):
+                part = xs[bounds[b] : bounds[b + 1]][valid[j, bounds[b] : bounds[b + 1]]]
+                expected = np.median(part) if len(part) else np.nan
+                np.testing.assert_allclose(found[j, b], expected, equal_nan=True)

@@ -5,7 +5,8 @@ working point. Outside, one of the failure modes of Fig. 4.2 ends it: a step (a 
 the surface), a hole (the sensor left its measuring range), saturation (a collision), or
 outliers. For each signal we bin the samples along the DOF, start from the bins around
 the working point and grow outwards while each next bin's median lies on the line fitted
-so far and has enough valid values. Bin medians make single outliers harmless. The DOF's
+so far and has enough valid values (a bin's median value at the median position of the
+samples it comes from). Bin medians make single outliers harmless. The DOF's
 range is the intersection over the signals that carry the DOF (:func:`carried`): a signal
 that hardly moves with a DOF says nothing about where that DOF stops being linear.
 
@@ -162,13 +163,16 @@ class _Bins:
         starts = bounds[:-1][full]
         first = bounds[:-1] + (total - 1) // 2
         second = bounds[:-1] + total // 2
-        self.med_x = np.full(bins, np.nan)
-        self.med_x[full] = 0.5 * (xs[first[full]] + xs[second[full]])
+        # each bin's median position, of the samples its median value comes from
         if complete:
+            med_x = np.full(bins, np.nan)
+            med_x[full] = 0.5 * (xs[first[full]] + xs[second[full]])
+            self.med_x = np.broadcast_to(med_x, (self.n, bins))
             n_valid = np.broadcast_to(total, (self.n, bins)).copy()
         else:
             n_valid = np.zeros((self.n, bins), int)
             n_valid[:, full] = np.add.reduceat(valid.astype(np.int32), starts, axis=1)
+            self.med_x = _valid_x_medians(xs, valid, bounds, n_valid)
         self.n_valid = n_valid
         # values sorted within each bin, missing values last: argsort by value, then a
         # stable sort by bin (a radix sort on small integers); only the middle two of
@@ -275,7 +279,7 @@ def _grow_all(steps: list[_Bins]) -> list[list[tuple]]:
             row += b.n
         return out
 
-    med_x = pad([np.broadcast_to(b.med_x, (b.n, len(b.med_x))) for b in steps], np.nan)
+    med_x = pad([b.med_x for b in steps], np.nan)
     med_y = pad([b.med_y for b in steps], np.nan)
     n_valid = pad([b.n_valid for b in steps], 0)
     total = pad([np.broadcast_to(b.total, (b.n, len(b.total))) for b in steps], 0)
@@ -415,7 +419,7 @@ def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
     """
     core = inner[:-2] if side > 0 else inner[2:]
     w = b.n_valid[j, core].astype(float)
-    x_, y_ = b.med_x[core], b.med_y[j, core]
+    x_, y_ = b.med_x[j, core], b.med_y[j, core]
     sw = w.sum()
     mx, my = (w * x_).sum() / sw, (w * y_).sum() / sw
     sxx = (w * x_ * x_).sum() - sw * mx * mx
@@ -429,7 +433,7 @@ def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
         return None
     xs = b.xs[part][keep]
     e = b.Yt[j, part][keep] - (my + slope * (xs - mx))
-    u = side * (xs - b.med_x[start_bin])
+    u = side * (xs - b.med_x[j, start_bin])
     order = np.argsort(u, kind="stable")
     u, e, xs = u[order], e[order], xs[order]
     total = float(e @ e)
@@ -453,6 +457,27 @@ def _refine_edge(b: _Bins, j: int, inner: np.ndarray, side: int):
     if len(before) == 0:
         return None
     return float(before.max() if side > 0 else before.min())
+
+
+def _valid_x_medians(
+    xs: np.ndarray, valid: np.ndarray, bounds: np.ndarray, n_valid: np.ndarray
+) -> np.ndarray:
+    """n×bins: the median DOF position of each bin's valid samples of each signal. A bin
+    median of the values pairs with where those values were taken: where a signal is
+    missing in part of a bin (its edge lost near the working point), the median of all
+    the bin's positions is elsewhere, and the bin looks off the line by slope × that."""
+    out = np.full(n_valid.shape, np.nan)
+    # before[j, p]: valid samples of signal j among the first p (xs sorted along the DOF)
+    before = np.concatenate([np.zeros((len(valid), 1), int), np.cumsum(valid, axis=1)], axis=1)
+    has = n_valid > 0
+    for j in range(len(valid)):
+        start = before[j, bounds[:-1]]
+        middle = []
+        for rank in ((n_valid[j] - 1) // 2, n_valid[j] // 2):  # the two middle valid ones
+            position = np.searchsorted(before[j], start + rank + 1, side="left") - 1
+            middle.append(xs[np.minimum(np.maximum(position, 0), len(xs) - 1)])
+        out[j, has[j]] = 0.5 * (middle[0] + middle[1])[has[j]]
+    return out
 
 
 def _percentile(ascending: np.ndarray, count: np.ndarray, q) -> np.ndarray:
