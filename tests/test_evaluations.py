@@ -49,6 +49,18 @@ def test_wall_spots_pin_the_edge_exactly(rng):
     assert edge_position(xs, zs).value == pytest.approx(10.0, abs=1e-9)
 
 
+def test_a_wall_with_one_spot_between_the_plateaus_still_has_its_edge(rng):
+    """The simulated stripe at negative X in the positions cell's training: three spots on
+    the step's face, one in the middle band and two near the plateaus' levels. The corner
+    spot's neighbour towards the far plateau was a wall spot, not a plateau spot, and the
+    profile had "no spot beyond the corner" — edge_x missing at a fifth of the positions
+    between X = −1.1 and 0 mm, and at the working point the linear range had no bins."""
+    x, z = _profile(rng, edge=10.0, near=65.0, far=85.0)
+    wall = np.full(3, 10.0), np.array([82.6, 75.3, 68.7])  # far, middle, near band
+    xs, zs = np.concatenate([x, wall[0]]), np.concatenate([z, wall[1]])
+    assert edge_position(xs, zs).value == pytest.approx(10.0, abs=SPACING / 2)
+
+
 def test_a_flat_or_empty_profile_is_a_missing_value_with_a_reason(rng):
     x = np.arange(0, 10, SPACING)
     flat = edge_position(x, 50 + 0.01 * rng.standard_normal(len(x)))

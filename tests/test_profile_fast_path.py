@@ -62,7 +62,13 @@ def _edge(x, z) -> float:
     wall = close & (zs > low + margin) & (zs < high - margin)
     if np.count_nonzero(wall) >= 2:
         return _median(xs[wall])
-    beyond = [k for k in (i - 1, i + 1) if 0 <= k < len(xs) and abs(zs[k] - high) < margin]
+    beyond = []
+    for step in (-1, +1):  # past the spots on the face, the first spot must be far plateau
+        k = i + step
+        while 0 <= k < len(xs) and low + margin < zs[k] < high - margin:
+            k += step
+        if 0 <= k < len(xs) and abs(zs[k] - high) < margin:
+            beyond.append(k)
     if not beyond:
         return math.nan
     steps = np.diff(xs[close & (np.abs(zs - low) < margin)])

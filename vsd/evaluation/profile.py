@@ -309,7 +309,14 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     if on_wall >= 2:
         wall = (z_zone > low + margin) & (z_zone < high - margin)
         return Evaluation(_median(x_zone[wall]))
-    beyond = [k for k in (i - 1, i + 1) if 0 <= k < len(xs) and abs(zs[k] - high) < margin]
+    beyond = [
+        k
+        for k in (
+            _past_the_wall(zs, i, -1, low, high, margin),
+            _past_the_wall(zs, i, +1, low, high, margin),
+        )
+        if k is not None
+    ]
     if not beyond:
         return Evaluation.missing("no spot beyond the corner: the step lies at the profile's end")
     # The corner lies between this spot and where the next laser ray would have met the
@@ -325,6 +332,19 @@ def edge_position(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluati
     first = int(steps.searchsorted(0.0, "right"))
     spacing = _sorted_median(steps, first, len(steps)) if first < len(steps) else 0.0
     return Evaluation(float(xs[i] + side * spacing / 2))
+
+
+def _past_the_wall(zs, i: int, step: int, low: float, high: float, margin: float) -> int | None:
+    """The first spot from the corner ``i`` towards ``step`` past the spots on the step's
+    face (z in the band between the plateaus), if it lies on the far plateau (within
+    ``margin`` of ``high``); else None. A face with one spot in that band and others near
+    the plateaus' levels has a face spot, not a plateau spot, next to the corner."""
+    k = i + step
+    while 0 <= k < len(zs) and low + margin < zs[k] < high - margin:
+        k += step
+    if 0 <= k < len(zs) and abs(zs[k] - high) < margin:
+        return k
+    return None
 
 
 def step_height(x, z, min_step: float = 1.0, plateau: float = 5.0) -> Evaluation:
