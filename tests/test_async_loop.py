@@ -35,6 +35,7 @@ class Cell:
         self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in NAMES})
         self.next = dict.fromkeys(NAMES, clock.t)
         self.moved_at = clock.t  # the last look at which the robot moved
+        self.path: list[tuple[float, np.ndarray]] = []  # (time, tool) after every look
 
     def advance(self, target: np.ndarray) -> None:
         """One look of the loop: 4 ms pass, the robot moves toward its target at the rate
@@ -44,6 +45,7 @@ class Cell:
         self.tool = self.tool + step
         if np.any(step != 0):
             self.moved_at = self.clock.t
+        self.path.append((self.clock.t, self.tool.copy()))
         seen = S0 + F.T @ (self.tool - self.part)
         for k, name in enumerate(NAMES):
             while self.next[name] <= self.clock.t:
@@ -95,6 +97,7 @@ def _config(timeout: float) -> SimpleNamespace:
 def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
     clock = Clock(1.0)
     cell = Cell(clock, part, noise)
+    _correct.cell = cell  # type: ignore[attr-defined]
     for module in (jobs, control, async_control):
         monkeypatch.setattr(module, "time", clock)
     real_sleep = asyncio.sleep
@@ -143,3 +146,65 @@ def test_done_follows_the_stop_by_the_hold_and_one_sample_not_a_second_measureme
     assert np.abs(error).max() <= TOLERANCE  # converged only when true
     pace = 1 / min(RATES.values())
     assert _correct.after_stop <= 0.12 + async_control.SETTLE + pace + 2 * jobs.POLL
+
+
+def _samples(monkeypatch) -> list:
+    """Every sample the loop takes (``next_sample``'s answers that are not None)."""
+    taken: list = []
+    real = async_control.next_sample
+
+    def spy(*args, **kwargs):
+        sample = real(*args, **kwargs)
+        if sample is not None:
+            taken.append(sample)
+        return sample
+
+    monkeypatch.setattr(async_control, "next_sample", spy)
+    return taken
+
+
+def test_the_loop_decides_at_the_fast_signals_pace_not_the_slow_ones(monkeypatch):
+    # d3 (10 Hz) is the only signal that sees Y; the others are at 100 Hz. Before, a sample
+    # waited for every signal to have a value newer than the last one, so the slow signal
+    # set the pace of every decision (0.1 s apart) while the robot moved
+    taken = _samples(monkeypatch)
+    result, error = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005)
+    assert result["converged"] and np.abs(error).max() <= TOLERANCE
+    moving = [s.t for s in taken if not s.still]
+    assert len(moving) > 10
+    fast = 1 / max(RATES.values())
+    assert np.median(np.diff(moving)) <= 1.5 * fast
+    steps = [e for e in result["run"]["timeline"] if e["event"] == "step"]
+    assert len(steps) >= 10  # each new fast sample of the approach decides a step
+
+
+def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
+    # a standing sample's data — of every signal, the slow one's too — are all from a robot
+    # that stood (per the cell itself, not the pose history the loop keeps)
+    taken = _samples(monkeypatch)
+    confirming: list[tuple[float, float]] = []  # the hold's spans its own data confirmed
+    real_hold_signals = async_control.hold_signals
+
+    def spy(hub, C, begin, end, failed=()):
+        confirming.append((begin, end))
+        return real_hold_signals(hub, C, begin, end, failed)
+
+    monkeypatch.setattr(async_control, "hold_signals", spy)
+    result, _ = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005)
+    assert result["converged"]
+    times = np.array([t for t, _ in _correct.cell.path])
+    tools = np.array([tool for _, tool in _correct.cell.path])
+
+    def stood(begin: float, end: float) -> bool:
+        # the tool at the last look before ``begin`` up to ``end``: unchanged
+        first = max(int(np.searchsorted(times, begin, side="right")) - 1, 0)
+        inside = tools[first : int(np.searchsorted(times, end, side="right"))]
+        return bool(np.ptp(inside, axis=0).max() <= async_control.STILL_POSE)
+
+    standing = [s for s in taken if s.still]
+    assert standing
+    for s in standing:
+        assert s.oldest <= s.begin and stood(s.oldest, s.t), s
+    assert confirming
+    for begin, end in confirming:
+        assert stood(begin, end), (begin, end)
