@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from drivers.sensor import Batch, Sample
 from vsd.config import SignalConfig
 from vsd.daemon.jobs import control_signals
-from vsd.daemon.signals import SignalHub, SignalRing
+from vsd.daemon.signals import TAIL_MARGIN, SignalHub, SignalRing
 from vsd.evaluation.distance import median_distance
 
 SIGNALS = {
@@ -156,3 +156,17 @@ def test_an_idle_hub_evaluates_a_profile_per_period_and_every_one_while_working(
     evaluated, values = hub.rings["edge"].ordered()
     np.testing.assert_array_equal(evaluated[-20:], times[20:])
     assert values[-1] == pytest.approx(1.0, abs=0.06)
+
+
+def test_a_rings_tail_is_the_ordered_rings_newest_part_back_past_the_start():
+    ring = SignalRing("a", capacity=300)
+    assert [len(x) for x in ring.tail(0.0)] == [0, 0]
+    for k in range(1000):  # wrapped more than three times; 100 values a second
+        ring.add(k * 0.01, float(k))
+    times, values = ring.ordered()
+    for start in (9.5, 8.0, 5.0, -1.0):
+        tail_times, tail_values = ring.tail(start)
+        n = len(tail_times)
+        np.testing.assert_array_equal(tail_times, times[-n:])
+        np.testing.assert_array_equal(tail_values, values[-n:])
+        assert n == len(times) or tail_times[0] <= start - TAIL_MARGIN

@@ -32,6 +32,9 @@ from vsd.evaluation.profile import Evaluation
 from vsd.evaluation.registry import DISTANCE_EVALUATIONS, evaluator
 
 CAPACITY = 1 << 15  # samples kept per signal: 20 s at 1.5 kHz
+# s: a ring's tail reaches this far before the window asked for (time stamps of a burst
+# are back-dated at the sensor's rate: not strictly in order across bursts)
+TAIL_MARGIN = 0.5
 IDLE_PERIOD = 0.05  # s between a profile or image sensor's evaluated samples while idle
 
 
@@ -81,6 +84,20 @@ class SignalRing:
         start = n % capacity
         order = np.r_[start:capacity, 0:start]
         return self.times[order], self.values[order]
+
+    def tail(self, start: float) -> tuple[np.ndarray, np.ndarray]:
+        """The newest values, oldest first, back to the first one at or before ``start``
+        minus ``TAIL_MARGIN`` (all kept when there is none): what a window from ``start``
+        needs, read without ordering the whole ring (the async loop asks at every look)."""
+        n, capacity = self.count, len(self.times)
+        kept = min(n, capacity)
+        k = min(64, kept)
+        while True:
+            slots = np.arange(n - k, n) % capacity
+            times = self.times[slots]
+            if k == kept or times[0] <= start - TAIL_MARGIN:
+                return times, self.values[slots]
+            k = min(4 * k, kept)
 
     def latest(self) -> tuple[float, float]:
         """(time, value) of the newest valid value; (−inf, NaN) when there is none."""
@@ -233,7 +250,7 @@ class SignalHub:
         """How many values each signal has received after ``start`` (time of the data)."""
         counts = np.zeros(len(self.names), int)
         for k, name in enumerate(self.names):
-            times, _ = self.rings[name].ordered()
+            times, _ = self.rings[name].tail(start)
             counts[k] = int(np.count_nonzero(times > start))
         return counts
 
@@ -242,7 +259,7 @@ class SignalHub:
         averaged over sensor noise (a control step measures with this)."""
         out = np.full(len(self.names), np.nan)
         for k, name in enumerate(self.names):
-            times, values = self.rings[name].ordered()
+            times, values = self.rings[name].tail(start)
             recent = values[(times > start) & np.isfinite(values)]
             if len(recent):
                 out[k] = float(np.mean(recent))
