@@ -129,34 +129,6 @@ def test_a_standing_sample_needs_every_signals_data_from_the_standing_robot():
     assert sample is not None and sample.still and sample.oldest == pytest.approx(1.0 + SETTLE)
 
 
-def test_a_settled_sample_needs_the_measured_signals_standing_and_no_reversal_since_the_rest():
-    # the robot stepped from 0 to 0.01 over (1.0, 1.01], stood from then; a (fast) has
-    # standing data from 1.01 + SETTLE on, b's newest is from 0.99 (before the step): the
-    # sample is not a standing one (b saw the robot elsewhere), but a settled one — a
-    # measured at a standing robot, b brought there over a motion that did not reverse —
-    # which decides near the target; one reversed since b's instant does not
-    hub = _hub()
-    history = PoseHistory(0.9, np.zeros(1), np.zeros(1))
-    for k in range(1, 51):
-        t = 0.9 + 0.004 * k
-        history.add(t, np.array([np.clip(t - 1.0, 0.0, 0.01)]))
-    for k in range(21):
-        t = 0.99 + 0.005 * k
-        hub.on_sample(Sample("a", t, 10.0 + np.clip(t - 1.0, 0.0, 0.01)))
-    hub.on_sample(Sample("b", 0.99, 5.0))
-    sample = next_sample(hub, np.eye(2), history, 1.08, NOT_SILENT, SENSITIVITY)
-    assert sample is not None and not sample.still and sample.settled
-    np.testing.assert_allclose(sample.s, [10.01, 5.01])  # a's standing mean, b predicted
-    back = PoseHistory(0.9, np.zeros(1), np.zeros(1))
-    for k in range(1, 51):  # the same step, then 5 µm back: a reversal
-        t = 0.9 + 0.004 * k
-        back.add(t, np.array([np.clip(t - 1.0, 0.0, 0.01) - (0.005 if t > 1.02 else 0.0)]))
-    sample = next_sample(hub, np.eye(2), back, 1.08, NOT_SILENT, SENSITIVITY)
-    assert sample is not None and not sample.still and not sample.settled
-    assert back.monotone(0.9, 1.02) and not back.monotone(0.9, 1.05)
-    assert back.monotone(0.9, 1.05, slack=0.006)  # a reversal within the slack
-
-
 def test_a_standing_robots_sample_averages_its_data_and_a_silent_signal_fails_in_time():
     hub = _hub()
     history = PoseHistory(0.0, np.zeros(1), np.zeros(1))

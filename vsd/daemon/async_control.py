@@ -51,11 +51,6 @@ NEAR = 5.0
 # s the robot has stood (per the RSI pose stream) before its data count as a standing
 # robot's: sync's STILL, the wait before its settled measurement
 SETTLE = 0.02
-# × the tolerance: the reversal of the motion (per DOF) over which a settled sample still
-# brings a slow signal's value to its instant: the arm may lag the pose by that much, so
-# the prediction errs by at most a tenth of the tolerance (noise near the target reverses
-# the smallest DOFs' steps by fractions of a µm)
-REVERSAL_SHARE = 0.1
 # s of data time: the oldest value of a live signal a sample brings to its instant with the
 # model (the camera's 0.1 s period plus its delay and a frame's latency, with room for a
 # late frame); an older one is waited for, as a silent signal is until SIGNAL_WAIT
@@ -144,20 +139,6 @@ class PoseHistory:
             return -np.inf  # stood over all that is kept
         return float(times[moved[-1] + 1]) if moved[-1] + 1 < len(times) else t
 
-    def monotone(self, begin: float, end: float, slack: float | np.ndarray = STILL_POSE) -> bool:
-        """Did no DOF reverse its motion over [begin, end] by more than ``slack`` (mm or °,
-        per DOF)? After a reversal the arm may lag the reported pose by as much as the
-        motion reversed (up to the joint play). False when that is not all kept."""
-        first, last = self.at(begin), self.at(end)
-        if first is None or last is None:
-            return False
-        times, poses = self._ordered()
-        inside = poses[(times > begin) & (times < end)]
-        path = np.vstack([first, inside, last])
-        rise = np.max(path - np.minimum.accumulate(path, axis=0), axis=0)
-        fall = np.max(np.maximum.accumulate(path, axis=0) - path, axis=0)
-        return bool(np.all(np.minimum(rise, fall) <= slack))
-
     def spread(self, begin: float, end: float) -> float:
         """Largest pose change over [begin, end] (inf when that is not all kept)."""
         first, last = self.at(begin), self.at(end)
@@ -176,10 +157,6 @@ class AsyncSample:
     s: np.ndarray  # control signals at ``t`` (NaN: failed)
     still: bool  # every signal's data used are of a robot that stood (from ``oldest`` on)
     oldest: float  # the oldest data instant the sample uses (a predicted signal's own)
-    # moving, but its measured signals saw a standing robot and the predicted ones were
-    # brought to it over a motion that did not reverse: decides near the target, never
-    # counts toward the hold
-    settled: bool = False
 
 
 class Freshness:
@@ -212,7 +189,6 @@ def next_sample(
     after: float,
     silent: np.ndarray,
     sensitivity: np.ndarray,
-    slack: float | np.ndarray = STILL_POSE,
 ) -> AsyncSample | None:
     """The newest control-signal sample, as soon as any signal has a value newer than
     ``after`` (the previous sample's instant): the fast signals set the pace, not the
@@ -241,20 +217,9 @@ def next_sample(
     if rest < t and np.all(np.isfinite(means[live])):
         begin = max(after, rest) if np.isfinite(after) else rest
         return AsyncSample(t, begin, control_signals(np.where(live, means, np.nan), C), True, rest)
-    # the signals measured at t saw a standing robot, the others are brought there over a
-    # motion that did not reverse by more than ``slack`` (the arm followed the pose to
-    # within it): near the target such a sample decides (see NEAR), with the measured
-    # ones' means over the standing data
-    measured = live & (times >= t)
-    settled = (
-        rest < t
-        and bool(np.all(np.isfinite(means[measured])))
-        and all(history.monotone(float(t_j), t, slack) for t_j in instants[live & ~measured])
-    )
-    at_t = np.where(measured, means, np.nan) if settled else None
-    s, oldest = _predicted(hub, C, history, t, np.where(live, instants, np.nan), sensitivity, at_t)
+    s, oldest = _predicted(hub, C, history, t, np.where(live, instants, np.nan), sensitivity)
     begin = after if np.isfinite(after) else t
-    return AsyncSample(t, begin, s, False, oldest, settled)
+    return AsyncSample(t, begin, s, False, oldest)
 
 
 def _predicted(
@@ -264,19 +229,17 @@ def _predicted(
     t: float,
     instants: np.ndarray,
     sensitivity: np.ndarray,
-    at_t: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """Control signals at ``t`` from each hub signal's value at its instant (NaN: not
     live), each control signal taken at its oldest hub signal's instant and moved to ``t``
     by the pose change since (exact for a linear model while the arm follows the pose);
-    and the oldest instant used. ``at_t``: the hub signals' values at ``t`` when known
-    (a standing robot's means), else interpolated."""
+    and the oldest instant used."""
     C, sensitivity = np.asarray(C, float), np.asarray(sensitivity, float)
     used = C != 0
     here = history.at(t)
     out = np.full(C.shape[1], np.nan)
     oldest = t
-    at: dict[float, np.ndarray] = {} if at_t is None else {t: at_t}  # once per instant
+    at: dict[float, np.ndarray] = {}  # hub signals at an instant, once per instant
     for j in range(C.shape[1]):
         parts = instants[used[:, j]]
         if here is None or not len(parts) or not np.all(np.isfinite(parts)):
@@ -359,7 +322,6 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     after = time.monotonic()  # samples of data taken from now on
     freshness = Freshness(len(c.hub.names), after)
     sensitivity = np.asarray(c.model.F)[c.columns]  # ∂s/∂p of the controlled DOFs
-    slack = REVERSAL_SHARE * c.law.tolerance  # reversal a settled sample's prediction allows
     hiccups = stalls = looks.hiccups
     steps = 0
     c.mark("reference", data=round(t0 - c.started, 4))
@@ -375,7 +337,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         history.add(t, pose[c.axes])
         freshness.look(c.hub.latest(now, np.inf)[1], now)
         silent = freshness.silent(now)
-        sample = next_sample(c.hub, c.C, history, after, silent, sensitivity, slack)
+        sample = next_sample(c.hub, c.C, history, after, silent, sensitivity)
         if sample is None:
             continue
         after = sample.t
@@ -400,9 +362,9 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             hold.restart("moving")
             continue
         step = c.decide(sample.s, at, judge_hold=False)
-        if not (sample.still or sample.settled) and not moves(step.error, c.law.tolerance, NEAR):
+        if not sample.still and not moves(step.error, c.law.tolerance, NEAR):
             # near the target a moving sample is not decided on: the robot ends its step
-            # and the standing (or settled) samples decide (see NEAR)
+            # and the standing samples decide (see NEAR)
             c.stand_here(step, record=False)
             hold.restart("moving")
             continue
