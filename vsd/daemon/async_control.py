@@ -246,7 +246,9 @@ def _predicted(
             continue  # a hub signal it is made of is not live: failed
         t_j = float(parts.min())
         then = history.at(t_j)
-        values = at.setdefault(t_j, _valid_at(hub, t_j))[used[:, j]]
+        if t_j not in at:
+            at[t_j] = _valid_at(hub, t_j)
+        values = at[t_j][used[:, j]]
         if then is None or not np.all(np.isfinite(values)):
             continue
         out[j] = float(values @ C[used[:, j], j]) + float(sensitivity[:, j] @ (here - then))
