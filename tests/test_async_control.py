@@ -19,7 +19,6 @@ from vsd.config import ConfigError, SignalConfig, load_config
 from vsd.daemon.async_control import (
     SETTLE,
     SIGNAL_WAIT,
-    Freshness,
     PoseHistory,
     control_mode,
     hold_signals,
@@ -62,11 +61,7 @@ def _hub(delay_b: float = 0.0) -> SignalHub:
     return SignalHub(signals, delays={"b": delay_b})
 
 
-NOT_SILENT = np.zeros(2, bool)
-SENSITIVITY = np.array([[1.0, 1.0]])  # ∂s/∂p: both signals follow the one DOF 1:1
-
-
-def test_a_sample_is_taken_at_the_newest_instant_of_the_signals_that_brought_new_data():
+def test_a_sample_is_taken_at_the_slowest_signals_newest_instant_shifted_by_its_delay():
     hub = _hub(delay_b=0.02)
     history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
     history.add(1.0, np.array([1.0]))  # the robot moving: 1 mm/s
@@ -76,96 +71,41 @@ def test_a_sample_is_taken_at_the_newest_instant_of_the_signals_that_brought_new
     hub.on_sample(Sample("b", 0.97, 5.0))  # taken at 0.95 (its delay)
     hub.on_sample(Sample("b", 1.02, 6.0))  # taken at 1.00
     C = np.eye(2)
-    sample = next_sample(hub, C, history, 0.96, NOT_SILENT, SENSITIVITY)
+    sample = next_sample(hub, C, history, after=0.96, now=1.03, opened=1.0)
     assert sample is not None and sample.t == pytest.approx(1.0)
     assert not sample.still  # the robot moved between 0.96 and 1.0
     np.testing.assert_allclose(sample.s, [11.0, 6.0])  # both at t = 1.0
-    assert next_sample(hub, C, history, sample.t, NOT_SILENT, SENSITIVITY) is None  # nothing newer
+    assert next_sample(hub, C, history, sample.t, 1.03, 1.03) is None  # nothing newer
 
 
-def test_a_slow_signals_older_value_is_brought_to_the_fast_ones_instant_by_the_model():
-    # a linear cell: a = 10 + p, b = 5 + p, the robot moving at 1 mm/s (p = t); b's newest
-    # value is from 0.95, a's from 1.0: the sample is at 1.0 (the fast signal's pace) and b
-    # is predicted there from the pose change since its own instant — exactly, for a linear
-    # model. A control signal combining both (C's second column: a + b) is taken at its
-    # oldest part's instant and predicted with its own row of F (1 + 1).
-    hub = _hub()
-    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
-    history.add(2.0, np.array([2.0]))
-    for k in range(11):
-        t = 0.9 + k * 0.01
-        hub.on_sample(Sample("a", t, 10.0 + t))
-    hub.on_sample(Sample("b", 0.85, 5.85))
-    hub.on_sample(Sample("b", 0.95, 5.95))
-    sample = next_sample(hub, np.eye(2), history, 0.99, NOT_SILENT, SENSITIVITY)
-    assert sample is not None and sample.t == pytest.approx(1.0) and not sample.still
-    np.testing.assert_allclose(sample.s, [11.0, 6.0])  # b at 1.0, as if it had been measured
-    assert sample.oldest == pytest.approx(0.95)
-    combined = np.array([[1.0, 1.0], [0.0, 1.0]])  # control signals a and a + b
-    sample = next_sample(hub, combined, history, 0.99, NOT_SILENT, np.array([[1.0, 2.0]]))
-    assert sample is not None
-    np.testing.assert_allclose(sample.s, [11.0, 17.0])
-
-
-def test_a_standing_sample_needs_every_signals_data_from_the_standing_robot():
-    # the robot stopped at 1.0; a (fast) has standing data, b's newest is from before the
-    # stop: the sample is a moving one (b predicted), even though a stood
-    hub = _hub()
-    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
-    for k in range(1, 26):
-        t = 0.9 + 0.004 * k
-        history.add(t, np.array([min(t, 1.0)]))
-    history.add(1.1, np.array([1.0]))
-    for k in range(21):
-        t = 0.98 + 0.005 * k
-        hub.on_sample(Sample("a", t, 10.0 + min(t, 1.0)))
-    hub.on_sample(Sample("b", 0.98, 5.98))
-    sample = next_sample(hub, np.eye(2), history, 1.05, NOT_SILENT, SENSITIVITY)
-    assert sample is not None and sample.t == pytest.approx(1.08)
-    assert not sample.still and sample.oldest == pytest.approx(0.98)
-    np.testing.assert_allclose(sample.s, [11.0, 6.0])  # b brought to 1.08: the pose of 1.0
-    hub.on_sample(Sample("b", 1.08, 6.0))  # b's first standing value: now a standing sample
-    sample = next_sample(hub, np.eye(2), history, 1.05, NOT_SILENT, SENSITIVITY)
-    assert sample is not None and sample.still and sample.oldest == pytest.approx(1.0 + SETTLE)
-
-
-def test_a_standing_robots_sample_averages_its_data_and_a_silent_signal_fails_in_time():
+def test_a_standing_robots_sample_averages_its_window_and_a_silent_signal_fails_in_time():
     hub = _hub()
     history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
     for k in range(10):
         t = 0.5 + k * 0.01
         hub.on_sample(Sample("a", t, 1.0 + (-1) ** k * 0.1))  # noise about 1.0
     hub.on_sample(Sample("b", 0.1, 3.0))  # b fell silent long ago
-    fresh = Freshness(2, now=0.5)
-    fresh.look(hub.latest(0.5, np.inf)[1], 0.5)
-    # b is too old to bring to the sample's instant: waited for during SIGNAL_WAIT of looking
-    # (a stall of its driver is not a failure) …
-    assert not fresh.silent(0.6).any()
-    assert next_sample(hub, np.eye(2), history, 0.5, fresh.silent(0.6), SENSITIVITY) is None
-    # … then failed, and not waited for until it brings a new value
-    late = 0.51 + SIGNAL_WAIT
-    assert list(fresh.silent(late)) == [True, True]  # a too: it brought nothing new since
-    fresh.look(np.array([0.6, 0.1]), late)
-    assert list(fresh.silent(late)) == [False, True]
-    sample = next_sample(hub, np.eye(2), history, 0.5, fresh.silent(late), SENSITIVITY)
-    assert sample is not None and sample.still
-    assert sample.s[0] == pytest.approx(1.0, abs=0.02)  # the mean of the standing data
-    assert np.isnan(sample.s[1])  # failed: J is re-derived without it
-    fresh.stalled(late + 0.1)  # a stall of the loop restarts every wait
-    assert not fresh.silent(late + 0.2).any()
+    # b is waited for during SIGNAL_WAIT of looking (a stall of its driver is not a failure) …
+    assert next_sample(hub, np.eye(2), history, after=0.5, now=0.6, opened=0.5) is None
+    # … then failed; once failed, it is not waited for again
+    for opened, failed in ((0.59 - SIGNAL_WAIT, ()), (0.6, {"b"})):
+        sample = next_sample(hub, np.eye(2), history, 0.5, 0.6, opened, failed)
+        assert sample is not None and sample.still
+        assert sample.s[0] == pytest.approx(1.0, abs=0.02)  # the mean of the window
+        assert np.isnan(sample.s[1])  # failed: J is re-derived without it
 
 
-def test_a_live_signal_without_a_value_inside_the_window_is_not_failed():
+def test_a_live_signal_without_a_value_inside_the_window_is_interpolated_not_failed():
     # b has data after the window, but none inside it (a burst-delivering driver whose
     # values came late and were stamped around the window): it is not missing, so the sample
-    # takes its standing value, NaN-free (NaN would fail b and re-derive J)
+    # takes its value at the instant, NaN-free (NaN would fail b and re-derive J)
     hub = _hub()
     history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
     for k in range(10):
         hub.on_sample(Sample("a", 0.5 + k * 0.01, 1.0))
     hub.on_sample(Sample("b", 0.40, 2.0))
     hub.on_sample(Sample("b", 0.62, 2.0))
-    sample = next_sample(hub, np.eye(2), history, 0.5, NOT_SILENT, SENSITIVITY)
+    sample = next_sample(hub, np.eye(2), history, after=0.5, now=0.63, opened=0.5)
     assert sample is not None and sample.still and sample.t == pytest.approx(0.59)
     np.testing.assert_allclose(sample.s, [1.0, 2.0])
 
@@ -179,21 +119,21 @@ def test_a_moving_sample_interpolates_over_valid_values_only():
     hub.on_sample(Sample("b", 0.95, 4.0))
     hub.on_sample(Sample("b", 0.99, float("nan")))  # one invalid value just before t
     hub.on_sample(Sample("b", 1.01, 6.0))
-    sample = next_sample(hub, np.eye(2), history, 0.96, NOT_SILENT, SENSITIVITY)
+    sample = next_sample(hub, np.eye(2), history, after=0.96, now=1.02, opened=0.96)
     assert sample is not None and not sample.still and sample.t == pytest.approx(1.0)
     np.testing.assert_allclose(sample.s, [3.0, 4.0 + 2.0 * 5 / 6])
 
 
-def test_a_value_from_before_the_pose_history_is_waited_for_not_predicted():
-    # the job's reference is the standstill at its start: a value older than that has no
-    # pose to be paired with
+def test_a_burst_gap_shorter_than_the_signal_wait_is_waited_out_not_failed():
+    # a healthy driver on a loaded machine: nothing for 0.4 s, then its backlog
     hub = _hub()
-    history = PoseHistory(1.0, np.zeros(1), np.zeros(1))
-    hub.on_sample(Sample("a", 1.05, 1.0))
-    hub.on_sample(Sample("b", 0.98, 2.0))
-    assert next_sample(hub, np.eye(2), history, 1.0, NOT_SILENT, SENSITIVITY) is None
-    hub.on_sample(Sample("b", 1.02, 2.0))
-    assert next_sample(hub, np.eye(2), history, 1.0, NOT_SILENT, SENSITIVITY) is not None
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    hub.on_sample(Sample("a", 1.0, 1.0))
+    hub.on_sample(Sample("b", 0.55, 2.0))
+    assert next_sample(hub, np.eye(2), history, after=0.6, now=1.0, opened=0.6) is None
+    late = 0.6 + SIGNAL_WAIT + 0.01
+    sample = next_sample(hub, np.eye(2), history, after=0.6, now=late, opened=0.6)
+    assert sample is not None and np.isnan(sample.s[1])  # silent for the whole wait: failed
 
 
 def test_a_sample_whose_window_holds_the_stop_is_standing_from_the_stop_on():
@@ -212,7 +152,7 @@ def test_a_sample_whose_window_holds_the_stop_is_standing_from_the_stop_on():
         hub.on_sample(Sample("a", t, 10.0 + min(t, 1.0)))
     hub.on_sample(Sample("b", 0.98, 2.0))
     hub.on_sample(Sample("b", 1.08, 2.0))
-    sample = next_sample(hub, np.eye(2), history, 0.98, NOT_SILENT, SENSITIVITY)
+    sample = next_sample(hub, np.eye(2), history, after=0.98, now=1.09, opened=0.98)
     assert sample is not None and sample.t == pytest.approx(1.08)
     assert sample.still and sample.begin == pytest.approx(1.0 + SETTLE)
     np.testing.assert_allclose(sample.s, [11.0, 2.0])  # a's mean after the stop only
@@ -222,7 +162,7 @@ def test_a_sample_whose_window_holds_the_stop_is_standing_from_the_stop_on():
         early_hub.on_sample(Sample("a", 0.98 + 0.005 * k, 11.0))
     early_hub.on_sample(Sample("b", 0.98, 2.0))
     early_hub.on_sample(Sample("b", 1.0 + SETTLE / 2, 2.0))
-    early = next_sample(early_hub, np.eye(2), history, 0.98, NOT_SILENT, SENSITIVITY)
+    early = next_sample(early_hub, np.eye(2), history, after=0.98, now=1.09, opened=0.98)
     assert early is not None and early.t == pytest.approx(1.0 + SETTLE / 2)
     assert not early.still
 

@@ -163,24 +163,10 @@ def _samples(monkeypatch) -> list:
     return taken
 
 
-def test_the_loop_decides_at_the_fast_signals_pace_not_the_slow_ones(monkeypatch):
-    # d3 (10 Hz) is the only signal that sees Y; the others are at 100 Hz. Before, a sample
-    # waited for every signal to have a value newer than the last one, so the slow signal
-    # set the pace of every decision (0.1 s apart) while the robot moved
-    taken = _samples(monkeypatch)
-    result, error = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005)
-    assert result["converged"] and np.abs(error).max() <= TOLERANCE
-    moving = [s.t for s in taken if not s.still]
-    assert len(moving) > 10
-    fast = 1 / max(RATES.values())
-    assert np.median(np.diff(moving)) <= 1.5 * fast
-    steps = [e for e in result["run"]["timeline"] if e["event"] == "step"]
-    assert len(steps) >= 10  # each new fast sample of the approach decides a step
-
-
 def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
-    # a standing sample's data — of every signal, the slow one's too — are all from a robot
-    # that stood (per the cell itself, not the pose history the loop keeps)
+    # a standing sample's data — of every signal, the slow one's too: its window (begin, t]
+    # — are all from a robot that stood (per the cell itself, not the pose history the loop
+    # keeps), and so are the data of the hold that confirm "converged"
     taken = _samples(monkeypatch)
     confirming: list[tuple[float, float]] = []  # the hold's spans its own data confirmed
     real_hold_signals = async_control.hold_signals
@@ -204,7 +190,7 @@ def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
     standing = [s for s in taken if s.still]
     assert standing
     for s in standing:
-        assert s.oldest <= s.begin and stood(s.oldest, s.t), s
+        assert stood(s.begin, s.t), s
     assert confirming
     for begin, end in confirming:
         assert stood(begin, end), (begin, end)

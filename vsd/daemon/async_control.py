@@ -1,18 +1,15 @@
 """Asynchronous control over RSI (thesis 7.1–7.2): measure while the robot moves.
 
-The sync loop waits for the robot to stand before each measurement. Here a sample is taken
-as soon as any signal has new data (the fast lasers set the pace, not the 10 Hz camera): its
-instant is the newest data of the signals that brought some (a value's time is when the
-data was taken: the hub already shifted it by the signal's delay), and every other signal's
-newest value is brought to that instant with the model, s_j(t) ≈ s_j(t_j) + Fⱼᵀ·(p(t) −
-p(t_j)), p the executed correction at each instant, looked up in the IPOC-timed poses
-recorded every look. The new target is the pose at the sample's instant plus the control
-law's step (Kp·Jᵀ Δs, rotations along the great circle as in sync), so the loop does not
-re-apply what the robot executed during the sensor delay; the correction is so updated
-continuously, and the link keeps streaming the buffered target every cycle at the rate
-limit. The stop criterion is judged only on samples whose data, of every signal, were taken
-while the robot stood; a "converged" decision is then confirmed by the hold's own settled,
-clean data, so DONE means the same in both modes.
+The sync loop waits for the robot to stand before each measurement. Here every new
+control-signal sample (its time is when the data was taken: the hub already shifted it by
+the signal's delay) is paired with the pose the robot had at that instant, looked up in the
+IPOC-timed poses recorded every look, and the new target is that pose plus the control
+law's step (Kp·Jᵀ Δs, rotations along the great circle as in sync). So the loop does not
+re-apply what the robot executed during the sensor delay. The link keeps streaming the
+buffered target every cycle at the rate limit. The stop criterion is judged only on
+samples taken while the robot stood (nearly) still; a "converged" decision is then
+confirmed by the sync path's settled, clean measurement, so DONE means the same in both
+modes.
 """
 
 from __future__ import annotations
@@ -51,10 +48,6 @@ NEAR = 5.0
 # s the robot has stood (per the RSI pose stream) before its data count as a standing
 # robot's: sync's STILL, the wait before its settled measurement
 SETTLE = 0.02
-# s of data time: the oldest value of a live signal a sample brings to its instant with the
-# model (the camera's 0.1 s period plus its delay and a frame's latency, with room for a
-# late frame); an older one is waited for, as a silent signal is until SIGNAL_WAIT
-PREDICT_AGE = 0.25
 
 
 def control_mode(config: CellConfig) -> str:
@@ -81,12 +74,6 @@ class PoseHistory:
         self.poses = np.full((capacity, len(self.offset)), np.nan)
         self.count = 0
         self.add(t0, pose0)
-
-    @property
-    def start(self) -> float:
-        """The oldest instant kept: no pose before it."""
-        times, _ = self._ordered()
-        return float(times[0])
 
     def add(self, t: float, pose: np.ndarray) -> None:
         if self.count and t <= self.times[(self.count - 1) % len(self.times)]:
@@ -152,34 +139,10 @@ class PoseHistory:
 
 @dataclass(frozen=True)
 class AsyncSample:
-    t: float  # the reference instant: the newest data of the signals that brought new ones
-    begin: float  # the previous sample's instant (or the stop's): the window is (begin, t]
-    s: np.ndarray  # control signals at ``t`` (NaN: failed)
-    still: bool  # every signal's data used are of a robot that stood (from ``oldest`` on)
-    oldest: float  # the oldest data instant the sample uses (a predicted signal's own)
-
-
-class Freshness:
-    """When each hub signal last brought a new valid value, on the job's own clock of
-    looking (receive time): one that brought none for ``SIGNAL_WAIT`` of it has failed. A
-    stall of the loop restarts every wait: what the drivers queued meanwhile is not missing."""
-
-    def __init__(self, count: int, now: float):
-        self.newest = np.full(count, -np.inf)  # data time of each signal's newest valid value
-        self.heard = np.full(count, float(now))  # when that last advanced (or the last stall)
-
-    def look(self, newest: np.ndarray, now: float) -> None:
-        newest = np.where(np.isfinite(newest), newest, -np.inf)
-        advanced = newest > self.newest
-        self.heard[advanced] = now
-        self.newest = np.maximum(self.newest, newest)
-
-    def stalled(self, now: float) -> None:
-        self.heard[:] = now
-
-    def silent(self, now: float, wait: float | None = None) -> np.ndarray:
-        """The signals failed for silence (a boolean per hub signal)."""
-        return np.asarray(now - self.heard > (SIGNAL_WAIT if wait is None else wait))
+    t: float  # when the data was taken (the slowest live signal's newest value)
+    begin: float  # the previous sample's instant: this one's window is (begin, t]
+    s: np.ndarray  # control signals (NaN: failed)
+    still: bool  # the robot stood over the whole window
 
 
 def next_sample(
@@ -187,73 +150,41 @@ def next_sample(
     C: np.ndarray,
     history: PoseHistory,
     after: float,
-    silent: np.ndarray,
-    sensitivity: np.ndarray,
+    now: float,
+    opened: float,
+    failed: Collection[str] = (),
+    wait: float | None = None,
 ) -> AsyncSample | None:
-    """The newest control-signal sample, as soon as any signal has a value newer than
-    ``after`` (the previous sample's instant): the fast signals set the pace, not the
-    slowest. Its instant ``t`` is the oldest newest value among the signals that brought
-    new ones. Every other live signal (not ``silent``) is used at its own newest instant
-    ``t_j`` and brought to ``t`` with the model: s_j(t) ≈ s_j(t_j) + Fⱼᵀ·(p(t) − p(t_j)),
-    p the executed correction (``history``), ``sensitivity`` the rows of F of the
-    controlled DOFs (a control signal's instant is its oldest hub signal's, C combining
-    them there). None while a live signal's newest value is older than ``PREDICT_AGE``
-    before ``t`` or than the pose history (waited for until ``silent`` says it failed).
-
-    A sample is standing only when every live signal has data from the robot's stop plus
-    ``SETTLE`` on (per the pose stream) — the slow signal's too: then each is its mean over
-    those data, and nothing is predicted."""
-    _, times, _ = hub.latest(np.inf, np.inf)
-    live = np.isfinite(times) & ~np.asarray(silent, bool)
-    newer = live & (times > after)
-    if not newer.any():
+    """The newest control-signal sample taken after ``after``, or None while a signal has
+    nothing newer. A signal is failed (NaN) only when it brought no valid value within
+    ``wait`` (default ``SIGNAL_WAIT``) of this job's looking (``opened``: when the wait for
+    this sample began, or the loop's last stall: data queued meanwhile are not missing); one
+    failed already (``failed``: hub names) is not waited for until it is back. Every other
+    signal has data after the instant, so it has a value there: standing, its mean over the
+    window (sensor noise averaged as in sync); moving, or with no value inside the window
+    (a burst stamped around it), its valid values interpolated at the one instant."""
+    wait = SIGNAL_WAIT if wait is None else wait
+    values, times, _ = hub.latest(now, np.inf)
+    newer = np.isfinite(values) & (times > after)
+    waited = np.array([name in failed for name in hub.names]) & ~newer
+    if not newer.any() or (not np.all(newer | waited) and now - opened <= wait):
         return None
-    t = float(times[newer].min())
-    instants = np.where(live, np.minimum(times, t), np.nan)
-    if np.any(instants[live] < max(t - PREDICT_AGE, history.start)):
-        return None  # a live signal too old to bring to t: waited for
-    rest = max(history.still_since(t) + SETTLE, history.start)
-    means = _means(hub, rest, t)
-    if rest < t and np.all(np.isfinite(means[live])):
-        begin = max(after, rest) if np.isfinite(after) else rest
-        return AsyncSample(t, begin, control_signals(np.where(live, means, np.nan), C), True, rest)
-    s, oldest = _predicted(hub, C, history, t, np.where(live, instants, np.nan), sensitivity)
+    live = newer
+    t = float(times[live].min())
     begin = after if np.isfinite(after) else t
-    return AsyncSample(t, begin, s, False, oldest)
-
-
-def _predicted(
-    hub: Any,
-    C: np.ndarray,
-    history: PoseHistory,
-    t: float,
-    instants: np.ndarray,
-    sensitivity: np.ndarray,
-) -> tuple[np.ndarray, float]:
-    """Control signals at ``t`` from each hub signal's value at its instant (NaN: not
-    live), each control signal taken at its oldest hub signal's instant and moved to ``t``
-    by the pose change since (exact for a linear model while the arm follows the pose);
-    and the oldest instant used."""
-    C, sensitivity = np.asarray(C, float), np.asarray(sensitivity, float)
-    used = C != 0
-    here = history.at(t)
-    out = np.full(C.shape[1], np.nan)
-    oldest = t
-    at: dict[float, np.ndarray] = {}  # hub signals at an instant, once per instant
-    for j in range(C.shape[1]):
-        parts = instants[used[:, j]]
-        if here is None or not len(parts) or not np.all(np.isfinite(parts)):
-            continue  # a hub signal it is made of is not live: failed
-        t_j = float(parts.min())
-        then = history.at(t_j)
-        if t_j not in at:
-            at[t_j] = _valid_at(hub, t_j)
-        values = at[t_j][used[:, j]]
-        if then is None or not np.all(np.isfinite(values)):
-            continue
-        out[j] = float(values @ C[used[:, j], j]) + float(sensitivity[:, j] @ (here - then))
-        oldest = min(oldest, t_j)
-    return out, oldest
+    still = history.spread(begin, t) <= STILL_POSE
+    if not still:
+        # the robot stopped inside the window: its data from the stop plus SETTLE on saw a
+        # standing robot; the sample is a standing one over that part of its window, so the
+        # hold starts with it instead of the next sample
+        rest = history.still_since(t) + SETTLE
+        if begin < rest < t and history.spread(rest, t) <= STILL_POSE:
+            begin, still = rest, True
+    at_t = _valid_at(hub, t)
+    sensor = _window_means(hub, begin, t) if still and t > begin else at_t
+    sensor = np.where(np.isfinite(sensor), sensor, at_t)
+    sensor = np.where(live, sensor, np.nan)
+    return AsyncSample(t, begin, control_signals(sensor, C), still)
 
 
 def hold_signals(
@@ -280,7 +211,7 @@ def _valid_at(hub: Any, t: float) -> np.ndarray:
     to the instant does not make a live signal missing); NaN outside what is kept."""
     out = np.full(len(hub.names), np.nan)
     for k, name in enumerate(hub.names):
-        times, values = hub.rings[name].tail(t)
+        times, values = hub.rings[name].ordered()
         valid = np.isfinite(values)
         times, values = times[valid], values[valid]
         if len(times) and times[0] <= t <= times[-1]:
@@ -290,12 +221,11 @@ def _valid_at(hub: Any, t: float) -> np.ndarray:
 
 def _window_values(hub: Any, name: str, begin: float, end: float) -> np.ndarray:
     """A signal's valid values of (begin, end]."""
-    times, values = hub.rings[name].tail(begin)
+    times, values = hub.rings[name].ordered()
     return np.asarray(values[(times > begin) & (times <= end) & np.isfinite(values)])
 
 
-def _means(hub: Any, begin: float, end: float) -> np.ndarray:
-    """Each signal's mean over its valid values of (begin, end] (NaN: none)."""
+def _window_means(hub: Any, begin: float, end: float) -> np.ndarray:
     out = np.full(len(hub.names), np.nan)
     for k, name in enumerate(hub.names):
         chosen = _window_values(hub, name, begin, end)
@@ -321,9 +251,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     t0, pose0, _ = robot.pose()
     history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
     hold = StandingHold(c.law.settings.hold)
-    after = time.monotonic()  # samples of data taken from now on
-    freshness = Freshness(len(c.hub.names), after)
-    sensitivity = np.asarray(c.model.F)[c.columns]  # ∂s/∂p of the controlled DOFs
+    after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
     steps = 0
     c.mark("reference", data=round(t0 - c.started, 4))
@@ -331,19 +259,15 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     c.hold_restarts = hold.restarts  # reported with the result: why holds restarted
     while True:
         await looks.tick()
-        now = time.monotonic()
         if looks.hiccups != stalls:  # the loop stalled: what the drivers queued is not missing
-            stalls = looks.hiccups
-            freshness.stalled(now)
+            stalls, opened = looks.hiccups, time.monotonic()
         t, pose, _ = robot.pose()
         history.add(t, pose[c.axes])
-        freshness.look(c.hub.latest(now, np.inf)[1], now)
-        silent = freshness.silent(now)
-        sample = next_sample(c.hub, c.C, history, after, silent, sensitivity)
+        failed = _failed_hub_signals(c)
+        sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
         if sample is None:
             continue
-        after = sample.t
-        failed = _failed_hub_signals(c) | {n for n, q in zip(c.hub.names, silent, strict=True) if q}
+        after, opened = sample.t, time.monotonic()
         c.mark(
             "sample",
             data=round(sample.t - c.started, 4),
