@@ -160,3 +160,36 @@ def test_a_device_time_that_stands_still_stamps_each_sample_at_its_arrival():
     clock = SampleClock(window=5.0)
     stamps = [float(clock.stamp(np.array([0.0]), t)[0]) for t in (1.0, 1.1, 1.2)]
     assert stamps == pytest.approx([1.0, 1.1, 1.2])
+
+
+def test_a_hand_over_delivered_late_is_no_gap_and_stamps_nothing_late():
+    """One hand-over held 150 ms by the sender (a starved thread, a buffering adapter) and
+    the next ones queued behind it: the values were late, none was lost. Seen under load on
+    the simulated cell: taken for a gap, the axis restarted at that late arrival and stamped
+    the next values up to 150 ms late — a stop-and-go training then averaged values measured
+    while the robot still moved as if taken after it stood."""
+    reads = stream(4.0, burst=0.02, seed=6)
+    arrivals = np.array([a for a, _ in reads])
+    held = (arrivals > 2.0) & (arrivals < 2.0 + 0.02)  # one hand-over
+    arrivals = np.maximum.accumulate(arrivals + np.where(held, 0.15, 0.0))  # one port
+    reads = [(a, m) for a, (_, m) in zip(arrivals, reads, strict=True)]
+    clock = SampleClock(window=1.0, gap=0.1)
+    stamps, truths, _ = run(clock, reads)
+    assert held.sum() == 1
+    assert clock.resets == 0
+    assert (stamps - truths).max() < 0.001  # never late
+
+
+def test_hand_overs_late_for_a_while_are_no_gap_either():
+    """Several hand-overs in a row each held 100–170 ms (what a 3964R training under load 16
+    showed of the simulated lasers), then on time again: still no loss, nothing late."""
+    reads = stream(4.0, burst=0.02, seed=7)
+    arrivals = np.array([a for a, _ in reads])
+    held = (arrivals > 2.0) & (arrivals < 2.4)
+    extra = np.where(held, 0.10 + 0.07 * ((arrivals * 50) % 1), 0.0)
+    arrivals = np.maximum.accumulate(arrivals + extra)
+    reads = [(a, m) for a, (_, m) in zip(arrivals, reads, strict=True)]
+    clock = SampleClock(window=1.0, gap=0.1)
+    stamps, truths, _ = run(clock, reads)
+    assert clock.resets == 0
+    assert (stamps - truths).max() < 0.001
