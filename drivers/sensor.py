@@ -134,11 +134,18 @@ class SampleClock:
     The clocks drift apart by a few ppm: the window bounds what that costs (drift ×
     window). The axis starts afresh (``reset``) when the device time goes backwards (the
     device restarted) or stands still (a device that does not fill it in: each sample is
-    then stamped at its arrival) and, with ``gap``, when the time between two arrivals exceeds the
-    device time between their newest samples by more than ``gap`` seconds: samples that
-    the axis counts were lost (a serial stream's cadence cannot tell otherwise, a sensor
-    that fell silent), and the old envelope would stamp the rest too early by the loss.
-    A shorter loss costs at most its duration, for at most one window.
+    then stamped at its arrival) and, with ``gap``, when samples that the axis counts were
+    lost (a serial stream's cadence cannot tell otherwise, a sensor that fell silent): the
+    old envelope would stamp the rest too early by the loss. One arrival cannot tell a loss
+    from a late delivery: both bring a newest sample more than ``gap`` seconds older,
+    against the arrival before, than their device times say. A late delivery (a sender
+    that held its values, a buffering adapter) is followed by arrivals on time again;
+    after a loss every arrival stays that much later. So a suspected gap restarts the axis
+    only once the arrivals of ``confirm`` seconds after it all stayed above the old
+    envelope by more than ``gap`` (meanwhile the old envelope stamps: too early by the loss
+    if it was one, the safe side). Restarting at once, at a late arrival, would stamp the
+    next values late by its delay. A shorter loss costs at most its duration, for at most
+    one window.
     """
 
     def __init__(
@@ -149,6 +156,7 @@ class SampleClock:
         bound_window: float = 30.0,
         drift: float = DRIFT,
         max_round_trip: float = 0.02,
+        confirm: float = 1.0,
     ):
         if not (window > 0 and math.isfinite(window)):
             raise ValueError(f"the clock window must be a positive number of seconds, not {window}")
@@ -162,7 +170,10 @@ class SampleClock:
             raise ValueError(f"the drift is a rate (0 ≤ drift < 0.01), not {drift}")
         if not (max_round_trip > 0 and math.isfinite(max_round_trip)):
             raise ValueError(f"the longest round trip must be > 0 s, not {max_round_trip}")
+        if not (confirm > 0 and math.isfinite(confirm)):
+            raise ValueError(f"a gap's confirmation must take > 0 s, not {confirm}")
         self.max_round_trip = float(max_round_trip)
+        self.confirm = float(confirm)
         self.window, self.gap = float(window), gap
         self.bound_window, self.drift = float(bound_window), float(drift)
         self.resets = 0  # times the axis started afresh (a gap, a device time backwards)
@@ -177,6 +188,8 @@ class SampleClock:
         self._envelope: deque[tuple[float, float]] = deque()
         self._last: tuple[float, float] | None = None  # (arrival, newest device time)
         self._last_stamp = -math.inf
+        # a suspected gap: (its arrival, the offset above which later arrivals confirm it)
+        self._suspected: tuple[float, float] | None = None
         # round trips that read the device's time: (sent, received, low, high) offsets
         self._observations: deque[tuple[float, float, float, float]] = deque(maxlen=64)
 
@@ -236,10 +249,7 @@ class SampleClock:
 
     def _jumped(self) -> None:
         self.jumps += 1
-        self.resets += 1
-        last_stamp = self._last_stamp
-        self.reset()
-        self._last_stamp = last_stamp  # stamps still never go backwards
+        self._restart()
 
     def stamp(self, device_times: np.ndarray, arrival: float) -> np.ndarray:
         times = np.asarray(device_times, dtype=float)
@@ -248,13 +258,13 @@ class SampleClock:
         newest = float(times[-1])
         if not (math.isfinite(newest) and math.isfinite(arrival)):
             raise ValueError("a sample clock needs finite device and arrival times")
-        if self._last is not None and self._broken(self._last, newest, arrival):
-            self.resets += 1
-            last_stamp = self._last_stamp
-            self.reset()
-            self._last_stamp = last_stamp  # stamps still never go backwards
-        self._last = (arrival, newest)
         offset = arrival - newest
+        if self._last is not None and newest <= self._last[1]:
+            self._restart()  # the device's time went backwards (it restarted) or stands still
+        elif self._suspected is None and self._envelope and self._lost(newest, arrival):
+            self._suspected = (arrival, self._envelope[0][1] + float(self.gap or 0.0))
+        self._last = (arrival, newest)
+        self._confirm_gap(arrival, offset)
         envelope = self._envelope
         while envelope and envelope[-1][1] >= offset:
             envelope.pop()
@@ -277,12 +287,35 @@ class SampleClock:
         self._last_stamp = float(stamps[-1])
         return stamps
 
-    def _broken(self, last: tuple[float, float], newest: float, arrival: float) -> bool:
-        last_arrival, last_newest = last
-        if newest <= last_newest:
-            return True  # the device's time went backwards (it restarted) or stands still
+    def _lost(self, newest: float, arrival: float) -> bool:
+        """More time since the last arrival than between their newest samples, by more
+        than the gap: samples lost, or this read delivered late."""
+        if self._last is None:
+            return False
+        last_arrival, last_newest = self._last
         lost = (arrival - last_arrival) - (newest - last_newest)
         return self.gap is not None and lost > self.gap
+
+    def _confirm_gap(self, arrival: float, offset: float) -> None:
+        """A suspected gap is forgotten at an arrival back near the old envelope (it was a
+        late delivery), and confirmed once the arrivals of ``confirm`` seconds all stayed
+        above it (samples were lost): the envelope then keeps only the arrivals since."""
+        if self._suspected is None:
+            return
+        since, above = self._suspected
+        if offset <= above:
+            self._suspected = None
+        elif arrival - since >= self.confirm:
+            self._suspected = None
+            self.resets += 1
+            while self._envelope and self._envelope[0][0] < since:
+                self._envelope.popleft()
+
+    def _restart(self) -> None:
+        self.resets += 1
+        last_stamp = self._last_stamp
+        self.reset()
+        self._last_stamp = last_stamp  # stamps still never go backwards
 
 
 Subscriber = Callable[["Sample | Batch"], object]  # gets Samples, and Batches if it asked

@@ -105,14 +105,16 @@ def test_drift_costs_at_most_drift_times_window():
 
 
 def test_a_silent_sensor_restarts_the_axis():
-    reads = stream(4.0, burst=0.02, silent=(2.0, 0.5), seed=4)
-    clock = SampleClock(window=1.0, gap=0.1)
+    """Once the arrivals after the silence have stayed late for ``confirm`` seconds (a
+    loss, not a late delivery), the values are stamped where they belong, not 0.5 s too
+    early; until then too early (the safe side), never late."""
+    reads = stream(5.0, burst=0.02, silent=(2.0, 0.5), seed=4)
+    clock = SampleClock(window=1.0, gap=0.1, confirm=0.5)
     stamps, truths, _ = run(clock, reads)
     error = stamps - truths
     assert clock.resets == 1
-    # the values after the silence are stamped where they belong, not 0.5 s too early
-    assert np.abs(error[truths > 2.5]).max() < 0.021  # the first burst, then the envelope
-    assert np.abs(error[truths > 2.6]).max() < 0.001
+    assert error.max() < 0.001 and error.min() > -0.5 - 0.021
+    assert np.abs(error[truths > 2.5 + 0.5 + 0.03]).max() < 0.001
 
 
 def test_a_short_loss_stamps_early_for_at_most_a_window_never_late():
@@ -149,6 +151,8 @@ def test_refuses_what_it_cannot_use():
         SampleClock(window=float("nan"))
     with pytest.raises(ValueError, match="gap"):
         SampleClock(gap=0.0)
+    with pytest.raises(ValueError, match="confirmation"):
+        SampleClock(gap=0.1, confirm=0.0)
     with pytest.raises(ValueError, match="finite"):
         SampleClock().stamp(np.array([float("inf")]), 1.0)
     assert len(SampleClock().stamp(np.array([]), 1.0)) == 0
