@@ -65,6 +65,18 @@ def robot_config(s: HardwareSettings) -> RobotConfig:
     )
 
 
+def laser_ticks(newest: int, count: int, sensor_rate: float, rate: float, after: int) -> np.ndarray:
+    """The physics ticks of a laser batch: ``count`` values streamed at ``rate``, 1/rate
+    apart, ending at tick ``newest`` of the physics sensor (``sensor_rate``), none before
+    ``after`` (the newest tick an earlier batch measured). The robot's clock on ours can
+    slip back: it is a lower envelope over a second, and when a starved second leaves the
+    window the robot's "now" moves back by that slip; a batch reaching back from there
+    would measure again poses the robot had left (a finished move, sent after it stood).
+    Its values repeat the newest pose sent instead."""
+    back = np.rint(np.arange(count - 1, -1, -1) * sensor_rate / rate).astype(int)
+    return np.maximum(newest - back, after)
+
+
 class _Hardware:
     """Lives in the child process."""
 
@@ -123,6 +135,7 @@ class _Hardware:
 
     def _laser(self, name: str):
         sensor = self.cell.sensor(name)
+        sent = [-1]  # the newest tick measured so far
 
         def newest(due, rate: float):
             """The newest ``due()`` distances 1/rate apart (the streamed rate, not the
@@ -134,8 +147,8 @@ class _Hardware:
                 if not count:
                     return np.empty(0)
                 last = int(sensor.latest_tick(self._robot_now()))
-                back = np.rint(np.arange(count - 1, -1, -1) * sensor.rate / rate).astype(int)
-                ticks = last - back
+                ticks = laser_ticks(last, count, sensor.rate, rate, sent[0])
+                sent[0] = int(ticks[-1])
                 ticks = ticks[ticks >= 0]
                 if not len(ticks):  # nothing sampled yet (a sensor delay at start)
                     return np.full(count, np.nan)

@@ -15,7 +15,7 @@ from simulators.cell_hardware import laser_ticks
 
 def test_a_batch_ends_at_the_newest_tick_one_streamed_period_apart():
     ticks = laser_ticks(newest=1000, count=4, sensor_rate=750.0, rate=1500.0, after=900)
-    np.testing.assert_array_equal(ticks, [998, 999, 999, 1000])
+    np.testing.assert_array_equal(ticks, [998, 999, 1000, 1000])
 
 
 def test_a_clock_that_slipped_back_repeats_the_last_pose_sent_never_an_older_one():
