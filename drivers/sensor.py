@@ -552,6 +552,34 @@ def next_tick(now: float, period: float) -> float:
     return tick + period if tick - now < 1e-6 * period else tick
 
 
+class TickPause:
+    """A wait until the next tick of a period on the loop's clock (``next_tick``) that
+    ``end`` cuts short: idle reads and looks at one period share the loop's wake-ups, and
+    whoever needs them sooner (a job starting, the robot's request) ends the wait."""
+
+    def __init__(self) -> None:
+        self._future: asyncio.Future[None] | None = None
+
+    @property
+    def waiting(self) -> bool:
+        return self._future is not None
+
+    def end(self) -> None:
+        """The wait, if one runs, ends now."""
+        if self._future is not None and not self._future.done():
+            self._future.set_result(None)
+
+    async def until_tick(self, period: float) -> None:
+        loop = asyncio.get_running_loop()
+        self._future = future = loop.create_future()
+        tick = loop.call_at(next_tick(loop.time(), period), self.end)
+        try:
+            await future
+        finally:
+            tick.cancel()
+            self._future = None
+
+
 def driver_class(kind: str) -> type[SensorDriver]:
     """The driver for a YAML ``kind``, imported on first use."""
     try:

@@ -270,7 +270,7 @@ def test_profiles_waiting_for_the_tick_count_as_heard_and_a_stopped_sensor_goes_
         driver.pace(False)
         driver._data_fd, driver._group = ours.fileno(), len(group)
         driver.publish(Sample("g", clock[0], None))  # the read before the pause
-        driver._resting = asyncio.Future(loop=asyncio.new_event_loop())  # waits for its tick
+        driver._resting._future = asyncio.Future(loop=asyncio.new_event_loop())  # its tick
         assert driver.health == Health.STREAMING
         clock[0] += 0.15  # 150 ms: the loop is late for the tick
         assert driver.health == Health.STALE  # nothing came meanwhile: silent for 0.15 s
@@ -285,8 +285,8 @@ def test_profiles_waiting_for_the_tick_count_as_heard_and_a_stopped_sensor_goes_
         assert driver.health == Health.STREAMING  # its last profile 99 ms ago
         clock[0] += 0.002
         assert driver.health == Health.STALE  # 101 ms: stale within its 0.1 s
-        driver._resting.get_loop().close()
-        driver._resting = None  # reading as profiles come (a job): waiting bytes tell nothing
+        driver._resting._future.get_loop().close()
+        driver._resting._future = None  # reading as profiles come (a job): waiting tells nothing
         assert driver.health == Health.STALE and driver._silent() == pytest.approx(0.141)
     finally:
         ours.close()

@@ -34,9 +34,9 @@ from drivers.sensor import (
     DriverError,
     Sample,
     SensorDriver,
+    TickPause,
     bytes_waiting,
     cancel_if_asked,
-    next_tick,
 )
 
 IDLE_PAUSE = 0.1  # s between data-channel reads while the cell waits (their ticks' period)
@@ -65,15 +65,15 @@ class GocatorDriver(SensorDriver):
         self._replies = g.ControlParser()
         self._last_frame: int | None = None
         self._pause = 0.0  # s between data reads (0: read as profiles arrive)
-        self._resting: asyncio.Future | None = None  # an idle read waiting for its tick
+        self._resting = TickPause()  # an idle read waiting for its tick
         self._data_fd: int | None = None  # the data socket, while connected
         self._group = 0  # bytes a profile takes on the data channel, its stamp included
         self._room = 0  # bytes the data socket's receive buffer holds (0: unknown)
 
     def pace(self, working: bool) -> None:
         self._pause = 0.0 if working else IDLE_PAUSE
-        if working and self._resting is not None and not self._resting.done():
-            self._resting.set_result(None)  # a job wants its profiles now
+        if working:
+            self._resting.end()  # a job wants its profiles now
 
     def _silent(self) -> float:
         """Seconds without a profile. While an idle read waits for its tick, the profiles
@@ -82,7 +82,7 @@ class GocatorDriver(SensorDriver):
         sensor is not silent however late the tick, one that stopped is silent since its
         last profile, read or waiting (as a read at once would tell)."""
         silent = super()._silent()
-        resting = self._resting is not None and self._data_fd is not None and self._group
+        resting = self._resting.waiting and self._data_fd is not None and self._group
         if silent > self.stale_after and resting:
             waiting = bytes_waiting(self._data_fd) // self._group
             silent = max(0.0, silent - waiting / self.rate)
@@ -189,7 +189,7 @@ class GocatorDriver(SensorDriver):
             if waited:  # idle: let the profiles wait in the socket, unread
                 writer.transport.pause_reading()
                 try:
-                    await self._rest(loop)
+                    await self._resting.until_tick(self.idle_pause())  # or a job's pace
                 finally:
                     writer.transport.resume_reading()
 
@@ -200,16 +200,6 @@ class GocatorDriver(SensorDriver):
         if not (self._group and self._room):
             return self._pause
         return min(self._pause, self._room / 2 / (self._group * self.rate))
-
-    async def _rest(self, loop: asyncio.AbstractEventLoop) -> None:
-        """Until the next tick of the idle pause (or a job's ``pace(True)``)."""
-        self._resting = resting = loop.create_future()
-        tick = loop.call_at(next_tick(loop.time(), self.idle_pause()), _resolve, resting)
-        try:
-            await resting
-        finally:
-            tick.cancel()
-            self._resting = None
 
     def _count_gap(self, frame: int) -> None:
         if self._last_frame is not None and frame > self._last_frame + 1:
@@ -226,8 +216,3 @@ class GocatorDriver(SensorDriver):
                 with contextlib.suppress(OSError, ConnectionError):
                     await channel[1].wait_closed()
         self._control = self._data = self._data_fd = None
-
-
-def _resolve(future: asyncio.Future) -> None:
-    if not future.done():
-        future.set_result(None)

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import structlog
 
-from drivers.sensor import driver_class, next_tick
+from drivers.sensor import TickPause, driver_class
 from vsd.config import CellConfig
 from vsd.daemon.health_log import LINK, SENSOR, Growth, HealthLog
 from vsd.daemon.links import LinkStartError, RobotLink, open_link
@@ -61,11 +61,6 @@ class CellObserver(Protocol):
     async def sample_latencies(self, link: RobotLink) -> None: ...
 
     def close(self) -> None: ...
-
-
-def _resolve(future: asyncio.Future[None]) -> None:
-    if not future.done():
-        future.set_result(None)
 
 
 class _Unobserved:
@@ -106,7 +101,7 @@ class CellDaemon:
         self.link.listen(self._robot_asked)
         self.runner.link = self.link
         self._asked = False  # the link said the robot's request changed since the last look
-        self._waiting: asyncio.Future[None] | None = None  # the idle loop's pause
+        self._idle = TickPause()  # the idle loop's pause
         self.status: CellStatus = snapshot(self)
         self._paced: tuple[bool, int] | None = None  # what the drivers were last told
         self.runner.changed = self._changed
@@ -315,23 +310,14 @@ class CellDaemon:
         if working:
             await asyncio.sleep(POLL)
             return
-        if self._asked:  # it came while the loop was looking
-            return
-        loop = asyncio.get_running_loop()
-        self._waiting = waiting = loop.create_future()
-        tick = loop.call_at(next_tick(loop.time(), IDLE_LOOK), _resolve, waiting)
-        try:
-            await waiting
-        finally:
-            tick.cancel()
-            self._waiting = None
+        if not self._asked:  # else it came while the loop was looking
+            await self._idle.until_tick(IDLE_LOOK)
 
     def _robot_asked(self) -> None:
         """The link: the robot's job request may have changed. A waiting loop looks now, a
         looking one once more."""
         self._asked = True
-        if self._waiting is not None:
-            _resolve(self._waiting)
+        self._idle.end()
 
     def _pace(self, paced: tuple[bool, int] | None) -> tuple[bool, int]:
         """Tell the drivers whether a job runs (they read less often while the cell waits);
