@@ -134,13 +134,22 @@ async def _until(check, timeout: float, what: str) -> None:
         await asyncio.sleep(0.02)
 
 
+async def _moves(hardware) -> int:
+    return (await hardware.acall("program"))["moves"]
+
+
 async def _fault_then_converge(hardware, daemon, program, fault, heal):
-    """A correction job, ``fault`` once it controls, ``heal`` once the job failed; then the
-    cell must recover and the next job converge."""
+    """A correction job, ``fault`` once the robot made the job's first move (mid-job: a
+    fault at the job's first instant, before any step, is not this scenario), ``heal`` once
+    the job failed; then the cell must recover and the next job converge."""
     await hardware.acall("place", [0.6, -0.5, 0.4, 0, 0, 0], {})
     done = len(daemon.results)
-    job = asyncio.create_task(program.correct())
+    job = asyncio.create_task(program.correct())  # a program run of its own: moves from 0
     await _until(lambda: daemon.states.state == "controlling", 30, "the job did not start")
+    deadline = time.monotonic() + 30
+    while await _moves(hardware) < 1:
+        assert time.monotonic() < deadline, "the job made no move"
+        await asyncio.sleep(0.02)
     await fault()
     await _until(lambda: len(daemon.results) > done, 60, "the job did not fail")
     failed = daemon.results[done]
