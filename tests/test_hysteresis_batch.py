@@ -1,0 +1,122 @@
+"""The robust fits of many problems at once (one padded batch) give what each problem's own
+fit gives, and what the per-problem code they replaced gave (tests/data/
+hysteresis_reference.npz, written by that code at 063f045 from the problems stored in it
+and from the hysteresis benchmark's synthetic traces)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks.bench_hysteresis import synthetic_traces
+from vsd.hysteresis import determine, robust_fit
+from vsd.hysteresis.robust import robust_fits
+
+REFERENCE = Path(__file__).parent / "data" / "hysteresis_reference.npz"
+METHODS = ("none", "huber", "tukey")
+RTOL, ATOL = 1e-9, 1e-12
+
+
+@pytest.fixture(scope="module")
+def reference():
+    with np.load(REFERENCE) as stored:
+        return dict(stored)
+
+
+def _stored_problems(reference) -> list[tuple[np.ndarray, np.ndarray]]:
+    count = sum(1 for name in reference if name.endswith("_X"))
+    return [(reference[f"problem{i}_X"], reference[f"problem{i}_Y"]) for i in range(count)]
+
+
+def _random_problems(rng, count=24) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Lines with a forward and a backward intercept: different lengths and numbers of
+    signals, noise, reflections, missing values, and now and then a degenerate one."""
+    problems = []
+    for _ in range(count):
+        k = int(rng.integers(3, 400))
+        n = int(rng.integers(1, 7))
+        x = rng.uniform(-2, 2, k)
+        forward = rng.random(k) < 0.5
+        X = np.column_stack([x, forward, ~forward]).astype(float)
+        Y = np.outer(x, rng.normal(size=n)) + np.where(forward[:, None], 0.03, -0.03)
+        Y += rng.normal(scale=10.0 ** rng.uniform(-4, -1), size=(k, n))
+        Y[rng.random((k, n)) < 0.05] += 2.0  # reflections
+        Y[rng.random((k, n)) < rng.uniform(0, 0.3)] = rng.choice([np.nan, np.inf, -np.inf])
+        trouble = rng.integers(6)
+        if trouble == 0:
+            Y[:, rng.integers(n)] = np.nan  # a signal without values
+        elif trouble == 1:
+            X[:, 1], X[:, 2] = 1.0, 0.0  # one direction only: singular normal equations
+        problems.append((X, Y))
+    return problems
+
+
+def _assert_same_fit(batched, alone, where: str) -> None:
+    assert batched.iterations == alone.iterations, where
+    for name in ("coefficients", "scale", "weights"):
+        np.testing.assert_allclose(
+            getattr(batched, name), getattr(alone, name), rtol=RTOL, atol=ATOL, err_msg=where
+        )
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("seed", range(4))
+def test_each_problem_of_a_batch_gets_its_own_fit(method, seed):
+    problems = _random_problems(np.random.default_rng(seed))
+    batched = robust_fits(problems, method)
+    assert len(batched) == len(problems)
+    for i, ((X, Y), fit) in enumerate(zip(problems, batched, strict=True)):
+        assert fit.coefficients.shape == (3, Y.shape[1])
+        assert fit.weights.shape == Y.shape
+        _assert_same_fit(fit, robust_fit(X, Y, method), f"problem {i}, {method}")
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_fits_are_those_of_the_per_problem_code_they_replaced(reference, method):
+    problems = _stored_problems(reference)
+    for i, fit in enumerate(robust_fits(problems, method)):
+        key = f"problem{i}_{method}"
+        where = f"problem {i}, {method}"
+        assert fit.iterations == int(reference[f"{key}_iterations"]), where
+        for name in ("coefficients", "scale", "weights"):
+            np.testing.assert_allclose(
+                getattr(fit, name), reference[f"{key}_{name}"], rtol=RTOL, atol=ATOL, err_msg=where
+            )
+
+
+@pytest.mark.parametrize("method", ["huber", "tukey"])
+def test_the_benchmarks_determination_is_that_of_the_per_problem_code(reference, method):
+    result = determine(synthetic_traces(), robust=method)
+    key = f"bench_{method}"
+    np.testing.assert_array_equal([e.samples for e in result.entries], reference[f"{key}_samples"])
+    for name in ("h_s", "h_f", "h_b", "slope"):
+        found = np.array([getattr(e, name) for e in result.entries])
+        np.testing.assert_allclose(found, reference[f"{key}_{name}"], rtol=RTOL, atol=ATOL)
+    for name in ("F", "H_r"):
+        np.testing.assert_allclose(getattr(result, name), reference[f"{key}_{name}"], rtol=RTOL)
+
+
+def test_a_batch_of_no_problems_has_no_fits():
+    assert robust_fits([], "tukey") == []
+
+
+def test_a_design_matrix_with_non_finite_values_is_refused():
+    X = np.column_stack([np.linspace(-1, 1, 20), np.ones(20)])
+    Y = np.zeros((20, 2))
+    for bad in (np.nan, np.inf):
+        broken = X.copy()
+        broken[4, 0] = bad
+        with pytest.raises(ValueError, match="problem 2: the design matrix has non-finite"):
+            robust_fits([(X, Y), (broken, Y)], "huber")
+
+
+def test_problems_of_different_shapes_are_refused():
+    X = np.column_stack([np.linspace(-1, 1, 20), np.ones(20)])
+    with pytest.raises(ValueError, match="problem 1: 20 rows in the design matrix, 19 in Y"):
+        robust_fits([(X, np.zeros((19, 1)))], "huber")
+    with pytest.raises(ValueError, match="problem 2: 3 coefficients, problem 1 has 2"):
+        robust_fits([(X, np.zeros(20)), (np.ones((20, 3)), np.zeros(20))], "huber")
+    with pytest.raises(ValueError, match="unknown robust method 'lts'"):
+        robust_fits([(X, np.zeros(20))], "lts")
