@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsd.hysteresis.robust import robust_fit
+from vsd.hysteresis.robust import RobustFit, robust_fits
 from vsd.hysteresis.segments import SETTLE, steady_motion
 from vsd.identification.linalg import pinv
 from vsd.identification.problem import IdentificationError
@@ -112,19 +112,22 @@ def determine(
     dofs, signals = list(first.trained_dofs), list(first.signals)
     if not dofs:
         raise IdentificationError("the trace has no training step (only nominal samples)")
-    entries: list[SpeedEntry] = []
+    selections: list[_Selection] = []
     notes: list[str] = []
     for index, trace in enumerate(traces):
         for number, step in enumerate(trace.steps):
             if step.name == NOMINAL:
                 continue
-            found = _step_entries(trace, index, number, robust, settle)
+            found = _step_selections(trace, index, number, settle)
             if not found:
                 notes.append(
                     f"trace {index + 1}, step {step.name} at rows {step.start}–"
                     f"{step.stop}: no constant-speed motion in both directions"
                 )
-            entries.extend(found)
+            selections.extend(found)
+    # one padded stack of all steps and speeds: a few numpy calls per iteration, not per step
+    fits = robust_fits([(selection.X, selection.Y) for selection in selections], robust)
+    entries = [s.entry(fit) for s, fit in zip(selections, fits, strict=True)]
     m, n = len(dofs), len(signals)
     F = np.full((m, n), np.nan)
     H_s = np.full((m, n), np.nan)
@@ -146,7 +149,38 @@ def determine(
     )
 
 
-def _step_entries(trace: Trace, index: int, number: int, robust: str, settle: float):
+@dataclass(frozen=True)
+class _Selection:
+    """The constant-speed samples of one DOF step at one speed, and their line problem:
+    columns of X are the position, forward and backward; Y holds the signals."""
+
+    dof: str
+    speed: float
+    X: np.ndarray
+    Y: np.ndarray
+    trace: int
+    step: int
+    rows: np.ndarray
+    forward: np.ndarray
+
+    def entry(self, fit: RobustFit) -> SpeedEntry:
+        slope, h_f, h_b = fit.coefficients
+        return SpeedEntry(
+            self.dof,
+            self.speed,
+            (h_f - h_b) / 2,
+            h_f,
+            h_b,
+            slope,
+            len(self.rows),
+            self.trace,
+            self.step,
+            self.rows,
+            self.forward,
+        )
+
+
+def _step_selections(trace: Trace, index: int, number: int, settle: float) -> list[_Selection]:
     step = trace.steps[number]
     rows = np.arange(step.start, step.stop)
     dr, ds = trace.deviations(rows)
@@ -159,22 +193,8 @@ def _step_entries(trace: Trace, index: int, number: int, robust: str, settle: fl
         if min(forward.sum(), (~forward).sum()) < MIN_SAMPLES_PER_DIRECTION:
             continue
         X = np.column_stack([x[use], forward, ~forward]).astype(float)
-        fit = robust_fit(X, ds[use], robust)
-        slope, h_f, h_b = fit.coefficients
         out.append(
-            SpeedEntry(
-                step.name,
-                float(speed),
-                (h_f - h_b) / 2,
-                h_f,
-                h_b,
-                slope,
-                int(use.sum()),
-                index,
-                number,
-                rows[use],
-                forward,
-            )
+            _Selection(step.name, float(speed), X, ds[use], index, number, rows[use], forward)
         )
     return out
 

@@ -2,22 +2,28 @@
 
 Least squares, or M-estimation by iteratively re-weighted least squares (IRLS): Huber, and
 Tukey's bisquare started from the Huber fit (its objective is not convex, so it needs a good
-start). The scale is robust (MAD of the residuals). Many signals share one design matrix,
-so all columns are solved at once; missing values (NaN) get weight 0.
+start). The scale is robust (MAD of the residuals). Missing values (NaN, ±inf) get weight 0.
+Every problem's signals are solved together, and :func:`robust_fits` solves many problems
+as one padded stack (vsd.hysteresis.stack): each iterates until it has converged, then it is
+frozen and left out, so each gets exactly the fit it would get alone.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from vsd.hysteresis.stack import MAD_TO_SIGMA, Problem, ProblemStack, work_arrays
+
+__all__ = ["MAD_TO_SIGMA", "ROBUST_METHODS", "RobustFit", "robust_fit", "robust_fits"]
 
 ROBUST_METHODS = ("none", "huber", "tukey")
 HUBER_C = 1.345  # 95 % efficiency at the normal distribution
 TUKEY_C = 4.685
 MAX_ITERATIONS = 50
 TOLERANCE = 1e-8  # relative change of the coefficients that ends the iteration
-MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -32,79 +38,112 @@ class RobustFit:
 
 def robust_fit(X: np.ndarray, Y: np.ndarray, method: str = "huber") -> RobustFit:
     """Fit Y[:, j] ≈ X β_j for every column j."""
+    return robust_fits([(X, Y)], method)[0]
+
+
+def robust_fits(problems: Sequence[Problem], method: str = "huber") -> list[RobustFit]:
+    """:func:`robust_fit` of every (X, Y) problem; all must have the same number of
+    coefficients (columns of X)."""
     if method not in ROBUST_METHODS:
         raise ValueError(f"unknown robust method {method!r}; known: {', '.join(ROBUST_METHODS)}")
-    X = np.asarray(X, float)
-    Y = np.asarray(Y, float)
-    if Y.ndim == 1:
-        Y = Y[:, None]
-    valid = np.isfinite(Y)
-    Y0 = np.where(valid, Y, 0.0)
-    weights = valid.astype(float)
-    beta = _weighted_least_squares(X, Y0, weights)
-    scale = _scale(X, Y0, beta, valid)
-    if method == "none":
-        return RobustFit(beta, scale, weights, 0)
-    beta, scale, weights, n1 = _irls(X, Y0, valid, beta, scale, _huber, update_scale=True)
-    if method == "huber":
-        return RobustFit(beta, scale, weights, n1)
-    beta, scale, weights, n2 = _irls(X, Y0, valid, beta, scale, _bisquare, update_scale=False)
-    return RobustFit(beta, scale, weights, n1 + n2)
+    if not problems:
+        return []
+    stack = ProblemStack.of(problems)
+    work = _Work(*work_arrays(stack, 3))
+    beta = stack.weighted_least_squares(stack.mask, work.scratch)
+    scale = stack.scale(stack.residuals(beta, work.residuals), work.scratch)
+    fit = _Stacked(beta, scale, stack.mask, np.zeros(len(stack), int))
+    if method != "none":
+        fit = _irls(stack, fit, _huber, update_scale=True, work=work)
+    if method == "tukey":
+        fit = _irls(stack, fit, _bisquare, update_scale=False, work=work)
+    return [fit.of_problem(stack, b) for b in range(len(stack))]
 
 
-def _huber(u: np.ndarray) -> np.ndarray:
-    a = np.abs(u) / HUBER_C
-    return np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1.0))
+@dataclass(frozen=True)
+class _Work:
+    """B × n × K arrays that the iterations compute in (see work_arrays); the first rows
+    serve a stack that has shrunk."""
+
+    residuals: np.ndarray
+    weights: np.ndarray
+    scratch: np.ndarray
 
 
-def _bisquare(u: np.ndarray) -> np.ndarray:
-    a = u / TUKEY_C
-    return np.where(np.abs(a) < 1.0, (1.0 - a * a) ** 2, 0.0)
+@dataclass
+class _Stacked:
+    """The fits of a stack so far: β (B × n × p), scale (B × n), weights (B × n × K)."""
+
+    beta: np.ndarray
+    scale: np.ndarray
+    weights: np.ndarray
+    iterations: np.ndarray
+
+    def of_problem(self, stack: ProblemStack, b: int) -> RobustFit:
+        k, n = stack.samples[b], stack.signals[b]
+        return RobustFit(
+            self.beta[b, :n].T.copy(),
+            self.scale[b, :n].copy(),
+            self.weights[b, :n, :k].T,  # a view: a copy of every problem's costs page faults
+            int(self.iterations[b]),
+        )
 
 
-def _irls(X, Y0, valid, beta, scale, weight_function, update_scale: bool):
-    weights = valid.astype(float)
+def _huber(u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    a = np.divide(np.abs(u, out=out), HUBER_C, out=out)
+    return np.divide(1.0, np.maximum(a, 1.0, out=a), out=a)
+
+
+def _bisquare(u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    a = np.square(np.divide(u, TUKEY_C, out=out), out=out)
+    np.subtract(1.0, a, out=a)
+    return np.square(np.maximum(a, 0.0, out=a), out=a)  # 0 from |u| = TUKEY_C on
+
+
+def _irls(
+    stack: ProblemStack,
+    start: _Stacked,
+    weight_function: Callable[..., np.ndarray],
+    update_scale: bool,
+    work: _Work,
+) -> _Stacked:
+    """Iterate every problem from ``start`` until its coefficients change by less than
+    TOLERANCE (or a degenerate system appears: the last good fit is kept), at most
+    MAX_ITERATIONS times. A finished problem's fit is kept as it is then; the finished
+    ones are taken out of the stack that goes on once they are half of it (before, the
+    copy of a smaller stack costs more than the arithmetic it saves)."""
+    done = _Stacked(
+        start.beta.copy(), start.scale.copy(), np.empty_like(start.weights), start.iterations.copy()
+    )
+    active = np.arange(len(stack))  # which problems the shrinking ``part`` holds
+    part, beta, scale = stack, start.beta, start.scale
+    going = np.ones(len(part), bool)  # the problems of ``part`` not finished yet
+    residuals = part.residuals(beta, work.residuals)
     for iteration in range(1, MAX_ITERATIONS + 1):
-        residuals = Y0 - X @ beta
-        weights = np.where(valid, weight_function(residuals / scale), 0.0)
-        new = _weighted_least_squares(X, Y0, weights)
-        if not np.all(np.isfinite(new)):  # a degenerate column: keep the last good fit
-            return beta, scale, weights, iteration
-        change = np.max(np.abs(new - beta) / (np.abs(beta) + scale), initial=0.0)
-        beta = new
+        m = len(part)
+        weights = np.divide(residuals, scale[..., None], out=work.weights[:m])
+        weights = np.multiply(weight_function(weights, out=weights), part.mask, out=weights)
+        new = part.weighted_least_squares(weights, work.scratch[:m])
+        degenerate = ~np.all(np.isfinite(new), axis=(1, 2))
+        with np.errstate(invalid="ignore"):  # inf − inf in a degenerate problem
+            relative = np.abs(new - beta) / (np.abs(beta) + scale[..., None])
+        change = np.max(relative, axis=(1, 2), initial=0.0)
+        beta = np.where(degenerate[:, None, None], beta, new)
+        residuals = part.residuals(beta, residuals)
         if update_scale:
-            scale = _scale(X, Y0, beta, valid)
-        if change < TOLERANCE:
-            return beta, scale, weights, iteration
-    return beta, scale, weights, MAX_ITERATIONS
-
-
-def _weighted_least_squares(X: np.ndarray, Y0: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """β (p × n) minimising Σ_k W[k, j] (Y0[k, j] − X[k] β_j)² for each column j. A singular
-    column system (too few weighted samples) gets its minimum-norm solution."""
-    k, p = X.shape
-    outer = (X[:, :, None] * X[:, None, :]).reshape(k, p * p)
-    A = (outer.T @ W).T.reshape(-1, p, p)  # one p×p normal matrix per column: BLAS, not einsum
-    b = (X.T @ (W * Y0)).T
-    return np.einsum("nij,nj->in", np.linalg.pinv(A, rcond=1e-12), b)
-
-
-def _scale(X, Y0, beta, valid) -> np.ndarray:
-    """Robust σ of the residuals per column (MAD), never exactly zero."""
-    residuals = np.where(valid, Y0 - X @ beta, np.nan)
-    centre = _column_median(residuals)
-    scale = MAD_TO_SIGMA * _column_median(np.abs(residuals - centre))
-    scale = np.nan_to_num(scale)  # a column without values
-    floor = 1e-9 * np.maximum(1.0, np.max(np.abs(Y0), axis=0, initial=0.0))
-    return np.maximum(scale, floor)
-
-
-def _column_median(a: np.ndarray) -> np.ndarray:
-    """Median of each column, NaN ignored (NaN for an empty column). Faster than nanmedian:
-    one sort, NaN sorts last."""
-    count = np.isfinite(a).sum(axis=0)
-    ordered = np.sort(a, axis=0)
-    columns = np.arange(a.shape[1])
-    low = ordered[np.maximum(count - 1, 0) // 2, columns]
-    high = ordered[np.minimum(count // 2, len(a) - 1), columns]
-    return np.where(count > 0, (low + high) / 2, np.nan)
+            scale = np.where(degenerate[:, None], scale, part.scale(residuals, work.scratch[:m]))
+        finished = going & (degenerate | (change < TOLERANCE) | (iteration == MAX_ITERATIONS))
+        if not finished.any():
+            continue
+        which = active[finished]
+        done.beta[which], done.scale[which] = beta[finished], scale[finished]
+        done.weights[which] = weights[finished]
+        done.iterations[which] += iteration
+        going &= ~finished
+        if not going.any():
+            break
+        if going.sum() <= m // 2:
+            active, part = active[going], part.take(going)
+            beta, scale, going = beta[going], scale[going], going[going]
+            residuals = part.residuals(beta, work.residuals[: len(part)])
+    return done

@@ -1,0 +1,154 @@
+"""Many weighted least-squares problems as one padded stack, solved together.
+
+Problem b fits Y_b[:, j] ≈ X_b β_bj (k_b samples, p coefficients, n_b signals). The stack
+pads every problem to K samples and n signals; a padded or missing value (NaN, ±inf) is
+never valid, so it gets weight 0 and is left out of every median. Arrays are laid out
+(problem, signal, sample), so that sums and sorts run along the contiguous last axis, and
+every step is a handful of numpy calls for all problems at once instead of per problem.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+MAD_TO_SIGMA = 1.4826
+RCOND = 1e-12  # singular values below this share of the largest count as zero
+# Normal matrices whose condition is surely below this are solved by LU, which agrees with
+# the pseudo-inverse to about cond × 1e-16 and costs a tenth of it; the others get pinv.
+WELL_CONDITIONED = 1e6
+
+Problem = tuple[np.ndarray, np.ndarray]  # (X: k × p, Y: k × n or k)
+
+
+@dataclass(frozen=True)
+class ProblemStack:
+    XT: np.ndarray  # B × p × K: the design matrices transposed, 0 on padding
+    outer: np.ndarray  # B × K × p², each sample's x xᵀ: the normal matrices by one product
+    Y0: np.ndarray  # B × n × K, 0 where not valid
+    mask: np.ndarray  # 1.0 where valid, else 0.0: the weights of a plain least-squares fit
+    missing: np.ndarray  # 0.0 where valid, NaN elsewhere: added to leave values out of medians
+    counts: np.ndarray  # B × n valid samples
+    floor: np.ndarray  # B × n: the smallest scale, relative to the values
+    samples: np.ndarray  # B: k_b
+    signals: np.ndarray  # B: n_b
+
+    @classmethod
+    def of(cls, problems: Sequence[Problem]) -> ProblemStack:
+        Xs, Ys = _checked(problems)
+        B, p = len(Xs), Xs[0].shape[1]
+        samples = np.array([len(X) for X in Xs])
+        signals = np.array([Y.shape[1] for Y in Ys])
+        K, n = int(samples.max()), int(signals.max())
+        X = np.zeros((B, K, p))
+        Y = np.full((B, n, K), np.nan)
+        for b, (Xb, Yb) in enumerate(zip(Xs, Ys, strict=True)):
+            X[b, : len(Xb)] = Xb
+            Y[b, : Yb.shape[1], : len(Yb)] = Yb.T
+        valid = np.isfinite(Y)
+        Y0 = np.where(valid, Y, 0.0)
+        largest = np.max(np.abs(Y0), axis=2, initial=0.0)
+        return cls(
+            XT=np.ascontiguousarray(X.transpose(0, 2, 1)),
+            outer=(X[..., :, None] * X[..., None, :]).reshape(B, K, p * p),
+            Y0=Y0,
+            mask=valid.astype(float),
+            missing=np.where(valid, 0.0, np.nan),
+            counts=valid.sum(axis=2),
+            floor=1e-9 * np.maximum(1.0, largest),
+            samples=samples,
+            signals=signals,
+        )
+
+    def __len__(self) -> int:
+        return len(self.XT)
+
+    def take(self, keep: np.ndarray) -> ProblemStack:
+        """The stack of the problems selected by ``keep`` (a mask or indices)."""
+        return ProblemStack(**{name: value[keep] for name, value in vars(self).items()})
+
+    def weighted_least_squares(self, W: np.ndarray, scratch: np.ndarray) -> np.ndarray:
+        """β (B × n × p) minimising Σ_k W[b, j, k] (Y0[b, j, k] − X[b, k] β[b, j])² for every
+        problem and signal. A singular system (too few weighted samples) gets its
+        minimum-norm solution. ``scratch`` is a B × n × K work array."""
+        B, n, _ = W.shape
+        p = self.XT.shape[1]
+        A = (W @ self.outer).reshape(B, n, p, p)  # one p×p normal matrix per signal
+        rhs = np.multiply(W, self.Y0, out=scratch) @ self.XT.transpose(0, 2, 1)
+        return solve_normal_equations(A, rhs)
+
+    def residuals(self, beta: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Y0 − X β (B × n × K) into ``out``; meaningless where not valid."""
+        np.matmul(beta, self.XT, out=out)
+        return np.subtract(self.Y0, out, out=out)
+
+    def scale(self, residuals: np.ndarray, scratch: np.ndarray) -> np.ndarray:
+        """Robust σ of each problem's and signal's residuals (MAD), never exactly zero.
+        ``scratch`` is a B × n × K work array."""
+        r = np.add(residuals, self.missing, out=scratch)  # NaN where not valid
+        r.sort(axis=-1)  # in place; the MAD does not care for the order
+        centre = _sorted_median(r, self.counts)
+        deviation = np.abs(np.subtract(r, centre[..., None], out=r), out=r)
+        deviation.sort(axis=-1)
+        scale = MAD_TO_SIGMA * _sorted_median(deviation, self.counts)
+        scale = np.nan_to_num(scale)  # a signal without values
+        return np.maximum(scale, self.floor)
+
+
+def solve_normal_equations(A: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """pinv(A) rhs for a stack of symmetric positive semi-definite p×p matrices A (… × p × p)
+    and right-hand sides (… × p). LU where cond(A) ≤ tr(A)ᵖ / det(A) (true of every such
+    matrix) is below WELL_CONDITIONED, the pseudo-inverse elsewhere (singular ones)."""
+    p = A.shape[-1]
+    sign, log_det = np.linalg.slogdet(A)
+    trace = np.trace(A, axis1=-2, axis2=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a zero matrix: log 0 − log 0
+        log_bound = p * np.log(trace) - log_det
+    good = (sign > 0) & (log_bound < np.log(WELL_CONDITIONED))
+    if good.all():  # the usual case: no copies
+        return np.linalg.solve(A, rhs[..., None])[..., 0]
+    beta = np.empty(rhs.shape)
+    beta[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
+    bad = ~good
+    beta[bad] = (np.linalg.pinv(A[bad], rcond=RCOND) @ rhs[bad][..., None])[..., 0]
+    return beta
+
+
+def work_arrays(stack: ProblemStack, count: int) -> list[np.ndarray]:
+    """``count`` B × n × K arrays to compute in: fresh large arrays cost page faults each
+    time (more than the arithmetic in them), so the iterations reuse these."""
+    return [np.empty(stack.Y0.shape) for _ in range(count)]
+
+
+def _sorted_median(ordered: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Median of the first ``counts`` values of each row, sorted along the last axis (NaN
+    sorts last, so it is left out); NaN for an empty row."""
+    last = ordered.shape[-1] - 1
+    low = np.take_along_axis(ordered, (np.maximum(counts - 1, 0) // 2)[..., None], -1)
+    high = np.take_along_axis(ordered, np.minimum(counts // 2, last)[..., None], -1)
+    return np.where(counts > 0, (low[..., 0] + high[..., 0]) / 2, np.nan)
+
+
+def _checked(problems: Sequence[Problem]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The problems as float arrays, Y as columns; refused where the shapes do not fit or
+    the design matrix has a non-finite value (missing values belong in Y only)."""
+    Xs, Ys = [], []
+    for number, (X, Y) in enumerate(problems, start=1):
+        X, Y = np.asarray(X, float), np.asarray(Y, float)
+        Y = Y[:, None] if Y.ndim == 1 else Y
+        if X.ndim != 2 or Y.ndim != 2 or len(X) != len(Y):
+            raise ValueError(
+                f"problem {number}: {len(X)} rows in the design matrix, {len(Y)} in Y "
+                f"(shapes {X.shape} and {Y.shape})"
+            )
+        if Xs and X.shape[1] != Xs[0].shape[1]:
+            raise ValueError(
+                f"problem {number}: {X.shape[1]} coefficients, problem 1 has {Xs[0].shape[1]}"
+            )
+        if not np.all(np.isfinite(X)):
+            raise ValueError(f"problem {number}: the design matrix has non-finite values")
+        Xs.append(X)
+        Ys.append(Y)
+    return Xs, Ys
