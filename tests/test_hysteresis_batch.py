@@ -13,6 +13,7 @@ import pytest
 from benchmarks.bench_hysteresis import synthetic_traces
 from vsd.hysteresis import determine, robust_fit
 from vsd.hysteresis.robust import robust_fits
+from vsd.hysteresis.stack import solve_normal_equations
 
 REFERENCE = Path(__file__).parent / "data" / "hysteresis_reference.npz"
 METHODS = ("none", "huber", "tukey")
@@ -136,3 +137,19 @@ def test_problems_of_different_shapes_are_refused():
         robust_fits([(X, np.zeros(20)), (np.ones((20, 3)), np.zeros(20))], "huber")
     with pytest.raises(ValueError, match="unknown robust method 'lts'"):
         robust_fits([(X, np.zeros(20))], "lts")
+
+
+def test_normal_equations_are_solved_as_by_the_pseudo_inverse(rng):
+    """LU for the well-conditioned, pinv for the others: the same answers either way."""
+    X = rng.normal(size=(40, 6, 3))
+    X[1, :, 2] = 0.0  # singular: minimum-norm solution
+    X[2, :, 1] = X[2, :, 0] * (1 + 1e-13)  # nearly singular
+    X[3] = 0.0  # no weighted samples at all
+    A = X.transpose(0, 2, 1) @ X
+    rhs = rng.normal(size=(40, 3))
+    expected = (np.linalg.pinv(A, rcond=1e-12) @ rhs[..., None])[..., 0]
+    np.testing.assert_allclose(solve_normal_equations(A, rhs), expected, rtol=1e-10, atol=1e-12)
+    well = np.r_[0, 4:40]
+    np.testing.assert_allclose(
+        solve_normal_equations(A[well], rhs[well]), expected[well], rtol=1e-10, atol=1e-12
+    )
