@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vsd.hysteresis.medians import sorted_median, sorted_median_distance
+
 MAD_TO_SIGMA = 1.4826
 RCOND = 1e-12  # singular values below this share of the largest count as zero
 # Normal matrices whose condition is surely below this are solved by LU, which agrees with
@@ -89,10 +91,8 @@ class ProblemStack:
         ``scratch`` is a B × n × K work array."""
         r = np.add(residuals, self.missing, out=scratch)  # NaN where not valid
         r.sort(axis=-1)  # in place; the MAD does not care for the order
-        centre = _sorted_median(r, self.counts)
-        deviation = np.abs(np.subtract(r, centre[..., None], out=r), out=r)
-        deviation.sort(axis=-1)
-        scale = MAD_TO_SIGMA * _sorted_median(deviation, self.counts)
+        centre = sorted_median(r, self.counts)
+        scale = MAD_TO_SIGMA * sorted_median_distance(r, centre, self.counts)
         scale = np.nan_to_num(scale)  # a signal without values
         return np.maximum(scale, self.floor)
 
@@ -120,15 +120,6 @@ def work_arrays(stack: ProblemStack, count: int) -> list[np.ndarray]:
     """``count`` B × n × K arrays to compute in: fresh large arrays cost page faults each
     time (more than the arithmetic in them), so the iterations reuse these."""
     return [np.empty(stack.Y0.shape) for _ in range(count)]
-
-
-def _sorted_median(ordered: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Median of the first ``counts`` values of each row, sorted along the last axis (NaN
-    sorts last, so it is left out); NaN for an empty row."""
-    last = ordered.shape[-1] - 1
-    low = np.take_along_axis(ordered, (np.maximum(counts - 1, 0) // 2)[..., None], -1)
-    high = np.take_along_axis(ordered, np.minimum(counts // 2, last)[..., None], -1)
-    return np.where(counts > 0, (low[..., 0] + high[..., 0]) / 2, np.nan)
 
 
 def _checked(problems: Sequence[Problem]) -> tuple[list[np.ndarray], list[np.ndarray]]:
