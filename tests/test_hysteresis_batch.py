@@ -131,8 +131,10 @@ def test_a_design_matrix_with_non_finite_values_is_refused():
 
 def test_problems_of_different_shapes_are_refused():
     X = np.column_stack([np.linspace(-1, 1, 20), np.ones(20)])
-    with pytest.raises(ValueError, match="problem 1: 20 rows in the design matrix, 19 in Y"):
+    with pytest.raises(ValueError, match=r"problem 1: 20 rows in the design matrix, 19 in Y$"):
         robust_fits([(X, np.zeros((19, 1)))], "huber")
+    with pytest.raises(ValueError, match=r"problem 1: X is k × p and Y k × n or k, not \(20,\)"):
+        robust_fits([(X[:, 0], np.zeros(20))], "huber")
     with pytest.raises(ValueError, match="problem 2: 3 coefficients, problem 1 has 2"):
         robust_fits([(X, np.zeros(20)), (np.ones((20, 3)), np.zeros(20))], "huber")
     with pytest.raises(ValueError, match="unknown robust method 'lts'"):

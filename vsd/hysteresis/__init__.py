@@ -6,7 +6,7 @@ from vsd.hysteresis.determination import (
     compensate,
     determine,
 )
-from vsd.hysteresis.robust import ROBUST_METHODS, robust_fit
+from vsd.hysteresis.robust import ROBUST_METHODS, robust_fit, robust_fits
 
 __all__ = [
     "ROBUST_METHODS",
@@ -15,4 +15,5 @@ __all__ = [
     "compensate",
     "determine",
     "robust_fit",
+    "robust_fits",
 ]

@@ -4,8 +4,9 @@ Least squares, or M-estimation by iteratively re-weighted least squares (IRLS): 
 Tukey's bisquare started from the Huber fit (its objective is not convex, so it needs a good
 start). The scale is robust (MAD of the residuals). Missing values (NaN, ±inf) get weight 0.
 Every problem's signals are solved together, and :func:`robust_fits` solves many problems
-as one padded stack (vsd.hysteresis.stack): each iterates until it has converged, then it is
-frozen and left out, so each gets exactly the fit it would get alone.
+as one padded stack (vsd.hysteresis.stack), a few numpy calls per iteration for all of them:
+each iterates until it has converged and is frozen then, so each gets the fit it would get
+alone.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsd.hysteresis.stack import MAD_TO_SIGMA, Problem, ProblemStack, work_arrays
+from vsd.hysteresis.stack import MAD_TO_SIGMA, Problem, ProblemStack
 
 __all__ = ["MAD_TO_SIGMA", "ROBUST_METHODS", "RobustFit", "robust_fit", "robust_fits"]
 
@@ -49,7 +50,7 @@ def robust_fits(problems: Sequence[Problem], method: str = "huber") -> list[Robu
     if not problems:
         return []
     stack = ProblemStack.of(problems)
-    work = _Work(*work_arrays(stack, 3))
+    work = _Work.like(stack)
     beta = stack.weighted_least_squares(stack.mask, work.scratch)
     scale = stack.scale(stack.residuals(beta, work.residuals), work.scratch)
     fit = _Stacked(beta, scale, stack.mask, np.zeros(len(stack), int))
@@ -62,12 +63,18 @@ def robust_fits(problems: Sequence[Problem], method: str = "huber") -> list[Robu
 
 @dataclass(frozen=True)
 class _Work:
-    """B × n × K arrays that the iterations compute in (see work_arrays); the first rows
-    serve a stack that has shrunk."""
+    """B × n × K arrays that the iterations compute in, made once: a fresh large array
+    costs page faults every time, more than the arithmetic in it. A stack that has shrunk
+    uses their first rows."""
 
     residuals: np.ndarray
     weights: np.ndarray
     scratch: np.ndarray
+
+    @classmethod
+    def like(cls, stack: ProblemStack) -> _Work:
+        shape = stack.Y0.shape
+        return cls(np.empty(shape), np.empty(shape), np.empty(shape))
 
 
 @dataclass

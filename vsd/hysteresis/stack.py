@@ -19,7 +19,7 @@ from vsd.hysteresis.medians import sorted_median, sorted_median_distance
 MAD_TO_SIGMA = 1.4826
 RCOND = 1e-12  # singular values below this share of the largest count as zero
 # Normal matrices whose condition is surely below this are solved by LU, which agrees with
-# the pseudo-inverse to about cond × 1e-16 and costs a tenth of it; the others get pinv.
+# the pseudo-inverse to about cond × 1e-16 at an eighth of its cost; the others get pinv.
 WELL_CONDITIONED = 1e6
 
 Problem = tuple[np.ndarray, np.ndarray]  # (X: k × p, Y: k × n or k)
@@ -116,12 +116,6 @@ def solve_normal_equations(A: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return beta
 
 
-def work_arrays(stack: ProblemStack, count: int) -> list[np.ndarray]:
-    """``count`` B × n × K arrays to compute in: fresh large arrays cost page faults each
-    time (more than the arithmetic in them), so the iterations reuse these."""
-    return [np.empty(stack.Y0.shape) for _ in range(count)]
-
-
 def _checked(problems: Sequence[Problem]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The problems as float arrays, Y as columns; refused where the shapes do not fit or
     the design matrix has a non-finite value (missing values belong in Y only)."""
@@ -129,11 +123,12 @@ def _checked(problems: Sequence[Problem]) -> tuple[list[np.ndarray], list[np.nda
     for number, (X, Y) in enumerate(problems, start=1):
         X, Y = np.asarray(X, float), np.asarray(Y, float)
         Y = Y[:, None] if Y.ndim == 1 else Y
-        if X.ndim != 2 or Y.ndim != 2 or len(X) != len(Y):
+        if X.ndim != 2 or Y.ndim != 2:
             raise ValueError(
-                f"problem {number}: {len(X)} rows in the design matrix, {len(Y)} in Y "
-                f"(shapes {X.shape} and {Y.shape})"
+                f"problem {number}: X is k × p and Y k × n or k, not {X.shape} and {Y.shape}"
             )
+        if len(X) != len(Y):
+            raise ValueError(f"problem {number}: {len(X)} rows in the design matrix, {len(Y)} in Y")
         if Xs and X.shape[1] != Xs[0].shape[1]:
             raise ValueError(
                 f"problem {number}: {X.shape[1]} coefficients, problem 1 has {Xs[0].shape[1]}"
