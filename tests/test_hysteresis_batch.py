@@ -5,15 +5,16 @@ and from the hysteresis benchmark's synthetic traces)."""
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from benchmarks.bench_hysteresis import synthetic_traces
-from vsd.hysteresis import determine, robust_fit
+from vsd.hysteresis import determine, robust, robust_fit
 from vsd.hysteresis.robust import robust_fits
-from vsd.hysteresis.stack import solve_normal_equations
+from vsd.hysteresis.stack import solve_normal_equations, stack_groups
 
 REFERENCE = Path(__file__).parent / "data" / "hysteresis_reference.npz"
 METHODS = ("none", "huber", "tukey")
@@ -155,3 +156,24 @@ def test_normal_equations_are_solved_as_by_the_pseudo_inverse(rng):
     np.testing.assert_allclose(
         solve_normal_equations(A[well], rhs[well]), expected[well], rtol=1e-10, atol=1e-12
     )
+
+
+def test_problems_are_stacked_in_groups_of_bounded_size():
+    problems = _random_problems(np.random.default_rng(7), count=30)
+    budget = 3000
+    groups = stack_groups(problems, budget)
+    assert sorted(i for group in groups for i in group) == list(range(30))
+    for group in groups:
+        samples = max(len(problems[i][0]) for i in group)
+        signals = max(problems[i][1].shape[1] for i in group)
+        assert len(group) == 1 or len(group) * samples * signals <= budget
+    assert 1 < len(groups) < 30  # split, and short problems share a stack
+
+
+def test_the_fits_do_not_depend_on_how_the_problems_are_grouped(monkeypatch):
+    problems = _random_problems(np.random.default_rng(8), count=30)
+    together = robust_fits(problems, "tukey")
+    monkeypatch.setattr(robust, "stack_groups", partial(stack_groups, budget=3000))
+    grouped = robust_fits(problems, "tukey")
+    for i, (fit, alone) in enumerate(zip(grouped, together, strict=True)):
+        _assert_same_fit(fit, alone, f"problem {i}")

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsd.hysteresis.stack import MAD_TO_SIGMA, Problem, ProblemStack
+from vsd.hysteresis.stack import MAD_TO_SIGMA, Problem, ProblemStack, checked, stack_groups
 
 __all__ = ["MAD_TO_SIGMA", "ROBUST_METHODS", "RobustFit", "robust_fit", "robust_fits"]
 
@@ -47,9 +47,15 @@ def robust_fits(problems: Sequence[Problem], method: str = "huber") -> list[Robu
     coefficients (columns of X)."""
     if method not in ROBUST_METHODS:
         raise ValueError(f"unknown robust method {method!r}; known: {', '.join(ROBUST_METHODS)}")
-    if not problems:
-        return []
-    stack = ProblemStack.of(problems)
+    problems = checked(problems)
+    fits: dict[int, RobustFit] = {}
+    for group in stack_groups(problems):
+        stacked = _fit_stack(ProblemStack.of([problems[i] for i in group]), method)
+        fits.update(zip(group, stacked, strict=True))
+    return [fits[i] for i in range(len(problems))]
+
+
+def _fit_stack(stack: ProblemStack, method: str) -> list[RobustFit]:
     work = _Work.like(stack)
     beta = stack.weighted_least_squares(stack.mask, work.scratch)
     scale = stack.scale(stack.residuals(beta, work.residuals), work.scratch)

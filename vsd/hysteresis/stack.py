@@ -21,6 +21,9 @@ RCOND = 1e-12  # singular values below this share of the largest count as zero
 # Normal matrices whose condition is surely below this are solved by LU, which agrees with
 # the pseudo-inverse to about cond × 1e-16 at an eighth of its cost; the others get pinv.
 WELL_CONDITIONED = 1e6
+# Values (problems × signals × samples) in one stack: a dozen arrays of this size, 16 MiB
+# each, bound the memory of many long steps; the benchmark's 60 problems take 0.4 M.
+STACK_VALUES = 2**21
 
 Problem = tuple[np.ndarray, np.ndarray]  # (X: k × p, Y: k × n or k)
 
@@ -39,7 +42,8 @@ class ProblemStack:
 
     @classmethod
     def of(cls, problems: Sequence[Problem]) -> ProblemStack:
-        Xs, Ys = _checked(problems)
+        """The stack of problems that :func:`checked` has passed."""
+        Xs, Ys = [X for X, _ in problems], [Y for _, Y in problems]
         B, p = len(Xs), Xs[0].shape[1]
         samples = np.array([len(X) for X in Xs])
         signals = np.array([Y.shape[1] for Y in Ys])
@@ -116,7 +120,26 @@ def solve_normal_equations(A: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return beta
 
 
-def _checked(problems: Sequence[Problem]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def stack_groups(problems: Sequence[Problem], budget: int = STACK_VALUES) -> list[list[int]]:
+    """The problems' indices in groups to stack: similar numbers of samples together (the
+    longest first), a group's padded size (problems × signals × samples) within ``budget``
+    unless one problem alone is larger."""
+    order = sorted(range(len(problems)), key=lambda i: -len(problems[i][0]))
+    groups: list[list[int]] = []
+    samples = signals = 0  # of the group being filled
+    for i in order:
+        X, Y = problems[i]
+        wider = max(signals, Y.shape[1])
+        if groups and (len(groups[-1]) + 1) * wider * samples <= budget:
+            groups[-1].append(i)
+            signals = wider
+        else:
+            groups.append([i])
+            samples, signals = len(X), Y.shape[1]
+    return groups
+
+
+def checked(problems: Sequence[Problem]) -> list[Problem]:
     """The problems as float arrays, Y as columns; refused where the shapes do not fit or
     the design matrix has a non-finite value (missing values belong in Y only)."""
     Xs, Ys = [], []
@@ -137,4 +160,4 @@ def _checked(problems: Sequence[Problem]) -> tuple[list[np.ndarray], list[np.nda
             raise ValueError(f"problem {number}: the design matrix has non-finite values")
         Xs.append(X)
         Ys.append(Y)
-    return Xs, Ys
+    return list(zip(Xs, Ys, strict=True))
