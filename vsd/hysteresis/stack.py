@@ -21,9 +21,10 @@ RCOND = 1e-12  # singular values below this share of the largest count as zero
 # Normal matrices whose condition is surely below this are solved by LU, which agrees with
 # the pseudo-inverse to about cond × 1e-16 at an eighth of its cost; the others get pinv.
 WELL_CONDITIONED = 1e6
-# Values (problems × signals × samples) in one stack: a dozen arrays of this size, 16 MiB
-# each, bound the memory of many long steps; the benchmark's 60 problems take 0.4 M.
-STACK_VALUES = 2**21
+# Values (problems × signals × samples) in one stack: a dozen arrays of this size (8 MiB
+# each) bound the memory that long steps take (12 steps of 50,000 samples × 11 signals:
+# 89 MiB at the peak, the per-problem code 81 MiB); the benchmark's 60 problems are 0.4 M.
+STACK_VALUES = 2**20
 
 Problem = tuple[np.ndarray, np.ndarray]  # (X: k × p, Y: k × n or k)
 
