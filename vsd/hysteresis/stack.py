@@ -143,7 +143,7 @@ def stack_groups(problems: Sequence[Problem], budget: int = STACK_VALUES) -> lis
 def checked(problems: Sequence[Problem]) -> list[Problem]:
     """The problems as float arrays, Y as columns; refused where the shapes do not fit or
     the design matrix has a non-finite value (missing values belong in Y only)."""
-    Xs, Ys = [], []
+    out: list[Problem] = []
     for number, (X, Y) in enumerate(problems, start=1):
         X, Y = np.asarray(X, float), np.asarray(Y, float)
         Y = Y[:, None] if Y.ndim == 1 else Y
@@ -153,12 +153,11 @@ def checked(problems: Sequence[Problem]) -> list[Problem]:
             )
         if len(X) != len(Y):
             raise ValueError(f"problem {number}: {len(X)} rows in the design matrix, {len(Y)} in Y")
-        if Xs and X.shape[1] != Xs[0].shape[1]:
+        if out and X.shape[1] != out[0][0].shape[1]:
             raise ValueError(
-                f"problem {number}: {X.shape[1]} coefficients, problem 1 has {Xs[0].shape[1]}"
+                f"problem {number}: {X.shape[1]} coefficients, problem 1 has {out[0][0].shape[1]}"
             )
         if not np.all(np.isfinite(X)):
             raise ValueError(f"problem {number}: the design matrix has non-finite values")
-        Xs.append(X)
-        Ys.append(Y)
-    return list(zip(Xs, Ys, strict=True))
+        out.append((X, Y))
+    return out
