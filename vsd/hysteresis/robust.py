@@ -133,19 +133,10 @@ def _irls(
     going = np.ones(len(part), bool)  # the problems of ``part`` not finished yet
     residuals = part.residuals(beta, work.residuals)
     for iteration in range(1, MAX_ITERATIONS + 1):
-        m = len(part)
-        weights = np.divide(residuals, scale[..., None], out=work.weights[:m])
-        weights = np.multiply(weight_function(weights, out=weights), part.mask, out=weights)
-        new = part.weighted_least_squares(weights, work.scratch[:m])
-        degenerate = ~np.all(np.isfinite(new), axis=(1, 2))
-        with np.errstate(invalid="ignore"):  # inf − inf in a degenerate problem
-            relative = np.abs(new - beta) / (np.abs(beta) + scale[..., None])
-        change = np.max(relative, axis=(1, 2), initial=0.0)
-        beta = np.where(degenerate[:, None, None], beta, new)
-        residuals = part.residuals(beta, residuals)
-        if update_scale:
-            scale = np.where(degenerate[:, None], scale, part.scale(residuals, work.scratch[:m]))
-        finished = going & (degenerate | (change < TOLERANCE) | (iteration == MAX_ITERATIONS))
+        beta, scale, weights, ended = _iterate(
+            part, beta, scale, residuals, weight_function, update_scale, work
+        )
+        finished = going & (ended | (iteration == MAX_ITERATIONS))
         if not finished.any():
             continue
         which = active[finished]
@@ -155,8 +146,36 @@ def _irls(
         going &= ~finished
         if not going.any():
             break
-        if going.sum() <= m // 2:
+        if going.sum() <= len(part) // 2:
             active, part = active[going], part.take(going)
             beta, scale, going = beta[going], scale[going], going[going]
             residuals = part.residuals(beta, work.residuals[: len(part)])
     return done
+
+
+def _iterate(
+    part: ProblemStack,
+    beta: np.ndarray,
+    scale: np.ndarray,
+    residuals: np.ndarray,
+    weight_function: Callable[..., np.ndarray],
+    update_scale: bool,
+    work: _Work,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One IRLS iteration of a stack from ``beta`` and its ``residuals``: the new β, scale
+    and weights (these in the work array, good until the next iteration), and which
+    problems it ended (converged, or degenerate: the last good fit is kept). The new
+    residuals are written over ``residuals``."""
+    m = len(part)
+    weights = np.divide(residuals, scale[..., None], out=work.weights[:m])
+    weights = np.multiply(weight_function(weights, out=weights), part.mask, out=weights)
+    new = part.weighted_least_squares(weights, work.scratch[:m])
+    degenerate = ~np.all(np.isfinite(new), axis=(1, 2))
+    with np.errstate(invalid="ignore"):  # inf − inf in a degenerate problem
+        relative = np.abs(new - beta) / (np.abs(beta) + scale[..., None])
+    change = np.max(relative, axis=(1, 2), initial=0.0)
+    beta = np.where(degenerate[:, None, None], beta, new)
+    part.residuals(beta, residuals)
+    if update_scale:
+        scale = np.where(degenerate[:, None], scale, part.scale(residuals, work.scratch[:m]))
+    return beta, scale, weights, degenerate | (change < TOLERANCE)
