@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from vsd.config import CellConfig
+from vsd.config import CellConfig, control_mode
 from vsd.control.law import ControllerSettings
-from vsd.daemon.async_control import control_mode
 
 
 def control_summary(config: CellConfig) -> dict:

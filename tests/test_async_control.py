@@ -15,12 +15,11 @@ from drivers.sensor import Sample
 from simulators.simulated_cell import Simulation, run
 from tests.test_simulate import _config_file, _controlling, _from, _place, _quiet
 from vsd.cli.main import main
-from vsd.config import ConfigError, SignalConfig, load_config
+from vsd.config import ConfigError, SignalConfig, control_mode, load_config
 from vsd.daemon.async_control import (
     SETTLE,
     SIGNAL_WAIT,
     PoseHistory,
-    control_mode,
     hold_signals,
     next_sample,
 )

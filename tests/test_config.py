@@ -313,3 +313,31 @@ def test_learning_with_async_control_is_warned_of(tmp_path):
     assert "identification.learn.enabled" in warning and "control.mode: sync" in warning
     path.write_text(text.replace("control:\n", "control:\n  mode: sync\n"))
     assert not [w for w in load_config(path).warnings if "learn" in w]
+
+
+def test_one_rule_gives_the_default_control_mode_to_the_checks_and_the_daemon(
+    tmp_path, monkeypatch
+):
+    """The learning warning (vsd.config.checks) and the controller (vsd.daemon) both take
+    the mode from ``vsd.config.control_mode``: no second copy of the default to drift. The
+    config package keeps to its layer (it imports nothing of the daemon)."""
+    import vsd.config.checks as checks
+    import vsd.daemon.control as control
+    from vsd.config import control_mode
+
+    assert control.control_mode is control_mode
+    path = tmp_path / "cell.yaml"
+    path.write_text(
+        cell_text(tmp_path).replace(
+            "identification:\n", "identification:\n  learn: {enabled: true}\n"
+        )
+    )
+    config = load_config(path)
+    assert config.control.mode is None and control_mode(config) == "async"  # over RSI
+    serial = config.robot.model_copy(update={"link": "3964r"})
+    assert control_mode(config.model_copy(update={"robot": serial})) == "sync"
+    # the warning asks the rule: it follows whatever the rule says
+    monkeypatch.setattr(checks, "control_mode", lambda _config: "sync")
+    assert not [p for p in checks.warnings(config) if "learn" in p[1]]
+    monkeypatch.setattr(checks, "control_mode", lambda _config: "async")
+    assert [p for p in checks.warnings(config) if "learn" in p[1]]

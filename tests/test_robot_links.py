@@ -44,7 +44,6 @@ def test_the_registry_names_each_link_kind():
     assert set(LINKS) == {"rsi", "3964r"}
     assert link_class("rsi") is RsiRobotLink and link_class("3964r") is SerialRobotLink
     assert all(issubclass(link_class(kind), RobotLink) for kind in LINKS)
-    assert link_class("rsi").asynchronous and not link_class("3964r").asynchronous
     with pytest.raises(ValueError, match="unknown robot link 'profibus'"):
         link_class("profibus")
 
@@ -90,7 +89,8 @@ def test_nothing_above_the_seam_asks_which_link_it_holds():
                 "drivers.kuka_rsi.process",
             ):
                 found.append(f"{path.relative_to(REPO)}:{node.lineno}: imports {node.module}")
-    # what differs between the kinds is the link's to say (e.g. link_class(kind).asynchronous)
+    # what differs between the kinds is the link's to say, or the configuration's
+    # (vsd.config.control_mode: whether the link streams targets)
     assert not found, found
 
 

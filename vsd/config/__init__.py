@@ -35,6 +35,7 @@ from vsd.config.models import (
     SignalConfig,
     StorageConfig,
     TrainingConfig,
+    control_mode,
 )
 
 
@@ -75,6 +76,7 @@ __all__ = [
     "SignalConfig",
     "StorageConfig",
     "TrainingConfig",
+    "control_mode",
     "is_ipv4",
     "json_schema",
     "load_config",

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from vsd.config.combination import parse_combination
-from vsd.config.models import DOFS, PAIR_METHODS, CellConfig
+from vsd.config.models import DOFS, PAIR_METHODS, CellConfig, control_mode
 from vsd.control.stability import loop_timing
 from vsd.evaluation.registry import EVALUATIONS, FOR_KIND, EvaluationConfigError, evaluator
 
@@ -81,8 +81,7 @@ def warnings(config: CellConfig) -> list[Problem]:
         if name not in used
     ]
     # the learning skips async jobs (their samples are taken while the robot moves)
-    mode = config.control.mode or ("async" if config.robot.link == "rsi" else "sync")
-    if config.identification.learn.enabled and mode == "async":
+    if config.identification.learn.enabled and control_mode(config) == "async":
         out.append(
             (
                 ("identification", "learn", "enabled"),
@@ -162,7 +161,7 @@ def _position_input(config: CellConfig) -> list[Problem]:
 
 def _control_mode(config: CellConfig) -> list[Problem]:
     """Async control streams a target every cycle: 3964R (stop and go) cannot."""
-    if config.robot.link != "3964r" or config.control.mode != "async":
+    if config.robot.streams_targets or config.control.mode != "async":
         return []
     return [
         (

@@ -164,6 +164,12 @@ class RobotConfig(Section):
         assert chosen is not None  # the validator above fills it in
         return chosen
 
+    @property
+    def streams_targets(self) -> bool:
+        """The robot moves while the daemon measures: RSI takes a target every cycle; over
+        3964R the robot program stops for each step (stop and go)."""
+        return self.link == "rsi"
+
 
 class _Sensor(Section):
     def settings(self) -> dict[str, Any]:
@@ -540,3 +546,17 @@ class CellConfig(Section):
     def with_warnings(self, warnings: list[str]) -> CellConfig:
         self._warnings = tuple(warnings)
         return self
+
+
+def control_mode(config: CellConfig) -> Literal["sync", "async"]:
+    """The control mode a cell's jobs run in, for the config checks and the daemon alike:
+    ``control.mode``; when none is given, async over a link that streams targets (RSI) and
+    sync over stop and go (3964R: the config check refuses async there). Async is the
+    default over RSI since it takes 0.57× sync's time on the same parts with the thesis'
+    stop criterion (benchmarks.bench_cell --mode both --stop thesis: docs/control.md).
+    Read by attribute, so that the controller's tests may hand it a plain namespace."""
+    mode: Literal["sync", "async"] | None = getattr(config.control, "mode", None)
+    if mode is not None:
+        return mode
+    robot = getattr(config, "robot", None)
+    return "async" if robot is not None and robot.streams_targets else "sync"

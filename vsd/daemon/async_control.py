@@ -21,10 +21,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vsd.config import CellConfig
 from vsd.control.hold import StandingHold, moves
 from vsd.daemon.jobs import MIN_VALUES, control_signals, settle
-from vsd.daemon.links import link_class
 
 if TYPE_CHECKING:  # control.py imports this module
     from vsd.daemon.control import Controller
@@ -48,19 +46,6 @@ NEAR = 5.0
 # s the robot has stood (per the RSI pose stream) before its data count as a standing
 # robot's: sync's STILL, the wait before its settled measurement
 SETTLE = 0.02
-
-
-def control_mode(config: CellConfig) -> str:
-    """The configured ``control.mode``; when none is given, async over RSI and sync over
-    3964R (stop and go: the config check refuses async there). Async is the default over
-    RSI since it takes 0.57× sync's time on the same parts with the thesis' stop criterion
-    (benchmarks.bench_cell --mode both --stop thesis: docs/control.md)."""
-    mode: str | None = getattr(config.control, "mode", None)
-    if mode is not None:
-        return mode
-    kind = getattr(getattr(config, "robot", None), "link", None)
-    # the link says whether it streams targets (only the registry knows the kinds)
-    return "async" if kind is not None and link_class(kind).asynchronous else "sync"
 
 
 class PoseHistory:

@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from vsd.config import CellConfig
+from vsd.config import CellConfig, control_mode
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
-from vsd.daemon.async_control import control_mode, run_async
+from vsd.daemon.async_control import run_async
 from vsd.daemon.jobs import POLL, JobFailedError, Watch, fresh_control_signals, settle
 from vsd.daemon.triggers import with_frames
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
@@ -52,9 +52,6 @@ class RobotLink(ABC):
 
     kind: str = ""
     motion: Any = None
-    # the robot moves while the daemon measures (RSI streams targets every cycle); False:
-    # the robot program stops for each step (3964R). Ask this, not the link's kind.
-    asynchronous: ClassVar[bool] = False
 
     @classmethod
     @abstractmethod

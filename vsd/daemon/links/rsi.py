@@ -37,8 +37,6 @@ LATENCIES_AT_ONCE = 65536  # the link process's latency ring
 
 
 class RsiRobotLink(RobotLink):
-    asynchronous = True
-
     def __init__(self, robot: rsi_jobs.RsiRobot):
         self.robot = self.motion = robot
         self.kind = robot.kind
