@@ -31,7 +31,16 @@ from vsd.config import CellConfig, control_mode
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
 from vsd.daemon.async_control import run_async
-from vsd.daemon.jobs import POLL, JobFailedError, Watch, fresh_control_signals, settle
+from vsd.daemon.jobs import (
+    POLL,
+    FreshWait,
+    JobFailedError,
+    Watch,
+    fresh_control_signals,
+    sample_rate,
+    settle,
+    stand_for,
+)
 from vsd.daemon.triggers import with_frames
 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
@@ -126,7 +135,9 @@ class Controller:
         self.started = time.monotonic()
         self.run_record: list[dict[str, Any]] = []  # each step, for the report's control-run figure
         # each hub signal's sample rate (NaN: unknown), to tell a backlog from fresh data
-        self.rates = np.array([_rate(config, name) for name in getattr(hub, "names", [])])
+        names = getattr(hub, "names", [])
+        self.rates = np.array([sample_rate(config, name) for name in names])
+        self.wait = FreshWait.of(config, names)  # for the fresh values of each measurement
         self.remeasured = 0  # measurements taken again (unclean)
         self.verify_failed = 0  # "converged" decisions the verification did not confirm
         self.hold_restarts: dict[str, int] = {}  # async: holds restarted, by why
@@ -247,7 +258,8 @@ class Controller:
         hiccups = looks.hiccups  # from before the settling: a silent link looks still
         await settle(self.robot, looks, STILL)
         start = time.monotonic()
-        s = await with_frames(self.hub, fresh_control_signals(self.hub, self.C, looks.tick))
+        fresh = fresh_control_signals(self.hub, self.C, looks.tick, self.wait)
+        s = await with_frames(self.hub, fresh)
         backlog = self._backlog(start)
         if looks.hiccups == hiccups and not backlog:
             return s
@@ -265,11 +277,14 @@ class Controller:
         return None if s is None else self._confirmed(s, failed)
 
     async def measure_standing(self, tick: Callable[[], Awaitable[None]]) -> np.ndarray:
-        """Control signals of a robot that stands (stop and go asks only then), taken again
-        while a signal brings a backlog; the hold starts over each time."""
+        """Control signals of a robot that stands (stop and go asks only then) from
+        ``STILL`` on, taken again while a signal brings a backlog; the hold starts over each
+        time."""
+        await stand_for(tick, STILL)
         while True:
             start = time.monotonic()
-            s = await with_frames(self.hub, fresh_control_signals(self.hub, self.C, tick))
+            fresh = fresh_control_signals(self.hub, self.C, tick, self.wait)
+            s = await with_frames(self.hub, fresh)
             backlog = self._backlog(start)
             if not backlog:
                 return s
@@ -377,11 +392,3 @@ class Controller:
                 f"the pose explains (limit {self.form_limit:g}); the part differs from the "
                 "trained one",
             )
-
-
-def _rate(config: CellConfig, signal: str) -> float:
-    """The sample rate of the sensor behind a hub signal (NaN: not configured)."""
-    spec = config.signals.get(signal)
-    sensor = config.sensors.get(spec.sensor) if spec is not None else None
-    rate = getattr(sensor, "rate", None)
-    return float(rate) if rate else float("nan")

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+
+from vsd.config import CellConfig
 
 POLL = 0.004  # s between looks at the link and the signals while a job waits
 
@@ -78,31 +81,103 @@ class Watch:
 
 
 MIN_VALUES = 2  # fresh values per signal before a measurement uses it
-FRESH_WAIT = 0.25  # s: a signal with no fresh value by then has failed
+# s a healthy driver's values may come after they are due on a loaded machine: frames and
+# reads arrive late and in bursts (camera frames up to 0.08 s late at load 4, bursts 0.4 s
+# apart at load 15 on 2 cores); longer only delays the verdict on a sensor that is silent
+LATE_MARGIN = 0.5
 
 
-async def fresh_control_signals(
-    hub: Any, C: np.ndarray, tick: Callable[[], Awaitable[None]]
+def sample_rate(config: CellConfig, signal: str) -> float:
+    """The sample rate of the sensor behind a hub signal (NaN: not configured)."""
+    spec = config.signals.get(signal)
+    sensor = config.sensors.get(spec.sensor) if spec is not None else None
+    rate = getattr(sensor, "rate", None)
+    return float(rate) if rate else float("nan")
+
+
+@dataclass(frozen=True)
+class FreshWait:
+    """What a measurement of a standing robot waits for, per hub signal: ``needed`` values
+    taken after its start, for at most ``seconds`` from the start."""
+
+    needed: np.ndarray
+    seconds: np.ndarray
+
+    @classmethod
+    def of(cls, config: CellConfig, names: Sequence[str]) -> FreshWait:
+        """From each signal's sensor rate and configured delay. One constant cannot fit
+        both a 750 Hz laser and a 10 Hz camera: the camera's second fresh frame is taken up
+        to two periods after the start and comes in its delay after that (0.22 s at 10 Hz,
+        delay 0.02 s), more on a loaded machine (``LATE_MARGIN``). A software-triggered
+        camera exposes one frame when the measurement asks for it: one value is due, after
+        its delay. A signal without a known rate waits its delay and the margin."""
+        needed, seconds = [], []
+        for name in names:
+            spec = config.signals.get(name)
+            sensor = config.sensors.get(spec.sensor) if spec is not None else None
+            delay = float(getattr(spec, "delay", 0.0))
+            rate = sample_rate(config, name)
+            if getattr(sensor, "trigger", None) == "software":
+                needed.append(1)
+                seconds.append(delay + LATE_MARGIN)
+                continue
+            period = 1.0 / rate if np.isfinite(rate) else 0.0
+            needed.append(MIN_VALUES)
+            seconds.append(MIN_VALUES * period + delay + LATE_MARGIN)
+        return cls(np.array(needed, int), np.array(seconds, float))
+
+
+async def values_after(
+    hub: Any,
+    tick: Callable[[], Awaitable[None]],
+    after: float,
+    needed: np.ndarray,
+    seconds: np.ndarray,
 ) -> np.ndarray:
-    """Control signals from values taken from now on (the robot stands still): each sensor
-    signal's mean over its fresh values, NaN for one that delivered none in time (failed).
-    ``tick()`` waits a little (and does the caller's checks)."""
-    start = time.monotonic()
+    """Wait until every signal has ``needed`` values taken after ``after``, or its
+    ``seconds`` from ``after`` have passed; each signal's count then. ``tick()`` waits a
+    little (and does the caller's checks)."""
     late_looks = 0
     while True:
         await tick()
-        counts = hub.since(start)
-        if counts.min() >= MIN_VALUES:
-            break
-        if time.monotonic() - start > FRESH_WAIT:
+        counts = np.asarray(hub.since(after))
+        waiting = counts < needed
+        if not waiting.any():
+            return counts
+        if time.monotonic() - after > float(seconds[waiting].max()):
             # look twice more after the deadline: after a stall of this loop the drivers'
             # samples are still queued, not missing
             late_looks += 1
             if late_looks > 2:
-                break
-    sensor = hub.mean_since(start)
-    sensor[counts < 1] = np.nan
+                return counts
+
+
+async def fresh_values(
+    hub: Any, tick: Callable[[], Awaitable[None]], wait: FreshWait
+) -> tuple[np.ndarray, np.ndarray]:
+    """(sensor signal values, counts) from values taken from now on (the robot stands
+    still): each signal's mean over its fresh valid values (NaN: none), and how many values
+    it brought (0: the signal was silent for its whole wait)."""
+    start = time.monotonic()
+    counts = await values_after(hub, tick, start, wait.needed, wait.seconds)
+    return hub.mean_since(start), counts
+
+
+async def fresh_control_signals(
+    hub: Any, C: np.ndarray, tick: Callable[[], Awaitable[None]], wait: FreshWait
+) -> np.ndarray:
+    """Control signals from values taken from now on (the robot stands still): each sensor
+    signal's mean over its fresh values, NaN for one that delivered none in time (failed)."""
+    sensor, _ = await fresh_values(hub, tick, wait)
     return control_signals(sensor, C)
+
+
+async def stand_for(tick: Callable[[], Awaitable[None]], seconds: float) -> None:
+    """Look (``tick()``) for ``seconds``: a robot that says it stands (stop and go asks
+    only then) has stood for that long before its data count as a standing robot's."""
+    until = time.monotonic() + seconds
+    while time.monotonic() < until:
+        await tick()
 
 
 async def settle(

@@ -34,8 +34,7 @@ import structlog
 from vsd.config import CellConfig
 from vsd.control.nominal import check_sensitivity, new_nominal
 from vsd.daemon.control import RATE_SLACK
-from vsd.daemon.control import _rate as sample_rate
-from vsd.daemon.jobs import JobFailedError, Watch, control_signals, settle
+from vsd.daemon.jobs import JobFailedError, Watch, control_signals, sample_rate, settle
 from vsd.daemon.states import TransitionRefusedError
 from vsd.identification.methods import identify
 from vsd.identification.problem import IdentificationProblem

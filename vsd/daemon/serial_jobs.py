@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import time
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import numpy as np
@@ -45,10 +47,19 @@ from drivers.serial3964.engine import Settings
 from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
 from vsd.config import SerialLinkConfig
 from vsd.daemon import reteach
-from vsd.daemon.control import Controller, ControlModel
-from vsd.daemon.jobs import POLL, JobFailedError, control_signals, fresh_control_signals
+from vsd.daemon.control import STILL, Controller, ControlModel
+from vsd.daemon.jobs import (
+    POLL,
+    FreshWait,
+    JobFailedError,
+    control_signals,
+    fresh_values,
+    stand_for,
+    values_after,
+)
 from vsd.daemon.runner import UnknownPositionError
 from vsd.daemon.states import TransitionRefusedError
+from vsd.daemon.triggers import with_frames
 from vsd.trace import NOMINAL, Trace
 
 log = structlog.get_logger("vsd")
@@ -124,10 +135,13 @@ def move_inside(pose: ArrayLike, increment: ArrayLike, envelope: ArrayLike) -> n
 
 
 class StopAndGoTraining:
-    """The positions, and the rows recorded at each stop."""
+    """The positions, and the rows recorded at each stop. ``tick()`` waits a little between
+    two looks at the signals (time is an input)."""
 
-    def __init__(self, daemon: Any, points: int):
-        self.daemon = daemon
+    def __init__(
+        self, daemon: Any, points: int, tick: Callable[[], Awaitable[None]] = _pause
+    ) -> None:
+        self.daemon, self.tick = daemon, tick
         config = daemon.config
         self.dofs = list(config.dofs.train)
         self.columns = [DOFS.index(d) for d in self.dofs]
@@ -144,13 +158,30 @@ class StopAndGoTraining:
         self.t0 = time.monotonic()
         self.next = 0
 
+    @functools.cached_property
+    def wait(self) -> FreshWait:
+        """How long a stop waits for each signal (its sensor's rate and delay)."""
+        return FreshWait.of(self.daemon.config, self.daemon.hub.names)
+
     async def nominal(self, pose: ArrayLike) -> None:
         """Standstill values at the working point: the nominal step (its σ are single
-        values, interpolated at even instants, not means)."""
+        values, interpolated at even instants, not means) over ``NOMINAL_TIME`` from the
+        instant every signal has a value measured after the robot stood plus ``STILL``,
+        once every signal has one after the last instant (each instant then has both its
+        neighbours) — however late they come, within each signal's wait."""
         hub, C = self.daemon.hub, self.daemon.config.C
+        one = np.ones(len(hub.names), int)
+        await stand_for(self.tick, STILL)
         start = time.monotonic()
-        await asyncio.sleep(NOMINAL_TIME)
-        instants = np.linspace(start, time.monotonic() - 0.05, NOMINAL_ROWS)
+        self._refuse_silent(
+            await values_after(hub, self.tick, start, one, self.wait.seconds), "the nominal step"
+        )
+        begin = float(hub.first_since(start).max())
+        end = begin + NOMINAL_TIME
+        self._refuse_silent(
+            await values_after(hub, self.tick, end, one, self.wait.seconds), "the nominal step"
+        )
+        instants = np.linspace(begin, end, NOMINAL_ROWS)
         values = control_signals(hub.at(instants), C)
         here = np.asarray(pose)[self.columns]
         self.blocks[NOMINAL] = [
@@ -158,9 +189,29 @@ class StopAndGoTraining:
         ]
 
     async def record(self, dof: str, pose: ArrayLike) -> None:
-        s = await fresh_control_signals(self.daemon.hub, self.daemon.config.C, _pause)
+        """One stop's row: each signal's mean over its values from ``STILL`` after the
+        robot asked (it stands then) on, for as long as the slowest signal needs."""
+        hub = self.daemon.hub
+        await stand_for(self.tick, STILL)
+        sensor, counts = await with_frames(hub, fresh_values(hub, self.tick, self.wait))
+        self._refuse_silent(counts, f"a stop of the {dof} step")
+        s = control_signals(sensor, self.daemon.config.C)
         row = (time.monotonic() - self.t0, np.asarray(pose)[self.columns], s)
         self.blocks.setdefault(dof, []).append(row)
+
+    def _refuse_silent(self, counts: np.ndarray, where: str) -> None:
+        """A signal that brought no value at all (not even a missing one) for its whole
+        wait has a silent sensor: the training fails here, with the robot standing, rather
+        than moving on to stops that cannot be measured either."""
+        names = self.daemon.hub.names
+        silent = [k for k, count in enumerate(counts) if count == 0]
+        if silent:
+            said = ", ".join(f"{names[k]} within {self.wait.seconds[k]:.2f} s" for k in silent)
+            raise JobFailedError(
+                "sensor_failed",
+                f"training: no value of {said} at {where}: its sensor is silent; "
+                "the robot holds still",
+            )
 
     def trace(self) -> Trace:
         ordered: list[Any] = [

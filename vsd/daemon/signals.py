@@ -254,6 +254,16 @@ class SignalHub:
             counts[k] = int(np.count_nonzero(times > start))
         return counts
 
+    def first_since(self, start: float) -> np.ndarray:
+        """Time of each signal's first value after ``start`` (inf: none yet)."""
+        out = np.full(len(self.names), np.inf)
+        for k, name in enumerate(self.names):
+            times, _ = self.rings[name].tail(start)
+            later = times[times > start]
+            if len(later):
+                out[k] = float(later.min())
+        return out
+
     def mean_since(self, start: float) -> np.ndarray:
         """Each signal's mean over its values after ``start``: fresh values at standstill,
         averaged over sensor noise (a control step measures with this)."""
