@@ -33,7 +33,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	@# strictly (pydantic's plugin): the typed configuration, the daemon, the driver base, the
 	@# robot-link drivers and the GigE camera driver (optoncdt and gocator are not in the list yet)
-	$(BIN)/mypy --strict vsd/config vsd/daemon drivers/__init__.py drivers/sensor.py drivers/kuka_rsi drivers/serial3964 drivers/gige
+	$(BIN)/mypy --strict vsd/config vsd/daemon drivers/__init__.py drivers/sensor.py drivers/serial_port.py drivers/kuka_rsi drivers/serial3964 drivers/gige
 
 ## bench: one table of figure, goal, ours, baseline, ratio (identification, hysteresis, profile, start-up, idle daemon)
 bench: $(STAMP)

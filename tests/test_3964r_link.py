@@ -19,8 +19,10 @@ from hypothesis import strategies as st
 from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Engine3964, Received, Settings
 from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
+from drivers.serial_port import PortInUseError
 from simulators.krl_robot import KrlRobotSimulator, LineFaults
 from tests.krl_check import krl_problems
+from vsd.daemon.links import LinkStartError
 from vsd.daemon.links.serial import SerialRobotLink
 from vsd.ops.metrics import link_families
 
@@ -330,18 +332,92 @@ def test_a_write_that_fails_with_any_error_is_counted_and_the_writer_goes_on():
     asyncio.run(go())
 
 
-def test_a_second_link_on_a_port_in_use_is_refused():
+def test_a_second_link_on_a_port_in_use_is_refused_in_one_clear_line_and_counted():
     """Two readers of one serial line split its bytes (a stale link reopening the path of a
-    pty whose number the system gave to another program): the line is opened for one only."""
+    pty whose number the system gave to another program): the line is opened for one only.
+    The second open says so in one line naming the port, is counted, and the daemon's link
+    refuses to start with that line (``vsd run`` prints it and ends; a reload keeps the
+    running link)."""
     master, slave = os.openpty()
+    path = os.ttyname(slave)
 
     async def run():
-        async with Link3964(PortSettings(os.ttyname(slave))):
-            with pytest.raises(serial.SerialException, match="exclusively"):
-                await Link3964(PortSettings(os.ttyname(slave))).open()
+        async with Link3964(PortSettings(path)):
+            second = Link3964(PortSettings(path))
+            with pytest.raises(PortInUseError) as refused:
+                await second.open()
+            robot_link = SerialRobotLink(Link3964(PortSettings(path)), None, path)
+            with pytest.raises(LinkStartError) as start:
+                await robot_link.start()
+            await robot_link.close()  # nothing to close: it never opened
+            return second, str(refused.value), str(start.value), robot_link.status()
 
     try:
-        asyncio.run(run())
+        second, refused, start, status = asyncio.run(run())
     finally:
         os.close(master)
         os.close(slave)
+    assert refused == start == f"serial port {path} is in use by another reader"
+    assert second.port_in_use == 1 and not status.up
+    metrics = {f.name: f for f in link_families(status)}
+    assert metrics["vsd_serial3964_port_in_use"].samples[0].value == 1
+
+
+def test_a_lost_port_held_by_another_reader_meanwhile_says_so_and_is_opened_once_free():
+    """The link's port went away and, before it was opened again, another program took it:
+    each refused attempt is counted, the link's down reason names the port and the problem
+    (not pyserial's text), and once the other lets go the link opens it again."""
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+
+    async def run():
+        # no parity: pyserial cannot open a Linux pty again with parity E (tcsetattr EINVAL)
+        line = Link3964(PortSettings(path, parity="N"), Settings(**FAST))
+        robot_link = SerialRobotLink(line, None, path)
+        await robot_link.start()
+        try:
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, line._serial.close)  # the port went away …
+            other = serial.Serial(path, exclusive=True)  # … and another program took it
+            try:
+                await _until(lambda: line.port_in_use >= 2, 10, "no refused reopen")
+                seen = robot_link.down_reason, robot_link.linked, line.reopens
+            finally:
+                other.close()
+            await _until(lambda: line.reopens == 1, 10, "not opened again once free")
+            return seen, robot_link.down_reason, robot_link.linked, robot_link.status()
+        finally:
+            await robot_link.close()
+
+    try:
+        (reason, linked, reopens), after, linked_after, status = asyncio.run(run())
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert reason == f"serial port {path} is in use by another reader"
+    assert not linked and reopens == 0
+    assert after == "" and linked_after
+    metrics = {f.name: f for f in link_families(status)}
+    assert metrics["vsd_serial3964_port_in_use"].samples[0].value >= 2
+
+
+def test_an_open_that_fails_in_any_way_is_tried_again_and_the_reader_lives_on():
+    """pyserial cannot open a Linux pty again with parity E: tcsetattr fails with
+    ``termios.error`` (no OSError), which ended the reader thread for good."""
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+
+    async def run():
+        line = Link3964(PortSettings(path), Settings(**FAST))  # parity E, the default
+        async with line:
+            await asyncio.get_running_loop().run_in_executor(None, line._serial.close)
+            await _until(lambda: "error" in line.port_error, 10, "no failed reopen")
+            await asyncio.sleep(0.5)  # a few more attempts
+            return line.port_down, line._reader.is_alive(), line.reopens
+
+    try:
+        down, alive, reopens = asyncio.run(run())
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert down and alive and reopens == 0

@@ -4,13 +4,16 @@ starts anything, and stops cleanly on SIGTERM (the link process goes with it).""
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import socket
 import subprocess
 import sys
 import time
 
-from tests.cell_files import cell_file, free_port
+import serial
+
+from tests.cell_files import cell_file, cell_text, free_port
 
 
 def test_a_bad_configuration_is_refused_with_every_problem(tmp_path):
@@ -96,3 +99,28 @@ def test_a_taken_rsi_port_ends_the_daemon_with_the_reason(tmp_path):
         )
     assert done.returncode == 1
     assert "the robot link cannot start" in done.stderr and f":{port}" in done.stderr
+
+
+def test_a_3964r_port_held_by_another_reader_ends_the_daemon_with_one_clear_line(tmp_path):
+    master, slave = os.openpty()
+    port = os.ttyname(slave)
+    text = cell_text(tmp_path)
+    serial_robot = f"robot:\n  link: 3964r\n  serial: {{port: '{port}'}}\n"
+    path = tmp_path / "cell.yaml"
+    path.write_text(text[: text.index("robot:\n")] + serial_robot + text[text.index("sensors:") :])
+    try:
+        with serial.Serial(port, exclusive=True):  # another program holds the robot's line
+            done = subprocess.run(
+                [sys.executable, "-m", "vsd.cli.main", "run", str(path), "--log-level", "warning"],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr
+    said = [line for line in done.stderr.splitlines() if "robot link" in line]
+    assert said == [
+        f"vsd run: the robot link cannot start: serial port {port} is in use by another reader"
+    ], done.stderr

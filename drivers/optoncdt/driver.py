@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import errno
 import os
 import threading
 import time
@@ -40,6 +39,7 @@ from drivers.sensor import (
     bytes_waiting,
     next_tick,
 )
+from drivers.serial_port import PortInUseError, open_exclusive
 
 MODELS = ("ild1402", "ild1320")
 READ_AHEAD = 0.004  # s of values a read waits for (the serial timeout caps the wait)
@@ -139,20 +139,14 @@ class OptoNcdtDriver(SensorDriver):
             await self._command(p.ild1320_command("OUTPUT RS422"))
 
     def _open(self) -> serial.SerialBase:
-        """The port, for this driver alone: a second reader of a serial line splits its bytes
-        between the two and reconfigures the line under the first. (A pty's number is given
-        again once its pair is closed: a driver reconnecting to the path of a laser that went
-        away would otherwise read another laser's stream.)"""
+        """The port, for this driver alone (``drivers.serial_port``: a second reader of a
+        serial line splits its bytes); refused by name while another reader holds it."""
         try:
-            port: serial.SerialBase = serial.serial_for_url(
-                self.url, baudrate=self.baudrate, timeout=0.02, write_timeout=1.0, exclusive=True
+            port: serial.SerialBase = open_exclusive(
+                self.url, baudrate=self.baudrate, timeout=0.02, write_timeout=1.0
             )
-        except serial.SerialException as exc:
-            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                raise DriverError(
-                    f"sensor {self.name}: {self.url} is in use by another reader"
-                ) from None
-            raise
+        except PortInUseError as exc:
+            raise DriverError(f"sensor {self.name}: {exc}") from None
         return port
 
     async def _command(self, packet: bytes) -> bytes:

@@ -11,6 +11,9 @@ A port that goes away (a USB adapter unplugged, the peer of a pty or socket gone
 again by the reader thread with back-off (``REOPEN_FIRST`` doubling to ``REOPEN_LONGEST``),
 counted in ``reopens`` with ``port_error`` naming the last cause and logged once per outage;
 blocks in flight meanwhile fail by the engine's own timeouts (QVZ), as on a broken line.
+The port is locked for this link (``drivers.serial_port``): an open while another reader
+holds it is refused in one line naming the port ("serial port … is in use by another
+reader"), counted in ``port_in_use``, at the start as when opening it again.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import serial
 
 from drivers.serial3964.engine import Engine3964, Event, Lost, Received, SendFailed, Sent, Settings
 from drivers.serial3964.telegrams import Telegram, TelegramFormatError, decode_request, fail
+from drivers.serial_port import PortInUseError, open_exclusive
 
 PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD}
 REOPEN_FIRST, REOPEN_LONGEST = 0.1, 5.0  # s between attempts to open a lost port again
@@ -58,8 +62,10 @@ class Link3964:
         self.engine = Engine3964(settings or Settings(alternating=True))
         self.lost = 0
         self.reopens = 0  # the port went away and was opened again
+        self.port_in_use = 0  # opens refused: another reader held the port
         self.port_error = ""  # why it last went away ("" while it never did)
         self.port_down = False
+        self._taken = False  # the last attempt to open the port again was refused: in use
         self.write_errors = 0
         self._serial: Any = None  # a pyserial port once open (pyserial has no types)
         self._loop: asyncio.AbstractEventLoop = None  # type: ignore[assignment]  # open() sets it
@@ -73,19 +79,31 @@ class Link3964:
         self._stopping = threading.Event()  # wakes a reader waiting to reopen
 
     def _open_port(self) -> Any:
-        """The port, for this link alone (an exclusive lock): a second reader of the line
-        would split its bytes, and a pty's number is given again once its pair is closed."""
+        """The port, for this link alone (``drivers.serial_port``); PortInUseError, counted,
+        when another reader holds it."""
         p = self.port_settings
-        return serial.serial_for_url(
-            p.url,
-            baudrate=p.baudrate,
-            parity=PARITIES[p.parity],
-            stopbits=p.stopbits,
-            bytesize=p.bytesize,
-            timeout=0.02,
-            write_timeout=2.0,
-            exclusive=True,
-        )
+        try:
+            return open_exclusive(
+                p.url,
+                baudrate=p.baudrate,
+                parity=PARITIES[p.parity],
+                stopbits=p.stopbits,
+                bytesize=p.bytesize,
+                timeout=0.02,
+                write_timeout=2.0,
+            )
+        except PortInUseError:
+            self.port_in_use += 1
+            raise
+
+    @property
+    def down_reason(self) -> str:
+        """Why the port is down ("" while it is up): in use by another reader, or gone."""
+        if not self.port_down:
+            return ""
+        if self._taken:
+            return self.port_error
+        return f"the serial port {self.port_settings.url} is gone"
 
     async def open(self) -> Link3964:
         self._loop = asyncio.get_running_loop()
@@ -155,11 +173,18 @@ class Link3964:
         while not self._stopping.wait(delay):
             try:
                 port = self._open_port()
-            except (serial.SerialException, OSError, ValueError) as exc:
-                self.port_error = f"{type(exc).__name__}: {exc}"
+            except PortInUseError as exc:  # said once an outage, in its own words
+                if not self._taken:
+                    log.error("3964R: %s; opening it again once it is free", exc)
+                self.port_error, self._taken = str(exc), True
                 delay = min(2 * delay, REOPEN_LONGEST)
                 continue
-            self._serial, self.port_down = port, False
+            except Exception as exc:  # any failed open is tried again: termios.error (no
+                # OSError: pyserial opening a Linux pty again with parity E) ended the thread
+                self.port_error, self._taken = f"{type(exc).__name__}: {exc}", False
+                delay = min(2 * delay, REOPEN_LONGEST)
+                continue
+            self._serial, self.port_down, self._taken = port, False, False
             self.reopens += 1
             log.warning("3964R port %s open again", self.port_settings.url)
             return True

@@ -9,6 +9,7 @@ from collections.abc import Coroutine
 from typing import Any
 
 from drivers.serial3964.link import Link3964, RobotChannel
+from drivers.serial_port import PortInUseError
 from vsd.daemon.links.base import Counter, LinkStartError, LinkStatus, RobotLink
 from vsd.daemon.serial_jobs import SerialJobs, serial_link
 from vsd.daemon.states import TransitionRefusedError
@@ -33,6 +34,8 @@ class SerialRobotLink(RobotLink):
     async def start(self) -> str:
         try:
             await self.line.__aenter__()
+        except PortInUseError as exc:  # its own line names the port
+            raise LinkStartError(str(exc)) from None
         except OSError as exc:  # pyserial's SerialException is one
             raise LinkStartError(f"serial port {self.port}: {exc}") from exc
         self._open = True
@@ -53,9 +56,7 @@ class SerialRobotLink(RobotLink):
 
     @property
     def down_reason(self) -> str:
-        if self._open and self.line.port_down:
-            return f"the serial port {self.port} is gone"
-        return ""
+        return self.line.down_reason if self._open else ""
 
     def status(self) -> LinkStatus:
         counters = self.line.engine.counters
@@ -68,6 +69,11 @@ class SerialRobotLink(RobotLink):
                 "serial3964_reopens",
                 "3964R serial port opened again after it went away",
                 self.line.reopens,
+            ),
+            Counter(
+                "serial3964_port_in_use",
+                "3964R opens of the serial port refused: another reader held it",
+                self.line.port_in_use,
             ),
             Counter(
                 "serial3964_write_errors",
