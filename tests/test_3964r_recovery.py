@@ -167,9 +167,10 @@ def test_a_sensor_fault_mid_job_over_3964r_is_recovered_and_the_next_job_converg
     trained_3964r, tmp_path
 ):
     async def scenario(hardware, daemon, program):
-        async def fault():  # the only sensors that see Y (the side laser, the camera), 1 s
-            await hardware.acall("silence", "dy", 1.0)
-            await hardware.acall("silence", "camera", 1.0)
+        async def fault():  # the only sensors that see Y (the side laser, the camera), for
+            # longer than a measurement waits for them (their FreshWait: 0.5 s, 0.72 s)
+            await hardware.acall("silence", "dy", 2.5)
+            await hardware.acall("silence", "camera", 2.5)
 
         async def heal():
             pass
