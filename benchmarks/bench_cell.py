@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import shutil
 import tempfile
@@ -239,6 +240,74 @@ def schedule_compare(storage: Path, count: int, seed: int) -> None:
         summary(name, runs, 0.01)
 
 
+def records_of(storage: Path, count: int, seed: int, overrides: dict, mode) -> list[dict]:
+    """``cycles`` with each cycle's stored run record (``record``: its timeline and steps)."""
+    controls = storage / "controls"
+    shutil.rmtree(controls, ignore_errors=True)
+    runs = cycles(storage, count, seed, overrides, mode)
+    records = [json.loads(p.read_text()) for p in sorted(controls.glob("*.json"))]
+    if len(records) == len(runs):
+        for cycle, record in zip(runs, records, strict=True):
+            cycle["record"] = record.get("run", record)
+    return runs
+
+
+def approach(cycle: dict) -> dict[str, float]:
+    """From an async cycle's run record: when the first step was sent, when the robot last
+    moved (the hold's ``stood``), the steps, and the reversals of the commanded total (a
+    DOF's change between decisions changing sign)."""
+    record = cycle.get("record") or {}
+    timeline = record.get("timeline", [])
+    steps = [e["at"] for e in timeline if e["event"] == "step"]
+    met = [e for e in timeline if e["event"] == "hold met"]
+    totals = np.array([s["total"] for s in record.get("steps", [])], float)
+    changes = np.diff(totals, axis=0) if len(totals) > 1 else np.zeros((0, 1))
+    changes = np.where(np.abs(changes) > 1e-6, np.sign(changes), 0.0)
+    reversals = 0
+    for column in changes.T:
+        moving = column[column != 0]
+        reversals += int(np.sum(moving[1:] != moving[:-1]))
+    return {
+        "first step": steps[0] if steps else np.nan,
+        "stood": met[-1]["stood"] if met else np.nan,
+        "steps": float(len(steps)),
+        "reversals": float(reversals),
+    }
+
+
+def compare_variants(storage: Path, count: int, seed: int, variants: dict[str, dict]) -> None:
+    """Control settings against each other in async, the thesis' stop criterion, the
+    variants taking turns run by run on the same parts (as ``compare_modes``)."""
+    by_name: dict[str, list[dict]] = {name: [] for name in variants}
+    loads = [os.getloadavg()[0]]
+    for k, start in enumerate(range(0, count, CHUNK)):
+        for name, control in variants.items():
+            n = min(CHUNK, count - start)
+            overrides = {"control": {**STOP, **control}}
+            by_name[name] += records_of(storage, n, seed + k, overrides, "async")
+            loads.append(os.getloadavg()[0])
+    print(f"\nload average (1 min) after each run: {min(loads):.1f} … {max(loads):.1f}")
+    for name, runs in by_name.items():
+        print()
+        summary(name, runs, GOAL)
+        ratio = [
+            c["control_time_s"] / c["limit_s"]
+            for c in runs
+            if c["limit_s"] > 0 and c["control_time_s"] is not None
+        ]
+        if ratio:
+            print(
+                f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
+                f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
+            )
+        phases = [approach(c) for c in runs if c["converged"]]
+        if phases:
+            figures = "  ".join(
+                f"{key} {np.nanmedian([p[key] for p in phases]):.3g}" for key in phases[0]
+            )
+            print(f"{'':<22} medians (converged): {figures}")
+
+
 def train(storage: Path, trained: Path | None, seed: int) -> None:
     """A trained cell in ``storage``: a copy of ``trained``'s, or trained once here."""
     from simulators.simulated_cell import Simulation, run
@@ -275,13 +344,26 @@ def main() -> None:
     parser.add_argument(
         "--schedule", action="store_true", help="the adaptive gain against fixed ones (async)"
     )
+    parser.add_argument(
+        "--variants",
+        type=json.loads,
+        metavar="JSON",
+        help='async control settings against each other, e.g. \'{"Kp 0.7": {"gain": 0.7}}\'',
+    )
+    parser.add_argument(
+        "--keep", type=Path, help="copy the trained cell's storage here (for --trained)"
+    )
     args = parser.parse_args()
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-bench-cell-"))
     try:
         train(storage, args.trained, args.seed)
         modes = ["sync", "async"] if args.mode in (None, "both") else [args.mode]
-        if args.methods:
+        if args.keep:
+            shutil.copytree(storage, args.keep, dirs_exist_ok=True)
+        if args.variants:
+            compare_variants(storage, args.cycles, args.seed, args.variants)
+        elif args.methods:
             methods_table(storage, args.seed, args.cycles, modes)
         elif args.schedule:
             schedule_compare(storage, args.cycles, args.seed)

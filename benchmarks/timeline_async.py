@@ -43,6 +43,21 @@ def phases(timeline: list[dict]) -> dict[str, float] | None:
     }
 
 
+def print_events(cycle: dict, record: dict) -> None:
+    """One job's timeline, an event a line, and its offset and steps' totals."""
+    run = record.get("run", record)
+    print(f"\noffset {np.round(cycle['offset'], 3).tolist()}  {cycle['reason']}")
+    for event in run.get("timeline", []):
+        figures = " ".join(f"{k}={v}" for k, v in event.items() if k not in ("at", "event"))
+        print(f"  {event['at']:.3f} {event['event']} {figures}")
+    for step in run.get("steps", []):
+        executed = np.round(step.get("executed", []), 4).tolist()
+        print(
+            f"  step t={step['t']:.3f} total {np.round(step['total'], 4).tolist()} "
+            f"executed {executed} error {np.round(step['error'], 4).tolist()}"
+        )
+
+
 def main() -> None:
     from simulators.simulated_cell import Simulation, run
     from vsd.logs import configure as configure_logs
@@ -51,6 +66,10 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=10)
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--trained", type=Path)
+    parser.add_argument(
+        "--control", type=json.loads, default={}, metavar="JSON", help="control settings over STOP"
+    )
+    parser.add_argument("--events", action="store_true", help="print every job's timeline")
     args = parser.parse_args()
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-timeline-"))
@@ -62,13 +81,15 @@ def main() -> None:
             seed=args.seed,
             storage=storage,
             retrain=False,
-            overrides={"control": dict(STOP)},
+            overrides={"control": {**STOP, **args.control}},
             control_mode="async",
         )
         result = asyncio.run(run(sim, _quiet))
         runs = [json.loads(p.read_text()) for p in sorted((storage / "controls").glob("*.json"))]
         rows = []
         for cycle, record in zip(result["cycles"], runs, strict=False):
+            if args.events:
+                print_events(cycle, record)
             got = phases(record.get("timeline", []))
             if got is None:
                 print(f"cycle: {cycle['reason']} (no converged timeline)")

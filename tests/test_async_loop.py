@@ -8,6 +8,7 @@ and the hold restarted until the job timed out."""
 from __future__ import annotations
 
 import asyncio
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -27,13 +28,35 @@ SPEED = 5.0  # mm/s: the rate limit (0.02 mm per 4 ms cycle)
 TOLERANCE = 0.01
 
 
+@dataclass(frozen=True)
+class Signals:
+    """The cell's signals: names, F (DOFs × signals), nominal values, rates."""
+
+    names: list[str]
+    F: np.ndarray
+    s0: np.ndarray
+    rates: dict[str, float]
+
+
+SIGNALS = Signals(NAMES, F, S0, RATES)  # the slow d3 alone sees Y
+
+
 class Cell:
-    def __init__(self, clock: Clock, part: np.ndarray, noise: float, seed: int = 1):
+    def __init__(
+        self,
+        clock: Clock,
+        part: np.ndarray,
+        noise: float,
+        seed: int = 1,
+        signals: Signals = SIGNALS,
+    ):
         self.clock, self.part, self.noise = clock, np.asarray(part, float), noise
+        self.signals = signals
         self.tool = np.zeros(3)
         self.rng = np.random.default_rng(seed)
-        self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in NAMES})
-        self.next = dict.fromkeys(NAMES, clock.t)
+        names = signals.names
+        self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in names})
+        self.next = dict.fromkeys(names, clock.t)
         self.moved_at = clock.t  # the last look at which the robot moved
         self.path: list[tuple[float, np.ndarray]] = []  # (time, tool) after every look
 
@@ -46,21 +69,24 @@ class Cell:
         if np.any(step != 0):
             self.moved_at = self.clock.t
         self.path.append((self.clock.t, self.tool.copy()))
-        seen = S0 + F.T @ (self.tool - self.part)
-        for k, name in enumerate(NAMES):
+        signals = self.signals
+        seen = signals.s0 + signals.F.T @ (self.tool - self.part)
+        for k, name in enumerate(signals.names):
             while self.next[name] <= self.clock.t:
                 value = seen[k] + self.noise * self.rng.standard_normal()
                 self.hub.on_sample(Sample(name, self.next[name], value))
-                self.next[name] += 1 / RATES[name]
+                self.next[name] += 1 / signals.rates[name]
 
 
 class Robot:
     def __init__(self, cell: Cell):
         self.cell = cell
         self.target = np.zeros(6)
+        self.moves: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, target, tool)
 
     def move_to(self, target) -> None:
         self.target = np.asarray(target, float).copy()
+        self.moves.append((self.cell.clock.t, self.target[:3].copy(), self.cell.tool.copy()))
 
     def pose(self):
         return self.cell.clock.t, np.r_[self.cell.tool, np.zeros(3)], 0
@@ -75,9 +101,10 @@ class Robot:
         self.cell.advance(self.target[:3])
 
 
-def _config(timeout: float) -> SimpleNamespace:
+def _config(timeout: float, signals: Signals = SIGNALS) -> SimpleNamespace:
+    names, rates = signals.names, signals.rates
     return SimpleNamespace(
-        C=np.eye(len(NAMES)),
+        C=np.eye(len(names)),
         control=SimpleNamespace(
             mode="async",
             gain=0.7,
@@ -89,14 +116,14 @@ def _config(timeout: float) -> SimpleNamespace:
             link_timeout=1.0,
         ),
         identification=SimpleNamespace(max_condition=100.0),
-        signals={n: SimpleNamespace(sensor=n) for n in NAMES},
-        sensors={n: SimpleNamespace(rate=RATES[n]) for n in NAMES},
+        signals={n: SimpleNamespace(sensor=n) for n in names},
+        sensors={n: SimpleNamespace(rate=rates[n]) for n in names},
     )
 
 
-def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
+def _correct(monkeypatch, part, noise: float, timeout: float = 5.0, signals: Signals = SIGNALS):
     clock = Clock(1.0)
-    cell = Cell(clock, part, noise)
+    cell = Cell(clock, part, noise, signals=signals)
     _correct.cell = cell  # type: ignore[attr-defined]
     for module in (jobs, control, async_control):
         monkeypatch.setattr(module, "time", clock)
@@ -108,9 +135,13 @@ def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
     monkeypatch.setattr(jobs, "asyncio", SimpleNamespace(sleep=no_wait))
     for _ in range(50):  # the sensors have a history before the job
         cell.advance(np.zeros(3))
-    J, weights = np.linalg.pinv(F), np.ones(len(NAMES))
-    model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], NAMES, F, J, S0, weights)
-    controller = Controller(Robot(cell), cell.hub, model, _config(timeout), lambda *_: None)
+    names, F_cell = signals.names, signals.F
+    J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
+    model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
+    robot = Robot(cell)
+    _correct.robot = robot  # type: ignore[attr-defined]
+    config = _config(timeout, signals)
+    controller = Controller(robot, cell.hub, model, config, lambda *_: None)
     result = asyncio.run(controller.run())
     _correct.after_stop = clock.t - cell.moved_at  # type: ignore[attr-defined]
     return result, cell.tool - cell.part
@@ -163,7 +194,8 @@ def _samples(monkeypatch) -> list:
     return taken
 
 
-def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
+@pytest.mark.parametrize("signals", [SIGNALS, "fast"])
+def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch, signals):
     # a standing sample's data — of every signal, the slow one's too: its window (begin, t]
     # — are all from a robot that stood (per the cell itself, not the pose history the loop
     # keeps), and so are the data of the hold that confirm "converged"
@@ -176,7 +208,8 @@ def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
         return real_hold_signals(hub, C, begin, end, failed)
 
     monkeypatch.setattr(async_control, "hold_signals", spy)
-    result, _ = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005)
+    signals = FAST if signals == "fast" else signals
+    result, _ = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005, signals=signals)
     assert result["converged"]
     times = np.array([t for t, _ in _correct.cell.path])
     tools = np.array([tool for _, tool in _correct.cell.path])
@@ -192,5 +225,92 @@ def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
     for s in standing:
         assert stood(s.begin, s.t), s
     assert confirming
+    slow, _ = _correct.cell.hub.rings[signals.names[-1]].ordered()
     for begin, end in confirming:
         assert stood(begin, end), (begin, end)
+    # the converged one had the slow signal's own values of the standing robot
+    begin, end = confirming[-1]
+    assert np.sum((slow > begin) & (slow <= end)) >= jobs.MIN_VALUES
+
+
+# fast signals that see every DOF (d1–d4 at 100 Hz) and a slow one (d5 at 10 Hz, X and Y),
+# as the built-in cell's lasers and stripe against its camera
+FAST = Signals(
+    ["d1", "d2", "d3", "d4", "d5"],
+    np.array([[1.0, 0.0, 0.0, 1.0, 0.8], [0.0, 1.0, 0.0, 0.0, -0.9], [0.0, 0.0, 1.0, 0.02, 0.0]]),
+    np.array([10.0, 12.0, 8.0, 10.5, 20.0]),
+    {"d1": 100.0, "d2": 100.0, "d3": 100.0, "d4": 100.0, "d5": 10.0},
+)
+
+
+def _reference(monkeypatch) -> list[float]:
+    """The job's reference instants (the standing robot the first sample starts from)."""
+    seen: list[float] = []
+    real = async_control.PoseHistory
+
+    class Spy(real):  # type: ignore[misc,valid-type]
+        def __init__(self, t0, *args, **kwargs):
+            seen.append(t0)
+            super().__init__(t0, *args, **kwargs)
+
+    monkeypatch.setattr(async_control, "PoseHistory", Spy)
+    return seen
+
+
+def _first_slow_after(t: float, signals: Signals) -> float:
+    times, _ = _correct.cell.hub.rings[signals.names[-1]].ordered()
+    return float(times[times > t].min())
+
+
+@pytest.mark.parametrize("part", [[0.3, -0.2, 0.1], [-0.8, 0.05, 0.6]])
+def test_the_first_step_does_not_wait_for_the_slow_signal_when_the_fast_ones_see_all(
+    monkeypatch, part
+):
+    # the robot stood at the reference: the fast signals' values since then are a standing
+    # robot's, and they see every DOF, so the first step is decided on them; the slow
+    # signal's first frame after the reference would come up to its period later
+    reference = _reference(monkeypatch)
+    result, error = _correct(monkeypatch, part, noise=0.0005, signals=FAST)
+    assert result["converged"] and result["verified"]
+    assert np.abs(error).max() <= TOLERANCE
+    first_move, _, tool = _correct.robot.moves[0]
+    assert first_move < _first_slow_after(reference[0], FAST)
+    np.testing.assert_array_equal(tool, np.zeros(3))  # decided where the robot stood
+
+
+def test_the_first_step_waits_for_the_slow_signal_when_only_it_sees_a_dof(monkeypatch):
+    # d3 alone sees Y: without it the fast signals cannot decide
+    reference = _reference(monkeypatch)
+    result, _ = _correct(monkeypatch, [0.3, -0.2, 0.1], noise=0.0005)
+    assert result["converged"]
+    first_move, _, _ = _correct.robot.moves[0]
+    assert first_move >= _first_slow_after(reference[0], SIGNALS)
+
+
+def test_a_step_on_the_fast_signals_comes_from_a_robot_that_stood_at_its_last_target(
+    monkeypatch,
+):
+    # never a second step for the same standstill, never one while the robot has not yet
+    # started the step it was sent: the fast signals' window is of a robot standing at the
+    # target it was last sent
+    taken: list = []
+    real = async_control.standing_sample
+
+    def spy(*args, **kwargs):
+        sample = real(*args, **kwargs)
+        if sample is not None:
+            taken.append((sample, [m[1] for m in _correct.robot.moves]))
+        return sample
+
+    monkeypatch.setattr(async_control, "standing_sample", spy)
+    result, error = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005, signals=FAST)
+    assert result["converged"] and np.abs(error).max() <= TOLERANCE
+    assert taken
+    times = np.array([t for t, _ in _correct.cell.path])
+    tools = np.array([tool for _, tool in _correct.cell.path])
+    for sample, targets in taken:
+        first = max(int(np.searchsorted(times, sample.begin, side="right")) - 1, 0)
+        inside = tools[first : int(np.searchsorted(times, sample.t, side="right"))]
+        assert np.ptp(inside, axis=0).max() <= async_control.STILL_POSE, sample
+        where = targets[-1] if targets else np.zeros(3)
+        np.testing.assert_allclose(inside[0], where, atol=1e-12)
