@@ -275,18 +275,27 @@ def approach(cycle: dict) -> dict[str, float]:
     }
 
 
-def compare_variants(storage: Path, count: int, seed: int, variants: dict[str, dict]) -> None:
+def compare_variants(
+    storage: Path, count: int, seed: int, variants: dict[str, dict], dump: Path | None = None
+) -> None:
     """Control settings against each other in async, the thesis' stop criterion, the
     variants taking turns run by run on the same parts (as ``compare_modes``)."""
+    import vsd.daemon.async_control as async_control
+
     by_name: dict[str, list[dict]] = {name: [] for name in variants}
     loads = [os.getloadavg()[0]]
     for k, start in enumerate(range(0, count, CHUNK)):
         for name, control in variants.items():
             n = min(CHUNK, count - start)
+            control = dict(control)
+            # "fast_standing": the async loop's FAST_STANDING (not a cell setting)
+            async_control.FAST_STANDING = control.pop("fast_standing", True)
             overrides = {"control": {**STOP, **control}}
             by_name[name] += records_of(storage, n, seed + k, overrides, "async")
             loads.append(os.getloadavg()[0])
     print(f"\nload average (1 min) after each run: {min(loads):.1f} … {max(loads):.1f}")
+    if dump is not None:  # every cycle with its run record, for a closer look
+        dump.write_text(json.dumps(by_name))
     for name, runs in by_name.items():
         print()
         summary(name, runs, GOAL)
@@ -350,6 +359,7 @@ def main() -> None:
         metavar="JSON",
         help='async control settings against each other, e.g. \'{"Kp 0.7": {"gain": 0.7}}\'',
     )
+    parser.add_argument("--dump", type=Path, help="--variants: every cycle and record as JSON")
     parser.add_argument(
         "--keep", type=Path, help="copy the trained cell's storage here (for --trained)"
     )
@@ -362,7 +372,7 @@ def main() -> None:
         if args.keep:
             shutil.copytree(storage, args.keep, dirs_exist_ok=True)
         if args.variants:
-            compare_variants(storage, args.cycles, args.seed, args.variants)
+            compare_variants(storage, args.cycles, args.seed, args.variants, args.dump)
         elif args.methods:
             methods_table(storage, args.seed, args.cycles, modes)
         elif args.schedule:

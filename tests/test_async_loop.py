@@ -136,7 +136,8 @@ def _correct(monkeypatch, part, noise: float, timeout: float = 5.0, signals: Sig
     for _ in range(50):  # the sensors have a history before the job
         cell.advance(np.zeros(3))
     names, F_cell = signals.names, signals.F
-    J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
+    # the model's noise per value is the sensors' (what training measures)
+    J, weights = np.linalg.pinv(F_cell), np.full(len(names), max(noise, 1e-6))
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
     robot = Robot(cell)
     _correct.robot = robot  # type: ignore[attr-defined]
