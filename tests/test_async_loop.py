@@ -121,7 +121,14 @@ def _config(timeout: float, signals: Signals = SIGNALS) -> SimpleNamespace:
     )
 
 
-def _correct(monkeypatch, part, noise: float, timeout: float = 5.0, signals: Signals = SIGNALS):
+def _correct(
+    monkeypatch,
+    part,
+    noise: float,
+    timeout: float = 5.0,
+    signals: Signals = SIGNALS,
+    model_noise: float | None = None,
+):
     clock = Clock(1.0)
     cell = Cell(clock, part, noise, signals=signals)
     _correct.cell = cell  # type: ignore[attr-defined]
@@ -136,8 +143,9 @@ def _correct(monkeypatch, part, noise: float, timeout: float = 5.0, signals: Sig
     for _ in range(50):  # the sensors have a history before the job
         cell.advance(np.zeros(3))
     names, F_cell = signals.names, signals.F
-    # the model's noise per value is the sensors' (what training measures)
-    J, weights = np.linalg.pinv(F_cell), np.full(len(names), max(noise, 1e-6))
+    # the model's noise per value: the sensors' (what training measures), unless given
+    per_value = max(noise, 1e-6) if model_noise is None else model_noise
+    J, weights = np.linalg.pinv(F_cell), np.full(len(names), per_value)
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
     robot = Robot(cell)
     _correct.robot = robot  # type: ignore[attr-defined]
@@ -315,3 +323,14 @@ def test_a_step_on_the_fast_signals_comes_from_a_robot_that_stood_at_its_last_ta
         assert np.ptp(inside, axis=0).max() <= async_control.STILL_POSE, sample
         where = targets[-1] if targets else np.zeros(3)
         np.testing.assert_allclose(inside[0], where, atol=1e-12)
+
+
+def test_the_fast_signals_decide_only_with_values_enough_for_the_stand_band(monkeypatch):
+    # a model that says each value has 20 µm of noise: the fast signals' means need ~60
+    # values (0.6 s at 100 Hz) before their estimate's noise is inside the stand band
+    # (2.5 µm), so the slow signal's first frame decides first
+    reference = _reference(monkeypatch)
+    result, _ = _correct(monkeypatch, [0.3, -0.2, 0.1], 0.0005, signals=FAST, model_noise=0.02)
+    assert result["converged"]
+    first_move, _, _ = _correct.robot.moves[0]
+    assert first_move >= _first_slow_after(reference[0], FAST)
