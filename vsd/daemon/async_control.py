@@ -87,6 +87,8 @@ class PoseHistory:
         self.times = np.full(capacity, np.nan)
         self.poses = np.full((capacity, len(self.offset)), np.nan)
         self.count = 0
+        self._rest = -np.inf  # the first telegram of the newest standstill …
+        self._rest_pose: np.ndarray | None = None  # … and its pose
         if stood > 0:
             self.add(t0 - stood, pose0)
         self.add(t0, pose0)
@@ -104,6 +106,9 @@ class PoseHistory:
         slot = self.count % len(self.times)
         self.times[slot], self.poses[slot] = t, np.asarray(pose, float) + self.offset
         self.count += 1
+        here = self.poses[slot]
+        if self._rest_pose is None or np.abs(here - self._rest_pose).max() > STILL_POSE:
+            self._rest, self._rest_pose = t, here.copy()
 
     def _ordered(self) -> tuple[np.ndarray, np.ndarray]:
         n, cap = self.count, len(self.times)
@@ -127,10 +132,15 @@ class PoseHistory:
         return np.asarray(poses[k - 1] + f * (poses[k] - poses[k - 1]))
 
     def stood_since(self) -> float:
-        """The instant since which the pose has not changed (by more than ``STILL_POSE``):
-        ``still_since`` the newest telegram, the oldest one kept when it never moved."""
-        times, _ = self._ordered()
-        return max(self.still_since(float(times[-1])), float(times[0]))
+        """The instant since which the pose has not changed (by more than ``STILL_POSE``
+        from the standstill's first pose; kept up at every telegram, so that the loop can
+        ask it at every look), the oldest one kept when it never moved."""
+        oldest = (
+            self.times[self.count % len(self.times)]
+            if self.count > len(self.times)
+            else self.times[0]
+        )
+        return max(self._rest, float(oldest))
 
     def still_since(self, t: float) -> float:
         """The first telegram's instant from which the pose stayed, up to ``t``, within
@@ -315,6 +325,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     sent = -np.inf  # when the last target was sent
     sent_data = -np.inf  # the data time of the last step the fast signals decided
     decided_rest = np.nan  # the standstill the fast signals last decided at
+    near = False  # the last estimate was within NEAR: only samples of every signal decide
     steps = 0
     c.mark("reference", data=round(t0 - c.started, 4))
 
@@ -330,19 +341,14 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
         if sample is None:
             rest = history.stood_since()
-            if rest == decided_rest or not FAST_STANDING:
-                continue  # one decision of the fast signals a standstill
-            fast = standing_sample(c.hub, c.C, history, max(after, stalled), sent, failed)
-            if fast is None or c._backlog(fast.begin):
-                continue  # (a backlog: data stamped late may be of the moving robot)
-            step = c.decide_on_some(fast.s, history.at(fast.t), fast.counts)
-            if step is None:
-                continue  # (not yet values enough, or those do not see every DOF)
-            decided_rest = rest
-            c.mark(
-                "fast", data=round(fast.t - c.started, 4), begin=round(fast.begin - c.started, 4)
-            )
-            if not moves(step.error, c.law.tolerance, NEAR):
+            if near or rest == decided_rest or not FAST_STANDING:
+                continue  # one decision of the fast signals a standstill, far from the target
+            decided = _fast_decision(c, history, max(after, stalled), sent, failed)
+            if decided is None:
+                continue
+            step, fast = decided
+            decided_rest, near = rest, not moves(step.error, c.law.tolerance, NEAR)
+            if near:
                 # near the target the samples of every signal decide and hold, as before:
                 # the fast signals' J differs from the whole one by several µm there
                 c.stand_here(step, record=False)
@@ -372,7 +378,8 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             hold.restart("moving")
             continue
         step = c.decide(sample.s, at, judge_hold=False)
-        if not sample.still and not moves(step.error, c.law.tolerance, NEAR):
+        near = not moves(step.error, c.law.tolerance, NEAR)
+        if not sample.still and near:
             # near the target a moving sample is not decided on: the robot ends its step
             # and the standing samples decide (see NEAR)
             c.stand_here(step, record=False)
@@ -414,6 +421,22 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             continue
         sent = _send(c, robot, step, at)
         steps += 1
+
+
+def _fast_decision(
+    c: Controller, history: PoseHistory, after: float, sent: float, failed: Collection[str]
+) -> tuple[Any, AsyncSample] | None:
+    """The step the fast signals decide for the standing robot (``standing_sample``,
+    ``Controller.decide_on_some``), with their sample; None while they cannot."""
+    fast = standing_sample(c.hub, c.C, history, after, sent, failed)
+    if fast is None or c._backlog(fast.begin):
+        return None  # (a backlog: data stamped late may be of the moving robot)
+    at = history.at(fast.t)
+    step = None if at is None else c.decide_on_some(fast.s, at, fast.counts)
+    if step is None:
+        return None  # (not yet values enough, or those do not see every DOF)
+    c.mark("fast", data=round(fast.t - c.started, 4), begin=round(fast.begin - c.started, 4))
+    return step, fast
 
 
 def _send(c: Controller, robot: Any, step: Any, at: np.ndarray) -> float:
