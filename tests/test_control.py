@@ -76,6 +76,15 @@ def test_a_failed_sensor_is_deactivated_while_the_rest_can_see_every_dof():
         rederive(F, ["X", "Y"], signals, failed={"zz"})
 
 
+def test_fewer_working_signals_than_dofs_never_see_every_dof():
+    # one laser left that sees X, and Y and Z only through identification noise (1e-4):
+    # J over it is 1×3, whose one singular value made κ = 1, "observable", and Y and Z were
+    # estimated as zero (seen on the simulated cell with only dx's values at hand)
+    F = np.array([[1.0, 0.0, 0.0, 0.9], [1e-4, 1.0, 0.0, 0.0], [-1e-4, 0.0, 1.0, 0.0]])
+    found = rederive(F, ["X", "Y", "Z"], ["a", "b", "c", "d"], failed={"b", "c", "d"})
+    assert not found.observable and found.condition == np.inf
+
+
 def test_the_state_machine_refuses_jobs_in_the_wrong_state_and_logs_transitions():
     seen = []
     cell = CellStateMachine(listeners=[seen.append])
