@@ -43,7 +43,9 @@ def rederive(
     if blind:
         return Rederived(J, False, float("inf"), f"no working signal sees {', '.join(blind)}")
     J[working] = w[working][:, None] * pinv(Fw)
-    kappa = condition_number(J[working])
+    # fewer working signals than DOFs: rank deficient, though the SVD of so few rows
+    # (as many singular values as rows) would call it well conditioned
+    kappa = condition_number(J[working]) if working.sum() >= len(dofs) else float("inf")
     if not kappa <= max_condition:
         # the DOF the working signals see least (its column of J is the largest: small
         # signal changes would mean large moves)
