@@ -8,7 +8,7 @@ and the hold restarted until the job timed out."""
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -36,6 +36,7 @@ class Signals:
     F: np.ndarray
     s0: np.ndarray
     rates: dict[str, float]
+    latency: dict[str, float] = field(default_factory=dict)  # s from a value to its arrival
 
 
 SIGNALS = Signals(NAMES, F, S0, RATES)  # the slow d3 alone sees Y
@@ -57,6 +58,7 @@ class Cell:
         names = signals.names
         self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in names})
         self.next = dict.fromkeys(names, clock.t)
+        self.on_the_way: list[Sample] = []  # values taken, not yet delivered (latency)
         self.moved_at = clock.t  # the last look at which the robot moved
         self.path: list[tuple[float, np.ndarray]] = []  # (time, tool) after every look
 
@@ -74,8 +76,13 @@ class Cell:
         for k, name in enumerate(signals.names):
             while self.next[name] <= self.clock.t:
                 value = seen[k] + self.noise * self.rng.standard_normal()
-                self.hub.on_sample(Sample(name, self.next[name], value))
+                self.on_the_way.append(Sample(name, self.next[name], value))
                 self.next[name] += 1 / signals.rates[name]
+        late = signals.latency
+        due = [v for v in self.on_the_way if v.received + late.get(v.sensor, 0.0) <= self.clock.t]
+        self.on_the_way = [v for v in self.on_the_way if v not in due]
+        for value in due:
+            self.hub.on_sample(value)
 
 
 class Robot:
@@ -334,3 +341,26 @@ def test_the_fast_signals_decide_only_with_values_enough_for_the_stand_band(monk
     assert result["converged"]
     first_move, _, _ = _correct.robot.moves[0]
     assert first_move >= _first_slow_after(reference[0], FAST)
+
+
+def test_a_hold_is_never_met_on_data_older_than_the_last_step(monkeypatch):
+    # the slow signal's values arrive 0.15 s late, more than its period: a sample decided
+    # a step (its estimate outside the stand band, inside the tolerance), and the next one,
+    # received after the step was sent but with data from before it, completed the hold
+    # with the robot on its way to a new target (seen on the simulated cell: a frame 80 ms
+    # late after one 100 ms late; "converged" with 11.3 µm of true error)
+    confirming: list[tuple[float, float]] = []
+    real_hold_signals = async_control.hold_signals
+
+    def spy(hub, C, begin, end, failed=()):
+        confirming.append((begin, end))
+        return real_hold_signals(hub, C, begin, end, failed)
+
+    monkeypatch.setattr(async_control, "hold_signals", spy)
+    late = replace(SIGNALS, latency={"d3": 0.15})
+    result, error = _correct(monkeypatch, [0.006, -0.004, 0.005], noise=0.0005, signals=late)
+    assert result["converged"] and np.abs(error).max() <= TOLERANCE
+    sent = [t for t, _, _ in _correct.robot.moves]
+    assert sent  # the estimate was outside the stand band: a step
+    _, end = confirming[-1]
+    assert end >= sent[-1]  # the data that confirmed were of the robot after its last step
