@@ -394,7 +394,9 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             moves=moves(step.error, c.law.tolerance),
             error=float(np.max(np.abs(step.error))),
         )
-        met = hold.feed(sample.begin, sample.t, sample.still, inside)
+        # data from before the last step sent are of a standstill the robot has left (a
+        # late frame received after the step): they do not hold
+        met = hold.feed(sample.begin, sample.t, sample.still and sample.t >= sent, inside)
         # the confirming measurement: the hold's own data (the robot stood over all of it,
         # every window clean), with enough values of every signal; the hold goes on until
         s = (
