@@ -280,16 +280,11 @@ def compare_variants(
 ) -> None:
     """Control settings against each other in async, the thesis' stop criterion, the
     variants taking turns run by run on the same parts (as ``compare_modes``)."""
-    import vsd.daemon.async_control as async_control
-
     by_name: dict[str, list[dict]] = {name: [] for name in variants}
     loads = [os.getloadavg()[0]]
     for k, start in enumerate(range(0, count, CHUNK)):
         for name, control in variants.items():
             n = min(CHUNK, count - start)
-            control = dict(control)
-            # "fast_standing": the async loop's FAST_STANDING (not a cell setting)
-            async_control.FAST_STANDING = control.pop("fast_standing", True)
             overrides = {"control": {**STOP, **control}}
             by_name[name] += records_of(storage, n, seed + k, overrides, "async")
             loads.append(os.getloadavg()[0])

@@ -134,7 +134,6 @@ def _correct(
     noise: float,
     timeout: float = 5.0,
     signals: Signals = SIGNALS,
-    model_noise: float | None = None,
 ):
     clock = Clock(1.0)
     cell = Cell(clock, part, noise, signals=signals)
@@ -150,9 +149,7 @@ def _correct(
     for _ in range(50):  # the sensors have a history before the job
         cell.advance(np.zeros(3))
     names, F_cell = signals.names, signals.F
-    # the model's noise per value: the sensors' (what training measures), unless given
-    per_value = max(noise, 1e-6) if model_noise is None else model_noise
-    J, weights = np.linalg.pinv(F_cell), np.full(len(names), per_value)
+    J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
     robot = Robot(cell)
     _correct.robot = robot  # type: ignore[attr-defined]
@@ -210,8 +207,7 @@ def _samples(monkeypatch) -> list:
     return taken
 
 
-@pytest.mark.parametrize("signals", [SIGNALS, "fast"])
-def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch, signals):
+def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
     # a standing sample's data — of every signal, the slow one's too: its window (begin, t]
     # — are all from a robot that stood (per the cell itself, not the pose history the loop
     # keeps), and so are the data of the hold that confirm "converged"
@@ -224,8 +220,7 @@ def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch, signals
         return real_hold_signals(hub, C, begin, end, failed)
 
     monkeypatch.setattr(async_control, "hold_signals", spy)
-    signals = FAST if signals == "fast" else signals
-    result, _ = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005, signals=signals)
+    result, _ = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005)
     assert result["converged"]
     times = np.array([t for t, _ in _correct.cell.path])
     tools = np.array([tool for _, tool in _correct.cell.path])
@@ -241,106 +236,12 @@ def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch, signals
     for s in standing:
         assert stood(s.begin, s.t), s
     assert confirming
-    slow, _ = _correct.cell.hub.rings[signals.names[-1]].ordered()
+    slow, _ = _correct.cell.hub.rings["d3"].ordered()
     for begin, end in confirming:
         assert stood(begin, end), (begin, end)
     # the converged one had the slow signal's own values of the standing robot
     begin, end = confirming[-1]
     assert np.sum((slow > begin) & (slow <= end)) >= jobs.MIN_VALUES
-
-
-# fast signals that see every DOF (d1–d4 at 100 Hz) and a slow one (d5 at 10 Hz, X and Y),
-# as the built-in cell's lasers and stripe against its camera
-FAST = Signals(
-    ["d1", "d2", "d3", "d4", "d5"],
-    np.array([[1.0, 0.0, 0.0, 1.0, 0.8], [0.0, 1.0, 0.0, 0.0, -0.9], [0.0, 0.0, 1.0, 0.02, 0.0]]),
-    np.array([10.0, 12.0, 8.0, 10.5, 20.0]),
-    {"d1": 100.0, "d2": 100.0, "d3": 100.0, "d4": 100.0, "d5": 10.0},
-)
-
-
-def _reference(monkeypatch) -> list[float]:
-    """The job's reference instants (the standing robot the first sample starts from)."""
-    seen: list[float] = []
-    real = async_control.PoseHistory
-
-    class Spy(real):  # type: ignore[misc,valid-type]
-        def __init__(self, t0, *args, **kwargs):
-            seen.append(t0)
-            super().__init__(t0, *args, **kwargs)
-
-    monkeypatch.setattr(async_control, "PoseHistory", Spy)
-    return seen
-
-
-def _first_slow_after(t: float, signals: Signals) -> float:
-    times, _ = _correct.cell.hub.rings[signals.names[-1]].ordered()
-    return float(times[times > t].min())
-
-
-@pytest.mark.parametrize("part", [[0.3, -0.2, 0.1], [-0.8, 0.05, 0.6]])
-def test_the_first_step_does_not_wait_for_the_slow_signal_when_the_fast_ones_see_all(
-    monkeypatch, part
-):
-    # the robot stood at the reference: the fast signals' values since then are a standing
-    # robot's, and they see every DOF, so the first step is decided on them; the slow
-    # signal's first frame after the reference would come up to its period later
-    reference = _reference(monkeypatch)
-    result, error = _correct(monkeypatch, part, noise=0.0005, signals=FAST)
-    assert result["converged"] and result["verified"]
-    assert np.abs(error).max() <= TOLERANCE
-    first_move, _, tool = _correct.robot.moves[0]
-    assert first_move < _first_slow_after(reference[0], FAST)
-    np.testing.assert_array_equal(tool, np.zeros(3))  # decided where the robot stood
-
-
-def test_the_first_step_waits_for_the_slow_signal_when_only_it_sees_a_dof(monkeypatch):
-    # d3 alone sees Y: without it the fast signals cannot decide
-    reference = _reference(monkeypatch)
-    result, _ = _correct(monkeypatch, [0.3, -0.2, 0.1], noise=0.0005)
-    assert result["converged"]
-    first_move, _, _ = _correct.robot.moves[0]
-    assert first_move >= _first_slow_after(reference[0], SIGNALS)
-
-
-def test_a_step_on_the_fast_signals_comes_from_a_robot_that_stood_at_its_last_target(
-    monkeypatch,
-):
-    # never a second step for the same standstill, never one while the robot has not yet
-    # started the step it was sent: the fast signals' window is of a robot standing at the
-    # target it was last sent
-    taken: list = []
-    real = async_control.standing_sample
-
-    def spy(*args, **kwargs):
-        sample = real(*args, **kwargs)
-        if sample is not None:
-            taken.append((sample, [m[1] for m in _correct.robot.moves]))
-        return sample
-
-    monkeypatch.setattr(async_control, "standing_sample", spy)
-    result, error = _correct(monkeypatch, [0.8, -0.6, 0.5], noise=0.0005, signals=FAST)
-    assert result["converged"] and np.abs(error).max() <= TOLERANCE
-    assert taken
-    times = np.array([t for t, _ in _correct.cell.path])
-    tools = np.array([tool for _, tool in _correct.cell.path])
-    for sample, targets in taken:
-        first = max(int(np.searchsorted(times, sample.begin, side="right")) - 1, 0)
-        inside = tools[first : int(np.searchsorted(times, sample.t, side="right"))]
-        assert np.ptp(inside, axis=0).max() <= async_control.STILL_POSE, sample
-        where = targets[-1] if targets else np.zeros(3)
-        np.testing.assert_allclose(inside[0], where, atol=1e-12)
-
-
-def test_the_fast_signals_decide_only_with_values_enough_for_the_stand_band(monkeypatch):
-    # a model that says each value has 20 µm of noise: the fast signals' means need ~60
-    # values (0.6 s at 100 Hz) before their estimate's noise is inside the stand band
-    # (2.5 µm), so the slow signal's first frame decides first
-    reference = _reference(monkeypatch)
-    result, _ = _correct(monkeypatch, [0.3, -0.2, 0.1], 0.0005, signals=FAST, model_noise=0.02)
-    assert result["converged"]
-    first_move, _, _ = _correct.robot.moves[0]
-    assert first_move >= _first_slow_after(reference[0], FAST)
 
 
 def test_a_hold_is_never_met_on_data_older_than_the_last_step(monkeypatch):

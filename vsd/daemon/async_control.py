@@ -48,11 +48,6 @@ NEAR = 5.0
 # s the robot has stood (per the RSI pose stream) before its data count as a standing
 # robot's: sync's STILL, the wait before its settled measurement
 SETTLE = 0.02
-# far from the target (outside NEAR) a standing robot's step is decided on the signals that
-# already have data of its standstill when they see every DOF, before the slow signal's
-# next value (up to its period and latency later); False: every step waits for every
-# signal (benchmarks.bench_cell --variants compares the two in one run)
-FAST_STANDING = True
 
 
 def control_mode(config: CellConfig) -> str:
@@ -73,30 +68,12 @@ class PoseHistory:
     the pose up at a sample's time. The correction is the reported pose's change since a
     standstill at a known total correction (RIst and RKorr share the base frame)."""
 
-    def __init__(
-        self,
-        t0: float,
-        pose0: np.ndarray,
-        total0: np.ndarray,
-        capacity: int = HISTORY,
-        stood: float = 0.0,
-    ):
-        """``stood``: s the robot is known to have stood at ``pose0`` before ``t0`` (the
-        reference's settle), so that its standstill begins that much earlier."""
+    def __init__(self, t0: float, pose0: np.ndarray, total0: np.ndarray, capacity: int = HISTORY):
         self.offset = np.asarray(total0, float) - np.asarray(pose0, float)
         self.times = np.full(capacity, np.nan)
         self.poses = np.full((capacity, len(self.offset)), np.nan)
         self.count = 0
-        self._rest = -np.inf  # the first telegram of the newest standstill …
-        self._rest_pose: np.ndarray | None = None  # … and its pose
-        if stood > 0:
-            self.add(t0 - stood, pose0)
         self.add(t0, pose0)
-
-    @property
-    def newest(self) -> float:
-        """The newest telegram's instant."""
-        return float(self.times[(self.count - 1) % len(self.times)])
 
     def add(self, t: float, pose: np.ndarray) -> None:
         if self.count and t <= self.times[(self.count - 1) % len(self.times)]:
@@ -106,9 +83,6 @@ class PoseHistory:
         slot = self.count % len(self.times)
         self.times[slot], self.poses[slot] = t, np.asarray(pose, float) + self.offset
         self.count += 1
-        here = self.poses[slot]
-        if self._rest_pose is None or np.abs(here - self._rest_pose).max() > STILL_POSE:
-            self._rest, self._rest_pose = t, here.copy()
 
     def _ordered(self) -> tuple[np.ndarray, np.ndarray]:
         n, cap = self.count, len(self.times)
@@ -132,15 +106,10 @@ class PoseHistory:
         return np.asarray(poses[k - 1] + f * (poses[k] - poses[k - 1]))
 
     def stood_since(self) -> float:
-        """The instant since which the pose has not changed (by more than ``STILL_POSE``
-        from the standstill's first pose; kept up at every telegram, so that the loop can
-        ask it at every look), the oldest one kept when it never moved."""
-        oldest = (
-            self.times[self.count % len(self.times)]
-            if self.count > len(self.times)
-            else self.times[0]
-        )
-        return max(self._rest, float(oldest))
+        """The instant since which the pose has not changed (by more than ``STILL_POSE``):
+        ``still_since`` the newest telegram, the oldest one kept when it never moved."""
+        times, _ = self._ordered()
+        return max(self.still_since(float(times[-1])), float(times[0]))
 
     def still_since(self, t: float) -> float:
         """The first telegram's instant from which the pose stayed, up to ``t``, within
@@ -174,7 +143,6 @@ class AsyncSample:
     begin: float  # the previous sample's instant: this one's window is (begin, t]
     s: np.ndarray  # control signals (NaN: failed)
     still: bool  # the robot stood over the whole window
-    counts: np.ndarray | None = None  # values behind each control signal's mean (standing)
 
 
 def next_sample(
@@ -217,41 +185,6 @@ def next_sample(
     sensor = np.where(np.isfinite(sensor), sensor, at_t)
     sensor = np.where(live, sensor, np.nan)
     return AsyncSample(t, begin, control_signals(sensor, C), still)
-
-
-def standing_sample(
-    hub: Any,
-    C: np.ndarray,
-    history: PoseHistory,
-    after: float,
-    sent: float,
-    failed: Collection[str] = (),
-) -> AsyncSample | None:
-    """A sample of the standing robot from the signals that already have data of its
-    standstill — the fast ones, before the slow one's next value: over the window from
-    ``after`` or the standstill's start plus ``SETTLE`` (the later) to the newest telegram,
-    each signal's mean when it has at least ``MIN_VALUES`` valid values there, NaN
-    otherwise (the caller decides only when those see every DOF). None while the robot
-    moves, when its standstill began before ``sent`` (the last target sent: it has not yet
-    started that step), or when no signal has enough values."""
-    rest = history.stood_since()
-    end = history.newest
-    if rest < sent:
-        return None
-    begin = max(after, rest + SETTLE)
-    if not end > begin:
-        return None
-    sensor, counts = np.full(len(hub.names), np.nan), np.zeros(len(hub.names))
-    for k, name in enumerate(hub.names):
-        chosen = _window_values(hub, name, begin, end) if name not in failed else ()
-        if len(chosen) >= MIN_VALUES:
-            sensor[k], counts[k] = float(np.mean(chosen)), len(chosen)
-    if not np.isfinite(sensor).any():
-        return None
-    # a control signal's mean has as many values as the fewest of the signals it is made of
-    made_of = np.asarray(C) != 0
-    behind = np.array([counts[col].min() if col.any() else 0.0 for col in made_of.T])
-    return AsyncSample(end, begin, control_signals(sensor, C), True, behind)
 
 
 def hold_signals(
@@ -316,16 +249,11 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     c.law.total = robot.target[c.axes].copy()
     await settle(robot, looks, STILL)  # the reference: a standing robot at a known total
     t0, pose0, _ = robot.pose()
-    # settle saw it stand STILL before t0
-    history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes], stood=STILL)
+    history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
     hold = StandingHold(c.law.settings.hold)
     after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
-    stalled = -np.inf  # when the loop last stalled
-    sent = -np.inf  # when the last target was sent
-    sent_data = -np.inf  # the data time of the last step the fast signals decided
-    decided_rest = np.nan  # the standstill the fast signals last decided at
-    near = False  # the last estimate was within NEAR: only samples of every signal decide
+    sent = -np.inf  # when the last step was sent
     steps = 0
     c.mark("reference", data=round(t0 - c.started, 4))
 
@@ -334,28 +262,11 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         await looks.tick()
         if looks.hiccups != stalls:  # the loop stalled: what the drivers queued is not missing
             stalls, opened = looks.hiccups, time.monotonic()
-            stalled = opened
         t, pose, _ = robot.pose()
         history.add(t, pose[c.axes])
         failed = _failed_hub_signals(c)
         sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
         if sample is None:
-            rest = history.stood_since()
-            if near or rest == decided_rest or not FAST_STANDING:
-                continue  # one decision of the fast signals a standstill, far from the target
-            decided = _fast_decision(c, history, max(after, stalled), sent, failed)
-            if decided is None:
-                continue
-            step, fast = decided
-            decided_rest, near = rest, not moves(step.error, c.law.tolerance, NEAR)
-            if near:
-                # near the target the samples of every signal decide and hold, as before:
-                # the fast signals' J differs from the whole one by several µm there
-                c.stand_here(step, record=False)
-                continue
-            sent, sent_data = _send(c, robot, step, history.at(fast.t)), fast.t
-            hold.restart("moving")
-            steps += 1
             continue
         after, opened = sample.t, time.monotonic()
         c.mark(
@@ -370,16 +281,15 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             hold.restart("stall")
             continue
         at = history.at(sample.t)
-        if at is None or sample.t < sent_data:
-            continue  # (or data older than a fast step's, from the standstill it left)
+        if at is None:
+            continue
         failed_before = set(c.failed)
         if not sample.still and not c.form_fits(sample.s):
             c.remeasured += 1  # a timing error of a moving robot's sample: not decided on
             hold.restart("moving")
             continue
         step = c.decide(sample.s, at, judge_hold=False)
-        near = not moves(step.error, c.law.tolerance, NEAR)
-        if not sample.still and near:
+        if not sample.still and not moves(step.error, c.law.tolerance, NEAR):
             # near the target a moving sample is not decided on: the robot ends its step
             # and the standing samples decide (see NEAR)
             c.stand_here(step, record=False)
@@ -421,34 +331,12 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if not moves(step.error, c.law.tolerance):
             c.stand_here(step, record=False)  # inside the stand band: the robot stands
             continue
-        sent = _send(c, robot, step, at)
+        target = robot.target.copy()
+        target[c.axes] = step.total
+        robot.move_to(target)  # a step per decision, as in sync (the run record's steps)
+        c.mark("step", size=float(np.max(np.abs(step.total - at))))
+        sent = time.monotonic()
         steps += 1
-
-
-def _fast_decision(
-    c: Controller, history: PoseHistory, after: float, sent: float, failed: Collection[str]
-) -> tuple[Any, AsyncSample] | None:
-    """The step the fast signals decide for the standing robot (``standing_sample``,
-    ``Controller.decide_on_some``), with their sample; None while they cannot."""
-    fast = standing_sample(c.hub, c.C, history, after, sent, failed)
-    if fast is None or c._backlog(fast.begin):
-        return None  # (a backlog: data stamped late may be of the moving robot)
-    at = history.at(fast.t)
-    step = None if at is None else c.decide_on_some(fast.s, at, fast.counts)
-    if step is None:
-        return None  # (not yet values enough, or those do not see every DOF)
-    c.mark("fast", data=round(fast.t - c.started, 4), begin=round(fast.begin - c.started, 4))
-    return step, fast
-
-
-def _send(c: Controller, robot: Any, step: Any, at: np.ndarray) -> float:
-    """The step's target to the robot (a step per decision, as in sync: the run record's
-    steps); when it was sent."""
-    target = robot.target.copy()
-    target[c.axes] = step.total
-    robot.move_to(target)
-    c.mark("step", size=float(np.max(np.abs(step.total - at))))
-    return time.monotonic()
 
 
 def _failed_hub_signals(c: Controller) -> set[str]:

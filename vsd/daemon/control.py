@@ -28,7 +28,6 @@ from typing import Any
 import numpy as np
 
 from vsd.config import CellConfig
-from vsd.control.hold import STAND_SHARE
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
 from vsd.daemon.async_control import control_mode, run_async
@@ -124,7 +123,6 @@ class Controller:
         self.law = ProportionalController(model.J[:, self.columns], model.controlled, settings)
         self.J_all = model.J
         self.failed: set[str] = set()
-        self._partial: dict[frozenset[str], np.ndarray | None] = {}  # J without some signals
         self.started = time.monotonic()
         self.run_record: list[dict[str, Any]] = []  # each step, for the report's control-run figure
         # each hub signal's sample rate (NaN: unknown), to tell a backlog from fresh data
@@ -161,54 +159,6 @@ class Controller:
         if pose is not None:
             self.law.total = np.asarray(pose, float).copy()
         step = self.law.step(ds, time.monotonic(), judge_hold)
-        self._record(ds, step, pose)
-        return step
-
-    def decide_on_some(self, s: np.ndarray, pose: np.ndarray, counts: np.ndarray) -> Step | None:
-        """Async: a step from the signals that have values (NaN: not yet, or failed) — a
-        standing robot's fast signals before the slow one's next value, each the mean of
-        ``counts`` values — with J re-derived without the others for this step only (the
-        failed set stays as it is). None when those do not see every DOF, when their
-        estimate's noise (the model's per value, over the counts) is over the stand band of
-        a DOF (more values will come), or when their form deviation is over the limit: the
-        samples of every signal then decide, and judge the part."""
-        absent = frozenset(
-            n for n, v in zip(self.model.signals, s, strict=True) if not np.isfinite(v)
-        )
-        J_all = self.J_all if absent == self.failed else self._J_without(absent | self.failed)
-        if J_all is None:
-            return None
-        variance = np.where(np.isfinite(s), self.model.noise**2 / np.maximum(counts, 1), 0.0)
-        spread = np.sqrt((J_all**2 * variance[:, None]).sum(axis=0))[self.columns]
-        if not np.all(spread <= STAND_SHARE * self.law.tolerance):
-            return None
-        ds = s - self.model.s0
-        _, deviation = self._form_residual(ds, J_all)
-        if not abs(deviation) <= self.form_limit:
-            return None
-        J = self.law.J
-        self.law.J, self.law.total = J_all[:, self.columns], np.asarray(pose, float).copy()
-        try:
-            step = self.law.step(ds, time.monotonic(), judge_hold=False)
-        finally:
-            self.law.J = J
-        self._record(ds, step, pose)
-        return step
-
-    def _J_without(self, absent: frozenset[str]) -> np.ndarray | None:
-        """J over the signals not in ``absent`` (cached); None when they do not see every
-        DOF well enough (``rederive``'s verdict)."""
-        if absent not in self._partial:
-            m = self.model
-            found = (
-                m.resolve(set(absent))
-                if m.resolve is not None
-                else rederive(m.F, m.dofs, m.signals, set(absent), self.max_condition, m.noise)
-            )
-            self._partial[absent] = found.J if found.observable else None
-        return self._partial[absent]
-
-    def _record(self, ds: np.ndarray, step: Step, pose: np.ndarray | None) -> None:
         self.run_record.append(
             {
                 "t": time.monotonic() - self.started,
@@ -220,6 +170,7 @@ class Controller:
                 **({} if pose is None else {"executed": [float(v) for v in pose]}),
             }
         )
+        return step
 
     def stand_here(self, step: Step, record: bool = True) -> None:
         """The last decision does not move the robot (async: it stands, or ends the step
@@ -409,10 +360,10 @@ class Controller:
         _, value = self._form_residual(s - self.model.s0)
         return abs(value) <= self.form_limit
 
-    def _form_residual(self, ds: np.ndarray, J_all: np.ndarray | None = None) -> tuple[int, float]:
+    def _form_residual(self, ds: np.ndarray) -> tuple[int, float]:
         working = np.isfinite(ds)
         d = np.where(working, ds, 0.0)
-        explained = self.model.F.T @ ((self.J_all if J_all is None else J_all).T @ d)
+        explained = self.model.F.T @ (self.J_all.T @ d)
         residual = np.where(working, d - explained, 0.0)
         worst = int(np.argmax(np.abs(residual)))
         return worst, float(residual[worst])
