@@ -32,6 +32,12 @@ same training), N cycles each on the same parts, the thesis' stop criterion.
 
 ``--schedule``: the adaptive gain (``control.gain_schedule``) against fixed gains, async.
 
+``--variants JSON``: named async control settings (``{"Kp 0.7": {"gain": 0.7}, ...}``, over
+the thesis' stop criterion) against each other, taking turns run by run on the same parts,
+with the medians of the first step, the robot's last motion, the steps and the reversals of
+the commanded total from each job's run record; ``--dump PATH`` writes every cycle with its
+record as JSON. ``--keep DIR`` copies the trained cell there, for ``--trained DIR``.
+
 Figures are printed, not asserted: this machine is shared and timing is noisy.
 """
 
@@ -127,18 +133,23 @@ def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=N
         runs = by_mode[mode]
         print()
         medians[mode] = summary(f"{mode} ({'thesis stop' if stop else 'shipped'})", runs, GOAL)
-        ratio = [
-            c["control_time_s"] / c["limit_s"]
-            for c in runs
-            if c["limit_s"] > 0 and c["control_time_s"] is not None
-        ]
-        if ratio:
-            print(
-                f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
-                f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
-            )
+        print_limit_ratio(runs)
     if len(medians) == 2:
         print(f"\nasync median control time: {medians['async'] / medians['sync']:.2f}× sync's")
+
+
+def print_limit_ratio(runs: list[dict]) -> None:
+    """Each cycle's control time over its physical limit: median, p95, max."""
+    ratio = [
+        c["control_time_s"] / c["limit_s"]
+        for c in runs
+        if c["limit_s"] > 0 and c["control_time_s"] is not None
+    ]
+    if ratio:
+        print(
+            f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
+            f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
+        )
 
 
 def false_converged(runs: list[dict], tolerance: float) -> tuple[int, int]:
@@ -294,16 +305,7 @@ def compare_variants(
     for name, runs in by_name.items():
         print()
         summary(name, runs, GOAL)
-        ratio = [
-            c["control_time_s"] / c["limit_s"]
-            for c in runs
-            if c["limit_s"] > 0 and c["control_time_s"] is not None
-        ]
-        if ratio:
-            print(
-                f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
-                f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
-            )
+        print_limit_ratio(runs)
         phases = [approach(c) for c in runs if c["converged"]]
         if phases:
             figures = "  ".join(
