@@ -8,6 +8,7 @@ and the hold restarted until the job timed out."""
 from __future__ import annotations
 
 import asyncio
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -27,13 +28,37 @@ SPEED = 5.0  # mm/s: the rate limit (0.02 mm per 4 ms cycle)
 TOLERANCE = 0.01
 
 
+@dataclass(frozen=True)
+class Signals:
+    """The cell's signals: names, F (DOFs × signals), nominal values, rates."""
+
+    names: list[str]
+    F: np.ndarray
+    s0: np.ndarray
+    rates: dict[str, float]
+    latency: dict[str, float] = field(default_factory=dict)  # s from a value to its arrival
+
+
+SIGNALS = Signals(NAMES, F, S0, RATES)  # the slow d3 alone sees Y
+
+
 class Cell:
-    def __init__(self, clock: Clock, part: np.ndarray, noise: float, seed: int = 1):
+    def __init__(
+        self,
+        clock: Clock,
+        part: np.ndarray,
+        noise: float,
+        seed: int = 1,
+        signals: Signals = SIGNALS,
+    ):
         self.clock, self.part, self.noise = clock, np.asarray(part, float), noise
+        self.signals = signals
         self.tool = np.zeros(3)
         self.rng = np.random.default_rng(seed)
-        self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in NAMES})
-        self.next = dict.fromkeys(NAMES, clock.t)
+        names = signals.names
+        self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in names})
+        self.next = dict.fromkeys(names, clock.t)
+        self.on_the_way: list[Sample] = []  # values taken, not yet delivered (latency)
         self.moved_at = clock.t  # the last look at which the robot moved
         self.path: list[tuple[float, np.ndarray]] = []  # (time, tool) after every look
 
@@ -46,21 +71,29 @@ class Cell:
         if np.any(step != 0):
             self.moved_at = self.clock.t
         self.path.append((self.clock.t, self.tool.copy()))
-        seen = S0 + F.T @ (self.tool - self.part)
-        for k, name in enumerate(NAMES):
+        signals = self.signals
+        seen = signals.s0 + signals.F.T @ (self.tool - self.part)
+        for k, name in enumerate(signals.names):
             while self.next[name] <= self.clock.t:
                 value = seen[k] + self.noise * self.rng.standard_normal()
-                self.hub.on_sample(Sample(name, self.next[name], value))
-                self.next[name] += 1 / RATES[name]
+                self.on_the_way.append(Sample(name, self.next[name], value))
+                self.next[name] += 1 / signals.rates[name]
+        late = signals.latency
+        due = [v for v in self.on_the_way if v.received + late.get(v.sensor, 0.0) <= self.clock.t]
+        self.on_the_way = [v for v in self.on_the_way if v not in due]
+        for value in due:
+            self.hub.on_sample(value)
 
 
 class Robot:
     def __init__(self, cell: Cell):
         self.cell = cell
         self.target = np.zeros(6)
+        self.moves: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, target, tool)
 
     def move_to(self, target) -> None:
         self.target = np.asarray(target, float).copy()
+        self.moves.append((self.cell.clock.t, self.target[:3].copy(), self.cell.tool.copy()))
 
     def pose(self):
         return self.cell.clock.t, np.r_[self.cell.tool, np.zeros(3)], 0
@@ -75,9 +108,10 @@ class Robot:
         self.cell.advance(self.target[:3])
 
 
-def _config(timeout: float) -> SimpleNamespace:
+def _config(timeout: float, signals: Signals = SIGNALS) -> SimpleNamespace:
+    names, rates = signals.names, signals.rates
     return SimpleNamespace(
-        C=np.eye(len(NAMES)),
+        C=np.eye(len(names)),
         control=SimpleNamespace(
             mode="async",
             gain=0.7,
@@ -89,14 +123,20 @@ def _config(timeout: float) -> SimpleNamespace:
             link_timeout=1.0,
         ),
         identification=SimpleNamespace(max_condition=100.0),
-        signals={n: SimpleNamespace(sensor=n) for n in NAMES},
-        sensors={n: SimpleNamespace(rate=RATES[n]) for n in NAMES},
+        signals={n: SimpleNamespace(sensor=n) for n in names},
+        sensors={n: SimpleNamespace(rate=rates[n]) for n in names},
     )
 
 
-def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
+def _correct(
+    monkeypatch,
+    part,
+    noise: float,
+    timeout: float = 5.0,
+    signals: Signals = SIGNALS,
+):
     clock = Clock(1.0)
-    cell = Cell(clock, part, noise)
+    cell = Cell(clock, part, noise, signals=signals)
     _correct.cell = cell  # type: ignore[attr-defined]
     for module in (jobs, control, async_control):
         monkeypatch.setattr(module, "time", clock)
@@ -108,9 +148,13 @@ def _correct(monkeypatch, part, noise: float, timeout: float = 5.0):
     monkeypatch.setattr(jobs, "asyncio", SimpleNamespace(sleep=no_wait))
     for _ in range(50):  # the sensors have a history before the job
         cell.advance(np.zeros(3))
-    J, weights = np.linalg.pinv(F), np.ones(len(NAMES))
-    model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], NAMES, F, J, S0, weights)
-    controller = Controller(Robot(cell), cell.hub, model, _config(timeout), lambda *_: None)
+    names, F_cell = signals.names, signals.F
+    J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
+    model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
+    robot = Robot(cell)
+    _correct.robot = robot  # type: ignore[attr-defined]
+    config = _config(timeout, signals)
+    controller = Controller(robot, cell.hub, model, config, lambda *_: None)
     result = asyncio.run(controller.run())
     _correct.after_stop = clock.t - cell.moved_at  # type: ignore[attr-defined]
     return result, cell.tool - cell.part
@@ -192,5 +236,32 @@ def test_no_sample_of_a_moving_robot_counts_toward_the_hold(monkeypatch):
     for s in standing:
         assert stood(s.begin, s.t), s
     assert confirming
+    slow, _ = _correct.cell.hub.rings["d3"].ordered()
     for begin, end in confirming:
         assert stood(begin, end), (begin, end)
+    # the converged one had the slow signal's own values of the standing robot
+    begin, end = confirming[-1]
+    assert np.sum((slow > begin) & (slow <= end)) >= jobs.MIN_VALUES
+
+
+def test_a_hold_is_never_met_on_data_older_than_the_last_step(monkeypatch):
+    # the slow signal's values arrive 0.15 s late, more than its period: a sample decided
+    # a step (its estimate outside the stand band, inside the tolerance), and the next one,
+    # received after the step was sent but with data from before it, completed the hold
+    # with the robot on its way to a new target (seen on the simulated cell: a frame 80 ms
+    # late after one 100 ms late; "converged" with 11.3 µm of true error)
+    confirming: list[tuple[float, float]] = []
+    real_hold_signals = async_control.hold_signals
+
+    def spy(hub, C, begin, end, failed=()):
+        confirming.append((begin, end))
+        return real_hold_signals(hub, C, begin, end, failed)
+
+    monkeypatch.setattr(async_control, "hold_signals", spy)
+    late = replace(SIGNALS, latency={"d3": 0.15})
+    result, error = _correct(monkeypatch, [0.006, -0.004, 0.005], noise=0.0005, signals=late)
+    assert result["converged"] and np.abs(error).max() <= TOLERANCE
+    sent = [t for t, _, _ in _correct.robot.moves]
+    assert sent  # the estimate was outside the stand band: a step
+    _, end = confirming[-1]
+    assert end >= sent[-1]  # the data that confirmed were of the robot after its last step

@@ -238,6 +238,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     hold = StandingHold(c.law.settings.hold)
     after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
+    sent = -np.inf  # when the last step was sent
     steps = 0
     c.mark("reference", data=round(t0 - c.started, 4))
 
@@ -288,7 +289,9 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             moves=moves(step.error, c.law.tolerance),
             error=float(np.max(np.abs(step.error))),
         )
-        met = hold.feed(sample.begin, sample.t, sample.still, inside)
+        # data from before the last step sent are of a standstill the robot has left (a
+        # late frame received after the step): they do not hold
+        met = hold.feed(sample.begin, sample.t, sample.still and sample.t >= sent, inside)
         # the confirming measurement: the hold's own data (the robot stood over all of it,
         # every window clean), with enough values of every signal; the hold goes on until
         s = (
@@ -317,6 +320,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         target[c.axes] = step.total
         robot.move_to(target)  # a step per decision, as in sync (the run record's steps)
         c.mark("step", size=float(np.max(np.abs(step.total - at))))
+        sent = time.monotonic()
         steps += 1
 
 
