@@ -121,6 +121,8 @@ class RobotProcess:
             self.area = SharedArea(layout(robot))
             _Publisher(self.area, robot).publish()  # the child starts where this robot stands
         self._final: tuple | None = None  # the published state when stopped
+        # a sensor thread's sync and the keeper's stop: the area is never read as it closes
+        self._area_lock = threading.Lock()
         self.config = link_config
         self._lock = threading.Lock()
         args = {
@@ -178,7 +180,9 @@ class RobotProcess:
 
     def sync_into(self, robot: SimulatedRobot) -> None:
         # once stopped, where it left the robot: a restarted stand-in continues from there
-        _apply(robot, self._final if self._final is not None else _read(self.area))
+        with self._area_lock:
+            published = self._final if self._final is not None else _read(self.area)
+        _apply(robot, published)
 
     def stop(self) -> None:
         if self._final is not None:  # stopped before
@@ -191,8 +195,10 @@ class RobotProcess:
                 self._child.kill()
                 self._child.wait(5)
         self._child.stdout.close()
-        self._final = _read(self.area)
-        self.area.close()
+        with self._area_lock:
+            if self._final is None:  # not a second stop at the same time
+                self._final = _read(self.area)
+                self.area.close()
 
 
 # the child ---------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from drivers.kuka_rsi.process import RsiLink
 from drivers.kuka_rsi.server import LinkConfig
 from drivers.kuka_rsi.shared import SharedArea
 from drivers.optoncdt.protocol import ild1402_command
+from simulators import robot_process
 from simulators.cell_hardware import HardwareSettings, SimulatedHardware, robot_config
 from simulators.physics.robot import SimulatedRobot
 from simulators.robot_process import PublishingRobot, RobotProcess, _Publisher, layout, sync_into
@@ -89,6 +90,35 @@ def test_a_stopped_robot_process_still_tells_where_it_left_the_robot():
     assert mirror.time >= 20 * 0.004  # the stand-in's clock ran, and its last state stays
     again = RobotProcess(settings, RobotLinkConfig(port=link.port), mirror)
     again.stop()
+
+
+def test_a_sync_while_the_robot_process_stops_reads_a_whole_state(monkeypatch):
+    """The hardware's keeper stops a broken-off stand-in while a sensor thread syncs from
+    it: the sync read the shared memory as stop() closed it (KeyError 'commanded'), which
+    ended the simulated Gocator's stream for good (make bench's idle rounds: 0 profiles/s)."""
+    endpoint = EndpointConfig(cycle=0.004, mode="relative", envelope=(2.0,) * 6, rate=(0.02,) * 6)
+    settings = HardwareSettings(seed=5)
+    mirror = SimulatedRobot(robot_config(settings))
+    real_read = robot_process._read
+    stopping: list[threading.Thread] = []
+
+    def read_while_it_stops(area):
+        if not stopping:  # the sync's read: the keeper's stop() runs meanwhile
+            stopping.append(threading.Thread(target=robot.stop))
+            stopping[0].start()
+            stopping[0].join(3.0)  # a stop that could close the area has done so by then
+        return real_read(area)
+
+    with RsiLink(LinkConfig(port=0, endpoint=endpoint)).start() as link:
+        robot = RobotProcess(settings, RobotLinkConfig(port=link.port), mirror)
+        try:
+            monkeypatch.setattr(robot_process, "_read", read_while_it_stops)
+            robot.sync_into(mirror)
+            stopping[0].join(10)
+            assert not stopping[0].is_alive()
+        finally:
+            robot.stop()
+    robot.sync_into(mirror)  # and after the stop: where it left the robot
 
 
 def test_the_link_process_outlives_stop_signals_until_the_daemon_ends_it():
