@@ -31,9 +31,10 @@ MODES = ("sync", "async")
 STILL_POSE = 1e-4  # mm or °: pose change across a sample's window that still counts as standing
 HISTORY = 4096  # poses kept: 16 s at one look per 4 ms, far more than any sensor delay
 # s of the job's own, unstalled looking without a value at a sample's instant: the signal
-# has failed. Longer than sync's FRESH_WAIT: a healthy driver on a loaded machine delivers
-# its backlog in bursts (0.4 s apart seen at load 15 on 2 cores), and while a sample waits the
-# loop decides nothing (the robot ends the step decided on fresh data and stands).
+# has failed. Longer than a laser's standing wait (jobs.FreshWait): a healthy driver on a
+# loaded machine delivers its backlog in bursts (0.4 s apart seen at load 15 on 2 cores), and
+# while a sample waits the loop decides nothing (the robot ends the step decided on fresh data
+# and stands).
 SIGNAL_WAIT = 1.0
 # × the tolerance: a moving sample whose estimate is within this is not decided on. Pairing
 # a moving sample with the reported (motor-side) pose is exact only while the arm follows
