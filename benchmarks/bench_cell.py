@@ -15,7 +15,11 @@ reached at Kp = 0.2 in 3.2 s, on a KR C2 whose RSI cycle was 12 ms; ours is 4 ms
 ``--mode sync|async|both``: instead, the shipped settings in each mode (issue 20) on the same
 parts and model: control time, true final error, false "converged", and the ratio of each
 cycle's control time to its physical limit (its largest |offset| over that DOF's rate
-limit, plus the hold time).
+limit, plus the hold time) and to its travel limit (the same for the correction the job
+made: a job starts from the correction the previous part left). Async also prints the
+pace floor (``pace_floor``: the first sample of every signal, one straight move at the
+rate limit, the settle, the hold and a sample's latency) over both limits, and the
+control time over the floor.
 
 The modes take turns, one run of ``CHUNK`` cycles each, so that both see the same load.
 
@@ -102,6 +106,7 @@ def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> 
                 continue
             for cycle in result["cycles"]:
                 cycle["limit_s"] = physical_limit(cycle, result["control"])
+                cycle["control"] = result["control"]  # for the limits from the run record
             out += result["cycles"]
             break
     return out
@@ -117,6 +122,38 @@ def physical_limit(cycle: dict, control: dict) -> float:
     return travel + control["hold"]
 
 
+def travel_limit(cycle: dict, control: dict) -> float:
+    """The shortest time for the correction the job made: its largest |final − starting
+    total correction| over that DOF's rate limit, plus the hold. A job starts from the
+    correction the previous one left (the robot keeps it), so the part's |offset| is the
+    travel only from a zero correction. NaN without rates (3964R) or a run record."""
+    rates = control["rate_per_s"]
+    steps = (cycle.get("record") or {}).get("steps") or []
+    if not rates or not steps:
+        return float("nan")
+    start = np.asarray(steps[0]["total"], float) - np.asarray(steps[0]["correction"], float)
+    end = np.asarray(steps[-1]["total"], float)
+    travel = max(abs(e - s) / rates[d] for d, s, e in zip(control["dofs"], start, end, strict=True))
+    return float(travel + control["hold"])
+
+
+def pace_floor(cycle: dict, control: dict) -> float:
+    """Async: the earliest a loop that decides on samples of every signal could end the
+    job — the first such sample received (s since the job began), one straight move over
+    the job's travel at the rate limit, ``SETTLE``, the hold, and one sample's latency (its
+    receive time less its data time, the job's median). A lower bound: it assumes that
+    first decision perfect (the play included) and the hold's last data on time."""
+    from vsd.daemon.async_control import SETTLE
+
+    timeline = (cycle.get("record") or {}).get("timeline") or []
+    samples = [e for e in timeline if e["event"] == "sample"]
+    limit = travel_limit(cycle, control)
+    if not samples or not np.isfinite(limit):
+        return float("nan")
+    latency = float(np.median([e["at"] - e["data"] for e in samples]))
+    return float(samples[0]["at"] + limit + SETTLE + latency)
+
+
 def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=None) -> None:
     # the modes take turns run by run (the k-th run of each places the same parts): on a
     # shared machine both then see the same load, not one the quiet hour and one the busy
@@ -125,7 +162,7 @@ def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=N
     for k, start in enumerate(range(0, count, CHUNK)):
         for mode in modes:
             n = min(CHUNK, count - start)
-            by_mode[mode] += cycles(storage, n, seed + k, stop or {}, mode)
+            by_mode[mode] += records_of(storage, n, seed + k, stop or {}, mode)
             loads.append(os.getloadavg()[0])
     print(f"\nload average (1 min) after each run: {min(loads):.1f} … {max(loads):.1f}")
     medians = {}
@@ -138,18 +175,35 @@ def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=N
         print(f"\nasync median control time: {medians['async'] / medians['sync']:.2f}× sync's")
 
 
+def _ratios(runs: list[dict], over, under) -> list[float]:
+    out = []
+    for c in runs:
+        top = over(c) if callable(over) else c[over]
+        bottom = under(c) if callable(under) else c[under]
+        if top is not None and np.isfinite(top) and np.isfinite(bottom) and bottom > 0:
+            out.append(top / bottom)
+    return out
+
+
 def print_limit_ratio(runs: list[dict]) -> None:
-    """Each cycle's control time over its physical limit: median, p95, max."""
-    ratio = [
-        c["control_time_s"] / c["limit_s"]
-        for c in runs
-        if c["limit_s"] > 0 and c["control_time_s"] is not None
-    ]
-    if ratio:
-        print(
-            f"{'':<22} time / physical limit  median {np.median(ratio):.2f}  "
-            f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
-        )
+    """Each cycle's control time over its physical limit (the issue's: the part's largest
+    |offset|; the travel the job made), and, async, its pace floor over both limits and the
+    control time over the floor: median, p95, max."""
+    travel = lambda c: travel_limit(c, c["control"]) if "control" in c else np.nan  # noqa: E731
+    floor = lambda c: pace_floor(c, c["control"]) if "control" in c else np.nan  # noqa: E731
+    rows = {
+        "time / physical limit": _ratios(runs, "control_time_s", "limit_s"),
+        "time / travel limit": _ratios(runs, "control_time_s", travel),
+        "pace floor / physical lim.": _ratios(runs, floor, "limit_s"),
+        "pace floor / travel limit": _ratios(runs, floor, travel),
+        "time / pace floor": _ratios(runs, "control_time_s", floor),
+    }
+    for name, ratio in rows.items():
+        if ratio:
+            print(
+                f"{'':<22} {name:<26} median {np.median(ratio):.2f}  "
+                f"p95 {np.percentile(ratio, 95):.2f}  max {max(ratio):.2f}"
+            )
 
 
 def false_converged(runs: list[dict], tolerance: float) -> tuple[int, int]:
