@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vsd.robust_scale import MAD_TO_SIGMA
+
 
 @dataclass(frozen=True)
 class StepEdge:
@@ -421,7 +423,7 @@ def _robust_line(x: np.ndarray, z: np.ndarray, iterations: int, grid: dict | Non
         r -= a
         few = r[::every]
         few = few - _median(few)
-    scale = 1.4826 * _median_in_place(np.abs(few))
+    scale = MAD_TO_SIGMA * _median_in_place(np.abs(few))
     # the floor: a billionth of the largest |z| (‖z‖₂ bounds it: looked at only when the
     # scale is below a billionth of that bound)
     if scale < 1e-9 * (1.0 + math.sqrt(z.dot(z))):

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsd.hysteresis.medians import sorted_median, sorted_median_distance
+from vsd.robust_scale import MAD_TO_SIGMA
 
-MAD_TO_SIGMA = 1.4826
 RCOND = 1e-12  # singular values below this share of the largest count as zero
 # Normal matrices whose condition is surely below this are solved by LU, which agrees with
 # the pseudo-inverse to about cond × 1e-16 at an eighth of its cost; the others get pinv.

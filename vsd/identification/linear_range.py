@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vsd.robust_scale import MAD_TO_SIGMA
+
 MIN_BIN_SAMPLES = 3  # a bin with fewer samples carries no evidence either way
 MIN_VALID_SHARE = 0.5  # a bin with more missing values than this is a hole
 NOISE_SIGMAS = 6.0  # a bin median this many of its own σ off the line is not linear
@@ -519,7 +521,7 @@ def _noise_rows(rows: np.ndarray) -> np.ndarray:
     centre = _row_medians(d)
     np.subtract(d, centre[:, None], out=d)
     np.abs(d, out=d)
-    return 1.4826 * _row_medians(d) / np.sqrt(2.0)
+    return MAD_TO_SIGMA * _row_medians(d) / np.sqrt(2.0)
 
 
 def _row_medians(values: np.ndarray) -> np.ndarray:

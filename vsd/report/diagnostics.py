@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsd.identification.linear_range import resolution
+from vsd.robust_scale import MAD_TO_SIGMA
 from vsd.trace import NOMINAL, Trace
 
 ADVICE = {
@@ -76,7 +77,7 @@ def _noise(trace: Trace) -> np.ndarray:
     for j in range(len(trace.signals)):
         column = values[:, j][np.isfinite(values[:, j])]
         if len(column) > 2:
-            sigma[j] = 1.4826 * np.median(np.abs(column - np.median(column)))
+            sigma[j] = MAD_TO_SIGMA * np.median(np.abs(column - np.median(column)))
         everything = trace.s[:, j][np.isfinite(trace.s[:, j])]
         q = resolution(np.sort(everything)) if len(everything) > 2 else 0.0
         sigma[j] = np.nanmax([sigma[j], q / 4, 1e-6])
@@ -99,7 +100,9 @@ def _signal(dof, signal, t, x, y, sigma) -> list[Finding]:
     # how much the signal scatters about its line here: a quantised or jittering signal
     # (a profile edge hopping between laser points) scatters more than its standstill σ
     scatter = max(
-        1.4826 * np.median(np.abs(residual - np.median(residual))), np.std(residual) / 3, sigma
+        MAD_TO_SIGMA * np.median(np.abs(residual - np.median(residual))),
+        np.std(residual) / 3,
+        sigma,
     )
     out += _steps(dof, signal, xv, yv, scatter)
     out += _outliers(dof, signal, xv, residual, scatter)
