@@ -116,7 +116,7 @@ class FreshWait:
             spec = config.signals.get(name)
             sensor = config.sensors.get(spec.sensor) if spec is not None else None
             delay = float(getattr(spec, "delay", 0.0))
-            rate = sample_rate(config, name)
+            rate = float(getattr(sensor, "rate", None) or "nan")  # as ``sample_rate``
             if getattr(sensor, "trigger", None) == "software":
                 needed.append(1)
                 seconds.append(delay + LATE_MARGIN)
