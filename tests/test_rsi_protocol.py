@@ -265,6 +265,55 @@ def test_watchdog_reports_a_lost_link_and_a_long_break_starts_a_new_session():
     assert b'X="0.0000"' in again.data and endpoint.counters.links_lost == 2
 
 
+def _session_to(endpoint: RsiEndpoint, offset: float, cycles: int = 20) -> tuple[int, float]:
+    """A linked session whose offset reached ``offset`` in X: (last IPOC, last time)."""
+    endpoint.on_telegram(_rob(1), 0.0)
+    for k in range(1, cycles):
+        endpoint.set_target([offset, 0, 0, 0, 0, 0], 0.004 * k)
+        endpoint.on_telegram(_rob(1 + 4 * k), 0.004 * k)
+    assert endpoint.guard.total[0] == pytest.approx(offset)
+    return 1 + 4 * (cycles - 1), 0.004 * (cycles - 1)
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_after_a_jobs_stop_a_short_break_is_rsi_off_and_the_next_session_starts_from_zero(mode):
+    # the exported KRL program: vsd's Stop ends RSI_MOVECORR, the program clears the job
+    # and waits for vsd's status to clear, then RSI_OFF, PTP VSD_NOMINAL, RSI_ON for the
+    # next job — a break far shorter than the robot's Timeout, after which the robot's
+    # offset is zero: sending the old total (absolute) would make it jump back there
+    DONE = 4
+    config = EndpointConfig(cycle=0.004, watchdog_cycles=5, mode=mode, stop_bits=DONE)
+    endpoint = RsiEndpoint(config)
+    ipoc, t = _session_to(endpoint, 0.1)
+    endpoint.set_status(DONE, "done")
+    stopped = endpoint.on_telegram(_rob(ipoc + 4), t + 0.004)
+    assert b"<Stop>1</Stop>" in stopped.data
+    endpoint.set_status(0, "ready")  # the program cleared the job: vsd cleared DONE
+    endpoint.on_telegram(_rob(ipoc + 8), t + 0.008)
+    # RSI_OFF: silence (0.2 s, half the Timeout), then the new session's first telegram
+    assert [e.kind for e in endpoint.poll(t + 0.05)] == ["link lost"]
+    back = endpoint.on_telegram(_rob(ipoc + 60), t + 0.2)
+    assert endpoint.guard.total[0] == 0.0
+    assert b'X="0.0000"' in back.data
+
+
+def test_a_short_break_without_a_stop_keeps_the_session_and_a_new_job_clears_the_stop():
+    DONE = 4
+    config = EndpointConfig(cycle=0.004, watchdog_cycles=5, mode="absolute", stop_bits=DONE)
+    endpoint = RsiEndpoint(config)
+    ipoc, t = _session_to(endpoint, 0.1)
+    endpoint.set_status(DONE, "done")
+    endpoint.on_telegram(_rob(ipoc + 4), t + 0.004)
+    endpoint.set_status(0, "ready")
+    # a program that keeps RSI on: the next job's motion starts in the same session …
+    endpoint.set_target([0.2, 0, 0, 0, 0, 0], t + 0.008)
+    endpoint.on_telegram(_rob(ipoc + 8), t + 0.008)
+    # … and a network hiccup during it is not an RSI_OFF: the robot still holds our offset
+    assert [e.kind for e in endpoint.poll(t + 0.05)] == ["link lost"]
+    back = endpoint.on_telegram(_rob(ipoc + 30), t + 0.1)
+    assert endpoint.guard.total[0] > 0.1 and b'X="0.0000"' not in back.data
+
+
 def test_a_ramp_target_moves_at_its_speed_by_the_time_that_passed_within_the_rate_limit():
     guard = CorrectionGuard(ENVELOPE, RATE, mode="absolute", stale_after=0.05, cycle=0.004)
     guard.set_target([1, 0, 0, 0, 0, 0], 0.0, speed=2.0)  # 2 mm/s: 0.008 mm per 4 ms

@@ -11,7 +11,9 @@ States (the link as the robot drives it):
     linked     no telegram for `watchdog`     lost       event "link lost"
     lost       telegram                       linked     event "link back"; reply; guard
                                                          restarted if the silence outlasted
-                                                         the robot's Timeout (a new RSI_ON)
+                                                         the robot's Timeout, or came after
+                                                         a job's Stop (the program's RSI_OFF,
+                                                         then RSI_ON: a new session)
 
 A telegram that does not parse still gets a reply holding the robot still (zero increment /
 held total) when its IPOC can be read, and is counted: the reply is never skipped for
@@ -153,6 +155,11 @@ class RsiEndpoint:
         self.message: str | None = None  # the daemon's state, shown on the robot (EStr)
         self._message_sent: str | None = None
         self.peer: object = None  # the session's sender (address, port), once locked
+        # a job's Stop went out and no new motion was asked for since: the robot's program
+        # leaves RSI_MOVECORR and then RSI (the exported KRL: RSI_OFF, PTP VSD_NOMINAL,
+        # RSI_ON for the next job), so the next break of the link ends the session
+        self._stopped = False
+        self._ended = False  # such a break came: the next telegram is a new RSI_ON
 
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
@@ -193,8 +200,10 @@ class RsiEndpoint:
         if self.state != LINKED:
             events.append(Event("link up" if self.state == IDLE else "link back"))
             gap = self.config.session_gap_cycles * self.config.cycle
-            if self.state == IDLE or self.last_time is None or now - self.last_time > gap:
+            long_break = self.last_time is None or now - self.last_time > gap
+            if self.state == IDLE or long_break or self._ended:
                 self.guard.restart()  # a new RSI session: the robot starts from zero offset
+                self._stopped = self._ended = False
             self._ipoc_step, self._step_seen = None, (0, 0)
             self.state = LINKED
         elif self.last is not None and telegram is not None:
@@ -216,6 +225,8 @@ class RsiEndpoint:
         # the message goes out once per change: the robot shows every EStr it receives
         message = self.message if self.message != self._message_sent else None
         self._message_sent = self.message
+        stop = self._stop_asked()
+        self._stopped = self._stopped or stop  # the session ends at the next break
         reply = build_reply(
             ipoc,
             correction,
@@ -224,9 +235,13 @@ class RsiEndpoint:
             decimals=self.config.decimals,
             digital_out=self.digital_out,
             message=message,
-            stop=bool(self.digital_out and self.digital_out & self.config.stop_bits),
+            stop=stop,
         )
         return Reply(reply, telegram, events)
+
+    def _stop_asked(self) -> bool:
+        """Do the daemon's status bits end the robot's RSI_MOVECORR (a job's end)?"""
+        return bool(self.digital_out and self.digital_out & self.config.stop_bits)
 
     def _cycles_since(self, ipoc: int) -> int | None:
         """The robot's cycles since its previous telegram, by its IPOC clock (None until
@@ -274,11 +289,14 @@ class RsiEndpoint:
             if silent > self.config.watchdog_cycles * self.config.cycle:
                 self.state = LOST
                 self.counters.links_lost += 1
+                self._ended = self._stopped  # after a job's Stop: the robot's RSI_OFF
                 return [Event("link lost", f"no telegram for {silent * 1e3:.1f} ms")]
         return []
 
     def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
         """``speed`` (units/s, > 0): approach the target no faster than that."""
+        if self._stopped and not self._stop_asked():
+            self._stopped = False  # a new job's motion in the same session (RSI kept on)
         self.guard.set_target(target, now, speed or None)
 
     def stop(self) -> None:
