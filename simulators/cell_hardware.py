@@ -306,6 +306,11 @@ class _Hardware:
         r = self.robot_link
         return {"running": r.running, "outcome": r.program.outcome, "moves": r.program.moves}
 
+    def rsi_off_on(self, seconds: float) -> None:
+        """Between two jobs, as the exported KRL program: RSI_OFF, PTP VSD_NOMINAL, and RSI_ON
+        ``seconds`` later (the robot stand-in sends nothing meanwhile)."""
+        self.robot_link.rsi_off_on(max(1, round(seconds / self.settings.cycle)))
+
     def job(self, value: float) -> None:
         self.robot_link.job = float(value)
 

@@ -178,6 +178,9 @@ class RobotProcess:
     def pause(self, cycles: int) -> None:
         self._ask({"pause": int(cycles)})
 
+    def rsi_off_on(self, cycles: int) -> None:
+        self._ask({"rsi_off_on": int(cycles)})
+
     def sync_into(self, robot: SimulatedRobot) -> None:
         # once stopped, where it left the robot: a restarted stand-in continues from there
         with self._area_lock:
@@ -235,6 +238,8 @@ def _main(raw: str) -> None:
                     stand_in.position = command["position"]
                 if "reposition" in command:
                     robot.reposition()
+                if "rsi_off_on" in command:
+                    stand_in.rsi_off_on(command["rsi_off_on"])
                 if "pause" in command:
                     stand_in.config.faults.append(
                         Fault("pause", stand_in.cycles + 1, command["pause"])

@@ -49,7 +49,10 @@ GARBAGE = (
 
 @dataclass
 class Fault:
-    kind: str  # "pause", "disconnect", "garbage", "ipoc_jump"
+    # "pause", "disconnect", "garbage", "ipoc_jump"; "rsi_off": the program's RSI_OFF, PTP
+    # VSD_NOMINAL and RSI_ON (the exported KRL between jobs): no telegrams meanwhile, the
+    # robot back at the pose of the first RSI_ON, the new session's offset zero
+    kind: str
     at_cycle: int
     cycles: int = 10  # how long (pause, disconnect) or how many (garbage)
 
@@ -171,6 +174,11 @@ class SimulatedRsiRobot:
         """The cycles this stand-in, not the daemon, got wrong."""
         return self.own_late_cycles + self.skipped_cycles
 
+    def rsi_off_on(self, cycles: int) -> None:
+        """Between two jobs, as the exported KRL program: RSI_OFF, PTP VSD_NOMINAL, and
+        RSI_ON after ``cycles`` cycles."""
+        self.config.faults.append(Fault("rsi_off", self.cycles + 1, int(cycles)))
+
     def run_cycles(self, count: int) -> None:
         """Run ``count`` cycles in the calling thread (then stop)."""
         self.run(limit=count)
@@ -209,9 +217,15 @@ class SimulatedRsiRobot:
         self.cycles += 1
         self.ipoc += round(self.config.cycle * 1000)
         fault = self._fault_now()
-        if fault is not None and fault.kind in ("pause", "disconnect"):
+        if fault is not None and fault.kind in ("pause", "disconnect", "rsi_off"):
             if fault.kind == "disconnect":
                 self._close()
+            if fault.kind == "rsi_off" and fault.at_cycle == self.cycles:
+                if self.config.transport == "tcp":
+                    self._close()  # ST_OFF ends the connection; the next ST_ETHERNET opens one
+                self._offset, self._last_increment = np.zeros(6), np.zeros(6)
+                with self._lock:
+                    self.robot.move_to(self.rsi_on_pose)  # PTP VSD_NOMINAL
             self._no_reply(late=False)
             with self._lock:
                 self.robot.step()

@@ -136,12 +136,19 @@ class SimulationError(RuntimeError):
 TRAINING_WAIT = 200.0
 
 
+# s between two jobs with RSI off: the exported program's RSI_OFF, PTP VSD_NOMINAL (from a
+# corrected pose a few mm away) and RSI_ON — shorter than the robot's Timeout, so only the
+# job's Stop before it tells the daemon that the session ended
+RSI_OFF = 0.2
+
+
 class RsiProgram:
     """The KRL side of the RSI job handshake, played through the robot stand-in."""
 
     def __init__(self, hardware: SimulatedHardware, daemon: CellDaemon):
         self.hw, self.daemon = hardware, daemon
         self.movecorr_ended: list[bool] = []  # per job: the daemon's Stop arrived
+        self.jobs_run = 0  # the first job follows the program's first RSI_ON (``start``)
 
     async def start(self) -> None:
         """Install what ``vsd export-robot-config`` writes for this cell on the simulated
@@ -161,6 +168,11 @@ class RsiProgram:
 
     async def run_job(self, code: int, timeout: float, position: int = 0) -> dict:
         done = len(self.daemon.results)
+        if self.jobs_run:  # the program's RSI_OFF after the last job, PTP VSD_NOMINAL, RSI_ON
+            await self.hw.acall("rsi_off_on", RSI_OFF)
+            await asyncio.sleep(RSI_OFF)
+            await wait_until(lambda: self.daemon.robot.silent_for() < 0.1, 10, "RSI back on")
+        self.jobs_run += 1
         await self.hw.acall("position", position)  # the program's second job parameter
         await self.hw.acall("job", code)
         deadline = time.monotonic() + timeout

@@ -290,11 +290,24 @@ def test_after_a_jobs_stop_a_short_break_is_rsi_off_and_the_next_session_starts_
     assert b"<Stop>1</Stop>" in stopped.data
     endpoint.set_status(0, "ready")  # the program cleared the job: vsd cleared DONE
     endpoint.on_telegram(_rob(ipoc + 8), t + 0.008)
-    # RSI_OFF: silence (0.2 s, half the Timeout), then the new session's first telegram
-    assert [e.kind for e in endpoint.poll(t + 0.05)] == ["link lost"]
+    # RSI_OFF: silence (0.2 s, half the Timeout) — expected, not a lost link — then the new
+    # session's first telegram
+    assert [e.kind for e in endpoint.poll(t + 0.05)] == ["rsi off"]
+    assert endpoint.state == "off" and endpoint.counters.links_lost == 0
     back = endpoint.on_telegram(_rob(ipoc + 60), t + 0.2)
+    assert [e.kind for e in back.events] == ["rsi on"]
     assert endpoint.guard.total[0] == 0.0
     assert b'X="0.0000"' in back.data
+
+
+def test_a_new_tcp_connection_is_a_new_session_from_zero_offset():
+    # KR C2 over TCP: the program's ST_OFF closes the connection, the next job's
+    # ST_ETHERNET and ST_ON open a new one with the robot's offset at zero
+    endpoint = RsiEndpoint(EndpointConfig(cycle=0.012, watchdog_cycles=5, mode="absolute"))
+    ipoc, t = _session_to(endpoint, 0.1)
+    endpoint.new_connection()
+    back = endpoint.on_telegram(_rob(ipoc + 40), t + 0.2)
+    assert endpoint.guard.total[0] == 0.0 and b'X="0.0000"' in back.data
 
 
 def test_a_short_break_without_a_stop_keeps_the_session_and_a_new_job_clears_the_stop():

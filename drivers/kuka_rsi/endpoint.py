@@ -9,11 +9,11 @@ States (the link as the robot drives it):
     idle       telegram                       linked     reply; guard restarted (RSI_ON)
     linked     telegram                       linked     reply
     linked     no telegram for `watchdog`     lost       event "link lost"
+    linked     … after a job's Stop           off        event "rsi off" (the program's RSI_OFF)
+    off        telegram                       linked     event "rsi on"; reply; guard restarted
     lost       telegram                       linked     event "link back"; reply; guard
                                                          restarted if the silence outlasted
-                                                         the robot's Timeout, or came after
-                                                         a job's Stop (the program's RSI_OFF,
-                                                         then RSI_ON: a new session)
+                                                         the robot's Timeout (a new RSI_ON)
 
 A telegram that does not parse still gets a reply holding the robot still (zero increment /
 held total) when its IPOC can be read, and is counted: the reply is never skipped for
@@ -49,7 +49,8 @@ from drivers.kuka_rsi.telegram import (
     salvage_ipoc,
 )
 
-IDLE, LINKED, LOST = "idle", "linked", "lost"
+# off: the robot ended RSI after a job's Stop (the program's RSI_OFF, expected between jobs)
+IDLE, LINKED, LOST, OFF = "idle", "linked", "lost", "off"
 STEP_AGREEMENT = 3  # equal IPOC steps in a row before the step is taken as the robot's
 
 
@@ -159,7 +160,6 @@ class RsiEndpoint:
         # leaves RSI_MOVECORR and then RSI (the exported KRL: RSI_OFF, PTP VSD_NOMINAL,
         # RSI_ON for the next job), so the next break of the link ends the session
         self._stopped = False
-        self._ended = False  # such a break came: the next telegram is a new RSI_ON
 
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
@@ -198,12 +198,13 @@ class RsiEndpoint:
                 self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
             self.peer = peer
         if self.state != LINKED:
-            events.append(Event("link up" if self.state == IDLE else "link back"))
+            back = {IDLE: "link up", OFF: "rsi on"}.get(self.state, "link back")
+            events.append(Event(back))
             gap = self.config.session_gap_cycles * self.config.cycle
             long_break = self.last_time is None or now - self.last_time > gap
-            if self.state == IDLE or long_break or self._ended:
+            if self.state in (IDLE, OFF) or long_break:
                 self.guard.restart()  # a new RSI session: the robot starts from zero offset
-                self._stopped = self._ended = False
+                self._stopped = False
             self._ipoc_step, self._step_seen = None, (0, 0)
             self.state = LINKED
         elif self.last is not None and telegram is not None:
@@ -287,11 +288,20 @@ class RsiEndpoint:
         if self.state == LINKED and self.last_time is not None:
             silent = now - self.last_time
             if silent > self.config.watchdog_cycles * self.config.cycle:
+                if self._stopped:  # after a job's Stop: the program's RSI_OFF, not a loss
+                    self.state = OFF
+                    return [Event("rsi off", f"no telegram for {silent * 1e3:.1f} ms")]
                 self.state = LOST
                 self.counters.links_lost += 1
-                self._ended = self._stopped  # after a job's Stop: the robot's RSI_OFF
                 return [Event("link lost", f"no telegram for {silent * 1e3:.1f} ms")]
         return []
+
+    def new_connection(self) -> None:
+        """TCP: the robot connected anew — its program opened RSI again (ST_ETHERNET, ST_ON):
+        a new session from zero offset, however short the break."""
+        self.guard.restart()
+        self._stopped = False
+        self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
 
     def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
         """``speed`` (units/s, > 0): approach the target no faster than that."""

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from drivers.kuka_rsi.server import LATENCY_RING, LAYOUT, STATE_FIELDS, LinkConfig
 from drivers.kuka_rsi.shared import SharedArea
 
-LINK_NAMES = {0: "idle", 1: "linked", 2: "lost"}
+LINK_NAMES = {0: "idle", 1: "linked", 2: "lost", 3: "off"}
 _JOB_AT, _POSITION_AT = STATE_FIELDS.index("job"), STATE_FIELDS.index("position")
 _LINK_AT = STATE_FIELDS.index("link")
 # the environment the link process starts with: no BLAS worker threads (see above)
@@ -238,7 +238,7 @@ class RsiLink:
         return float(values[_JOB_AT]), float(values[_POSITION_AT])
 
     def link_state(self) -> str:
-        """``LinkState.link`` ("idle", "linked", "lost") without the rest of the state:
+        """``LinkState.link`` ("idle", "linked", "lost", "off") without the rest of the state:
         the daemon's health log asks ten times a second."""
         return LINK_NAMES[int(self._shared["state"].read()[_LINK_AT])]
 

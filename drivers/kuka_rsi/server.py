@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.kuka_rsi.endpoint import LINKED, LOST, EndpointConfig, Reply, RsiEndpoint
+from drivers.kuka_rsi.endpoint import LINKED, LOST, OFF, EndpointConfig, Reply, RsiEndpoint
 from drivers.kuka_rsi.framing import FramingError, TelegramFramer
 from drivers.kuka_rsi.shared import SharedArea
 from drivers.kuka_rsi.telegram import RobotTelegram
@@ -65,7 +65,7 @@ LAYOUT = {
     "latency": LATENCY_RING,  # µs, receive to send, per telegram
     "arrival": LATENCY_RING,  # monotonic receive time per telegram: cycle time and jitter
 }
-LINK_CODES = {"idle": 0.0, LINKED: 1.0, LOST: 2.0}
+LINK_CODES = {"idle": 0.0, LINKED: 1.0, LOST: 2.0, OFF: 3.0}
 
 
 @dataclass
@@ -346,6 +346,7 @@ def _serve_tcp(loop: _Loop, listener: socket.socket) -> None:
                     continue
                 if conn is None and peer[0] == robot:
                     conn, framer = newcomer, TelegramFramer()
+                    loop.endpoint.new_connection()  # a new RSI session: zero offset
                     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                     # a peer that stops reading must not block the loop in sendall (no
                     # watchdog, no commands): a reply that cannot go out in a cycle ends it

@@ -342,7 +342,8 @@ class CellDaemon:
                     error=driver.counters.last_error,
                     repeat_key=driver.name,
                 )
-        line = self._health.look("link", self.link.linked, now, LINK)
+        # RSI off between jobs (after the job's Stop) is the robot program's way, no fault
+        line = self._health.look("link", self.link.linked or self.link.resting, now, LINK)
         if line is not None:
             getattr(log, line.level)(line.event, link=self.link.kind, repeat_key="link")
         link = self.status.link  # its counters change with each snapshot, not every look

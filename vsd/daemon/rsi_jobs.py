@@ -252,6 +252,11 @@ class RsiRobot:
     def linked(self) -> bool:
         return self.link.alive and self.link.link_state() == "linked"
 
+    @property
+    def resting(self) -> bool:
+        """The robot ended RSI after a job's Stop (the program's RSI_OFF between jobs)."""
+        return self.link.alive and self.link.link_state() == "off"
+
     def silent_for(self) -> float:
         """Seconds since the last telegram (inf: none yet, or the link process is gone —
         ``down_reason`` then says why)."""

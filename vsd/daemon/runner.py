@@ -286,6 +286,7 @@ class JobRunner:
     async def _run(self, job: str, wanted: Any = None) -> JobResult:
         bind_context(job=job)  # this task's log lines name the job
         started = time.monotonic()
+        self.link.starting()
         try:
             if job == "nominal":
                 figures = await reteach.run_rsi(self, wanted)

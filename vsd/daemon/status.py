@@ -104,6 +104,7 @@ class CellStatus:
             "state": self.state,
             "link": link.kind,
             "link_up": link.up,
+            "link_resting": link.resting,
             "link_restarts": link.restarts,
             "link_down_reason": link.down_reason,
             "link_foreign": link.foreign,

@@ -169,6 +169,12 @@ def link_families(link: LinkStatus):
     linked = _gauge("vsd_robot_link_up", "1 while the robot link is up")
     linked.add_metric([], 1.0 if link.up else 0.0)
     yield linked
+    resting = _gauge(
+        "vsd_robot_link_resting",
+        "1 while the robot has RSI off between jobs after the job's Stop (expected, no fault)",
+    )
+    resting.add_metric([], 1.0 if link.resting else 0.0)
+    yield resting
     restarts = _counter(
         "vsd_robot_link_restarts", "robot link process or port back after it died or went away"
     )

@@ -39,6 +39,7 @@ class LinkStatus:
 
     kind: str  # "rsi-udp", "rsi-tcp", "3964r"
     up: bool
+    resting: bool = False  # down as expected: RSI off between jobs (after the job's Stop)
     restarts: int = 0  # the link's process or port came back after it died / went away
     down_reason: str = ""  # why it is down right now ("" while it is up or just silent)
     foreign: int = 0  # datagrams or connections from other senders than the robot
@@ -79,6 +80,12 @@ class RobotLink(ABC):
         """The robot is connected right now."""
 
     @property
+    def resting(self) -> bool:
+        """No link now, as expected: the robot program ended the link after a job (RSI_OFF
+        between jobs), not a fault."""
+        return False
+
+    @property
     def restarts(self) -> int:
         return 0
 
@@ -111,6 +118,11 @@ class RobotLink(ABC):
         program runs it on its next run); raise TransitionRefusedError to refuse it; False:
         the daemon runs it now."""
         return False
+
+    def starting(self) -> None:
+        """A job the daemon runs begins: start from the correction the robot really has (a
+        new RSI session starts from zero), never from an earlier job's target."""
+        return  # this kind of link has nothing to do here
 
     def finished(self, ok: bool) -> None:
         """A job the daemon ran ended: tell the robot."""

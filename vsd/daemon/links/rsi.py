@@ -95,6 +95,10 @@ class RsiRobotLink(RobotLink):
         return self.robot.linked  # the process alive and the robot linked
 
     @property
+    def resting(self) -> bool:
+        return bool(getattr(self.robot, "resting", False))
+
+    @property
     def restarts(self) -> int:
         return self.robot.restarts
 
@@ -121,6 +125,7 @@ class RsiRobotLink(RobotLink):
         return LinkStatus(
             kind=self.kind,
             up=state is not None and state.link == "linked",
+            resting=state is not None and state.link == "off",
             restarts=self.restarts,
             down_reason=self.down_reason,
             foreign=int(state.counters["foreign_datagrams"]) if state is not None else 0,
@@ -144,6 +149,11 @@ class RsiRobotLink(RobotLink):
         bits = (rsi_jobs.READY if runner.states.has_model else 0) | self._latched
         bits |= rsi_jobs.BUSY if busy else 0
         self.robot.report(bits, runner.states.state)
+
+    def starting(self) -> None:
+        # the exported program runs each job in an RSI session of its own (RSI_ON from
+        # VSD_NOMINAL): the endpoint restarted its offset at zero, the last target is void
+        self.robot.resync()
 
     def finished(self, ok: bool) -> None:
         self._latched = rsi_jobs.DONE if ok else rsi_jobs.FAILED
