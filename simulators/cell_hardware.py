@@ -351,6 +351,7 @@ class _Hardware:
             "cycles": getattr(r, "cycles", 0),
             "broke_off": getattr(r, "broke_off", False),
             "movecorr_stops": getattr(r, "movecorr_stops", 0),
+            "offset": list(getattr(r, "offset", [0.0] * 6)),  # this RSI session's correction
             "configured_by": getattr(getattr(r, "config", None), "configured_by", None),
         }
 

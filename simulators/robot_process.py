@@ -30,7 +30,7 @@ from simulators.physics.robot import SimulatedRobot
 REPO = Path(__file__).resolve().parents[1]
 STATUS = (
     "status", "messages", "late_replies", "late_episodes", "own_missed_cycles", "cycles",
-    "broke_off", "movecorr_stops", "telegrams_sent", "realtime",
+    "broke_off", "movecorr_stops", "telegrams_sent", "realtime", "offset",
 )  # fmt: skip
 
 

@@ -174,6 +174,11 @@ class SimulatedRsiRobot:
         """The cycles this stand-in, not the daemon, got wrong."""
         return self.own_late_cycles + self.skipped_cycles
 
+    @property
+    def offset(self) -> list[float]:
+        """The correction applied in this RSI session (zero after each RSI_ON)."""
+        return [float(v) for v in self._offset]
+
     def rsi_off_on(self, cycles: int) -> None:
         """Between two jobs, as the exported KRL program: RSI_OFF, PTP VSD_NOMINAL, and
         RSI_ON after ``cycles`` cycles."""

@@ -152,11 +152,11 @@ async def _refused_elsewhere(hardware, daemon, program):
         await hardware.acall("place", [0.4, -0.3, 0.2, 0, 0, 0], {})
         results.append((name, await program.correct(number)))
         results[-1] += (np.array(await hardware.acall("truth"))[:3],)
-    before = np.array(await hardware.acall("truth"))
     refused = await program.correct(9)
-    # RSI: the robot stood still; 3964R: the program (which goes back to its working point
-    # when it starts, as a KRL program does) got no MOVE
-    moved = np.array(await hardware.acall("truth")) - before
+    # RSI: the job's RSI session (the program went back to its working point, PTP
+    # VSD_NOMINAL, and started RSI) got no correction; 3964R: the program (which goes back to
+    # its working point when it starts, as a KRL program does) got no MOVE
+    moved = np.array((await hardware.acall("robot_status"))["offset"])
     if daemon.link_kind == "3964r":
         moved = np.full(6, float((await hardware.acall("program"))["moves"]))
     return results, refused, moved, daemon.publish()
