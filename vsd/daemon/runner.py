@@ -286,8 +286,8 @@ class JobRunner:
     async def _run(self, job: str, wanted: Any = None) -> JobResult:
         bind_context(job=job)  # this task's log lines name the job
         started = time.monotonic()
-        self.link.starting()
         try:
+            self.link.starting()  # from the correction the robot has now (RSI: a new session)
             if job == "nominal":
                 figures = await reteach.run_rsi(self, wanted)
             else:
