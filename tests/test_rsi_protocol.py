@@ -310,6 +310,22 @@ def test_a_new_tcp_connection_is_a_new_session_from_zero_offset():
     assert endpoint.guard.total[0] == 0.0 and b'X="0.0000"' in back.data
 
 
+def test_kr_c2_without_stop_a_break_after_the_jobs_end_is_rsi_off_too():
+    # the exported KR C2 program waits for DONE or FAILED instead of a Stop, then ST_OFF
+    # (over TCP: the connection closes): that break is RSI off as well, not a lost link
+    DONE, FAILED = 4, 8
+    config = EndpointConfig(cycle=0.012, watchdog_cycles=5, end_bits=DONE | FAILED)
+    endpoint = RsiEndpoint(config)
+    ipoc, t = _session_to(endpoint, 0.1)
+    endpoint.set_status(FAILED, "fault")
+    ended = endpoint.on_telegram(_rob(ipoc + 4), t + 0.004)
+    assert b"<Stop>" not in ended.data  # no Stop without stop_bits
+    endpoint.set_status(0, "ready")
+    endpoint.on_telegram(_rob(ipoc + 8), t + 0.008)
+    assert [e.kind for e in endpoint.poll(t + 0.2)] == ["rsi off"]
+    assert endpoint.counters.links_lost == 0
+
+
 def test_a_short_break_without_a_stop_keeps_the_session_and_a_new_job_clears_the_stop():
     DONE = 4
     config = EndpointConfig(cycle=0.004, watchdog_cycles=5, mode="absolute", stop_bits=DONE)

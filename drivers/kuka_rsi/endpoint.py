@@ -9,7 +9,7 @@ States (the link as the robot drives it):
     idle       telegram                       linked     reply; guard restarted (RSI_ON)
     linked     telegram                       linked     reply
     linked     no telegram for `watchdog`     lost       event "link lost"
-    linked     … after a job's Stop           off        event "rsi off" (the program's RSI_OFF)
+    linked     … after a job's end            off        event "rsi off" (the program's RSI_OFF)
     off        telegram                       linked     event "rsi on"; reply; guard restarted
     lost       telegram                       linked     event "link back"; reply; guard
                                                          restarted if the silence outlasted
@@ -71,6 +71,9 @@ class EndpointConfig:
     # status bits after which every reply carries <Stop>1</Stop> (0: never): a job's end
     # (DONE, FAILED) ends the robot's RSI_MOVECORR through its context's STOP object
     stop_bits: int = 0
+    # status bits of a job's end (DONE, FAILED): after them the robot program ends RSI
+    # (RSI_OFF, or ST_OFF on a KR C2, which gets no Stop), so the next break is RSI off
+    end_bits: int = 0
 
     def __post_init__(self) -> None:
         if self.cycle <= 0:
@@ -156,9 +159,9 @@ class RsiEndpoint:
         self.message: str | None = None  # the daemon's state, shown on the robot (EStr)
         self._message_sent: str | None = None
         self.peer: object = None  # the session's sender (address, port), once locked
-        # a job's Stop went out and no new motion was asked for since: the robot's program
-        # leaves RSI_MOVECORR and then RSI (the exported KRL: RSI_OFF, PTP VSD_NOMINAL,
-        # RSI_ON for the next job), so the next break of the link ends the session
+        # a job's end (its Stop, or its DONE / FAILED) went out and no new motion was asked
+        # for since: the robot's program leaves RSI (the exported KRL: RSI_OFF, PTP
+        # VSD_NOMINAL, RSI_ON for the next job), so the next break of the link ends the session
         self._stopped = False
 
     def locked_out(self, peer: object, now: float) -> bool:
@@ -227,7 +230,7 @@ class RsiEndpoint:
         message = self.message if self.message != self._message_sent else None
         self._message_sent = self.message
         stop = self._stop_asked()
-        self._stopped = self._stopped or stop  # the session ends at the next break
+        self._stopped = self._stopped or self._job_ended()  # the session ends at the next break
         reply = build_reply(
             ipoc,
             correction,
@@ -243,6 +246,11 @@ class RsiEndpoint:
     def _stop_asked(self) -> bool:
         """Do the daemon's status bits end the robot's RSI_MOVECORR (a job's end)?"""
         return bool(self.digital_out and self.digital_out & self.config.stop_bits)
+
+    def _job_ended(self) -> bool:
+        """Do the daemon's status bits say that a job ended (with a Stop or without)?"""
+        bits = self.config.stop_bits | self.config.end_bits
+        return bool(self.digital_out and self.digital_out & bits)
 
     def _cycles_since(self, ipoc: int) -> int | None:
         """The robot's cycles since its previous telegram, by its IPOC clock (None until
@@ -288,7 +296,7 @@ class RsiEndpoint:
         if self.state == LINKED and self.last_time is not None:
             silent = now - self.last_time
             if silent > self.config.watchdog_cycles * self.config.cycle:
-                if self._stopped:  # after a job's Stop: the program's RSI_OFF, not a loss
+                if self._stopped:  # after a job's end: the program's RSI_OFF, not a loss
                     self.state = OFF
                     return [Event("rsi off", f"no telegram for {silent * 1e3:.1f} ms")]
                 self.state = LOST
@@ -305,7 +313,7 @@ class RsiEndpoint:
 
     def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
         """``speed`` (units/s, > 0): approach the target no faster than that."""
-        if self._stopped and not self._stop_asked():
+        if self._stopped and not self._job_ended():
             self._stopped = False  # a new job's motion in the same session (RSI kept on)
         self.guard.set_target(target, now, speed or None)
 

@@ -104,6 +104,7 @@ def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = N
         stale_after=max(control.target_timeout, 2 * rsi.cycle),
         session_gap_cycles=rsi.timeout_cycles,
         stop_bits=DONE | FAILED if movecorr_stop(rsi) else 0,
+        end_bits=DONE | FAILED,
     )
     return LinkConfig(
         transport=rsi.transport,
