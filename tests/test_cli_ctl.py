@@ -75,3 +75,12 @@ def test_vsd_ctl_speaks_to_people(tmp_path):
     assert code == 0 and out.strip() == "configuration reloaded" and reloads == [1]
     code, _, err = results["status 3"]
     assert code == 2 and len(err.strip().splitlines()) == 1, err
+
+
+def test_status_says_when_the_robot_has_rsi_off_between_jobs():
+    from vsd.cli.ctl import _link_word
+
+    assert _link_word({"link_up": True, "link_resting": False}) == "up"
+    assert _link_word({"link_up": False, "link_resting": True}).startswith("resting")
+    assert _link_word({"link_up": False, "link_resting": False}) == "down"
+    assert _link_word({"link_up": False}) == "down"  # a daemon from before the field

@@ -150,8 +150,7 @@ def _show(command: str, answer: dict) -> None:
     elif command == "status":
         model = answer["model"]
         print(
-            f"cell {answer['cell']}: {answer['state']}, link {answer['link']} "
-            f"{'up' if answer['link_up'] else 'down'}"
+            f"cell {answer['cell']}: {answer['state']}, link {answer['link']} {_link_word(answer)}"
         )
         if answer.get("link_down_reason"):
             print(f"  link down: {answer['link_down_reason']}")
@@ -211,3 +210,10 @@ def _print_positions(answer: dict) -> None:
         print(f"  position {name} ({p['number']}){mark}: {version}; {jobs}")
     if answer.get("unknown_positions"):
         print(f"  jobs refused for unknown positions: {answer['unknown_positions']}")
+
+
+def _link_word(answer: dict) -> str:
+    """up, down, or RSI off between jobs (the robot program's RSI_OFF after a job: expected)."""
+    if answer["link_up"]:
+        return "up"
+    return "resting (RSI off between jobs)" if answer.get("link_resting") else "down"
