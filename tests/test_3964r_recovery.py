@@ -222,3 +222,28 @@ def test_a_simulated_3964r_cell_that_has_a_model_trains_again_when_asked(trained
     out = asyncio.run(run(sim, _quiet))
     assert out["trainings"] == 1
     assert ModelStore(storage / "models").load().version == 2
+
+
+def test_a_robot_that_falls_silent_between_requests_fails_the_correction_after_its_time_out():
+    # a correction runs and the robot sends nothing more (it is moving, then its program
+    # gave up or the line died): with no answer outstanding no send can fail, so before,
+    # the loop waited for a request for ever and the cell said "controlling"
+    from types import SimpleNamespace
+
+    from vsd.daemon.serial_jobs import SILENT_GRACE, SerialJobs
+
+    failures = []
+    daemon = SimpleNamespace(job_failed=failures.append)
+    jobs = SerialJobs(daemon)
+    jobs.control = SimpleNamespace(timeout=0.05, run_so_far=lambda: {"steps": []})
+    jobs.control_started = time.monotonic()
+
+    class SilentRobot:
+        async def request(self):
+            await asyncio.sleep(3600)
+
+    started = time.monotonic()
+    assert asyncio.run(jobs._next_request(SilentRobot())) is None
+    assert time.monotonic() - started >= 0.05 + SILENT_GRACE - 0.01  # not before its time-out
+    assert [f.event for f in failures] == ["link_lost"] and jobs.control is None
+    assert "no request from the robot" in str(failures[0])

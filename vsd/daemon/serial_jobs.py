@@ -68,6 +68,9 @@ POSE_TOLERANCE = 1e-3  # mm, degrees: the robot's pose as it reports it (KRL %f)
 APPROACH = 1.25  # the approach point of a DOF's sweep, as a share of its half range
 Stop = tuple[str, np.ndarray, bool]  # (DOF, target offset, recorded?) of stop_and_go_plan
 NOMINAL_TIME = 0.3  # s of standstill values for the nominal statistics
+# s past a correction's time-out that its robot may stay silent before the job fails: the
+# job would fail at the robot's next request anyway; this one never came
+SILENT_GRACE = 1.0
 NOMINAL_ROWS = 30
 
 
@@ -246,7 +249,9 @@ class SerialJobs:
         (a dead loop would leave the robot program waiting for ever)."""
         while True:
             try:
-                request = await channel.request()
+                request = await self._next_request(channel)
+                if request is None:
+                    continue
                 answer = await self._answer_or_fail(request)
                 await channel.answer(answer)
             except SendError as exc:  # the line: the robot never got the answer
@@ -282,6 +287,30 @@ class SerialJobs:
             failure.job = "nominal"
         elif self.control is not None:
             failure.figures.setdefault("run", self.control.run_so_far())
+
+    async def _next_request(self, channel: RobotChannel) -> tg.Telegram | None:
+        """The robot's next request. While a correction runs, no longer than its time-out
+        leaves (plus ``SILENT_GRACE``): a robot that falls silent between two requests (its
+        program gave up, the line is dead) fails the job — the cell goes to fault — instead
+        of saying "controlling" until the robot talks again. None: it did."""
+        control = self.control
+        if control is None:
+            return await channel.request()
+        waited = time.monotonic()
+        left = control.timeout - (waited - self.control_started)
+        try:  # the channel's queue get is safe to cancel
+            return await asyncio.wait_for(channel.request(), max(left, 0.0) + SILENT_GRACE)
+        except TimeoutError:
+            self.link_faults += 1
+            silent = time.monotonic() - waited
+            self._abandon(
+                JobFailedError(
+                    "link_lost",
+                    f"3964R: no request from the robot for {silent:.1f} s, past the job's "
+                    f"time-out ({control.timeout:g} s): its program gave up or the line is dead",
+                )
+            )
+            return None
 
     def _abandon(self, failure: JobFailedError) -> None:
         """The running job (if any) ends without its result."""
