@@ -16,7 +16,7 @@ reached at Kp = 0.2 in 3.2 s, on a KR C2 whose RSI cycle was 12 ms; ours is 4 ms
 parts and model: control time, true final error, false "converged", and the ratio of each
 cycle's control time to its physical limit (its largest |offset| over that DOF's rate
 limit, plus the hold time) and to its travel limit (the same for the correction the job
-made: a job starts from the correction the previous part left). Async also prints the
+made, from the correction it started at). Async also prints the
 pace floor (``pace_floor``: the first sample of every signal, one straight move at the
 rate limit, the settle, the hold and a sample's latency) over both limits, and the
 control time over the floor.
@@ -124,9 +124,10 @@ def physical_limit(cycle: dict, control: dict) -> float:
 
 def travel_limit(cycle: dict, control: dict) -> float:
     """The shortest time for the correction the job made: its largest |final − starting
-    total correction| over that DOF's rate limit, plus the hold. A job starts from the
-    correction the previous one left (the robot keeps it), so the part's |offset| is the
-    travel only from a zero correction. NaN without rates (3964R) or a run record."""
+    total correction| over that DOF's rate limit, plus the hold. It equals the issue's
+    limit when the job starts from zero correction (an RSI session per job, as the exported
+    program runs it); a job that starts from an earlier correction (a program that keeps
+    RSI on) travels farther. NaN without rates (3964R) or a run record."""
     rates = control["rate_per_s"]
     steps = (cycle.get("record") or {}).get("steps") or []
     if not rates or not steps:
