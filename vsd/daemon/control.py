@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -86,6 +86,9 @@ class ControlModel:
     # J without failed signals by the configured method (vsd.identification.resolve);
     # None: W (F W)⁺ from F
     resolve: Callable[..., Any] | None = None
+    # per trained DOF the deviation range the model was identified in (from its quality
+    # record; empty for an older model): a form deviation beyond it is named as such
+    linear_range: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     @classmethod
     def of(
@@ -100,7 +103,27 @@ class ControlModel:
             model.s0,
             model.noise,
             resolve,
+            recorded_ranges(getattr(model, "quality", {}), model.dofs),
         )
+
+
+def recorded_ranges(quality: Any, dofs: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """The linear ranges a model's quality record holds, those well formed (two finite
+    numbers, low ≤ high, per trained DOF); a stored record is outside input."""
+    ranges = quality.get("linear_range") if isinstance(quality, dict) else None
+    if not isinstance(ranges, dict):
+        return {}
+    out = {}
+    for dof in dofs:
+        pair = ranges.get(dof)
+        if not isinstance(pair, list | tuple) or len(pair) != 2:
+            continue
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair):
+            continue
+        low, high = float(pair[0]), float(pair[1])
+        if np.isfinite(low) and np.isfinite(high) and low <= high:
+            out[dof] = (low, high)
+    return out
 
 
 class Controller:
@@ -389,6 +412,25 @@ class Controller:
             raise JobFailedError(
                 "control_failed",
                 f"form deviation: {self.model.signals[worst]} is {value:+.3f} off what "
-                f"the pose explains (limit {self.form_limit:g}); the part differs from the "
-                "trained one",
+                f"the pose explains (limit {self.form_limit:g}); {self._form_cause(ds)}",
             )
+
+    def _form_cause(self, ds: np.ndarray) -> str:
+        """Why the pose cannot explain the signals: beyond the linear range the model was
+        trained in it explains nothing (a part placed too far off, a robot started far from
+        the trained pose), whatever the part; inside it, the part is not the trained one."""
+        d = np.where(np.isfinite(ds), ds, 0.0)
+        seen = self.J_all.T @ d  # the deviation from the trained pose the signals see
+        beyond = []
+        for dof, value in zip(self.model.dofs, seen, strict=True):
+            low, high = self.model.linear_range.get(dof, (-np.inf, np.inf))
+            if not low <= value <= high:
+                unit = "mm" if dof in ("X", "Y", "Z") else "°"
+                beyond.append(f"{dof} {value:+.2f} {unit} (trained {low:+g} … {high:+g} {unit})")
+        if not beyond:
+            return "the part differs from the trained one"
+        return (
+            f"the signals see {', '.join(beyond)}, outside the linear range it was trained "
+            "in, where the model cannot judge the part: bring the part (or the robot's start) "
+            "closer to the trained position, or train a wider range"
+        )
