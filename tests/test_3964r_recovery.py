@@ -247,3 +247,31 @@ def test_a_robot_that_falls_silent_between_requests_fails_the_correction_after_i
     assert time.monotonic() - started >= 0.05 + SILENT_GRACE - 0.01  # not before its time-out
     assert [f.event for f in failures] == ["link_lost"] and jobs.control is None
     assert "no request from the robot" in str(failures[0])
+
+
+@pytest.mark.parametrize("job", ["training", "reteach"])
+def test_a_robot_that_falls_silent_during_a_training_or_re_teach_fails_that_job(job):
+    # the robot moves to a stop of the training (or the re-teach) and sends nothing more:
+    # the cell said "training" for ever; now the job fails once the robot has been silent
+    # for longer than a whole correction may take (a stop's move is far shorter)
+    from types import SimpleNamespace
+
+    from vsd.daemon.serial_jobs import SILENT_GRACE, SerialJobs
+
+    failures = []
+    daemon = SimpleNamespace(
+        job_failed=failures.append, config=SimpleNamespace(control=SimpleNamespace(timeout=0.05))
+    )
+    jobs = SerialJobs(daemon)
+    setattr(jobs, job, SimpleNamespace())
+
+    class SilentRobot:
+        async def request(self):
+            await asyncio.sleep(3600)
+
+    started = time.monotonic()
+    assert asyncio.run(jobs._next_request(SilentRobot())) is None
+    assert time.monotonic() - started >= 0.05 + SILENT_GRACE - 0.01
+    assert [f.event for f in failures] == ["link_lost"] and getattr(jobs, job) is None
+    assert "no request from the robot" in str(failures[0])
+    assert failures[0].job == ("nominal" if job == "reteach" else None)

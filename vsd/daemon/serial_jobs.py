@@ -289,28 +289,44 @@ class SerialJobs:
             failure.figures.setdefault("run", self.control.run_so_far())
 
     async def _next_request(self, channel: RobotChannel) -> tg.Telegram | None:
-        """The robot's next request. While a correction runs, no longer than its time-out
-        leaves (plus ``SILENT_GRACE``): a robot that falls silent between two requests (its
-        program gave up, the line is dead) fails the job — the cell goes to fault — instead
-        of saying "controlling" until the robot talks again. None: it did."""
-        control = self.control
-        if control is None:
-            return await channel.request()
+        """The robot's next request. While a job runs, not for ever: a correction's robot
+        may stay silent for what is left of its time-out, a training's or a re-teach's for
+        a whole correction's time-out between two requests (one stop's move is far
+        shorter), each plus ``SILENT_GRACE``. A robot that falls silent (its program gave
+        up, the line is dead) so fails the job — the cell goes to fault — instead of saying
+        "controlling" or "training" until the robot talks again. None: it did."""
         waited = time.monotonic()
-        left = control.timeout - (waited - self.control_started)
+        control, limit = self.control, self._silence_limit()
+        if limit is None:
+            return await channel.request()
         try:  # the channel's queue get is safe to cancel
-            return await asyncio.wait_for(channel.request(), max(left, 0.0) + SILENT_GRACE)
+            return await asyncio.wait_for(channel.request(), limit + SILENT_GRACE)
         except TimeoutError:
             self.link_faults += 1
             silent = time.monotonic() - waited
+            past = (
+                f"past the job's time-out ({control.timeout:g} s)"
+                if control is not None
+                else f"longer than a correction may take ({limit:g} s)"
+            )
             self._abandon(
                 JobFailedError(
                     "link_lost",
-                    f"3964R: no request from the robot for {silent:.1f} s, past the job's "
-                    f"time-out ({control.timeout:g} s): its program gave up or the line is dead",
+                    f"3964R: no request from the robot for {silent:.1f} s, {past}: its "
+                    "program gave up or the line is dead",
                 )
             )
             return None
+
+    def _silence_limit(self) -> float | None:
+        """How long the running job lets its robot be silent, before ``SILENT_GRACE``
+        (None: no job runs, the robot may wait as long as it likes)."""
+        if self.control is not None:
+            spent = time.monotonic() - self.control_started
+            return max(self.control.timeout - spent, 0.0)
+        if self.training is not None or self.reteach is not None:
+            return float(self.daemon.config.control.timeout)
+        return None
 
     def _abandon(self, failure: JobFailedError) -> None:
         """The running job (if any) ends without its result."""
