@@ -9,8 +9,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from vsd.daemon.control import Controller, ControlModel
+from vsd.daemon.control import Controller, ControlModel, recorded_ranges
 from vsd.daemon.jobs import JobFailedError
 
 F = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.02]])
@@ -86,7 +88,15 @@ def test_an_older_model_without_recorded_ranges_keeps_the_plain_message():
 
 @pytest.mark.parametrize(
     "broken",
-    [{"Z": [1.0]}, {"Z": ["a", "b"]}, {"Z": [float("nan"), 1.0]}, "ranges", {"Z": [2.0, 1.0]}],
+    [
+        {"Z": [1.0]},
+        {"Z": ["a", "b"]},
+        {"Z": [float("nan"), 1.0]},
+        "ranges",
+        {"Z": [2.0, 1.0]},
+        {"Z": [-(10**400), 10**400]},
+        {"Z": [True, 2.0]},
+    ],
 )
 def test_malformed_recorded_ranges_are_ignored(broken):
     message = _failure(_controller(broken), _signals([0.4, -0.3, 1.9], 0.6))
@@ -97,3 +107,24 @@ def test_a_model_signal_that_works_still_converges_without_a_failure():
     controller = _controller(RANGES)
     step = controller.decide(_signals([0.4, -0.3, 0.2], 0.0))
     assert np.allclose(step.error, [0.4, -0.3, 0.2]) or np.allclose(step.error, [-0.4, 0.3, -0.2])
+
+
+_json = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers()
+    | st.integers(min_value=10**300)
+    | st.floats()
+    | st.text(max_size=3),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=2), inner),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(quality=st.one_of(_json, st.dictionaries(st.just("linear_range"), _json)))
+def test_whatever_a_stored_quality_record_holds_only_well_formed_ranges_come_out(quality):
+    ranges = recorded_ranges(quality, ["X", "Y", "Z"])
+    assert set(ranges) <= {"X", "Y", "Z"}
+    for low, high in ranges.values():
+        assert np.isfinite(low) and np.isfinite(high) and low <= high

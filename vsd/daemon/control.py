@@ -120,7 +120,10 @@ def recorded_ranges(quality: Any, dofs: Sequence[str]) -> dict[str, tuple[float,
             continue
         if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair):
             continue
-        low, high = float(pair[0]), float(pair[1])
+        try:
+            low, high = float(pair[0]), float(pair[1])
+        except OverflowError:  # an integer too large for a float (JSON allows it)
+            continue
         if np.isfinite(low) and np.isfinite(high) and low <= high:
             out[dof] = (low, high)
     return out
