@@ -12,8 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vsd.daemon.control import Controller, ControlModel, recorded_ranges
+from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.jobs import JobFailedError
+from vsd.model_store import recorded_ranges
 
 F = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.02]])
 S0 = np.array([10.0, 12.0, 8.0, 10.5])

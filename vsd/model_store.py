@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -207,3 +208,25 @@ def _model(document, version: int) -> StoredModel:
         config_hash=body["config_hash"],
         provenance=body.get("provenance", {}),
     )
+
+
+def recorded_ranges(quality: object, dofs: Sequence[str]) -> dict[str, tuple[float, float]]:
+    """The linear ranges a model's quality record holds, those well formed (two finite
+    numbers, low ≤ high, per trained DOF); a stored record is outside input."""
+    ranges = quality.get("linear_range") if isinstance(quality, dict) else None
+    if not isinstance(ranges, dict):
+        return {}
+    out: dict[str, tuple[float, float]] = {}
+    for dof in dofs:
+        pair = ranges.get(dof)
+        if not isinstance(pair, list | tuple) or len(pair) != 2:
+            continue
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair):
+            continue
+        try:
+            low, high = float(pair[0]), float(pair[1])
+        except OverflowError:  # an integer too large for a float (JSON allows it)
+            continue
+        if np.isfinite(low) and np.isfinite(high) and low <= high:
+            out[dof] = (low, high)
+    return out

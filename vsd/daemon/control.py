@@ -42,6 +42,7 @@ from vsd.daemon.jobs import (
     stand_for,
 )
 from vsd.daemon.triggers import with_frames
+from vsd.model_store import recorded_ranges
 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
 STILL = 0.02  # s without pose change: the robot stands
@@ -105,28 +106,6 @@ class ControlModel:
             resolve,
             recorded_ranges(getattr(model, "quality", {}), model.dofs),
         )
-
-
-def recorded_ranges(quality: Any, dofs: Sequence[str]) -> dict[str, tuple[float, float]]:
-    """The linear ranges a model's quality record holds, those well formed (two finite
-    numbers, low ≤ high, per trained DOF); a stored record is outside input."""
-    ranges = quality.get("linear_range") if isinstance(quality, dict) else None
-    if not isinstance(ranges, dict):
-        return {}
-    out = {}
-    for dof in dofs:
-        pair = ranges.get(dof)
-        if not isinstance(pair, list | tuple) or len(pair) != 2:
-            continue
-        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in pair):
-            continue
-        try:
-            low, high = float(pair[0]), float(pair[1])
-        except OverflowError:  # an integer too large for a float (JSON allows it)
-            continue
-        if np.isfinite(low) and np.isfinite(high) and low <= high:
-            out[dof] = (low, high)
-    return out
 
 
 class Controller:

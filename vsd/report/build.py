@@ -26,6 +26,7 @@ from vsd.hysteresis.determination import apply_compensation
 from vsd.identification.configured import identify_configured
 from vsd.identification.methods import identify
 from vsd.identification.problem import IdentificationError, IdentificationProblem
+from vsd.model_store import recorded_ranges
 from vsd.report import figures
 from vsd.report.diagnostics import diagnose
 from vsd.report.document import Item, Items, Report, Table, Text, block_html
@@ -265,24 +266,8 @@ class _ModelView:
             cod,
             float(q.get("cod_total", np.nan)),
             float(q.get("condition", np.nan)),
-            linear_range=_stored_ranges(q.get("linear_range")),
+            linear_range=recorded_ranges(q, model.dofs) or None,
         )
-
-
-def _stored_ranges(value) -> dict | None:
-    """A model's recorded linear ranges, when they are well formed (else None)."""
-    if not isinstance(value, dict):
-        return None
-    out = {}
-    for dof, pair in value.items():
-        try:
-            low, high = (float(v) for v in pair)
-        except (TypeError, ValueError):
-            return None
-        if not (np.isfinite(low) and np.isfinite(high) and low <= high):
-            return None
-        out[str(dof)] = (low, high)
-    return out
 
 
 def _lambda_curves(problem) -> dict:
