@@ -317,3 +317,17 @@ def test_vsd_report_shows_its_stages_on_a_terminal_only(tmp_path):
     assert len(stages) >= 4 and any("identification" in s for s in stages), err
     piped = subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=tmp_path)
     assert piped.returncode == 0 and piped.stderr == ""
+
+
+def test_a_model_record_with_malformed_ranges_keeps_the_well_formed_ones():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from vsd.report.build import _ModelView
+
+    quality = {"cod": [1.0, 1.0], "linear_range": {"X": [-1.0, 1.0], "Y": [-(10**400), 1.0]}}
+    model = SimpleNamespace(
+        version=3, dofs=["X", "Y"], signals=["a", "b"], J=np.eye(2), quality=quality
+    )
+    assert _ModelView.of(model).linear_range == {"X": (-1.0, 1.0)}  # Y: from the trace
