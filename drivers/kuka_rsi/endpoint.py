@@ -9,7 +9,8 @@ States (the link as the robot drives it):
     idle       telegram                       linked     reply; guard restarted (RSI_ON)
     linked     telegram                       linked     reply
     linked     no telegram for `watchdog`     lost       event "link lost"
-    linked     … after a job's end            off        event "rsi off" (the program's RSI_OFF)
+    linked     … after a job's end, or after  off        event "rsi off" (the program's RSI_OFF)
+               the robot took its job back
     off        telegram                       linked     event "rsi on"; reply; guard restarted
     lost       telegram                       linked     event "link back"; reply; guard
                                                          restarted if the silence outlasted
@@ -74,6 +75,10 @@ class EndpointConfig:
     # status bits of a job's end (DONE, FAILED): after them the robot program ends RSI
     # (RSI_OFF, or ST_OFF on a KR C2, which gets no Stop), so the next break is RSI off
     end_bits: int = 0
+    # the input element carrying the robot's job request (e.g. "Tech.C11"; None: not
+    # watched): the program that takes its request back without vsd's end (its own timeout,
+    # an abort) leaves RSI next as well, so the next break is RSI off there too
+    job_input: str | None = None
 
     def __post_init__(self) -> None:
         if self.cycle <= 0:
@@ -163,6 +168,10 @@ class RsiEndpoint:
         # for since: the robot's program leaves RSI (the exported KRL: RSI_OFF, PTP
         # VSD_NOMINAL, RSI_ON for the next job), so the next break of the link ends the session
         self._stopped = False
+        # the robot took its job request back (non-zero, then zero) while no job's end went
+        # out: its program left the job and ends RSI; its next job request clears it
+        self._withdrawn = False
+        self._asked = False  # the robot's job input is non-zero in its last telegram
 
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
@@ -197,7 +206,7 @@ class RsiEndpoint:
             if self.peer is not None:  # the old session timed out: this is a new RSI_ON
                 events.append(Event("session moved", f"from {self.peer} to {peer}"))
                 self.counters.session_moves += 1
-                self.guard.restart()
+                self._new_session()
                 self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
             self.peer = peer
         if self.state != LINKED:
@@ -206,8 +215,7 @@ class RsiEndpoint:
             gap = self.config.session_gap_cycles * self.config.cycle
             long_break = self.last_time is None or now - self.last_time > gap
             if self.state in (IDLE, OFF) or long_break:
-                self.guard.restart()  # a new RSI session: the robot starts from zero offset
-                self._stopped = False
+                self._new_session()  # the robot starts from zero offset
             self._ipoc_step, self._step_seen = None, (0, 0)
             self.state = LINKED
         elif self.last is not None and telegram is not None:
@@ -224,6 +232,7 @@ class RsiEndpoint:
                 self.counters.robot_delay = telegram.delay
             cycles = self._cycles_since(telegram.ipoc)
             self.last = telegram
+            self._watch_job_request(telegram)
             correction = self.guard.next_cycle(now, cycles)
         self.counters.replies += 1
         # the message goes out once per change: the robot shows every EStr it receives
@@ -242,6 +251,25 @@ class RsiEndpoint:
             stop=stop,
         )
         return Reply(reply, telegram, events)
+
+    def _new_session(self) -> None:
+        """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
+        self.guard.restart()
+        self._stopped = self._withdrawn = self._asked = False
+
+    def _watch_job_request(self, telegram: RobotTelegram) -> None:
+        """A job request taken back before vsd's end went out marks the session's end (the
+        exported program clears it, then RSI_OFF); a new request unmarks it."""
+        name = self.config.job_input
+        if name is None:
+            return
+        value = telegram.tech.get(name, telegram.digital.get(name))
+        asked = value is not None and round(value) != 0
+        if asked:
+            self._withdrawn = False
+        elif self._asked and not self._job_ended():
+            self._withdrawn = True
+        self._asked = asked
 
     def _stop_asked(self) -> bool:
         """Do the daemon's status bits end the robot's RSI_MOVECORR (a job's end)?"""
@@ -296,7 +324,7 @@ class RsiEndpoint:
         if self.state == LINKED and self.last_time is not None:
             silent = now - self.last_time
             if silent > self.config.watchdog_cycles * self.config.cycle:
-                if self._stopped:  # after a job's end: the program's RSI_OFF, not a loss
+                if self._stopped or self._withdrawn:  # the program's RSI_OFF, not a loss
                     self.state = OFF
                     return [Event("rsi off", f"no telegram for {silent * 1e3:.1f} ms")]
                 self.state = LOST
@@ -307,8 +335,7 @@ class RsiEndpoint:
     def new_connection(self) -> None:
         """TCP: the robot connected anew — its program opened RSI again (ST_ETHERNET, ST_ON):
         a new session from zero offset, however short the break."""
-        self.guard.restart()
-        self._stopped = False
+        self._new_session()
         self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
 
     def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:

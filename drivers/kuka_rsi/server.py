@@ -15,6 +15,7 @@ already holds a wake-up).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import math
 import os
@@ -94,6 +95,14 @@ def _same(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
+def _watching_job_input(config: LinkConfig) -> EndpointConfig:
+    """The endpoint's settings, watching the job input the link publishes (a program that
+    takes its job back before vsd's end leaves RSI next)."""
+    if config.endpoint.job_input is not None or config.job_input is None:
+        return config.endpoint
+    return dataclasses.replace(config.endpoint, job_input=config.job_input)
+
+
 class _Loop:
     """Shared by the UDP and the TCP loop: commands in, endpoint, state out."""
 
@@ -103,7 +112,7 @@ class _Loop:
         self.config, self.area, self.realtime = config, area, realtime
         self.wake = wake  # the daemon's wake-up pipe (non-blocking write end), if any
         self._asked = (math.nan, math.nan)  # the job and position inputs last published
-        self.endpoint = RsiEndpoint(config.endpoint)
+        self.endpoint = RsiEndpoint(_watching_job_input(config))
         # memoryviews: a Python float stored per telegram, not a numpy scalar
         self.latency: Any = area.raw("latency").data
         self.arrival: Any = area.raw("arrival").data  # typeshed types their items int

@@ -1,0 +1,128 @@
+"""RSI sessions at their edges: the sequences the exported KRL program can play besides the
+plain one (a job, vsd's end, RSI_OFF, PTP VSD_NOMINAL, RSI_ON), and what the endpoint and the
+daemon's side of the link make of them. A break the endpoint takes for a lost link keeps the
+old total; one it takes for RSI off starts the next session from zero. Sans-IO endpoint on a
+manual clock."""
+
+from __future__ import annotations
+
+import pytest
+
+from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
+from drivers.kuka_rsi.server import LinkConfig, _watching_job_input
+
+READY, BUSY, DONE, FAILED = 1, 2, 4, 8
+CYCLE = 0.004
+OFFSET = 1.0  # mm in X: the running job's correction when the program leaves it
+
+
+def _rob(ipoc: int, job: int | None = None) -> bytes:
+    tech = "" if job is None else f'<Tech C11="{job}" />'
+    return (
+        f'<Rob TYPE="KUKA"><RIst X="1" Y="2" Z="3" A="0" B="0" C="0"/>{tech}'
+        f"<IPOC>{ipoc}</IPOC></Rob>"
+    ).encode()
+
+
+def _x(reply: bytes | None) -> float:
+    assert reply is not None
+    text = reply.decode()
+    start = text.index(' X="') + 4
+    return float(text[start : text.index('"', start)])
+
+
+class Session:
+    """The robot's side on a manual clock: one telegram a cycle, IPOC in milliseconds."""
+
+    def __init__(self, endpoint: RsiEndpoint):
+        self.endpoint, self.ipoc, self.now = endpoint, 1000, 0.0
+
+    def cycle(self, job: int | None = None, target: float | None = None) -> bytes | None:
+        """One telegram; ``target``: the daemon's job refreshes its target first (hold)."""
+        self.ipoc, self.now = self.ipoc + 4, self.now + CYCLE
+        if target is not None:
+            self.endpoint.set_target([target, 0, 0, 0, 0, 0], self.now)
+        return self.endpoint.on_telegram(_rob(self.ipoc, job), self.now).data
+
+    def silence(self, seconds: float) -> list[str]:
+        """No telegram for ``seconds`` (RSI_OFF, PTP VSD_NOMINAL, RSI_ON): the watchdog's
+        events meanwhile."""
+        events = []
+        end = self.now + seconds
+        while self.now + CYCLE < end:
+            self.now += CYCLE
+            events += [e.kind for e in self.endpoint.poll(self.now)]
+        self.ipoc += round(seconds * 1000)
+        return events
+
+
+def _endpoint(mode: str) -> RsiEndpoint:
+    config = EndpointConfig(
+        cycle=CYCLE,
+        mode=mode,
+        watchdog_cycles=5,
+        session_gap_cycles=100,  # the robot's Timeout: 0.4 s
+        stop_bits=DONE | FAILED,
+        end_bits=DONE | FAILED,
+        job_input="Tech.C11",
+    )
+    return RsiEndpoint(config)
+
+
+def _job_running_at_offset(mode: str) -> Session:
+    """A correction job (Tech.C11 = 2) whose total reached ``OFFSET``, vsd BUSY."""
+    endpoint = _endpoint(mode)
+    robot = Session(endpoint)
+    endpoint.set_status(READY, "vsd: ready")
+    robot.cycle(job=0)
+    endpoint.set_status(READY | BUSY, "vsd: controlling")
+    for _ in range(80):  # 0.02 mm a cycle: 50 cycles to 1 mm
+        robot.cycle(job=2, target=OFFSET)
+    assert endpoint.guard.total[0] == pytest.approx(OFFSET)
+    return robot
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_a_program_that_leaves_the_job_before_vsds_end_starts_the_next_session_from_zero(mode):
+    # the exported program's own timeout (VSD_TIMEOUT: BRAKE, VSD_RESULT 3) or an abort:
+    # it clears the job input while vsd is still BUSY (no DONE, no FAILED, no Stop), waits
+    # for the end bits to be clear (they are), RSI_OFF; the next call's PTP VSD_NOMINAL and
+    # RSI_ON take 0.2 s, half the robot's Timeout. Its offset is zero then: the endpoint
+    # must not go on from the old total (absolute: a 1 mm jump in one cycle)
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    for _ in range(3):  # the daemon's job still holds its target meanwhile
+        robot.cycle(job=0, target=OFFSET)
+    assert robot.silence(0.2) == ["rsi off"]
+    assert endpoint.state == "off" and endpoint.counters.links_lost == 0
+    first = robot.cycle(job=0)
+    assert endpoint.guard.total[0] == 0.0
+    assert _x(first) == 0.0
+
+
+def test_a_job_input_that_stays_set_keeps_a_short_break_a_lost_link():
+    # the same break while the robot still asks for its job: a hiccup of the network, the
+    # robot holds our offset (absolute) — the endpoint keeps the total
+    robot = _job_running_at_offset("absolute")
+    assert robot.silence(0.2) == ["link lost"]
+    back = robot.cycle(job=2)
+    assert robot.endpoint.counters.links_lost == 1
+    assert _x(back) == pytest.approx(OFFSET)
+
+
+def test_a_program_that_keeps_rsi_on_clears_the_withdrawal_with_its_next_job_request():
+    # RSI kept on from one job to the next: the next job request (the job input set again)
+    # keeps the session, and a hiccup after it is a lost link with the total kept
+    robot = _job_running_at_offset("absolute")
+    endpoint = robot.endpoint
+    robot.cycle(job=0, target=OFFSET)
+    robot.cycle(job=2, target=OFFSET)
+    assert robot.silence(0.2) == ["link lost"]
+    assert _x(robot.cycle(job=2)) == pytest.approx(OFFSET)
+    assert endpoint.counters.links_lost == 1
+
+
+def test_the_link_process_watches_the_job_input_it_publishes():
+    watched = _watching_job_input(LinkConfig(job_input="Tech.C11"))
+    assert watched.job_input == "Tech.C11"
+    assert _watching_job_input(LinkConfig()).job_input is None
