@@ -191,7 +191,7 @@ def test_the_rsi_job_loop_reads_the_robots_job_inputs_once_per_look():
     from vsd.daemon import rsi_jobs
 
     robot = object.__new__(rsi_jobs.RsiRobot)
-    robot._status = None
+    robot._status, robot._session = None, None
     robot.link = _JobInputs(job=2.0, position=3.0)  # "correct" at position 3
     link = RsiRobotLink.__new__(RsiRobotLink)
     link.robot, link._latched = robot, 0

@@ -126,3 +126,17 @@ def test_the_link_process_watches_the_job_input_it_publishes():
     watched = _watching_job_input(LinkConfig(job_input="Tech.C11"))
     assert watched.job_input == "Tech.C11"
     assert _watching_job_input(LinkConfig()).job_input is None
+
+
+def test_a_target_for_an_earlier_session_is_ignored():
+    # the daemon's job began in one session; the robot started another (RSI_ON, a new
+    # connection): that job's targets move nothing there, a target for this one does
+    endpoint = _endpoint("absolute")
+    robot = Session(endpoint)
+    robot.cycle(job=0)
+    began_in = endpoint.session
+    endpoint.new_connection()
+    endpoint.set_target([OFFSET, 0, 0, 0, 0, 0], robot.now, session=began_in)
+    assert _x(robot.cycle(job=0)) == 0.0 and endpoint.guard.total[0] == 0.0
+    endpoint.set_target([OFFSET, 0, 0, 0, 0, 0], robot.now, session=endpoint.session)
+    assert _x(robot.cycle(job=0)) == pytest.approx(0.02)  # one rate step

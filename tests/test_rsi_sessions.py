@@ -15,6 +15,7 @@ from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.server import LinkConfig
 from simulators.physics.robot import RobotConfig, SimulatedRobot
 from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
+from vsd.daemon.jobs import JobFailedError, Watch
 from vsd.daemon.links.rsi import RsiRobotLink
 from vsd.daemon.rsi_jobs import DONE, FAILED, READY, RsiRobot
 
@@ -90,3 +91,47 @@ def test_without_a_break_the_next_job_continues_from_the_robots_offset(cell):
     _during(0.3, robot.hold)
     assert np.allclose(robot.target, TARGET, atol=1e-6)
     assert np.allclose(stand_in._offset, TARGET, atol=1e-4)
+
+
+@pytest.fixture
+def watched_cell():
+    """As ``cell``, the link watching the robot's job input (Tech.C11, as the daemon's)."""
+    endpoint = EndpointConfig(cycle=0.004, session_gap_cycles=100, stop_bits=DONE | FAILED)
+    config = LinkConfig(port=0, host="127.0.0.1", endpoint=endpoint, job_input="Tech.C11")
+    robot = RsiRobot(config).start()
+    physics = SimulatedRobot(RobotConfig(cycle=0.004))
+    stand_in = SimulatedRsiRobot(RobotLinkConfig(port=robot.port, cycle=0.004), physics).start()
+    try:
+        _until(lambda: robot.linked, "the robot linking")
+        yield robot, stand_in
+    finally:
+        stand_in.stop()
+        robot.close()
+
+
+def test_a_job_whose_program_left_it_never_moves_the_next_session_and_fails(watched_cell):
+    # the program's own time-out mid-job (VSD_TIMEOUT: BRAKE, job input 0, RSI_OFF) and its
+    # next call (PTP VSD_NOMINAL, RSI_ON) within the job's link_timeout (here 2 s): vsd's
+    # job still runs and refreshes its target every look. The new session must get none of
+    # it (its robot stands at zero offset, its program has asked for nothing yet), and the
+    # job must end, not go on — a 'converged' now would be DONE for the next call's job
+    robot, stand_in = watched_cell
+    link = RsiRobotLink(robot)
+    stand_in.job = 2
+    _until(lambda: robot.job() == "correct", "the job request")
+    link.starting()
+    robot.report(READY | 2, "controlling")
+    watch = Watch(robot, timeout=60.0, what="correction", grace=2.0)
+    while not np.allclose(stand_in._offset, TARGET, atol=1e-4):
+        robot.move_to(TARGET)
+        time.sleep(0.01)
+        watch.check()
+    stand_in.job = 0  # the program left the job
+    _until(lambda: robot.job_cleared(), "the job taken back", timeout=5.0)
+    stand_in.rsi_off_on(50)
+    _until(lambda: robot.resting, "RSI off")
+    _until(lambda: robot.linked, "RSI back on")
+    _during(0.3, robot.hold)  # the job's looks go on
+    assert np.allclose(stand_in._offset, 0.0, atol=1e-9), "the new session got the old job's target"
+    with pytest.raises(JobFailedError, match="new RSI session"):
+        watch.check()

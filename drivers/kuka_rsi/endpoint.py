@@ -172,6 +172,7 @@ class RsiEndpoint:
         # out: its program left the job and ends RSI; its next job request clears it
         self._withdrawn = False
         self._asked = False  # the robot's job input is non-zero in its last telegram
+        self.session = 0  # RSI sessions so far (RSI_ON, a new connection): the current one
 
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
@@ -254,6 +255,7 @@ class RsiEndpoint:
 
     def _new_session(self) -> None:
         """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
+        self.session += 1
         self.guard.restart()
         self._stopped = self._withdrawn = self._asked = False
 
@@ -338,8 +340,18 @@ class RsiEndpoint:
         self._new_session()
         self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
 
-    def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
-        """``speed`` (units/s, > 0): approach the target no faster than that."""
+    def set_target(
+        self,
+        target: Sequence[float],
+        now: float,
+        speed: float | None = None,
+        session: int | None = None,
+    ) -> None:
+        """``speed`` (units/s, > 0): approach the target no faster than that. ``session``:
+        the session the target was meant for (None: this one); a target for an earlier one
+        is ignored — its job began from another session's offset, the robot's is zero now."""
+        if session is not None and session != self.session:
+            return
         if self._stopped and not self._job_ended():
             self._stopped = False  # a new job's motion in the same session (RSI kept on)
         self.guard.set_target(target, now, speed or None)

@@ -68,6 +68,7 @@ class LinkState:
     total: tuple[float, ...]  # the correction offset the robot has been told so far
     job: float  # the robot's job request (the configured input element; NaN: none sent)
     position: float = float("nan")  # the position the job is for (NaN: none sent)
+    session: int = 0  # the robot's RSI sessions so far: the number of the current one
 
 
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
@@ -125,6 +126,7 @@ class RsiLink:
         self._last_target = np.zeros(6)
         self._status = (-1.0, 0.0)  # status bits (−1: none), message index
         self._speed = 0.0  # approach speed of the current target (0: the rate limit)
+        self._session = -1.0  # the RSI session the targets are for (−1: whichever is on)
 
     def start(self, timeout: float = 15.0) -> RsiLink:
         context = multiprocessing.get_context("spawn")  # no inherited threads or numpy state
@@ -185,8 +187,13 @@ class RsiLink:
 
     def _command(self, target: Iterable[float], stamp: float, shutdown: float = 0.0) -> None:
         self._shared["command"].write(
-            [*target, stamp, self._stops, shutdown, *self._status, self._speed]
+            [*target, stamp, self._stops, shutdown, *self._status, self._speed, self._session]
         )
+
+    def aim_at(self, session: int | None) -> None:
+        """Targets from now on are for that RSI session (``LinkState.session``) only: the
+        link process ignores them once the robot has started another (None: any session)."""
+        self._session = -1.0 if session is None else float(session)
 
     def set_status(self, bits: int | None, message: int = 0) -> None:
         """Status bits for the robot's DiO and the index of a ``LinkConfig.messages`` text
@@ -216,7 +223,7 @@ class RsiLink:
         values = self._shared["state"].read()
         n = len(STATE_FIELDS)
         fields = dict(zip(STATE_FIELDS, values[:n], strict=True))
-        flags = ("ipoc", "link", "last_telegram", "realtime", "job", "position")
+        flags = ("ipoc", "link", "last_telegram", "realtime", "job", "position", "session")
         counters = {k: int(v) for k, v in fields.items() if k not in flags}
         return LinkState(
             ipoc=int(fields["ipoc"]),
@@ -229,6 +236,7 @@ class RsiLink:
             total=tuple(values[n + 12 : n + 18]),
             job=float(fields["job"]),
             position=float(fields["position"]),
+            session=int(fields["session"]),
         )
 
     def job_request(self) -> tuple[float, float]:

@@ -57,11 +57,12 @@ STATE_FIELDS = (
     "realtime",
     "job",  # the robot's job request: the configured input element (NaN when absent)
     "position",  # the position the job is for: its input element (NaN when absent)
+    "session",  # the robot's RSI sessions so far: the number of the current one
 )
 # command block: target ×6, stamp, stops, shutdown, status bits (−1: none), message index,
-# speed (0: the rate limit)
+# speed (0: the rate limit), the session the target is for (−1: the current one)
 LAYOUT = {
-    "command": 12,
+    "command": 13,
     "state": len(STATE_FIELDS) + 18,
     "latency": LATENCY_RING,  # µs, receive to send, per telegram
     "arrival": LATENCY_RING,  # monotonic receive time per telegram: cycle time and jitter
@@ -141,8 +142,11 @@ class _Loop:
             self.shutdown = True
         if command[6] != self._target_time:
             self._target_time = command[6]
+            session = int(command[12]) if math.isfinite(command[12]) else -1
             with contextlib.suppress(ValueError):  # a non-finite target is ignored
-                self.endpoint.set_target(command[:6], command[6], command[11])
+                self.endpoint.set_target(
+                    command[:6], command[6], command[11], session if session >= 0 else None
+                )
         if command[7] != self._stops:
             self._stops = command[7]
             self.endpoint.stop()
@@ -199,6 +203,7 @@ class _Loop:
             1.0 if self.realtime else 0.0,
             job,
             position,
+            e.session,
             *rist,
             *rsol,
             *e.guard.total,

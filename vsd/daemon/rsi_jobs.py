@@ -154,6 +154,7 @@ class RsiRobot:
         self._status: tuple[int, str] | None = (0, "")
         self._restarting = ""  # the supervisor's note while it restarts the process
         self._started = False
+        self._session: int | None = None  # the RSI session the running job began in
         self._retired: list[RsiLink] = []  # dead links, closed one restart later
         # the link processes' wake-up pipe (read end, write end), one for all restarts:
         # a byte comes whenever the robot's job or position input changes
@@ -175,6 +176,8 @@ class RsiRobot:
         if self._started and not self.link.alive:
             code = self.link.exitcode
             return self._restarting or f"the RSI link process died (exit code {code})"
+        if self.session_left():
+            return "the robot started a new RSI session during the job (its program left it)"
         return ""
 
     @property
@@ -261,7 +264,7 @@ class RsiRobot:
     def silent_for(self) -> float:
         """Seconds since the last telegram (inf: none yet, or the link process is gone —
         ``down_reason`` then says why)."""
-        if not self.link.alive:
+        if not self.link.alive or self.session_left():
             return float("inf")
         last = self.link.state().last_telegram
         return time.monotonic() - last if last > 0 else float("inf")
@@ -304,6 +307,27 @@ class RsiRobot:
         """After the link came back: continue from what the robot was actually told (a new
         RSI session starts from zero offset), never jump to an old target."""
         self.target = np.array(self.link.state().total[:6], float)
+
+    def begin_job(self) -> None:
+        """A job begins in the robot's current RSI session and ends with it: its targets
+        are for this session only (the link process ignores them in a later one), and a
+        new session fails the job (``silent_for``, ``down_reason``) — the program that
+        started it has left it. It starts from what the robot has been told."""
+        state = self.link.state()
+        self.target = np.array(state.total[:6], float)
+        self._session = state.session
+        self.link.aim_at(state.session)
+
+    def end_job(self) -> None:
+        if self._session is not None and self.link.alive:
+            self.link.aim_at(None)
+        self._session = None
+
+    def session_left(self) -> bool:
+        """The running job's RSI session is over (the robot started another)."""
+        if self._session is None or not self.link.alive:
+            return False
+        return self.link.state().session != self._session
 
     def report(self, bits: int, state: str) -> None:
         if (bits, state) != self._status:

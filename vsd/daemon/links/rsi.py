@@ -152,10 +152,12 @@ class RsiRobotLink(RobotLink):
 
     def starting(self) -> None:
         # the exported program runs each job in an RSI session of its own (RSI_ON from
-        # VSD_NOMINAL): the endpoint restarted its offset at zero, the last target is void
-        self.robot.resync()
+        # VSD_NOMINAL): the endpoint restarted its offset at zero, the last target is void;
+        # the job's targets are for this session only
+        self.robot.begin_job()
 
     def finished(self, ok: bool) -> None:
+        self.robot.end_job()
         self._latched = rsi_jobs.DONE if ok else rsi_jobs.FAILED
 
     def recovered(self) -> None:
