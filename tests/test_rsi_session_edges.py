@@ -65,6 +65,7 @@ def _endpoint(mode: str) -> RsiEndpoint:
         stop_bits=DONE | FAILED,
         end_bits=DONE | FAILED,
         job_input="Tech.C11",
+        ready_bits=READY,
     )
     return RsiEndpoint(config)
 
@@ -140,3 +141,28 @@ def test_a_target_for_an_earlier_session_is_ignored():
     assert _x(robot.cycle(job=0)) == 0.0 and endpoint.guard.total[0] == 0.0
     endpoint.set_target([OFFSET, 0, 0, 0, 0, 0], robot.now, session=endpoint.session)
     assert _x(robot.cycle(job=0)) == pytest.approx(0.02)  # one rate step
+
+
+def test_a_session_without_a_model_and_without_a_job_ends_in_rsi_off_not_a_lost_link():
+    # no model yet: the program's correct or nominal call waits for READY after RSI_ON,
+    # gives up (VSD_RESULT 5, 'train first') and does RSI_OFF without asking for a job —
+    # every such call counted a lost link and warned; the cell had lost nothing
+    endpoint = _endpoint("absolute")
+    robot = Session(endpoint)
+    endpoint.set_status(0, "vsd: idle")  # no READY
+    for _ in range(25):
+        robot.cycle(job=0)
+    assert robot.silence(0.2) == ["rsi off"]
+    assert endpoint.counters.links_lost == 0 and endpoint.state == "off"
+    assert _x(robot.cycle(job=0)) == 0.0
+
+
+def test_a_break_before_the_job_request_while_ready_is_a_lost_link():
+    # READY is set: the program asks for its job next; a break now is not its RSI_OFF
+    endpoint = _endpoint("absolute")
+    robot = Session(endpoint)
+    endpoint.set_status(READY, "vsd: ready")
+    for _ in range(25):
+        robot.cycle(job=0)
+    assert robot.silence(0.2) == ["link lost"]
+    assert endpoint.counters.links_lost == 1

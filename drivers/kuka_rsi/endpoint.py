@@ -79,6 +79,10 @@ class EndpointConfig:
     # watched): the program that takes its request back without vsd's end (its own timeout,
     # an abort) leaves RSI next as well, so the next break is RSI off there too
     job_input: str | None = None
+    # status bits without which the program asks for no job (correct and nominal wait for
+    # READY) and ends RSI after its wait: with ``job_input`` watched, a break in a session
+    # that asked for no job while they are not set is RSI off too (0: never)
+    ready_bits: int = 0
 
     def __post_init__(self) -> None:
         if self.cycle <= 0:
@@ -172,6 +176,7 @@ class RsiEndpoint:
         # out: its program left the job and ends RSI; its next job request clears it
         self._withdrawn = False
         self._asked = False  # the robot's job input is non-zero in its last telegram
+        self._asked_in_session = False  # the robot asked for a job in this session
         self.session = 0  # RSI sessions so far (RSI_ON, a new connection): the current one
 
     def locked_out(self, peer: object, now: float) -> bool:
@@ -257,7 +262,7 @@ class RsiEndpoint:
         """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
         self.session += 1
         self.guard.restart()
-        self._stopped = self._withdrawn = self._asked = False
+        self._stopped = self._withdrawn = self._asked = self._asked_in_session = False
 
     def _watch_job_request(self, telegram: RobotTelegram) -> None:
         """A job request taken back before vsd's end went out marks the session's end (the
@@ -268,10 +273,23 @@ class RsiEndpoint:
         value = telegram.tech.get(name, telegram.digital.get(name))
         asked = value is not None and round(value) != 0
         if asked:
-            self._withdrawn = False
+            self._withdrawn, self._asked_in_session = False, True
         elif self._asked and not self._job_ended():
             self._withdrawn = True
         self._asked = asked
+
+    def _session_over(self) -> bool:
+        """Does the robot's program end RSI next (its RSI_OFF, not a lost link)? After a
+        job's end, after it took its job back, or when it asked for none and cannot."""
+        return self._stopped or self._withdrawn or self._not_ready()
+
+    def _not_ready(self) -> bool:
+        """A session without a job request while vsd is not ready: the program's wait for
+        READY gives up (no model: 'train first') and it ends RSI."""
+        if self.config.job_input is None or not self.config.ready_bits:
+            return False
+        ready = bool(self.digital_out and self.digital_out & self.config.ready_bits)
+        return not (self._asked_in_session or ready)
 
     def _stop_asked(self) -> bool:
         """Do the daemon's status bits end the robot's RSI_MOVECORR (a job's end)?"""
@@ -326,7 +344,7 @@ class RsiEndpoint:
         if self.state == LINKED and self.last_time is not None:
             silent = now - self.last_time
             if silent > self.config.watchdog_cycles * self.config.cycle:
-                if self._stopped or self._withdrawn:  # the program's RSI_OFF, not a loss
+                if self._session_over():  # the program's RSI_OFF, not a loss
                     self.state = OFF
                     return [Event("rsi off", f"no telegram for {silent * 1e3:.1f} ms")]
                 self.state = LOST

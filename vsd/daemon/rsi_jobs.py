@@ -105,6 +105,7 @@ def link_config(rsi: RsiLinkConfig, control: ControlConfig, port: int | None = N
         session_gap_cycles=rsi.timeout_cycles,
         stop_bits=DONE | FAILED if movecorr_stop(rsi) else 0,
         end_bits=DONE | FAILED,
+        ready_bits=READY,  # the exported program asks for correct or nominal after READY
     )
     return LinkConfig(
         transport=rsi.transport,
