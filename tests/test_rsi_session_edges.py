@@ -36,13 +36,14 @@ class Session:
 
     def __init__(self, endpoint: RsiEndpoint):
         self.endpoint, self.ipoc, self.now = endpoint, 1000, 0.0
+        self.peer = ("10.0.0.9", 49152)  # the robot's address and port (UDP)
 
     def cycle(self, job: int | None = None, target: float | None = None) -> bytes | None:
         """One telegram; ``target``: the daemon's job refreshes its target first (hold)."""
         self.ipoc, self.now = self.ipoc + 4, self.now + CYCLE
         if target is not None:
             self.endpoint.set_target([target, 0, 0, 0, 0, 0], self.now)
-        return self.endpoint.on_telegram(_rob(self.ipoc, job), self.now).data
+        return self.endpoint.on_telegram(_rob(self.ipoc, job), self.now, self.peer).data
 
     def silence(self, seconds: float) -> list[str]:
         """No telegram for ``seconds`` (RSI_OFF, PTP VSD_NOMINAL, RSI_ON): the watchdog's
@@ -166,3 +167,56 @@ def test_a_break_before_the_job_request_while_ready_is_a_lost_link():
         robot.cycle(job=0)
     assert robot.silence(0.2) == ["link lost"]
     assert endpoint.counters.links_lost == 1
+
+
+def _rsi_off_and_on(robot: Session) -> None:
+    robot.endpoint.set_status(READY | DONE, "vsd: ready")
+    robot.cycle(job=2)
+    robot.endpoint.set_status(READY, "vsd: ready")
+    robot.cycle(job=0)
+    assert robot.silence(0.2) == ["rsi off"]
+
+
+def _long_break(robot: Session) -> None:
+    assert robot.silence(1.0) == ["link lost"]  # longer than the robot's Timeout
+
+
+def _reconnect(robot: Session) -> None:
+    robot.endpoint.new_connection()
+
+
+def _another_port(robot: Session) -> None:
+    assert robot.silence(1.0) == ["link lost"]  # the old session timed out …
+    robot.peer = ("10.0.0.9", 49153)  # … and the robot's next one sends from another port
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+@pytest.mark.parametrize("restart", [_rsi_off_and_on, _long_break, _reconnect, _another_port])
+def test_a_new_session_starts_at_zero_and_moves_one_rate_step_a_cycle(mode, restart):
+    # whatever starts the new session: the old session's target (still fresh after a
+    # reconnect) moves nothing (the first reply holds the robot at zero); a target for the
+    # new session moves it from zero by one rate step a cycle, never by the old total
+    robot = _job_running_at_offset(mode)
+    restart(robot)
+    assert _x(robot.cycle(job=2)) == 0.0 and robot.endpoint.guard.total[0] == 0.0
+    for k in range(1, 4):
+        reply = _x(robot.cycle(job=2, target=OFFSET))
+        assert reply == pytest.approx(0.02 if mode == "relative" else 0.02 * k)
+    assert robot.endpoint.guard.total[0] == pytest.approx(0.06)
+    assert robot.endpoint.counters.session_moves == (restart is _another_port)
+
+
+def test_a_job_refused_before_any_target_ends_its_session_in_rsi_off_at_zero():
+    # the robot asks (a position the cell does not have, a model that does not fit): vsd
+    # answers FAILED with its Stop at once, nothing was ever asked to move
+    endpoint = _endpoint("absolute")
+    robot = Session(endpoint)
+    endpoint.set_status(READY, "vsd: ready")
+    robot.cycle(job=0)
+    robot.cycle(job=2)
+    endpoint.set_status(READY | FAILED, "vsd: ready")
+    assert b"<Stop>1</Stop>" in (robot.cycle(job=2) or b"")
+    robot.cycle(job=0)
+    assert robot.silence(0.2) == ["rsi off"]
+    assert endpoint.counters.links_lost == 0
+    assert _x(robot.cycle(job=0)) == 0.0 and endpoint.guard.total[0] == 0.0
