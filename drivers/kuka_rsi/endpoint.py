@@ -177,7 +177,8 @@ class RsiEndpoint:
         self._withdrawn = False
         self._asked = False  # the robot's job input is non-zero in its last telegram
         self._asked_in_session = False  # the robot asked for a job in this session
-        self.session = 0  # RSI sessions so far (RSI_ON, a new connection): the current one
+        # RSI sessions so far (RSI_ON, a new connection): the current one's number, from 1
+        self.session = 0
 
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""

@@ -126,7 +126,7 @@ class RsiLink:
         self._last_target = np.zeros(6)
         self._status = (-1.0, 0.0)  # status bits (−1: none), message index
         self._speed = 0.0  # approach speed of the current target (0: the rate limit)
-        self._session = -1.0  # the RSI session the targets are for (−1: whichever is on)
+        self._session = 0.0  # the RSI session the targets are for (0: whichever is on)
 
     def start(self, timeout: float = 15.0) -> RsiLink:
         context = multiprocessing.get_context("spawn")  # no inherited threads or numpy state
@@ -193,7 +193,7 @@ class RsiLink:
     def aim_at(self, session: int | None) -> None:
         """Targets from now on are for that RSI session (``LinkState.session``) only: the
         link process ignores them once the robot has started another (None: any session)."""
-        self._session = -1.0 if session is None else float(session)
+        self._session = 0.0 if session is None else float(session)
 
     def set_status(self, bits: int | None, message: int = 0) -> None:
         """Status bits for the robot's DiO and the index of a ``LinkConfig.messages`` text

@@ -60,7 +60,8 @@ STATE_FIELDS = (
     "session",  # the robot's RSI sessions so far: the number of the current one
 )
 # command block: target ×6, stamp, stops, shutdown, status bits (−1: none), message index,
-# speed (0: the rate limit), the session the target is for (−1: the current one)
+# speed (0: the rate limit), the session the target is for (0: the current one; sessions
+# count from 1)
 LAYOUT = {
     "command": 13,
     "state": len(STATE_FIELDS) + 18,
@@ -142,10 +143,10 @@ class _Loop:
             self.shutdown = True
         if command[6] != self._target_time:
             self._target_time = command[6]
-            session = int(command[12]) if math.isfinite(command[12]) else -1
+            session = int(command[12]) if math.isfinite(command[12]) else 0
             with contextlib.suppress(ValueError):  # a non-finite target is ignored
                 self.endpoint.set_target(
-                    command[:6], command[6], command[11], session if session >= 0 else None
+                    command[:6], command[6], command[11], session if session > 0 else None
                 )
         if command[7] != self._stops:
             self._stops = command[7]
