@@ -220,3 +220,21 @@ def test_a_job_refused_before_any_target_ends_its_session_in_rsi_off_at_zero():
     assert robot.silence(0.2) == ["rsi off"]
     assert endpoint.counters.links_lost == 0
     assert _x(robot.cycle(job=0)) == 0.0 and endpoint.guard.total[0] == 0.0
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_one_odd_datagram_during_rsi_off_starts_no_session(mode):
+    # between jobs (RSI off) one datagram from the robot's address that does not parse —
+    # a stray, a garbled late one: it is no RSI_ON. Before, it made the link 'linked' for
+    # a few cycles, then a counted lost link and a link-down warning
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    _rsi_off_and_on(robot)
+    robot.ipoc += 4
+    odd = endpoint.on_telegram(b"<Rob><RIst X=oops/><IPOC>%d</IPOC></Rob>" % robot.ipoc, robot.now)
+    assert odd.data is not None and _x(odd.data) == 0.0  # held still, from zero offset
+    assert endpoint.state == "off" and endpoint.counters.bad_telegrams == 1
+    assert robot.silence(0.2) == []
+    assert endpoint.state == "off" and endpoint.counters.links_lost == 0
+    back = robot.cycle(job=0)  # the next job's RSI_ON
+    assert endpoint.state == "linked" and _x(back) == 0.0

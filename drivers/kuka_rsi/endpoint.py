@@ -17,8 +17,9 @@ States (the link as the robot drives it):
                                                          the robot's Timeout (a new RSI_ON)
 
 A telegram that does not parse still gets a reply holding the robot still (zero increment /
-held total) when its IPOC can be read, and is counted: the reply is never skipped for
-anything but an unreadable IPOC.
+held total; zero while no session runs) when its IPOC can be read, and is counted: the reply
+is never skipped for anything but an unreadable IPOC. It starts no session: only a valid
+telegram takes the link out of idle or off.
 
 The session lock (UDP, where any socket on the robot's IP can send): the first valid
 telegram locks the session to its sender's address and port. Datagrams from any other
@@ -216,6 +217,8 @@ class RsiEndpoint:
                 self._new_session()
                 self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
             self.peer = peer
+        if telegram is None and self.state in (IDLE, OFF):
+            return self._answer_at_rest(ipoc, events)
         if self.state != LINKED:
             back = {IDLE: "link up", OFF: "rsi on"}.get(self.state, "link back")
             events.append(Event(back))
@@ -258,6 +261,22 @@ class RsiEndpoint:
             stop=stop,
         )
         return Reply(reply, telegram, events)
+
+    def _answer_at_rest(self, ipoc: int, events: list[Event]) -> Reply:
+        """A telegram that does not parse while no session runs (before the first, during
+        RSI off) is no RSI_ON: the link stays as it was; the reply holds still from zero
+        offset (the robot's, should a new session have begun)."""
+        self.counters.replies += 1
+        zero = [0.0] * len(self.guard.total)
+        data = build_reply(
+            ipoc,
+            zero,
+            sentype=self.config.sentype,
+            element=self.config.element,
+            decimals=self.config.decimals,
+            digital_out=self.digital_out,
+        )
+        return Reply(data, None, events)
 
     def _new_session(self) -> None:
         """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
