@@ -38,10 +38,12 @@ def _during(seconds: float, look) -> None:
         time.sleep(0.01)
 
 
-@pytest.fixture
-def cell():
+def _linked_cell(job_input: str | None = None):
+    """The link process and the robot stand-in, linked; ``job_input``: the element the link
+    watches for the robot's job request (the daemon's: Tech.C11)."""
     endpoint = EndpointConfig(cycle=0.004, session_gap_cycles=100, stop_bits=DONE | FAILED)
-    robot = RsiRobot(LinkConfig(port=0, host="127.0.0.1", endpoint=endpoint)).start()
+    config = LinkConfig(port=0, host="127.0.0.1", endpoint=endpoint, job_input=job_input)
+    robot = RsiRobot(config).start()
     physics = SimulatedRobot(RobotConfig(cycle=0.004))
     stand_in = SimulatedRsiRobot(RobotLinkConfig(port=robot.port, cycle=0.004), physics).start()
     try:
@@ -50,6 +52,11 @@ def cell():
     finally:
         stand_in.stop()
         robot.close()
+
+
+@pytest.fixture
+def cell():
+    yield from _linked_cell()
 
 
 def _first_job(robot: RsiRobot, stand_in: SimulatedRsiRobot) -> None:
@@ -95,18 +102,7 @@ def test_without_a_break_the_next_job_continues_from_the_robots_offset(cell):
 
 @pytest.fixture
 def watched_cell():
-    """As ``cell``, the link watching the robot's job input (Tech.C11, as the daemon's)."""
-    endpoint = EndpointConfig(cycle=0.004, session_gap_cycles=100, stop_bits=DONE | FAILED)
-    config = LinkConfig(port=0, host="127.0.0.1", endpoint=endpoint, job_input="Tech.C11")
-    robot = RsiRobot(config).start()
-    physics = SimulatedRobot(RobotConfig(cycle=0.004))
-    stand_in = SimulatedRsiRobot(RobotLinkConfig(port=robot.port, cycle=0.004), physics).start()
-    try:
-        _until(lambda: robot.linked, "the robot linking")
-        yield robot, stand_in
-    finally:
-        stand_in.stop()
-        robot.close()
+    yield from _linked_cell(job_input="Tech.C11")
 
 
 def test_a_job_whose_program_left_it_never_moves_the_next_session_and_fails(watched_cell):

@@ -244,13 +244,18 @@ class RsiEndpoint:
             self.last = telegram
             self._watch_job_request(telegram)
             correction = self.guard.next_cycle(now, cycles)
-        self.counters.replies += 1
         # the message goes out once per change: the robot shows every EStr it receives
         message = self.message if self.message != self._message_sent else None
         self._message_sent = self.message
         stop = self._stop_asked()
         self._stopped = self._stopped or self._job_ended()  # the session ends at the next break
-        reply = build_reply(
+        return Reply(self._reply(ipoc, correction, message, stop), telegram, events)
+
+    def _reply(
+        self, ipoc: int, correction: list[float], message: str | None = None, stop: bool = False
+    ) -> bytes:
+        self.counters.replies += 1
+        return build_reply(
             ipoc,
             correction,
             sentype=self.config.sentype,
@@ -260,23 +265,12 @@ class RsiEndpoint:
             message=message,
             stop=stop,
         )
-        return Reply(reply, telegram, events)
 
     def _answer_at_rest(self, ipoc: int, events: list[Event]) -> Reply:
         """A telegram that does not parse while no session runs (before the first, during
         RSI off) is no RSI_ON: the link stays as it was; the reply holds still from zero
         offset (the robot's, should a new session have begun)."""
-        self.counters.replies += 1
-        zero = [0.0] * len(self.guard.total)
-        data = build_reply(
-            ipoc,
-            zero,
-            sentype=self.config.sentype,
-            element=self.config.element,
-            decimals=self.config.decimals,
-            digital_out=self.digital_out,
-        )
-        return Reply(data, None, events)
+        return Reply(self._reply(ipoc, [0.0] * len(self.guard.total)), None, events)
 
     def _new_session(self) -> None:
         """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
