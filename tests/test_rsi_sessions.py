@@ -14,7 +14,7 @@ import pytest
 from drivers.kuka_rsi.endpoint import EndpointConfig
 from drivers.kuka_rsi.server import LinkConfig
 from simulators.physics.robot import RobotConfig, SimulatedRobot
-from simulators.rsi_robot import RobotLinkConfig, SimulatedRsiRobot
+from simulators.rsi_robot import Fault, RobotLinkConfig, SimulatedRsiRobot
 from vsd.daemon.jobs import JobFailedError, Watch
 from vsd.daemon.links.rsi import RsiRobotLink
 from vsd.daemon.rsi_jobs import DONE, FAILED, READY, RsiRobot
@@ -129,5 +129,45 @@ def test_a_job_whose_program_left_it_never_moves_the_next_session_and_fails(watc
     _until(lambda: robot.linked, "RSI back on")
     _during(0.3, robot.hold)  # the job's looks go on
     assert np.allclose(stand_in._offset, 0.0, atol=1e-9), "the new session got the old job's target"
+    with pytest.raises(JobFailedError, match="new RSI session"):
+        watch.check()
+
+
+@pytest.fixture
+def tcp_cell():
+    """KR C2: the robot connects over TCP (12 ms cycle)."""
+    endpoint = EndpointConfig(cycle=0.012, session_gap_cycles=100)
+    config = LinkConfig(transport="tcp", port=0, host="127.0.0.1", endpoint=endpoint)
+    robot = RsiRobot(config).start()
+    physics = SimulatedRobot(RobotConfig(cycle=0.012))
+    stand_in = SimulatedRsiRobot(
+        RobotLinkConfig(transport="tcp", port=robot.port, cycle=0.012), physics
+    ).start()
+    try:
+        _until(lambda: robot.linked, "the robot connecting")
+        yield robot, stand_in
+    finally:
+        stand_in.stop()
+        robot.close()
+
+
+def test_a_tcp_reconnect_mid_job_ends_the_job_and_moves_nothing_more(tcp_cell):
+    # the connection drops and comes back within the watchdog while a job runs: a new
+    # connection is a new RSI session for vsd (zero offset); the job that began in the old
+    # one must not drive the new one — before, it drove the robot by its target once more
+    robot, stand_in = tcp_cell
+    link = RsiRobotLink(robot)
+    link.starting()
+    watch = Watch(robot, timeout=60.0, what="correction", grace=2.0)
+    while not np.allclose(stand_in._offset, TARGET, atol=1e-4):
+        robot.move_to(TARGET)
+        time.sleep(0.01)
+        watch.check()
+    _during(0.1, robot.hold)  # standing there: the robot's last increment is zero
+    stand_in.config.faults.append(Fault("disconnect", stand_in.cycles + 1, 2))
+    sessions = robot.state().session
+    _until(lambda: robot.state().session > sessions, "the new connection")
+    _during(0.3, robot.hold)  # the job's looks go on
+    assert np.allclose(stand_in._offset, TARGET, atol=1e-4), "the job drove the new session"
     with pytest.raises(JobFailedError, match="new RSI session"):
         watch.check()
