@@ -263,8 +263,8 @@ class RsiRobot:
         return self.link.alive and self.link.link_state() == "off"
 
     def silent_for(self) -> float:
-        """Seconds since the last telegram (inf: none yet, or the link process is gone —
-        ``down_reason`` then says why)."""
+        """Seconds since the last telegram (inf: none yet, the link process is gone, or the
+        running job's RSI session is over — ``down_reason`` then says why)."""
         if not self.link.alive or self.session_left():
             return float("inf")
         last = self.link.state().last_telegram
