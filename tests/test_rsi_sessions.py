@@ -38,14 +38,19 @@ def _during(seconds: float, look) -> None:
         time.sleep(0.01)
 
 
-def _linked_cell(job_input: str | None = None):
+def _linked_cell(job_input: str | None = None, transport: str = "udp", cycle: float = 0.004):
     """The link process and the robot stand-in, linked; ``job_input``: the element the link
     watches for the robot's job request (the daemon's: Tech.C11)."""
-    endpoint = EndpointConfig(cycle=0.004, session_gap_cycles=100, stop_bits=DONE | FAILED)
-    config = LinkConfig(port=0, host="127.0.0.1", endpoint=endpoint, job_input=job_input)
+    stop = DONE | FAILED if transport == "udp" else 0  # a KR C2 program gets no Stop
+    endpoint = EndpointConfig(cycle=cycle, session_gap_cycles=100, stop_bits=stop)
+    config = LinkConfig(
+        transport=transport, port=0, host="127.0.0.1", endpoint=endpoint, job_input=job_input
+    )
     robot = RsiRobot(config).start()
-    physics = SimulatedRobot(RobotConfig(cycle=0.004))
-    stand_in = SimulatedRsiRobot(RobotLinkConfig(port=robot.port, cycle=0.004), physics).start()
+    physics = SimulatedRobot(RobotConfig(cycle=cycle))
+    stand_in = SimulatedRsiRobot(
+        RobotLinkConfig(transport=transport, port=robot.port, cycle=cycle), physics
+    ).start()
     try:
         _until(lambda: robot.linked, "the robot linking")
         yield robot, stand_in
@@ -136,19 +141,7 @@ def test_a_job_whose_program_left_it_never_moves_the_next_session_and_fails(watc
 @pytest.fixture
 def tcp_cell():
     """KR C2: the robot connects over TCP (12 ms cycle)."""
-    endpoint = EndpointConfig(cycle=0.012, session_gap_cycles=100)
-    config = LinkConfig(transport="tcp", port=0, host="127.0.0.1", endpoint=endpoint)
-    robot = RsiRobot(config).start()
-    physics = SimulatedRobot(RobotConfig(cycle=0.012))
-    stand_in = SimulatedRsiRobot(
-        RobotLinkConfig(transport="tcp", port=robot.port, cycle=0.012), physics
-    ).start()
-    try:
-        _until(lambda: robot.linked, "the robot connecting")
-        yield robot, stand_in
-    finally:
-        stand_in.stop()
-        robot.close()
+    yield from _linked_cell(transport="tcp", cycle=0.012)
 
 
 def test_a_tcp_reconnect_mid_job_ends_the_job_and_moves_nothing_more(tcp_cell):
