@@ -9,7 +9,8 @@ from __future__ import annotations
 import pytest
 
 from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
-from drivers.kuka_rsi.server import LinkConfig, _watching_job_input
+from drivers.kuka_rsi.server import LAYOUT, STATE_FIELDS, LinkConfig, _Loop, _watching_job_input
+from drivers.kuka_rsi.shared import SharedArea
 
 READY, BUSY, DONE, FAILED = 1, 2, 4, 8
 CYCLE = 0.004
@@ -238,3 +239,22 @@ def test_one_odd_datagram_during_rsi_off_starts_no_session(mode):
     assert endpoint.state == "off" and endpoint.counters.links_lost == 0
     back = robot.cycle(job=0)  # the next job's RSI_ON
     assert endpoint.state == "linked" and _x(back) == 0.0
+
+
+def test_the_published_pose_keeps_the_instant_of_the_telegram_it_came_in():
+    # the daemon pairs the robot's pose with its instant (RsiRobot.pose: last_telegram,
+    # RIst, IPOC); a telegram that does not parse brings no pose, so it must not restamp
+    # the last one — a training's pose would read one cycle younger than it is
+    area = SharedArea(LAYOUT)
+    try:
+        loop = _Loop(LinkConfig(port=0), area, realtime=False)
+        loop.answer(_rob(1000), 1.0)
+        loop.sent(1.0)
+        bad = loop.answer(b"<Rob><RIst X=oops/><IPOC>1004</IPOC></Rob>", 1.004)
+        assert bad.data is not None  # held still, answered
+        loop.sent(1.004)
+        state = area["state"].read()
+        assert state[STATE_FIELDS.index("last_telegram")] == 1.0
+        assert state[STATE_FIELDS.index("ipoc")] == 1000
+    finally:
+        area.close()

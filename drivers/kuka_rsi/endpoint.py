@@ -181,6 +181,12 @@ class RsiEndpoint:
         # RSI sessions so far (RSI_ON, a new connection): the current one's number, from 1
         self.session = 0
 
+    @property
+    def pose_time(self) -> float | None:
+        """When the last telegram that parsed arrived: the instant of ``last``'s pose (a
+        telegram that does not parse brings none; None before the first)."""
+        return self._last_valid_time if self.last is not None else None
+
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
         if peer is None or self.peer is None or peer == self.peer:

@@ -38,7 +38,7 @@ LATENCY_RING = 65536
 STATE_FIELDS = (
     "ipoc",
     "link",
-    "last_telegram",
+    "last_telegram",  # when the last telegram that parsed (RIst, RSol, IPOC) arrived
     "telegrams",
     "replies",
     "bad_telegrams",
@@ -185,7 +185,7 @@ class _Loop:
         values = [
             last.ipoc if last else 0,
             LINK_CODES[e.state],
-            e.last_time or 0.0,
+            e.pose_time or 0.0,  # the instant of the pose published with it
             c.telegrams,
             c.replies,
             c.bad_telegrams,
