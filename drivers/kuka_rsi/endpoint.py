@@ -9,15 +9,17 @@ States (the link as the robot drives it):
     idle       telegram                       linked     reply; guard restarted (RSI_ON)
     linked     telegram                       linked     reply
     linked     no telegram for `watchdog`     lost       event "link lost"
-    linked     … after a job's end            off        event "rsi off" (the program's RSI_OFF)
+    linked     … after a job's end, or after  off        event "rsi off" (the program's RSI_OFF)
+               the robot took its job back
     off        telegram                       linked     event "rsi on"; reply; guard restarted
     lost       telegram                       linked     event "link back"; reply; guard
                                                          restarted if the silence outlasted
                                                          the robot's Timeout (a new RSI_ON)
 
 A telegram that does not parse still gets a reply holding the robot still (zero increment /
-held total) when its IPOC can be read, and is counted: the reply is never skipped for
-anything but an unreadable IPOC.
+held total; zero while no session runs) when its IPOC can be read, and is counted: the reply
+is never skipped for anything but an unreadable IPOC. It starts no session: only a valid
+telegram takes the link out of idle or off.
 
 The session lock (UDP, where any socket on the robot's IP can send): the first valid
 telegram locks the session to its sender's address and port. Datagrams from any other
@@ -74,6 +76,14 @@ class EndpointConfig:
     # status bits of a job's end (DONE, FAILED): after them the robot program ends RSI
     # (RSI_OFF, or ST_OFF on a KR C2, which gets no Stop), so the next break is RSI off
     end_bits: int = 0
+    # the input element carrying the robot's job request (e.g. "Tech.C11"; None: not
+    # watched): the program that takes its request back without vsd's end (its own timeout,
+    # an abort) leaves RSI next as well, so the next break is RSI off there too
+    job_input: str | None = None
+    # status bits without which the program asks for no job (correct and nominal wait for
+    # READY) and ends RSI after its wait: with ``job_input`` watched, a break in a session
+    # that asked for no job while they are not set is RSI off too (0: never)
+    ready_bits: int = 0
 
     def __post_init__(self) -> None:
         if self.cycle <= 0:
@@ -163,6 +173,19 @@ class RsiEndpoint:
         # for since: the robot's program leaves RSI (the exported KRL: RSI_OFF, PTP
         # VSD_NOMINAL, RSI_ON for the next job), so the next break of the link ends the session
         self._stopped = False
+        # the robot took its job request back (non-zero, then zero) while no job's end went
+        # out: its program left the job and ends RSI; its next job request clears it
+        self._withdrawn = False
+        self._asked = False  # the robot's job input is non-zero in its last telegram
+        self._asked_in_session = False  # the robot asked for a job in this session
+        # RSI sessions so far (RSI_ON, a new connection): the current one's number, from 1
+        self.session = 0
+
+    @property
+    def pose_time(self) -> float | None:
+        """When the last telegram that parsed arrived: the instant of ``last``'s pose (a
+        telegram that does not parse brings none; None before the first)."""
+        return self._last_valid_time if self.last is not None else None
 
     def locked_out(self, peer: object, now: float) -> bool:
         """A datagram from ``peer`` belongs to another sender than the session's."""
@@ -197,17 +220,18 @@ class RsiEndpoint:
             if self.peer is not None:  # the old session timed out: this is a new RSI_ON
                 events.append(Event("session moved", f"from {self.peer} to {peer}"))
                 self.counters.session_moves += 1
-                self.guard.restart()
+                self._new_session()
                 self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
             self.peer = peer
+        if telegram is None and self.state in (IDLE, OFF):
+            return self._answer_at_rest(ipoc, events)
         if self.state != LINKED:
             back = {IDLE: "link up", OFF: "rsi on"}.get(self.state, "link back")
             events.append(Event(back))
             gap = self.config.session_gap_cycles * self.config.cycle
             long_break = self.last_time is None or now - self.last_time > gap
             if self.state in (IDLE, OFF) or long_break:
-                self.guard.restart()  # a new RSI session: the robot starts from zero offset
-                self._stopped = False
+                self._new_session()  # the robot starts from zero offset
             self._ipoc_step, self._step_seen = None, (0, 0)
             self.state = LINKED
         elif self.last is not None and telegram is not None:
@@ -224,14 +248,20 @@ class RsiEndpoint:
                 self.counters.robot_delay = telegram.delay
             cycles = self._cycles_since(telegram.ipoc)
             self.last = telegram
+            self._watch_job_request(telegram)
             correction = self.guard.next_cycle(now, cycles)
-        self.counters.replies += 1
         # the message goes out once per change: the robot shows every EStr it receives
         message = self.message if self.message != self._message_sent else None
         self._message_sent = self.message
         stop = self._stop_asked()
         self._stopped = self._stopped or self._job_ended()  # the session ends at the next break
-        reply = build_reply(
+        return Reply(self._reply(ipoc, correction, message, stop), telegram, events)
+
+    def _reply(
+        self, ipoc: int, correction: list[float], message: str | None = None, stop: bool = False
+    ) -> bytes:
+        self.counters.replies += 1
+        return build_reply(
             ipoc,
             correction,
             sentype=self.config.sentype,
@@ -241,7 +271,45 @@ class RsiEndpoint:
             message=message,
             stop=stop,
         )
-        return Reply(reply, telegram, events)
+
+    def _answer_at_rest(self, ipoc: int, events: list[Event]) -> Reply:
+        """A telegram that does not parse while no session runs (before the first, during
+        RSI off) is no RSI_ON: the link stays as it was; the reply holds still from zero
+        offset (the robot's, should a new session have begun)."""
+        return Reply(self._reply(ipoc, [0.0] * len(self.guard.total)), None, events)
+
+    def _new_session(self) -> None:
+        """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
+        self.session += 1
+        self.guard.restart()
+        self._stopped = self._withdrawn = self._asked = self._asked_in_session = False
+
+    def _watch_job_request(self, telegram: RobotTelegram) -> None:
+        """A job request taken back before vsd's end went out marks the session's end (the
+        exported program clears it, then RSI_OFF); a new request unmarks it."""
+        name = self.config.job_input
+        if name is None:
+            return
+        value = telegram.tech.get(name, telegram.digital.get(name))
+        asked = value is not None and round(value) != 0
+        if asked:
+            self._withdrawn, self._asked_in_session = False, True
+        elif self._asked and not self._job_ended():
+            self._withdrawn = True
+        self._asked = asked
+
+    def _session_over(self) -> bool:
+        """Does the robot's program end RSI next (its RSI_OFF, not a lost link)? After a
+        job's end, after it took its job back, or when it asked for none and cannot."""
+        return self._stopped or self._withdrawn or self._not_ready()
+
+    def _not_ready(self) -> bool:
+        """A session without a job request while vsd is not ready: the program's wait for
+        READY gives up (no model: 'train first') and it ends RSI."""
+        if self.config.job_input is None or not self.config.ready_bits:
+            return False
+        ready = bool(self.digital_out and self.digital_out & self.config.ready_bits)
+        return not (self._asked_in_session or ready)
 
     def _stop_asked(self) -> bool:
         """Do the daemon's status bits end the robot's RSI_MOVECORR (a job's end)?"""
@@ -296,7 +364,7 @@ class RsiEndpoint:
         if self.state == LINKED and self.last_time is not None:
             silent = now - self.last_time
             if silent > self.config.watchdog_cycles * self.config.cycle:
-                if self._stopped:  # after a job's end: the program's RSI_OFF, not a loss
+                if self._session_over():  # the program's RSI_OFF, not a loss
                     self.state = OFF
                     return [Event("rsi off", f"no telegram for {silent * 1e3:.1f} ms")]
                 self.state = LOST
@@ -307,12 +375,21 @@ class RsiEndpoint:
     def new_connection(self) -> None:
         """TCP: the robot connected anew — its program opened RSI again (ST_ETHERNET, ST_ON):
         a new session from zero offset, however short the break."""
-        self.guard.restart()
-        self._stopped = False
+        self._new_session()
         self.last, self._ipoc_step, self._step_seen = None, None, (0, 0)
 
-    def set_target(self, target: Sequence[float], now: float, speed: float | None = None) -> None:
-        """``speed`` (units/s, > 0): approach the target no faster than that."""
+    def set_target(
+        self,
+        target: Sequence[float],
+        now: float,
+        speed: float | None = None,
+        session: int | None = None,
+    ) -> None:
+        """``speed`` (units/s, > 0): approach the target no faster than that. ``session``:
+        the session the target was meant for (None: this one); a target for an earlier one
+        is ignored — its job began from another session's offset, the robot's is zero now."""
+        if session is not None and session != self.session:
+            return
         if self._stopped and not self._job_ended():
             self._stopped = False  # a new job's motion in the same session (RSI kept on)
         self.guard.set_target(target, now, speed or None)

@@ -15,6 +15,7 @@ already holds a wake-up).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import math
 import os
@@ -37,7 +38,7 @@ LATENCY_RING = 65536
 STATE_FIELDS = (
     "ipoc",
     "link",
-    "last_telegram",
+    "last_telegram",  # when the last telegram that parsed (RIst, RSol, IPOC) arrived
     "telegrams",
     "replies",
     "bad_telegrams",
@@ -56,11 +57,13 @@ STATE_FIELDS = (
     "realtime",
     "job",  # the robot's job request: the configured input element (NaN when absent)
     "position",  # the position the job is for: its input element (NaN when absent)
+    "session",  # the robot's RSI sessions so far: the number of the current one
 )
 # command block: target ×6, stamp, stops, shutdown, status bits (−1: none), message index,
-# speed (0: the rate limit)
+# speed (0: the rate limit), the session the target is for (0: the current one; sessions
+# count from 1)
 LAYOUT = {
-    "command": 12,
+    "command": 13,
     "state": len(STATE_FIELDS) + 18,
     "latency": LATENCY_RING,  # µs, receive to send, per telegram
     "arrival": LATENCY_RING,  # monotonic receive time per telegram: cycle time and jitter
@@ -94,6 +97,14 @@ def _same(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
+def _watching_job_input(config: LinkConfig) -> EndpointConfig:
+    """The endpoint's settings, watching the job input the link publishes (a program that
+    takes its job back before vsd's end leaves RSI next)."""
+    if config.endpoint.job_input is not None or config.job_input is None:
+        return config.endpoint
+    return dataclasses.replace(config.endpoint, job_input=config.job_input)
+
+
 class _Loop:
     """Shared by the UDP and the TCP loop: commands in, endpoint, state out."""
 
@@ -103,7 +114,7 @@ class _Loop:
         self.config, self.area, self.realtime = config, area, realtime
         self.wake = wake  # the daemon's wake-up pipe (non-blocking write end), if any
         self._asked = (math.nan, math.nan)  # the job and position inputs last published
-        self.endpoint = RsiEndpoint(config.endpoint)
+        self.endpoint = RsiEndpoint(_watching_job_input(config))
         # memoryviews: a Python float stored per telegram, not a numpy scalar
         self.latency: Any = area.raw("latency").data
         self.arrival: Any = area.raw("arrival").data  # typeshed types their items int
@@ -132,8 +143,11 @@ class _Loop:
             self.shutdown = True
         if command[6] != self._target_time:
             self._target_time = command[6]
+            session = int(command[12]) if math.isfinite(command[12]) else 0
             with contextlib.suppress(ValueError):  # a non-finite target is ignored
-                self.endpoint.set_target(command[:6], command[6], command[11])
+                self.endpoint.set_target(
+                    command[:6], command[6], command[11], session if session > 0 else None
+                )
         if command[7] != self._stops:
             self._stops = command[7]
             self.endpoint.stop()
@@ -171,7 +185,7 @@ class _Loop:
         values = [
             last.ipoc if last else 0,
             LINK_CODES[e.state],
-            e.last_time or 0.0,
+            e.pose_time or 0.0,  # the instant of the pose published with it
             c.telegrams,
             c.replies,
             c.bad_telegrams,
@@ -190,6 +204,7 @@ class _Loop:
             1.0 if self.realtime else 0.0,
             job,
             position,
+            e.session,
             *rist,
             *rsol,
             *e.guard.total,
