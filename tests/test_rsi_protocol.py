@@ -294,7 +294,9 @@ def test_after_a_jobs_stop_a_short_break_is_rsi_off_and_the_next_session_starts_
     # session's first telegram
     assert [e.kind for e in endpoint.poll(t + 0.05)] == ["rsi off"]
     assert endpoint.state == "off" and endpoint.counters.links_lost == 0
-    back = endpoint.on_telegram(_rob(ipoc + 60), t + 0.2)
+    # PTP VSD_NOMINAL: the robot stands 0.1 mm off where the old session left it
+    nominal = '<Rob TYPE="KUKA"><RIst X="0.9" Y="2" Z="3" A="0" B="0" C="0"/>'
+    back = endpoint.on_telegram(f"{nominal}<IPOC>{ipoc + 60}</IPOC></Rob>".encode(), t + 0.2)
     assert [e.kind for e in back.events] == ["rsi on"]
     assert endpoint.guard.total[0] == 0.0
     assert b'X="0.0000"' in back.data

@@ -2,7 +2,8 @@
 plain one (a job, vsd's end, RSI_OFF, PTP VSD_NOMINAL, RSI_ON), and what the endpoint and the
 daemon's side of the link make of them. A break the endpoint takes for a lost link keeps the
 old total; one it takes for RSI off starts the next session from zero. Sans-IO endpoint on a
-manual clock."""
+manual clock; the robot stand-in reports its pose (RIst) as its nominal pose plus the X
+correction it holds, so a PTP back to the nominal pose shows in its telegrams."""
 
 from __future__ import annotations
 
@@ -15,14 +16,13 @@ from drivers.kuka_rsi.shared import SharedArea
 READY, BUSY, DONE, FAILED = 1, 2, 4, 8
 CYCLE = 0.004
 OFFSET = 1.0  # mm in X: the running job's correction when the program leaves it
+NOMINAL = (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)  # the robot's pose at RSI_ON (PTP VSD_NOMINAL)
 
 
-def _rob(ipoc: int, job: int | None = None) -> bytes:
+def _rob(ipoc: int, job: int | None = None, pose: tuple[float, ...] = NOMINAL) -> bytes:
     tech = "" if job is None else f'<Tech C11="{job}" />'
-    return (
-        f'<Rob TYPE="KUKA"><RIst X="1" Y="2" Z="3" A="0" B="0" C="0"/>{tech}'
-        f"<IPOC>{ipoc}</IPOC></Rob>"
-    ).encode()
+    rist = " ".join(f'{axis}="{value:.4f}"' for axis, value in zip("XYZABC", pose, strict=True))
+    return f'<Rob TYPE="KUKA"><RIst {rist}/>{tech}<IPOC>{ipoc}</IPOC></Rob>'.encode()
 
 
 def _x(reply: bytes | None) -> float:
@@ -33,28 +33,53 @@ def _x(reply: bytes | None) -> float:
 
 
 class Session:
-    """The robot's side on a manual clock: one telegram a cycle, IPOC in milliseconds."""
+    """The robot's side on a manual clock: one telegram a cycle, IPOC in milliseconds. It
+    holds the X correction it was told (absolute: the last total, relative: the sum of the
+    increments) and reports its pose as the nominal pose plus that correction."""
 
     def __init__(self, endpoint: RsiEndpoint):
         self.endpoint, self.ipoc, self.now = endpoint, 1000, 0.0
         self.peer = ("10.0.0.9", 49152)  # the robot's address and port (UDP)
+        self.offset = 0.0  # mm in X: the correction the robot holds
+        self.events: list[str] = []  # the last telegram's events
+
+    @property
+    def pose(self) -> tuple[float, ...]:
+        return (NOMINAL[0] + self.offset, *NOMINAL[1:])
 
     def cycle(self, job: int | None = None, target: float | None = None) -> bytes | None:
         """One telegram; ``target``: the daemon's job refreshes its target first (hold)."""
+        return self.send(_rob(self.ipoc + 4, job, self.pose), target)
+
+    def send(self, telegram: bytes, target: float | None = None) -> bytes | None:
+        """``telegram`` as the next cycle's (its IPOC the next one); the robot applies the
+        reply's X."""
         self.ipoc, self.now = self.ipoc + 4, self.now + CYCLE
         if target is not None:
             self.endpoint.set_target([target, 0, 0, 0, 0, 0], self.now)
-        return self.endpoint.on_telegram(_rob(self.ipoc, job), self.now, self.peer).data
+        reply = self.endpoint.on_telegram(telegram, self.now, self.peer)
+        self.events = [e.kind for e in reply.events]
+        if reply.data is not None:
+            x = _x(reply.data)
+            self.offset = x if self.endpoint.config.mode == "absolute" else self.offset + x
+        return reply.data
 
     def silence(self, seconds: float) -> list[str]:
-        """No telegram for ``seconds`` (RSI_OFF, PTP VSD_NOMINAL, RSI_ON): the watchdog's
-        events meanwhile."""
+        """No telegram reaches vsd for ``seconds`` while RSI stays on (a network hiccup: the
+        robot holds its correction): the watchdog's events meanwhile."""
         events = []
         end = self.now + seconds
         while self.now + CYCLE < end:
             self.now += CYCLE
             events += [e.kind for e in self.endpoint.poll(self.now)]
         self.ipoc += round(seconds * 1000)
+        return events
+
+    def rsi_off_and_on(self, seconds: float) -> list[str]:
+        """RSI_OFF, PTP VSD_NOMINAL, RSI_ON in ``seconds`` (or RSI stopped by its Timeout
+        and started again): the robot is back at its nominal pose, its correction zero."""
+        events = self.silence(seconds)
+        self.offset = 0.0
         return events
 
 
@@ -96,7 +121,7 @@ def test_a_program_that_leaves_the_job_before_vsds_end_starts_the_next_session_f
     endpoint = robot.endpoint
     for _ in range(3):  # the daemon's job still holds its target meanwhile
         robot.cycle(job=0, target=OFFSET)
-    assert robot.silence(0.2) == ["rsi off"]
+    assert robot.rsi_off_and_on(0.2) == ["rsi off"]
     assert endpoint.state == "off" and endpoint.counters.links_lost == 0
     first = robot.cycle(job=0)
     assert endpoint.guard.total[0] == 0.0
@@ -154,7 +179,7 @@ def test_a_session_without_a_model_and_without_a_job_ends_in_rsi_off_not_a_lost_
     endpoint.set_status(0, "vsd: idle")  # no READY
     for _ in range(25):
         robot.cycle(job=0)
-    assert robot.silence(0.2) == ["rsi off"]
+    assert robot.rsi_off_and_on(0.2) == ["rsi off"]
     assert endpoint.counters.links_lost == 0 and endpoint.state == "off"
     assert _x(robot.cycle(job=0)) == 0.0
 
@@ -175,11 +200,11 @@ def _rsi_off_and_on(robot: Session) -> None:
     robot.cycle(job=2)
     robot.endpoint.set_status(READY, "vsd: ready")
     robot.cycle(job=0)
-    assert robot.silence(0.2) == ["rsi off"]
+    assert robot.rsi_off_and_on(0.2) == ["rsi off"]
 
 
 def _long_break(robot: Session) -> None:
-    assert robot.silence(1.0) == ["link lost"]  # longer than the robot's Timeout
+    assert robot.rsi_off_and_on(1.0) == ["link lost"]  # longer than the robot's Timeout
 
 
 def _reconnect(robot: Session) -> None:
@@ -187,7 +212,7 @@ def _reconnect(robot: Session) -> None:
 
 
 def _another_port(robot: Session) -> None:
-    assert robot.silence(1.0) == ["link lost"]  # the old session timed out …
+    assert robot.rsi_off_and_on(1.0) == ["link lost"]  # the old session timed out …
     robot.peer = ("10.0.0.9", 49153)  # … and the robot's next one sends from another port
 
 
@@ -218,7 +243,7 @@ def test_a_job_refused_before_any_target_ends_its_session_in_rsi_off_at_zero():
     endpoint.set_status(READY | FAILED, "vsd: ready")
     assert b"<Stop>1</Stop>" in (robot.cycle(job=2) or b"")
     robot.cycle(job=0)
-    assert robot.silence(0.2) == ["rsi off"]
+    assert robot.rsi_off_and_on(0.2) == ["rsi off"]
     assert endpoint.counters.links_lost == 0
     assert _x(robot.cycle(job=0)) == 0.0 and endpoint.guard.total[0] == 0.0
 
@@ -258,3 +283,145 @@ def test_the_published_pose_keeps_the_instant_of_the_telegram_it_came_in():
         assert state[STATE_FIELDS.index("ipoc")] == 1000
     finally:
         area.close()
+
+
+# -- RSI off or a hiccup: told apart by the robot's pose --------------------------------------
+
+
+def _job_end(robot: Session) -> None:
+    """vsd's end (DONE with its Stop), the job input cleared: the next break is RSI off."""
+    robot.endpoint.set_status(READY | DONE, "vsd: ready")
+    robot.cycle(job=2)
+    robot.endpoint.set_status(READY, "vsd: ready")
+    robot.cycle(job=0)
+
+
+def _withdrawal(robot: Session) -> None:
+    """The program takes its job request back while vsd is still BUSY."""
+    for _ in range(3):
+        robot.cycle(job=0, target=OFFSET)
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+@pytest.mark.parametrize("ending", [_job_end, _withdrawal])
+def test_a_program_that_keeps_rsi_on_keeps_its_total_across_a_hiccup_between_jobs(mode, ending):
+    # a custom program keeps RSI on after vsd's end; the network drops 0.2 s of telegrams
+    # (half the robot's Timeout). The robot still holds 1 mm in X and stands where it was.
+    # Before, the break counted as RSI off and the next telegram started from zero:
+    # absolute mode sent X = 0 (a -1 mm jump in one cycle), relative mode measured the
+    # envelope from the wrong zero (the robot could be driven to 1 mm + the envelope)
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    ending(robot)
+    session = endpoint.session
+    assert robot.silence(0.2) == ["rsi off"]  # what it looks like while nothing comes
+    back = robot.cycle(job=0)
+    assert robot.events == ["link back"]  # a lost link that came back: counted as one
+    assert endpoint.counters.links_lost == 1 and endpoint.session == session
+    assert endpoint.guard.total[0] == pytest.approx(OFFSET)
+    assert _x(back) == pytest.approx(OFFSET if mode == "absolute" else 0.0)
+    assert robot.offset == pytest.approx(OFFSET)  # no jump
+    # the next job's targets are measured from the robot's true zero: the envelope holds
+    for _ in range(400):
+        robot.cycle(job=2, target=100.0)
+    assert robot.offset == pytest.approx(endpoint.config.envelope[0])
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_the_exported_programs_short_rsi_off_and_on_still_starts_from_zero(mode):
+    # RSI_OFF, PTP VSD_NOMINAL, RSI_ON in 0.2 s: the robot's pose moved by -1 mm in X
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    _job_end(robot)
+    session = endpoint.session
+    assert robot.rsi_off_and_on(0.2) == ["rsi off"]
+    back = robot.cycle(job=0)
+    assert robot.events == ["rsi on"] and endpoint.session == session + 1
+    assert endpoint.guard.total[0] == 0.0 and _x(back) == 0.0
+    assert endpoint.counters.links_lost == 0
+
+
+def _job_at(mode: str, offset: float) -> Session:
+    endpoint = _endpoint(mode)
+    robot = Session(endpoint)
+    endpoint.set_status(READY | BUSY, "vsd: controlling")
+    for _ in range(10):
+        robot.cycle(job=2, target=offset)
+    assert endpoint.guard.total[0] == pytest.approx(offset)
+    return robot
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+@pytest.mark.parametrize("pause", [Session.silence, Session.rsi_off_and_on])
+def test_a_total_of_about_zero_starts_from_zero_either_way(mode, pause):
+    # 0.002 mm: too small for the pose to tell RSI off from a hiccup, and too small to
+    # matter (one tenth of a rate step): a new session from zero, as before
+    robot = _job_at(mode, 0.002)
+    endpoint = robot.endpoint
+    _job_end(robot)
+    session = endpoint.session
+    assert pause(robot, 0.2) == ["rsi off"]
+    robot.cycle(job=0)
+    assert robot.events == ["rsi on"] and endpoint.session == session + 1
+    assert endpoint.guard.total[0] == 0.0 and endpoint.counters.links_lost == 0
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_a_break_longer_than_the_timeout_is_a_new_session_even_at_the_same_pose(mode):
+    # the robot's RSI stopped itself after its Timeout: whatever its pose, its offset is zero
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    _job_end(robot)
+    session = endpoint.session
+    assert robot.silence(1.0) == ["rsi off"]
+    back = robot.cycle(job=0)
+    assert endpoint.session == session + 1 and endpoint.guard.total[0] == 0.0
+    assert _x(back) == 0.0
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_a_non_finite_pose_at_the_breaks_end_decides_nothing(mode):
+    # the first telegram after the hiccup carries RIst X="nan": it does not parse, starts no
+    # session and is answered at rest (zero). Relative mode: a zero increment changes
+    # nothing, the next valid telegram's pose decides (the same pose: the total is kept).
+    # Absolute mode: the robot has been told a total of zero — that is its offset now,
+    # whichever the break was — so the next valid telegram starts from zero whatever its
+    # pose (sending the old total then would be a second jump)
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    _job_end(robot)
+    robot.silence(0.2)
+    pose = robot.pose
+    bad = _rob(robot.ipoc + 4, 0, pose).replace(b'X="2.0000"', b'X="nan"')
+    assert _x(robot.send(bad)) == 0.0 and endpoint.state == "off"
+    back = robot.send(_rob(robot.ipoc + 4, 0, pose))  # a real robot's pose lags its command
+    kept = mode == "relative"
+    assert endpoint.guard.total[0] == pytest.approx(OFFSET if kept else 0.0)
+    assert _x(back) == 0.0
+    assert robot.events == (["link back"] if kept else ["rsi on"])
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_a_telegram_without_a_pose_after_the_break_is_a_new_sessions_first(mode):
+    # the session's telegrams carried RIst; one without it is a context's first telegram
+    # (a first telegram may hold only its IPOC): RSI was switched on anew
+    robot = _job_running_at_offset(mode)
+    endpoint = robot.endpoint
+    _job_end(robot)
+    session = endpoint.session
+    robot.silence(0.2)
+    back = robot.send(b'<Rob TYPE="KUKA"><IPOC>%d</IPOC></Rob>' % (robot.ipoc + 4))
+    assert endpoint.session == session + 1 and endpoint.guard.total[0] == 0.0
+    assert _x(back) == 0.0
+
+
+def test_a_rotation_across_plus_minus_180_degrees_is_a_small_one():
+    # A = 179.9990 before the break, -179.9995 after: 0.0015 degrees apart, the same pose
+    robot = _job_running_at_offset("absolute")
+    endpoint = robot.endpoint
+    _job_end(robot)
+    before = (*robot.pose[:3], 179.999, 0.0, 0.0)
+    robot.send(_rob(robot.ipoc + 4, 0, before))
+    robot.silence(0.2)
+    robot.send(_rob(robot.ipoc + 4, 0, (*robot.pose[:3], -179.9995, 0.0, 0.0)))
+    assert robot.events == ["link back"] and endpoint.guard.total[0] == pytest.approx(OFFSET)
