@@ -425,3 +425,17 @@ def test_a_rotation_across_plus_minus_180_degrees_is_a_small_one():
     robot.silence(0.2)
     robot.send(_rob(robot.ipoc + 4, 0, (*robot.pose[:3], -179.9995, 0.0, 0.0)))
     assert robot.events == ["link back"] and endpoint.guard.total[0] == pytest.approx(OFFSET)
+
+
+def test_poses_are_compared_by_distance_and_rotation_angle_not_euler_angle_by_angle():
+    from drivers.kuka_rsi.endpoint import _displacement
+
+    # the same orientation in two spellings of its Euler angles: nothing moved
+    assert _displacement((1, 2, 3, 0, 0, 0), (1, 2, 3, 180, 180, 180), True) < 1e-9
+    # 0.01 degrees about Z, 0.003 mm in X and Y: the angle and the distance, exactly
+    assert _displacement((1, 2, 3, 30, 0, 0), (1, 2, 3, 30.01, 0, 0), True) == pytest.approx(0.01)
+    assert _displacement((0,) * 6, (0.003, 0.004, 0, 0, 0, 0), True) == pytest.approx(0.005)
+    # axis angles: the largest difference
+    assert _displacement((10, 20, 0, 0, 0, 0), (10, 20.006, 0, 0, 0, 0), False) == pytest.approx(
+        0.006
+    )

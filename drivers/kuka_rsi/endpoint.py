@@ -11,10 +11,41 @@ States (the link as the robot drives it):
     linked     no telegram for `watchdog`     lost       event "link lost"
     linked     … after a job's end, or after  off        event "rsi off" (the program's RSI_OFF)
                the robot took its job back
-    off        telegram                       linked     event "rsi on"; reply; guard restarted
+    off        telegram at another pose, or   linked     event "rsi on"; reply; guard restarted
+               after the robot's Timeout
+    off        telegram at the same pose,     linked     event "link back", counted as a lost
+               the old total not ~0                      link; reply; total kept (a hiccup)
     lost       telegram                       linked     event "link back"; reply; guard
                                                          restarted if the silence outlasted
                                                          the robot's Timeout (a new RSI_ON)
+
+RSI off or a hiccup (``off`` above): a break after a job's end, a withdrawn job request or a
+not-ready call is the exported program's RSI_OFF, PTP VSD_NOMINAL, RSI_ON — the robot's
+offset is zero after it — or, for a program that keeps RSI on, a network hiccup after which
+the robot still holds the old total T. The robot's pose tells them apart: after the PTP it
+stands at the nominal pose, T away from where the old session left it; after a hiccup it
+stands where it was. So the first valid telegram after such a break (shorter than the
+Timeout) is compared with the last one before it (RIst for Cartesian corrections, AIPos for
+axis corrections): the same pose within ``POSE_TOLERANCE`` (distance in mm and rotation
+angle in degrees; axis by axis for axes) while T exceeds it keeps the session and its
+total; anything else starts a new one from zero, as every break after the Timeout does.
+Where the pose cannot decide, the safe side:
+- a total within the tolerance: it cannot matter (a step of at most the tolerance, in
+  absolute mode, if the guess is wrong) and the pose could not show it: a new session;
+- no pose on either side of the break (the SEND list has none: nothing to compare; or the
+  first telegram holds only its IPOC, which is a context's first telegram): a new session,
+  as the exported program does — such a cell keeps the older rule;
+- a telegram that does not parse (a non-finite RIst included) decides nothing and is
+  answered at rest with zero. In relative mode that is a zero increment: the next valid
+  telegram's pose decides. In absolute mode there is no answer safe for both cases (the
+  old total is a jump of T for a robot at zero, zero a jump of -T for one at T); zero is
+  right for the exported program, and once it went out it is the robot's offset either
+  way, so the next telegram starts from zero whatever its pose (never T again: a second
+  jump). From there the guard ramps at its rate limit and clips to the envelope around
+  the offset the robot truly holds.
+What the pose cannot see: a program that moves the robot with RSI on across a hiccup
+between jobs, or a robot still settling when the link broke, looks moved: a new session
+from zero, as before (absolute mode: the old step of -T).
 
 A telegram that does not parse still gets a reply holding the robot still (zero increment /
 held total; zero while no session runs) when its IPOC can be read, and is counted: the reply
@@ -54,6 +85,14 @@ from drivers.kuka_rsi.telegram import (
 # off: the robot ended RSI after a job's Stop (the program's RSI_OFF, expected between jobs)
 IDLE, LINKED, LOST, OFF = "idle", "linked", "lost", "off"
 STEP_AGREEMENT = 3  # equal IPOC steps in a row before the step is taken as the robot's
+# mm (distance) and degrees (rotation angle, axis angles): two poses of a robot standing
+# under RSI agree within this. A standing robot's actual pose moves by its servo dither —
+# micrometres, ten-thousandths of a degree — and is sent with 3 or 4 decimals; 0.005 is five
+# units of the third decimal, above both, and a quarter of the default rate step (0.02 mm),
+# so a total small enough to hide in it is a small step however the break is taken
+POSE_TOLERANCE = 0.005
+# the pose a correction element's offset shows in (Cartesian: RIst, in BASE like RKorr)
+POSE_OF_CORRECTION = {"RKorr": "RIst", "AK": "AIPos", "AKorr": "AIPos"}
 
 
 @dataclass
@@ -178,6 +217,9 @@ class RsiEndpoint:
         self._withdrawn = False
         self._asked = False  # the robot's job input is non-zero in its last telegram
         self._asked_in_session = False  # the robot asked for a job in this session
+        # absolute mode, RSI off: a reply told the robot a total of zero (a telegram that did
+        # not parse, answered at rest), so zero is its offset whatever the break was
+        self._told_zero = False
         # RSI sessions so far (RSI_ON, a new connection): the current one's number, from 1
         self.session = 0
 
@@ -226,14 +268,7 @@ class RsiEndpoint:
         if telegram is None and self.state in (IDLE, OFF):
             return self._answer_at_rest(ipoc, events)
         if self.state != LINKED:
-            back = {IDLE: "link up", OFF: "rsi on"}.get(self.state, "link back")
-            events.append(Event(back))
-            gap = self.config.session_gap_cycles * self.config.cycle
-            long_break = self.last_time is None or now - self.last_time > gap
-            if self.state in (IDLE, OFF) or long_break:
-                self._new_session()  # the robot starts from zero offset
-            self._ipoc_step, self._step_seen = None, (0, 0)
-            self.state = LINKED
+            self._resume(telegram, now, events)
         elif self.last is not None and telegram is not None:
             self._track_ipoc(ipoc, now - self._last_valid_time)
         self.last_time = now
@@ -276,7 +311,38 @@ class RsiEndpoint:
         """A telegram that does not parse while no session runs (before the first, during
         RSI off) is no RSI_ON: the link stays as it was; the reply holds still from zero
         offset (the robot's, should a new session have begun)."""
+        self._told_zero = self._told_zero or self.config.mode == "absolute"
         return Reply(self._reply(ipoc, [0.0] * len(self.guard.total)), None, events)
+
+    def _resume(self, telegram: RobotTelegram | None, now: float, events: list[Event]) -> None:
+        """Telegrams again after none: the same RSI session, or a new one from zero offset."""
+        gap = self.config.session_gap_cycles * self.config.cycle
+        long_break = self.last_time is None or now - self.last_time > gap
+        if self.state == OFF and not long_break and self._session_went_on(telegram):
+            self.counters.links_lost += 1  # it was a lost link after all: the operator sees it
+            events.append(Event("link back", "the robot stands where it was: RSI stayed on"))
+        else:
+            events.append(Event({IDLE: "link up", OFF: "rsi on"}.get(self.state, "link back")))
+            if self.state in (IDLE, OFF) or long_break:
+                self._new_session()  # the robot starts from zero offset
+        self._ipoc_step, self._step_seen, self._told_zero = None, (0, 0), False
+        self.state = LINKED
+
+    def _session_went_on(self, telegram: RobotTelegram | None) -> bool:
+        """After a break taken for RSI off: does the robot still hold the old total (a
+        hiccup of a program that keeps RSI on)? Only when its pose did not move, the total
+        is large enough for the pose to show it, and no reply told it zero meanwhile."""
+        if telegram is None or self.last is None or self._told_zero:
+            return False
+        name = POSE_OF_CORRECTION[self.config.element]
+        cartesian = name == "RIst"
+        total = self.guard.total
+        if not _displacement([0.0] * len(total), total, cartesian) > POSE_TOLERANCE:
+            return False  # too small to tell, and to matter
+        before, after = self.last.pose(name), telegram.pose(name)
+        if before is None or after is None:
+            return False  # nothing to compare, or a context's first telegram: RSI_ON
+        return _displacement(before, after, cartesian) <= POSE_TOLERANCE
 
     def _new_session(self) -> None:
         """RSI_ON: the robot's offset is zero, nothing of the last session's end holds."""
@@ -400,3 +466,34 @@ class RsiEndpoint:
     def set_status(self, digital_out: int | None, message: str | None) -> None:
         """What every reply tells the robot besides the correction: status bits and a text."""
         self.digital_out, self.message = digital_out, message
+
+
+def _displacement(before: Sequence[float], after: Sequence[float], cartesian: bool) -> float:
+    """How far ``after`` is from ``before``: for a Cartesian pose (X Y Z A B C) the larger of
+    the distance (mm) and the angle of the rotation between the two orientations (degrees,
+    whatever the Euler angles: across ±180° and near B = ±90° too), which is exactly the
+    size of a base-frame correction that turns one into the other; for axis angles the
+    largest difference. NaN in, NaN out."""
+    if not cartesian:
+        return max(abs(a - b) for a, b in zip(before, after, strict=True))
+    distance = math.dist(before[:3], after[:3])
+    first, second = _orientation(*before[3:6]), _orientation(*after[3:6])
+    # R = firstᵀ · second; its angle from the trace (cos) and the skew part (sin): exact
+    # near zero too, where acos of the trace alone loses the small angle
+    r = [[sum(first[k][i] * second[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    sine = math.hypot(r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]) / 2
+    cosine = (r[0][0] + r[1][1] + r[2][2] - 1) / 2
+    return max(distance, math.degrees(math.atan2(sine, cosine)))
+
+
+def _orientation(a: float, b: float, c: float) -> list[list[float]]:
+    """KUKA's A B C (degrees: A about Z, then B about Y, then C about X) as a rotation
+    matrix, Rz(A)·Ry(B)·Rx(C)."""
+    ca, sa = math.cos(math.radians(a)), math.sin(math.radians(a))
+    cb, sb = math.cos(math.radians(b)), math.sin(math.radians(b))
+    cc, sc = math.cos(math.radians(c)), math.sin(math.radians(c))
+    return [
+        [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
+        [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
+        [-sb, cb * sc, cb * cc],
+    ]
