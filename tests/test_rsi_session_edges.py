@@ -97,16 +97,16 @@ def _endpoint(mode: str) -> RsiEndpoint:
     return RsiEndpoint(config)
 
 
-def _job_running_at_offset(mode: str) -> Session:
-    """A correction job (Tech.C11 = 2) whose total reached ``OFFSET``, vsd BUSY."""
+def _job_running_at_offset(mode: str, offset: float = OFFSET) -> Session:
+    """A correction job (Tech.C11 = 2) whose total reached ``offset``, vsd BUSY."""
     endpoint = _endpoint(mode)
     robot = Session(endpoint)
     endpoint.set_status(READY, "vsd: ready")
     robot.cycle(job=0)
     endpoint.set_status(READY | BUSY, "vsd: controlling")
     for _ in range(80):  # 0.02 mm a cycle: 50 cycles to 1 mm
-        robot.cycle(job=2, target=OFFSET)
-    assert endpoint.guard.total[0] == pytest.approx(OFFSET)
+        robot.cycle(job=2, target=offset)
+    assert endpoint.guard.total[0] == pytest.approx(offset)
     return robot
 
 
@@ -328,55 +328,30 @@ def test_a_program_that_keeps_rsi_on_keeps_its_total_across_a_hiccup_between_job
 
 
 @pytest.mark.parametrize("mode", ["absolute", "relative"])
-def test_the_exported_programs_short_rsi_off_and_on_still_starts_from_zero(mode):
-    # RSI_OFF, PTP VSD_NOMINAL, RSI_ON in 0.2 s: the robot's pose moved by -1 mm in X
-    robot = _job_running_at_offset(mode)
+@pytest.mark.parametrize(
+    ("offset", "pause", "seconds"),
+    [
+        # the exported program's RSI_OFF, PTP VSD_NOMINAL, RSI_ON: its pose moved by -1 mm
+        pytest.param(OFFSET, Session.rsi_off_and_on, 0.2, id="rsi-off-and-on"),
+        # the robot's RSI stopped itself after its Timeout: zero offset whatever its pose
+        pytest.param(OFFSET, Session.silence, 1.0, id="over-the-timeout-same-pose"),
+        # 0.002 mm: too small for the pose to tell, and to matter (a tenth of a rate step)
+        pytest.param(0.002, Session.silence, 0.2, id="about-zero-same-pose"),
+        pytest.param(0.002, Session.rsi_off_and_on, 0.2, id="about-zero-pose-moved"),
+    ],
+)
+def test_a_break_after_a_jobs_end_starts_from_zero_unless_the_pose_says_otherwise(
+    mode, offset, pause, seconds
+):
+    robot = _job_running_at_offset(mode, offset)
     endpoint = robot.endpoint
     _job_end(robot)
     session = endpoint.session
-    assert robot.rsi_off_and_on(0.2) == ["rsi off"]
+    assert pause(robot, seconds) == ["rsi off"]
     back = robot.cycle(job=0)
     assert robot.events == ["rsi on"] and endpoint.session == session + 1
     assert endpoint.guard.total[0] == 0.0 and _x(back) == 0.0
     assert endpoint.counters.links_lost == 0
-
-
-def _job_at(mode: str, offset: float) -> Session:
-    endpoint = _endpoint(mode)
-    robot = Session(endpoint)
-    endpoint.set_status(READY | BUSY, "vsd: controlling")
-    for _ in range(10):
-        robot.cycle(job=2, target=offset)
-    assert endpoint.guard.total[0] == pytest.approx(offset)
-    return robot
-
-
-@pytest.mark.parametrize("mode", ["absolute", "relative"])
-@pytest.mark.parametrize("pause", [Session.silence, Session.rsi_off_and_on])
-def test_a_total_of_about_zero_starts_from_zero_either_way(mode, pause):
-    # 0.002 mm: too small for the pose to tell RSI off from a hiccup, and too small to
-    # matter (one tenth of a rate step): a new session from zero, as before
-    robot = _job_at(mode, 0.002)
-    endpoint = robot.endpoint
-    _job_end(robot)
-    session = endpoint.session
-    assert pause(robot, 0.2) == ["rsi off"]
-    robot.cycle(job=0)
-    assert robot.events == ["rsi on"] and endpoint.session == session + 1
-    assert endpoint.guard.total[0] == 0.0 and endpoint.counters.links_lost == 0
-
-
-@pytest.mark.parametrize("mode", ["absolute", "relative"])
-def test_a_break_longer_than_the_timeout_is_a_new_session_even_at_the_same_pose(mode):
-    # the robot's RSI stopped itself after its Timeout: whatever its pose, its offset is zero
-    robot = _job_running_at_offset(mode)
-    endpoint = robot.endpoint
-    _job_end(robot)
-    session = endpoint.session
-    assert robot.silence(1.0) == ["rsi off"]
-    back = robot.cycle(job=0)
-    assert endpoint.session == session + 1 and endpoint.guard.total[0] == 0.0
-    assert _x(back) == 0.0
 
 
 @pytest.mark.parametrize("mode", ["absolute", "relative"])
