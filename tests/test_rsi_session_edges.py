@@ -7,6 +7,8 @@ correction it holds, so a PTP back to the nominal pose shows in its telegrams.""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from drivers.kuka_rsi.endpoint import EndpointConfig, RsiEndpoint
@@ -410,6 +412,9 @@ def test_poses_are_compared_by_distance_and_rotation_angle_not_euler_angle_by_an
     # 0.01 degrees about Z, 0.003 mm in X and Y: the angle and the distance, exactly
     assert _displacement((1, 2, 3, 30, 0, 0), (1, 2, 3, 30.01, 0, 0), True) == pytest.approx(0.01)
     assert _displacement((0,) * 6, (0.003, 0.004, 0, 0, 0, 0), True) == pytest.approx(0.005)
+    # a non-finite value: never the same pose, wherever it stands
+    assert _displacement((0,) * 6, (0, 0, 0, 0, 0, math.nan), True) == math.inf
+    assert _displacement((0,) * 6, (0, math.nan, 0, 0, 0, 0), False) == math.inf
     # axis angles: the largest difference
     assert _displacement((10, 20, 0, 0, 0, 0), (10, 20.006, 0, 0, 0, 0), False) == pytest.approx(
         0.006

@@ -473,7 +473,10 @@ def _displacement(before: Sequence[float], after: Sequence[float], cartesian: bo
     the distance (mm) and the angle of the rotation between the two orientations (degrees,
     whatever the Euler angles: across ±180° and near B = ±90° too), which is exactly the
     size of a base-frame correction that turns one into the other; for axis angles the
-    largest difference. NaN in, NaN out."""
+    largest difference. A non-finite value is infinitely far: such poses never agree
+    (``max`` would drop a NaN that is not first)."""
+    if not all(math.isfinite(v) for v in (*before, *after)):
+        return math.inf
     if not cartesian:
         return max(abs(a - b) for a, b in zip(before, after, strict=True))
     distance = math.dist(before[:3], after[:3])
