@@ -265,9 +265,12 @@ class RsiRobot:
     def silent_for(self) -> float:
         """Seconds since the last telegram (inf: none yet, the link process is gone, or the
         running job's RSI session is over — ``down_reason`` then says why)."""
-        if not self.link.alive or self.session_left():
+        if not self.link.alive:
             return float("inf")
-        last = self.link.state().last_telegram
+        state = self.link.state()  # once: every look of a job asks
+        if self._left(state):
+            return float("inf")
+        last = state.last_telegram
         return time.monotonic() - last if last > 0 else float("inf")
 
     def pose(self) -> tuple[float, np.ndarray, int]:
@@ -327,8 +330,12 @@ class RsiRobot:
     def session_left(self) -> bool:
         """The running job's RSI session is over (the robot started another)."""
         if self._session is None or not self.link.alive:
-            return False
-        return self.link.state().session != self._session
+            return False  # no job runs, or no link to ask
+        return self._left(self.link.state())
+
+    def _left(self, state: LinkState) -> bool:
+        """Does this link state show another RSI session than the running job's?"""
+        return self._session is not None and state.session != self._session
 
     def report(self, bits: int, state: str) -> None:
         if (bits, state) != self._status:
