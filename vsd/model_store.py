@@ -5,6 +5,15 @@ Each save writes a new ``model-NNNNNN.json`` (temp file, fsync, rename) and only
 the ``current`` pointer to it (the same way). Loading follows the pointer; a pointer or
 model file that is missing or damaged falls back to the newest version that reads and
 checks (its content hash matches), so a half-written save never replaces a good model.
+
+A model may carry the joint play model of its training (``joint_play``: the record of a
+``vsd.control.joint_play.JointPlayModel``, covered by the content hash like the rest). A
+record whose hash matches but that does not pass ``JointPlayModel.from_record`` (written by
+a vsd with other checks) is not a damaged file: J and F are still the training's, so the
+model loads without a joint model and the reason is logged once per load
+(``joint_play_problem``) — refusing the file would put an older model in use for a feature
+the controller can do without. A ``joint_play`` that is not a mapping at all is a file this
+store did not write: refused, as a provenance that is not a dict is.
 """
 
 from __future__ import annotations
@@ -17,8 +26,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import structlog
 
+from vsd.control.joint_play import JointPlayError, JointPlayModel
 from vsd.trace_csv import atomic_write_text
+
+log = structlog.get_logger("vsd")
 
 POINTER = "current"
 _VERSION = re.compile(r"^model-([0-9]{6})\.json$")  # ASCII: int() takes "١" too
@@ -48,6 +61,22 @@ class StoredModel:
     # how a version not made by a training came about ({} for a training): reason, job,
     # from_version (a nominal re-teach keeps J and F and records what changed)
     provenance: dict = field(default_factory=dict)
+    # the training's joint play model (JointPlayModel.record(); {} when none): read it
+    # with ``joint_play_of``; why a stored record is not used ("" when it is, or none)
+    joint_play: dict = field(default_factory=dict)
+    joint_play_problem: str = ""
+
+
+def joint_play_of(model: object) -> JointPlayModel | None:
+    """The joint play model a stored model carries (None: it has none, or its record did
+    not check when it was loaded — ``joint_play_problem`` says why)."""
+    record = getattr(model, "joint_play", None)
+    if not record:
+        return None
+    try:
+        return JointPlayModel.from_record(record)
+    except JointPlayError:  # checked at load: only a model built by hand gets here
+        return None
 
 
 def _digest(body: dict) -> str:
@@ -87,7 +116,12 @@ class ModelStore:
         trace: str,
         config_hash: str,
         provenance: dict | None = None,
+        joint_play: dict | None = None,
     ) -> int:
+        """``joint_play``: a ``JointPlayModel.record()`` (checked here: a record that would
+        not load back is refused, ``JointPlayError``); None or {}: the model has none."""
+        if joint_play:
+            JointPlayModel.from_record(joint_play)
         version = (self.versions() or [0])[-1] + 1
         body = {
             "version": version,
@@ -103,6 +137,8 @@ class ModelStore:
         }
         if provenance:  # absent for a training: older files and their checksums stay valid
             body["provenance"] = provenance
+        if joint_play:  # absent without one, as provenance
+            body["joint_play"] = dict(joint_play)
         document = {"model": body, "sha256": _digest(body)}
         atomic_write_text(
             self.directory / f"model-{version:06d}.json",
@@ -184,6 +220,8 @@ def _model(document, version: int) -> StoredModel:
             raise _MalformedError(f"{key} must be a {kind.__name__}")
     if not isinstance(body.get("provenance", {}), dict):
         raise _MalformedError("provenance must be a dict")
+    if not isinstance(body.get("joint_play", {}), dict):
+        raise _MalformedError("joint_play must be a dict")
     arrays = {}
     shapes = _shapes(len(body["signals"]), len(body["dofs"]))
     for key in ARRAYS:
@@ -207,7 +245,26 @@ def _model(document, version: int) -> StoredModel:
         trace=body["trace"],
         config_hash=body["config_hash"],
         provenance=body.get("provenance", {}),
+        **_joint_play(body.get("joint_play", {}), body["dofs"], version),
     )
+
+
+def _joint_play(record: dict, dofs: list, version: int) -> dict:
+    """The stored joint play, checked: a record that does not load (or names DOFs the
+    model was not trained in) is dropped, with the reason kept and logged once."""
+    if not record:
+        return {}
+    try:
+        model = JointPlayModel.from_record(record)
+        unknown = [d for d in model.dofs if d not in dofs]
+        if unknown:
+            raise JointPlayError(
+                f"joint play: DOFs {', '.join(unknown)} are not the model's ({', '.join(dofs)})"
+            )
+    except (JointPlayError, RecursionError) as exc:
+        log.warning("stored joint play not used", version=version, why=str(exc))
+        return {"joint_play": {}, "joint_play_problem": str(exc)}
+    return {"joint_play": record}
 
 
 def recorded_ranges(quality: object, dofs: Sequence[str]) -> dict[str, tuple[float, float]]:
