@@ -125,7 +125,9 @@ def test_the_kr_c4_ethernet_config_declares_exactly_what_the_daemon_speaks(
     assert telegram.pose("RIst") == (1.5, 2.5, 3.5, 0.1, 0.2, 0.3)
     assert telegram.delay == 3 and telegram.ipoc == 4711
     assert telegram.tech["Tech.C23"] == 2.0  # the job request, where the link looks for it
-    assert ("DEF_AIPos" in {e["TAG"] for e in send}) == (element != "RKorr")
+    # the axis angles for every element: the training fits the joint play model's joint map
+    # from RIst and AIPos (Cartesian corrections too), the endpoint compares axis corrections
+    assert "DEF_AIPos" in {e["TAG"] for e in send}
 
     # daemon → robot: every element of a reply is declared, with the right type and HOLDON
     receive = {e["TAG"]: e for e in _elements(root, "RECEIVE")}
@@ -272,7 +274,7 @@ def test_a_controller_set_up_from_the_exported_file_speaks_to_the_daemon(tmp_pat
         "udp",
     )
     assert robot_config.holdon == holdon  # relative: a late reply must not repeat a step
-    assert robot_config.send == ("RIst", "RSol", "Delay", "Tech.C1")
+    assert robot_config.send == ("RIst", "RSol", "AIPos", "Delay", "Tech.C1")
     robot = SimulatedRsiRobot(robot_config, SimulatedRobot(RobotConfig(cycle=0.004)))
     robot.job = 2.0
     telegram = parse_robot_telegram(robot._telegram())

@@ -44,3 +44,40 @@ def test_the_poses_before_the_nominal_step_are_dropped_even_when_none_is_paired_
     assert not recorder.pending and not recorder.rows
     with pytest.raises(JobFailedError, match="no robot telegram"):
         recorder.take()  # nothing since: that is worth a failure
+
+
+class _AxesRobot(_Robot):
+    """A robot over RSI that sends AIPos: the axes follow the pose."""
+
+    def __init__(self):
+        super().__init__()
+        self.x = 0.0
+
+    def pose_and_axes(self):
+        self.ipoc += 10  # a row each (ROW_EVERY)
+        self.x += 0.01
+        pose = np.array([self.x, 0, 0, 0, 0, 0])
+        return time.monotonic(), pose, np.array([2 * self.x, 0, 0, 0, 0, 0]), self.ipoc
+
+
+def test_the_recorder_keeps_each_rows_axes_from_the_same_telegram():
+    robot = _AxesRobot()
+    recorder = Recorder(robot, _SilentHub(), np.eye(1), [0], time.monotonic())
+    for _ in range(5):
+        time.sleep(0.012)  # received as late as sent: the IPOC sets the instants
+        recorder.look()
+    poses, axes = recorder.kinematics()
+    assert poses.shape == (5, 1) and axes.shape == (5, 6)
+    assert np.allclose(axes[:, 0], 2 * poses[:, 0])
+
+
+def test_a_robot_without_axes_records_nan_axes():
+    recorder = Recorder(_Robot(), _SilentHub(), np.eye(1), [0], time.monotonic())
+    for _ in range(6):
+        time.sleep(0.01)
+        recorder.look()
+    poses, axes = recorder.kinematics()
+    assert len(poses) == 3  # every second telegram at 4 ms
+    assert np.isnan(axes).all()
+    recorder.discard()
+    assert len(recorder.kinematics()[0]) == 0

@@ -122,7 +122,8 @@ def store_aligned(
         "aligned_age": ages,
         "aligned_from": model.version,
     }
-    stored = store_model(store, result, moved, trace_path, config, extra)
+    # the same training's robot: its joint play stays
+    stored = store_model(store, result, moved, trace_path, config, extra, model.joint_play)
     said = ", ".join(f"{n} {d:g} s" for n, d in applied.items())
     cod = np.round(result.cod, 4).tolist()
     return (

@@ -132,7 +132,11 @@ class ProductionLearning:
                 "confidence": {name: col.relative_error for name, col in candidate.columns.items()},
             },
         }
-        kept = {k: getattr(model, k) for k in ("dofs", "signals", "s0", "r0", "noise", "trace")}
+        # the robot's joints are the trained ones: the joint play stays with the new J
+        kept = {
+            k: getattr(model, k)
+            for k in ("dofs", "signals", "s0", "r0", "noise", "trace", "joint_play")
+        }
         version = self.store.save(
             **kept, J=candidate.J, F=candidate.F, quality=quality, config_hash=model.config_hash
         )

@@ -129,6 +129,7 @@ def store_model(
     trace_path: object,
     config: CellConfig,
     extra: dict[str, object] | None = None,  # more for the quality record (the measured delays …)
+    joint_play: dict[str, object] | None = None,  # the training's JointPlayModel record
 ) -> StoredModel:
     noise = effective_noise(trace)
     quality = {
@@ -152,5 +153,6 @@ def store_model(
         quality=quality,
         trace=str(trace_path),
         config_hash=config_hash(config),
+        joint_play=joint_play,
     )
     return store.load(version)

@@ -359,6 +359,7 @@ def store_retaught(
         quality=model.quality,
         trace=model.trace,
         config_hash=model.config_hash,
+        joint_play=model.joint_play,  # a sensor was swapped, not the robot's gears
         provenance={
             "job": "nominal",
             "reason": reason,

@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Awaitable, Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +19,7 @@ from vsd.daemon import reteach
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.delays import delay_lines, measured_delays, store_aligned, use_delays
 from vsd.daemon.jobs import JobFailedError
+from vsd.daemon.joint_training import determine_play, fitted_joint_map
 from vsd.daemon.learning import ProductionLearning
 from vsd.daemon.modelling import check_quality, identify_trace, model_misfit, store_model
 from vsd.daemon.resolving import Resolvers
@@ -361,19 +362,34 @@ class JobRunner:
     async def _train(self) -> dict[str, Any]:
         when = new_stamp()
         use_delays(self.hub, None, self.config)  # a training pairs with the configured ones
-        trace = await train_rsi(
+        run = await train_rsi(
             self.link.motion,
             self.hub,
             self.config,
             self.say,
             lambda count: self.states.handle("nominal_done", f"{count} standstill samples"),
         )
-        return await self.finish_training(trace, stamp=when)
+        fit = fitted_joint_map(run.poses, run.axes, self.config, self.say)
+        play = None
+        if fit is not None:  # after the identification: the sensors then show the arm
+            robot, hub, config = self.link.motion, self.hub, self.config
+
+            async def play(model: tuple[list[str], Any, Any]) -> dict[str, Any]:
+                return await determine_play(robot, hub, config, fit, model, self.say)
+
+        return await self.finish_training(run.trace, stamp=when, joint_play=play)
 
     async def finish_training(
-        self, trace: Any, *, stop_and_go: bool = False, stamp: str | None = None
+        self,
+        trace: Any,
+        *,
+        stop_and_go: bool = False,
+        stamp: str | None = None,
+        joint_play: Callable[[tuple[list[str], Any, Any]], Awaitable[dict[str, Any]]] | None = None,
     ) -> dict[str, Any]:
-        """The trace is in: store it, identify (in an executor), check, keep the model."""
+        """The trace is in: store it, identify (in an executor), check, determine the joint
+        play (``joint_play``, given the identified DOFs, J and s0; RSI only), keep the
+        model."""
         keep = self.model.trace if self.model else None
         if self.cell_config.positions:  # the trace file and `vsd report` name it
             trace.metadata["position"] = self.position.name
@@ -385,6 +401,9 @@ class JobRunner:
             None, lambda: identify_trace(trace, self.config, stop_and_go=stop_and_go)
         )
         check_quality(result, self.config, notes)
+        record = {}
+        if joint_play is not None:
+            record = await joint_play((list(result.dofs), result.J, trace.s0))
         delays: dict[
             str, dict[str, Any]
         ] = {}  # a stop-and-go trace has no timing hysteresis to measure
@@ -394,7 +413,7 @@ class JobRunner:
             self.say(f"  {line}")
         extra: dict[str, object] | None = {"measured_delay": delays} if delays else None
         self.model = await loop.run_in_executor(
-            None, store_model, self.storage.models, result, trace, path, self.config, extra
+            None, store_model, self.storage.models, result, trace, path, self.config, extra, record
         )
         if delays:  # the next version paired with the measured delays (vsd.daemon.delays)
             args = (self.storage.models, trace, path, self.config, delays, result, self.model)

@@ -28,6 +28,16 @@ ROW_EVERY = 0.008  # s: at most one trace row per this (every second telegram at
 
 
 @dataclass(frozen=True)
+class TrainingRun:
+    """What a training over RSI recorded: the trace (not yet stored), and every row's
+    reported pose (trained DOFs) with the axes of the same telegram (NaN: none sent)."""
+
+    trace: Trace
+    poses: np.ndarray
+    axes: np.ndarray
+
+
+@dataclass(frozen=True)
 class TrainingPlan:
     dofs: list[str]
     ranges: dict[str, float]  # DOF → half range (mm or °)
@@ -73,15 +83,28 @@ class TrainingPlan:
         return total
 
 
+def pose_and_axes(robot: Any) -> tuple[float, np.ndarray, np.ndarray, int]:
+    """(when, RIst, AIPos, IPOC) of one telegram; AIPos NaN for a robot link that has no
+    axis positions."""
+    read = getattr(robot, "pose_and_axes", None)
+    if read is not None:
+        when, pose, axes, ipoc = read()
+        return when, pose, np.asarray(axes, float), ipoc
+    when, pose, ipoc = robot.pose()
+    return when, pose, np.full(6, np.nan), ipoc
+
+
 class Recorder:
     """Trace rows while the robot moves: (time, pose) from each new telegram, paired with
-    the signals once they have arrived."""
+    the signals once they have arrived; and each row's pose with the axes of the same
+    telegram (``kinematics``: the joint map's fit)."""
 
     def __init__(self, robot: Any, hub: Any, C: np.ndarray, columns: list[int], t0: float):
         self.robot, self.hub, self.C, self.columns, self.t0 = robot, hub, C, columns, t0
         self.pending: list[tuple[float, np.ndarray]] = []
         self.rows: list[tuple[float, np.ndarray, np.ndarray]] = []
-        self._last_ipoc = None
+        self._kinematics: list[tuple[np.ndarray, np.ndarray]] = []
+        self._last_ipoc: int | None = None
         self._last_time = -np.inf
         self._offset = np.inf  # monotonic time − IPOC time, of the least delayed telegram
 
@@ -90,7 +113,7 @@ class Recorder:
         controller's real-time clock, ms) on our clock. The arrival time jitters with the
         network and our own load; the IPOC does not, and the least delayed telegram so
         far ties the two clocks together."""
-        when, pose, ipoc = self.robot.pose()
+        when, pose, axes, ipoc = pose_and_axes(self.robot)
         if ipoc == self._last_ipoc or when <= 0:
             return self.pair()
         self._offset = min(self._offset, when - ipoc / 1000.0)
@@ -98,6 +121,7 @@ class Recorder:
         if instant - self._last_time >= ROW_EVERY:
             self._last_ipoc, self._last_time = ipoc, instant
             self.pending.append((instant, pose[self.columns]))
+            self._kinematics.append((pose[self.columns], axes))
         self.pair()
 
     def pair(self) -> None:
@@ -113,7 +137,15 @@ class Recorder:
     def discard(self) -> None:
         """Drop every row so far, paired or still waiting for its signals (a sensor that
         is still connecting keeps them waiting up to PAIR_WAIT)."""
-        self.rows, self.pending = [], []
+        self.rows, self.pending, self._kinematics = [], [], []
+
+    def kinematics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(poses: rows × trained DOFs, axes: rows × 6) of every row since the last
+        ``discard``, paired with signals or not (the fit needs no signals)."""
+        if not self._kinematics:
+            return np.empty((0, len(self.columns))), np.empty((0, 6))
+        poses, axes = zip(*self._kinematics, strict=True)
+        return np.array(poses), np.array(axes)
 
     def take(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rows so far; the few newest ones whose signals are still on their way are
@@ -132,9 +164,9 @@ async def train_rsi(
     config: CellConfig,
     say: Callable[..., None],
     on_nominal: Callable[[int], object] = lambda count: None,
-) -> Trace:
-    """The whole training over RSI; the trace, not yet stored. ``on_nominal(count)`` is
-    called once the standstill samples are in."""
+) -> TrainingRun:
+    """The whole training over RSI: the trace, not yet stored, and the rows' axes.
+    ``on_nominal(count)`` is called once the standstill samples are in."""
     plan = TrainingPlan.from_config(config)
     C, names = config.C, list(config.control_signal_names)
     columns = [DOFS.index(d) for d in plan.dofs]
@@ -163,7 +195,8 @@ async def train_rsi(
         say(f"trained {dof}: {len(blocks[-1][1])} samples", done / steps)
     robot.move_to(home)
     await settle(robot, watch, DWELL, recorder.look)
-    return Trace.from_blocks(plan.dofs, names, blocks, {"cell": config.cell.name})
+    trace = Trace.from_blocks(plan.dofs, names, blocks, {"cell": config.cell.name})
+    return TrainingRun(trace, *recorder.kinematics())
 
 
 def _bad_signals(values: np.ndarray, names: list[str]) -> str:

@@ -1,0 +1,162 @@
+"""The RSI training's joint play model (docs/control.md, "The joint play model"): the joint
+map fitted from the training's poses and axes, then — once the trace is identified, so
+that the sensors show where the arm is — the play determination, a short phase in which
+the robot approaches the working point along each joint's own direction from both sides
+and the sensors measure the arm standing there (numerics: ``vsd.control.joint_fit``).
+
+Neither step fails a training: a robot without axes (3964R, RSI without AIPos), a map that
+is not square or not linear, or a determination whose result does not check leave the
+model without a joint model, said in one line ("joint play not modelled: …"). A lost link
+or a timeout during the determination fails the job as it would in the training.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import structlog
+
+from vsd.config import CellConfig
+from vsd.control.joint_fit import JointFit, PlayPlan, arm_position, fit_joint_map
+from vsd.control.joint_play import JointPlayError
+from vsd.daemon.jobs import POLL, FreshWait, Watch, control_signals, fresh_values, settle
+from vsd.daemon.triggers import with_frames
+
+log = structlog.get_logger("vsd")
+
+DOFS = ("X", "Y", "Z", "A", "B", "C")
+STILL = 0.02  # s without pose change: the robot stands (as the controller's measurement)
+# the walk's target advances at most this many polls' worth of its speed per look: a look
+# that comes late does not turn into a jump (the link's per-DOF limits would bend it)
+MAX_ADVANCE_POLLS = 2.0
+
+
+def not_modelled(say: Callable[..., None], why: str) -> None:
+    """The one line a training says when it has no joint model."""
+    why = why.removeprefix("joint play: ")
+    say(f"  joint play not modelled: {why}")
+    log.info("joint play not modelled", why=why)
+
+
+def fitted_joint_map(
+    poses: np.ndarray, axes: np.ndarray, config: CellConfig, say: Callable[..., None]
+) -> JointFit | None:
+    """The joint map of the controlled DOFs from the training's rows, or None (said)."""
+    trained = list(config.dofs.train)
+    controlled = list(config.dofs.control or trained)
+    try:
+        fit = fit_joint_map(poses, axes, trained, controlled)
+    except JointPlayError as exc:
+        not_modelled(say, str(exc))
+        return None
+    say(f"  {fit.line()}")
+    return fit
+
+
+async def determine_play(
+    robot: Any,
+    hub: Any,
+    config: CellConfig,
+    fit: JointFit,
+    model: tuple[list[str], np.ndarray, np.ndarray],
+    say: Callable[..., None],
+) -> dict[str, Any]:
+    """The play per joint, determined with the identified model (``model``: its DOFs, J,
+    s0); the JointPlayModel's record, or {} (said why). The robot ends at the working
+    point (the robot's target when it starts)."""
+    try:
+        plan = PlayPlan.of(fit, config.training.play_travel)
+    except JointPlayError as exc:
+        not_modelled(say, str(exc))
+        return {}
+    dofs, J, s0 = model
+    if not set(fit.dofs) <= set(dofs):
+        not_modelled(say, f"the identified model has no {', '.join(set(fit.dofs) - set(dofs))}")
+        return {}
+    columns = [dofs.index(d) for d in fit.dofs]
+    started = time.monotonic()
+    positions = await _measured_positions(
+        robot, hub, config, plan, lambda s: arm_position(J, s0, s)
+    )
+    try:
+        found = plan.result([p[columns] for p in positions])
+    except JointPlayError as exc:
+        not_modelled(say, str(exc))
+        return {}
+    seconds = time.monotonic() - started
+    for line in plan.lines(found):
+        say(f"  {line}")
+    say(f"  joint play determined in {seconds:.1f} s")
+    log.info(
+        "joint play determined",
+        joints=list(found.joints),
+        half_width=found.half_width.tolist(),
+        seconds=round(seconds, 2),
+    )
+    return found.record()
+
+
+async def _measured_positions(
+    robot: Any,
+    hub: Any,
+    config: CellConfig,
+    plan: PlayPlan,
+    arm: Callable[[np.ndarray], np.ndarray],
+) -> list[np.ndarray]:
+    """Go through the plan's moves from the robot's target (the working point P); at each
+    measured standstill the arm's position the sensors show."""
+    home = np.asarray(robot.target, float).copy()
+    axes = [DOFS.index(d) for d in plan.fit.dofs]
+    speed = _fastest(config)
+    watch = Watch(robot, _duration(plan, speed), "joint play", config.control.link_timeout)
+    wait = _short_wait(FreshWait.of(config, list(getattr(hub, "names", []))))
+    positions = []
+    for deviation, measure in plan.moves():
+        goal = home.copy()
+        goal[axes] += deviation
+        await walk(robot, watch, goal, speed)
+        await settle(robot, watch, STILL)
+        if measure:
+            sensor, _ = await with_frames(hub, fresh_values(hub, watch.tick, wait))
+            positions.append(arm(control_signals(sensor, config.C)))
+    return positions
+
+
+def _short_wait(wait: FreshWait) -> FreshWait:
+    """The controller's standing measurement with one fresh value per signal: a 10 Hz
+    camera's second frame would double the phase's time; the fast sensors bring dozens."""
+    return FreshWait(np.minimum(wait.needed, 1), wait.seconds)
+
+
+async def walk(robot: Any, watch: Watch, goal: np.ndarray, speed: float) -> None:
+    """To ``goal`` on a straight line, no DOF faster than ``speed``: the target advances a
+    little each look. A ramp of the link limits each DOF on its own — a diagonal move
+    would bend, and a bend moves the joints that should stand still through their play."""
+    start = np.asarray(robot.target, float).copy()
+    span = np.asarray(goal, float) - start
+    longest = float(np.abs(span).max())
+    done, last = 0.0 if longest > 0 else 1.0, time.monotonic()
+    while done < 1.0:
+        now = time.monotonic()
+        advance = min(speed * (now - last), speed * MAX_ADVANCE_POLLS * POLL)
+        done, last = min(1.0, done + advance / longest), now
+        robot.move_to(start + done * span)
+        await watch.tick()
+
+
+def _fastest(config: CellConfig) -> float:
+    t = config.training
+    return float(max([*t.speeds, *(t.dual_speed or ())]))
+
+
+def _duration(plan: PlayPlan, speed: float) -> float:
+    """A generous bound on the determination: the walks at a third of their speed, and a
+    second at every standstill."""
+    u = plan.directions
+    legs = [np.abs(u @ plan.travel).max()] + [
+        np.abs(u[:, j] * b).max() for j, b in enumerate(plan.travel)
+    ]
+    return 5.0 + sum(2 * leg / speed * 3 + 2.0 for leg in legs)
