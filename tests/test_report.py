@@ -331,3 +331,36 @@ def test_a_model_record_with_malformed_ranges_keeps_the_well_formed_ones():
         version=3, dofs=["X", "Y"], signals=["a", "b"], J=np.eye(2), quality=quality
     )
     assert _ModelView.of(model).linear_range == {"X": (-1.0, 1.0)}  # Y: from the trace
+
+
+def test_a_stored_models_joint_play_is_said_in_the_identification(tmp_path):
+    import numpy as np
+
+    from vsd.control.joint_play import JointPlayModel
+    from vsd.model_store import ModelStore
+
+    trace = _trace(dofs=("X", "Y"))
+    play = JointPlayModel(("X", "Y"), ("A1", "A2"), np.diag([0.057, 0.046]), [0.0029, 0.0031])
+    store = ModelStore(tmp_path / "models")
+    common = dict(
+        dofs=["X", "Y"],
+        signals=list(trace.signals),
+        J=np.ones((len(trace.signals), 2)),
+        F=np.zeros((2, len(trace.signals))),
+        s0=trace.s0,
+        r0=trace.r0[:2],
+        noise=np.ones(len(trace.signals)),
+        quality={"method": "weighted", "cod": [0.99, 0.98], "cod_total": 0.97, "condition": 1.5},
+        trace="t.csv",
+        config_hash="x",
+    )
+    with_play = store.save(**common, joint_play=play.record())
+    without = store.save(**common)
+
+    def texts(version: int) -> str:
+        report = build(trace, "t.csv", tmp_path / "models" / f"model-{version:06d}.json")
+        section = next(s for s in report.sections if s.heading == "Identification")
+        return " ".join(b.text for b in section.blocks if hasattr(b, "text"))
+
+    assert "joint play A1 ±0.0029°, A2 ±0.0031° (X, Y)" in texts(with_play)
+    assert "no joint play model" in texts(without)

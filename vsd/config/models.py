@@ -256,7 +256,7 @@ class TrainingConfig(Section):
         9, description="stop-and-go positions per DOF (3964R)"
     )
     play_travel: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
-        0.2,
+        0.25,
         description="RSI: the joint play determination's travel past the working point, as a "
         "share of each joint's travel in the training (it must exceed the play's band)",
     )

@@ -197,9 +197,9 @@ class PlayPlan:
         if len(others) and not others.max() <= LEAK_SHARE * b:
             k = int(np.argmax(np.where(np.arange(len(q)) == j, -np.inf, np.abs(q))))
             raise JointPlayError(
-                f"turning {name} alone moved {self.fit.joints[k]} by {q[k]:+.2g}° as the sensors "
-                f"see it ({abs(q[k]) / b:.0%} of the travel): the joint map does not describe "
-                "the arm"
+                f"turning {name} alone moved {self.fit.joints[k]} by {q[k]:+.2g}° as the "
+                f"sensors see it ({abs(q[k]) / b:.0%} of the travel): the joint map or the "
+                "identified model does not describe the arm"
             )
         band = float(q[j])
         if not np.isfinite(band) or band < 0:

@@ -26,7 +26,7 @@ from vsd.hysteresis.determination import apply_compensation
 from vsd.identification.configured import identify_configured
 from vsd.identification.methods import identify
 from vsd.identification.problem import IdentificationError, IdentificationProblem
-from vsd.model_store import recorded_ranges
+from vsd.model_store import joint_play_of, recorded_ranges
 from vsd.report import figures
 from vsd.report.diagnostics import diagnose
 from vsd.report.document import Item, Items, Report, Table, Text, block_html
@@ -225,6 +225,7 @@ def _identification(trace: Trace, model, model_file, settings=None):
                 + (f", identified {how}" if how else "")
                 + "); COD, κ and the linear ranges as stored with it"
             )
+            notes.append(_joint_play_note(model))
             return _ModelView.of(model), problem, notes
         notes.append(
             f"the model {model_file} (DOFs {', '.join(model.dofs)}; signals "
@@ -237,6 +238,16 @@ def _identification(trace: Trace, model, model_file, settings=None):
         return identify(problem, "lasso"), problem, notes
     except IdentificationError as exc:
         return None, problem, [*notes, f"cannot identify the trace: {exc}"]
+
+
+def _joint_play_note(model) -> str:
+    """The play per joint the model's training determined (RSI), or why there is none."""
+    play = joint_play_of(model)
+    if play is None:
+        why = getattr(model, "joint_play_problem", "")
+        return "no joint play model" + (f" ({why})" if why else " (none determined)")
+    joints = ", ".join(f"{j} ±{h:.2g}°" for j, h in zip(play.joints, play.half_width, strict=True))
+    return f"joint play {joints} ({', '.join(play.dofs)})"
 
 
 @dataclass(frozen=True)
