@@ -2,12 +2,13 @@
 to the daemon like a KR C4 (UDP datagrams) or a KR C2 (TCP client) would.
 
 On its own clock, every 4 or 12 ms and whatever the replies do, it sends a ``<Rob>``
-telegram (RIst = the reported pose, RSol, AIPos, Delay, IPOC in milliseconds) and waits for
-the reply until the next cycle. A valid reply (right SENTYPE, IPOC echoed) is applied:
-relative mode adds the increment, absolute mode sets the offset from the pose at RSI_ON. A
-missing, late or invalid reply is counted in Delay and, with HOLDON, repeats the last
-increment (relative) or keeps the last offset (absolute). After ``timeout`` faulty cycles in
-a row RSI breaks off, as on the real controller.
+telegram (RIst = the reported pose, RSol, AIPos = the motor-side axis angles at that pose,
+Delay, IPOC in milliseconds) and waits for the reply until the next cycle. A valid reply
+(right SENTYPE, IPOC echoed) is applied: relative mode adds the increment, absolute mode
+sets the offset from the pose at RSI_ON. A missing, late or invalid reply is counted in
+Delay and, with HOLDON, repeats the last increment (relative) or keeps the last offset
+(absolute). After ``timeout`` faulty cycles in a row RSI breaks off, as on the real
+controller.
 
 Late is judged by when the reply reached this host (the kernel's receive timestamp), not
 by when this thread got round to reading it: a Python stand-in sharing a busy machine
@@ -264,7 +265,7 @@ class SimulatedRsiRobot:
 
     def _telegram(self) -> bytes:
         x = self.robot.reported_pose()
-        axes = np.array([x[3], -90 + x[2] / 100, 90 - x[0] / 100, x[5], 90 + x[4], 0.0])
+        axes = self.robot.axes_at(x)  # AIPos of the same instant as RIst: motor-side
 
         def attrs(names, values):
             return " ".join(f'{n}="{v:.4f}"' for n, v in zip(names, values, strict=True))

@@ -38,16 +38,22 @@ def _during(seconds: float, look) -> None:
         time.sleep(0.01)
 
 
-def _linked_cell(job_input: str | None = None, transport: str = "udp", cycle: float = 0.004):
+def _linked_cell(
+    job_input: str | None = None,
+    transport: str = "udp",
+    cycle: float = 0.004,
+    physics_config: RobotConfig | None = None,
+):
     """The link process and the robot stand-in, linked; ``job_input``: the element the link
-    watches for the robot's job request (the daemon's: Tech.C11)."""
+    watches for the robot's job request (the daemon's: Tech.C11); ``physics_config``: the
+    simulated robot's (default: a plain one at ``cycle``)."""
     stop = DONE | FAILED if transport == "udp" else 0  # a KR C2 program gets no Stop
     endpoint = EndpointConfig(cycle=cycle, session_gap_cycles=100, stop_bits=stop)
     config = LinkConfig(
         transport=transport, port=0, host="127.0.0.1", endpoint=endpoint, job_input=job_input
     )
     robot = RsiRobot(config).start()
-    physics = SimulatedRobot(RobotConfig(cycle=cycle))
+    physics = SimulatedRobot(physics_config or RobotConfig(cycle=cycle))
     stand_in = SimulatedRsiRobot(
         RobotLinkConfig(transport=transport, port=robot.port, cycle=cycle), physics
     ).start()

@@ -65,6 +65,9 @@ class LinkState:
     realtime: bool
     rist: tuple[float, ...]
     rsol: tuple[float, ...]
+    # the axis angles A1…A6 (degrees, motor-side) of the telegram RIst is from; NaN when it
+    # had none (AIPos not in the robot's SEND list)
+    aipos: tuple[float, ...]
     total: tuple[float, ...]  # the correction offset the robot has been told so far
     job: float  # the robot's job request (the configured input element; NaN: none sent)
     position: float = float("nan")  # the position the job is for (NaN: none sent)
@@ -233,6 +236,7 @@ class RsiLink:
             realtime=bool(fields["realtime"]),
             rist=tuple(values[n : n + 6]),
             rsol=tuple(values[n + 6 : n + 12]),
+            aipos=tuple(values[n + 18 : n + 24]),
             total=tuple(values[n + 12 : n + 18]),
             job=float(fields["job"]),
             position=float(fields["position"]),

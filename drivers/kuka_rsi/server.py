@@ -34,7 +34,8 @@ from drivers.kuka_rsi.telegram import RobotTelegram
 RECEIVE_BUFFER = 256 * 1024  # ≥ 64 KiB (protocol notes): telegrams can exceed 1 KiB
 LATENCY_RING = 65536
 
-# state block fields, in order (then RIst ×6, RSol ×6, guard total ×6)
+# state block fields, in order (then RIst ×6, RSol ×6, guard total ×6, AIPos ×6: the poses
+# and the axes of the same telegram, NaN axes when it has no AIPos)
 STATE_FIELDS = (
     "ipoc",
     "link",
@@ -64,11 +65,12 @@ STATE_FIELDS = (
 # count from 1)
 LAYOUT = {
     "command": 13,
-    "state": len(STATE_FIELDS) + 18,
+    "state": len(STATE_FIELDS) + 24,
     "latency": LATENCY_RING,  # µs, receive to send, per telegram
     "arrival": LATENCY_RING,  # monotonic receive time per telegram: cycle time and jitter
 }
 LINK_CODES = {"idle": 0.0, LINKED: 1.0, LOST: 2.0, OFF: 3.0}
+NO_AXES = (math.nan,) * 6  # the published AIPos of a telegram without one (not in SEND)
 
 
 @dataclass
@@ -181,6 +183,7 @@ class _Loop:
         last = e.last
         rist = (last.pose("RIst") if last else None) or (0.0,) * 6
         rsol = (last.pose("RSol") if last else None) or (0.0,) * 6
+        aipos = (last.pose("AIPos") if last else None) or NO_AXES
         job, position = self.job(last), self.element(last, self.config.position_input)
         values = [
             last.ipoc if last else 0,
@@ -208,6 +211,7 @@ class _Loop:
             *rist,
             *rsol,
             *e.guard.total,
+            *aipos,
         ]
         self.area["state"].write(values)
         if not (_same(job, self._asked[0]) and _same(position, self._asked[1])):

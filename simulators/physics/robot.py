@@ -5,6 +5,11 @@ and an optional saw-tooth disturbance between the commanded and the true pose.
 The reported pose is the commanded one (motor-side encoders); sensors see the true one.
 Positions are X Y Z A B C: mm and degrees, absolute in the robot's base frame. A history of
 both poses lets a sensor with a sample delay look at the past.
+
+The axis positions (RSI's AIPos, degrees) are motor-side too, and linear near the working
+point: nominal angles plus ``AXIS_SCALE`` times the joint map applied to the commanded
+deviation from home — the same joint map the play acts in, so the play a joint shows is the
+play of that joint's axis.
 """
 
 from __future__ import annotations
@@ -14,10 +19,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulators.physics.play import JointPlay
+from simulators.physics.play import JointPlay, typical_joint_map
 from simulators.physics.pose import Pose
 
 INTERPOLATION_CYCLES = (0.004, 0.012)  # KUKA RSI: IPO_FAST and IPO
+# the axis angles (A1…A6, degrees) at the working point: a KR reaching forward over a table
+NOMINAL_AXES = (0.0, -90.0, 90.0, 0.0, 90.0, 0.0)
+# degrees of axis per joint-like unit: the arm rows of the joint map (base, shoulder,
+# elbow) are mm at a lever of about 1 m (180/(π·1000) °/mm); the wrist rows are degrees
+AXIS_SCALE = (180.0 / (math.pi * 1000.0),) * 3 + (1.0,) * 3
 
 
 @dataclass(frozen=True)
@@ -43,6 +53,9 @@ class RobotConfig:
     max_speed: tuple = (250.0, 250.0, 250.0, 30.0, 30.0, 30.0)  # mm/s, deg/s
     max_acceleration: tuple = (1000.0, 1000.0, 1000.0, 100.0, 100.0, 100.0)
     play: JointPlay | None = None
+    # the joint map (6×6: joint-like axes per X Y Z A B C) of a robot without play (None:
+    # ``typical_joint_map``); a robot with play has the play's, and this must agree with it
+    joint_map: tuple | None = None
     repeatability: tuple = (0.0, 0.0)  # σ of the true pose: mm, degrees
     # Repeatability (σ above) is the spread of the pose a robot reaches when it comes back
     # from far away: ``reposition`` draws a new error (a new part's approach). Over short
@@ -61,6 +74,20 @@ class RobotConfig:
                 raise ValueError(f"{name} needs six values (X Y Z A B C)")
         if min(self.max_speed) <= 0 or min(self.max_acceleration) <= 0:
             raise ValueError("speed and acceleration limits must be > 0")
+        if self.joint_map is not None:
+            given = np.asarray(self.joint_map, float)
+            if given.shape != (6, 6) or not np.all(np.isfinite(given)):
+                raise ValueError("the joint map needs 6×6 finite values")
+            if self.play is not None and not np.array_equal(given, self.play.joint_map):
+                raise ValueError("the joint map differs from the play's (one robot, one map)")
+
+    def kinematics(self) -> np.ndarray:
+        """The joint map the axes move by: the play's, else the configured or typical one."""
+        if self.play is not None:
+            return self.play.joint_map
+        if self.joint_map is not None:
+            return np.asarray(self.joint_map, float)
+        return typical_joint_map()
 
 
 class SimulatedRobot:
@@ -76,6 +103,7 @@ class SimulatedRobot:
         self._accel = np.asarray(config.max_acceleration, float)
         self._repeat = np.zeros(6)
         self._last_commanded = self.home.copy()
+        self._joint_map = config.kinematics()
         if config.play is not None:
             config.play.reset(np.zeros(6))
         self.true = self._true_pose()
@@ -188,6 +216,15 @@ class SimulatedRobot:
     def reported_pose(self) -> np.ndarray:
         """What the controller reports: the commanded (motor-side) pose."""
         return self.commanded.copy()
+
+    def axis_positions(self) -> np.ndarray:
+        """What the controller reports as AIPos: the motor-side axis angles (degrees)."""
+        return self.axes_at(self.commanded)
+
+    def axes_at(self, pose) -> np.ndarray:
+        """The motor-side axis angles (degrees) at a commanded pose (X Y Z A B C)."""
+        deviation = self._checked(pose) - self.home
+        return np.asarray(NOMINAL_AXES) + np.asarray(AXIS_SCALE) * (self._joint_map @ deviation)
 
     def true_poses_at(self, times) -> np.ndarray:
         """True poses (k×6) at past moments, interpolated between cycles. Moments before the

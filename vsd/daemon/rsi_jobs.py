@@ -278,6 +278,13 @@ class RsiRobot:
         state = self.link.state()
         return state.last_telegram, np.array(state.rist), state.ipoc
 
+    def pose_and_axes(self) -> tuple[float, np.ndarray, np.ndarray, int]:
+        """(when the telegram arrived, RIst, AIPos, IPOC) from one read of the link's state:
+        the pose and the axis angles are always of the same telegram (AIPos NaN: the robot
+        does not send it)."""
+        state = self.link.state()
+        return state.last_telegram, np.array(state.rist), np.array(state.aipos), state.ipoc
+
     def request(self) -> JobRequest:
         """What the robot's job inputs say now, from one read of the link's state."""
         return JobRequest(*self.link.job_request())
