@@ -58,10 +58,12 @@ def _telegram(ipoc: int, rist, aipos=None) -> bytes:
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf", "-Infinity", "1e400", "9" * 39])
-def test_a_non_finite_aipos_is_refused_like_a_non_finite_rist(bad):
+def test_an_aipos_not_finite_or_beyond_range_is_refused_as_such_a_rist_is(bad):
     axes = ["0.0", "-90.0", "90.0", "0.0", bad, "0.0"]
     with pytest.raises(TelegramError, match="AIPos A5"):
         parse_robot_telegram(_telegram(1, [1.0] * 6, axes))
+    with pytest.raises(TelegramError, match="RIst B"):
+        parse_robot_telegram(_telegram(1, [1.0, 1.0, 1.0, 1.0, bad, 1.0], [0.0] * 6))
 
 
 # the link process publishes AIPos ------------------------------------------------------------
@@ -81,17 +83,12 @@ def link_and_robot_socket():
 
 
 def _send(robot: RsiRobot, sender: socket.socket, data: bytes, ipoc: int) -> LinkState:
-    """One telegram to the link process, its reply taken; the state once it is published."""
+    """One telegram to the link process, its reply taken; the state it published after."""
+    before = robot.state().counters["telegrams"]
     sender.sendto(data, ("127.0.0.1", robot.port))
     assert f"<IPOC>{ipoc}</IPOC>".encode() in sender.recv(4096)
-    _until(lambda: robot.state().counters["replies"] >= 1 and _published(robot, ipoc), "publish")
+    _until(lambda: robot.state().counters["telegrams"] > before, "the state published")
     return robot.state()
-
-
-def _published(robot: RsiRobot, ipoc: int) -> bool:
-    """the state holds the telegram of this IPOC, or a later bad one's count"""
-    state = robot.state()
-    return state.ipoc == ipoc or state.counters["bad_telegrams"] > 0
 
 
 def test_the_link_publishes_the_aipos_of_the_telegram_its_pose_is_from(link_and_robot_socket):
