@@ -125,7 +125,7 @@ def test_the_kr_c4_ethernet_config_declares_exactly_what_the_daemon_speaks(
     assert telegram.pose("RIst") == (1.5, 2.5, 3.5, 0.1, 0.2, 0.3)
     assert telegram.delay == 3 and telegram.ipoc == 4711
     assert telegram.tech["Tech.C23"] == 2.0  # the job request, where the link looks for it
-    assert ("DEF_AIPos" in {e["TAG"] for e in send}) == (element != "RKorr")
+    assert "DEF_AIPos" in {e["TAG"] for e in send}  # the joint map is fitted for every element
 
     # daemon → robot: every element of a reply is declared, with the right type and HOLDON
     receive = {e["TAG"]: e for e in _elements(root, "RECEIVE")}

@@ -51,11 +51,11 @@ def channels(rsi: RsiLinkConfig) -> tuple[list[Channel], list[Channel]]:
     send = [
         Channel("DEF_RIst", "DOUBLE", "INTERNAL", why="actual pose: training trace, control"),
         Channel("DEF_RSol", "DOUBLE", "INTERNAL", why="setpoint pose: diagnostics"),
+        # every element: the training fits the joint map from RIst and AIPos (joint play)
+        Channel("DEF_AIPos", "DOUBLE", "INTERNAL", why="axis angles: joint map, play"),
         Channel("DEF_Delay", "LONG", "INTERNAL", why="late replies seen by the robot"),
         Channel(f"DEF_Tech.C{generator}", "DOUBLE", "INTERNAL", why="job request"),
     ]
-    if rsi.element != "RKorr":
-        send.insert(2, Channel("DEF_AIPos", "DOUBLE", "INTERNAL", why="axis angles"))
     correction_holdon = 0 if rsi.mode == "relative" else 1
     receive = [Channel("DEF_EStr", "STRING", "INTERNAL", why="the daemon's state as text")]
     axes = CORRECTION_ELEMENTS[rsi.element]
