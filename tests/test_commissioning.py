@@ -272,7 +272,7 @@ def test_a_controller_set_up_from_the_exported_file_speaks_to_the_daemon(tmp_pat
         "udp",
     )
     assert robot_config.holdon == holdon  # relative: a late reply must not repeat a step
-    assert robot_config.send == ("RIst", "RSol", "Delay", "Tech.C1")
+    assert robot_config.send == ("RIst", "RSol", "AIPos", "Delay", "Tech.C1")
     robot = SimulatedRsiRobot(robot_config, SimulatedRobot(RobotConfig(cycle=0.004)))
     robot.job = 2.0
     telegram = parse_robot_telegram(robot._telegram())
