@@ -51,9 +51,8 @@ def channels(rsi: RsiLinkConfig) -> tuple[list[Channel], list[Channel]]:
     send = [
         Channel("DEF_RIst", "DOUBLE", "INTERNAL", why="actual pose: training trace, control"),
         Channel("DEF_RSol", "DOUBLE", "INTERNAL", why="setpoint pose: diagnostics"),
-        # every element: the training fits the joint play model's joint map from RIst and
-        # AIPos; axis corrections are compared by them
-        Channel("DEF_AIPos", "DOUBLE", "INTERNAL", why="axis angles: joint map, joint play"),
+        # every element: the training fits the joint map from RIst and AIPos (joint play)
+        Channel("DEF_AIPos", "DOUBLE", "INTERNAL", why="axis angles: joint map, play"),
         Channel("DEF_Delay", "LONG", "INTERNAL", why="late replies seen by the robot"),
         Channel(f"DEF_Tech.C{generator}", "DOUBLE", "INTERNAL", why="job request"),
     ]
