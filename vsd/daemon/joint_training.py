@@ -22,7 +22,15 @@ import structlog
 from vsd.config import CellConfig
 from vsd.control.joint_fit import JointFit, PlayPlan, arm_position, fit_joint_map
 from vsd.control.joint_play import JointPlayError
-from vsd.daemon.jobs import POLL, FreshWait, Watch, control_signals, fresh_values, settle
+from vsd.daemon.jobs import (
+    POLL,
+    FreshWait,
+    JobFailedError,
+    Watch,
+    control_signals,
+    fresh_values,
+    settle,
+)
 from vsd.daemon.triggers import with_frames
 
 log = structlog.get_logger("vsd")
@@ -78,13 +86,21 @@ async def determine_play(
         return {}
     columns = [dofs.index(d) for d in fit.dofs]
     started = time.monotonic()
-    positions = await _measured_positions(
-        robot, hub, config, plan, lambda s: arm_position(J, s0, s)
-    )
+    home = np.asarray(robot.target, float).copy()
     try:
+        positions = await _measured_positions(
+            robot, hub, config, plan, lambda s: arm_position(J, s0, s)
+        )
         found = plan.result([p[columns] for p in positions])
     except JointPlayError as exc:
         not_modelled(say, str(exc))
+        return {}
+    except JobFailedError:
+        raise  # a lost link, a timeout: the training fails as it would in its legs
+    except Exception as exc:  # a determination offered on the side never fails the training
+        log.exception("the joint play determination failed")
+        await _back_home(robot, config, home)
+        not_modelled(say, f"internal error {type(exc).__name__}: {exc}")
         return {}
     seconds = time.monotonic() - started
     for line in plan.lines(found):
@@ -123,6 +139,13 @@ async def _measured_positions(
             sensor, _ = await with_frames(hub, fresh_values(hub, watch.tick, wait))
             positions.append(arm(control_signals(sensor, config.C)))
     return positions
+
+
+async def _back_home(robot: Any, config: CellConfig, home: np.ndarray) -> None:
+    """Back to the working point after a determination broke off, at the training speed."""
+    watch = Watch(robot, 30.0, "joint play", config.control.link_timeout)
+    await walk(robot, watch, home, _fastest(config))
+    await settle(robot, watch, STILL)
 
 
 def _short_wait(wait: FreshWait) -> FreshWait:
