@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.test_learning import DOFS, cell, production
+from tests.test_learning import cell, production, trained
 from vsd.control.joint_play import JointPlayModel
 from vsd.daemon.learning import ProductionLearning
 from vsd.daemon.reteach import store_retaught
-from vsd.identification.online import _weighted_without
 from vsd.model_store import ModelStore, joint_play_of
 
 PLAY = JointPlayModel(
@@ -19,18 +18,8 @@ PLAY = JointPlayModel(
 ).record()
 
 
-def _trained(store: ModelStore, config, seed: int = 5):
-    rng = np.random.default_rng(seed)
-    names = list(config.control_signal_names)
-    F = rng.normal(size=(3, len(names)))
-    noise = np.full(len(names), 1e-3)
-    J = _weighted_without(F, noise, np.ones(len(names), bool))
-    version = store.save(
-        dofs=DOFS, signals=names, J=J, F=F, s0=np.zeros(len(names)), r0=np.zeros(3),
-        noise=noise, quality={"method": "weighted"}, trace="t.csv", config_hash="h|x=1",
-        joint_play=PLAY,
-    )  # fmt: skip
-    return store.load(version)
+def _trained(store: ModelStore, config):
+    return trained(store, config, joint_play=PLAY)
 
 
 def test_a_version_learnt_from_production_keeps_the_joint_play(tmp_path):

@@ -24,7 +24,7 @@ def cell(enabled: bool, **learn):
     return config.model_copy(update={"identification": ident})
 
 
-def trained(store: ModelStore, config, seed: int = 5):
+def trained(store: ModelStore, config, seed: int = 5, joint_play: dict | None = None):
     rng = np.random.default_rng(seed)
     names = list(config.control_signal_names)
     F = rng.normal(size=(3, len(names)))
@@ -33,6 +33,7 @@ def trained(store: ModelStore, config, seed: int = 5):
     version = store.save(
         dofs=DOFS, signals=names, J=J, F=F, s0=np.zeros(len(names)), r0=np.zeros(3),
         noise=noise, quality={"method": "weighted"}, trace="t.csv", config_hash="h|x=1",
+        joint_play=joint_play,
     )  # fmt: skip
     return store.load(version)
 

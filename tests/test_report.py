@@ -244,15 +244,11 @@ def test_report_files_get_the_umasks_mode(tmp_path, umask, mode):
     assert not list(tmp_path.rglob(".*.tmp"))
 
 
-def test_a_stored_models_j_is_shown_with_the_quality_it_was_stored_with(tmp_path):
+def _saved(store, trace, J, **kw) -> int:
+    """A model of the trace's X and Y with ``J`` saved in ``store``: its version."""
     import numpy as np
 
-    from vsd.model_store import ModelStore
-
-    trace = _trace(dofs=("X", "Y"))
-    J = np.arange(len(trace.signals) * 2, dtype=float).reshape(-1, 2) / 10
-    store = ModelStore(tmp_path / "models")
-    version = store.save(
+    return store.save(
         dofs=["X", "Y"],
         signals=list(trace.signals),
         J=J,
@@ -263,7 +259,19 @@ def test_a_stored_models_j_is_shown_with_the_quality_it_was_stored_with(tmp_path
         quality={"method": "weighted", "cod": [0.99, 0.98], "cod_total": 0.97, "condition": 1.5},
         trace="t.csv",
         config_hash="x",
+        **kw,
     )
+
+
+def test_a_stored_models_j_is_shown_with_the_quality_it_was_stored_with(tmp_path):
+    import numpy as np
+
+    from vsd.model_store import ModelStore
+
+    trace = _trace(dofs=("X", "Y"))
+    J = np.arange(len(trace.signals) * 2, dtype=float).reshape(-1, 2) / 10
+    store = ModelStore(tmp_path / "models")
+    version = _saved(store, trace, J)
     path = tmp_path / "models" / f"model-{version:06d}.json"
     report = build(trace, "t.csv", path)
     identification = next(s for s in report.sections if s.heading == "Identification")
@@ -342,20 +350,9 @@ def test_a_stored_models_joint_play_is_said_in_the_identification(tmp_path):
     trace = _trace(dofs=("X", "Y"))
     play = JointPlayModel(("X", "Y"), ("A1", "A2"), np.diag([0.057, 0.046]), [0.0029, 0.0031])
     store = ModelStore(tmp_path / "models")
-    common = dict(
-        dofs=["X", "Y"],
-        signals=list(trace.signals),
-        J=np.ones((len(trace.signals), 2)),
-        F=np.zeros((2, len(trace.signals))),
-        s0=trace.s0,
-        r0=trace.r0[:2],
-        noise=np.ones(len(trace.signals)),
-        quality={"method": "weighted", "cod": [0.99, 0.98], "cod_total": 0.97, "condition": 1.5},
-        trace="t.csv",
-        config_hash="x",
-    )
-    with_play = store.save(**common, joint_play=play.record())
-    without = store.save(**common)
+    J = np.ones((len(trace.signals), 2))
+    with_play = _saved(store, trace, J, joint_play=play.record())
+    without = _saved(store, trace, J)
 
     def texts(version: int) -> str:
         report = build(trace, "t.csv", tmp_path / "models" / f"model-{version:06d}.json")
