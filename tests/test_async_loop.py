@@ -20,6 +20,7 @@ import vsd.daemon.jobs as jobs
 from drivers.sensor import Sample
 from tests.test_control_verified import NAMES, S0, Clock, F
 from vsd.config import SignalConfig
+from vsd.control.play_step import ArmTracker
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.signals import SignalHub
 
@@ -39,6 +40,15 @@ class Signals:
     latency: dict[str, float] = field(default_factory=dict)  # s from a value to its arrival
 
 
+@dataclass(frozen=True)
+class Play:
+    """The gears' play: per joint q = joint_map·tool a play operator of ±half_width; the
+    reported pose is the motors', the sensors see the arm."""
+
+    joint_map: np.ndarray
+    half_width: np.ndarray
+
+
 SIGNALS = Signals(NAMES, F, S0, RATES)  # the slow d3 alone sees Y
 
 
@@ -50,10 +60,14 @@ class Cell:
         noise: float,
         seed: int = 1,
         signals: Signals = SIGNALS,
+        play: Play | None = None,
+        tool: np.ndarray | None = None,
     ):
         self.clock, self.part, self.noise = clock, np.asarray(part, float), noise
         self.signals = signals
-        self.tool = np.zeros(3)
+        self.tool = np.zeros(3) if tool is None else np.asarray(tool, float)  # the motors
+        self.play = play
+        self.arm = None if play is None else play.joint_map @ self.tool  # arm joints
         self.rng = np.random.default_rng(seed)
         names = signals.names
         self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in names})
@@ -68,11 +82,12 @@ class Cell:
         self.clock.t += jobs.POLL
         step = np.clip(target - self.tool, -SPEED * jobs.POLL, SPEED * jobs.POLL)
         self.tool = self.tool + step
+        self._follow()
         if np.any(step != 0):
             self.moved_at = self.clock.t
         self.path.append((self.clock.t, self.tool.copy()))
         signals = self.signals
-        seen = signals.s0 + signals.F.T @ (self.tool - self.part)
+        seen = signals.s0 + signals.F.T @ (self.seen_pose - self.part)
         for k, name in enumerate(signals.names):
             while self.next[name] <= self.clock.t:
                 value = seen[k] + self.noise * self.rng.standard_normal()
@@ -83,6 +98,16 @@ class Cell:
         self.on_the_way = [v for v in self.on_the_way if v not in due]
         for value in due:
             self.hub.on_sample(value)
+
+    @property
+    def seen_pose(self) -> np.ndarray:
+        """Where the sensors see the tool: the arm behind the motors' play."""
+        return self.tool if self.arm is None else np.linalg.solve(self.play.joint_map, self.arm)
+
+    def _follow(self) -> None:
+        if self.play is not None:
+            q, h = self.play.joint_map @ self.tool, self.play.half_width
+            self.arm = np.clip(self.arm, q - h, q + h)
 
 
 class Robot:
@@ -108,7 +133,7 @@ class Robot:
         self.cell.advance(self.target[:3])
 
 
-def _config(timeout: float, signals: Signals = SIGNALS) -> SimpleNamespace:
+def _config(timeout: float, signals: Signals = SIGNALS, envelope: float = 3.0) -> SimpleNamespace:
     names, rates = signals.names, signals.rates
     return SimpleNamespace(
         C=np.eye(len(names)),
@@ -117,7 +142,9 @@ def _config(timeout: float, signals: Signals = SIGNALS) -> SimpleNamespace:
             gain=0.7,
             tolerance=dict.fromkeys("XYZ", TOLERANCE),
             hold=0.12,
-            envelope=dict.fromkeys("XYZ", 3.0),
+            envelope=dict.fromkeys("XYZ", envelope),
+            # the rate limit per RSI cycle, all six DOFs (ControlConfig.limits)
+            limits=lambda key: (SPEED * jobs.POLL,) * 6,
             form_deviation_limit=1.0,
             timeout=timeout,
             link_timeout=1.0,
@@ -134,9 +161,16 @@ def _correct(
     noise: float,
     timeout: float = 5.0,
     signals: Signals = SIGNALS,
+    play: Play | None = None,
+    arm: ArmTracker | None = None,
+    tool: np.ndarray | None = None,
+    envelope: float = 3.0,
 ):
+    """A correction job on the manual-clock cell; ``play``: the gears' (with ``arm``, the
+    controller's tracker of the arm behind them, or none); ``tool``: where the motors
+    were before the job (they go to zero first, as the program's PTP to VSD_NOMINAL)."""
     clock = Clock(1.0)
-    cell = Cell(clock, part, noise, signals=signals)
+    cell = Cell(clock, part, noise, signals=signals, play=play, tool=tool)
     _correct.cell = cell  # type: ignore[attr-defined]
     for module in (jobs, control, async_control):
         monkeypatch.setattr(module, "time", clock)
@@ -153,11 +187,11 @@ def _correct(
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
     robot = Robot(cell)
     _correct.robot = robot  # type: ignore[attr-defined]
-    config = _config(timeout, signals)
-    controller = Controller(robot, cell.hub, model, config, lambda *_: None)
+    config = _config(timeout, signals, envelope)
+    controller = Controller(robot, cell.hub, model, config, lambda *_: None, arm=arm)
     result = asyncio.run(controller.run())
     _correct.after_stop = clock.t - cell.moved_at  # type: ignore[attr-defined]
-    return result, cell.tool - cell.part
+    return result, cell.seen_pose - cell.part
 
 
 @pytest.mark.parametrize("part", [[0.3, -0.2, 0.1], [-0.8, 0.05, 0.6], [0.004, 0.0, -0.003]])

@@ -338,6 +338,11 @@ class ControlConfig(Section):
         {}, description="the largest correction per RSI cycle; default 0.02 mm, 0.002°"
     )
     form_deviation_limit: Annotated[float, Field(ge=0.0)] = 0.5
+    joint_play: Literal["auto", "off"] = Field(
+        "auto",
+        description="auto: async steps land through the joint play when the model has one "
+        "(the arm tracked behind the motors); off: the plain step",
+    )
     timeout: Annotated[float, Field(ge=0.1)] = Field(10.0, description="s for one control job")
     link_timeout: Annotated[float, Field(ge=0.02, le=5.0)] = Field(
         0.1, description="s: a robot link silent this long fails the job"

@@ -236,6 +236,8 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     await settle(robot, looks, STILL)  # the reference: a standing robot at a known total
     t0, pose0, _ = robot.pose()
     history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
+    c.follow_arm(t0, pose0)  # from where the previous job and the move since left it
+    c.landings["known at start"] = c.arm is not None and c.arm.started and c.arm.known
     hold = StandingHold(c.law.settings.hold)
     after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
@@ -250,6 +252,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             stalls, opened = looks.hiccups, time.monotonic()
         t, pose, _ = robot.pose()
         history.add(t, pose[c.axes])
+        c.follow_arm(t, pose)
         failed = _failed_hub_signals(c)
         sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
         if sample is None:
@@ -317,6 +320,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if not moves(step.error, c.law.tolerance):
             c.stand_here(step, record=False)  # inside the stand band: the robot stands
             continue
+        step = c.through_play(step, at, sample.t, history.offset)  # the arm's step, landed
         target = robot.target.copy()
         target[c.axes] = step.total
         robot.move_to(target)  # a step per decision, as in sync (the run record's steps)

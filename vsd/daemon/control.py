@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -30,6 +30,7 @@ import numpy as np
 from vsd.config import CellConfig, control_mode
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
+from vsd.control.play_step import ArmTracker, step_through_play
 from vsd.daemon.async_control import run_async
 from vsd.daemon.jobs import (
     POLL,
@@ -116,6 +117,7 @@ class Controller:
         model: ControlModel,
         config: CellConfig,
         say: Callable[..., None],
+        arm: ArmTracker | None = None,
     ):
         self.robot, self.hub, self.model, self.say = robot, hub, model, say
         self.C = config.C
@@ -150,6 +152,11 @@ class Controller:
         # async: what happened when (s since the job began; data times too), in the run
         # record: where a cycle's time goes (benchmarks/timeline_async.py)
         self.timeline: list[dict[str, Any]] = []
+        # async: the arm behind the motors (kept across jobs by the runner); its steps land
+        # through the joint play (``through_play``). None: the plain step
+        self.arm = arm if self.mode == "async" else None
+        self.rate = np.asarray(c.limits("rate"), float)[self.axes] if self.arm else None
+        self.landings = {"landed": 0, "plain": 0, "known at start": False}
 
     def mark(self, event: str, **figures: Any) -> None:
         """An event of this job's timeline (receive time ``at``, s since the job began)."""
@@ -188,6 +195,39 @@ class Controller:
         )
         return step
 
+    def follow_arm(self, t: float, pose: np.ndarray) -> None:
+        """The motors' pose (RIst) at ``t``, for the arm behind them (a pose that is not
+        finite tells nothing)."""
+        moved = np.asarray(pose, float)[self.axes]
+        if self.arm is not None and np.isfinite(t) and np.all(np.isfinite(moved)):
+            self.arm.follow(t, moved)
+
+    def through_play(self, step: Step, at: np.ndarray, t: float, frame: np.ndarray) -> Step:
+        """The law's step is the arm's: from the arm's pose at the sample's instant ``t`` by
+        ``step.total − at`` (``at``: the executed correction then). The motor total that
+        lands it there (``vsd.control.play_step``; ``frame``: correction = RIst + frame),
+        clipped into the envelope. What is sent is the step's and the law's total and the
+        run record's ``total`` and ``correction``; the law's own wish stays in the record
+        as ``arm_total`` (``landed``: False when no landing was found and the plain step
+        is sent)."""
+        if self.arm is None or self.rate is None:
+            return step
+        at = np.asarray(at, float)
+        found = step_through_play(self.arm, t, at - frame, step.total - at, self.rate)
+        wanted = found.total + frame
+        total = np.clip(wanted, -self.law.envelope, self.law.envelope)
+        self.landings["landed" if found.landed else "plain"] += 1
+        self.law.total = total.copy()
+        if self.run_record:
+            self.run_record[-1].update(
+                total=total.tolist(),
+                correction=(total - at).tolist(),
+                arm_total=step.total.tolist(),
+                landed=found.landed,
+            )
+        clipped = step.clipped or bool(np.any(total != wanted))
+        return replace(step, correction=total - at, total=total, clipped=clipped)
+
     def stand_here(self, step: Step, record: bool = True) -> None:
         """The last decision does not move the robot (async: it stands, or ends the step
         it has): the law's total is the robot's target again; that decision stays in the
@@ -217,6 +257,7 @@ class Controller:
             "mode": self.mode,
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
+            **({"joint_play": dict(self.landings)} if self.arm is not None else {}),
             "run": self.run_so_far(),
         }
 

@@ -16,6 +16,7 @@ import structlog
 
 from vsd.config import CellConfig
 from vsd.daemon import reteach
+from vsd.daemon.arm import ArmKeeper, joint_play_of, link_mark
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.delays import delay_lines, measured_delays, store_aligned, use_delays
 from vsd.daemon.jobs import JobFailedError
@@ -129,6 +130,7 @@ class JobRunner:
         # identification.learn, one per position: each learns from its own jobs, in its store
         self.learnings: dict[str, ProductionLearning] = {}
         self.resolvers = Resolvers()  # J without a failed signal, by the configured method
+        self.arm = ArmKeeper()  # the arm behind the motors, across correction jobs
 
     @property
     def busy(self) -> bool:
@@ -302,6 +304,7 @@ class JobRunner:
             self.fail(JobFailedError("abort", reason))
             figures, ok = {"converged": False, "reason": f"internal error: {exc}"}, False
         result = self.record(job, ok, figures, time.monotonic() - started)
+        self.arm.ended(job, ok, link_mark(self.link))
         self.link.finished(ok)
         return result
 
@@ -428,12 +431,14 @@ class JobRunner:
     async def _correct(self) -> dict[str, Any]:
         use_delays(self.hub, self.model, self.config)  # an aligned model's measured delays
         controlled = self.config.dofs.control or self.model.dofs
+        play = joint_play_of(self.model) if self.config.control.joint_play == "auto" else None
         controller = Controller(
             self.link.motion,
             self.hub,
             ControlModel.of(self.model, controlled, self.resolvers.get(self.model, self.config)),
             self.config,
             self.say,
+            arm=self.arm.for_job(play, controlled, self.position.name, link_mark(self.link)),
         )
         try:
             figures: dict[str, Any] = await controller.run()
