@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from vsd.config import CellConfig
+from vsd.config import CellConfig, control_mode
 from vsd.daemon import reteach
 from vsd.daemon.arm import ArmKeeper, joint_play_of, link_mark
 from vsd.daemon.control import Controller, ControlModel
@@ -431,7 +431,10 @@ class JobRunner:
     async def _correct(self) -> dict[str, Any]:
         use_delays(self.hub, self.model, self.config)  # an aligned model's measured delays
         controlled = self.config.dofs.control or self.model.dofs
-        play = joint_play_of(self.model) if self.config.control.joint_play == "auto" else None
+        # only async lands through the play (and feeds the tracker): a sync job's moves are
+        # not seen, so it forgets the arm
+        landing = self.config.control.joint_play == "auto" and control_mode(self.config) == "async"
+        play = joint_play_of(self.model) if landing else None
         controller = Controller(
             self.link.motion,
             self.hub,
