@@ -133,12 +133,14 @@ class Robot:
         self.cell.advance(self.target[:3])
 
 
-def _config(timeout: float, signals: Signals = SIGNALS, envelope: float = 3.0) -> SimpleNamespace:
+def _config(
+    timeout: float, signals: Signals = SIGNALS, envelope: float = 3.0, mode: str = "async"
+) -> SimpleNamespace:
     names, rates = signals.names, signals.rates
     return SimpleNamespace(
         C=np.eye(len(names)),
         control=SimpleNamespace(
-            mode="async",
+            mode=mode,
             gain=0.7,
             tolerance=dict.fromkeys("XYZ", TOLERANCE),
             hold=0.12,
@@ -165,6 +167,7 @@ def _correct(
     arm: ArmTracker | None = None,
     tool: np.ndarray | None = None,
     envelope: float = 3.0,
+    mode: str = "async",
 ):
     """A correction job on the manual-clock cell; ``play``: the gears' (with ``arm``, the
     controller's tracker of the arm behind them, or none); ``tool``: where the motors
@@ -187,7 +190,7 @@ def _correct(
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
     robot = Robot(cell)
     _correct.robot = robot  # type: ignore[attr-defined]
-    config = _config(timeout, signals, envelope)
+    config = _config(timeout, signals, envelope, mode)
     controller = Controller(robot, cell.hub, model, config, lambda *_: None, arm=arm)
     result = asyncio.run(controller.run())
     _correct.after_stop = clock.t - cell.moved_at  # type: ignore[attr-defined]

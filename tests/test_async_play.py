@@ -103,3 +103,26 @@ def test_without_play_the_landing_is_the_plain_step(monkeypatch):
     assert tracked["steps"] == plain["steps"]
     for a, b in zip(plain["run"]["steps"], tracked["run"]["steps"], strict=True):
         assert np.allclose(a["total"], b["total"], atol=1e-9)
+
+
+# a part 30–40 µm above the arms in every joint, outside the tolerance (sync steps on
+# every measurement inside it too, until the hold is met)
+FAR = np.linalg.solve(MAP, HALF + np.array([0.03, 0.04, 0.03]))
+
+
+@pytest.mark.parametrize("known", [True, False])
+def test_sync_lands_through_the_play_too(monkeypatch, known):
+    # sync: the robot stands at each measurement; each look of its settling feeds the
+    # tracker, and the step lands from where the arm stands: 1 step there, then the
+    # hold's (3 in all; 7 without the play known, below)
+    arm = _known_arm() if known else ArmTracker(MODEL)
+    result, error = _run(monkeypatch, FAR, arm=arm, mode="sync", timeout=30.0)
+    assert result["converged"] and np.abs(error).max() <= loop.TOLERANCE
+    assert result["joint_play"]["known at start"] is known
+    if known:
+        assert result["steps"] <= 3 and result["joint_play"]["landed"] == result["steps"]
+
+
+def test_sync_without_the_play_known_takes_the_band_in_steps(monkeypatch):
+    result, _ = _run(monkeypatch, FAR, mode="sync", timeout=30.0)
+    assert result["converged"] and result["steps"] >= 6

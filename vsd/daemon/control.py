@@ -152,9 +152,10 @@ class Controller:
         # async: what happened when (s since the job began; data times too), in the run
         # record: where a cycle's time goes (benchmarks/timeline_async.py)
         self.timeline: list[dict[str, Any]] = []
-        # async: the arm behind the motors (kept across jobs by the runner); its steps land
-        # through the joint play (``through_play``). None: the plain step
-        self.arm = arm if self.mode == "async" else None
+        # the arm behind the motors (kept across jobs by the runner): every look of the job
+        # feeds it, every step lands through the joint play (``through_play``). None: the
+        # plain step
+        self.arm = arm
         self.rate = np.asarray(c.limits("rate"), float)[self.axes] if self.arm else None
         self.landings = {"landed": 0, "plain": 0, "known at start": False}
 
@@ -201,6 +202,25 @@ class Controller:
         moved = np.asarray(pose, float)[self.axes]
         if self.arm is not None and np.isfinite(t) and np.all(np.isfinite(moved)):
             self.arm.follow(t, moved)
+
+    def arm_known(self) -> bool:
+        """Is the arm behind every motor known (the tracker's bounds narrow)?"""
+        return self.arm is not None and self.arm.started and self.arm.known
+
+    def look_at_arm(self) -> None:
+        """The robot's pose now, for the arm behind the motors (sync: every look)."""
+        if self.arm is not None:
+            t, pose, _ = self.robot.pose()
+            self.follow_arm(t, pose)
+
+    def landed_standing(self, step: Step) -> Step:
+        """``through_play`` for sync: the robot stood at the law's total before this step
+        (``step.total − step.correction``) since its signals were taken."""
+        if self.arm is None:
+            return step
+        t, pose, _ = self.robot.pose()
+        at = step.total - step.correction
+        return self.through_play(step, at, t, at - np.asarray(pose, float)[self.axes])
 
     def through_play(self, step: Step, at: np.ndarray, t: float, frame: np.ndarray) -> Step:
         """The law's step is the arm's: from the arm's pose at the sample's instant ``t`` by
@@ -282,6 +302,8 @@ class Controller:
         started = time.monotonic()
         looks = Looks(Watch(self.robot, self.timeout, "control", self.link_timeout), self.robot)
         self.law.total = self.robot.target[self.axes].copy()
+        self.look_at_arm()
+        self.landings["known at start"] = self.arm_known()
         steps = 0
         while True:
             s = await self.measure(looks)
@@ -293,6 +315,7 @@ class Controller:
                 if error is not None:
                     return self.result(step, steps, started, verified=error)
                 continue
+            step = self.landed_standing(step)
             target = self.robot.target.copy()
             target[self.axes] = step.total
             self.robot.move_to(target)
@@ -302,7 +325,7 @@ class Controller:
         """Control signals at standstill, or None when the measurement was not clean (the
         hold then starts over)."""
         hiccups = looks.hiccups  # from before the settling: a silent link looks still
-        await settle(self.robot, looks, STILL)
+        await settle(self.robot, looks, STILL, self.look_at_arm if self.arm else None)
         start = time.monotonic()
         fresh = fresh_control_signals(self.hub, self.C, looks.tick, self.wait)
         s = await with_frames(self.hub, fresh)

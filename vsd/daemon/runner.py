@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from vsd.config import CellConfig, control_mode
+from vsd.config import CellConfig
 from vsd.daemon import reteach
 from vsd.daemon.arm import ArmKeeper, joint_play_of, link_mark
 from vsd.daemon.control import Controller, ControlModel
@@ -304,8 +304,8 @@ class JobRunner:
             self.fail(JobFailedError("abort", reason))
             figures, ok = {"converged": False, "reason": f"internal error: {exc}"}, False
         result = self.record(job, ok, figures, time.monotonic() - started)
-        self.arm.ended(job, ok, link_mark(self.link))
         self.link.finished(ok)
+        self.arm.ended(job, ok, link_mark(self.link))  # after the robot was told
         return result
 
     def record(
@@ -431,10 +431,7 @@ class JobRunner:
     async def _correct(self) -> dict[str, Any]:
         use_delays(self.hub, self.model, self.config)  # an aligned model's measured delays
         controlled = self.config.dofs.control or self.model.dofs
-        # only async lands through the play (and feeds the tracker): a sync job's moves are
-        # not seen, so it forgets the arm
-        landing = self.config.control.joint_play == "auto" and control_mode(self.config) == "async"
-        play = joint_play_of(self.model) if landing else None
+        play = joint_play_of(self.model) if self.config.control.joint_play == "auto" else None
         controller = Controller(
             self.link.motion,
             self.hub,
