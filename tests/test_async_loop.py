@@ -111,8 +111,11 @@ class Cell:
 
 
 class Robot:
-    def __init__(self, cell: Cell):
+    """``home``: the pose the robot reports at zero correction (RIst = home + correction)."""
+
+    def __init__(self, cell: Cell, home: np.ndarray | None = None):
         self.cell = cell
+        self.home = np.zeros(6) if home is None else np.asarray(home, float)
         self.target = np.zeros(6)
         self.moves: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, target, tool)
 
@@ -121,7 +124,7 @@ class Robot:
         self.moves.append((self.cell.clock.t, self.target[:3].copy(), self.cell.tool.copy()))
 
     def pose(self):
-        return self.cell.clock.t, np.r_[self.cell.tool, np.zeros(3)], 0
+        return self.cell.clock.t, self.home + np.r_[self.cell.tool, np.zeros(3)], 0
 
     def told_all(self) -> bool:
         return True
@@ -168,6 +171,7 @@ def _correct(
     tool: np.ndarray | None = None,
     envelope: float = 3.0,
     mode: str = "async",
+    home: np.ndarray | None = None,
 ):
     """A correction job on the manual-clock cell; ``play``: the gears' (with ``arm``, the
     controller's tracker of the arm behind them, or none); ``tool``: where the motors
@@ -188,7 +192,7 @@ def _correct(
     names, F_cell = signals.names, signals.F
     J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
-    robot = Robot(cell)
+    robot = Robot(cell, home)
     _correct.robot = robot  # type: ignore[attr-defined]
     config = _config(timeout, signals, envelope, mode)
     controller = Controller(robot, cell.hub, model, config, lambda *_: None, arm=arm)

@@ -28,10 +28,15 @@ UP = np.linalg.solve(MAP, HALF + np.array([0.003, 0.004, 0.003]))
 STAND_BAND = loop.TOLERANCE / 4
 
 
-def _known_arm() -> ArmTracker:
-    """The tracker after the previous job, which ended with the motors at ``ABOVE``."""
+# what the robot reports at zero correction (RIst): the built-in cell's working point
+HOME = np.array([1200.0, -350.0, 900.0, 0.0, 0.0, 0.0])
+
+
+def _known_arm(home: np.ndarray | None = None) -> ArmTracker:
+    """The tracker after the previous job, which ended with the motors at ``ABOVE`` (it is
+    fed the robot's reported pose, RIst)."""
     tracker = ArmTracker(MODEL)
-    tracker.follow(0.5, ABOVE)  # the manual clock starts at 1.0
+    tracker.follow(0.5, ABOVE + (0.0 if home is None else home[:3]))  # the clock starts at 1
     return tracker
 
 
@@ -39,9 +44,10 @@ def _run(monkeypatch, part, arm=None, **options):
     return loop._correct(monkeypatch, part, noise=0.0002, play=PLAY, arm=arm, tool=ABOVE, **options)
 
 
-def test_a_step_that_reverses_every_joint_lands_in_one_step_with_the_play_known(monkeypatch):
-    arm = _known_arm()
-    result, error = _run(monkeypatch, UP, arm=arm)
+@pytest.mark.parametrize("home", [None, HOME], ids=["pose = correction", "RIst"])
+def test_a_step_that_reverses_every_joint_lands_in_one_step_with_the_play_known(monkeypatch, home):
+    arm = _known_arm(home)
+    result, error = _run(monkeypatch, UP, arm=arm, home=home)
     assert result["converged"] and result["verified"]
     assert result["joint_play"]["known at start"]
     assert result["steps"] == 1 and result["joint_play"]["landed"] == 1
