@@ -173,6 +173,7 @@ def test_the_step_from_the_tracker_lands_from_the_arm_at_the_samples_instant():
         tracker.follow(float(t), x)
     assert tracker.known
     then = tracker.joints_at(1.0)
+    assert np.allclose(tracker.pose_at(1.0), np.linalg.solve(MAP, then))  # its pose then
     delta = np.array([-0.02, 0.01, -0.03])
     found = step_through_play(tracker, 1.0, way[1], delta, RATE)
     assert found.landed
