@@ -113,9 +113,11 @@ class Cell:
 class Robot:
     """``home``: the pose the robot reports at zero correction (RIst = home + correction)."""
 
-    def __init__(self, cell: Cell, home: np.ndarray | None = None):
+    def __init__(self, cell: Cell, home: np.ndarray | None = None, every: int = 1):
         self.cell = cell
         self.home = np.zeros(6) if home is None else np.asarray(home, float)
+        self.every = every  # the loop sees one telegram in ``every`` (a loaded machine)
+        self._seen = (cell.clock.t, cell.tool.copy())
         self.target = np.zeros(6)
         self.moves: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, target, tool)
 
@@ -124,7 +126,11 @@ class Robot:
         self.moves.append((self.cell.clock.t, self.target[:3].copy(), self.cell.tool.copy()))
 
     def pose(self):
-        return self.cell.clock.t, self.home + np.r_[self.cell.tool, np.zeros(3)], 0
+        looks = round((self.cell.clock.t - 1.0) / jobs.POLL)
+        if looks % self.every == 0:
+            self._seen = (self.cell.clock.t, self.cell.tool.copy())
+        t, tool = self._seen
+        return t, self.home + np.r_[tool, np.zeros(3)], 0
 
     def told_all(self) -> bool:
         return True
@@ -172,6 +178,7 @@ def _correct(
     envelope: float = 3.0,
     mode: str = "async",
     home: np.ndarray | None = None,
+    every: int = 1,
 ):
     """A correction job on the manual-clock cell; ``play``: the gears' (with ``arm``, the
     controller's tracker of the arm behind them, or none); ``tool``: where the motors
@@ -192,7 +199,7 @@ def _correct(
     names, F_cell = signals.names, signals.F
     J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
-    robot = Robot(cell, home)
+    robot = Robot(cell, home, every)
     _correct.robot = robot  # type: ignore[attr-defined]
     config = _config(timeout, signals, envelope, mode)
     controller = Controller(robot, cell.hub, model, config, lambda *_: None, arm=arm)

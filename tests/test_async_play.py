@@ -132,3 +132,10 @@ def test_sync_lands_through_the_play_too(monkeypatch, known):
 def test_sync_without_the_play_known_takes_the_band_in_steps(monkeypatch):
     result, _ = _run(monkeypatch, FAR, mode="sync", timeout=30.0)
     assert result["converged"] and result["steps"] >= 6
+
+
+def test_a_loop_that_sees_one_telegram_in_three_still_lands_in_one_step(monkeypatch):
+    # a loaded machine's loop skips telegrams: the tracker fills in the ramp it told
+    result, error = _run(monkeypatch, UP, arm=_known_arm(), every=3)
+    assert result["converged"] and result["steps"] == 1
+    assert np.abs(error).max() <= STAND_BAND

@@ -114,6 +114,36 @@ def test_unknown_at_the_start_known_after_a_move_across_the_band_and_unknown_aft
 
 
 @settings(max_examples=200, deadline=None)
+@given(maps, poses, poses, st.lists(st.integers(1, 6), min_size=1, max_size=40))
+def test_telegrams_not_seen_on_a_ramp_are_filled_in_from_it(joint_map, start, target, gaps):
+    # a loaded loop sees one telegram in two or three: the corners the motors turned at
+    # in between come from the ramp it was told to follow, and the bounds are the same
+    play = _play(0.05, joint_map)
+    every, sparse = ArmTracker(play), ArmTracker(play)
+    every.follow(0.0, start)
+    sparse.follow(0.0, start)
+    _, poses = _ramp(play, np.zeros(3), start, target)
+    seen = np.cumsum(gaps)
+    seen = [k for k in seen if k <= len(poses)] + [len(poses)]
+    for k, x in enumerate(poses, start=1):
+        every.follow(float(k), x)
+        if k in seen:
+            sparse.follow(float(k), x, toward=target, rate=RATE)
+    for mine, theirs in zip(sparse.bounds, every.bounds, strict=True):
+        assert np.allclose(mine, theirs, rtol=0, atol=1e-9)
+
+
+def test_a_pose_off_the_ramp_is_followed_as_it_is():
+    told, plain = ArmTracker(_play()), ArmTracker(_play())
+    for tracker in (told, plain):
+        tracker.follow(0.0, [0.0, 0.0, 0.0])
+    told.follow(1.0, [0.3, 0.0, 0.0], toward=[0.0, 0.5, 0.0], rate=RATE)  # not on that ramp
+    plain.follow(1.0, [0.3, 0.0, 0.0])
+    for t in (0.25, 0.5, 1.0):
+        assert np.array_equal(told.bounds_at(t), plain.bounds_at(t))
+
+
+@settings(max_examples=200, deadline=None)
 @given(maps, st.floats(0.0, 0.1), poses, poses, st.lists(share, min_size=3, max_size=3))
 def test_the_landing_is_the_operator_along_the_ramp(joint_map, h, start, target, inside):
     play = _play(h, joint_map)

@@ -40,6 +40,9 @@ ROUNDS = 12  # fixed-point rounds for the motor target before giving up
 HALVINGS = 30  # of the motor ends of joints whose side flips, between its two ends
 NEWTON = 6  # Newton's steps after them
 HISTORY = 4096  # telegrams of bounds kept (16 s at 4 ms): far more than a sample's age
+# a pose this close to the ramp (in cycles of the rate limit) lies on it: the robot's own
+# interpolation smooths the link's ramp at its corners
+ON_RAMP = 0.25
 
 
 def _finite(values: npt.ArrayLike, size: int, what: str) -> np.ndarray:
@@ -82,14 +85,32 @@ class ArmTracker:
     def started(self) -> bool:
         return self._count > 0
 
-    def follow(self, t: float, x: npt.ArrayLike) -> None:
+    def follow(
+        self,
+        t: float,
+        x: npt.ArrayLike,
+        toward: npt.ArrayLike | None = None,
+        rate: npt.ArrayLike | None = None,
+    ) -> None:
         """The motors stand at pose ``x`` (controlled DOFs) at ``t``; a telegram not newer
-        than the last one is the same seen again. Non-finite input is refused."""
+        than the last one is the same seen again. Non-finite input is refused. ``toward``
+        and ``rate`` (per cycle): the target the link was ramping to, and its rate limit —
+        when ``x`` lies on that ramp from the previous pose, the corners the motors turned
+        at in between (telegrams the caller did not see) are followed too."""
         pose = _finite(x, self.size, "a motor pose")
         if not np.isfinite(t):
             raise ValueError(f"a motor pose needs a finite instant, got {t!r}")
         if self._count and t <= self._times[self._slot(self._count - 1)]:
             return
+        if self._count and toward is not None and rate is not None:
+            target = _finite(toward, self.size, "a target")
+            between = _passed_corners(self.motor, pose, target, _rates(rate, self.size))
+            t_last = float(self._times[self._slot(self._count - 1)])
+            for share, corner in between:
+                self._add(t_last + share * (t - t_last), corner)
+        self._add(t, pose)
+
+    def _add(self, t: float, pose: np.ndarray) -> None:
         q = self._map @ pose
         low, high = q - self._half, q + self._half
         if self._count:
@@ -185,6 +206,26 @@ def ramp_corners(start: np.ndarray, target: np.ndarray, rate: np.ndarray) -> np.
     rows = np.asarray(start[None, :] + moved)
     rows[-1] = target  # exactly where it was sent
     return rows
+
+
+def _passed_corners(
+    start: np.ndarray, now: np.ndarray, target: np.ndarray, rate: np.ndarray
+) -> list[tuple[float, np.ndarray]]:
+    """The corners of the ramp from ``start`` to ``target`` that the motors passed on the
+    way to ``now``, each with its share of the way (by cycles): none when ``now`` is not
+    on that ramp (another target came, the robot did not follow it)."""
+    cycles = float(np.max(np.abs(now - start) / rate))
+    corners = ramp_corners(start, target, rate)
+    counts = np.max(np.abs(corners - start) / rate, axis=1)
+    if cycles <= 0 or not np.any(counts >= cycles):
+        return []
+    k = int(np.searchsorted(counts, cycles))  # the corner at or after ``now``
+    before, after = corners[k - 1], corners[k]
+    span = counts[k] - counts[k - 1]
+    on_way = before + (after - before) * ((cycles - counts[k - 1]) / span if span else 1.0)
+    if np.max(np.abs(on_way - now) / rate) > ON_RAMP:
+        return []
+    return [(float(c / cycles), corners[j]) for j, c in enumerate(counts[:k]) if 0 < c < cycles]
 
 
 def arm_along(arm: np.ndarray, motor_path: np.ndarray, half_width: np.ndarray) -> np.ndarray:

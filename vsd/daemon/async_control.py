@@ -237,6 +237,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     t0, pose0, _ = robot.pose()
     history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
     c.follow_arm(t0, pose0)  # from where the previous job and the move since left it
+    c.arm_frame = history.offset
     c.landings["known at start"] = c.arm_known()
     hold = StandingHold(c.law.settings.hold)
     after = opened = time.monotonic()  # samples of data taken from now on

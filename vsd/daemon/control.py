@@ -157,6 +157,9 @@ class Controller:
         # plain step
         self.arm = arm
         self.rate = np.asarray(c.limits("rate"), float)[self.axes] if self.arm else None
+        # correction = RIst + arm_frame (controlled DOFs), once the job knows it: the arm is
+        # tracked on the robot's pose, the targets are corrections
+        self.arm_frame: np.ndarray | None = None
         self.landings = {"landed": 0, "plain": 0, "known at start": False}
 
     def mark(self, event: str, **figures: Any) -> None:
@@ -200,8 +203,14 @@ class Controller:
         """The motors' pose (RIst) at ``t``, for the arm behind them (a pose that is not
         finite tells nothing)."""
         moved = np.asarray(pose, float)[self.axes]
-        if self.arm is not None and np.isfinite(t) and np.all(np.isfinite(moved)):
+        if self.arm is None or not (np.isfinite(t) and np.all(np.isfinite(moved))):
+            return
+        if self.arm_frame is None:
             self.arm.follow(t, moved)
+            return
+        # the ramp to the target told: the corners between looks that skipped telegrams
+        toward = np.asarray(self.robot.target, float)[self.axes] - self.arm_frame
+        self.arm.follow(t, moved, toward, self.rate)
 
     def arm_known(self) -> bool:
         """Is the arm behind every motor known (the tracker's bounds narrow)?"""
@@ -303,6 +312,8 @@ class Controller:
         looks = Looks(Watch(self.robot, self.timeout, "control", self.link_timeout), self.robot)
         self.law.total = self.robot.target[self.axes].copy()
         self.look_at_arm()
+        if self.arm is not None:  # the job starts with the robot standing at its total
+            self.arm_frame = self.law.total - np.asarray(self.robot.pose()[1], float)[self.axes]
         self.landings["known at start"] = self.arm_known()
         steps = 0
         while True:
