@@ -102,7 +102,8 @@ class ArmTracker:
             raise ValueError(f"a motor pose needs a finite instant, got {t!r}")
         if self._count and t <= self._times[self._slot(self._count - 1)]:
             return
-        if self._count and toward is not None and rate is not None:
+        moved = not self._count or np.any(self._map @ pose != self._motor[self._newest()])
+        if moved and self._count and toward is not None and rate is not None:
             target = _finite(toward, self.size, "a target")
             between = _passed_corners(self.motor, pose, target, _rates(rate, self.size))
             t_last = float(self._times[self._slot(self._count - 1)])
