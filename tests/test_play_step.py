@@ -250,3 +250,21 @@ def test_non_finite_input_is_refused(bad):
     with pytest.raises(ValueError):
         step_through_play(tracker, 0.0, [0, 0, 0], [bad, 0, 0], RATE)
     assert tracker.bounds_at(bad) is None
+
+
+def test_a_reversal_smaller_than_the_band_leaves_its_joint_alone():
+    # a reversal of a fraction of a µm is not worth crossing the whole band for (the
+    # landing after a crossing is only as good as the play is known): that joint stays,
+    # the others land, and the miss stays inside the band
+    play = _play()
+    start = np.zeros(3)
+    arm = MAP @ start + 0.05  # every motor came from above
+    delta = np.array([0.0, -0.002, 0.0003])  # base continues down, elbow turns up by 0.24 µm
+    band = np.full(3, 0.0025)
+    found = motor_target(play, arm, delta, start, arm, RATE, leave=band)
+    truth, _ = _ramp(play, arm, start, found.total)
+    aim = arm + MAP @ delta
+    assert found.landed
+    assert np.abs(np.linalg.solve(MAP, truth) - np.linalg.solve(MAP, aim)).max() <= band[0]
+    crossed = motor_target(play, arm, delta, start, arm, RATE)  # without: the band crossed
+    assert np.abs(crossed.total - start).max() > 0.05 > np.abs(found.total - start).max()

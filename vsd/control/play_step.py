@@ -288,6 +288,23 @@ def _motor_end(
     )
 
 
+def _left_alone(
+    play: JointPlayModel, aim: np.ndarray, arm: np.ndarray, motor: np.ndarray, band: np.ndarray
+) -> np.ndarray:
+    """The aim with the joints that would reverse by less than their share of ``band``
+    left where their arms stand. A joint reverses when its motor is not at the edge that
+    drags the arm the way it must go (it would cross the band first); its share: what
+    leaving every such joint may miss in every DOF, n joints at the most."""
+    h, equal = play.half_width, equal_within(play)
+    wanted = aim - arm
+    dragging = np.where(wanted > 0, motor - arm >= h - equal, arm - motor >= h - equal)
+    effect = np.abs(play.to_pose)  # DOF i moves by |(M⁻¹)ᵢⱼ| per unit of joint j
+    with np.errstate(divide="ignore"):
+        share = np.min(np.where(effect > 0, band[:, None] / (len(band) * effect), np.inf), axis=0)
+    left = ~dragging & (np.abs(wanted) < share)
+    return np.where(left, arm, aim)
+
+
 def motor_target(
     play: JointPlayModel,
     arm_then: npt.ArrayLike,
@@ -295,11 +312,16 @@ def motor_target(
     motor_now: npt.ArrayLike,
     arm_now: npt.ArrayLike,
     rate: npt.ArrayLike,
+    leave: npt.ArrayLike | None = None,
 ) -> PlayStep:
     """The motor pose that lands the arm at its joints ``arm_then`` (at the sample's
     instant) moved by the pose step ``delta``, from motors at pose ``motor_now`` with the
-    arm at joints ``arm_now``, the link ramping at ``rate`` a cycle per DOF. ``landed``
-    False: the iteration found no motor pose that keeps the side each arm comes from."""
+    arm at joints ``arm_now``, the link ramping at ``rate`` a cycle per DOF. ``leave``
+    (pose units per DOF, e.g. the stand band): a joint whose arm would have to reverse by
+    so little that leaving it misses the aim by less than that stays where it is — a
+    crossing of the whole band for it lands no better than the model knows the play.
+    ``landed`` False: the iteration found no motor pose that keeps the side each arm comes
+    from."""
     n = len(play.dofs)
     then = _finite(arm_then, n, "the arm at the sample")
     step = _finite(delta, n, "a step")
@@ -308,6 +330,8 @@ def motor_target(
     rates = _rates(rate, n)
     M = play.joint_map
     aim = then + M @ step
+    if leave is not None:
+        aim = _left_alone(play, aim, arm, M @ start, _finite(leave, n, "a band"))
     end = _motor_end(aim, arm, M @ start, play)
     tried = [end]
     for rounds in range(1, ROUNDS + 1):
@@ -399,12 +423,18 @@ def _between(
 
 
 def step_through_play(
-    tracker: ArmTracker, t: float, x_t: npt.ArrayLike, delta: npt.ArrayLike, rate: npt.ArrayLike
+    tracker: ArmTracker,
+    t: float,
+    x_t: npt.ArrayLike,
+    delta: npt.ArrayLike,
+    rate: npt.ArrayLike,
+    leave: npt.ArrayLike | None = None,
 ) -> PlayStep:
     """The motor pose to send so that the arm lands at its pose at the sample's instant
     ``t`` plus the law's step ``delta``, from the tracker's state now. ``x_t``: the motor
     pose at ``t`` — the plain step x_t + δ is sent when no landing is found (``landed``
-    False), or when the tracker does not reach back to ``t``."""
+    False), or when the tracker does not reach back to ``t``. ``leave``: as for
+    ``motor_target``."""
     n = tracker.size
     motor_then = _finite(x_t, n, "the motor pose at the sample")
     step = _finite(delta, n, "a step")
@@ -412,7 +442,8 @@ def step_through_play(
     if then is None:
         plain = motor_then + step
         return PlayStep(plain, plain, plain, False, 0)
-    found = motor_target(tracker.play, then, step, tracker.motor, tracker.joints_now(), rate)
+    now = tracker.joints_now()
+    found = motor_target(tracker.play, then, step, tracker.motor, now, rate, leave)
     if found.landed:
         return found
     plain = motor_then + step

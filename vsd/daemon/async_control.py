@@ -321,7 +321,12 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if not moves(step.error, c.law.tolerance):
             c.stand_here(step, record=False)  # inside the stand band: the robot stands
             continue
-        step = c.through_play(step, at, sample.t, history.offset)  # the arm's step, landed
+        if sample.still:
+            # the arm's step, landed through the play. Not on a moving sample: its instant
+            # is off by the sensors' timing (tens of ms on a loaded machine, 0.1 mm at the
+            # rate limit), more than the play, and landing exactly on a misplaced aim made
+            # the approach overshoot more often than the plain step's lag does
+            step = c.through_play(step, at, sample.t, history.offset)
         target = robot.target.copy()
         target[c.axes] = step.total
         robot.move_to(target)  # a step per decision, as in sync (the run record's steps)

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from vsd.config import CellConfig, control_mode
+from vsd.control.hold import STAND_SHARE
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
 from vsd.control.play_step import ArmTracker, step_through_play
@@ -242,7 +243,8 @@ class Controller:
         if self.arm is None or self.rate is None:
             return step
         at = np.asarray(at, float)
-        found = step_through_play(self.arm, t, at - frame, step.total - at, self.rate)
+        band = STAND_SHARE * self.law.tolerance  # a reversal it would miss by less: left
+        found = step_through_play(self.arm, t, at - frame, step.total - at, self.rate, band)
         wanted = found.total + frame
         total = np.clip(wanted, -self.law.envelope, self.law.envelope)
         self.landings["landed" if found.landed else "plain"] += 1
