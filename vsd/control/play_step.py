@@ -40,9 +40,11 @@ ROUNDS = 12  # fixed-point rounds for the motor target before giving up
 HALVINGS = 30  # of the motor ends of joints whose side flips, between its two ends
 NEWTON = 6  # Newton's steps after them
 HISTORY = 4096  # telegrams of bounds kept (16 s at 4 ms): far more than a sample's age
-# a pose this close to the ramp (in cycles of the rate limit) lies on it: the robot's own
-# interpolation smooths the link's ramp at its corners
-ON_RAMP = 0.25
+# a pose this close to the ramp (in cycles of the rate limit) lies on it. Tight: the
+# robot's own interpolation lags the link's ramp when the target changes, and filling in a
+# ramp it did not follow put the bounds 4 µm off the arm (a quarter cycle; a simulated
+# robot with the link's guard, every telegram seen) where a hundredth keeps them within 0.4
+ON_RAMP = 0.01
 
 
 def _finite(values: npt.ArrayLike, size: int, what: str) -> np.ndarray:
