@@ -20,6 +20,7 @@ import vsd.daemon.jobs as jobs
 from drivers.sensor import Sample
 from tests.test_control_verified import NAMES, S0, Clock, F
 from vsd.config import SignalConfig
+from vsd.control.play_step import ArmTracker
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.signals import SignalHub
 
@@ -39,6 +40,15 @@ class Signals:
     latency: dict[str, float] = field(default_factory=dict)  # s from a value to its arrival
 
 
+@dataclass(frozen=True)
+class Play:
+    """The gears' play: per joint q = joint_map·tool a play operator of ±half_width; the
+    reported pose is the motors', the sensors see the arm."""
+
+    joint_map: np.ndarray
+    half_width: np.ndarray
+
+
 SIGNALS = Signals(NAMES, F, S0, RATES)  # the slow d3 alone sees Y
 
 
@@ -50,10 +60,14 @@ class Cell:
         noise: float,
         seed: int = 1,
         signals: Signals = SIGNALS,
+        play: Play | None = None,
+        tool: np.ndarray | None = None,
     ):
         self.clock, self.part, self.noise = clock, np.asarray(part, float), noise
         self.signals = signals
-        self.tool = np.zeros(3)
+        self.tool = np.zeros(3) if tool is None else np.asarray(tool, float)  # the motors
+        self.play = play
+        self.arm = None if play is None else play.joint_map @ self.tool  # arm joints
         self.rng = np.random.default_rng(seed)
         names = signals.names
         self.hub = SignalHub({n: SignalConfig(sensor=n, evaluation="distance") for n in names})
@@ -68,11 +82,12 @@ class Cell:
         self.clock.t += jobs.POLL
         step = np.clip(target - self.tool, -SPEED * jobs.POLL, SPEED * jobs.POLL)
         self.tool = self.tool + step
+        self._follow()
         if np.any(step != 0):
             self.moved_at = self.clock.t
         self.path.append((self.clock.t, self.tool.copy()))
         signals = self.signals
-        seen = signals.s0 + signals.F.T @ (self.tool - self.part)
+        seen = signals.s0 + signals.F.T @ (self.seen_pose - self.part)
         for k, name in enumerate(signals.names):
             while self.next[name] <= self.clock.t:
                 value = seen[k] + self.noise * self.rng.standard_normal()
@@ -84,10 +99,25 @@ class Cell:
         for value in due:
             self.hub.on_sample(value)
 
+    @property
+    def seen_pose(self) -> np.ndarray:
+        """Where the sensors see the tool: the arm behind the motors' play."""
+        return self.tool if self.arm is None else np.linalg.solve(self.play.joint_map, self.arm)
+
+    def _follow(self) -> None:
+        if self.play is not None:
+            q, h = self.play.joint_map @ self.tool, self.play.half_width
+            self.arm = np.clip(self.arm, q - h, q + h)
+
 
 class Robot:
-    def __init__(self, cell: Cell):
+    """``home``: the pose the robot reports at zero correction (RIst = home + correction)."""
+
+    def __init__(self, cell: Cell, home: np.ndarray | None = None, every: int = 1):
         self.cell = cell
+        self.home = np.zeros(6) if home is None else np.asarray(home, float)
+        self.every = every  # the loop sees one telegram in ``every`` (a loaded machine)
+        self._seen = (cell.clock.t, cell.tool.copy())
         self.target = np.zeros(6)
         self.moves: list[tuple[float, np.ndarray, np.ndarray]] = []  # (time, target, tool)
 
@@ -96,7 +126,11 @@ class Robot:
         self.moves.append((self.cell.clock.t, self.target[:3].copy(), self.cell.tool.copy()))
 
     def pose(self):
-        return self.cell.clock.t, np.r_[self.cell.tool, np.zeros(3)], 0
+        looks = round((self.cell.clock.t - 1.0) / jobs.POLL)
+        if looks % self.every == 0:
+            self._seen = (self.cell.clock.t, self.cell.tool.copy())
+        t, tool = self._seen
+        return t, self.home + np.r_[tool, np.zeros(3)], 0
 
     def told_all(self) -> bool:
         return True
@@ -108,16 +142,20 @@ class Robot:
         self.cell.advance(self.target[:3])
 
 
-def _config(timeout: float, signals: Signals = SIGNALS) -> SimpleNamespace:
+def _config(
+    timeout: float, signals: Signals = SIGNALS, envelope: float = 3.0, mode: str = "async"
+) -> SimpleNamespace:
     names, rates = signals.names, signals.rates
     return SimpleNamespace(
         C=np.eye(len(names)),
         control=SimpleNamespace(
-            mode="async",
+            mode=mode,
             gain=0.7,
             tolerance=dict.fromkeys("XYZ", TOLERANCE),
             hold=0.12,
-            envelope=dict.fromkeys("XYZ", 3.0),
+            envelope=dict.fromkeys("XYZ", envelope),
+            # the rate limit per RSI cycle, all six DOFs (ControlConfig.limits)
+            limits=lambda key: (SPEED * jobs.POLL,) * 6,
             form_deviation_limit=1.0,
             timeout=timeout,
             link_timeout=1.0,
@@ -134,9 +172,19 @@ def _correct(
     noise: float,
     timeout: float = 5.0,
     signals: Signals = SIGNALS,
+    play: Play | None = None,
+    arm: ArmTracker | None = None,
+    tool: np.ndarray | None = None,
+    envelope: float = 3.0,
+    mode: str = "async",
+    home: np.ndarray | None = None,
+    every: int = 1,
 ):
+    """A correction job on the manual-clock cell; ``play``: the gears' (with ``arm``, the
+    controller's tracker of the arm behind them, or none); ``tool``: where the motors
+    were before the job (they go to zero first, as the program's PTP to VSD_NOMINAL)."""
     clock = Clock(1.0)
-    cell = Cell(clock, part, noise, signals=signals)
+    cell = Cell(clock, part, noise, signals=signals, play=play, tool=tool)
     _correct.cell = cell  # type: ignore[attr-defined]
     for module in (jobs, control, async_control):
         monkeypatch.setattr(module, "time", clock)
@@ -151,13 +199,13 @@ def _correct(
     names, F_cell = signals.names, signals.F
     J, weights = np.linalg.pinv(F_cell), np.ones(len(names))
     model = ControlModel(["X", "Y", "Z"], ["X", "Y", "Z"], names, F_cell, J, signals.s0, weights)
-    robot = Robot(cell)
+    robot = Robot(cell, home, every)
     _correct.robot = robot  # type: ignore[attr-defined]
-    config = _config(timeout, signals)
-    controller = Controller(robot, cell.hub, model, config, lambda *_: None)
+    config = _config(timeout, signals, envelope, mode)
+    controller = Controller(robot, cell.hub, model, config, lambda *_: None, arm=arm)
     result = asyncio.run(controller.run())
     _correct.after_stop = clock.t - cell.moved_at  # type: ignore[attr-defined]
-    return result, cell.tool - cell.part
+    return result, cell.seen_pose - cell.part
 
 
 @pytest.mark.parametrize("part", [[0.3, -0.2, 0.1], [-0.8, 0.05, 0.6], [0.004, 0.0, -0.003]])

@@ -236,6 +236,9 @@ async def run_async(controller: Controller) -> dict[str, Any]:
     await settle(robot, looks, STILL)  # the reference: a standing robot at a known total
     t0, pose0, _ = robot.pose()
     history = PoseHistory(t0, pose0[c.axes], robot.target[c.axes])
+    c.follow_arm(t0, pose0)  # from where the previous job and the move since left it
+    c.arm_frame = history.offset
+    c.landings["known at start"] = c.arm_known()
     hold = StandingHold(c.law.settings.hold)
     after = opened = time.monotonic()  # samples of data taken from now on
     hiccups = stalls = looks.hiccups
@@ -250,6 +253,7 @@ async def run_async(controller: Controller) -> dict[str, Any]:
             stalls, opened = looks.hiccups, time.monotonic()
         t, pose, _ = robot.pose()
         history.add(t, pose[c.axes])
+        c.follow_arm(t, pose)
         failed = _failed_hub_signals(c)
         sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
         if sample is None:
@@ -317,6 +321,12 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         if not moves(step.error, c.law.tolerance):
             c.stand_here(step, record=False)  # inside the stand band: the robot stands
             continue
+        if sample.still:
+            # the arm's step, landed through the play. Not on a moving sample: its instant
+            # is off by the sensors' timing (tens of ms on a loaded machine, 0.1 mm at the
+            # rate limit), more than the play, and landing exactly on a misplaced aim made
+            # the approach overshoot more often than the plain step's lag does
+            step = c.through_play(step, at, sample.t, history.offset)
         target = robot.target.copy()
         target[c.axes] = step.total
         robot.move_to(target)  # a step per decision, as in sync (the run record's steps)

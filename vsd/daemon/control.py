@@ -22,14 +22,16 @@ from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from vsd.config import CellConfig, control_mode
+from vsd.control.hold import STAND_SHARE
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
+from vsd.control.play_step import ArmTracker, step_through_play
 from vsd.daemon.async_control import run_async
 from vsd.daemon.jobs import (
     POLL,
@@ -116,6 +118,7 @@ class Controller:
         model: ControlModel,
         config: CellConfig,
         say: Callable[..., None],
+        arm: ArmTracker | None = None,
     ):
         self.robot, self.hub, self.model, self.say = robot, hub, model, say
         self.C = config.C
@@ -150,6 +153,15 @@ class Controller:
         # async: what happened when (s since the job began; data times too), in the run
         # record: where a cycle's time goes (benchmarks/timeline_async.py)
         self.timeline: list[dict[str, Any]] = []
+        # the arm behind the motors (kept across jobs by the runner): every look of the job
+        # feeds it, every step lands through the joint play (``through_play``). None: the
+        # plain step
+        self.arm = arm
+        self.rate = np.asarray(c.limits("rate"), float)[self.axes] if self.arm else None
+        # correction = RIst + arm_frame (controlled DOFs), once the job knows it: the arm is
+        # tracked on the robot's pose, the targets are corrections
+        self.arm_frame: np.ndarray | None = None
+        self.landings = {"landed": 0, "plain": 0, "known at start": False}
 
     def mark(self, event: str, **figures: Any) -> None:
         """An event of this job's timeline (receive time ``at``, s since the job began)."""
@@ -188,6 +200,65 @@ class Controller:
         )
         return step
 
+    def follow_arm(self, t: float, pose: np.ndarray) -> None:
+        """The motors' pose (RIst) at ``t``, for the arm behind them (a pose that is not
+        finite tells nothing)."""
+        moved = np.asarray(pose, float)[self.axes]
+        if self.arm is None or not (np.isfinite(t) and np.all(np.isfinite(moved))):
+            return
+        if self.arm_frame is None:
+            self.arm.follow(t, moved)
+            return
+        # the ramp to the target told: the corners between looks that skipped telegrams
+        toward = np.asarray(self.robot.target, float)[self.axes] - self.arm_frame
+        self.arm.follow(t, moved, toward, self.rate)
+
+    def arm_known(self) -> bool:
+        """Is the arm behind every motor known (the tracker's bounds narrow)?"""
+        return self.arm is not None and self.arm.started and self.arm.known
+
+    def look_at_arm(self) -> None:
+        """The robot's pose now, for the arm behind the motors (sync: every look)."""
+        if self.arm is not None:
+            t, pose, _ = self.robot.pose()
+            self.follow_arm(t, pose)
+
+    def landed_standing(self, step: Step) -> Step:
+        """``through_play`` for sync: the robot stood at the law's total before this step
+        (``step.total − step.correction``) since its signals were taken."""
+        if self.arm is None:
+            return step
+        t, pose, _ = self.robot.pose()
+        at = step.total - step.correction
+        return self.through_play(step, at, t, at - np.asarray(pose, float)[self.axes])
+
+    def through_play(self, step: Step, at: np.ndarray, t: float, frame: np.ndarray) -> Step:
+        """The law's step is the arm's: from the arm's pose at the sample's instant ``t`` by
+        ``step.total − at`` (``at``: the executed correction then). The motor total that
+        lands it there (``vsd.control.play_step``; ``frame``: correction = RIst + frame),
+        clipped into the envelope. What is sent is the step's and the law's total and the
+        run record's ``total`` and ``correction``; the law's own wish stays in the record
+        as ``arm_total`` (``landed``: False when no landing was found and the plain step
+        is sent)."""
+        if self.arm is None or self.rate is None:
+            return step
+        at = np.asarray(at, float)
+        band = STAND_SHARE * self.law.tolerance  # a reversal it would miss by less: left
+        found = step_through_play(self.arm, t, at - frame, step.total - at, self.rate, band)
+        wanted = found.total + frame
+        total = np.clip(wanted, -self.law.envelope, self.law.envelope)
+        self.landings["landed" if found.landed else "plain"] += 1
+        self.law.total = total.copy()
+        if self.run_record:
+            self.run_record[-1].update(
+                total=total.tolist(),
+                correction=(total - at).tolist(),
+                arm_total=step.total.tolist(),
+                landed=found.landed,
+            )
+        clipped = step.clipped or bool(np.any(total != wanted))
+        return replace(step, correction=total - at, total=total, clipped=clipped)
+
     def stand_here(self, step: Step, record: bool = True) -> None:
         """The last decision does not move the robot (async: it stands, or ends the step
         it has): the law's total is the robot's target again; that decision stays in the
@@ -217,6 +288,7 @@ class Controller:
             "mode": self.mode,
             "total": step.total.tolist(),
             "failed_signals": sorted(self.failed),
+            **({"joint_play": dict(self.landings)} if self.arm is not None else {}),
             "run": self.run_so_far(),
         }
 
@@ -241,6 +313,10 @@ class Controller:
         started = time.monotonic()
         looks = Looks(Watch(self.robot, self.timeout, "control", self.link_timeout), self.robot)
         self.law.total = self.robot.target[self.axes].copy()
+        self.look_at_arm()
+        if self.arm is not None:  # the job starts with the robot standing at its total
+            self.arm_frame = self.law.total - np.asarray(self.robot.pose()[1], float)[self.axes]
+        self.landings["known at start"] = self.arm_known()
         steps = 0
         while True:
             s = await self.measure(looks)
@@ -252,6 +328,7 @@ class Controller:
                 if error is not None:
                     return self.result(step, steps, started, verified=error)
                 continue
+            step = self.landed_standing(step)
             target = self.robot.target.copy()
             target[self.axes] = step.total
             self.robot.move_to(target)
@@ -261,7 +338,7 @@ class Controller:
         """Control signals at standstill, or None when the measurement was not clean (the
         hold then starts over)."""
         hiccups = looks.hiccups  # from before the settling: a silent link looks still
-        await settle(self.robot, looks, STILL)
+        await settle(self.robot, looks, STILL, self.look_at_arm if self.arm else None)
         start = time.monotonic()
         fresh = fresh_control_signals(self.hub, self.C, looks.tick, self.wait)
         s = await with_frames(self.hub, fresh)
