@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from vsd.control.joint_play import JointPlayModel
-from vsd.daemon.arm import ArmKeeper, joint_play_of, link_mark
+from vsd.daemon.arm import ArmKeeper, landing_play, link_mark
 from vsd.daemon.links.base import Counter, LinkStatus
 
 DOFS = ("X", "Y", "Z")
@@ -58,12 +58,17 @@ def test_no_play_or_a_play_of_other_dofs_steps_plainly():
     assert keeper.for_job(other, DOFS, "default", (0.0, 0.0)) is None
 
 
-def test_the_models_play_from_its_record_or_none():
-    play = _play()
-    assert joint_play_of(SimpleNamespace(joint_play=play.record())).record() == play.record()
-    assert joint_play_of(SimpleNamespace(joint_play=play)) is play
-    assert joint_play_of(SimpleNamespace()) is None
-    assert joint_play_of(SimpleNamespace(joint_play={"dofs": ["X"]})) is None  # does not check
+def test_a_job_lands_through_the_models_play_at_the_configured_share():
+    play = _play(0.04)
+    model = SimpleNamespace(joint_play=play.record())
+    landing = landing_play(model, SimpleNamespace(joint_play="auto", play_share=0.75))
+    assert landing is not None and landing.joints == play.joints
+    np.testing.assert_allclose(landing.half_width, 0.03)
+    np.testing.assert_array_equal(landing.joint_map, play.joint_map)
+    assert landing_play(model, SimpleNamespace(joint_play="off", play_share=0.75)) is None
+    control = SimpleNamespace(joint_play="auto", play_share=1.0)
+    assert landing_play(SimpleNamespace(joint_play={}), control) is None
+    assert landing_play(SimpleNamespace(joint_play={"dofs": ["X"]}), control) is None
 
 
 def test_the_links_mark_counts_restarts_and_lost_links():

@@ -348,6 +348,12 @@ class ControlConfig(Section):
         description="auto: async steps land through the joint play when the model has one "
         "(the arm tracked behind the motors); off: the plain step",
     )
+    play_share: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
+        0.75,
+        description="share of the determined joint play a step takes up: below 1, so that "
+        "a determination that reads the play wide lands short of the target (one more step "
+        "the same way) instead of past it (a reversal, and the next one past again)",
+    )
     timeout: Annotated[float, Field(ge=0.1)] = Field(10.0, description="s for one control job")
     link_timeout: Annotated[float, Field(ge=0.02, le=5.0)] = Field(
         0.1, description="s: a robot link silent this long fails the job"

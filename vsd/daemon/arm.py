@@ -23,21 +23,24 @@ process restarted, another model or position, the daemon's start.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
-from vsd.control.joint_play import JointPlayError, JointPlayModel
+from vsd.control.joint_play import JointPlayModel
 from vsd.control.play_step import ArmTracker
+from vsd.model_store import joint_play_of
 
 
-def joint_play_of(model: Any) -> JointPlayModel | None:
-    """The model's joint play (None: it has none, or its record does not check)."""
-    value = getattr(model, "joint_play", None)
-    if value is None or isinstance(value, JointPlayModel):
-        return value
-    try:
-        return JointPlayModel.from_record(value)
-    except JointPlayError:
+def landing_play(model: Any, control: Any) -> JointPlayModel | None:
+    """The joint play a correction job lands its steps through: the model's, its half
+    widths taken at ``control.play_share`` (None: ``control.joint_play`` off, or the model
+    has none). A step that takes up more play than the gears have lands past the target,
+    reverses, and lands past again; one that takes up less lands short and goes on the
+    same way."""
+    play = joint_play_of(model) if control.joint_play == "auto" else None
+    if play is None:
         return None
+    return replace(play, half_width=float(control.play_share) * play.half_width)
 
 
 def link_mark(link: Any) -> tuple[float, float]:

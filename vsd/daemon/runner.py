@@ -16,7 +16,7 @@ import structlog
 
 from vsd.config import CellConfig
 from vsd.daemon import reteach
-from vsd.daemon.arm import ArmKeeper, joint_play_of, link_mark
+from vsd.daemon.arm import ArmKeeper, landing_play, link_mark
 from vsd.daemon.control import Controller, ControlModel
 from vsd.daemon.delays import delay_lines, measured_delays, store_aligned, use_delays
 from vsd.daemon.jobs import JobFailedError
@@ -450,7 +450,7 @@ class JobRunner:
     async def _correct(self) -> dict[str, Any]:
         use_delays(self.hub, self.model, self.config)  # an aligned model's measured delays
         controlled = self.config.dofs.control or self.model.dofs
-        play = joint_play_of(self.model) if self.config.control.joint_play == "auto" else None
+        play = landing_play(self.model, self.config.control)
         controller = Controller(
             self.link.motion,
             self.hub,
