@@ -139,3 +139,25 @@ def test_a_loop_that_sees_one_telegram_in_three_still_lands_in_one_step(monkeypa
     result, error = _run(monkeypatch, UP, arm=_known_arm(), every=3)
     assert result["converged"] and result["steps"] == 1
     assert np.abs(error).max() <= STAND_BAND
+
+
+def _with_gain(monkeypatch, gain: float) -> None:
+    config = loop._config
+
+    def configured(*args, **kwargs):
+        out = config(*args, **kwargs)
+        out.control.gain = gain
+        return out
+
+    monkeypatch.setattr(loop, "_config", configured)
+
+
+def test_a_low_gain_step_just_outside_the_tolerance_moves_the_arm(monkeypatch):
+    # Kp 0.1, the part 10.5 µm above the arms in X: each step reverses the shoulder and
+    # the elbow by a fraction of the stand band — left alone, the robot stood still just
+    # inside the tolerance (7 µm off) and the hold ran there
+    _with_gain(monkeypatch, 0.1)
+    part = np.linalg.solve(MAP, HALF) + np.array([1.05 * loop.TOLERANCE, 0.0, 0.0])
+    result, error = _run(monkeypatch, part, arm=_known_arm(), timeout=10.0)
+    assert result["converged"] and np.abs(error).max() <= loop.TOLERANCE / 2
+    assert result["joint_play"]["landed"] >= 1

@@ -14,6 +14,7 @@ from simulators.physics.play import typical_joint_map
 from vsd.control.joint_play import JointPlayModel
 from vsd.control.play_step import (
     ArmTracker,
+    StandBand,
     equal_within,
     landing,
     motor_target,
@@ -261,10 +262,70 @@ def test_a_reversal_smaller_than_the_band_leaves_its_joint_alone():
     arm = MAP @ start + 0.05  # every motor came from above
     delta = np.array([0.0, -0.002, 0.0003])  # base continues down, elbow turns up by 0.24 µm
     band = np.full(3, 0.0025)
-    found = motor_target(play, arm, delta, start, arm, RATE, leave=band)
+    stand = StandBand(band, -delta)  # Kp 1: the step is the whole error
+    found = motor_target(play, arm, delta, start, arm, RATE, leave=stand)
     truth, _ = _ramp(play, arm, start, found.total)
     aim = arm + MAP @ delta
     assert found.landed
     assert np.abs(np.linalg.solve(MAP, truth) - np.linalg.solve(MAP, aim)).max() <= band[0]
     crossed = motor_target(play, arm, delta, start, arm, RATE)  # without: the band crossed
     assert np.abs(crossed.total - start).max() > 0.05 > np.abs(found.total - start).max()
+
+
+def _law_loop(
+    gain: float, came_along: np.ndarray, behind: np.ndarray, known: float, land: bool = True
+) -> int:
+    """A sync-like loop: the law's step −Kp·e from the arm's error e (the part ``behind``
+    the arm), landed through the play with the stand band (``land``; else the plain step),
+    the link's ramp and the gears' operator cycle by cycle; the model knows the share
+    ``known`` of the gears' play (``control.play_share``). The arm came to the nominal pose
+    along ``came_along``. Returns the steps taken to get inside the tolerance (more than
+    ``LOOP_STEPS``: never)."""
+    true_half, tolerance = np.full(3, 0.05), np.full(3, 0.01)
+    play = _play(known * 0.05)
+    tracker, arm, t = ArmTracker(play), np.zeros(3), 0.0
+    for share in np.linspace(-1.0, 0.0, 51):
+        t += 0.004
+        arm = _operator(arm, MAP @ (share * came_along), true_half)
+        tracker.follow(t, share * came_along)
+    part, motor = np.linalg.solve(MAP, arm) - behind, np.zeros(3)
+    for k in range(LOOP_STEPS + 1):
+        error = np.linalg.solve(MAP, arm) - part
+        if np.all(np.abs(error) <= tolerance):
+            return k
+        delta = -gain * error
+        stand = StandBand(tolerance / 4, error)
+        found = step_through_play(tracker, t, motor, delta, RATE, stand) if land else None
+        total = found.total if found is not None else motor + delta
+        x = motor.copy()
+        while np.any(x != total):
+            x = x + np.clip(total - x, -RATE, RATE)
+            arm = _operator(arm, MAP @ x, true_half)
+            t += 0.004
+            tracker.follow(t, x)
+        t += 0.5
+        tracker.follow(t, x)
+        motor = x
+    return LOOP_STEPS + 1
+
+
+LOOP_STEPS = 400
+
+
+@pytest.mark.parametrize("gain", [0.2, 0.1])
+@pytest.mark.parametrize("known", [1.0, 0.75])
+@pytest.mark.parametrize(
+    "came_along", [np.array([1.0, 0.0, 0.0]), np.ones(3)], ids=["along X", "along XYZ"]
+)
+def test_a_low_gain_reversal_just_outside_the_tolerance_still_moves_the_arm(
+    gain, known, came_along
+):
+    # the part 10.5 µm behind the arm in X (the tolerance 10 µm): each step reverses by
+    # Kp·10.5 µm, less than the stand band — left alone, nothing would ever move. With the
+    # play known it lands in a few steps; knowing less of it, it creeps through the rest
+    # of the band like the plain step, and never takes longer
+    behind = np.array([0.0105, 0.0, 0.0])
+    landed = _law_loop(gain, came_along, behind, known)
+    plain = _law_loop(gain, came_along, behind, known, land=False)
+    assert plain <= LOOP_STEPS
+    assert landed <= (3 if known == 1.0 else plain)

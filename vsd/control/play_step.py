@@ -45,6 +45,9 @@ HISTORY = 4096  # telegrams of bounds kept (16 s at 4 ms): far more than a sampl
 # ramp it did not follow put the bounds 4 µm off the arm (a quarter cycle; a simulated
 # robot with the link's guard, every telegram seen) where a hundredth keeps them within 0.4
 ON_RAMP = 0.01
+# a joint left alone keeps at least this share of the step's progress in every DOF whose
+# error stays outside the stand band: leaving it cannot stall the loop
+KEPT = 0.5
 
 
 def _finite(values: npt.ArrayLike, size: int, what: str) -> np.ndarray:
@@ -290,21 +293,48 @@ def _motor_end(
     )
 
 
+@dataclass(frozen=True)
+class StandBand:
+    """What leaving a reversing joint alone is judged on: ``band``, the stand band per DOF
+    (pose units), and ``error``, the law's estimated error at the sample (its step goes
+    against it: after the arm moves by Δ the error is ``error + Δ``)."""
+
+    band: np.ndarray
+    error: np.ndarray
+
+
 def _left_alone(
-    play: JointPlayModel, aim: np.ndarray, arm: np.ndarray, motor: np.ndarray, band: np.ndarray
+    play: JointPlayModel,
+    aim: np.ndarray,
+    then: np.ndarray,
+    arm: np.ndarray,
+    motor: np.ndarray,
+    stand: StandBand,
 ) -> np.ndarray:
-    """The aim with the joints that would reverse by less than their share of ``band``
-    left where their arms stand. A joint reverses when its motor is not at the edge that
-    drags the arm the way it must go (it would cross the band first); its share: what
-    leaving every such joint may miss in every DOF, n joints at the most."""
+    """The aim with the joints that would reverse by less than their share of the stand
+    band left where their arms stand — one by one, the least missing first, and each only
+    when afterwards every DOF's error is inside the band or still takes ``KEPT`` of the
+    step's progress. A joint reverses when its motor is not at the edge that drags the arm
+    the way it must go (it would cross the band first); its share: what leaving every such
+    joint may miss in every DOF, n joints at the most. Judged on the step's size alone, a
+    low gain's step just outside the band was left, and so was every later one."""
     h, equal = play.half_width, equal_within(play)
     wanted = aim - arm
     dragging = np.where(wanted > 0, motor - arm >= h - equal, arm - motor >= h - equal)
     effect = np.abs(play.to_pose)  # DOF i moves by |(M⁻¹)ᵢⱼ| per unit of joint j
+    band = stand.band
     with np.errstate(divide="ignore"):
         share = np.min(np.where(effect > 0, band[:, None] / (len(band) * effect), np.inf), axis=0)
-    left = ~dragging & (np.abs(wanted) < share)
-    return np.where(left, arm, aim)
+    small = np.flatnonzero(~dragging & (np.abs(wanted) < share))
+    step = play.to_pose @ (aim - then)
+    enough = np.maximum(band, np.abs(stand.error) - KEPT * np.abs(step))
+    out = aim.copy()
+    for joint in sorted(small, key=lambda j: float(np.max(effect[:, j] / band) * abs(wanted[j]))):
+        trial = out.copy()
+        trial[joint] = arm[joint]
+        if np.all(np.abs(stand.error + play.to_pose @ (trial - then)) <= enough):
+            out = trial
+    return out
 
 
 def motor_target(
@@ -314,7 +344,7 @@ def motor_target(
     motor_now: npt.ArrayLike,
     arm_now: npt.ArrayLike,
     rate: npt.ArrayLike,
-    leave: npt.ArrayLike | None = None,
+    leave: StandBand | None = None,
 ) -> PlayStep:
     """The motor pose that lands the arm at its joints ``arm_then`` (at the sample's
     instant) moved by the pose step ``delta``, from motors at pose ``motor_now`` with the
@@ -333,7 +363,8 @@ def motor_target(
     M = play.joint_map
     aim = then + M @ step
     if leave is not None:
-        aim = _left_alone(play, aim, arm, M @ start, _finite(leave, n, "a band"))
+        band = StandBand(_finite(leave.band, n, "a band"), _finite(leave.error, n, "an error"))
+        aim = _left_alone(play, aim, then, arm, M @ start, band)
     end = _motor_end(aim, arm, M @ start, play)
     tried = [end]
     for rounds in range(1, ROUNDS + 1):
@@ -430,7 +461,7 @@ def step_through_play(
     x_t: npt.ArrayLike,
     delta: npt.ArrayLike,
     rate: npt.ArrayLike,
-    leave: npt.ArrayLike | None = None,
+    leave: StandBand | None = None,
 ) -> PlayStep:
     """The motor pose to send so that the arm lands at its pose at the sample's instant
     ``t`` plus the law's step ``delta``, from the tracker's state now. ``x_t``: the motor

@@ -31,7 +31,7 @@ from vsd.config import CellConfig, control_mode
 from vsd.control.hold import STAND_SHARE
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
-from vsd.control.play_step import ArmTracker, step_through_play
+from vsd.control.play_step import ArmTracker, StandBand, step_through_play
 from vsd.daemon.async_control import run_async
 from vsd.daemon.jobs import (
     POLL,
@@ -243,8 +243,9 @@ class Controller:
         if self.arm is None or self.rate is None:
             return step
         at = np.asarray(at, float)
-        band = STAND_SHARE * self.law.tolerance  # a reversal it would miss by less: left
-        found = step_through_play(self.arm, t, at - frame, step.total - at, self.rate, band)
+        band = STAND_SHARE * self.law.tolerance  # a tiny reversal that keeps progress: left
+        stand = StandBand(band, step.error)
+        found = step_through_play(self.arm, t, at - frame, step.total - at, self.rate, stand)
         wanted = found.total + frame
         total = np.clip(wanted, -self.law.envelope, self.law.envelope)
         self.landings["landed" if found.landed else "plain"] += 1
