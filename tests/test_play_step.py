@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from simulators.physics.play import typical_joint_map
-from vsd.control.joint_play import JointPlayModel
+from vsd.control.joint_play import JointPlayError, JointPlayModel
 from vsd.control.play_step import (
     ArmTracker,
     StandBand,
@@ -329,3 +329,35 @@ def test_a_low_gain_reversal_just_outside_the_tolerance_still_moves_the_arm(
     plain = _law_loop(gain, came_along, behind, known, land=False)
     assert plain <= LOOP_STEPS
     assert landed <= (3 if known == 1.0 else plain)
+
+
+def _ill_conditioned(kappa: float) -> np.ndarray:
+    """Two joints that X and Y move almost alike (κ of the map about ``kappa``)."""
+    return np.array([[1.0, 1.0], [1.0, 1.0 + 4.0 / kappa]]) * 0.057
+
+
+def test_an_ill_conditioned_joint_map_is_refused_as_the_identification_refuses_one():
+    # κ 400: a joint's band is mm at the tool, and a 10 µm step crossed it by 7.6 mm
+    with pytest.raises(JointPlayError, match="ill-conditioned"):
+        JointPlayModel(("X", "Y"), ("A1", "A2"), _ill_conditioned(400), np.full(2, 0.002))
+    JointPlayModel(("X", "Y"), ("A1", "A2"), _ill_conditioned(90), np.full(2, 0.002))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.sampled_from([1.0, 20.0, 90.0]),
+    st.floats(0.0, 0.003),
+    st.lists(st.floats(-0.01, 0.01, allow_nan=False), min_size=2, max_size=2),
+    st.floats(-3.0, 3.0, allow_nan=False),
+)
+def test_a_landed_step_differs_from_the_plain_one_by_at_most_the_band(kappa, h, delta, came):
+    # per joint the landing may move the motors past the plain step by the band (2·h)
+    # at the most: whatever more the solution asks for is not the play's doing
+    joint_map = _ill_conditioned(kappa) if kappa > 1 else np.eye(2) * 0.057
+    play = JointPlayModel(("X", "Y"), ("A1", "A2"), joint_map, np.full(2, h))
+    tracker = ArmTracker(play)
+    for k, x in enumerate(np.linspace(came, 0.0, 151)):
+        tracker.follow(k * 0.004, np.array([x, 0.0]))
+    found = step_through_play(tracker, 150 * 0.004, np.zeros(2), delta, np.full(2, 0.02))
+    beyond = np.abs(joint_map @ (found.total - np.asarray(delta))) - 2 * play.half_width
+    assert np.all(beyond <= 1e-9)

@@ -23,8 +23,10 @@ from typing import Any
 
 import numpy as np
 
-# a joint map this ill-conditioned cannot be inverted to a Cartesian step reliably
-MAX_JOINT_MAP_CONDITION = 1e3
+# a joint map this ill-conditioned cannot be inverted to a Cartesian step reliably: the
+# identification's default max_condition. A joint's band is then κ times larger at the tool
+# than a well-conditioned map makes it (κ 400: a 10 µm step landed 7.6 mm away)
+MAX_JOINT_MAP_CONDITION = 100.0
 # a half width beyond this (° of an axis) is not a gear's play but a fault or a misfit
 MAX_HALF_WIDTH = 1.0
 

@@ -466,7 +466,8 @@ def step_through_play(
     """The motor pose to send so that the arm lands at its pose at the sample's instant
     ``t`` plus the law's step ``delta``, from the tracker's state now. ``x_t``: the motor
     pose at ``t`` — the plain step x_t + δ is sent when no landing is found (``landed``
-    False), or when the tracker does not reach back to ``t``. ``leave``: as for
+    False), when the landing differs from it by more than the band of a joint (what the
+    play can explain), or when the tracker does not reach back to ``t``. ``leave``: as for
     ``motor_target``."""
     n = tracker.size
     motor_then = _finite(x_t, n, "the motor pose at the sample")
@@ -477,7 +478,17 @@ def step_through_play(
         return PlayStep(plain, plain, plain, False, 0)
     now = tracker.joints_now()
     found = motor_target(tracker.play, then, step, tracker.motor, now, rate, leave)
-    if found.landed:
-        return found
     plain = motor_then + step
+    if found.landed and _within_the_play(tracker.play, found.total, plain):
+        return found
     return PlayStep(plain, found.aim, plain, False, found.rounds)
+
+
+def _within_the_play(play: JointPlayModel, total: np.ndarray, plain: np.ndarray) -> bool:
+    """Does the motor pose ``total`` differ from the plain step by at most what the play
+    explains — per joint the band (2·h), rounding aside? The arm is within h of its motor
+    at the sample and the landing ends each motor within h of the arm's aim."""
+    M = play.joint_map
+    rounding = 1e-9 * (1.0 + np.abs(M) @ np.abs(plain))
+    beyond = np.abs(M @ (total - plain)) - 2 * play.half_width - equal_within(play)
+    return bool(np.all(beyond <= rounding))
