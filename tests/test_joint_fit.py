@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsd.control.joint_fit import PlayPlan, arm_position, fit_joint_map
+from vsd.control.joint_fit import JointFit, PlayPlan, arm_position, fit_joint_map
 from vsd.control.joint_play import JointPlayError
 
 SCALE = 180 / (np.pi * 1000)  # ° per mm of a 1 m lever
@@ -146,9 +146,16 @@ def test_rows_without_axes_are_left_out():
 
 
 # the determination ---------------------------------------------------------------------
-def _fit():
-    poses = _training_poses()
+REACH = np.full(3, 1.5)  # the training's half range per DOF (mm), as in _training_poses
+
+
+def _fit(half_range=1.5):
+    poses = _training_poses(half_range=half_range)
     return fit_joint_map(poses, _axes(poses, _six_by_three()), "XYZ", "XYZ")
+
+
+def _largest_goals(plan: PlayPlan) -> np.ndarray:
+    return np.max([np.abs(target) for target, _ in plan.moves()], axis=0)
 
 
 def _arm_after(plan: PlayPlan, true_map: np.ndarray, half_width: np.ndarray, noise=0.0):
@@ -171,7 +178,7 @@ def _arm_after(plan: PlayPlan, true_map: np.ndarray, half_width: np.ndarray, noi
 
 def test_the_determination_finds_each_joints_play():
     fit = _fit()
-    plan = PlayPlan.of(fit, 0.2)
+    plan = PlayPlan.of(fit, 0.2, REACH)
     half = np.array([0.05, 0.03, 0.04]) * SCALE  # mm of a 1 m lever, in °
     model = plan.result(_arm_after(plan, ARM, half, noise=2e-4))
     assert model.half_width == pytest.approx(half, rel=0.02)
@@ -181,7 +188,7 @@ def test_the_determination_finds_each_joints_play():
 
 
 def test_moves_go_below_then_above_each_joint_alone():
-    plan = PlayPlan.of(_fit(), 0.2)
+    plan = PlayPlan.of(_fit(), 0.2, REACH)
     moves = plan.moves()
     assert [m for _, m in moves] == [False, True] * 4
     joints = [plan.fit.joint_map @ target for target, _ in moves]
@@ -194,7 +201,7 @@ def test_moves_go_below_then_above_each_joint_alone():
 
 def test_a_joint_map_that_does_not_describe_the_arm_is_refused():
     fit = _fit()
-    plan = PlayPlan.of(fit, 0.2)
+    plan = PlayPlan.of(fit, 0.2, REACH)
     turned = ARM @ np.array([[0.8, 0.6, 0], [-0.6, 0.8, 0], [0, 0, 1.0]])  # another arm
     half = np.full(3, 0.05 * SCALE)
     with pytest.raises(JointPlayError, match="does not describe the arm"):
@@ -203,13 +210,13 @@ def test_a_joint_map_that_does_not_describe_the_arm_is_refused():
 
 def test_a_play_as_large_as_the_travel_is_refused():
     fit = _fit()
-    plan = PlayPlan.of(fit, 0.075)  # b 0.0065° for A1, its band 0.0057°
+    plan = PlayPlan.of(fit, 0.075, REACH)  # b 0.0065° for A1, its band 0.0057°
     with pytest.raises(JointPlayError, match="play larger than the determination's travel"):
         plan.result(_arm_after(plan, ARM, np.full(3, 0.05 * SCALE)))
 
 
 def test_a_negative_band_is_refused():
-    plan = PlayPlan.of(_fit(), 0.2)
+    plan = PlayPlan.of(_fit(), 0.2, REACH)
     positions = _arm_after(plan, ARM, np.zeros(3))
     positions[2] = positions[1] - np.linalg.solve(ARM, [0, 1e-3, 0])
     with pytest.raises(JointPlayError, match=r"A2's band .* negative"):
@@ -217,7 +224,7 @@ def test_a_negative_band_is_refused():
 
 
 def test_a_missing_measurement_is_refused():
-    plan = PlayPlan.of(_fit(), 0.2)
+    plan = PlayPlan.of(_fit(), 0.2, REACH)
     positions = _arm_after(plan, ARM, np.full(3, 0.05 * SCALE))
     with pytest.raises(JointPlayError, match="need 4"):
         plan.result(positions[:3])
@@ -226,10 +233,50 @@ def test_a_missing_measurement_is_refused():
         plan.result(positions)
 
 
+def test_a_plan_inside_the_trained_range_keeps_its_travel():
+    fit = _fit()
+    plan = PlayPlan.of(fit, 0.2, REACH)
+    assert plan.scale == 1.0 and plan.travel == pytest.approx(0.2 * fit.travel)
+    assert np.all(_largest_goals(plan) <= REACH)
+
+
+def test_a_plan_whose_moves_would_leave_the_trained_range_is_scaled_into_it():
+    """The simulated arm trained over ±2 mm at play_travel 1.0: "all joints from below"
+    sums the joints' directions and would go to Z −2.24 mm."""
+    fit = _fit(half_range=2.0)
+    reach = np.full(3, 2.0)
+    unscaled = -(np.linalg.inv(fit.joint_map) @ fit.travel)
+    assert np.abs(unscaled).max() > 2.2  # what the plan must not do
+    plan = PlayPlan.of(fit, 1.0, reach)
+    largest = _largest_goals(plan)
+    assert np.all(largest <= reach)
+    assert largest.max() == pytest.approx(2.0, rel=0.02)  # as far as the range allows
+    assert 0 < plan.scale < 1 and plan.travel == pytest.approx(plan.scale * fit.travel)
+
+
+def test_an_ill_conditioned_map_scales_its_travel_far_down_and_stays_inside():
+    """A κ≈400 two-DOF map: its goals at the default 0.25 would be 50 mm for a ±2 mm
+    training."""
+    M = 0.057 * np.array([[1.0, 1.0], [1.0, 1.01]])
+    fit = JointFit(("X", "Y"), ("A1", "A2"), M, 2 * np.abs(M).max(axis=1), np.zeros(2))
+    reach = np.full(2, 2.0)
+    plan = PlayPlan.of(fit, 0.25, reach)
+    assert np.all(_largest_goals(plan) <= reach)
+    assert plan.scale < 0.1
+
+
+@pytest.mark.parametrize(
+    "reach", [np.zeros(3), np.array([1.5, np.nan, 1.5]), np.array([1.5, -1.0, 1.5]), np.ones(2)]
+)
+def test_a_plan_without_room_is_refused(reach):
+    with pytest.raises(JointPlayError, match="would leave the trained range"):
+        PlayPlan.of(_fit(), 0.2, reach)
+
+
 @pytest.mark.parametrize("share", [0.0, -0.1, 1.5, float("nan")])
 def test_a_travel_share_outside_0_1_is_refused(share):
     with pytest.raises(JointPlayError, match="share"):
-        PlayPlan.of(_fit(), share)
+        PlayPlan.of(_fit(), share, REACH)
 
 
 def test_the_arm_position_is_the_controllers_estimate():

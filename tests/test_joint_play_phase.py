@@ -10,10 +10,13 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 
 from simulators.simulated_cell import CONFIG
 from vsd.config import load_config
 from vsd.control.joint_fit import JointFit
+from vsd.daemon import joint_training
+from vsd.daemon.jobs import JobFailedError
 from vsd.daemon.joint_training import determine_play
 
 SCALE = 180 / (np.pi * 1000)
@@ -51,10 +54,31 @@ class _Robot:
         return np.linalg.solve(ARM, self.arm)
 
 
+class _EnvelopeRobot(_Robot):
+    """Its link clips every target into ±``envelope`` (XYZ) and then has not told the robot
+    the whole target (``told_all`` false), as the RSI link's guard does."""
+
+    def __init__(self, envelope: float):
+        super().__init__()
+        self.envelope = envelope
+        self.asked = np.zeros(3)  # the largest target asked per DOF
+        self.clipped = False
+
+    def move_to(self, target, speed=None):
+        target = np.asarray(target, float)
+        self.asked = np.maximum(self.asked, np.abs(target[:3]))
+        inside = np.clip(target, -self.envelope, self.envelope)
+        self.clipped = bool(np.abs(inside - target).max() > 1e-6)
+        super().move_to(inside, speed)
+
+    def told_all(self):
+        return not self.clipped
+
+
 class _Hub:
     """Eight signals that see the arm's X Y Z through F (and a little noise)."""
 
-    def __init__(self, robot, names, F, broken=False):
+    def __init__(self, robot, names, F, broken: bool | Exception = False):
         self.robot, self.names, self.F, self.broken = robot, names, F, broken
         self.rng = np.random.default_rng(3)
 
@@ -62,19 +86,22 @@ class _Hub:
         return np.full(len(self.names), 50)
 
     def mean_since(self, start):
+        if isinstance(self.broken, Exception):
+            raise self.broken
         if self.broken:
             raise RuntimeError("a driver bug")
         return self.F.T @ self.robot.arm_pose() + self.rng.normal(0, 1e-5, len(self.names))
 
 
-def _setup(broken=False):
-    config = load_config(CONFIG)
+def _setup(broken: bool | Exception = False, config=None, robot=None, half_range=1.5):
+    config = config or load_config(CONFIG)
     names = list(config.control_signal_names)
     F = np.random.default_rng(1).normal(size=(3, len(names)))
     J = np.linalg.pinv(F)  # Jᵀ F ᵀ = I: Jᵀ Δs is the arm's X Y Z
-    robot = _Robot()
+    robot = robot or _Robot()
     hub = _Hub(robot, names, F, broken)
-    fit = JointFit(("X", "Y", "Z"), ("A1", "A2", "A3"), ARM, 1.5 * np.abs(ARM).max(1), np.zeros(3))
+    travel = half_range * np.abs(ARM).max(1)  # each joint's half travel over the training
+    fit = JointFit(("X", "Y", "Z"), ("A1", "A2", "A3"), ARM, travel, np.zeros(3))
     model = (["X", "Y", "Z"], J, np.zeros(len(names)))
     return config, robot, hub, fit, model
 
@@ -97,3 +124,64 @@ def test_a_determination_that_breaks_down_leaves_no_joint_model_and_goes_home():
     assert record == {}
     assert any("joint play not modelled: internal error RuntimeError" in line for line in said)
     assert np.abs(robot.target).max() < 1e-12
+
+
+def _edge_config(tmp_path):
+    """The simulated cell trained over ±2 mm, the envelope ±2 mm, the whole travel: "all
+    joints from below" would go to Z −2.24 mm."""
+    data = yaml.safe_load(CONFIG.read_text())
+    data["training"].update(range={"X": 2, "Y": 2, "Z": 2}, play_travel=1.0, speeds=[4.0])
+    data["control"]["envelope"].update(X=2, Y=2, Z=2)
+    path = tmp_path / "edge.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return load_config(path)
+
+
+def test_the_determination_never_asks_for_a_target_beyond_the_trained_range(tmp_path):
+    robot = _EnvelopeRobot(envelope=2.0)
+    config, robot, hub, fit, model = _setup(
+        config=_edge_config(tmp_path), robot=robot, half_range=2.0
+    )
+    said: list[str] = []
+    record = asyncio.run(determine_play(robot, hub, config, fit, model, said.append))
+    assert np.all(robot.asked <= 2.0), robot.asked
+    assert record["joints"] == ["A1", "A2", "A3"]  # the travel cut to fit, still a model
+    assert np.array(record["half_width"]) == pytest.approx(HALF, rel=0.02)
+    assert any("travel cut to" in line and "trained range" in line for line in said), said
+    assert np.abs(robot.target).max() < 1e-12
+
+
+def test_a_failed_sensor_leaves_no_joint_model_and_goes_home():
+    failed = JobFailedError("sensor_failed", "joint play: dz1 gave no values")
+    config, robot, hub, fit, model = _setup(broken=failed)
+    said: list[str] = []
+    record = asyncio.run(determine_play(robot, hub, config, fit, model, said.append))
+    assert record == {}
+    assert any("joint play not modelled: dz1 gave no values" in line for line in said), said
+    assert np.abs(robot.target).max() < 1e-12
+
+
+@pytest.mark.parametrize("event", ["link_lost", "timeout"])
+def test_a_lost_link_or_a_timeout_fails_the_training(event):
+    config, robot, hub, fit, model = _setup(broken=JobFailedError(event, "joint play: gone"))
+    with pytest.raises(JobFailedError) as raised:
+        asyncio.run(determine_play(robot, hub, config, fit, model, lambda *_: None))
+    assert raised.value.event == event
+
+
+def test_the_walk_home_has_the_time_its_distance_needs(monkeypatch):
+    """A determination that broke off 100 mm away (at 2 mm/s) is given more than 50 s."""
+    config, robot, *_ = _setup()
+    robot.move_to(np.array([100.0, 0, 0, 0, 0, 0]))
+    given: list[float] = []
+
+    class _Given(joint_training.Watch):
+        def __init__(self, robot, timeout, what, grace=0.1):
+            given.append(timeout)
+            raise JobFailedError("abort", "measured")
+
+    monkeypatch.setattr(joint_training, "Watch", _Given)
+    with pytest.raises(JobFailedError, match="measured"):
+        asyncio.run(joint_training._back_home(robot, config, np.zeros(6)))
+    speed = max(config.training.speeds)
+    assert given and given[0] > 100.0 / speed

@@ -14,7 +14,9 @@ The determination (``PlayPlan``): every moving joint approached from below toget
 (P − Σ b_j·u_j, then P, where u_j = M⁻¹·e_j moves joint j alone by 1°), then each joint in
 turn from above (P + b_j·u_j, then P). Between two consecutive standstills at P only joint j
 went through a reversal, so M·(x_after − x_before) of the arm's positions is joint j's full
-band of play in its own component and ~0 in the others.
+band of play in its own component and ~0 in the others. No goal leaves the trained range:
+a plan whose goals would (the sum of directions, magnified by the map's conditioning) has
+its travel scaled down until the largest fits.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ MISFIT_SHARE = 0.02
 # part of the way, and what is measured then is anything up to the travel
 LEAK_SHARE = 0.1
 BAND_TRAVEL = 0.5
+# a goal cut to the trained range stays this share of it from P: the link's guard clips at
+# the envelope's edge, and a clipped target is never reached
+REACH_SHARE = 0.99
 
 
 @dataclass(frozen=True)
@@ -138,6 +143,16 @@ def _check_linear(residual: np.ndarray, span: np.ndarray, joints: list[str]) -> 
         )
 
 
+def _checked_reach(reach: Sequence[float], dofs: Sequence[str]) -> np.ndarray:
+    reach = np.asarray(reach, float)
+    if reach.shape != (len(dofs),) or not np.all(np.isfinite(reach) & (reach > 0)):
+        raise JointPlayError(
+            "the determination's moves would leave the trained range (no room around the "
+            f"working point: {dict(zip(dofs, np.atleast_1d(reach).tolist(), strict=False))})"
+        )
+    return reach
+
+
 def arm_position(J: np.ndarray, s0: np.ndarray, s: np.ndarray) -> np.ndarray:
     """The arm's pose deviation from the nominal (trained DOFs) that control signals ``s``
     show: Jᵀ (s − s0), as the controller estimates its error (NaN: a signal is missing)."""
@@ -150,17 +165,37 @@ def arm_position(J: np.ndarray, s0: np.ndarray, s: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class PlayPlan:
     """The determination's standstills: ``targets[k]`` the pose deviation (controlled DOFs)
-    to go to, ``measure[k]`` whether the arm is measured there (the standstills at P)."""
+    to go to, ``measure[k]`` whether the arm is measured there (the standstills at P).
+    ``scale``: the share of the asked travel kept so that every move stays in the reach."""
 
     fit: JointFit
     travel: np.ndarray  # b_j (°) per joint
+    scale: float = 1.0
 
     @classmethod
-    def of(cls, fit: JointFit, share: float) -> PlayPlan:
-        """b_j: ``share`` of joint j's half travel over the training."""
+    def of(cls, fit: JointFit, share: float, reach: Sequence[float]) -> PlayPlan:
+        """b_j: ``share`` of joint j's half travel over the training, scaled down where a
+        move would go farther from P than ``reach`` (per controlled DOF: the training's
+        range, inside the envelope). The goals sum joint directions and the map's
+        conditioning magnifies them: they can leave the range the training stayed in."""
         if not 0 < share <= 1:
             raise JointPlayError(f"the determination's travel share must be in (0, 1], not {share}")
-        return cls(fit, share * fit.travel)
+        asked = cls(fit, share * fit.travel)
+        scale = asked.scale_into(_checked_reach(reach, fit.dofs))
+        return cls(fit, scale * asked.travel, scale)
+
+    def scale_into(self, reach: np.ndarray) -> float:
+        """The share of this plan's travel whose every goal lies within ``reach`` (at most
+        ``REACH_SHARE`` of it: the link's guard clips at the edge): 1 when it does already."""
+        largest = self.excursion()
+        room = np.divide(
+            REACH_SHARE * reach, largest, out=np.full_like(reach, np.inf), where=largest > 0
+        )
+        return float(min(1.0, room.min()))
+
+    def excursion(self) -> np.ndarray:
+        """The largest distance from P per controlled DOF over the plan's goals."""
+        return np.max([np.abs(target) for target, _ in self.moves()], axis=0)
 
     @property
     def directions(self) -> np.ndarray:

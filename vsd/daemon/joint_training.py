@@ -6,8 +6,11 @@ and the sensors measure the arm standing there (numerics: ``vsd.control.joint_fi
 
 Neither step fails a training: a robot without axes (3964R, RSI without AIPos), a map that
 is not square or not linear, or a determination whose result does not check leave the
-model without a joint model, said in one line ("joint play not modelled: …"). A lost link
-or a timeout during the determination fails the job as it would in the training.
+model without a joint model, said in one line ("joint play not modelled: …"); a failed
+sensor, too (the robot walks back to the working point, the identified model is kept). A
+lost link or a timeout during the determination fails the job as it would in the training.
+No move leaves the trained range (and so the envelope the link enforces): a plan that would
+has its travel cut until its farthest goal fits.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ STILL = 0.02  # s without pose change: the robot stands (as the controller's mea
 # the walk's target advances at most this many polls' worth of its speed per look: a look
 # that comes late does not turn into a jump (the link's per-DOF limits would bend it)
 MAX_ADVANCE_POLLS = 2.0
+# the events that fail the training during the determination, as in its legs; any other
+# (a failed sensor) leaves the model without a joint model
+FAILING = ("link_lost", "timeout")
 
 
 def not_modelled(say: Callable[..., None], why: str) -> None:
@@ -75,8 +81,9 @@ async def determine_play(
     """The play per joint, determined with the identified model (``model``: its DOFs, J,
     s0); the JointPlayModel's record, or {} (said why). The robot ends at the working
     point (the robot's target when it starts)."""
+    home = np.asarray(robot.target, float).copy()
     try:
-        plan = PlayPlan.of(fit, config.training.play_travel)
+        plan = PlayPlan.of(fit, config.training.play_travel, trained_reach(config, fit.dofs, home))
     except JointPlayError as exc:
         not_modelled(say, str(exc))
         return {}
@@ -84,9 +91,13 @@ async def determine_play(
     if not set(fit.dofs) <= set(dofs):
         not_modelled(say, f"the identified model has no {', '.join(set(fit.dofs) - set(dofs))}")
         return {}
+    if plan.scale < 1:
+        say(
+            f"  joint play travel cut to {plan.scale:.0%} of training.play_travel: its moves "
+            "would leave the trained range"
+        )
     columns = [dofs.index(d) for d in fit.dofs]
     started = time.monotonic()
-    home = np.asarray(robot.target, float).copy()
     try:
         positions = await _measured_positions(
             robot, hub, config, plan, lambda s: arm_position(J, s0, s)
@@ -95,8 +106,12 @@ async def determine_play(
     except JointPlayError as exc:
         not_modelled(say, str(exc))
         return {}
-    except JobFailedError:
-        raise  # a lost link, a timeout: the training fails as it would in its legs
+    except JobFailedError as exc:
+        if exc.event in FAILING:
+            raise  # the training fails as it would in its legs
+        await _back_home(robot, config, home)  # a failed sensor: the link still moves
+        not_modelled(say, exc.reason)
+        return {}
     except Exception as exc:  # a determination offered on the side never fails the training
         log.exception("the joint play determination failed")
         await _back_home(robot, config, home)
@@ -141,10 +156,24 @@ async def _measured_positions(
     return positions
 
 
+def trained_reach(config: CellConfig, dofs: tuple[str, ...], home: np.ndarray) -> np.ndarray:
+    """How far the determination may go from ``home`` per DOF: the training's half range,
+    and no farther than the envelope the link enforces around the correction's zero."""
+    envelope = np.asarray(config.control.limits("envelope"), float)
+    axes = [DOFS.index(d) for d in dofs]
+    half = np.array([config.training.half_range(d) for d in dofs])
+    return np.minimum(half, envelope[axes] - np.abs(home[axes]))
+
+
 async def _back_home(robot: Any, config: CellConfig, home: np.ndarray) -> None:
-    """Back to the working point after a determination broke off, at the training speed."""
-    watch = Watch(robot, 30.0, "joint play", config.control.link_timeout)
-    await walk(robot, watch, home, _fastest(config))
+    """Back to the working point after a determination broke off, at the training speed,
+    given the time the distance needs."""
+    speed = _fastest(config)
+    distance = float(np.abs(home - np.asarray(robot.target, float)).max())
+    watch = Watch(
+        robot, 5.0 + _walk_seconds(distance, speed), "joint play", config.control.link_timeout
+    )
+    await walk(robot, watch, home, speed)
     await settle(robot, watch, STILL)
 
 
@@ -176,10 +205,15 @@ def _fastest(config: CellConfig) -> float:
 
 
 def _duration(plan: PlayPlan, speed: float) -> float:
-    """A generous bound on the determination: the walks at a third of their speed, and a
-    second at every standstill."""
+    """A generous bound on the determination: every leg out and back."""
     u = plan.directions
     legs = [np.abs(u @ plan.travel).max()] + [
         np.abs(u[:, j] * b).max() for j, b in enumerate(plan.travel)
     ]
-    return 5.0 + sum(2 * leg / speed * 3 + 2.0 for leg in legs)
+    return 5.0 + sum(2 * _walk_seconds(leg, speed) for leg in legs)
+
+
+def _walk_seconds(distance: float, speed: float) -> float:
+    """A generous bound on one walk and its standstill: at a third of its speed, and a
+    second to settle."""
+    return 3 * distance / speed + 1.0
