@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import socket
 
+import numpy as np
 import pytest
 from structlog.testing import capture_logs
 
@@ -19,6 +20,8 @@ from tests.cell_files import cell_text, free_port
 from tests.test_link_supervision import _answers
 from tests.test_model_fit import _store_model
 from vsd.config import load_config
+from vsd.control.joint_play import JointPlayModel
+from vsd.daemon.arm import link_mark
 from vsd.daemon.cell import CellDaemon
 from vsd.daemon.states import IDLE, READY, WORKING, TransitionRefusedError
 
@@ -242,6 +245,34 @@ def test_the_envelope_restarts_the_rsi_link_that_enforces_it_and_the_gain_does_n
     same, restarted, answered, daemon = asyncio.run(go())
     assert same and restarted and answered
     assert daemon.robot.config.endpoint.envelope[0] == 2.0  # what the link process enforces
+
+
+def _tracked(daemon: CellDaemon) -> None:
+    """The arm tracker a converged correction job leaves (a joint play on X Y Z)."""
+    play = JointPlayModel(("X", "Y", "Z"), ("A1", "A2", "A3"), np.eye(3), np.full(3, 0.003))
+    runner = daemon.runner
+    assert runner.arm.for_job(play, play.dofs, runner.position.name, link_mark(runner.link))
+
+
+def test_a_reload_that_swaps_the_robot_link_forgets_the_arm_tracker(tmp_path):
+    """A swapped-in link counts its restarts and lost links from zero again: the tracker's
+    key would match, though the robot behind the new link may be another one."""
+    text = cell_text(tmp_path)
+    first, gain, moved = (tmp_path / f"{n}.yaml" for n in ("a", "b", "c"))
+    first.write_text(text)
+    gain.write_text(text.replace("gain: 0.7", "gain: 0.5"))
+    moved.write_text(cell_text(tmp_path).replace("gain: 0.7", "gain: 0.5"))  # another port
+
+    async def go():
+        async with CellDaemon(load_config(first), say=_quiet) as daemon:
+            _tracked(daemon)
+            assert await daemon.reload(load_config(gain)) == "applied"
+            kept = daemon.runner.arm.tracker is not None
+            assert await daemon.reload(load_config(moved)) == "applied"
+            return kept, daemon.runner.arm.tracker
+
+    kept, after = asyncio.run(go())
+    assert kept and after is None
 
 
 def test_the_drivers_are_paced_idle_while_no_job_runs_and_new_drivers_too(tmp_path):

@@ -17,7 +17,8 @@ session would instead cost every job's first step up to h a joint (the middle of
 unknown band) on the exported program — so the tracker is kept, and forgotten only where
 it is known to be wrong: a job that did not end converged (it may have ended moving), a
 job of another kind (training, re-teach: their moves are not seen), a link lost or its
-process restarted, another model or position, the daemon's start.
+process restarted, a reload that swaps the link (the new one counts from zero again),
+another model or position, the daemon's start.
 """
 
 from __future__ import annotations

@@ -240,6 +240,9 @@ class CellDaemon:
                 await task
         await self.link.close()
         log.info("robot link closed (reload)", link=self.link.kind)
+        # the next link counts its restarts and losses from zero: the tracker's key would
+        # match, though the arm behind it is not known (another robot, or moved meanwhile)
+        self.runner.arm.forget()
         try:
             self.say(await self._open_link(config))
             return None
