@@ -71,7 +71,7 @@ control:
   envelope: {X: 5, Y: 5, Z: 5, A: 0.5}
   rate: {X: 0.02, Y: 0.02, Z: 0.02, A: 0.002}
   form_deviation_limit: 0.5
-  joint_play: auto        # async: land steps through the joint play the model carries; off: plain
+  joint_play: auto        # land steps (async and sync) through the model's joint play; off: plain
   timeout: 10
 
 storage:

@@ -345,8 +345,8 @@ class ControlConfig(Section):
     form_deviation_limit: Annotated[float, Field(ge=0.0)] = 0.5
     joint_play: Literal["auto", "off"] = Field(
         "auto",
-        description="auto: async steps land through the joint play when the model has one "
-        "(the arm tracked behind the motors); off: the plain step",
+        description="auto: steps land through the joint play when the model has one (async "
+        "and sync; the arm tracked behind the motors); off: the plain step",
     )
     play_share: Annotated[float, Field(gt=0.0, le=1.0)] = Field(
         0.75,
