@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from vsd.control.joint_play import JointPlayError, JointPlayModel
 
@@ -143,7 +144,7 @@ def _check_linear(residual: np.ndarray, span: np.ndarray, joints: list[str]) -> 
         )
 
 
-def _checked_reach(reach: Sequence[float], dofs: Sequence[str]) -> np.ndarray:
+def _checked_reach(reach: npt.ArrayLike, dofs: Sequence[str]) -> np.ndarray:
     reach = np.asarray(reach, float)
     if reach.shape != (len(dofs),) or not np.all(np.isfinite(reach) & (reach > 0)):
         raise JointPlayError(
@@ -173,7 +174,7 @@ class PlayPlan:
     scale: float = 1.0
 
     @classmethod
-    def of(cls, fit: JointFit, share: float, reach: Sequence[float]) -> PlayPlan:
+    def of(cls, fit: JointFit, share: float, reach: npt.ArrayLike) -> PlayPlan:
         """b_j: ``share`` of joint j's half travel over the training, scaled down where a
         move would go farther from P than ``reach`` (per controlled DOF: the training's
         range, inside the envelope). The goals sum joint directions and the map's

@@ -162,7 +162,7 @@ def trained_reach(config: CellConfig, dofs: tuple[str, ...], home: np.ndarray) -
     envelope = np.asarray(config.control.limits("envelope"), float)
     axes = [DOFS.index(d) for d in dofs]
     half = np.array([config.training.half_range(d) for d in dofs])
-    return np.minimum(half, envelope[axes] - np.abs(home[axes]))
+    return np.asarray(np.minimum(half, envelope[axes] - np.abs(home[axes])), float)
 
 
 async def _back_home(robot: Any, config: CellConfig, home: np.ndarray) -> None:
