@@ -25,6 +25,7 @@ import structlog
 from vsd.config import CellConfig
 from vsd.control.joint_fit import JointFit, PlayPlan, arm_position, fit_joint_map
 from vsd.control.joint_play import JointPlayError
+from vsd.daemon.control import STILL  # the robot stands as for the controller's measurement
 from vsd.daemon.jobs import (
     POLL,
     FreshWait,
@@ -39,7 +40,6 @@ from vsd.daemon.triggers import with_frames
 log = structlog.get_logger("vsd")
 
 DOFS = ("X", "Y", "Z", "A", "B", "C")
-STILL = 0.02  # s without pose change: the robot stands (as the controller's measurement)
 # the walk's target advances at most this many polls' worth of its speed per look: a look
 # that comes late does not turn into a jump (the link's per-DOF limits would bend it)
 MAX_ADVANCE_POLLS = 2.0
