@@ -231,7 +231,7 @@ class SimulatedRsiRobot:
                     self._close()  # ST_OFF ends the connection; the next ST_ETHERNET opens one
                 self._offset, self._last_increment = np.zeros(6), np.zeros(6)
                 with self._lock:
-                    self.robot.move_to(self.rsi_on_pose)  # PTP VSD_NOMINAL
+                    self.robot.ptp_to(self.rsi_on_pose)  # PTP VSD_NOMINAL
             self._no_reply(late=False)
             with self._lock:
                 self.robot.step()

@@ -201,6 +201,70 @@ def test_robot_moves_with_limited_speed_and_acceleration_and_stops_on_target(cyc
     assert robot.time == pytest.approx(slowest, abs=2 * cycle)
 
 
+def _ptp_path(robot: SimulatedRobot, pose) -> np.ndarray:
+    robot.ptp_to(pose)
+    path = [robot.reported_pose()]
+    while not robot.at_rest:
+        robot.step()
+        path.append(robot.reported_pose())
+        assert robot.time < 5
+    return np.array(path)
+
+
+def test_a_ptp_move_is_joint_synchronised_every_joint_moves_one_way():
+    """The exported program's PTP VSD_NOMINAL between jobs: a KUKA PTP starts and ends every
+    axis together, each joint moving one way. Axes moving on their own would reverse the
+    shoulder (0.8 X + 0.6 Z) on the way back from X −1, Z +1.5, and the daemon's arm tracker,
+    which sees no telegram of that move, would believe the arm on the wrong side of its play."""
+    home = np.array(HOME)
+    away = home + [-1.0, 0.2, 1.5, 0.0, 0.0, 0.05]
+    joint_map = typical_joint_map()
+    robot = SimulatedRobot(RobotConfig(home=HOME, play=JointPlay([0.05] * 6, joint_map)))
+    robot.move_to(away)
+    while not robot.at_rest:
+        robot.step()
+    path = _ptp_path(robot, home)
+    np.testing.assert_allclose(path[-1], home, atol=1e-12)
+    joints = (path - home) @ joint_map.T
+    steps = np.diff(joints, axis=0)
+    moving = np.abs(joints[0] - joints[-1]) > 1e-9
+    for j in np.flatnonzero(moving):
+        direction = np.sign(joints[-1, j] - joints[0, j])
+        assert np.all(steps[:, j] * direction >= -1e-12), f"joint {j} reversed"
+    # straight in Cartesian space too (the map is linear): every axis the same share of its way
+    moved = away != home
+    share = (path[:, moved] - away[moved]) / (home - away)[moved]
+    np.testing.assert_allclose(share, np.repeat(share[:, :1], moved.sum(), axis=1), atol=1e-9)
+    # the plain move_to lets each axis run its own trapezoid: the shoulder reverses
+    robot.move_to(away)
+    while not robot.at_rest:
+        robot.step()
+    robot.move_to(home)
+    plain = [robot.reported_pose()]
+    while not robot.at_rest:
+        robot.step()
+        plain.append(robot.reported_pose())
+    shoulder = np.diff((np.array(plain) - home) @ joint_map[1])
+    assert shoulder.max() > 1e-6 and shoulder.min() < -1e-6
+
+
+def test_a_ptp_move_takes_the_slowest_axis_time():
+    home = np.array(HOME)
+    config = RobotConfig(home=HOME, max_speed=(100,) * 3 + (10,) * 3)
+    robot = SimulatedRobot(config)
+    target = home + [10, -4, 0, 0, 0, 2]
+    _ptp_path(robot, target)
+    slowest = max(
+        Trapezoid(d, v, a).duration
+        for d, v, a in zip(target - home, config.max_speed, config.max_acceleration, strict=True)
+        if d
+    )
+    assert robot.time == pytest.approx(slowest, abs=2 * config.cycle)
+    # the next move is at the axes' own limits again
+    robot.move_to(home)
+    assert np.array_equal(robot.speed_limit, np.asarray(config.max_speed, float))
+
+
 def test_joint_play_makes_the_true_pose_lag_and_couples_dofs():
     play = JointPlay([0.05] * 6, typical_joint_map())
     robot = SimulatedRobot(RobotConfig(home=HOME, play=play))

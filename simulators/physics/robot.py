@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from simulators.physics.motion import Trapezoid
 from simulators.physics.play import JointPlay, typical_joint_map
 from simulators.physics.pose import Pose
 
@@ -125,6 +126,27 @@ class SimulatedRobot:
             if speed is None
             else np.minimum(limit, np.broadcast_to(np.asarray(speed, float), (6,)))
         )
+        self._accel = np.asarray(self.config.max_acceleration, float)
+
+    def ptp_to(self, pose) -> None:
+        """Head for an absolute pose as a PTP motion does: the slowest axis runs its own
+        trapezoid and every other axis the same profile scaled to its distance, so that all
+        start and arrive together and each joint moves one way (the joint map is linear).
+        From a standstill; the next ``move_to`` restores the axes' own limits."""
+        target = self._checked(pose)
+        distance = np.abs(target - self.commanded)
+        limit = np.asarray(self.config.max_speed, float)
+        accel = np.asarray(self.config.max_acceleration, float)
+        self.target = target
+        moves = zip(distance, limit, accel, strict=True)
+        lead = int(np.argmax([Trapezoid(d, v, a).duration for d, v, a in moves]))
+        if distance[lead] == 0:
+            self.speed_limit, self._accel = limit, accel
+            return
+        share = distance / distance[lead]
+        # never past an axis' own limits (mixed units); an axis that does not move keeps them
+        self.speed_limit = np.where(share > 0, np.minimum(limit, limit[lead] * share), limit)
+        self._accel = np.where(share > 0, np.minimum(accel, accel[lead] * share), accel)
 
     def correct(self, increment) -> None:
         """Add a relative correction to the target (RSI relative mode)."""
