@@ -22,6 +22,7 @@ from vsd.daemon.async_control import (
     PoseHistory,
     hold_signals,
     next_sample,
+    pacing_signals,
 )
 from vsd.daemon.signals import SignalHub
 from vsd.daemon.states import FAULT
@@ -75,6 +76,48 @@ def test_a_sample_is_taken_at_the_slowest_signals_newest_instant_shifted_by_its_
     assert not sample.still  # the robot moved between 0.96 and 1.0
     np.testing.assert_allclose(sample.s, [11.0, 6.0])  # both at t = 1.0
     assert next_sample(hub, C, history, sample.t, 1.03, 1.03) is None  # nothing newer
+
+
+def test_a_sample_is_taken_at_the_pacing_signals_frame_not_between_two_of_its_frames():
+    # a latched camera (10 Hz) whose frame arrives before the fast sensor's next value: the
+    # sample waits for the fast one to pass the frame and is taken at the frame, with the
+    # frame's own value — not at the fast signal's newest instant, with the camera
+    # interpolated across the 0.1 s between two frames while the robot moves
+    hub = _hub()
+    history = PoseHistory(0.0, np.zeros(1), np.zeros(1))
+    history.add(0.2, np.array([0.2]))  # moving all along
+    hub.on_sample(Sample("b", 0.0, 1.0))
+    hub.on_sample(Sample("b", 0.1, 2.0))  # the frame at 0.1
+    for k in range(10):  # a at 100 Hz, up to 0.095 so far
+        hub.on_sample(Sample("a", 0.005 + 0.01 * k, 3.0))
+    pace = {"b"}
+    assert next_sample(hub, np.eye(2), history, 0.0, 0.102, 0.0, pace=pace) is None
+    hub.on_sample(Sample("a", 0.105, 3.0))
+    sample = next_sample(hub, np.eye(2), history, 0.0, 0.106, 0.0, pace=pace)
+    assert sample is not None and sample.t == pytest.approx(0.1)
+    np.testing.assert_allclose(sample.s, [3.0, 2.0])
+    # the next sample is the next frame's: nothing between frames
+    for k in range(11, 20):
+        hub.on_sample(Sample("a", 0.005 + 0.01 * k, 3.0))
+    assert next_sample(hub, np.eye(2), history, sample.t, 0.196, 0.106, pace=pace) is None
+    # a pacing signal that failed paces nothing: the others' instants are the samples'
+    failed = next_sample(hub, np.eye(2), history, sample.t, 0.196, 0.106, {"b"}, pace=pace)
+    assert failed is not None and failed.t == pytest.approx(0.195) and np.isnan(failed.s[1])
+    # a fast signal that stays behind the frame longer than the wait does not stall it
+    stale = _hub()
+    stale.on_sample(Sample("a", 0.05, 3.0))
+    stale.on_sample(Sample("b", 0.1, 2.0))
+    late = 0.1 + SIGNAL_WAIT + 0.01
+    sample = next_sample(stale, np.eye(2), history, 0.0, late, 0.1, pace=pace)
+    assert sample is not None and sample.t == pytest.approx(0.05)
+
+
+def test_the_pace_is_the_slowest_live_signal_by_its_configured_rate():
+    rates = np.array([750.0, 10.0, 10.0, np.nan, 100.0])
+    names = ["dz1", "hole_x", "hole_y", "odd", "edge"]
+    assert pacing_signals(names, rates) == {"hole_x", "hole_y"}
+    assert pacing_signals(names, rates, failed={"hole_x", "hole_y"}) == {"edge"}
+    assert pacing_signals(names, np.full(5, np.nan)) == set()  # no rates known: no pace
 
 
 def test_a_standing_robots_sample_averages_its_window_and_a_silent_signal_fails_in_time():

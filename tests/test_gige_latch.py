@@ -188,3 +188,22 @@ def test_the_latched_value_parser_raises_only_its_error(payload, length, big_end
         assert len(payload) != length
     else:
         assert len(payload) == length and 0 <= value < 2 ** (8 * length)
+
+
+def test_the_built_in_cells_camera_delay_is_the_simulated_cameras_own():
+    # with the latch the driver stamps a frame at its exposure (the test above), so a camera
+    # signal's configured delay is the camera's own — the simulated one has none. 20 ms
+    # (render and transport, from before the latch) paired every frame with the pose 20 ms
+    # before it was exposed: 0.1 mm at the rate limit, a moving sample taken for a standing
+    # one, and a standing frame thrown away as moving
+    from simulators.cell_hardware import HardwareSettings
+    from simulators.simulated_cell import CONFIG
+    from vsd.config import load_config
+
+    settings = HardwareSettings()
+    config = load_config(CONFIG)
+    camera = [name for name, s in config.signals.items() if s.sensor == "camera"]
+    assert camera and settings.camera_latch
+    assert {name: config.signals[name].delay for name in camera} == dict.fromkeys(
+        camera, settings.delay
+    )

@@ -15,11 +15,12 @@ modes.
 from __future__ import annotations
 
 import time
-from collections.abc import Collection, Iterable
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from vsd.control.hold import StandingHold, moves
 from vsd.daemon.jobs import MIN_VALUES, control_signals, settle
@@ -140,6 +141,7 @@ def next_sample(
     opened: float,
     failed: Collection[str] = (),
     wait: float | None = None,
+    pace: Collection[str] = (),
 ) -> AsyncSample | None:
     """The newest control-signal sample taken after ``after``, or None while a signal has
     nothing newer. A signal is failed (NaN) only when it brought no valid value within
@@ -148,7 +150,12 @@ def next_sample(
     failed already (``failed``: hub names) is not waited for until it is back. Every other
     signal has data after the instant, so it has a value there: standing, its mean over the
     window (sensor noise averaged as in sync); moving, or with no value inside the window
-    (a burst stamped around it), its valid values interpolated at the one instant."""
+    (a burst stamped around it), its valid values interpolated at the one instant.
+
+    ``pace`` (hub names, ``pacing_signals``): the instant is their newest value's — a
+    camera's frame — once every other live signal has passed it (for at most ``wait``), so
+    that a frame that arrives before a fast sensor's next value is not interpolated between
+    two frames at that sensor's newest instant."""
     wait = SIGNAL_WAIT if wait is None else wait
     values, times, _ = hub.latest(now, np.inf)
     newer = np.isfinite(values) & (times > after)
@@ -157,6 +164,13 @@ def next_sample(
         return None
     live = newer
     t = float(times[live].min())
+    pacing = live & np.array([name in pace for name in hub.names], bool)
+    if pacing.any():
+        frame = float(times[pacing].min())
+        if not np.any(live & (times < frame)):
+            t = frame
+        elif now - opened <= wait:
+            return None  # a faster signal has not passed the frame yet
     begin = after if np.isfinite(after) else t
     still = history.spread(begin, t) <= STILL_POSE
     if not still:
@@ -171,6 +185,19 @@ def next_sample(
     sensor = np.where(np.isfinite(sensor), sensor, at_t)
     sensor = np.where(live, sensor, np.nan)
     return AsyncSample(t, begin, control_signals(sensor, C), still)
+
+
+def pacing_signals(
+    names: Sequence[str], rates: npt.ArrayLike, failed: Collection[str] = ()
+) -> set[str]:
+    """The hub signals whose values set the samples' instants: those of the slowest
+    configured rate (a camera's) among the ones not failed; none when no rate is known."""
+    rates = np.asarray(rates, float)
+    known = np.isfinite(rates) & (rates > 0) & np.array([n not in failed for n in names], bool)
+    if not known.any():
+        return set()
+    slowest = float(rates[known].min())
+    return {n for n, r, k in zip(names, rates, known, strict=True) if k and r <= slowest}
 
 
 def hold_signals(
@@ -255,7 +282,10 @@ async def run_async(controller: Controller) -> dict[str, Any]:
         history.add(t, pose[c.axes])
         c.follow_arm(t, pose)
         failed = _failed_hub_signals(c)
-        sample = next_sample(c.hub, c.C, history, after, time.monotonic(), opened, failed)
+        pace = pacing_signals(c.hub.names, c.rates, failed)
+        sample = next_sample(
+            c.hub, c.C, history, after, time.monotonic(), opened, failed, pace=pace
+        )
         if sample is None:
             continue
         after, opened = sample.t, time.monotonic()

@@ -36,9 +36,10 @@ signals:
   dx: {sensor: dx, evaluation: distance}
   dy: {sensor: dy, evaluation: distance}
   edge_x: {sensor: stripe, evaluation: edge_position}
-  # the hole's centre in mm on the sheet (115 mm / 200 px focal length: 0.575 mm per pixel)
-  hole_x: {sensor: camera, evaluation: hole_x, scale: 0.575, delay: 0.02}
-  hole_y: {sensor: camera, evaluation: hole_y, scale: 0.575, delay: 0.02}
+  # the hole's centre in mm on the sheet (115 mm / 200 px focal length: 0.575 mm per pixel);
+  # delay 0: the camera's timestamp latch stamps each frame at its exposure
+  hole_x: {sensor: camera, evaluation: hole_x, scale: 0.575, delay: 0.0}
+  hole_y: {sensor: camera, evaluation: hole_y, scale: 0.575, delay: 0.0}
 
 dofs:
   train: [X, Y, Z]
