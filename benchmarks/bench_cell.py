@@ -19,7 +19,13 @@ limit, plus the hold time) and to its travel limit (the same for the correction 
 made, from the correction it started at). Async also prints the
 pace floor (``pace_floor``: the first sample of every signal, one straight move at the
 rate limit, the settle, the hold and a sample's latency) over both limits, and the
-control time over the floor.
+control time over the floor; and the frame floor (``frame_floor``: the same one perfect
+decision, the hold then met only by a frame of the slowest signal, on the job's own frame
+grid) over the issue's limit, and the control time over it.
+
+``--camera-rate HZ``: the production cycles with the simulated camera (and the cell file's
+camera) at that frame rate instead of the built-in 10 Hz: how the pace the camera sets
+weighs in the control time.
 
 The modes take turns, one run of ``CHUNK`` cycles each, so that both see the same load.
 
@@ -56,6 +62,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 THESIS_TIME = 3.2  # s to 0.01 mm at Kp = 0.2 (thesis 7.2), at the KR C2's 12 ms RSI cycle
 # mm: the simulated cell's goal for the true error (its control.tolerance, 0.005 mm, is on
@@ -78,6 +85,23 @@ failures: list[str] = []
 ATTEMPTS = 3  # starts of a simulated run (the RSI link process may not start on a starved machine)
 
 
+# Hz: ``--camera-rate``, the simulated camera's frame rate and the cell file's (None: the
+# built-in cell's 10 Hz) — the pace async decides at
+CAMERA_RATE: float | None = None
+
+
+def camera_at(rate: float | None, overrides: dict, seed: int) -> tuple[dict, object]:
+    """The overrides and hardware settings of a cell whose camera runs at ``rate``."""
+    from simulators.cell_hardware import HardwareSettings
+    from simulators.simulated_cell import CONFIG
+
+    if rate is None:
+        return overrides, None
+    camera = {**yaml.safe_load(CONFIG.read_text())["sensors"]["camera"], "rate": rate}
+    sensors = {**overrides.get("sensors", {}), "camera": camera}
+    return {**overrides, "sensors": sensors}, HardwareSettings(seed=seed, camera_rate=rate)
+
+
 def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> list[dict]:
     """``count`` cycles in runs of ``CHUNK``, the k-th run's parts placed by ``seed + k``
     (the same seed and count place the same parts)."""
@@ -86,12 +110,14 @@ def cycles(storage: Path, count: int, seed: int, overrides: dict, mode=None) -> 
     out = []
     for k, start in enumerate(range(0, count, CHUNK)):
         n = min(CHUNK, count - start)
+        settings, hardware = camera_at(CAMERA_RATE, overrides, seed + k)
         sim = Simulation(
             cycles=n,
             seed=seed + k,
             storage=storage,
             retrain=False,
-            overrides=overrides,
+            overrides=settings,
+            hardware=hardware,
             control_mode=mode,
         )
         for attempt in range(ATTEMPTS):
@@ -155,6 +181,32 @@ def pace_floor(cycle: dict, control: dict) -> float:
     return float(samples[0]["at"] + limit + SETTLE + latency)
 
 
+def frame_floor(cycle: dict, control: dict) -> float:
+    """Async: ``pace_floor`` on the slowest signal's frames — the one perfect decision on
+    the first sample, the straight move, ``SETTLE``; then the hold runs from there and is
+    met only by a frame (a sample's data instant, on the job's own frame grid: its first
+    sample's instant plus whole periods) at least the hold time later; plus the latency.
+    What the stop criterion costs at this sample rate even with no second decision."""
+    from vsd.daemon.async_control import SETTLE
+
+    timeline = (cycle.get("record") or {}).get("timeline") or []
+    samples = [e for e in timeline if e["event"] == "sample"]
+    limit = travel_limit(cycle, control)
+    if len(samples) < 2 or not np.isfinite(limit):
+        return float("nan")
+    instants = np.array([e["data"] for e in samples], float)
+    largest = float(np.diff(instants).max())
+    frames = [float(instants[0])]
+    for t in instants[1:]:  # a second sample of one frame is not a frame
+        if t - frames[-1] > 0.5 * largest:
+            frames.append(float(t))
+    period = float(np.median(np.diff(frames))) if len(frames) > 1 else largest
+    latency = float(np.median([e["at"] - e["data"] for e in samples]))
+    since = samples[0]["at"] + (limit - control["hold"]) + SETTLE
+    count = np.ceil((since + control["hold"] - frames[0]) / period)
+    return float(frames[0] + count * period + latency)
+
+
 def compare_modes(storage: Path, count: int, seed: int, modes: list[str], stop=None) -> None:
     # the modes take turns run by run (the k-th run of each places the same parts): on a
     # shared machine both then see the same load, not one the quiet hour and one the busy
@@ -192,12 +244,15 @@ def print_limit_ratio(runs: list[dict]) -> None:
     control time over the floor: median, p95, max."""
     travel = lambda c: travel_limit(c, c["control"]) if "control" in c else np.nan  # noqa: E731
     floor = lambda c: pace_floor(c, c["control"]) if "control" in c else np.nan  # noqa: E731
+    frames = lambda c: frame_floor(c, c["control"]) if "control" in c else np.nan  # noqa: E731
     rows = {
         "time / physical limit": _ratios(runs, "control_time_s", "limit_s"),
         "time / travel limit": _ratios(runs, "control_time_s", travel),
         "pace floor / physical lim.": _ratios(runs, floor, "limit_s"),
         "pace floor / travel limit": _ratios(runs, floor, travel),
         "time / pace floor": _ratios(runs, "control_time_s", floor),
+        "frame floor / phys. lim.": _ratios(runs, frames, "limit_s"),
+        "time / frame floor": _ratios(runs, "control_time_s", frames),
     }
     for name, ratio in rows.items():
         if ratio:
@@ -413,9 +468,19 @@ def main() -> None:
     )
     parser.add_argument("--dump", type=Path, help="--variants: every cycle and record as JSON")
     parser.add_argument(
+        "--camera-rate",
+        type=float,
+        metavar="HZ",
+        help="production cycles with the camera at this frame rate (the built-in cell's: 10)",
+    )
+    parser.add_argument(
         "--keep", type=Path, help="copy the trained cell's storage here (for --trained)"
     )
     args = parser.parse_args()
+    if args.camera_rate is not None and not 0 < args.camera_rate <= 100:
+        parser.error(f"--camera-rate {args.camera_rate:g}: a frame rate in (0, 100] Hz")
+    global CAMERA_RATE
+    CAMERA_RATE = args.camera_rate
     configure_logs("warning")
     storage = Path(tempfile.mkdtemp(prefix="vsd-bench-cell-"))
     try:
