@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsd.control.joint_fit import JointFit, PlayPlan, arm_position, fit_joint_map
+from vsd.control.joint_fit import BAND_TRAVEL, JointFit, PlayPlan, arm_position, fit_joint_map
 from vsd.control.joint_play import JointPlayError
 
 SCALE = 180 / (np.pi * 1000)  # ° per mm of a 1 m lever
@@ -155,25 +155,43 @@ def _fit(half_range=1.5):
 
 
 def _largest_goals(plan: PlayPlan) -> np.ndarray:
-    return np.max([np.abs(target) for target, _ in plan.moves()], axis=0)
+    """The largest distance from P per DOF over the plan's goals, the calibrations' travels
+    as large as the checks let them be (a band just under BAND_TRAVEL of the travel)."""
+    _, goals = _determine(plan, plan.fit.joint_map, 0.999 * BAND_TRAVEL * plan.travel / 2)
+    return np.max(np.abs(goals), axis=0)
+
+
+def _determine(
+    plan: PlayPlan,
+    true_map: np.ndarray,
+    half_width: np.ndarray,
+    noise=0.0,
+    sensors=lambda x: x,
+):
+    """The determination run on a robot whose joints (``true_map`` · pose, °) each have a
+    play of ±``half_width``: the motor path between standstills is a straight line,
+    sampled finely; ``sensors`` maps the arm's Cartesian position to what they read.
+    The positions measured, and every goal."""
+    rng = np.random.default_rng(5)
+    n = len(plan.travel)
+    pose = np.zeros(n)
+    arm = true_map @ pose + rng.uniform(-1, 1, n) * half_width  # somewhere in the band
+    seen: list[np.ndarray] = []
+    goals = []
+    while moves := plan.next_moves(seen):
+        for target, measure in moves:
+            goals.append(target)
+            for t in np.linspace(0, 1, 50)[1:]:
+                motor = true_map @ (pose + t * (target - pose))
+                arm = np.clip(arm, motor - half_width, motor + half_width)
+            pose = target
+            if measure:
+                seen.append(sensors(np.linalg.solve(true_map, arm)) + rng.normal(0, noise, n))
+    return seen, goals
 
 
 def _arm_after(plan: PlayPlan, true_map: np.ndarray, half_width: np.ndarray, noise=0.0):
-    """The arm's Cartesian positions at each measured standstill of the plan, for a robot
-    whose joints (``true_map`` · pose, °) each have a play of ±``half_width``: the motor
-    path between standstills is a straight line, sampled finely."""
-    rng = np.random.default_rng(5)
-    pose = np.zeros(3)
-    arm = true_map @ pose + rng.uniform(-1, 1, 3) * half_width  # somewhere in the band
-    seen = []
-    for target, measure in plan.moves():
-        for t in np.linspace(0, 1, 50)[1:]:
-            motor = true_map @ (pose + t * (target - pose))
-            arm = np.clip(arm, motor - half_width, motor + half_width)
-        pose = target
-        if measure:
-            seen.append(np.linalg.solve(true_map, arm) + rng.normal(0, noise, 3))
-    return seen
+    return _determine(plan, true_map, half_width, noise)[0]
 
 
 def test_the_determination_finds_each_joints_play():
@@ -187,16 +205,48 @@ def test_the_determination_finds_each_joints_play():
     assert lines[0].startswith("joint play A1 ±0.0029° (0.05 mm at the tool")
 
 
-def test_moves_go_below_then_above_each_joint_alone():
-    plan = PlayPlan.of(_fit(), 0.2, REACH)
-    moves = plan.moves()
-    assert [m for _, m in moves] == [False, True] * 4
-    joints = [plan.fit.joint_map @ target for target, _ in moves]
-    assert np.all(joints[0] == pytest.approx(-plan.travel))
+def test_sensors_that_read_a_small_move_larger_than_the_trained_slope_do_not_widen_the_play():
+    """A camera's centroid locks to its pixels: over a 0.1 mm move near the working point
+    it reads up to 1.2× what its slope over the trained ±1.5 mm says (the simulated cell's
+    hole_y), and A1's play came out 20 % wide. The band is measured against a motor move
+    of its own length at the same place, which the sensors read with the same gain."""
+    fit = _fit()
+    plan = PlayPlan.of(fit, 0.2, REACH)
+    half = np.array([0.05, 0.03, 0.04]) * SCALE
+
+    def pixel_locked(x: np.ndarray) -> np.ndarray:
+        # periodic: slope 1.2 at P, 1 on average over the training (J's slope)
+        return x + np.array([0.0, 0.2, 0.1]) * 0.575 / (2 * np.pi) * np.sin(2 * np.pi * x / 0.575)
+
+    model = plan.result(_determine(plan, ARM, half, sensors=pixel_locked)[0])
+    assert model.half_width == pytest.approx(half, rel=0.03)
+    linear = plan.result(_determine(plan, ARM, half, sensors=lambda x: x * [1.0, 1.25, 1.0])[0])
+    assert linear.half_width == pytest.approx(half, rel=1e-3)  # the fitted map's rounding
+
+
+def test_moves_go_below_then_above_each_joint_alone_then_down_its_band():
+    """All joints from below to P, then per joint: from above back to where it stood (the
+    after), then on down by the band just measured, no reversal (the calibration): only
+    joint j moves between its before, after and calibration standstills."""
+    fit = _fit()
+    plan = PlayPlan.of(fit, 0.2, REACH)
+    half = np.array([0.05, 0.03, 0.04]) * SCALE
+    seen, goals = _determine(plan, ARM, half)
+    assert len(seen) == 7 and len(goals) == 11
+    joints = [fit.joint_map @ g for g in goals]
+    assert joints[0] == pytest.approx(-plan.travel)
+    assert np.abs(joints[1]).max() < 1e-12
+    base = np.zeros(3)
     for j in range(3):
-        expected = np.zeros(3)
-        expected[j] = plan.travel[j]
-        assert joints[2 + 2 * j] == pytest.approx(expected, abs=1e-12)
+        above, back, down = joints[2 + 3 * j : 5 + 3 * j]
+        step = np.zeros(3)
+        step[j] = plan.travel[j]
+        assert above == pytest.approx(base + step, abs=1e-12)
+        assert back == pytest.approx(base, abs=1e-12)
+        moved = base - down
+        assert np.delete(moved, j) == pytest.approx(0, abs=1e-12)
+        assert moved[j] == pytest.approx(2 * half[j], rel=1e-3)  # the band, as read
+        base = down
 
 
 def test_a_joint_map_that_does_not_describe_the_arm_is_refused():
@@ -217,17 +267,25 @@ def test_a_play_as_large_as_the_travel_is_refused():
 
 def test_a_negative_band_is_refused():
     plan = PlayPlan.of(_fit(), 0.2, REACH)
-    positions = _arm_after(plan, ARM, np.zeros(3))
-    positions[2] = positions[1] - np.linalg.solve(ARM, [0, 1e-3, 0])
+    positions = _arm_after(plan, ARM, np.full(3, 0.01 * SCALE))
+    positions[3] = positions[2] - np.linalg.solve(ARM, [0, 1e-3, 0])
     with pytest.raises(JointPlayError, match=r"A2's band .* negative"):
+        plan.result(positions)
+
+
+def test_sensors_that_do_not_see_the_calibration_move_are_refused():
+    plan = PlayPlan.of(_fit(), 0.2, REACH)
+    positions = _arm_after(plan, ARM, np.full(3, 0.05 * SCALE))
+    positions[2] = positions[1]  # A1 moved down its band, the sensors saw nothing
+    with pytest.raises(JointPlayError, match=r"A1 moved .* the sensors read"):
         plan.result(positions)
 
 
 def test_a_missing_measurement_is_refused():
     plan = PlayPlan.of(_fit(), 0.2, REACH)
     positions = _arm_after(plan, ARM, np.full(3, 0.05 * SCALE))
-    with pytest.raises(JointPlayError, match="need 4"):
-        plan.result(positions[:3])
+    with pytest.raises(JointPlayError, match="need 7"):
+        plan.result(positions[:6])
     positions[1] = np.array([np.nan, 0, 0])
     with pytest.raises(JointPlayError, match="no values"):
         plan.result(positions)

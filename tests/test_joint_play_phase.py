@@ -78,8 +78,9 @@ class _EnvelopeRobot(_Robot):
 class _Hub:
     """Eight signals that see the arm's X Y Z through F (and a little noise)."""
 
-    def __init__(self, robot, names, F, broken: bool | Exception = False):
+    def __init__(self, robot, names, F, broken: bool | Exception = False, sensors=None):
         self.robot, self.names, self.F, self.broken = robot, names, F, broken
+        self.sensors = sensors or (lambda x: x)  # the arm's X Y Z as the sensors read it
         self.rng = np.random.default_rng(3)
 
     def since(self, start):
@@ -90,16 +91,17 @@ class _Hub:
             raise self.broken
         if self.broken:
             raise RuntimeError("a driver bug")
-        return self.F.T @ self.robot.arm_pose() + self.rng.normal(0, 1e-5, len(self.names))
+        seen = self.sensors(self.robot.arm_pose())
+        return self.F.T @ seen + self.rng.normal(0, 1e-5, len(self.names))
 
 
-def _setup(broken: bool | Exception = False, config=None, robot=None, half_range=1.5):
+def _setup(broken: bool | Exception = False, config=None, robot=None, half_range=1.5, sensors=None):
     config = config or load_config(CONFIG)
     names = list(config.control_signal_names)
     F = np.random.default_rng(1).normal(size=(3, len(names)))
     J = np.linalg.pinv(F)  # Jᵀ F ᵀ = I: Jᵀ Δs is the arm's X Y Z
     robot = robot or _Robot()
-    hub = _Hub(robot, names, F, broken)
+    hub = _Hub(robot, names, F, broken, sensors)
     travel = half_range * np.abs(ARM).max(1)  # each joint's half travel over the training
     fit = JointFit(("X", "Y", "Z"), ("A1", "A2", "A3"), ARM, travel, np.zeros(3))
     model = (["X", "Y", "Z"], J, np.zeros(len(names)))
@@ -115,6 +117,22 @@ def test_the_determination_finds_each_joints_play_and_ends_at_the_working_point(
     assert np.abs(robot.target).max() < 1e-12
     assert any("joint play A1 ±0.0029° (0.05 mm at the tool" in line for line in said)
     assert any("determined in" in line for line in said)
+
+
+def test_sensors_locked_to_pixels_do_not_widen_the_play():
+    """The simulated cell's camera reads a 0.1 mm move near the working point up to 1.2×
+    its trained slope (a centroid locked to the pixels of a 160×120 image; 0.575 mm a
+    pixel): A1 (Y, seen by hole_y) came out 16–26 % wide, A2 8–12 %."""
+    pitch, gain = 0.575, np.array([0.12, 0.2, 0.0])  # slope 1 + gain at P, 1 on average
+
+    def pixel_locked(x):
+        return x + gain * pitch / (2 * np.pi) * np.sin(2 * np.pi * x / pitch)
+
+    config, robot, hub, fit, model = _setup(sensors=pixel_locked)
+    said: list[str] = []
+    record = asyncio.run(determine_play(robot, hub, config, fit, model, said.append))
+    assert np.array(record["half_width"]) == pytest.approx(HALF, rel=0.03), said
+    assert np.abs(robot.target).max() < 1e-12
 
 
 def test_a_determination_that_breaks_down_leaves_no_joint_model_and_goes_home():

@@ -12,11 +12,19 @@ and no joint model.
 
 The determination (``PlayPlan``): every moving joint approached from below together
 (P − Σ b_j·u_j, then P, where u_j = M⁻¹·e_j moves joint j alone by 1°), then each joint in
-turn from above (P + b_j·u_j, then P). Between two consecutive standstills at P only joint j
-went through a reversal, so M·(x_after − x_before) of the arm's positions is joint j's full
-band of play in its own component and ~0 in the others. No goal leaves the trained range:
-a plan whose goals would (the sum of directions, magnified by the map's conditioning) has
-its travel scaled down until the largest fits.
+turn from above (B + b_j·u_j, then back to B, its base) and on down by the band just read,
+B − c_j·u_j (the calibration: joint j's motor goes on the same way, so its arm follows the
+motor exactly). Between the three standstills only joint j moves: M·(after − before) of the
+arm's positions is joint j's band as the sensors read it, M·(after − calibration) their
+reading of a known motor travel c_j of the same length at the same place, and the band is
+the first scaled by c_j over the second. The sensors' slope at P need not be the trained
+one: a camera's centroid locked to its pixels reads a 0.1 mm move near P up to 1.2× what
+its slope over the training says (the simulated cell's 160×120 camera, 0.575 mm a pixel);
+both readings carry that gain, their ratio does not. The next joint's base is this one's
+calibration point: the others never move. No goal leaves the trained range: a plan whose
+goals would (the sum of directions, magnified by the map's conditioning, and the bases the
+calibrations shift by at most ``BAND_TRAVEL`` of a travel) has its travel scaled down
+until the largest fits.
 """
 
 from __future__ import annotations
@@ -44,6 +52,12 @@ MISFIT_SHARE = 0.02
 # part of the way, and what is measured then is anything up to the travel
 LEAK_SHARE = 0.1
 BAND_TRAVEL = 0.5
+# the calibration's travel: the band as read, and at least this share of the travel (a
+# joint without play still has a move to read the sensors' gain by)
+CALIBRATION_SHARE = 0.1
+# the sensors' reading of the calibration's move over the motor's: outside these, what they
+# see is not that move (a camera's pixel locking stays within ±0.3 on the simulated cell)
+GAIN_RANGE = (0.5, 2.0)
 # a goal cut to the trained range stays this share of it from P: the link's guard clips at
 # the envelope's edge, and a clipped target is never reached
 REACH_SHARE = 0.99
@@ -165,9 +179,10 @@ def arm_position(J: np.ndarray, s0: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PlayPlan:
-    """The determination's standstills: ``targets[k]`` the pose deviation (controlled DOFs)
-    to go to, ``measure[k]`` whether the arm is measured there (the standstills at P).
-    ``scale``: the share of the asked travel kept so that every move stays in the reach."""
+    """The determination's standstills: ``next_moves(seen)`` the pose deviations (controlled
+    DOFs) to go to next and whether the arm is measured there, from what was measured so
+    far; ``result(seen)`` the model from every measurement. ``scale``: the share of the
+    asked travel kept so that every move stays in the reach."""
 
     fit: JointFit
     travel: np.ndarray  # b_j (°) per joint
@@ -195,49 +210,99 @@ class PlayPlan:
         return float(min(1.0, room.min()))
 
     def excursion(self) -> np.ndarray:
-        """The largest distance from P per controlled DOF over the plan's goals."""
-        return np.max([np.abs(target) for target, _ in self.moves()], axis=0)
+        """The largest distance from P per controlled DOF the plan's goals can reach: all
+        joints from below, and each joint's approach from above off a base that the earlier
+        joints' calibrations moved by up to ``BAND_TRAVEL`` of their travel each."""
+        u = np.abs(self.directions)
+        shifts = np.cumsum(BAND_TRAVEL * u * self.travel, axis=1)  # after joint j's: column j
+        bases = np.column_stack([np.zeros(len(self.travel)), shifts])
+        above = u * self.travel + bases[:, :-1]
+        return np.max(
+            np.column_stack([np.abs(self.directions @ self.travel), above, bases]), axis=1
+        )
 
     @property
     def directions(self) -> np.ndarray:
         """u_j as columns: the pose deviation that moves joint j alone by 1°."""
         return np.asarray(np.linalg.inv(self.fit.joint_map))
 
-    def moves(self) -> list[tuple[np.ndarray, bool]]:
-        """(target pose deviation, measure there) in order: all joints from below, then
-        each joint from above."""
+    def next_moves(self, seen: Sequence[np.ndarray]) -> list[tuple[np.ndarray, bool]]:
+        """The moves up to the next measured standstill, given the arm's positions measured
+        so far ([] when every one is): all joints from below to P; per joint j from above
+        and back to its base; on down by the band as read (checked: ``JointPlayError``)."""
+        n, k = len(self.travel), len(seen)
         u = self.directions
-        zero = np.zeros(len(self.fit.dofs))
-        out = [(-(u @ self.travel), False), (zero, True)]
-        for j in range(len(self.travel)):
-            out += [(u[:, j] * self.travel[j], False), (zero, True)]
-        return out
+        if k == 0:
+            return [(-(u @ self.travel), False), (np.zeros(n), True)]
+        if k > 2 * n:
+            return []
+        j = (k - 1) // 2
+        base = self._base(seen, j)
+        if k % 2:  # joint j's before is measured: from above, back to the base
+            return [(base + u[:, j] * self.travel[j], False), (base, True)]
+        band = self._band(j, seen[k - 2], seen[k - 1])
+        return [(base - u[:, j] * self._calibration(j, band), True)]
+
+    def _base(self, seen: Sequence[np.ndarray], j: int) -> np.ndarray:
+        """Where joint j's approach from above returns to: P less the calibrations before."""
+        u = self.directions
+        base = np.zeros(len(self.travel))
+        for i in range(j):
+            band = self._band(i, seen[2 * i], seen[2 * i + 1])
+            base -= u[:, i] * self._calibration(i, band)
+        return base
+
+    def _calibration(self, j: int, band: float) -> float:
+        """Joint j's calibration travel (°) after its band as read."""
+        return max(band, CALIBRATION_SHARE * float(self.travel[j]))
 
     def result(self, positions: Sequence[np.ndarray]) -> JointPlayModel:
-        """The model from the arm's positions measured at P (one per ``measure``: first
-        all joints from below, then after each joint's approach from above)."""
+        """The model from the arm's positions measured (per ``next_moves``: all joints from
+        below, then per joint after its approach from above and after its calibration)."""
         positions = [np.asarray(p, float) for p in positions]
         n = len(self.travel)
-        if len(positions) != n + 1:
-            raise JointPlayError(f"{len(positions)} measurements for {n} joints (need {n + 1})")
+        if len(positions) != 2 * n + 1:
+            raise JointPlayError(f"{len(positions)} measurements for {n} joints (need {2 * n + 1})")
         if not all(np.all(np.isfinite(p)) and p.shape == (n,) for p in positions):
             raise JointPlayError("a signal gave no values while the robot stood")
-        bands = np.array([self._band(j, positions[j], positions[j + 1]) for j in range(n)])
+        bands = np.array([self._calibrated(j, positions[2 * j : 2 * j + 3]) for j in range(n)])
         return JointPlayModel(self.fit.dofs, self.fit.joints, self.fit.joint_map, bands / 2)
 
-    def _band(self, j: int, before: np.ndarray, after: np.ndarray) -> float:
-        """Joint j's full band: its component of M·(after − before); checked."""
-        q = self.fit.joint_map @ (after - before)
-        name, b = self.fit.joints[j], self.travel[j]
+    def _calibrated(self, j: int, seen: Sequence[np.ndarray]) -> float:
+        """Joint j's band from its before, after and calibration: as read, times the
+        calibration's travel over its reading."""
+        before, after, calibration = seen
+        band = self._band(j, before, after)
+        travel = self._calibration(j, band)
+        read = self._component(j, after - calibration)
+        gain = read / travel
+        if not GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]:
+            raise JointPlayError(
+                f"{self.fit.joints[j]} moved {travel:.2g}° and the sensors read {read:+.2g}° "
+                f"({gain:.2f}×): they do not see the joint's move"
+            )
+        return band / gain
+
+    def _component(self, j: int, difference: np.ndarray) -> float:
+        """Joint j's component of M·difference (of two standstills between which only
+        joint j moved); the others' checked to be ~0."""
+        q = self.fit.joint_map @ difference
+        travel = float(self.travel[j])
         others = np.delete(np.abs(q), j)
-        if len(others) and not others.max() <= LEAK_SHARE * b:
+        if len(others) and not others.max() <= LEAK_SHARE * travel:
             k = int(np.argmax(np.where(np.arange(len(q)) == j, -np.inf, np.abs(q))))
             raise JointPlayError(
-                f"turning {name} alone moved {self.fit.joints[k]} by {q[k]:+.2g}° as the "
-                f"sensors see it ({abs(q[k]) / b:.0%} of the travel): the joint map or the "
-                "identified model does not describe the arm"
+                f"turning {self.fit.joints[j]} alone moved {self.fit.joints[k]} by {q[k]:+.2g}° "
+                f"as the sensors see it ({abs(q[k]) / travel:.0%} of the travel): the joint map "
+                "or the identified model does not describe the arm"
             )
-        band = float(q[j])
+        return float(q[j])
+
+    def _band(self, j: int, before: np.ndarray, after: np.ndarray) -> float:
+        """Joint j's full band as the sensors read it: its component of
+        M·(after − before); checked."""
+        name, b = self.fit.joints[j], float(self.travel[j])
+        band = self._component(j, after - before)
         if not np.isfinite(band) or band < 0:
             raise JointPlayError(
                 f"{name}'s band {band:+.2g}° is negative: the sensors do not see a play there"

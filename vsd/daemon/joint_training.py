@@ -1,8 +1,9 @@
 """The RSI training's joint play model (docs/control.md, "The joint play model"): the joint
 map fitted from the training's poses and axes, then — once the trace is identified, so
 that the sensors show where the arm is — the play determination, a short phase in which
-the robot approaches the working point along each joint's own direction from both sides
-and the sensors measure the arm standing there (numerics: ``vsd.control.joint_fit``).
+the robot approaches the working point along each joint's own direction from both sides,
+then goes on by the band it read (the sensors' gain over that travel, at that place), and
+the sensors measure the arm standing at each (numerics: ``vsd.control.joint_fit``).
 
 Neither step fails a training: a robot without axes (3964R, RSI without AIPos), a map that
 is not square or not linear, or a determination whose result does not check leave the
@@ -23,7 +24,13 @@ import numpy as np
 import structlog
 
 from vsd.config import CellConfig
-from vsd.control.joint_fit import JointFit, PlayPlan, arm_position, fit_joint_map
+from vsd.control.joint_fit import (
+    BAND_TRAVEL,
+    JointFit,
+    PlayPlan,
+    arm_position,
+    fit_joint_map,
+)
 from vsd.control.joint_play import JointPlayError
 from vsd.daemon.control import STILL  # the robot stands as for the controller's measurement
 from vsd.daemon.jobs import (
@@ -100,10 +107,11 @@ async def determine_play(
     started = time.monotonic()
     try:
         positions = await _measured_positions(
-            robot, hub, config, plan, lambda s: arm_position(J, s0, s)
+            robot, hub, config, plan, lambda s: arm_position(J, s0, s)[columns]
         )
-        found = plan.result([p[columns] for p in positions])
+        found = plan.result(positions)
     except JointPlayError as exc:
+        await _back_home(robot, config, home)  # a check failed on the way: off P
         not_modelled(say, str(exc))
         return {}
     except JobFailedError as exc:
@@ -137,22 +145,26 @@ async def _measured_positions(
     plan: PlayPlan,
     arm: Callable[[np.ndarray], np.ndarray],
 ) -> list[np.ndarray]:
-    """Go through the plan's moves from the robot's target (the working point P); at each
-    measured standstill the arm's position the sensors show."""
+    """Go through the plan's moves from the robot's target (the working point P), each
+    decided by what was measured before; at each measured standstill the arm's position
+    (controlled DOFs) the sensors show. The robot ends at P."""
     home = np.asarray(robot.target, float).copy()
     axes = [DOFS.index(d) for d in plan.fit.dofs]
     speed = _fastest(config)
     watch = Watch(robot, _duration(plan, speed), "joint play", config.control.link_timeout)
     wait = _short_wait(FreshWait.of(config, list(getattr(hub, "names", []))))
-    positions = []
-    for deviation, measure in plan.moves():
-        goal = home.copy()
-        goal[axes] += deviation
-        await walk(robot, watch, goal, speed)
-        await settle(robot, watch, STILL)
-        if measure:
-            sensor, _ = await with_frames(hub, fresh_values(hub, watch.tick, wait))
-            positions.append(arm(control_signals(sensor, config.C)))
+    positions: list[np.ndarray] = []
+    while moves := plan.next_moves(positions):
+        for deviation, measure in moves:
+            goal = home.copy()
+            goal[axes] += deviation
+            await walk(robot, watch, goal, speed)
+            await settle(robot, watch, STILL)
+            if measure:
+                sensor, _ = await with_frames(hub, fresh_values(hub, watch.tick, wait))
+                positions.append(arm(control_signals(sensor, config.C)))
+    await walk(robot, watch, home, speed)  # the last calibration stands off P
+    await settle(robot, watch, STILL)
     return positions
 
 
@@ -205,12 +217,17 @@ def _fastest(config: CellConfig) -> float:
 
 
 def _duration(plan: PlayPlan, speed: float) -> float:
-    """A generous bound on the determination: every leg out and back."""
+    """A generous bound on the determination: every leg out and back, every calibration
+    (at most ``BAND_TRAVEL`` of its joint's travel) and the walk home from the last."""
     u = plan.directions
     legs = [np.abs(u @ plan.travel).max()] + [
         np.abs(u[:, j] * b).max() for j, b in enumerate(plan.travel)
     ]
-    return 5.0 + sum(2 * _walk_seconds(leg, speed) for leg in legs)
+    calibrations = [BAND_TRAVEL * np.abs(u[:, j] * b).max() for j, b in enumerate(plan.travel)]
+    home = np.abs(u @ (BAND_TRAVEL * plan.travel)).max()
+    seconds = sum(2 * _walk_seconds(leg, speed) for leg in legs)
+    seconds += sum(_walk_seconds(leg, speed) for leg in calibrations)
+    return 5.0 + seconds + _walk_seconds(home, speed)
 
 
 def _walk_seconds(distance: float, speed: float) -> float:
