@@ -14,9 +14,10 @@ from simulators.physics.play import typical_joint_map
 from simulators.physics.robot import AXIS_SCALE
 from vsd.model_store import ModelStore, joint_play_of
 
-# The sensors see A1 (the base: Y) 15–25 % wider than configured, A2 ~10 %, A3 within
-# 2 % (5 trainings at load 7–11): the arm's position as the identified model reads it.
-TOLERANCE = 0.35
+# Six trainings found each joint within 5 % of the configured play (seeds 1–6, load
+# 2.6–7.2); before each band was read against a motor move of its own length, the camera's
+# pixel locking made A1 (Y) 22–27 % and A2 9–13 % wide.
+TOLERANCE = 0.1
 
 
 def test_the_training_determines_each_joints_play_from_the_sensors(trained):
