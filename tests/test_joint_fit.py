@@ -218,8 +218,12 @@ def test_sensors_that_read_a_small_move_larger_than_the_trained_slope_do_not_wid
         # periodic: slope 1.2 at P, 1 on average over the training (J's slope)
         return x + np.array([0.0, 0.2, 0.1]) * 0.575 / (2 * np.pi) * np.sin(2 * np.pi * x / 0.575)
 
-    model = plan.result(_determine(plan, ARM, half, sensors=pixel_locked)[0])
+    seen = _determine(plan, ARM, half, sensors=pixel_locked)[0]
+    model = plan.result(seen)
     assert model.half_width == pytest.approx(half, rel=0.03)
+    gains = plan.gains(seen)  # A1 is Y alone: read 1.2× near P
+    assert gains[0] == pytest.approx(1.2, abs=0.02)
+    assert f"the sensors read its moves {gains[0]:.2f}×)" in plan.lines(model, gains)[0]
     linear = plan.result(_determine(plan, ARM, half, sensors=lambda x: x * [1.0, 1.25, 1.0])[0])
     assert linear.half_width == pytest.approx(half, rel=1e-3)  # the fitted map's rounding
 

@@ -258,22 +258,42 @@ class PlayPlan:
 
     def result(self, positions: Sequence[np.ndarray]) -> JointPlayModel:
         """The model from the arm's positions measured (per ``next_moves``: all joints from
-        below, then per joint after its approach from above and after its calibration)."""
+        below, then per joint after its approach from above and after its calibration):
+        each band as read, over the sensors' gain (``gains``)."""
+        positions = self._checked(positions)
+        bands = [  # in the order measured: the first check that fails says why
+            self._band(j, *positions[2 * j : 2 * j + 2])
+            / self._gain(j, positions[2 * j : 2 * j + 3])
+            for j in self._joints
+        ]
+        return JointPlayModel(
+            self.fit.dofs, self.fit.joints, self.fit.joint_map, np.array(bands) / 2
+        )
+
+    def gains(self, positions: Sequence[np.ndarray]) -> np.ndarray:
+        """Per joint: the sensors' reading of its calibration move over the motor's travel
+        (1: the identified model's slope holds at P); checked."""
+        positions = self._checked(positions)
+        return np.array([self._gain(j, positions[2 * j : 2 * j + 3]) for j in self._joints])
+
+    @property
+    def _joints(self) -> range:
+        return range(len(self.travel))
+
+    def _checked(self, positions: Sequence[np.ndarray]) -> list[np.ndarray]:
         positions = [np.asarray(p, float) for p in positions]
         n = len(self.travel)
         if len(positions) != 2 * n + 1:
             raise JointPlayError(f"{len(positions)} measurements for {n} joints (need {2 * n + 1})")
         if not all(np.all(np.isfinite(p)) and p.shape == (n,) for p in positions):
             raise JointPlayError("a signal gave no values while the robot stood")
-        bands = np.array([self._calibrated(j, positions[2 * j : 2 * j + 3]) for j in range(n)])
-        return JointPlayModel(self.fit.dofs, self.fit.joints, self.fit.joint_map, bands / 2)
+        return positions
 
-    def _calibrated(self, j: int, seen: Sequence[np.ndarray]) -> float:
-        """Joint j's band from its before, after and calibration: as read, times the
-        calibration's travel over its reading."""
+    def _gain(self, j: int, seen: Sequence[np.ndarray]) -> float:
+        """From joint j's before, after and calibration: the calibration's reading over its
+        travel."""
         before, after, calibration = seen
-        band = self._band(j, before, after)
-        travel = self._calibration(j, band)
+        travel = self._calibration(j, self._band(j, before, after))
         read = self._component(j, after - calibration)
         gain = read / travel
         if not GAIN_RANGE[0] <= gain <= GAIN_RANGE[1]:
@@ -281,7 +301,7 @@ class PlayPlan:
                 f"{self.fit.joints[j]} moved {travel:.2g}° and the sensors read {read:+.2g}° "
                 f"({gain:.2f}×): they do not see the joint's move"
             )
-        return band / gain
+        return gain
 
     def _component(self, j: int, difference: np.ndarray) -> float:
         """Joint j's component of M·difference (of two standstills between which only
@@ -314,18 +334,24 @@ class PlayPlan:
             )
         return band
 
-    def lines(self, model: JointPlayModel) -> list[str]:
-        """One line per joint: its half width in ° and at the tool."""
+    def lines(self, model: JointPlayModel, gains: npt.ArrayLike | None = None) -> list[str]:
+        """One line per joint: its half width in ° and at the tool (and with ``gains``, how
+        the sensors read its moves near P against the identified model's slope)."""
         u = self.directions
         dofs = list(self.fit.dofs)
         moved = [i for i, d in enumerate(dofs) if d in TRANSLATIONS]
         unit = "mm" if moved else "°"
         rows = moved or list(range(len(dofs)))
+        said = (
+            [""] * len(model.joints)
+            if gains is None
+            else [f"; the sensors read its moves {g:.2f}×" for g in np.asarray(gains, float)]
+        )
         out = []
         for j, (name, h) in enumerate(zip(model.joints, model.half_width, strict=True)):
             at_tool = h * float(np.linalg.norm(u[rows, j]))
             out.append(
                 f"joint play {name} ±{h:.2g}° ({at_tool:.2g} {unit} at the tool; travel "
-                f"{self.travel[j]:.2g}°)"
+                f"{self.travel[j]:.2g}°{said[j]})"
             )
         return out

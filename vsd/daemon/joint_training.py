@@ -109,7 +109,7 @@ async def determine_play(
         positions = await _measured_positions(
             robot, hub, config, plan, lambda s: arm_position(J, s0, s)[columns]
         )
-        found = plan.result(positions)
+        found, gains = plan.result(positions), plan.gains(positions)
     except JointPlayError as exc:
         await _back_home(robot, config, home)  # a check failed on the way: off P
         not_modelled(say, str(exc))
@@ -126,13 +126,14 @@ async def determine_play(
         not_modelled(say, f"internal error {type(exc).__name__}: {exc}")
         return {}
     seconds = time.monotonic() - started
-    for line in plan.lines(found):
+    for line in plan.lines(found, gains):
         say(f"  {line}")
     say(f"  joint play determined in {seconds:.1f} s")
     log.info(
         "joint play determined",
         joints=list(found.joints),
         half_width=found.half_width.tolist(),
+        sensor_gain=gains.round(3).tolist(),
         seconds=round(seconds, 2),
     )
     return found.record()
