@@ -135,6 +135,17 @@ def test_sensors_locked_to_pixels_do_not_widen_the_play():
     assert np.abs(robot.target).max() < 1e-12
 
 
+def test_a_check_that_fails_on_the_way_leaves_no_joint_model_and_goes_home():
+    """Sensors that read X and Z the wrong way round: A2's band is negative once its
+    approach from above is measured, the robot off P by A1's calibration."""
+    config, robot, hub, fit, model = _setup(sensors=lambda x: x * np.array([-1.0, 1.0, -1.0]))
+    said: list[str] = []
+    record = asyncio.run(determine_play(robot, hub, config, fit, model, said.append))
+    assert record == {}
+    assert any("not modelled: A2's band" in line and "negative" in line for line in said), said
+    assert np.abs(robot.target).max() < 1e-12
+
+
 def test_a_determination_that_breaks_down_leaves_no_joint_model_and_goes_home():
     config, robot, hub, fit, model = _setup(broken=True)
     said: list[str] = []
