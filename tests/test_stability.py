@@ -7,6 +7,7 @@ refuses a gain the analysis says oscillates."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -68,17 +69,21 @@ def test_half_a_sample_off_is_more_cautious_than_exact_pairing_and_not_than_none
 
 
 def test_the_built_in_cells_timing():
-    timing = loop_timing({"camera": 10.0, "dz1": 750.0}, {"hole_x": 0.02, "dz1": 0.0}, 0.004)
+    # its camera's frames are stamped at their exposure (delay 0): one RSI cycle of age
+    timing = loop_timing({"camera": 10.0, "dz1": 750.0}, {"hole_x": 0.0, "dz1": 0.0}, 0.004)
     assert timing.pace == "camera" and timing.period == pytest.approx(0.1)
     assert timing.delay_samples == 1 and timing.limit() == pytest.approx(1.5, abs=1e-6)
 
 
-def _with(tmp_path, control: str, camera_rate: float = 10, delay: float = 0.02):
+def _with(tmp_path, control: str, camera_rate: float = 10, delay: float = 0.0):
     path = _config_file(tmp_path)
     text = path.read_text()
     text = text.replace("control:\n  gain: 0.7", f"control:\n{control}")
     text = text.replace("rate: 10, pixel_format", f"rate: {camera_rate:g}, pixel_format")
-    text = text.replace("scale: 0.575, delay: 0.02}", f"scale: 0.575, delay: {delay:g}}}")
+    text, count = re.subn(
+        r"scale: 0\.575, delay: [0-9.]+\}", f"scale: 0.575, delay: {delay:g}}}", text
+    )
+    assert count == 2  # hole_x and hole_y
     path.write_text(text)
     return path
 
