@@ -167,6 +167,16 @@ def test_the_hole_image_centroid_is_where_the_pinhole_model_puts_the_hole(tool):
 # -- the robot --------------------------------------------------------------------------
 
 
+def _to_rest(robot: SimulatedRobot) -> np.ndarray:
+    """The reported poses from now until the robot stands at its target."""
+    path = [robot.reported_pose()]
+    while not robot.at_rest:
+        robot.step()
+        path.append(robot.reported_pose())
+        assert robot.time < 5
+    return np.array(path)
+
+
 @pytest.mark.parametrize("cycle", [0.004, 0.012])
 def test_robot_moves_with_limited_speed_and_acceleration_and_stops_on_target(cycle):
     config = RobotConfig(
@@ -178,12 +188,7 @@ def test_robot_moves_with_limited_speed_and_acceleration_and_stops_on_target(cyc
     robot = SimulatedRobot(config)
     target = np.array(HOME) + [10, -4, 0, 0, 0, 2]
     robot.move_to(target)
-    path = [robot.reported_pose()]
-    while not robot.at_rest:
-        robot.step()
-        path.append(robot.reported_pose())
-        assert robot.time < 5
-    path = np.array(path)
+    path = _to_rest(robot)
     speed = np.diff(path, axis=0) / cycle
     accel = np.diff(speed, axis=0) / cycle
     np.testing.assert_allclose(path[-1], target, atol=1e-12)
@@ -203,12 +208,7 @@ def test_robot_moves_with_limited_speed_and_acceleration_and_stops_on_target(cyc
 
 def _ptp_path(robot: SimulatedRobot, pose) -> np.ndarray:
     robot.ptp_to(pose)
-    path = [robot.reported_pose()]
-    while not robot.at_rest:
-        robot.step()
-        path.append(robot.reported_pose())
-        assert robot.time < 5
-    return np.array(path)
+    return _to_rest(robot)
 
 
 def test_a_ptp_move_is_joint_synchronised_every_joint_moves_one_way():
@@ -221,8 +221,7 @@ def test_a_ptp_move_is_joint_synchronised_every_joint_moves_one_way():
     joint_map = typical_joint_map()
     robot = SimulatedRobot(RobotConfig(home=HOME, play=JointPlay([0.05] * 6, joint_map)))
     robot.move_to(away)
-    while not robot.at_rest:
-        robot.step()
+    _to_rest(robot)
     path = _ptp_path(robot, home)
     np.testing.assert_allclose(path[-1], home, atol=1e-12)
     joints = (path - home) @ joint_map.T
@@ -237,14 +236,9 @@ def test_a_ptp_move_is_joint_synchronised_every_joint_moves_one_way():
     np.testing.assert_allclose(share, np.repeat(share[:, :1], moved.sum(), axis=1), atol=1e-9)
     # the plain move_to lets each axis run its own trapezoid: the shoulder reverses
     robot.move_to(away)
-    while not robot.at_rest:
-        robot.step()
+    _to_rest(robot)
     robot.move_to(home)
-    plain = [robot.reported_pose()]
-    while not robot.at_rest:
-        robot.step()
-        plain.append(robot.reported_pose())
-    shoulder = np.diff((np.array(plain) - home) @ joint_map[1])
+    shoulder = np.diff((_to_rest(robot) - home) @ joint_map[1])
     assert shoulder.max() > 1e-6 and shoulder.min() < -1e-6
 
 
