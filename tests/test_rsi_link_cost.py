@@ -99,13 +99,15 @@ def test_the_reply_template_formats_as_before(values, decimals, ipoc):
 
 
 def test_the_command_reader_does_not_wait_for_a_paused_writer():
-    block = SeqlockBlock(np.zeros(4))
+    block = SeqlockBlock(np.zeros(5))  # sequence, three values, check
     block.write([1.0, 2.0, 3.0])
     sequence, values = block.snapshot()
     assert values == [1.0, 2.0, 3.0] and block.sequence == sequence
     block._view[0] += 1  # a writer stopped halfway (odd sequence)
     assert block.snapshot() is None
-    block._view[0] += 1
+    block._view[0] += 1  # its sequence ended, its check not yet seen: not taken either
+    assert block.snapshot() is None
+    block.write([1.0, 2.0, 3.0])
     assert block.snapshot()[1] == [1.0, 2.0, 3.0] and block.sequence != sequence
     block.write([math.nan, 0.0, 0.0])
     assert math.isnan(block.snapshot()[1][0]) and math.isnan(block.read()[0])

@@ -1,10 +1,13 @@
 """Lock-free exchange between the daemon and the real-time link process: blocks of
 float64 in shared memory, each written by one side only and guarded by a sequence counter
-(a seqlock: odd while a write is in progress). Neither side ever waits for the other; a
-reader that catches a write in progress simply reads again."""
+(a seqlock: odd while a write is in progress) and a check word. Neither side ever waits
+for the other; a reader that catches a write in progress, or a write not yet wholly visible
+to its core, simply reads again."""
 
 from __future__ import annotations
 
+import struct
+import zlib
 from array import array
 from collections.abc import Sequence
 from multiprocessing import shared_memory
@@ -15,39 +18,62 @@ import numpy as np
 
 class SeqlockBlock:
     """Writes and ``values``/``sequence`` go through a memoryview of the same memory: plain
-    Python floats, no numpy scalar per element (the link loop does this every 4 ms)."""
+    Python floats, no numpy scalar per element (the link loop does this every 4 ms).
+
+    The block is [sequence, payload…, check]. The check is a CRC-32 of the final sequence
+    and the payload, so a reader does not depend on the order in which another core sees
+    the writer's stores: Python has no memory barriers, and on a weakly ordered CPU (ARM)
+    the sequence's last store can become visible before the payload's. A read whose check
+    does not match is treated like one caught during a write."""
 
     def __init__(self, array: np.ndarray):
-        self._array = array  # [sequence, payload…]
+        self._array = array  # [sequence, payload…, check]
         self._view: Any = array.data  # the same doubles (typeshed types a view's items int)
-        self.size = len(array) - 1
+        self._bytes = self._view.cast("B")
+        self.size = len(array) - 2
 
     def write(self, values: Sequence[float]) -> None:
         view = self._view
         sequence = view[0]
         view[0] = sequence + 1
-        view[1 : 1 + len(values)] = array("d", values)
+        payload = array("d", values)
+        if len(payload) < self.size:  # the rest stays as it was
+            payload.extend(view[1 + len(payload) : 1 + self.size].tolist())
+        view[1 : 1 + self.size] = payload
+        view[1 + self.size] = _check(sequence + 2, payload)
         view[0] = sequence + 2
+
+    def clear(self) -> None:
+        """Zeros, at sequence 0, with their check: what a reader sees before any write."""
+        zeros = array("d", [0.0] * self.size)
+        self._view[0 : 1 + self.size] = array("d", [0.0, *zeros])
+        self._view[1 + self.size] = _check(0.0, zeros)
 
     def read(self) -> np.ndarray:
         while True:
-            before = self._array[0]
-            if before % 2 == 0:
-                payload = self._array[1:].copy()
-                if self._array[0] == before:
-                    return payload
+            taken = self._take()
+            if taken is not None:
+                return np.frombuffer(taken[1], np.float64)
 
     def snapshot(self) -> tuple[float, list[float]] | None:
         """The payload as Python floats with the sequence it was read at, or None while a
-        write is in progress: a real-time reader must not spin on a writer that its own
-        scheduler (or the writer's GIL) has paused halfway; it looks again next time."""
+        write is in progress (or not yet wholly visible): a real-time reader must not spin
+        on a writer that its own scheduler (or the writer's GIL) has paused halfway; it
+        looks again next time."""
+        taken = self._take()
+        return None if taken is None else (taken[0], taken[1].tolist())
+
+    def _take(self) -> tuple[float, array[float]] | None:
         view = self._view
         before = view[0]
-        if before % 2 == 0:
-            payload = view[1:].tolist()
-            if view[0] == before:
-                return before, payload
-        return None
+        if before % 2 != 0:
+            return None
+        payload = array("d")
+        payload.frombytes(self._bytes[8 : 8 * (1 + self.size)])  # one copy, then checked
+        check = view[1 + self.size]
+        if view[0] != before or check != _check(before, payload):
+            return None
+        return before, payload
 
     @property
     def sequence(self) -> float:
@@ -58,7 +84,12 @@ class SeqlockBlock:
     def payload(self) -> np.ndarray:
         """The payload itself, for a single writer streaming values without the seqlock
         (the latency ring: readers take a count first, then the slots below it)."""
-        return self._array[1:]
+        return self._array[1 : 1 + self.size]
+
+
+def _check(sequence: float, payload: array[float]) -> float:
+    """CRC-32 of the sequence a write ends at and its payload, as an exact double."""
+    return float(zlib.crc32(payload, zlib.crc32(struct.pack("d", sequence))))
 
 
 class SharedArea:
@@ -66,7 +97,7 @@ class SharedArea:
 
     def __init__(self, layout: dict[str, int], name: str | None = None):
         self.layout = layout
-        total = sum(n + 1 for n in layout.values())
+        total = sum(n + 2 for n in layout.values())  # sequence and check
         if name is None:
             self._shm = shared_memory.SharedMemory(create=True, size=8 * total)
             self.owner = True
@@ -75,13 +106,13 @@ class SharedArea:
             self.owner = False
         self.name = self._shm.name
         data = np.ndarray((total,), np.float64, buffer=self._shm.buf)
-        if self.owner:
-            data[:] = 0.0
         self.blocks: dict[str, SeqlockBlock] = {}
         offset = 0
         for key, length in layout.items():
-            self.blocks[key] = SeqlockBlock(data[offset : offset + length + 1])
-            offset += length + 1
+            self.blocks[key] = SeqlockBlock(data[offset : offset + length + 2])
+            offset += length + 2
+            if self.owner:
+                self.blocks[key].clear()
         self._data = data
 
     def __getitem__(self, key: str) -> SeqlockBlock:
@@ -93,6 +124,7 @@ class SharedArea:
 
     def close(self) -> None:
         for block in self.blocks.values():
+            block._bytes.release()
             block._view.release()
         self.blocks.clear()
         del self._data
