@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from vsd.config import CellConfig, control_mode
+from vsd.config import DOFS, CellConfig, control_mode
 from vsd.control.hold import STAND_SHARE
 from vsd.control.law import ControllerSettings, ProportionalController, Step
 from vsd.control.observability import rederive
@@ -46,7 +46,6 @@ from vsd.daemon.jobs import (
 from vsd.daemon.triggers import with_frames
 from vsd.model_store import recorded_ranges
 
-DOFS = ("X", "Y", "Z", "A", "B", "C")
 STILL = 0.02  # s without pose change: the robot stands
 LATE_LOOK = 0.1  # s between two looks of the loop: it stalled
 SILENT_LINK = 0.05  # s without a telegram: the link hiccupped (a dozen cycles at 4 ms)

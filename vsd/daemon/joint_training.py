@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from vsd.config import CellConfig
+from vsd.config import DOFS, CellConfig
 from vsd.control.joint_fit import (
     BAND_TRAVEL,
     JointFit,
@@ -46,7 +46,6 @@ from vsd.daemon.triggers import with_frames
 
 log = structlog.get_logger("vsd")
 
-DOFS = ("X", "Y", "Z", "A", "B", "C")
 # the walk's target advances at most this many polls' worth of its speed per look: a look
 # that comes late does not turn into a jump (the link's per-DOF limits would bend it)
 MAX_ADVANCE_POLLS = 2.0

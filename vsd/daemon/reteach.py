@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import structlog
 
-from vsd.config import CellConfig
+from vsd.config import DOFS, CellConfig
 from vsd.control.nominal import check_sensitivity, new_nominal
 from vsd.daemon.control import RATE_SLACK
 from vsd.daemon.jobs import JobFailedError, Watch, control_signals, sample_rate, settle
@@ -42,7 +42,6 @@ from vsd.model_store import ModelStore, StoredModel
 from vsd.trace_csv import atomic_write_text, read_trace
 
 log = structlog.get_logger("vsd")
-DOFS = ("X", "Y", "Z", "A", "B", "C")
 STANDSTILL = 0.5  # s of values per measurement (the camera's 10 Hz gives five)
 MIN_VALUES = 3  # values per signal a measurement needs, else the signal has failed
 PATIENCE = 4  # a measurement waits up to this many times its time for a stalled signal

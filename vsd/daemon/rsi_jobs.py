@@ -49,7 +49,6 @@ log = structlog.get_logger("vsd")
 READY, BUSY, DONE, FAILED = 1, 2, 4, 8
 JOBS = {1: "train", 2: "correct", 3: "nominal"}
 MESSAGES = tuple(f"vsd: {state}" for state in STATES)
-DOFS = ("X", "Y", "Z", "A", "B", "C")
 
 
 def limits(

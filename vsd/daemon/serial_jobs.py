@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike
 from drivers.serial3964 import telegrams as tg
 from drivers.serial3964.engine import Settings
 from drivers.serial3964.link import Link3964, PortSettings, RobotChannel, SendError
-from vsd.config import SerialLinkConfig
+from vsd.config import DOFS, SerialLinkConfig
 from vsd.daemon import reteach
 from vsd.daemon.control import STILL, Controller, ControlModel
 from vsd.daemon.jobs import (
@@ -63,7 +63,6 @@ from vsd.daemon.triggers import with_frames
 from vsd.trace import NOMINAL, Trace
 
 log = structlog.get_logger("vsd")
-DOFS = ("X", "Y", "Z", "A", "B", "C")
 POSE_TOLERANCE = 1e-3  # mm, degrees: the robot's pose as it reports it (KRL %f)
 APPROACH = 1.25  # the approach point of a DOF's sweep, as a share of its half range
 Stop = tuple[str, np.ndarray, bool]  # (DOF, target offset, recorded?) of stop_and_go_plan

@@ -17,11 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from vsd.config import CellConfig
+from vsd.config import DOFS, CellConfig
 from vsd.daemon.jobs import JobFailedError, Watch, control_signals, settle
 from vsd.trace import NOMINAL, Trace
 
-DOFS = ("X", "Y", "Z", "A", "B", "C")
 PAIR_WAIT = 1.0  # s: a row waits this long at most for a silent sensor's values
 DWELL = 0.3  # s at each turning point: the robot settles, the trace shows the stop
 ROW_EVERY = 0.008  # s: at most one trace row per this (every second telegram at 4 ms)
