@@ -5,6 +5,8 @@ ordered CPU the reader can see any subset of the writer's stores."""
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -66,5 +68,28 @@ def test_a_block_never_written_reads_as_zeros_on_both_sides():
             assert attached["state"].snapshot()[1] == [9.0, 2.0, 3.0, 4.0, 5.0]
         finally:
             attached.close()
+    finally:
+        area.close()
+
+
+def test_a_writer_that_died_halfway_does_not_stop_the_reader():
+    """The link process killed between two stores leaves its block odd for good: the
+    daemon's read gives the last state it read whole (whose last telegram then ages until
+    the link counts as lost) instead of spinning for ever."""
+    area = SharedArea({"state": 3})
+    try:
+        block = area["state"]
+        block.write([1.0, 2.0, 3.0])
+        assert list(block.read()) == [1.0, 2.0, 3.0]
+        block._view[0] += 1  # the writer's first store, and no other
+        block._view[1] = 7.0
+        got: list = []
+        reader = threading.Thread(target=lambda: got.append(list(block.read())), daemon=True)
+        reader.start()
+        reader.join(timeout=30)  # bounded by the tries, not by time: 30 s is only the guard
+        assert not reader.is_alive(), "read() spins on a block a dead writer left odd"
+        assert got == [[1.0, 2.0, 3.0]]
+        block.write([4.0, 5.0, 6.0])  # a writer after it starts from an even sequence again
+        assert list(block.read()) == [4.0, 5.0, 6.0]
     finally:
         area.close()

@@ -15,6 +15,10 @@ from typing import Any
 
 import numpy as np
 
+# reads caught in a write before ``SeqlockBlock.read`` gives the last whole one (a read
+# takes about 3 µs; a healthy write is over within one)
+READ_TRIES = 1000
+
 
 class SeqlockBlock:
     """Writes and ``values``/``sequence`` go through a memoryview of the same memory: plain
@@ -31,10 +35,11 @@ class SeqlockBlock:
         self._view: Any = array.data  # the same doubles (typeshed types a view's items int)
         self._bytes = self._view.cast("B")
         self.size = len(array) - 2
+        self._last = _zeros(self.size)  # the newest payload ``read`` took whole
 
     def write(self, values: Sequence[float]) -> None:
         view = self._view
-        sequence = view[0]
+        sequence = view[0] + view[0] % 2  # even: a writer before may have died halfway
         view[0] = sequence + 1
         payload = array("d", values)
         if len(payload) < self.size:  # the rest stays as it was
@@ -45,15 +50,22 @@ class SeqlockBlock:
 
     def clear(self) -> None:
         """Zeros, at sequence 0, with their check: what a reader sees before any write."""
-        zeros = array("d", [0.0] * self.size)
+        zeros = _zeros(self.size)
         self._view[0 : 1 + self.size] = array("d", [0.0, *zeros])
         self._view[1 + self.size] = _check(0.0, zeros)
 
-    def read(self) -> np.ndarray:
-        while True:
+    def read(self, tries: int = READ_TRIES) -> np.ndarray:
+        """The payload, whole; after ``tries`` reads caught in a write, the last one read
+        whole (zeros before any): a writer that died halfway (the link process killed
+        between two stores) leaves its block odd for good, and spinning on it would stop
+        the daemon's loop. The stale state that returns is one the daemon already handles:
+        its last telegram ages until the link counts as lost."""
+        for _ in range(tries):
             taken = self._take()
             if taken is not None:
+                self._last = taken[1]
                 return np.frombuffer(taken[1], np.float64)
+        return np.frombuffer(array("d", self._last), np.float64)
 
     def snapshot(self) -> tuple[float, list[float]] | None:
         """The payload as Python floats with the sequence it was read at, or None while a
@@ -85,6 +97,10 @@ class SeqlockBlock:
         """The payload itself, for a single writer streaming values without the seqlock
         (the latency ring: readers take a count first, then the slots below it)."""
         return self._array[1 : 1 + self.size]
+
+
+def _zeros(size: int) -> array[float]:
+    return array("d", [0.0] * size)
 
 
 def _check(sequence: float, payload: array[float]) -> float:
