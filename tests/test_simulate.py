@@ -273,7 +273,11 @@ def test_a_part_that_differs_from_the_trained_one_ends_the_job_with_the_form_dev
 
     result, state = asyncio.run(run(_from(trained, tmp_path), _quiet, scenario))
     assert not result["ok"] and result["reason"].startswith("form deviation:")
-    assert "the part differs from the trained one" in result["reason"] and state == READY
+    # the cause depends on X's linear range, which the training finds anew each time
+    # (-1.16 … +1.0, -0.04 … +1.12, -0.26 … +0.52 mm seen): inside it the part differs,
+    # outside it the model cannot judge; which cause for which range: test_form_deviation
+    causes = ("the part differs from the trained one", "outside the linear range it was trained")
+    assert any(cause in result["reason"] for cause in causes) and state == READY
 
 
 def test_vsd_ctl_runs_a_correction_job_through_the_operator_socket(trained, tmp_path):
