@@ -81,3 +81,20 @@ def test_a_robot_without_axes_records_nan_axes():
     assert np.isnan(axes).all()
     recorder.discard()
     assert len(recorder.kinematics()[0]) == 0
+
+
+class _LateClockRobot(_Robot):
+    """Telegrams received on a clock that reads 9000 s (a cell PC up for 2.5 h), no delay."""
+
+    def pose(self):
+        self.ipoc += 4
+        return 9000.0 + (self.ipoc - 1004) / 1000.0, np.zeros(6), self.ipoc
+
+
+def test_a_row_every_second_telegram_whatever_the_clocks_magnitude():
+    """IPOCs 8 ms apart on a clock at 9000 s differed by a hair under 0.008 in floating
+    point: the recorder took a row every third telegram (2 rows where 3 are due)."""
+    recorder = Recorder(_LateClockRobot(), _SilentHub(), np.eye(1), [0], time.monotonic())
+    for _ in range(6):
+        recorder.look()
+    assert len(recorder.kinematics()[0]) == 3

@@ -117,7 +117,10 @@ class Recorder:
             return self.pair()
         self._offset = min(self._offset, when - ipoc / 1000.0)
         instant = ipoc / 1000.0 + self._offset
-        if instant - self._last_time >= ROW_EVERY:
+        # less a µs: two IPOCs 8 ms apart, each plus the same offset, can differ by a hair
+        # under 0.008 in floating point (depending on the clock's magnitude, so on the
+        # machine's uptime), and a row every 12 ms was taken instead
+        if instant - self._last_time >= ROW_EVERY - 1e-6:
             self._last_ipoc, self._last_time = ipoc, instant
             self.pending.append((instant, pose[self.columns]))
             self._kinematics.append((pose[self.columns], axes))
